@@ -1,0 +1,37 @@
+# Set-up and the main jobs. `make demo` and `make test` are all a new user needs.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    := out/demo
+
+.PHONY: install demo test bench lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/pipeline simulate --grid 0.5 --out $(OUT)/demos
+	$(BIN)/pipeline build $(OUT)/demos --out $(OUT)/library
+	$(BIN)/pipeline synthesize $(OUT)/library --goal 3.1,1.25 --out $(OUT)/throw_3.1_1.25.mcap
+	@echo "demo outputs in $(OUT)/ (open the .mcap in Foxglove)"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/pipeline benchmark speed --out reports/bench.json
+	$(BIN)/pipeline benchmark ude2007 --out reports/ude2007
+
+lint: $(STAMP)
+	$(BIN)/ruff check pipeline tests
+	$(BIN)/ruff format --check pipeline tests
+	$(BIN)/mypy
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

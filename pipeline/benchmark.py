@@ -1,0 +1,244 @@
+"""``pipeline benchmark``: the paper's evaluation protocol (ude2007) and the speed benchmark (speed).
+
+ude2007 (§IV-A): training grids of 1.0, 0.5 and 0.25 m over the 4 x 2 m basket area (15, 45 and
+153 designed throws); 13041 test throws on a 2.5 cm grid; each synthesized throw is released at
+its synthesized release time with the hand's synthesized position and velocity and flown
+ballistically; the error is the horizontal distance from the basket centre where the ball
+descends through the opening height, over the full area and over the area shrunk by one grid
+side along each edge.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.build import DEFAULT_METHOD, BuildOptions, Library, build_library, library_samples
+from pipeline.core.ballistics import landing_error
+from pipeline.core.regression import METHODS, naive_solve
+from pipeline.core.throw_design import ThrowScenario
+from pipeline.demonstrations import Demonstrations
+from pipeline.io.tables import write_atomic_dir
+from pipeline.simulate import simulate_grid
+from pipeline.synthesize import release_states
+
+GRIDS_M = (1.0, 0.5, 0.25)
+TEST_SPACING_M = 0.025
+FITS = ("pos+vel", "pos")
+FRAMES = ("world", "goal_facing")
+DEFAULT_BUILD = BuildOptions()
+
+PAPER_CARTESIAN_CM: dict[str, dict[float, dict[str, float]]] = {
+    # Ude et al. 2010, Table I (positions and velocities) and Table II (positions only), Cartesian space.
+    "pos+vel": {
+        0.25: {"mean_full_cm": 1.70, "mean_reduced_cm": 1.28, "max_full_cm": 9.63, "max_reduced_cm": 4.67},
+        0.5: {"mean_full_cm": 2.25, "mean_reduced_cm": 1.40, "max_full_cm": 13.79, "max_reduced_cm": 6.01},
+        1.0: {"mean_full_cm": 9.85, "mean_reduced_cm": 6.37, "max_full_cm": 37.71, "max_reduced_cm": 13.23},
+    },
+    "pos": {
+        0.25: {"mean_full_cm": 2.25, "mean_reduced_cm": 1.60, "max_full_cm": 9.69, "max_reduced_cm": 4.58},
+        0.5: {"mean_full_cm": 2.43, "mean_reduced_cm": 1.61, "max_full_cm": 13.77, "max_reduced_cm": 5.91},
+        1.0: {"mean_full_cm": 10.23, "mean_reduced_cm": 6.40, "max_full_cm": 37.78, "max_reduced_cm": 12.94},
+    },
+}
+CELLS = ("mean_full_cm", "mean_reduced_cm", "max_full_cm", "max_reduced_cm")
+
+Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
+
+
+def _no_progress(it: Iterable[Any], desc: str, total: int) -> Iterable[Any]:
+    return it
+
+
+@dataclass(frozen=True)
+class Condition:
+    grid_m: float
+    fit: str
+    frame: str
+
+
+def evaluate_library(
+    library: Library, test_goals: NDArray[np.float64], method: str, height: float
+) -> NDArray[np.float64]:
+    """Landing error (m) of the throw synthesized for every test goal ``(g, 2)``."""
+    _, _, p, v = release_states(library, test_goals, method)
+    return landing_error(p, v, test_goals, height)
+
+
+def summarize(err_m: NDArray[np.float64], reduced: NDArray[np.bool_]) -> dict[str, float]:
+    cm = err_m * 100.0
+    return {
+        "mean_full_cm": float(np.mean(cm)),
+        "mean_reduced_cm": float(np.mean(cm[reduced])),
+        "max_full_cm": float(np.max(cm)),
+        "max_reduced_cm": float(np.max(cm[reduced])),
+    }
+
+
+def ude2007(
+    out: Path,
+    scenario: ThrowScenario = ThrowScenario(),
+    grids: tuple[float, ...] = GRIDS_M,
+    progress: Progress = _no_progress,
+) -> list[dict[str, Any]]:
+    """Run the protocol, write ``tables.json``, ``tables.md`` and figures into ``out``; return the rows."""
+    test = scenario.area_grid(TEST_SPACING_M)
+    rows: list[dict[str, Any]] = []
+    heat: dict[str, NDArray[np.float64]] = {}
+    conditions = [Condition(g, f, fr) for g in grids for f in FITS for fr in FRAMES]
+    demos_by_grid: dict[float, Demonstrations] = {}
+    for cond in progress(conditions, "ude2007", len(conditions)):
+        demos = demos_by_grid.setdefault(cond.grid_m, simulate_grid(cond.grid_m, scenario))
+        library = build_library(demos, BuildOptions(fit=cond.fit, frame=cond.frame), source=f"grid {cond.grid_m} m")
+        reduced = scenario.reduced_mask(test, cond.grid_m)
+        for method in METHODS:
+            err = evaluate_library(library, test, method, scenario.basket_height)
+            is_default = (
+                method == DEFAULT_METHOD and cond.fit == DEFAULT_BUILD.fit and cond.frame == DEFAULT_BUILD.frame
+            )
+            rows.append(
+                {
+                    "method": method,
+                    "space": "cartesian",
+                    "fit": cond.fit,
+                    "frame": cond.frame,
+                    "grid_m": cond.grid_m,
+                    "n_examples": len(demos),
+                    "n_test": len(test),
+                    **summarize(err, reduced),
+                    "n_knots": len(library.knots) - 12,
+                    "default": bool(is_default),
+                }
+            )
+            if cond.grid_m == 0.5 and cond.fit == "pos+vel":
+                heat[f"{method}/{cond.frame}"] = err
+
+    def fill(tmp: Path) -> None:
+        (tmp / "tables.json").write_text(json.dumps(rows, indent=2))
+        (tmp / "tables.md").write_text(tables_markdown(rows))
+        from pipeline import plots
+
+        plots.error_heatmaps(
+            test,
+            {
+                "paper's method (constant, world frame)": heat.get("constant/world"),
+                "default (linear, goal-facing frame)": heat.get("linear/goal_facing"),
+            },
+            tmp / "fig3_error_heatmap.png",
+            title="Landing error, 0.5 m training grid, positions + velocities",
+        )
+        plots.velocity_profiles(
+            demos_by_grid.get(0.5) or simulate_grid(0.5, scenario), tmp / "fig2_velocity_profiles.png"
+        )
+
+    write_atomic_dir(out, fill)
+    return rows
+
+
+def tables_markdown(rows: list[dict[str, Any]]) -> str:
+    """Tables I and II side by side with the paper's Cartesian numbers (cm)."""
+    lines = [
+        "# Ude et al. (2010) protocol: errors of synthesized throws (cm)",
+        "",
+        "Training grids of 1.0, 0.5 and 0.25 m over the 4 x 2 m basket area; "
+        f"{rows[0]['n_test'] if rows else 0} test throws on a 2.5 cm grid. Full = whole area, "
+        "reduced = area shrunk by one grid side along each edge. Cartesian space. "
+        "`default` marks what `pipeline build` + `pipeline synthesize` use without options. "
+        "Ratio = paper / ours (> 1: ours is better).",
+        "",
+    ]
+    titles = {"pos+vel": "Table I: positions and velocities in the data", "pos": "Table II: positions only"}
+    for fit in FITS:
+        lines += [f"## {titles[fit]}", ""]
+        lines.append("| grid (m) | method | frame | mean full | mean reduced | max full | max reduced | knots |")
+        lines.append("|---|---|---|---|---|---|---|---|")
+        for grid in sorted({r["grid_m"] for r in rows}):
+            paper = PAPER_CARTESIAN_CM[fit][grid]
+            lines.append(f"| {grid:g} | **paper** | world | " + " | ".join(f"{paper[c]:.2f}" for c in CELLS) + " | |")
+            for r in rows:
+                if r["fit"] != fit or r["grid_m"] != grid:
+                    continue
+                name = f"{r['method']} (default)" if r["default"] else r["method"]
+                lines.append(
+                    f"| {grid:g} | {name} | {r['frame']} | "
+                    + " | ".join(f"{r[c]:.2f}" for c in CELLS)
+                    + f" | {r['n_knots']} |"
+                )
+        lines.append("")
+    lines += ["## Default method against the paper's Table I (Cartesian)", ""]
+    lines.append("| grid (m) | " + " | ".join(f"{c} ratio" for c in CELLS) + " |")
+    lines.append("|---|" + "---|" * len(CELLS))
+    for r in rows:
+        if r["default"]:
+            paper = PAPER_CARTESIAN_CM[r["fit"]][r["grid_m"]]
+            lines.append(f"| {r['grid_m']:g} | " + " | ".join(f"{paper[c] / r[c]:.1f}x" for c in CELLS) + " |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def speed(out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0) -> list[dict[str, Any]]:
+    """Batched synthesis per goal against the naive per-goal sparse solve, on the 153-example library.
+
+    Appends/replaces entries in ``out_json`` (a list of ``{name, value, unit, baseline,
+    baseline_value, ratio}``; ratio = baseline_value / value, > 1 means faster).
+    """
+    scenario = ThrowScenario()
+    demos = simulate_grid(0.25, scenario)
+    library = build_library(demos, DEFAULT_BUILD, source="grid 0.25 m")
+    samples = library_samples(demos, library.frame)
+    rng = np.random.default_rng(seed)
+    lo = np.asarray(scenario.area_origin)
+    goals = lo + rng.random((n_goals, 2)) * np.asarray(scenario.area_size)
+    vw = float(library.manifest["fit"]["velocity_weight"])
+    entries = []
+    for method in ("constant", "linear"):
+        library.regressor.solve(goals[:16], method)  # warm-up
+        t0 = time.perf_counter()
+        batched, _ = library.regressor.solve(goals, method)
+        per_goal = (time.perf_counter() - t0) / n_goals
+        t0 = time.perf_counter()
+        naive = [
+            naive_solve(samples, library.knots, library.goals, library.regressor.scales, g, method, vw)
+            for g in goals[:n_naive]
+        ]
+        naive_per_goal = (time.perf_counter() - t0) / n_naive
+        diff = float(np.max(np.abs(np.stack(naive) - batched[:n_naive])))
+        entries.append(
+            {
+                "name": f"synthesis_{method}_per_goal",
+                "value": per_goal,
+                "unit": "s/goal",
+                "baseline": f"naive per-goal sparse weighted least squares (scipy spsolve), {method}",
+                "baseline_value": naive_per_goal,
+                "ratio": naive_per_goal / per_goal,
+                "detail": {
+                    "n_examples": len(demos),
+                    "n_samples": int(samples.s.size),
+                    "n_basis": int(library.manifest["n_basis"]),
+                    "batched_goals": n_goals,
+                    "naive_goals": n_naive,
+                    "max_abs_difference": diff,
+                },
+            }
+        )
+    merge_bench(out_json, entries)
+    return entries
+
+
+def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
+    """Replace entries of the same name in ``path`` (creating it), written atomically."""
+    path = Path(path)
+    current: list[dict[str, Any]] = []
+    if path.is_file():
+        current = [e for e in json.loads(path.read_text()) if e["name"] not in {x["name"] for x in entries}]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps(current + entries, indent=2))
+    tmp.replace(path)

@@ -1,0 +1,225 @@
+"""The ``pipeline`` command: one sub-command per stage. Parsing only; the stages do the work."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from pipeline.errors import PipelineError
+
+
+class _Group(click.Group):
+    """Turns the pipeline's own errors and OS errors into a one-line message and exit status 1."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except PipelineError as exc:
+            raise click.ClickException(str(exc)) from exc
+        except OSError as exc:
+            where = f"{exc.filename}: " if exc.filename else ""
+            raise click.ClickException(f"{where}{exc.strerror or exc}") from exc
+
+
+def _progress(quiet: bool) -> Any:
+    """A tqdm wrapper on a terminal; silent with --quiet or without a TTY (CI, pipes)."""
+    disable = quiet or not sys.stderr.isatty()
+
+    def wrap(it: Iterable[Any], desc: str, total: int) -> Iterable[Any]:
+        from tqdm import tqdm
+
+        return tqdm(it, desc=desc, total=total, disable=disable, unit="step")
+
+    return wrap
+
+
+def _xy(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise click.BadParameter(f"'{text}' is not X,Y (two comma-separated numbers in metres)") from None
+    return (x, y)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(package_name="throwlib-pipeline")
+def cli() -> None:
+    """Synthesize goal-directed movements from a library of recorded examples (Ude et al. 2010).
+
+    \b
+    Data flows one way:
+      simulate            designed demonstrations  -> DEMOS/ (Parquet)
+      build DEMOS         common-knot library      -> LIB/ (Parquet + manifest.json)
+      synthesize LIB      movement for a new goal  -> .mcap (ROS 2, opens in Foxglove)
+      benchmark ude2007   the paper's Tables I-II  -> reports/ude2007/
+      benchmark speed     batched vs naive solve   -> reports/bench.json
+
+    Units are SI (m, s, rad), frames follow REP 103 (world: z up).
+    """
+
+
+@cli.command()
+@click.option("--grid", "spacing", type=float, default=0.5, show_default=True, help="Spacing of the basket grid, m.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Demonstrations folder to write.")
+def simulate(spacing: float, out: Path) -> None:
+    """Designed throwing demonstrations of the paper's simulation (§IV-A).
+
+    One throw per basket on a grid over the 4 x 2 m area with lower-left corner (1.2, 0.1) m, thrown
+    by an arm at (-0.5, 0.1) m; hand path sampled at 500 Hz. --grid 1.0, 0.5 and 0.25 give the
+    paper's 15, 45 and 153 examples.
+    """
+    from pipeline import simulate as stage
+
+    demos = stage.run(spacing, out)
+    click.echo(f"wrote {len(demos)} demonstrations to {out}")
+
+
+@cli.command()
+@click.argument("demos", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Library folder to write.")
+@click.option(
+    "--fit",
+    type=click.Choice(["pos", "pos+vel"]),
+    default="pos+vel",
+    show_default=True,
+    help="Data rows of the fits and of eq. (6): positions (Table II) or positions and velocities (Table I).",
+)
+@click.option(
+    "--frame",
+    type=click.Choice(["goal_facing", "world"]),
+    default="goal_facing",
+    show_default=True,
+    help="Store trajectories turned to face their goal about the thrower's vertical axis, or as recorded.",
+)
+@click.option("--pivot", help="Thrower's vertical axis X,Y in m for goal_facing [default: the demonstrations' base].")
+@click.option("--tolerance", type=float, help="Knot tolerance, m [default: 1e-4 for pos, 2e-4 for pos+vel].")
+@click.option("--velocity-weight", type=float, default=0.01, show_default=True, help="Weight of velocity rows.")
+@click.option("--max-knots", type=int, default=120, show_default=True, help="Most interior knots to insert.")
+def build(
+    demos: Path,
+    out: Path,
+    fit: str,
+    frame: str,
+    pivot: str | None,
+    tolerance: float | None,
+    velocity_weight: float,
+    max_knots: int,
+) -> None:
+    """Build a common-knot library from a demonstrations folder (§III-A, §III-C).
+
+    Knots are inserted one at a time where the fit of all examples is worst until every sample is
+    within the tolerance; the library stores each example's normal equations so that synthesis
+    for any goal is one small solve, and the timing function (duration and release time as a
+    tensor-product B-spline of the goal).
+    """
+    from pipeline import build as stage
+
+    options = stage.BuildOptions(
+        fit=fit,
+        frame=frame,
+        pivot=_xy(pivot),
+        tolerance=tolerance,
+        velocity_weight=velocity_weight,
+        max_interior_knots=max_knots,
+    )
+    lib = stage.run(demos, out, options)
+    f = lib.manifest["fit"]
+    state = "converged" if f["converged"] else f"NOT converged ({f['stopped_because']})"
+    click.echo(
+        f"wrote library of {len(lib.ids)} examples to {out}: {len(lib.knots) - 12} interior knots, "
+        f"max fit error {f['max_error']:.3g} ({state})"
+    )
+    if not f["converged"]:
+        click.echo(f"warning: knot extraction stopped: {f['stopped_because']}", err=True)
+
+
+@cli.command()
+@click.argument("library", type=click.Path(path_type=Path))
+@click.option("--goal", help="Goal, comma-separated in the library's goal dimensions, e.g. 3.1,1.25 (m).")
+@click.option("--goals", "goals_file", type=click.Path(path_type=Path), help="Text/CSV file, one goal per line.")
+@click.option(
+    "--out", type=click.Path(path_type=Path), required=True, help="MCAP file (--goal) or folder of them (--goals)."
+)
+@click.option(
+    "--method",
+    type=click.Choice(["linear", "constant", "blend", "nearest"]),
+    help="Regression method [default: the library's, linear].",
+)
+def synthesize(library: Path, goal: str | None, goals_file: Path | None, out: Path, method: str | None) -> None:
+    """Synthesize the movement for a new goal and write it as MCAP (ROS 2 messages, frame world).
+
+    Topics: /synthesized/hand (PoseStamped), /synthesized/hand_velocity (TwistStamped),
+    /synthesized/release (PointStamped), /synthesized/ball (predicted flight), /goal; and a
+    metadata record 'synthesis' with the method, timing and contributing examples.
+    """
+    from pipeline import synthesize as stage
+    from pipeline.build import Library
+
+    if (goal is None) == (goals_file is None):
+        raise click.UsageError("give exactly one of --goal or --goals")
+    lib = Library.load(library)
+    dims = len(lib.manifest["goal_names"])
+    goals = stage.parse_goal(goal, dims)[None, :] if goal is not None else stage.read_goals(goals_file, dims)  # type: ignore[arg-type]
+    paths = stage.run(library, goals, out, method, many=goals_file is not None)
+    for p in paths:
+        click.echo(f"wrote {p}")
+
+
+@cli.group()
+def benchmark() -> None:
+    """Benchmarks: the paper's protocol (ude2007) and speed (speed)."""
+
+
+@benchmark.command("ude2007")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/ude2007"), show_default=True)
+@click.option("--grids", default="1.0,0.5,0.25", show_default=True, help="Training grid spacings, m.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def bench_ude2007(out: Path, grids: str, quiet: bool) -> None:
+    """Tables I-II of the paper: landing errors of 13041 synthesized test throws per condition.
+
+    Every method x fit (pos, pos+vel) x frame (world, goal_facing) x training grid; writes
+    tables.json, tables.md (the paper's numbers beside ours) and figures (Fig. 2, Fig. 3).
+    """
+    from pipeline import benchmark as stage
+
+    try:
+        spacings = tuple(float(g) for g in grids.split(","))
+    except ValueError:
+        raise click.BadParameter(f"'{grids}' is not a comma-separated list of spacings") from None
+    rows = stage.ude2007(out, grids=spacings, progress=_progress(quiet))
+    for r in rows:
+        if r["default"]:
+            click.echo(
+                f"grid {r['grid_m']:g} m, default ({r['method']}, {r['fit']}, {r['frame']}): mean "
+                f"{r['mean_full_cm']:.2f}/{r['mean_reduced_cm']:.2f} cm, max "
+                f"{r['max_full_cm']:.2f}/{r['max_reduced_cm']:.2f} cm (full/reduced)"
+            )
+    click.echo(f"wrote {out / 'tables.md'}")
+
+
+@benchmark.command("speed")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+def bench_speed(out: Path) -> None:
+    """Batched synthesis per goal against the naive per-goal sparse solve (same run, same library)."""
+    from pipeline import benchmark as stage
+
+    for e in stage.speed(out):
+        click.echo(
+            f"{e['name']}: {e['value'] * 1e3:.3f} ms/goal vs {e['baseline_value'] * 1e3:.1f} ms/goal naive "
+            f"-> {e['ratio']:.0f}x (max difference {e['detail']['max_abs_difference']:.1e})"
+        )
+    click.echo(f"wrote {out}")
+
+
+def main() -> None:
+    cli(prog_name="pipeline")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,127 @@
+"""Common knot extraction (Ude et al. 2010, §III-A).
+
+Starting from the clamped sequence K1 = {0 x 6, 1 x 6}, every example is fitted on the current
+knots, and a knot is inserted at the normalized time ``s_ij`` of the sample with the largest
+squared error over *all* examples, until the largest error falls below a tolerance.
+
+Two guards keep the result well defined:
+
+* Schoenberg–Whitney: a candidate that would leave a knot span with too few samples of some
+  example (:func:`spans_well_sampled`) is passed over in favour of the next-worst sample, so
+  every example's own least-squares fit stays unique.
+* Determinism: candidates are ranked by error, ties by sample order (examples in the given order).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.core.bspline import DEGREE, SplineError, clamped_knots
+from pipeline.core.fit import SampleSet, normal_equations, sample_errors, solve_examples
+
+
+@dataclass(frozen=True)
+class KnotResult:
+    """Outcome of the greedy extraction.
+
+    Attributes:
+        knots: the final clamped knot vector K_L.
+        max_error: largest per-sample error sqrt(e^2) on the final knots.
+        history: largest error before each insertion, then the final one (len = insertions + 1).
+        converged: whether ``max_error <= tolerance`` was reached within ``max_knots``.
+        stopped_because: a short reason for stopping.
+    """
+
+    knots: NDArray[np.float64]
+    max_error: float
+    history: list[float] = field(default_factory=list)
+    converged: bool = True
+    stopped_because: str = "tolerance met"
+
+
+def extract_common_knots(
+    samples: SampleSet,
+    tolerance: float,
+    velocity_weight: float = 0.0,
+    max_interior_knots: int = 120,
+    min_samples_per_span: int = 2,
+    max_candidates: int = 256,
+    degree: int = DEGREE,
+) -> KnotResult:
+    """Greedy common knot sequence for all examples in ``samples``.
+
+    Args:
+        samples: stacked, time-normalized examples.
+        tolerance: stop when every sample's error ``sqrt(||dp||^2 + w ||d(dp/ds)||^2)`` is at most this
+            (m, or rad in joint space).
+        velocity_weight: ``w``; 0 is the paper's criterion on positions only.
+        max_interior_knots: stop (not converged) after this many insertions.
+        min_samples_per_span: samples of every example that every knot span must hold (see
+            :func:`spans_well_sampled`).
+        max_candidates: how many of the worst samples are tried as the next knot before giving up.
+    """
+    if tolerance <= 0:
+        raise SplineError(f"knot tolerance must be positive, got {tolerance}")
+    counts = np.bincount(samples.example, minlength=samples.n_examples)
+    if counts.min() < degree + 1:
+        raise SplineError(
+            f"example {int(np.argmin(counts))} has {int(counts.min())} samples; "
+            f"a degree-{degree} spline needs at least {degree + 1}"
+        )
+    # Typical spacing of the sparsest example's samples in normalized time.
+    step = max(float(np.median(np.diff(samples.s[samples.example == int(np.argmin(counts))]))), 1e-12)
+    gap, end_gap = max(min_samples_per_span, 1) * step, (degree + 1) * step
+    interior: list[float] = []
+    history: list[float] = []
+    knots = clamped_knots(interior, degree)
+    while True:
+        gram, rhs = normal_equations(samples, knots, velocity_weight, degree)
+        coeffs = solve_examples(gram, rhs)
+        err2 = sample_errors(samples, knots, coeffs, velocity_weight, degree)
+        worst = float(np.sqrt(err2.max()))
+        history.append(worst)
+        if worst <= tolerance:
+            return KnotResult(knots, worst, history, True, "tolerance met")
+        if len(interior) >= max_interior_knots:
+            return KnotResult(knots, worst, history, False, f"reached {max_interior_knots} interior knots")
+        # Worst samples first (stable sort: ties in sample order); the first admissible one wins.
+        # Sites too close to a knot (fewer samples than needed between them) are not candidates.
+        distinct = np.unique(knots)
+        pos = np.clip(np.searchsorted(distinct, samples.s), 1, distinct.size - 1)
+        left, right = samples.s - distinct[pos - 1], distinct[pos] - samples.s
+        need_left = np.where(pos == 1, end_gap, gap)
+        need_right = np.where(pos == distinct.size - 1, end_gap, gap)
+        inside = (left >= need_left) & (right >= need_right)
+        order = np.argsort(-np.where(inside, err2, -1.0), kind="stable")[:max_candidates]
+        for j in order[inside[order]]:
+            trial = clamped_knots([*interior, float(samples.s[j])], degree)
+            if spans_well_sampled(samples, trial, min_samples_per_span, degree):
+                break
+        else:
+            return KnotResult(
+                knots, worst, history, False, f"none of the {max_candidates} worst samples is an admissible knot"
+            )
+        interior.append(float(samples.s[j]))
+        knots = trial
+
+
+def spans_well_sampled(
+    samples: SampleSet, knots: NDArray[np.float64], min_samples_per_span: int = 2, degree: int = DEGREE
+) -> bool:
+    """Sufficient Schoenberg–Whitney test for every example at once.
+
+    Each example must have ``degree + 1`` samples in the first and in the last knot span and
+    ``min_samples_per_span`` (at least 1) in every other one: then the sites ``x_k`` can be taken
+    from span ``max(0, k - degree)`` for basis ``k`` in increasing order, so every example's own
+    least-squares fit on ``knots`` is unique.
+    """
+    distinct = np.unique(knots)
+    m = distinct.size - 1
+    span = np.clip(np.searchsorted(distinct, samples.s, side="right") - 1, 0, m - 1)
+    counts = np.bincount(samples.example * m + span, minlength=samples.n_examples * m).reshape(-1, m)
+    need = np.full(m, max(min_samples_per_span, 1))
+    need[0] = need[-1] = max(need[0], degree + 1)
+    return bool(np.all(counts >= need))

@@ -1,0 +1,221 @@
+"""Goal-indexed synthesis by locally weighted regression (Ude et al. 2010, §III-B, eqs. 4–9).
+
+For a query goal ``q`` every example ``i`` gets the weight ``w_i = W(||q - q_i|| / a_i)`` with the
+tricube kernel ``W`` (eq. 9) and ``a_i = 2 min_j ||q_i - q_j||`` (eq. 8). The methods:
+
+``constant``  eq. (6): the spline coefficients minimizing the weighted squared error over *all*
+              example samples. The weighted sparse system is ``sum_i w_i G_i b = sum_i w_i r_i``
+              with each example's Gram matrix ``G_i`` precomputed, so a goal costs one small
+              dense solve.
+``linear``    locally weighted *linear* regression (Atkeson, Moore & Schaal 1997, the paper's
+              ref. [2]): the coefficients are a linear model ``b + B (q_i - q)`` in the goal, fitted
+              with the same weights over the same samples; ``b`` is the answer at ``q``. It removes
+              the first-order bias that eq. (6) has wherever the neighbours are not symmetric
+              about ``q`` (the edges of the goal area).
+``blend``     eq. (5): the kernel-weighted mean of the examples' own spline coefficients.
+``nearest``   the coefficients of the example with the closest goal, unmodified.
+
+Shapes: ``n`` examples, ``m`` goal dimensions, ``N`` basis functions, ``D`` trajectory dimensions,
+``g`` query goals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.core.bspline import DEGREE, design_matrix, n_basis
+from pipeline.core.fit import SampleSet
+from pipeline.errors import PipelineError
+
+METHODS = ("constant", "linear", "blend", "nearest")
+"""Synthesis methods, in the order the benchmark reports them."""
+
+_CHUNK = 512
+"""Query goals solved per batch (bounds memory to a few tens of MB)."""
+
+
+class SynthesisError(PipelineError, ValueError):
+    """A library or query that synthesis cannot serve."""
+
+
+def _fmt(q: NDArray[np.float64]) -> str:
+    return "(" + ", ".join(f"{v:.6g}" for v in q) + ")"
+
+
+def tricube(d: ArrayLike) -> NDArray[np.float64]:
+    """Tricube kernel (eq. 9): ``(1 - |d|^3)^3`` for ``|d| < 1``, else 0."""
+    x = np.abs(np.asarray(d, dtype=np.float64))
+    return np.where(x < 1.0, (1.0 - x**3) ** 3, 0.0)
+
+
+def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None) -> NDArray[np.float64]:
+    """``a_i = 2 min_{j != i} ||q_i - q_j||`` (eq. 8) for goals ``(n, m)``; shape ``(n,)``."""
+    q = np.asarray(goals, dtype=np.float64)
+    if q.ndim != 2:
+        raise SynthesisError(f"goals must be a 2-D array (examples x goal dimensions), got shape {q.shape}")
+    names = list(ids) if ids is not None else [str(i) for i in range(len(q))]
+    if len(q) < 2:
+        raise SynthesisError(f"a library needs at least 2 examples with distinct goals, got {len(q)}")
+    dist = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
+    np.fill_diagonal(dist, np.inf)
+    i, j = np.unravel_index(np.argmin(dist), dist.shape)
+    if dist[i, j] == 0:
+        i, j = min(i, j), max(i, j)
+        raise SynthesisError(f"duplicate goals: examples '{names[i]}' and '{names[j]}' both have goal {_fmt(q[i])}")
+    return 2.0 * dist.min(axis=1)
+
+
+@dataclass(frozen=True)
+class GoalRegressor:
+    """The numerical content of a library, ready to synthesize for any goal.
+
+    Attributes:
+        goals: ``(n, m)`` example goals.
+        scales: ``(n,)`` kernel radii ``a_i``.
+        gram: ``(n, N, N)`` per-example Gram matrices ``G_i``.
+        rhs: ``(n, N, D)`` per-example right-hand sides ``r_i``.
+        coefficients: ``(n, N, D)`` each example's own spline fit (for ``blend`` and ``nearest``).
+        ids: example ids, used in error messages.
+    """
+
+    goals: NDArray[np.float64]
+    scales: NDArray[np.float64]
+    gram: NDArray[np.float64]
+    rhs: NDArray[np.float64]
+    coefficients: NDArray[np.float64]
+    ids: tuple[str, ...]
+
+    @property
+    def goal_dim(self) -> int:
+        return int(self.goals.shape[1])
+
+    def weights(self, queries: ArrayLike) -> NDArray[np.float64]:
+        """Kernel weights ``(g, n)``; raises :class:`SynthesisError` for a goal no example supports."""
+        q = self._queries(queries)
+        dist = np.linalg.norm(q[:, None, :] - self.goals[None, :, :], axis=2)
+        w = tricube(dist / self.scales)
+        empty = np.nonzero(~np.any(w > 0, axis=1))[0]
+        if empty.size:
+            g = int(empty[0])
+            near = int(np.argmin(dist[g]))
+            raise SynthesisError(
+                f"goal {_fmt(q[g])} is outside the support of every example: the nearest, "
+                f"'{self.ids[near]}' at {_fmt(self.goals[near])}, is {dist[g, near]:.4g} away "
+                f"(its kernel radius is {self.scales[near]:.4g})"
+            )
+        return w
+
+    def _queries(self, queries: ArrayLike) -> NDArray[np.float64]:
+        q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
+        if q.ndim != 2 or q.shape[1] != self.goal_dim:
+            raise SynthesisError(f"goal has {q.shape[-1]} dimensions, the library's goals have {self.goal_dim}")
+        if not np.all(np.isfinite(q)):
+            raise SynthesisError("goal coordinates must be finite numbers")
+        return q
+
+    def solve(self, queries: ArrayLike, method: str = "linear") -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Coefficients ``(g, N, D)`` of the synthesized movements and the weights ``(g, n)`` used."""
+        if method not in METHODS:
+            raise SynthesisError(f"unknown method '{method}'; choose one of {', '.join(METHODS)}")
+        q = self._queries(queries)
+        if method == "nearest":
+            dist = np.linalg.norm(q[:, None, :] - self.goals[None, :, :], axis=2)
+            near = np.argmin(dist, axis=1)
+            w = np.zeros_like(dist)
+            w[np.arange(len(q)), near] = 1.0
+            return self.coefficients[near], w
+        w = self.weights(q)
+        if method == "blend":
+            return np.einsum("gi,ikd->gkd", w / w.sum(axis=1, keepdims=True), self.coefficients), w
+        out = np.empty((len(q), *self.rhs.shape[1:]))
+        for lo in range(0, len(q), _CHUNK):
+            sl = slice(lo, lo + _CHUNK)
+            solver = self._solve_constant if method == "constant" else self._solve_linear
+            out[sl] = solver(q[sl], w[sl])
+        return out, w
+
+    def _solve_constant(self, q: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+        n, nb, dim = self.rhs.shape
+        ws = sp.csr_array(w)
+        a = (ws @ self.gram.reshape(n, nb * nb)).reshape(-1, nb, nb)
+        b = (ws @ self.rhs.reshape(n, nb * dim)).reshape(-1, nb, dim)
+        return np.linalg.solve(a, b)
+
+    def _design_offsets(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``z_gi = [1, (q_i - q_g) / a]`` of shape ``(g, n, 1 + m)``; ``a`` only conditions the system."""
+        ref = float(np.median(self.scales))
+        diff = (self.goals[None, :, :] - q[:, None, :]) / ref
+        return np.concatenate([np.ones((*diff.shape[:2], 1)), diff], axis=2)
+
+    def _solve_linear(self, q: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+        n, nb, dim = self.rhs.shape
+        z = self._design_offsets(q)
+        p = z.shape[2]
+        moment = np.einsum("gi,gia,gib->gab", w, z, z)
+        cond = np.linalg.cond(moment)
+        bad = np.nonzero(~(cond < 1e10))[0]
+        if bad.size:
+            g = int(bad[0])
+            used = [self.ids[i] for i in np.nonzero(w[g] > 0)[0]]
+            raise SynthesisError(
+                f"goal {_fmt(q[g])}: the examples that support it ({', '.join(used)}) do not span the "
+                f"{self.goal_dim}-D goal space, so a local linear model is undetermined; "
+                "use method 'constant' or add examples"
+            )
+        # Block (a, b) of the normal matrix is sum_i w_i z_ia z_ib G_i; as one sparse x dense product.
+        coef = sp.csr_array(
+            (w[:, :, None, None] * z[:, :, :, None] * z[:, :, None, :]).transpose(0, 2, 3, 1).reshape(-1, n)
+        )
+        blocks = (coef @ self.gram.reshape(n, nb * nb)).reshape(len(q), p, p, nb, nb)
+        a = blocks.transpose(0, 1, 3, 2, 4).reshape(len(q), p * nb, p * nb)
+        rcoef = sp.csr_array((w[:, :, None] * z).transpose(0, 2, 1).reshape(-1, n))
+        b = (rcoef @ self.rhs.reshape(n, nb * dim)).reshape(len(q), p * nb, dim)
+        return np.linalg.solve(a, b)[:, :nb, :]
+
+
+def naive_solve(
+    samples: SampleSet,
+    knots: NDArray[np.float64],
+    goals: ArrayLike,
+    scales: ArrayLike,
+    query: ArrayLike,
+    method: str = "constant",
+    velocity_weight: float = 0.0,
+    degree: int = DEGREE,
+) -> NDArray[np.float64]:
+    """Reference solution for one goal: the sparse weighted least-squares problem of eq. (6), built
+    from every sample (not from Gram matrices) and solved with a sparse direct solver. ``(N, D)``.
+
+    For ``linear`` the unknowns are ``[b, B]`` and each sample row is ``z_i^T kron A_ij``.
+    """
+    q = np.asarray(query, dtype=np.float64).ravel()
+    gq = np.asarray(goals, dtype=np.float64)
+    w_ex = tricube(np.linalg.norm(gq - q, axis=1) / np.asarray(scales))
+    nb = n_basis(knots, degree)
+    rows = [design_matrix(samples.s, knots, degree)]
+    targets = [samples.position]
+    row_w = [w_ex[samples.example]]
+    if velocity_weight > 0 and samples.velocity is not None:
+        rows.append(design_matrix(samples.s, knots, degree, nu=1))
+        targets.append(samples.velocity)
+        row_w.append(velocity_weight * w_ex[samples.example])
+    a = sp.vstack(rows).tocsr()
+    y = np.vstack(targets)
+    wr = np.concatenate(row_w)
+    if method == "linear":
+        diff = (gq[np.concatenate([samples.example] * len(rows))] - q) / float(np.median(scales))
+        a = sp.hstack([a] + [sp.diags_array(diff[:, k]) @ a for k in range(gq.shape[1])]).tocsr()
+    elif method != "constant":
+        raise SynthesisError(f"the naive reference solves 'constant' and 'linear', not '{method}'")
+    keep = wr > 0
+    aw = sp.diags_array(np.sqrt(wr[keep])) @ a[keep]
+    normal = (aw.T @ aw).tocsc()
+    rhs = aw.T @ (np.sqrt(wr[keep])[:, None] * y[keep])
+    sol = np.column_stack([spla.spsolve(normal, rhs[:, d]) for d in range(y.shape[1])])
+    return sol[:nb]

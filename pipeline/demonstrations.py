@@ -1,0 +1,217 @@
+"""The demonstrations set: example movements with their goals, as defined in ``schemas/demonstrations.json``.
+
+Written by ``pipeline simulate`` (and by segmentation of recordings); read by ``pipeline build``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+from numpy.typing import NDArray
+
+from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_dataset, write_dataset
+
+SCHEMA = "demonstrations"
+
+
+@dataclass
+class Demonstrations:
+    """``n`` example movements.
+
+    Attributes:
+        ids, sources, outcomes: ``n`` strings each.
+        goals: ``(n, m)`` goal vectors.
+        durations: ``(n,)`` T_i, s.
+        release_times: ``(n,)`` t_r, s (NaN where there is none).
+        miss_distances: ``(n,)`` m (NaN where unknown).
+        times: ``n`` arrays ``(n_i,)`` of sample times, s.
+        positions: ``n`` arrays ``(n_i, D)``.
+        velocities: ``n`` arrays ``(n_i, D)`` per second, or ``None``.
+        goal_names, goal_units, position_names, position_units: dimension names and units.
+        space: ``"cartesian"`` or ``"joint"``.
+        goal_height: height of the basket opening, m, or ``None``.
+        base_xy: the thrower's base (x, y), m, or ``None``.
+    """
+
+    ids: list[str]
+    sources: list[str]
+    goals: NDArray[np.float64]
+    durations: NDArray[np.float64]
+    release_times: NDArray[np.float64]
+    outcomes: list[str]
+    miss_distances: NDArray[np.float64]
+    times: list[NDArray[np.float64]]
+    positions: list[NDArray[np.float64]]
+    velocities: list[NDArray[np.float64]] | None
+    goal_names: list[str]
+    goal_units: list[str]
+    position_names: list[str] = field(default_factory=lambda: ["x", "y", "z"])
+    position_units: list[str] = field(default_factory=lambda: ["m", "m", "m"])
+    space: str = "cartesian"
+    goal_height: float | None = None
+    base_xy: tuple[float, float] | None = None
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def validate(self, where: str | Path = "demonstrations") -> None:
+        """Consistency checks with messages naming the offending example."""
+        n = len(self.ids)
+        if n == 0:
+            raise DatasetError(f"{where}: no examples")
+        if len(set(self.ids)) != n:
+            dup = next(i for i in self.ids if self.ids.count(i) > 1)
+            raise DatasetError(f"{where}: example id '{dup}' appears more than once")
+        if self.goals.shape != (n, len(self.goal_names)):
+            raise DatasetError(
+                f"{where}: goals have shape {self.goals.shape}, expected ({n}, {len(self.goal_names)}) "
+                f"for goal dimensions {self.goal_names}"
+            )
+        dim = len(self.position_names)
+        for i, eid in enumerate(self.ids):
+            t, p = self.times[i], self.positions[i]
+            if p.shape != (len(t), dim):
+                raise DatasetError(f"{where}: example '{eid}' has positions {p.shape}, expected ({len(t)}, {dim})")
+            if len(t) < 2 or np.any(np.diff(t) <= 0):
+                raise DatasetError(f"{where}: example '{eid}' needs at least 2 samples with increasing times")
+            if not (self.durations[i] > 0 and t[-1] <= self.durations[i] + 1e-9 and t[0] >= -1e-9):
+                raise DatasetError(
+                    f"{where}: example '{eid}' has samples in [{t[0]}, {t[-1]}] s outside its duration "
+                    f"{self.durations[i]} s"
+                )
+            if not np.all(np.isfinite(p)):
+                raise DatasetError(f"{where}: example '{eid}' has non-finite positions")
+
+    def write(self, out: Path) -> Path:
+        """Write the two Parquet tables into folder ``out`` (atomically)."""
+        self.validate(out)
+        meta: dict[str, object] = {
+            "goal_names": self.goal_names,
+            "goal_units": self.goal_units,
+            "position_names": self.position_names,
+            "position_units": self.position_units,
+            "space": self.space,
+        }
+        if self.goal_height is not None:
+            meta["goal_height_m"] = self.goal_height
+        if self.base_xy is not None:
+            meta["base_xy"] = list(self.base_xy)
+        nan_to_none = lambda a: [None if np.isnan(v) else float(v) for v in a]  # noqa: E731
+        examples = make_table(
+            SCHEMA,
+            "examples",
+            {
+                "example_id": self.ids,
+                "source": self.sources,
+                "goal": self.goals.tolist(),
+                "duration_s": self.durations.tolist(),
+                "release_time_s": nan_to_none(self.release_times),
+                "outcome": self.outcomes,
+                "miss_distance_m": nan_to_none(self.miss_distances),
+            },
+            meta,
+        )
+        counts = [len(t) for t in self.times]
+        dim = len(self.position_names)
+        pos = pa.FixedSizeListArray.from_arrays(np.concatenate(self.positions).ravel(), dim).cast(
+            pa.list_(pa.float64())
+        )
+        if self.velocities is not None:
+            vel = pa.FixedSizeListArray.from_arrays(np.concatenate(self.velocities).ravel(), dim).cast(
+                pa.list_(pa.float64())
+            )
+        else:
+            vel = pa.nulls(sum(counts), pa.list_(pa.float64()))
+        samples = make_table(
+            SCHEMA,
+            "samples",
+            {
+                "example_id": np.repeat(np.array(self.ids, dtype=object), counts).tolist(),
+                "t_s": np.concatenate(self.times),
+                "position": pos,
+                "velocity": vel,
+            },
+        )
+        return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples})
+
+    @staticmethod
+    def read(path: Path) -> Demonstrations:
+        """Read and validate a demonstrations folder."""
+        tabs = read_dataset(path, SCHEMA)
+        ex, sm = tabs["examples"], tabs["samples"]
+        meta = decode_metadata(ex)
+        ids = [str(i) for i in ex.column("example_id").to_pylist()]
+        goal_names = list(meta["goal_names"])
+        position_names = list(meta["position_names"])
+        dim = len(position_names)
+        goals = _list_column(ex.column("goal"), len(goal_names), Path(path) / "examples.parquet", "goal")
+        sample_ids = np.asarray(sm.column("example_id").to_numpy(zero_copy_only=False), dtype=object)
+        t = sm.column("t_s").to_numpy()
+        pos = _list_column(sm.column("position"), dim, Path(path) / "samples.parquet", "position")
+        vcol = sm.column("velocity")
+        has_vel = vcol.null_count == 0 and len(vcol) > 0
+        vel = _list_column(vcol, dim, Path(path) / "samples.parquet", "velocity") if has_vel else None
+        if vcol.null_count not in (0, len(vcol)):
+            raise DatasetError(f"{Path(path) / 'samples.parquet'}: velocity is given for some samples but not all")
+        order = np.argsort(sample_ids, kind="stable")
+        sorted_ids = sample_ids[order]
+        known = set(ids)
+        stray = sorted(set(sorted_ids) - known)
+        if stray:
+            raise DatasetError(f"{Path(path) / 'samples.parquet'}: samples of unknown example '{stray[0]}'")
+        bounds = {eid: (lo, hi) for eid, lo, hi in _runs(sorted_ids)}
+        times, positions, velocities = [], [], []
+        for eid in ids:
+            if eid not in bounds:
+                raise DatasetError(f"{Path(path) / 'samples.parquet'}: example '{eid}' has no samples")
+            idx = order[bounds[eid][0] : bounds[eid][1]]
+            times.append(t[idx])
+            positions.append(pos[idx])
+            if vel is not None:
+                velocities.append(vel[idx])
+        rel = ex.column("release_time_s").to_numpy(zero_copy_only=False).astype(np.float64)
+        miss = ex.column("miss_distance_m").to_numpy(zero_copy_only=False).astype(np.float64)
+        demos = Demonstrations(
+            ids=ids,
+            sources=[str(s) for s in ex.column("source").to_pylist()],
+            goals=goals,
+            durations=ex.column("duration_s").to_numpy().astype(np.float64),
+            release_times=rel,
+            outcomes=[str(s) for s in ex.column("outcome").to_pylist()],
+            miss_distances=miss,
+            times=times,
+            positions=positions,
+            velocities=velocities if vel is not None else None,
+            goal_names=goal_names,
+            goal_units=list(meta["goal_units"]),
+            position_names=position_names,
+            position_units=list(meta["position_units"]),
+            space=str(meta["space"]),
+            goal_height=meta.get("goal_height_m"),
+            base_xy=tuple(meta["base_xy"]) if "base_xy" in meta else None,  # type: ignore[arg-type]
+        )
+        demos.validate(path)
+        return demos
+
+
+def _list_column(col: pa.ChunkedArray, width: int, where: Path, name: str) -> NDArray[np.float64]:
+    """A ``list<float64>`` column whose lists all have ``width`` values, as an ``(n, width)`` array."""
+    arr = col.combine_chunks()
+    lengths = arr.value_lengths().to_numpy(zero_copy_only=False)
+    if np.any(lengths != width):
+        row = int(np.nonzero(lengths != width)[0][0])
+        raise DatasetError(f"{where}: row {row} of '{name}' has {lengths[row]} values, expected {width}")
+    return np.asarray(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1, width)
+
+
+def _runs(sorted_ids: NDArray[np.object_]) -> list[tuple[str, int, int]]:
+    """``(id, start, stop)`` for each run of equal ids in a sorted array."""
+    if len(sorted_ids) == 0:
+        return []
+    change = np.nonzero(sorted_ids[1:] != sorted_ids[:-1])[0] + 1
+    starts = np.concatenate([[0], change])
+    stops = np.concatenate([change, [len(sorted_ids)]])
+    return [(str(sorted_ids[a]), int(a), int(b)) for a, b in zip(starts, stops, strict=True)]

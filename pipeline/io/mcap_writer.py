@@ -1,0 +1,129 @@
+"""MCAP output with ROS 2 (CDR) messages, readable by Foxglove, ``mcap`` and ``rosbags``.
+
+Messages are built with the ``rosbags`` ROS 2 Humble type store and serialized with its CDR
+serializer; schemas are the full concatenated ``ros2msg`` definitions that the type store
+generates. The file is written under a temporary name and renamed when it is complete.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+from numpy.typing import NDArray
+from rosbags.typesys import Stores, get_typestore
+
+from pipeline.errors import PipelineError
+
+TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+_T = TYPESTORE.types
+
+
+class McapOutputError(PipelineError, OSError):
+    """The MCAP file could not be written."""
+
+
+def stamp(t_ns: int) -> Any:
+    """``builtin_interfaces/msg/Time`` for nanoseconds since the epoch of the recording."""
+    return _T["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def header(t_ns: int, frame_id: str) -> Any:
+    return _T["std_msgs/msg/Header"](stamp=stamp(t_ns), frame_id=frame_id)
+
+
+def point(p: NDArray[np.float64]) -> Any:
+    return _T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def vector3(v: NDArray[np.float64]) -> Any:
+    return _T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def point_stamped(t_ns: int, frame_id: str, p: NDArray[np.float64]) -> Any:
+    return _T["geometry_msgs/msg/PointStamped"](header=header(t_ns, frame_id), point=point(p))
+
+
+def pose_stamped(t_ns: int, frame_id: str, p: NDArray[np.float64], quat_xyzw: NDArray[np.float64] | None = None) -> Any:
+    q = np.array([0.0, 0.0, 0.0, 1.0]) if quat_xyzw is None else quat_xyzw
+    orientation = _T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+    pose = _T["geometry_msgs/msg/Pose"](position=point(p), orientation=orientation)
+    return _T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, frame_id), pose=pose)
+
+
+def twist_stamped(t_ns: int, frame_id: str, linear: NDArray[np.float64], angular: NDArray[np.float64]) -> Any:
+    twist = _T["geometry_msgs/msg/Twist"](linear=vector3(linear), angular=vector3(angular))
+    return _T["geometry_msgs/msg/TwistStamped"](header=header(t_ns, frame_id), twist=twist)
+
+
+class Ros2McapWriter:
+    """Context manager writing one MCAP file (profile ``ros2``, zstd chunks) atomically.
+
+    >>> with Ros2McapWriter(path) as w:
+    ...     ch = w.channel("/goal", "geometry_msgs/msg/PointStamped")
+    ...     w.write(ch, msg, t_ns)
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
+        self._tmp = Path(tmp)
+        self._file = os.fdopen(fd, "wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library="throwlib-pipeline")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self._sequence: dict[int, int] = {}
+
+    def channel(self, topic: str, msgtype: str) -> int:
+        """Register (once) and return the channel id of ``topic`` carrying ``msgtype``."""
+        if topic in self._channels:
+            cid, known = self._channels[topic]
+            if known != msgtype:
+                raise McapOutputError(f"{self.path}: topic {topic} already carries {known}, not {msgtype}")
+            return cid
+        if msgtype not in self._schemas:
+            text, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
+            self._schemas[msgtype] = self._writer.register_schema(msgtype, "ros2msg", text.encode())
+        cid = self._writer.register_channel(topic, "cdr", self._schemas[msgtype])
+        self._channels[topic] = (cid, msgtype)
+        return cid
+
+    def write(self, channel_id: int, msg: Any, t_ns: int) -> None:
+        """Serialize ``msg`` and write it with log time = publish time = ``t_ns``."""
+        typename = msg.__msgtype__
+        data = TYPESTORE.serialize_cdr(msg, typename)
+        seq = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = seq + 1
+        self._writer.add_message(channel_id, log_time=int(t_ns), data=bytes(data), publish_time=int(t_ns), sequence=seq)
+
+    def metadata(self, name: str, values: dict[str, str]) -> None:
+        self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+
+    def attachment(self, name: str, media_type: str, data: bytes, t_ns: int = 0) -> None:
+        self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name, media_type=media_type, data=data)
+
+    def __enter__(self) -> Ros2McapWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        try:
+            if exc_type is None:
+                self._writer.finish()
+            self._file.close()
+        finally:
+            if exc_type is None:
+                mask = os.umask(0)
+                os.umask(mask)
+                self._tmp.chmod(0o666 & ~mask)
+                self._tmp.replace(self.path)
+            else:
+                self._tmp.unlink(missing_ok=True)

@@ -1,0 +1,110 @@
+"""Parquet datasets: folders of tables described in ``schemas/``, written atomically.
+
+A dataset is written into a temporary sibling folder and renamed into place at the end, so a
+failed run leaves nothing half-written (and an existing dataset stays as it was until then).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.errors import PipelineError
+from pipeline.schema import SchemaError, arrow_schema, load_schema, validate_table
+
+
+class DatasetError(PipelineError, ValueError):
+    """A dataset folder that cannot be read or written."""
+
+
+def encode_metadata(meta: dict[str, Any]) -> dict[str, str]:
+    """Schema-level Parquet metadata: every value JSON-encoded."""
+    return {k: json.dumps(v) for k, v in meta.items()}
+
+
+def decode_metadata(tab: pa.Table) -> dict[str, Any]:
+    raw = tab.schema.metadata or {}
+    out: dict[str, Any] = {}
+    for k, v in raw.items():
+        key = k.decode()
+        if key.startswith("pandas") or key.startswith("ARROW"):
+            continue
+        out[key] = json.loads(v.decode())
+    return out
+
+
+def make_table(name: str, table: str, columns: dict[str, Any], metadata: dict[str, Any] | None = None) -> pa.Table:
+    """A table with the schema of ``schemas/<name>.json``; raises :class:`SchemaError` on a mismatch."""
+    schema = arrow_schema(name, table, encode_metadata(metadata) if metadata else None)
+    try:
+        return pa.Table.from_pydict(columns, schema=schema)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError) as exc:
+        raise SchemaError(f"cannot build table '{table}' of schemas/{name}.json: {exc}") from exc
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_atomic_dir(out: Path, fill: Callable[[Path], None]) -> Path:
+    """Create folder ``out`` by letting ``fill`` write into a temporary sibling, then renaming it."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        tmp.chmod(0o777 & ~_umask())
+        fill(tmp)
+        if out.exists():
+            backup = out.with_name(f".{out.name}.old-{os.getpid()}")
+            out.rename(backup)
+            tmp.rename(out)
+            shutil.rmtree(backup)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def write_dataset(out: Path, name: str, tables: dict[str, pa.Table], extra: dict[str, str] | None = None) -> Path:
+    """Write ``tables`` of schema ``name`` (and extra text files) into folder ``out``, atomically."""
+    spec = load_schema(name)["tables"]
+
+    def fill(tmp: Path) -> None:
+        for table, tab in tables.items():
+            validate_table(tab, name, table, tmp / spec[table]["file"])
+            pq.write_table(tab, tmp / spec[table]["file"], compression="zstd")
+        for fname, text in (extra or {}).items():
+            (tmp / fname).write_text(text)
+
+    return write_atomic_dir(out, fill)
+
+
+def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:
+    """Read and validate every table of schema ``name`` from folder ``path``."""
+    path = Path(path)
+    if not path.is_dir():
+        raise DatasetError(f"{path}: not a {name} folder (it does not exist or is not a directory)")
+    out = {}
+    for table, spec in load_schema(name)["tables"].items():
+        file = path / spec["file"]
+        if not file.is_file():
+            raise DatasetError(f"{file}: missing; {path} is not a complete {name} folder")
+        try:
+            tab = pq.read_table(file)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise DatasetError(f"{file}: not a readable Parquet file ({exc})") from exc
+        validate_table(tab, name, table, file)
+        out[table] = tab
+    return out

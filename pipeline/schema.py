@@ -1,0 +1,111 @@
+"""Access to ``schemas/``, the single source of truth for every table and message the pipeline writes.
+
+Writers build their Arrow schemas with :func:`arrow_schema`; readers check what they read with
+:func:`validate_table`. Both raise :class:`SchemaError` with a message naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+
+from pipeline.errors import PipelineError
+
+_TYPES: dict[str, pa.DataType] = {
+    "string": pa.string(),
+    "float64": pa.float64(),
+    "int64": pa.int64(),
+    "bool": pa.bool_(),
+    "list<float64>": pa.list_(pa.float64()),
+    "list<string>": pa.list_(pa.string()),
+}
+
+
+class SchemaError(PipelineError, ValueError):
+    """Data that does not match its schema in ``schemas/``."""
+
+
+def schema_dir() -> Path:
+    """The ``schemas/`` folder: inside the installed package, or at the repository root."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "_schemas", here.parent / "schemas"):
+        if candidate.is_dir():
+            return candidate
+    raise SchemaError(f"schemas folder not found next to {here}")
+
+
+@cache
+def load_schema(name: str) -> dict[str, Any]:
+    """The parsed ``schemas/<name>.json``."""
+    path = schema_dir() / f"{name}.json"
+    try:
+        return dict(json.loads(path.read_text()))
+    except FileNotFoundError as exc:
+        raise SchemaError(f"{path}: no such schema") from exc
+
+
+def table_spec(name: str, table: str) -> dict[str, Any]:
+    spec = load_schema(name)["tables"]
+    if table not in spec:
+        raise SchemaError(f"schema '{name}' has no table '{table}'")
+    return dict(spec[table])
+
+
+def arrow_schema(name: str, table: str, metadata: dict[str, str] | None = None) -> pa.Schema:
+    """Arrow schema of ``table`` in schema ``name``, with optional key-value metadata."""
+    fields = [
+        pa.field(c["name"], _TYPES[c["type"]], nullable=bool(c["nullable"])) for c in table_spec(name, table)["columns"]
+    ]
+    return pa.schema(fields, metadata=metadata)
+
+
+def validate_table(tab: pa.Table, name: str, table: str, where: str | Path) -> None:
+    """Check columns, types and nulls of ``tab`` against the schema; ``where`` names the file in errors."""
+    spec = table_spec(name, table)
+    columns = {c["name"]: c for c in spec["columns"]}
+    missing = [c for c in columns if c not in tab.column_names]
+    if missing:
+        raise SchemaError(f"{where}: missing column(s) {', '.join(missing)} required by schemas/{name}.json")
+    extra = [c for c in tab.column_names if c not in columns]
+    if extra:
+        raise SchemaError(f"{where}: unexpected column(s) {', '.join(extra)} not in schemas/{name}.json")
+    for cname, col in columns.items():
+        expected = _TYPES[col["type"]]
+        actual = tab.schema.field(cname).type
+        if actual != expected and not (pa.types.is_large_string(actual) and expected == pa.string()):
+            raise SchemaError(f"{where}: column '{cname}' has type {actual}, schemas/{name}.json says {col['type']}")
+        if not col["nullable"] and tab.column(cname).null_count:
+            raise SchemaError(f"{where}: column '{cname}' has {tab.column(cname).null_count} null value(s)")
+    required = spec.get("metadata", {})
+    meta = tab.schema.metadata or {}
+    absent = [k for k in required if k.encode() not in meta and not _optional_meta(required[k])]
+    if absent:
+        raise SchemaError(f"{where}: missing metadata key(s) {', '.join(absent)}")
+
+
+def _optional_meta(description: str) -> bool:
+    return "absent if" in description
+
+
+def validate_manifest(manifest: dict[str, Any], where: str | Path) -> None:
+    """Check that a library manifest has every key of ``schemas/library.json`` with the right kind of value."""
+    keys = load_schema("library")["manifest"]["keys"]
+    missing = [k for k in keys if k not in manifest]
+    if missing:
+        raise SchemaError(f"{where}: missing manifest key(s) {', '.join(missing)}")
+    checks = {
+        "string": lambda v: isinstance(v, str),
+        "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+        "float64": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+        "float64|null": lambda v: v is None or (isinstance(v, int | float) and not isinstance(v, bool)),
+        "object": lambda v: isinstance(v, dict),
+        "list<float64>": lambda v: isinstance(v, list) and all(isinstance(x, int | float) for x in v),
+        "list<string>": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+    }
+    for key, spec in keys.items():
+        if not checks[spec["type"]](manifest[key]):
+            raise SchemaError(f"{where}: manifest key '{key}' should be {spec['type']}, got {manifest[key]!r}")

@@ -1,0 +1,254 @@
+"""``pipeline synthesize``: a movement for a new goal from a library (paper §III-B, §III-C).
+
+Regression gives the spline coefficients on normalized time, the timing function the duration T
+and release time t_r; the knots are scaled by T (eq. 12), and the movement is turned from the
+library frame back into ``world``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.build import Library
+from pipeline.core import ballistics
+from pipeline.core.bspline import design_matrix, evaluate, retime
+from pipeline.core.regression import SynthesisError
+from pipeline.io import mcap_writer as mw
+
+FRAME_ID = "world"
+
+
+@dataclass(frozen=True)
+class SynthesizedMovement:
+    """A movement for one goal.
+
+    Attributes:
+        goal: ``(m,)`` query goal.
+        method: regression method.
+        knots: normalized knot vector K_L (the re-timed one is ``knots * duration``).
+        coefficients: ``(N, D)`` in the library frame.
+        duration: T, s.
+        release_time: t_r, s, or ``None``.
+        yaw: heading of the library frame, rad (0 for ``world``).
+        contributors: ``(example_id, weight)`` with non-zero weight, largest first.
+        extrapolated: the goal lies outside the bounding box of the examples' goals.
+    """
+
+    goal: NDArray[np.float64]
+    method: str
+    knots: NDArray[np.float64]
+    coefficients: NDArray[np.float64]
+    duration: float
+    release_time: float | None
+    yaw: float
+    contributors: tuple[tuple[str, float], ...]
+    extrapolated: bool
+    library: Library
+
+    def state(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Position ``(n, D)`` and velocity ``(n, D)`` (per second) in ``world`` at times ``t`` in [0, T]."""
+        tt = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
+        k = retime(self.knots, self.duration)
+        p = evaluate(self.coefficients, k, tt)
+        v = evaluate(self.coefficients, k, tt, nu=1)
+        wp, wv = self.library.frame.to_world(p, v, self.yaw)
+        assert wv is not None
+        return wp, wv
+
+    def sample_times(self, rate_hz: float) -> NDArray[np.float64]:
+        """Sample times over [0, T] at ``rate_hz``, on a grid that contains the release time exactly."""
+        dt = 1.0 / rate_hz
+        anchor = self.release_time if self.release_time is not None else 0.0
+        k0 = -int(np.floor(anchor / dt + 1e-9))
+        k1 = int(np.floor((self.duration - anchor) / dt + 1e-9))
+        return anchor + dt * np.arange(k0, k1 + 1)
+
+    def release_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if self.release_time is None:
+            raise SynthesisError("this library's movements have no release time")
+        p, v = self.state([self.release_time])
+        return p[0], v[0]
+
+
+def synthesize(library: Library, goals: ArrayLike, method: str | None = None) -> list[SynthesizedMovement]:
+    """One movement per goal ``(g, m)``."""
+    method = method or str(library.manifest["default_method"])
+    q = np.atleast_2d(np.asarray(goals, dtype=np.float64))
+    coeffs, weights = library.regressor.solve(q, method)
+    durations, release = timing(library, q, method, weights)
+    yaw = library.frame.yaw(q)
+    lo, hi = library.goals.min(axis=0), library.goals.max(axis=0)
+    out = []
+    for g in range(len(q)):
+        order = np.argsort(-weights[g], kind="stable")
+        contrib = tuple((library.ids[i], float(weights[g, i])) for i in order if weights[g, i] > 0)
+        out.append(
+            SynthesizedMovement(
+                goal=q[g],
+                method=method,
+                knots=library.knots,
+                coefficients=coeffs[g],
+                duration=float(durations[g]),
+                release_time=None if release is None else float(release[g]),
+                yaw=float(yaw[g]),
+                contributors=contrib,
+                extrapolated=bool(np.any(q[g] < lo - 1e-9) or np.any(q[g] > hi + 1e-9)),
+                library=library,
+            )
+        )
+    return out
+
+
+def timing(
+    library: Library, goals: NDArray[np.float64], method: str, weights: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Duration ``(g,)`` and release time ``(g,)`` (or ``None``): the timing function (eq. 11), or
+    for ``nearest`` the nearest example's own timing."""
+    if method == "nearest":
+        near = np.argmax(weights, axis=1)
+        return library.durations[near], (library.release_times[near] if library.has_release else None)
+    values = library.timing(goals)
+    durations = values[:, 0]
+    bad = np.nonzero(~(durations > 0))[0]
+    if bad.size:
+        raise SynthesisError(
+            f"goal {goals[bad[0]].tolist()}: the timing function predicts a duration of {durations[bad[0]]:.4g} s; "
+            "the goal is too far outside the examples"
+        )
+    release = np.clip(values[:, 1], 0.0, durations) if library.has_release else None
+    return durations, release
+
+
+def release_states(
+    library: Library, goals: ArrayLike, method: str | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Vectorized release state for many goals: ``T (g,)``, ``t_r (g,)``, position and velocity ``(g, D)`` in world."""
+    method = method or str(library.manifest["default_method"])
+    q = np.atleast_2d(np.asarray(goals, dtype=np.float64))
+    coeffs, weights = library.regressor.solve(q, method)
+    durations, release = timing(library, q, method, weights)
+    if release is None:
+        raise SynthesisError("this library's movements have no release time")
+    s = np.clip(release / durations, 0.0, 1.0)
+    b0 = design_matrix(s, library.knots).toarray()
+    b1 = design_matrix(s, library.knots, nu=1).toarray()
+    p = np.einsum("gk,gkd->gd", b0, coeffs)
+    v = np.einsum("gk,gkd->gd", b1, coeffs) / durations[:, None]
+    wp, wv = library.frame.to_world(p, v, library.frame.yaw(q))
+    assert wv is not None
+    return durations, release, wp, wv
+
+
+def _require_throw(library: Library) -> float:
+    if library.manifest["space"] != "cartesian" or len(library.manifest["position_names"]) != 3:
+        raise SynthesisError(
+            f"{library.manifest['source']}: MCAP output needs a Cartesian (x, y, z) library, "
+            f"this one is '{library.manifest['space']}' with {len(library.manifest['position_names'])} dimensions"
+        )
+    height = library.manifest["goal_height_m"]
+    return float(height) if height is not None else 0.0
+
+
+def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> Path:
+    """Write one synthesized movement as an MCAP file (topics in ``schemas/synthesized.json``)."""
+    lib = movement.library
+    height = _require_throw(lib)
+    rate = float(lib.manifest["sample_rate_hz"])
+    t = movement.sample_times(rate)
+    pos, vel = movement.state(t)
+    ns = np.round(t * 1e9).astype(np.int64)
+    goal3 = np.array([movement.goal[lib.frame.goal_xy[0]], movement.goal[lib.frame.goal_xy[1]], height])
+    meta: dict[str, str] = {
+        "goal": json.dumps(movement.goal.tolist()),
+        "goal_names": json.dumps(lib.manifest["goal_names"]),
+        "method": movement.method,
+        "library": library_name,
+        "duration_s": repr(movement.duration),
+        "release_time_s": repr(movement.release_time),
+        "extrapolated": str(movement.extrapolated).lower(),
+        "contributors": json.dumps([{"example_id": i, "weight": w} for i, w in movement.contributors]),
+    }
+    zero = np.zeros(3)
+    with mw.Ros2McapWriter(path) as w:
+        ch_goal = w.channel("/goal", "geometry_msgs/msg/PointStamped")
+        w.write(ch_goal, mw.point_stamped(int(ns[0]), FRAME_ID, goal3), int(ns[0]))
+        ch_hand = w.channel("/synthesized/hand", "geometry_msgs/msg/PoseStamped")
+        ch_vel = w.channel("/synthesized/hand_velocity", "geometry_msgs/msg/TwistStamped")
+        for k in range(len(t)):
+            w.write(ch_hand, mw.pose_stamped(int(ns[k]), FRAME_ID, pos[k]), int(ns[k]))
+            w.write(ch_vel, mw.twist_stamped(int(ns[k]), FRAME_ID, vel[k], zero), int(ns[k]))
+        if movement.release_time is not None:
+            p_r, v_r = movement.release_state()
+            t_r_ns = int(np.round(movement.release_time * 1e9))
+            ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
+            w.write(ch_rel, mw.point_stamped(t_r_ns, FRAME_ID, p_r), t_r_ns)
+            tau = float(ballistics.descent_time(p_r, v_r, height)[0])
+            landing = ballistics.landing_point(p_r, v_r, height)[0]
+            if np.isfinite(tau):
+                ft = np.append(np.arange(0.0, tau, 1.0 / rate), tau)
+                flight = ballistics.flight(p_r, v_r, ft)[0]
+                ch_ball = w.channel("/synthesized/ball", "geometry_msgs/msg/PointStamped")
+                for k in range(len(ft)):
+                    tk = t_r_ns + int(np.round(ft[k] * 1e9))
+                    w.write(ch_ball, mw.point_stamped(tk, FRAME_ID, flight[k]), tk)
+            meta["release_position"] = json.dumps(p_r.tolist())
+            meta["release_velocity"] = json.dumps(v_r.tolist())
+            meta["predicted_landing"] = json.dumps(landing.tolist())
+            meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
+        w.metadata("synthesis", meta)
+    return path
+
+
+def parse_goal(text: str, dims: int) -> NDArray[np.float64]:
+    """``"3.1,1.25"`` -> array; the number of values must match the library's goal dimensions."""
+    try:
+        values = np.array([float(v) for v in text.split(",")])
+    except ValueError as exc:
+        raise SynthesisError(f"goal '{text}' is not a comma-separated list of numbers") from exc
+    if values.size != dims:
+        raise SynthesisError(f"goal '{text}' has {values.size} values, the library's goals have {dims}")
+    return values
+
+
+def read_goals(path: Path, dims: int) -> NDArray[np.float64]:
+    """Goals from a CSV/whitespace text file, one goal per line (``#`` comments and a header line allowed)."""
+    rows = []
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as exc:
+        raise SynthesisError(f"{path}: cannot read goals ({exc.strerror})") from exc
+    for no, line in enumerate(lines, 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        parts = [p for p in text.replace(",", " ").split() if p]
+        try:
+            row = [float(p) for p in parts]
+        except ValueError:
+            if not rows and no == 1:
+                continue  # a header line
+            raise SynthesisError(f"{path}:{no}: '{line.strip()}' is not a list of numbers") from None
+        if len(row) != dims:
+            raise SynthesisError(f"{path}:{no}: {len(row)} values, the library's goals have {dims}")
+        rows.append(row)
+    if not rows:
+        raise SynthesisError(f"{path}: no goals in the file")
+    return np.array(rows)
+
+
+def run(library_path: Path, goals: NDArray[np.float64], out: Path, method: str | None, many: bool) -> list[Path]:
+    """Synthesize and write: one file at ``out``, or (``many``) one file per goal in folder ``out``."""
+    library = Library.load(library_path)
+    movements = synthesize(library, goals, method)
+    if not many:
+        return [write_mcap(movements[0], out, str(library_path))]
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, m in enumerate(movements):
+        paths.append(write_mcap(m, out / f"throw_{i:04d}.mcap", str(library_path)))
+    return paths
