@@ -87,9 +87,10 @@ def ude2007(
     scenario: ThrowScenario = ThrowScenario(),
     grids: tuple[float, ...] = GRIDS_M,
     progress: Progress = _no_progress,
+    test_spacing: float = TEST_SPACING_M,
 ) -> list[dict[str, Any]]:
     """Run the protocol, write ``tables.json``, ``tables.md`` and figures into ``out``; return the rows."""
-    test = scenario.area_grid(TEST_SPACING_M)
+    test = scenario.area_grid(test_spacing)
     rows: list[dict[str, Any]] = []
     heat: dict[str, NDArray[np.float64]] = {}
     conditions = [Condition(g, f, fr) for g in grids for f in FITS for fr in FRAMES]
@@ -117,7 +118,7 @@ def ude2007(
                     "default": bool(is_default),
                 }
             )
-            if cond.grid_m == 0.5 and cond.fit == "pos+vel":
+            if cond.grid_m == (0.5 if 0.5 in grids else grids[0]) and cond.fit == "pos+vel":
                 heat[f"{method}/{cond.frame}"] = err
 
     def fill(tmp: Path) -> None:
@@ -132,11 +133,11 @@ def ude2007(
                 "default (linear, goal-facing frame)": heat.get("linear/goal_facing"),
             },
             tmp / "fig3_error_heatmap.png",
-            title="Landing error, 0.5 m training grid, positions + velocities",
+            title=f"Landing error, {0.5 if 0.5 in grids else grids[0]:g} m training grid, positions + velocities",
         )
-        plots.velocity_profiles(
-            demos_by_grid.get(0.5) or simulate_grid(0.5, scenario), tmp / "fig2_velocity_profiles.png"
-        )
+        fig2 = demos_by_grid.get(0.5) or simulate_grid(0.5, scenario)
+        fig2_lib = build_library(fig2, DEFAULT_BUILD)
+        plots.velocity_profiles(fig2, tmp / "fig2_velocity_profiles.png", fig2_lib.knots)
 
     write_atomic_dir(out, fill)
     return rows
@@ -148,7 +149,7 @@ def tables_markdown(rows: list[dict[str, Any]]) -> str:
         "# Ude et al. (2010) protocol: errors of synthesized throws (cm)",
         "",
         "Training grids of 1.0, 0.5 and 0.25 m over the 4 x 2 m basket area; "
-        f"{rows[0]['n_test'] if rows else 0} test throws on a 2.5 cm grid. Full = whole area, "
+        f"{rows[0]['n_test'] if rows else 0} test throws on a regular grid. Full = whole area, "
         "reduced = area shrunk by one grid side along each edge. Cartesian space. "
         "`default` marks what `pipeline build` + `pipeline synthesize` use without options. "
         "Ratio = paper / ours (> 1: ours is better).",
@@ -183,15 +184,17 @@ def tables_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def speed(out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0) -> list[dict[str, Any]]:
+def speed(
+    out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0, grid: float = 0.25
+) -> list[dict[str, Any]]:
     """Batched synthesis per goal against the naive per-goal sparse solve, on the 153-example library.
 
     Appends/replaces entries in ``out_json`` (a list of ``{name, value, unit, baseline,
     baseline_value, ratio}``; ratio = baseline_value / value, > 1 means faster).
     """
     scenario = ThrowScenario()
-    demos = simulate_grid(0.25, scenario)
-    library = build_library(demos, DEFAULT_BUILD, source="grid 0.25 m")
+    demos = simulate_grid(grid, scenario)
+    library = build_library(demos, DEFAULT_BUILD, source=f"grid {grid:g} m")
     samples = library_samples(demos, library.frame)
     rng = np.random.default_rng(seed)
     lo = np.asarray(scenario.area_origin)

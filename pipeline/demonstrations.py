@@ -191,7 +191,7 @@ class Demonstrations:
             position_units=list(meta["position_units"]),
             space=str(meta["space"]),
             goal_height=meta.get("goal_height_m"),
-            base_xy=tuple(meta["base_xy"]) if "base_xy" in meta else None,  # type: ignore[arg-type]
+            base_xy=(float(meta["base_xy"][0]), float(meta["base_xy"][1])) if "base_xy" in meta else None,
         )
         demos.validate(path)
         return demos

@@ -31,12 +31,12 @@ def _save(fig: plt.Figure, path: Path) -> None:
 def error_heatmaps(
     goals: NDArray[np.float64], errors: dict[str, NDArray[np.float64] | None], path: Path, title: str
 ) -> None:
-    """One heat map (x, y -> landing error in cm) per entry, as the paper's Fig. 3, on a shared scale."""
+    """One heat map (x, y -> landing error in cm) per entry, as the paper's Fig. 3, each on its own scale."""
     panels = {k: v for k, v in errors.items() if v is not None}
     xs, ys = np.unique(goals[:, 0]), np.unique(goals[:, 1])
     fig, axes = plt.subplots(1, len(panels), figsize=(6.5 * len(panels), 3.8), squeeze=False)
-    vmax = max(float(np.percentile(v * 100, 99.5)) for v in panels.values())
     for ax, (name, err) in zip(axes[0], panels.items(), strict=True):
+        vmax = float(np.max(err)) * 100
         grid = np.full((len(ys), len(xs)), np.nan)
         grid[np.searchsorted(ys, goals[:, 1]), np.searchsorted(xs, goals[:, 0])] = err * 100
         im = ax.imshow(
@@ -51,21 +51,33 @@ def error_heatmaps(
 
 
 def velocity_profiles(demos: Demonstrations, path: Path, knots: NDArray[np.float64] | None = None) -> None:
-    """Hand speed of every example over time (the paper's Fig. 2); common knots as ticks if given."""
+    """Hand speed of every example over time (the paper's Fig. 2); with ``knots``, a second panel over
+    normalized time s = t / T with the common knots marked."""
     if demos.velocities is None:
         raise ValueError("the demonstrations carry no velocities")
-    fig, ax = plt.subplots(figsize=(7, 4))
+    panels = 1 if knots is None else 2
+    fig, axes = plt.subplots(1, panels, figsize=(7 * panels, 4), squeeze=False)
     cmap = plt.get_cmap("viridis")
-    dist = np.linalg.norm(demos.goals - demos.goals.mean(axis=0), axis=1)
-    order = np.argsort(dist)
-    for rank, i in enumerate(order):
+    origin = np.asarray(demos.base_xy) if demos.base_xy is not None else demos.goals.mean(axis=0)
+    dist = np.linalg.norm(demos.goals[:, :2] - origin, axis=1)
+    lo, hi = float(dist.min()), float(dist.max())
+    for i in np.argsort(dist):
         speed = np.linalg.norm(demos.velocities[i], axis=1)
-        ax.plot(demos.times[i] * 1000, speed, color=cmap(rank / max(len(order) - 1, 1)), lw=0.8)
+        color = cmap((dist[i] - lo) / max(hi - lo, 1e-9))
+        axes[0, 0].plot(demos.times[i] * 1000, speed, color=color, lw=0.8)
+        if knots is not None:
+            axes[0, 1].plot(demos.times[i] / demos.durations[i], speed, color=color, lw=0.8)
+    axes[0, 0].set_xlabel("time (ms)")
+    axes[0, 0].set_title(f"Hand speed of {len(demos)} example movements")
     if knots is not None:
-        for k in np.unique(knots)[1:-1]:
-            ax.axvline(k * float(np.mean(demos.durations)) * 1000, color="0.8", lw=0.5, zorder=0)
-    ax.set_xlabel("time (ms)")
-    ax.set_ylabel("hand speed (m/s)")
-    ax.set_title(f"Hand speed of {len(demos)} example throws")
-    ax.grid(alpha=0.3)
+        inner = np.unique(knots)[1:-1]
+        for k in inner:
+            axes[0, 1].axvline(k, color="0.75", lw=0.5, zorder=0)
+        axes[0, 1].set_xlabel("normalized time s = t / T")
+        axes[0, 1].set_title(f"Normalized, with the {len(inner)} common knots")
+    for ax in axes[0]:
+        ax.set_ylabel("hand speed (m/s)")
+        ax.grid(alpha=0.3)
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(lo, hi))
+    fig.colorbar(sm, ax=list(axes[0]), label="goal distance from the thrower (m)")
     _save(fig, path)

@@ -66,7 +66,7 @@ class SynthesizedMovement:
         anchor = self.release_time if self.release_time is not None else 0.0
         k0 = -int(np.floor(anchor / dt + 1e-9))
         k1 = int(np.floor((self.duration - anchor) / dt + 1e-9))
-        return anchor + dt * np.arange(k0, k1 + 1)
+        return np.asarray(anchor + dt * np.arange(k0, k1 + 1), dtype=np.float64)
 
     def release_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         if self.release_time is None:
@@ -217,7 +217,7 @@ def parse_goal(text: str, dims: int) -> NDArray[np.float64]:
 
 def read_goals(path: Path, dims: int) -> NDArray[np.float64]:
     """Goals from a CSV/whitespace text file, one goal per line (``#`` comments and a header line allowed)."""
-    rows = []
+    rows: list[list[float]] = []
     try:
         lines = Path(path).read_text().splitlines()
     except OSError as exc:

@@ -115,7 +115,7 @@ def normal_equations(
 
 def solve_examples(gram: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
     """Each example's own least-squares coefficients ``(n_examples, N, D)``."""
-    return np.linalg.solve(gram, rhs)
+    return np.asarray(np.linalg.solve(gram, rhs), dtype=np.float64)
 
 
 def evaluate_samples(

@@ -84,7 +84,8 @@ class TrajectoryFrame:
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> TrajectoryFrame:
-        return TrajectoryFrame(str(d["kind"]), tuple(d["pivot"]), tuple(d["goal_xy"]))  # type: ignore[arg-type]
+        pivot = (float(d["pivot"][0]), float(d["pivot"][1]))
+        return TrajectoryFrame(str(d["kind"]), pivot, (int(d["goal_xy"][0]), int(d["goal_xy"][1])))
 
 
 def rotate_z(v: NDArray[np.float64], yaw: ArrayLike) -> NDArray[np.float64]:

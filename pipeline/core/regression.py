@@ -209,7 +209,7 @@ def naive_solve(
     y = np.vstack(targets)
     wr = np.concatenate(row_w)
     if method == "linear":
-        diff = (gq[np.concatenate([samples.example] * len(rows))] - q) / float(np.median(scales))
+        diff = (gq[np.concatenate([samples.example] * len(rows))] - q) / float(np.median(np.asarray(scales)))
         a = sp.hstack([a] + [sp.diags_array(diff[:, k]) @ a for k in range(gq.shape[1])]).tocsr()
     elif method != "constant":
         raise SynthesisError(f"the naive reference solves 'constant' and 'linear', not '{method}'")

@@ -1,0 +1,35 @@
+import numpy as np
+import pytest
+
+from pipeline.core import bspline
+from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
+
+
+def test_normal_equations_match_dense_least_squares():
+    rng = np.random.default_rng(0)
+    knots = bspline.clamped_knots([0.2, 0.5, 0.7])
+    times = [np.sort(rng.random(80)) * 1.3, np.sort(rng.random(60)) * 0.9]
+    times = [np.r_[0, t] for t in times]
+    T = np.array([1.3, 0.9])
+    pos = [rng.normal(size=(len(t), 3)) for t in times]
+    vel = [rng.normal(size=(len(t), 3)) for t in times]
+    smp = SampleSet.from_examples(times, T, pos, vel)
+    g, r = normal_equations(smp, knots, velocity_weight=0.3)
+    c = solve_examples(g, r)
+    for i in range(2):
+        s = times[i] / T[i]
+        a = np.vstack(
+            [bspline.design_matrix(s, knots).toarray(), np.sqrt(0.3) * bspline.design_matrix(s, knots, nu=1).toarray()]
+        )
+        y = np.vstack([pos[i], np.sqrt(0.3) * vel[i] * T[i]])
+        ref = np.linalg.lstsq(a, y, rcond=None)[0]
+        assert np.allclose(c[i], ref, atol=1e-10)
+    assert evaluate_samples(smp, knots, c).shape == (smp.s.size, 3)
+
+
+def test_shape_errors():
+    with pytest.raises(ValueError, match="velocity shape"):
+        SampleSet(np.zeros(3, int), np.zeros(3), np.zeros((3, 2)), np.zeros((3, 3)), 1)
+    smp = SampleSet(np.zeros(3, int), np.array([0, 0.5, 1.0]), np.zeros((3, 2)), None, 1)
+    with pytest.raises(ValueError, match="a velocity weight was given but the samples carry no velocities"):
+        normal_equations(smp, bspline.clamped_knots(), velocity_weight=1.0)

@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+
+from pipeline.core import bspline
+from pipeline.core.fit import SampleSet, normal_equations, sample_errors, solve_examples
+from pipeline.core.knots import extract_common_knots, spans_well_sampled
+
+
+def _samples(demos, with_velocity=True):
+    return SampleSet.from_examples(
+        demos.times, demos.durations, demos.positions, demos.velocities if with_velocity else None
+    )
+
+
+def test_tolerance_met_error_decreases_and_schoenberg_whitney_holds(demos_1m):
+    smp = _samples(demos_1m, with_velocity=False)
+    res = extract_common_knots(smp, tolerance=1e-3)
+    assert res.converged and res.stopped_because == "tolerance met"
+    assert res.max_error <= 1e-3
+    assert res.history[-1] < res.history[0] / 100
+    # overall trend: the running minimum reaches the final error and insertions mostly help
+    assert np.mean(np.diff(res.history) < 0) > 0.7
+    assert len(res.history) == len(res.knots) - 12 + 1
+    # every example individually satisfies Schoenberg-Whitney on the common knots
+    for i in range(smp.n_examples):
+        assert bspline.schoenberg_whitney(smp.s[smp.example == i], res.knots)
+    assert spans_well_sampled(smp, res.knots)
+    # the reported error is the true error of the final fit
+    g, r = normal_equations(smp, res.knots)
+    err = np.sqrt(sample_errors(smp, res.knots, solve_examples(g, r)).max())
+    assert err == pytest.approx(res.max_error)
+
+
+def test_deterministic(demos_1m):
+    smp = _samples(demos_1m, with_velocity=False)
+    a = extract_common_knots(smp, tolerance=2e-3)
+    b = extract_common_knots(smp, tolerance=2e-3)
+    assert np.array_equal(a.knots, b.knots)
+
+
+def test_knot_inserted_at_worst_sample():
+    # one example with a sharp feature at s = 0.3: the first knot goes where the error is largest
+    t = np.linspace(0, 1, 501)
+    p = np.column_stack([np.tanh((t - 0.3) * 40), np.zeros_like(t), np.zeros_like(t)])
+    smp = SampleSet.from_examples([t], np.array([1.0]), [p])
+    g, r = normal_equations(smp, bspline.clamped_knots())
+    e = sample_errors(smp, bspline.clamped_knots(), solve_examples(g, r))
+    res = extract_common_knots(smp, tolerance=1e-9, max_interior_knots=1)
+    assert res.knots[6] == pytest.approx(t[np.argmax(e)])
+    assert not res.converged and res.stopped_because == "reached 1 interior knots"
+
+
+def test_velocity_criterion_puts_more_knots_near_release(demos_1m):
+    pos = extract_common_knots(_samples(demos_1m), 1e-3, velocity_weight=0.0)
+    vel = extract_common_knots(_samples(demos_1m), 1e-3, velocity_weight=0.01)
+    s_r = np.mean(demos_1m.release_times / demos_1m.durations)
+
+    def near(k):
+        inner = np.unique(k)[1:-1]
+        return np.sum(np.abs(inner - s_r) < 0.1)
+
+    assert near(vel.knots) > near(pos.knots)
+
+
+def test_spans_guard_rejects_sparse_span():
+    t = np.r_[np.linspace(0, 0.5, 200), np.linspace(0.9, 1, 50)]
+    smp = SampleSet.from_examples([t], np.array([1.0]), [np.zeros((t.size, 1))])
+    assert spans_well_sampled(smp, bspline.clamped_knots([0.5]))
+    assert not spans_well_sampled(smp, bspline.clamped_knots([0.6, 0.8]))
+
+
+def test_bad_tolerance_and_too_short_example():
+    t = np.linspace(0, 1, 4)
+    smp = SampleSet.from_examples([t], np.array([1.0]), [np.zeros((4, 3))])
+    with pytest.raises(ValueError, match="knot tolerance must be positive, got 0"):
+        extract_common_knots(smp, 0)
+    with pytest.raises(ValueError, match="example 0 has 4 samples; a degree-5 spline needs at least 6"):
+        extract_common_knots(smp, 1e-3)

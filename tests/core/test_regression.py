@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+from pipeline.build import library_samples
+from pipeline.core import bspline
+from pipeline.core.fit import SampleSet, normal_equations, solve_examples
+from pipeline.core.regression import GoalRegressor, SynthesisError, kernel_scales, naive_solve, tricube
+
+
+def test_tricube():
+    assert tricube([0.0, 0.5, 1.0, -0.5, 2.0]).tolist() == pytest.approx([1.0, (1 - 0.125) ** 3, 0.0, 0.669921875, 0.0])
+
+
+def test_kernel_scales_are_twice_the_nearest_neighbour_distance():
+    q = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]])
+    assert kernel_scales(q).tolist() == [2.0, 2.0, 4.0]
+
+
+@pytest.mark.parametrize("method", ["constant", "linear"])
+def test_batched_solve_equals_naive_sparse_solve(demos_05m, library_05m, method):
+    samples = library_samples(demos_05m, library_05m.frame)
+    vw = library_05m.manifest["fit"]["velocity_weight"]
+    goals = np.array([[3.1, 1.25], [1.2, 0.1], [5.05, 2.0], [2.33, 0.71]])
+    batched, _ = library_05m.regressor.solve(goals, method)
+    for g, goal in enumerate(goals):
+        ref = naive_solve(samples, library_05m.knots, library_05m.goals, library_05m.regressor.scales, goal, method, vw)
+        assert np.max(np.abs(ref - batched[g])) < 1e-9
+
+
+def _linear_family(goals):
+    """Examples whose trajectories are exactly A(s) + B(s) q on the spline space: linear in the goal."""
+    knots = bspline.clamped_knots([0.3, 0.6])
+    rng = np.random.default_rng(5)
+    nb = bspline.n_basis(knots)
+    a, b = rng.normal(size=(nb, 3)), rng.normal(size=(2, nb, 3))
+    t = np.linspace(0, 1, 200)
+    coeff = a + np.einsum("gm,mkd->gkd", goals, b)
+    pos = [bspline.evaluate(c, knots, t) for c in coeff]
+    smp = SampleSet.from_examples([t] * len(goals), np.ones(len(goals)), pos)
+    gram, rhs = normal_equations(smp, knots)
+    reg = GoalRegressor(
+        goals, kernel_scales(goals), gram, rhs, solve_examples(gram, rhs), tuple(map(str, range(len(goals))))
+    )
+    return reg, lambda q: a + np.einsum("m,mkd->kd", q, b)
+
+
+def test_methods_on_a_goal_linear_family():
+    gx, gy = np.meshgrid(np.arange(5.0), np.arange(3.0))
+    goals = np.column_stack([gx.ravel(), gy.ravel()])
+    reg, truth = _linear_family(goals)
+    corner, inside = np.array([0.0, 0.0]), np.array([2.0, 1.0])
+    lin, _ = reg.solve([corner, inside, [1.3, 0.4]], "linear")
+    for c, q in zip(lin, [corner, inside, [1.3, 0.4]], strict=True):
+        assert np.max(np.abs(c - truth(np.asarray(q)))) < 1e-9  # local linear model is exact
+    const, w = reg.solve([corner, inside], "constant")
+    assert np.max(np.abs(const[1] - truth(inside))) < 1e-9  # symmetric neighbours: no bias
+    assert np.max(np.abs(const[0] - truth(corner))) > 1e-2  # one-sided neighbours: eq. (6) is biased
+    # eq. (6) with identical per-example Grams is the weighted mean of the examples' coefficients
+    mean_goal = w[0] @ goals / w[0].sum()
+    assert np.max(np.abs(const[0] - truth(mean_goal))) < 1e-9
+    blend, wb = reg.solve([corner], "blend")
+    assert np.allclose(blend[0], np.einsum("i,ikd->kd", wb[0] / wb[0].sum(), reg.coefficients))
+    near, wn = reg.solve([[3.9, 1.2]], "nearest")
+    assert np.array_equal(near[0], reg.coefficients[9]) and wn[0, 9] == 1.0
+
+
+def test_bad_inputs_have_exact_messages():
+    with pytest.raises(SynthesisError, match="a library needs at least 2 examples with distinct goals, got 1"):
+        kernel_scales([[1.0, 2.0]])
+    with pytest.raises(SynthesisError, match=r"duplicate goals: examples 'b' and 'c' both have goal \(1, 1\)"):
+        kernel_scales([[0.0, 0.0], [1.0, 1.0], [1.0, 1.0]], ids=["a", "b", "c"])
+    gx, gy = np.meshgrid(np.arange(3.0), np.arange(2.0))
+    reg, _ = _linear_family(np.column_stack([gx.ravel(), gy.ravel()]))
+    with pytest.raises(
+        SynthesisError,
+        match=r"goal \(9, 9\) is outside the support of every example: the nearest, '5' at \(2, 1\), "
+        r"is 10.63 away \(its kernel radius is 2\)",
+    ):
+        reg.solve([[9.0, 9.0]], "linear")
+    with pytest.raises(SynthesisError, match="goal has 3 dimensions, the library's goals have 2"):
+        reg.solve([[1.0, 1.0, 1.0]])
+    with pytest.raises(SynthesisError, match="unknown method 'cubic'; choose one of constant, linear, blend, nearest"):
+        reg.solve([[1.0, 1.0]], "cubic")
+    with pytest.raises(SynthesisError, match="goal coordinates must be finite numbers"):
+        reg.solve([[np.nan, 1.0]])
+
+
+def test_collinear_support_is_an_error_for_linear():
+    goals = np.column_stack([np.arange(4.0), np.zeros(4)])
+    reg, _ = _linear_family(goals)
+    with pytest.raises(
+        SynthesisError, match=r"goal \(1.5, 0\): the examples that support it \(0, 1, 2, 3\) do not span"
+    ):
+        reg.solve([[1.5, 0.0]], "linear")
+    reg.solve([[1.5, 0.0]], "constant")  # eq. (6) needs no spread

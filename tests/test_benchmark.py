@@ -1,0 +1,60 @@
+import json
+
+import numpy as np
+
+from pipeline.benchmark import CELLS, PAPER_CARTESIAN_CM, merge_bench, speed, tables_markdown, ude2007
+
+
+def test_small_protocol_run_writes_tables_and_figures(tmp_path):
+    rows = ude2007(tmp_path / "u", grids=(1.0,), test_spacing=0.25)
+    assert len(rows) == 2 * 2 * 4  # fits x frames x methods
+    assert {r["n_examples"] for r in rows} == {15} and {r["n_test"] for r in rows} == {153}
+    defaults = [r for r in rows if r["default"]]
+    assert len(defaults) == 1 and defaults[0]["method"] == "linear" and defaults[0]["frame"] == "goal_facing"
+    for r in rows:
+        assert set(CELLS) <= set(r) and r["space"] == "cartesian"
+        assert r["mean_reduced_cm"] <= r["max_reduced_cm"] and r["mean_full_cm"] <= r["max_full_cm"]
+    by = {(r["method"], r["fit"], r["frame"]): r for r in rows}
+    # the paper's method in the paper's setting errs by centimetres, like the paper's Table I
+    paper = by[("constant", "pos+vel", "world")]
+    assert 0.3 < paper["mean_full_cm"] / PAPER_CARTESIAN_CM["pos+vel"][1.0]["mean_full_cm"] < 3
+    # the default beats nearest-example reuse by far
+    assert defaults[0]["mean_full_cm"] < by[("nearest", "pos+vel", "world")]["mean_full_cm"] / 5
+    saved = json.loads((tmp_path / "u" / "tables.json").read_text())
+    assert saved == rows
+    md = (tmp_path / "u" / "tables.md").read_text()
+    assert "| 1 | **paper** | world | 9.85 | 6.37 | 37.71 | 13.23 | |" in md
+    for png in ("fig2_velocity_profiles.png", "fig3_error_heatmap.png"):
+        assert (tmp_path / "u" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_markdown_ratio_row():
+    row = {
+        "method": "linear",
+        "fit": "pos+vel",
+        "frame": "goal_facing",
+        "grid_m": 0.5,
+        "n_test": 1,
+        "n_knots": 3,
+        "default": True,
+        "mean_full_cm": 1.125,
+        "mean_reduced_cm": 0.7,
+        "max_full_cm": 6.895,
+        "max_reduced_cm": 3.005,
+    }
+    assert "| 0.5 | 2.0x | 2.0x | 2.0x | 2.0x |" in tables_markdown([row])
+
+
+def test_merge_bench_replaces_same_name(tmp_path):
+    f = tmp_path / "bench.json"
+    merge_bench(f, [{"name": "a", "value": 1}, {"name": "b", "value": 2}])
+    merge_bench(f, [{"name": "a", "value": 3}])
+    assert sorted((e["name"], e["value"]) for e in json.loads(f.read_text())) == [("a", 3), ("b", 2)]
+
+
+def test_speed_entries_are_well_formed(tmp_path):
+    entries = speed(tmp_path / "bench.json", n_goals=40, n_naive=2, grid=1.0)
+    for e in entries:
+        assert set(e) >= {"name", "value", "unit", "baseline", "baseline_value", "ratio"}
+        assert np.isclose(e["ratio"], e["baseline_value"] / e["value"])
+        assert e["detail"]["max_abs_difference"] < 1e-9

@@ -1,0 +1,60 @@
+"""The `pipeline` command end to end, through click's runner, with real files."""
+
+from __future__ import annotations
+
+import json
+
+from click.testing import CliRunner
+
+from pipeline.cli import cli
+
+
+def _run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_help_explains_every_command():
+    res = _run("--help")
+    assert res.exit_code == 0
+    for cmd in ("simulate", "build", "synthesize", "benchmark"):
+        assert cmd in res.output
+        sub = _run(cmd, "--help")
+        assert sub.exit_code == 0 and "Usage:" in sub.output
+
+
+def test_simulate_build_synthesize(tmp_path):
+    demos, lib, out = tmp_path / "demos", tmp_path / "lib", tmp_path / "t.mcap"
+    res = _run("simulate", "--grid", "1.0", "--out", demos)
+    assert res.exit_code == 0 and "wrote 15 demonstrations" in res.output
+    res = _run("build", demos, "--out", lib, "--fit", "pos")
+    assert res.exit_code == 0 and "converged" in res.output
+    assert json.loads((lib / "manifest.json").read_text())["fit"]["rows"] == "pos"
+    res = _run("synthesize", lib, "--goal", "3.1,1.25", "--out", out)
+    assert res.exit_code == 0 and out.is_file()
+    goals = tmp_path / "goals.txt"
+    goals.write_text("2.0,0.5\n4.0,1.5\n")
+    res = _run("synthesize", lib, "--goals", goals, "--out", tmp_path / "many")
+    assert res.exit_code == 0
+    assert sorted(p.name for p in (tmp_path / "many").iterdir()) == ["throw_0000.mcap", "throw_0001.mcap"]
+
+
+def test_errors_are_one_line_nonzero_and_leave_nothing(tmp_path):
+    res = _run("build", tmp_path / "missing", "--out", tmp_path / "lib")
+    assert res.exit_code == 1
+    assert res.output.strip().count("\n") == 0
+    assert "missing: not a demonstrations folder" in res.output
+    assert not (tmp_path / "lib").exists()
+    _run("simulate", "--grid", "1.0", "--out", tmp_path / "d")
+    _run("build", tmp_path / "d", "--out", tmp_path / "lib")
+    res = _run("synthesize", tmp_path / "lib", "--goal", "30,30", "--out", tmp_path / "far.mcap")
+    assert res.exit_code == 1 and "outside the support of every example" in res.output
+    assert list(tmp_path.glob("far*")) == [] and list(tmp_path.glob(".far*")) == []
+    res = _run("synthesize", tmp_path / "lib", "--goal", "3,1,0", "--out", tmp_path / "x.mcap")
+    assert res.exit_code == 1 and "has 3 values, the library's goals have 2" in res.output
+    res = _run("synthesize", tmp_path / "lib", "--out", tmp_path / "x.mcap")
+    assert res.exit_code == 2 and "exactly one of --goal or --goals" in res.output
+    res = _run("build", tmp_path / "d", "--out", tmp_path / "lib2", "--frame", "goal_facing", "--pivot", "1")
+    assert res.exit_code == 2 and "is not X,Y" in res.output
+    (tmp_path / "lib" / "manifest.json").write_text("{")
+    res = _run("synthesize", tmp_path / "lib", "--goal", "3,1", "--out", tmp_path / "x.mcap")
+    assert res.exit_code == 1 and "manifest.json: not valid JSON" in res.output

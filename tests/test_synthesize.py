@@ -1,0 +1,132 @@
+"""Synthesized MCAP output, read back with the real mcap (and rosbags) readers."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from pipeline.core.ballistics import landing_error
+from pipeline.core.regression import SynthesisError
+from pipeline.schema import load_schema
+from pipeline.synthesize import parse_goal, read_goals, release_states, synthesize, write_mcap
+
+
+def _read(path):
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            out.setdefault(channel.topic, []).append((schema.name, message.log_time, decoded))
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    return header, out, meta
+
+
+def _t(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+@pytest.fixture(scope="module")
+def throws(tmp_path_factory, library_05m):
+    rng = np.random.default_rng(7)
+    goals = np.column_stack([rng.uniform(1.2, 5.2, 12), rng.uniform(0.1, 2.1, 12)])
+    folder = tmp_path_factory.mktemp("throws")
+    paths = [write_mcap(m, folder / f"t{i}.mcap", "lib") for i, m in enumerate(synthesize(library_05m, goals))]
+    return goals, paths
+
+
+def test_mcap_topics_types_and_stamps(throws):
+    spec = {t["topic"]: t["type"] for t in load_schema("synthesized")["topics"]}
+    header, msgs, meta = _read(throws[1][0])
+    assert header.profile == "ros2"
+    assert set(msgs) == set(spec)
+    for topic, items in msgs.items():
+        assert {s for s, _, _ in items} == {spec[topic]}
+        for _, log_time, m in items:
+            assert _t(m.header.stamp) == log_time and m.header.frame_id == "world"
+    assert len(msgs["/synthesized/release"]) == 1 and len(msgs["/goal"]) == 1
+    hand_t = [lt for _, lt, _ in msgs["/synthesized/hand"]]
+    assert hand_t == [lt for _, lt, _ in msgs["/synthesized/hand_velocity"]]
+    assert np.allclose(np.diff(hand_t), 2_000_000, atol=1)  # 500 Hz
+    release_t = msgs["/synthesized/release"][0][1]
+    assert release_t in hand_t
+    assert msgs["/goal"][0][2].point.z == pytest.approx(0.3)
+    ball = msgs["/synthesized/ball"]
+    assert ball[0][1] == release_t and ball[-1][2].point.z == pytest.approx(0.3)
+    keys = set(load_schema("synthesized")["metadata"]["keys"])
+    assert set(meta["synthesis"]) == keys
+    contrib = json.loads(meta["synthesis"]["contributors"])
+    assert contrib and abs(sum(c["weight"] for c in contrib)) > 0
+
+
+def test_throws_from_their_own_release_land_near_the_goal(throws):
+    goals, paths = throws
+    errors = []
+    for goal, path in zip(goals, paths, strict=True):
+        _, msgs, _ = _read(path)
+        rel_t, rel = msgs["/synthesized/release"][0][1], msgs["/synthesized/release"][0][2].point
+        vel = {lt: m.twist.linear for _, lt, m in msgs["/synthesized/hand_velocity"]}[rel_t]
+        hand = {lt: m.pose.position for _, lt, m in msgs["/synthesized/hand"]}[rel_t]
+        assert [hand.x, hand.y, hand.z] == pytest.approx([rel.x, rel.y, rel.z], abs=1e-12)
+        g = msgs["/goal"][0][2].point
+        assert [g.x, g.y] == pytest.approx(goal.tolist())
+        errors.append(landing_error([rel.x, rel.y, rel.z], [vel.x, vel.y, vel.z], [g.x, g.y], g.z)[0])
+    assert np.mean(errors) < 0.01, errors
+    assert np.max(errors) < 0.03, errors
+
+
+def test_velocity_is_the_derivative_of_the_hand_path(throws):
+    _, msgs, _ = _read(throws[1][3])
+    t = np.array([lt for _, lt, _ in msgs["/synthesized/hand"]]) * 1e-9
+    p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, _, m in msgs["/synthesized/hand"]])
+    v = np.array(
+        [[m.twist.linear.x, m.twist.linear.y, m.twist.linear.z] for _, _, m in msgs["/synthesized/hand_velocity"]]
+    )
+    dt = np.diff(t)[0]
+    fd = (-p[4:] + 8 * p[3:-1] - 8 * p[1:-3] + p[:-4]) / (12 * dt)
+    speed = np.linalg.norm(v, axis=1).max()
+    assert np.max(np.abs(fd - v[2:-2])) < 2e-3 * speed
+
+
+def test_rosbags_reads_the_file_too(throws):
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([throws[1][0]]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        conn = next(c for c in reader.connections if c.topic == "/synthesized/release")
+        _, _, raw = next(reader.messages(connections=[conn]))
+        msg = reader.deserialize(raw, conn.msgtype)
+    assert counts["/goal"] == 1 and counts["/synthesized/hand"] > 100
+    assert msg.header.frame_id == "world"
+
+
+def test_release_states_agree_with_sampled_movement(library_05m):
+    goals = np.array([[2.0, 1.0], [4.4, 0.3]])
+    T, tr, p, v = release_states(library_05m, goals)
+    for g, m in enumerate(synthesize(library_05m, goals)):
+        pm, vm = m.release_state()
+        assert m.duration == pytest.approx(T[g]) and m.release_time == pytest.approx(tr[g])
+        assert np.allclose(pm, p[g], atol=1e-12) and np.allclose(vm, v[g], atol=1e-10)
+
+
+def test_nearest_uses_the_examples_own_timing(library_05m):
+    m = synthesize(library_05m, [[3.2, 1.1]], "nearest")[0]
+    assert m.duration == library_05m.durations[list(library_05m.ids).index(m.contributors[0][0])]
+
+
+def test_goal_parsing(tmp_path):
+    assert parse_goal("3.1,1.25", 2).tolist() == [3.1, 1.25]
+    with pytest.raises(SynthesisError, match="goal '3.1' has 1 values, the library's goals have 2"):
+        parse_goal("3.1", 2)
+    with pytest.raises(SynthesisError, match="goal 'a,b' is not a comma-separated list of numbers"):
+        parse_goal("a,b", 2)
+    f = tmp_path / "goals.csv"
+    f.write_text("basket_x,basket_y\n3.0,1.0\n# a comment\n4 2\n")
+    assert read_goals(f, 2).tolist() == [[3.0, 1.0], [4.0, 2.0]]
+    f.write_text("3.0,1.0\n3.0,x\n")
+    with pytest.raises(SynthesisError, match=r"goals.csv:2: '3.0,x' is not a list of numbers"):
+        read_goals(f, 2)
