@@ -6,7 +6,7 @@ tricube kernel ``W`` (eq. 9) and ``a_i = 2 min_j ||q_i - q_j||`` (eq. 8). The me
 ``constant``  eq. (6): the spline coefficients minimizing the weighted squared error over *all*
               example samples. The weighted sparse system is ``sum_i w_i G_i b = sum_i w_i r_i``
               with each example's Gram matrix ``G_i`` precomputed, so a goal costs one small
-              dense solve.
+              banded solve.
 ``linear``    locally weighted *linear* regression (Atkeson, Moore & Schaal 1997, the paper's
               ref. [2]): the coefficients are a linear model ``b + B (q_i - q)`` in the goal, fitted
               with the same weights over the same samples; ``b`` is the answer at ``q``. It removes
@@ -23,12 +23,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 
+from pipeline.core.banded import NotPositiveDefinite, cholesky_solve_banded
 from pipeline.core.bspline import DEGREE, design_matrix, n_basis
 from pipeline.core.fit import SampleSet
 from pipeline.errors import PipelineError
@@ -136,16 +138,19 @@ class GoalRegressor:
         out = np.empty((len(q), *self.rhs.shape[1:]))
         for lo in range(0, len(q), _CHUNK):
             sl = slice(lo, lo + _CHUNK)
-            solver = self._solve_constant if method == "constant" else self._solve_linear
-            out[sl] = solver(q[sl], w[sl])
+            out[sl] = self._solve_local(q[sl], w[sl], linear=method == "linear")
         return out, w
 
-    def _solve_constant(self, q: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
-        n, nb, dim = self.rhs.shape
-        ws = sp.csr_array(w)
-        a = (ws @ self.gram.reshape(n, nb * nb)).reshape(-1, nb, nb)
-        b = (ws @ self.rhs.reshape(n, nb * dim)).reshape(-1, nb, dim)
-        return np.linalg.solve(a, b)
+    @cached_property
+    def _gram_band(self) -> tuple[NDArray[np.float64], int]:
+        """Lower band of every Gram matrix, ``Gb[i, k, e] = G_i[k + e, k]`` ``(n, N, h + 1)``, and ``h``."""
+        n, nb, _ = self.gram.shape
+        used = np.nonzero(np.any(self.gram != 0, axis=0))
+        h = int(np.max(np.abs(used[0] - used[1]))) if used[0].size else 0
+        band = np.zeros((n, nb, h + 1))
+        for e in range(h + 1):
+            band[:, : nb - e, e] = np.diagonal(self.gram, offset=-e, axis1=1, axis2=2)
+        return band, h
 
     def _design_offsets(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """``z_gi = [1, (q_i - q_g) / a]`` of shape ``(g, n, 1 + m)``; ``a`` only conditions the system."""
@@ -153,13 +158,9 @@ class GoalRegressor:
         diff = (self.goals[None, :, :] - q[:, None, :]) / ref
         return np.concatenate([np.ones((*diff.shape[:2], 1)), diff], axis=2)
 
-    def _solve_linear(self, q: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
-        n, nb, dim = self.rhs.shape
-        z = self._design_offsets(q)
-        p = z.shape[2]
+    def _check_spread(self, q: NDArray[np.float64], w: NDArray[np.float64], z: NDArray[np.float64]) -> None:
         moment = np.einsum("gi,gia,gib->gab", w, z, z)
-        cond = np.linalg.cond(moment)
-        bad = np.nonzero(~(cond < 1e10))[0]
+        bad = np.nonzero(~(np.linalg.cond(moment) < 1e10))[0]
         if bad.size:
             g = int(bad[0])
             used = [self.ids[i] for i in np.nonzero(w[g] > 0)[0]]
@@ -168,15 +169,42 @@ class GoalRegressor:
                 f"{self.goal_dim}-D goal space, so a local linear model is undetermined; "
                 "use method 'constant' or add examples"
             )
-        # Block (a, b) of the normal matrix is sum_i w_i z_ia z_ib G_i; as one sparse x dense product.
-        coef = sp.csr_array(
-            (w[:, :, None, None] * z[:, :, :, None] * z[:, :, None, :]).transpose(0, 2, 3, 1).reshape(-1, n)
-        )
-        blocks = (coef @ self.gram.reshape(n, nb * nb)).reshape(len(q), p, p, nb, nb)
-        a = blocks.transpose(0, 1, 3, 2, 4).reshape(len(q), p * nb, p * nb)
-        rcoef = sp.csr_array((w[:, :, None] * z).transpose(0, 2, 1).reshape(-1, n))
-        b = (rcoef @ self.rhs.reshape(n, nb * dim)).reshape(len(q), p * nb, dim)
-        return np.linalg.solve(a, b)[:, :nb, :]
+
+    def _solve_local(self, q: NDArray[np.float64], w: NDArray[np.float64], linear: bool) -> NDArray[np.float64]:
+        """Weighted normal equations of eq. (6) (``linear=False``) or of the local linear model.
+
+        Unknowns are ordered coefficient-major, ``u = k P + a`` for basis function ``k`` and model
+        term ``a`` (P = 1 or 1 + m), so the system is banded like the Gram matrices; block
+        ``(a, b)`` of it is ``sum_i w_i z_ia z_ib G_i``, assembled as one sparse x dense product on
+        the Gram bands and solved by a batched banded Cholesky factorization.
+        """
+        n, nb, dim = self.rhs.shape
+        g = len(q)
+        z = self._design_offsets(q) if linear else np.ones((g, n, 1))
+        if linear:
+            self._check_spread(q, w, z)
+        p = z.shape[2]
+        gband, h = self._gram_band
+        zt = z.transpose(0, 2, 1)  # (g, P, n)
+        coef = sp.csr_array((w[:, None, None, :] * zt[:, :, None, :] * zt[:, None, :, :]).reshape(-1, n))
+        cg = (coef @ gband.reshape(n, -1)).reshape(g, p, p, nb, h + 1).transpose(0, 3, 1, 2, 4)
+        half = p * (h + 1) - 1
+        a_idx, d_idx = np.meshgrid(np.arange(p), np.arange(half + 1), indexing="ij")
+        e_idx, b_idx = np.divmod(a_idx + d_idx, p)
+        ok = e_idx <= h
+        ab = np.zeros((g, nb, p, half + 1))
+        ab[:, :, a_idx[ok], d_idx[ok]] = cg[:, :, b_idx[ok], a_idx[ok], e_idx[ok]]
+        rcoef = sp.csr_array((w[:, None, :] * zt).reshape(-1, n))
+        rhs = (rcoef @ self.rhs.reshape(n, nb * dim)).reshape(g, p, nb, dim).transpose(0, 2, 1, 3)
+        try:
+            x = cholesky_solve_banded(ab.reshape(g, nb * p, half + 1), rhs.reshape(g, nb * p, dim))
+        except NotPositiveDefinite as exc:
+            k = int(exc.batch[0])
+            raise SynthesisError(
+                f"goal {_fmt(q[k])}: the weighted least-squares problem is singular "
+                f"(supported by {int(np.sum(w[k] > 0))} example(s)); add examples near it"
+            ) from None
+        return x.reshape(g, nb, p, dim)[:, :, 0, :]
 
 
 def naive_solve(
