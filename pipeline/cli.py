@@ -166,9 +166,8 @@ def synthesize(library: Path, goal: str | None, goals_file: Path | None, out: Pa
     lib = Library.load(library)
     dims = len(lib.manifest["goal_names"])
     goals = stage.parse_goal(goal, dims)[None, :] if goal is not None else stage.read_goals(goals_file, dims)  # type: ignore[arg-type]
-    paths = stage.run(library, goals, out, method, many=goals_file is not None)
-    for p in paths:
-        click.echo(f"wrote {p}")
+    for path, movement in stage.run(library, goals, out, method, many=goals_file is not None):
+        click.echo(f"wrote {path}: {movement.describe()}")
 
 
 @cli.group()

@@ -68,6 +68,20 @@ class SynthesizedMovement:
         k1 = int(np.floor((self.duration - anchor) / dt + 1e-9))
         return np.asarray(anchor + dt * np.arange(k0, k1 + 1), dtype=np.float64)
 
+    def describe(self) -> str:
+        """One line for people: timing and, for a throw, where the ball is predicted to land."""
+        text = f"{self.method}, T = {self.duration:.3f} s"
+        if self.release_time is None:
+            return text
+        text += f", release at {self.release_time:.3f} s"
+        height = self.library.manifest["goal_height_m"]
+        if height is not None and self.library.manifest["space"] == "cartesian":
+            p, v = self.release_state()
+            gx, gy = self.library.frame.goal_xy
+            err = ballistics.landing_error(p, v, [self.goal[gx], self.goal[gy]], height)[0]
+            text += f" at {np.linalg.norm(v):.2f} m/s, predicted landing {err * 1000:.1f} mm from the goal"
+        return text + (" (extrapolated)" if self.extrapolated else "")
+
     def release_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         if self.release_time is None:
             raise SynthesisError("this library's movements have no release time")
@@ -241,14 +255,13 @@ def read_goals(path: Path, dims: int) -> NDArray[np.float64]:
     return np.array(rows)
 
 
-def run(library_path: Path, goals: NDArray[np.float64], out: Path, method: str | None, many: bool) -> list[Path]:
+def run(
+    library_path: Path, goals: NDArray[np.float64], out: Path, method: str | None, many: bool
+) -> list[tuple[Path, SynthesizedMovement]]:
     """Synthesize and write: one file at ``out``, or (``many``) one file per goal in folder ``out``."""
     library = Library.load(library_path)
     movements = synthesize(library, goals, method)
     if not many:
-        return [write_mcap(movements[0], out, str(library_path))]
+        return [(write_mcap(movements[0], out, str(library_path)), movements[0])]
     out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i, m in enumerate(movements):
-        paths.append(write_mcap(m, out / f"throw_{i:04d}.mcap", str(library_path)))
-    return paths
+    return [(write_mcap(m, out / f"throw_{i:04d}.mcap", str(library_path)), m) for i, m in enumerate(movements)]
