@@ -170,6 +170,39 @@ def synthesize(library: Path, goal: str | None, goals_file: Path | None, out: Pa
         click.echo(f"wrote {path}: {movement.describe()}")
 
 
+@cli.command("inspect")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON document instead of text.")
+@click.option(
+    "--write-map", type=click.Path(path_type=Path), help="Write a starting topic map (TOML) for the first file."
+)
+def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) -> None:
+    """What is inside recordings (MCAP, ROS 1 .bag, ROS 2 bag folders), like mcap/rosbag info.
+
+    Per topic: message type, encoding, count (every message the file holds, decodable or not),
+    time span, mean rate and header-stamp problems (zero, non-monotonic, duplicate); the TF
+    frames with their parents; a file cut short is listed up to the cut and marked truncated.
+    Exits 1 if any file could not be read at all.
+    """
+    import json as _json
+
+    from pipeline import inspection as stage
+
+    files = stage.collect(list(paths))
+    summaries = [stage.inspect_file(p) for p in files]
+    if as_json:
+        click.echo(_json.dumps({"files": summaries}, indent=2))
+    else:
+        for s in summaries:
+            click.echo(stage.format_text(s))
+    if write_map is not None and summaries and "topics" in summaries[0]:
+        write_map.write_text(stage.suggest_map(summaries[0]))
+        click.echo(f"wrote {write_map}", err=True)
+    failed = [s for s in summaries if "error" in s]
+    if failed:
+        raise click.ClickException(f"{failed[0]['path']}: {failed[0]['error'].split(': ', 1)[-1]}")
+
+
 @cli.group()
 def benchmark() -> None:
     """Benchmarks: the paper's protocol (ude2007) and speed (speed)."""

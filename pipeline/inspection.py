@@ -1,0 +1,191 @@
+"""``pipeline inspect``: what is inside a recording, for this job (topics, rates, stamps, TF frames)."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.io.recordings import Recording, RecordingError, stamp_ns
+
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
+
+
+@dataclass
+class _TopicStats:
+    msgtype: str
+    encoding: str
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    stamps: dict[str, list[int]] = field(default_factory=dict)  # per TF child frame ("" otherwise)
+    skipped: Counter[str] = field(default_factory=Counter)
+
+    def add_time(self, t: int) -> None:
+        self.first_ns = t if self.first_ns is None else min(self.first_ns, t)
+        self.last_ns = t if self.last_ns is None else max(self.last_ns, t)
+
+
+def _header_stamp(msg: Any) -> int | None:
+    header = getattr(msg, "header", None)
+    if header is None and isinstance(msg, dict):
+        header = msg.get("header")
+    if header is None:
+        return None
+    stamp = header.get("stamp") if isinstance(header, dict) else getattr(header, "stamp", None)
+    if stamp is None:
+        return None
+    try:
+        return stamp_ns(stamp)
+    except RecordingError:
+        return None
+
+
+def _stamp_problems(stamps: dict[str, list[int]]) -> dict[str, int]:
+    """Zero, non-monotonic and duplicate header stamps, counted per stream (TF: per child frame)."""
+    out = {"zero": 0, "non_monotonic": 0, "duplicate": 0}
+    for series in stamps.values():
+        s = np.asarray(series, dtype=np.int64)
+        d = np.diff(s)
+        out["zero"] += int(np.sum(s == 0))
+        out["non_monotonic"] += int(np.sum(d < 0))
+        out["duplicate"] += int(np.sum(d == 0))
+    return out
+
+
+def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
+    """Summary of one recording; a file that cannot be opened gives ``{"path", "error"}``."""
+    try:
+        rec = Recording(path)
+    except RecordingError as exc:
+        return {"path": str(path), "error": str(exc)}
+    stats: dict[str, _TopicStats] = {}
+    frames: Counter[tuple[str, str, str]] = Counter()
+    total = 0
+    try:
+        for m in rec.messages(decode=decode):
+            total += 1
+            st = stats.setdefault(m.topic, _TopicStats(m.msgtype, m.encoding))
+            st.count += 1
+            st.add_time(m.log_ns)
+            if m.msg is None:
+                st.skipped[m.skip_reason or "not decoded"] += 1
+                continue
+            if m.msgtype in TF_TYPES:
+                for tr in m.msg.transforms:
+                    frames[(m.topic, tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] += 1
+                    stamp = _header_stamp(tr)
+                    if stamp is not None:
+                        st.stamps.setdefault(tr.child_frame_id.lstrip("/"), []).append(stamp)
+            else:
+                stamp = _header_stamp(m.msg)
+                if stamp is not None:
+                    st.stamps.setdefault("", []).append(stamp)
+    except RecordingError as exc:
+        return {"path": str(path), "format": rec.format, "error": str(exc)}
+    starts = [s.first_ns for s in stats.values() if s.first_ns is not None]
+    ends = [s.last_ns for s in stats.values() if s.last_ns is not None]
+    topics = []
+    for name, st in sorted(stats.items()):
+        span = ((st.last_ns or 0) - (st.first_ns or 0)) / 1e9
+        entry: dict[str, Any] = {
+            "topic": name,
+            "type": st.msgtype,
+            "encoding": st.encoding,
+            "count": st.count,
+            "rate_hz": (st.count - 1) / span if span > 0 else 0.0,
+            "start_s": (st.first_ns or 0) / 1e9,
+            "end_s": (st.last_ns or 0) / 1e9,
+            "decoded": st.count - sum(st.skipped.values()),
+        }
+        if st.skipped:
+            entry["undecodable"] = dict(st.skipped)
+        if st.stamps:
+            entry["stamp_problems"] = _stamp_problems(st.stamps)
+        topics.append(entry)
+    out: dict[str, Any] = {
+        "path": str(path),
+        "format": rec.format,
+        "messages": total,
+        "start_s": min(starts) / 1e9 if starts else None,
+        "end_s": max(ends) / 1e9 if ends else None,
+        "topics": topics,
+        "tf_frames": [{"topic": t, "parent": p, "child": c, "count": n} for (t, p, c), n in sorted(frames.items())],
+    }
+    if rec.truncated:
+        out["truncated"] = rec.truncated
+    return out
+
+
+def suggest_map(summary: dict[str, Any]) -> str:
+    """A starting topic map (TOML) from one file's summary; roles guessed from topic and frame names."""
+    lines = ['world_frame = "world"', ""]
+    frames = summary.get("tf_frames", [])
+    parents = {f["parent"] for f in frames}
+    if frames:
+        roots = sorted(parents - {f["child"] for f in frames})
+        if roots:
+            lines[0] = f'world_frame = "{roots[0]}"'
+    roles = {"hand": ("hand", "wrist", "ee", "tool"), "ball": ("ball",), "target": ("basket", "target", "goal")}
+    for role, words in roles.items():
+        hit = next((f for f in frames if any(w in f["child"].lower() for w in words)), None)
+        if hit is not None:
+            lines += [f"[{role}]", f'topic = "{hit["topic"]}"', f'child_frame = "{hit["child"]}"', ""]
+            continue
+        topic = next(
+            (
+                t
+                for t in summary.get("topics", [])
+                if any(w in t["topic"].lower() for w in words) and "Stamped" in t["type"]
+            ),
+            None,
+        )
+        if topic is not None:
+            lines += [f"[{role}]", f'topic = "{topic["topic"]}"', ""]
+    joints = next((t for t in summary.get("topics", []) if t["type"].endswith("JointState")), None)
+    if joints is not None:
+        lines += ["[joints]", f'topic = "{joints["topic"]}"', ""]
+    return "\n".join(lines)
+
+
+def format_text(summary: dict[str, Any]) -> str:
+    """A human-readable listing like ``mcap info`` / ``rosbag info``."""
+    if "topics" not in summary:
+        return f"ERROR {summary.get('error')}"
+    dur = (summary["end_s"] or 0) - (summary["start_s"] or 0)
+    lines = [
+        f"{summary['path']}",
+        f"  format {summary['format']}, {summary['messages']} messages over {dur:.3f} s"
+        + (f"  [TRUNCATED: {summary['truncated']}]" if summary.get("truncated") else ""),
+    ]
+    for t in summary["topics"]:
+        probs = t.get("stamp_problems", {})
+        flag = ", ".join(f"{k} {v}" for k, v in probs.items() if v)
+        bad = t["count"] - t["decoded"]
+        lines.append(
+            f"  {t['topic'] or '<unknown channel>':32s} {t['type'] or '?':36s} {t['count']:8d} msgs "
+            f"{t['rate_hz']:8.2f} Hz" + (f"  undecodable {bad}" if bad else "") + (f"  stamps: {flag}" if flag else "")
+        )
+    for f in summary.get("tf_frames", []):
+        lines.append(f"  tf {f['topic']}: {f['parent']} -> {f['child']} ({f['count']})")
+    return "\n".join(lines)
+
+
+def collect(paths: list[Path]) -> list[Path]:
+    """Files to inspect: the given files, bag folders, and recordings found inside other folders."""
+    out: list[Path] = []
+    for p in paths:
+        if p.is_dir() and not (p / "metadata.yaml").is_file():
+            out += sorted(q for q in p.rglob("*") if q.suffix in (".mcap", ".bag") and q.is_file())
+            out += sorted(q.parent for q in p.rglob("metadata.yaml"))
+        else:
+            out.append(p)
+    return out
+
+
+def finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x

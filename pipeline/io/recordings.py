@@ -1,0 +1,240 @@
+"""Reading recordings: MCAP (ROS 2 CDR, ROS 1, JSON; indexed or streamed), ROS 1 bags and ROS 2 bag folders.
+
+No container is parsed by hand: MCAP records come from ``mcap``'s stream reader (which also reads
+files without index or summary, and files cut short, up to the cut), their payloads from the
+``mcap_ros2`` / ``mcap_ros1`` decoders or JSON; bags come from ``rosbags`` (``AnyReader``, and its
+ROS 1 reader with the Noetic type store for old bags whose definitions say ``roslib/Header``).
+
+Every message read is yielded, decoded or with the reason it could not be.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pipeline.errors import PipelineError
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ROSBAG_MAGIC = b"#ROSBAG V2.0"
+FORMATS = ("mcap", "ros1", "rosbag2")
+
+
+class RecordingError(PipelineError, ValueError):
+    """A recording that cannot be read."""
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One message as read.
+
+    Attributes:
+        topic, msgtype: channel topic and message type (ROS 2 style ``pkg/msg/Name`` where known).
+        encoding: message encoding (``cdr``, ``ros1``, ``json``, or whatever the file says).
+        log_ns: log (receive) time, ns.
+        msg: the decoded message (attribute access), or ``None``.
+        skip_reason: why ``msg`` is ``None``.
+    """
+
+    topic: str
+    msgtype: str
+    encoding: str
+    log_ns: int
+    msg: Any
+    skip_reason: str | None = None
+
+
+def detect_format(path: Path) -> str:
+    """``mcap``, ``ros1`` or ``rosbag2`` from the file's magic bytes (or a bag folder's metadata.yaml)."""
+    path = Path(path)
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return "rosbag2"
+        raise RecordingError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag")
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        head = f.read(16)
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(ROSBAG_MAGIC):
+        return "ros1"
+    if head.startswith(b"SQLite format 3"):
+        if (path.parent / "metadata.yaml").is_file():
+            return "rosbag2"
+        raise RecordingError(f"{path}: an SQLite file without metadata.yaml beside it is not a ROS 2 bag")
+    raise RecordingError(f"{path}: not an MCAP file, ROS 1 bag or ROS 2 bag (unknown magic bytes {head[:8]!r})")
+
+
+class Recording:
+    """A recording opened for reading; iterate :meth:`messages` (each call is a new pass).
+
+    After a pass, ``truncated`` holds the reason if the file ended before its last record.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.format = detect_format(self.path)
+        self.truncated: str | None = None
+
+    def messages(self, topics: set[str] | None = None, decode: bool = True) -> Iterator[RawMessage]:
+        self.truncated = None
+        if self.format == "mcap":
+            yield from self._mcap(topics, decode)
+        else:
+            yield from self._bag(topics, decode)
+
+    # MCAP -------------------------------------------------------------------------------------
+    def _mcap(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
+        from mcap.exceptions import McapError
+        from mcap.records import Channel, Message, Schema
+        from mcap.stream_reader import StreamReader
+
+        schemas: dict[int, Any] = {}
+        channels: dict[int, Any] = {}
+        decoders: dict[int, tuple[Callable[[bytes], Any] | None, str | None]] = {}
+        with open(self.path, "rb") as f:
+            records = StreamReader(f, skip_magic=False).records
+            while True:
+                try:
+                    rec = next(records)
+                except StopIteration:
+                    break
+                except (McapError, struct.error, EOFError, ValueError) as exc:
+                    self.truncated = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                    break
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is None:
+                        yield RawMessage("", "", "", rec.log_time, None, f"message on unknown channel {rec.channel_id}")
+                        continue
+                    if topics is not None and ch.topic not in topics:
+                        continue
+                    schema = schemas.get(ch.schema_id)
+                    msgtype = _ros2_name(schema.name) if schema is not None else ""
+                    if not decode:
+                        yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, None, "not decoded")
+                        continue
+                    if ch.id not in decoders:
+                        decoders[ch.id] = _mcap_decoder(ch, schema)
+                    fn, why = decoders[ch.id]
+                    if fn is None:
+                        yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, None, why)
+                        continue
+                    try:
+                        msg = fn(rec.data)
+                    except Exception as exc:  # a payload the decoder rejects is skipped, with its reason
+                        yield RawMessage(
+                            ch.topic, msgtype, ch.message_encoding, rec.log_time, None, f"decode failed: {exc}"
+                        )
+                        continue
+                    yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, msg)
+
+    # Bags -------------------------------------------------------------------------------------
+    def _bag(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
+        from rosbags.highlevel import AnyReader, AnyReaderError
+
+        encoding = "ros1" if self.format == "ros1" else "cdr"
+        target = self.path if self.format == "ros1" or self.path.is_dir() else self.path.parent
+        try:
+            reader = AnyReader([target])
+            reader.open()
+        except AnyReaderError as exc:
+            if self.format == "ros1" and "is unknown" in str(exc):
+                yield from self._ros1_noetic(topics, decode)
+                return
+            raise RecordingError(f"{self.path}: {exc}") from exc
+        try:
+            conns = [c for c in reader.connections if topics is None or c.topic in topics]
+            for conn, log_ns, raw in reader.messages(connections=conns):
+                if not decode:
+                    yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, None, "not decoded")
+                    continue
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as exc:  # rosbags raises several types for bad payloads
+                    yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, None, f"decode failed: {exc}")
+                    continue
+                yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, msg)
+        finally:
+            reader.close()
+
+    def _ros1_noetic(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
+        """Old ROS 1 bags whose definitions say ``roslib/Header``: decode with the Noetic type store."""
+        from rosbags.rosbag1 import Reader, ReaderError
+        from rosbags.typesys import Stores, get_typestore
+
+        store = get_typestore(Stores.ROS1_NOETIC)
+        try:
+            reader = Reader(self.path)
+            reader.open()
+        except ReaderError as exc:
+            raise RecordingError(f"{self.path}: {exc}") from exc
+        try:
+            conns = [c for c in reader.connections if topics is None or c.topic in topics]
+            for conn, log_ns, raw in reader.messages(connections=conns):
+                if not decode:
+                    yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, None, "not decoded")
+                    continue
+                if conn.msgtype not in store.types:
+                    yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, None, f"unknown type {conn.msgtype}")
+                    continue
+                try:
+                    msg = store.deserialize_ros1(raw, conn.msgtype)
+                except Exception as exc:  # layout differs from the Noetic definition
+                    yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, None, f"decode failed: {exc}")
+                    continue
+                yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, msg)
+        finally:
+            reader.close()
+
+
+def _ros2_name(name: str) -> str:
+    """``pkg/Name`` -> ``pkg/msg/Name`` (ROS 1 schema names); other names unchanged."""
+    parts = name.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else name
+
+
+def _mcap_decoder(channel: Any, schema: Any) -> tuple[Callable[[bytes], Any] | None, str | None]:
+    enc = channel.message_encoding
+    if enc == "json":
+        return (lambda data: json.loads(data)), None
+    if schema is None:
+        return None, f"schemaless channel with message encoding '{enc}'"
+    try:
+        if enc == "cdr" and schema.encoding == "ros2msg":
+            from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+            fn = Ros2Factory().decoder_for(enc, schema)
+        elif enc == "ros1" and schema.encoding == "ros1msg":
+            from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+
+            fn = Ros1Factory().decoder_for(enc, schema)
+        else:
+            return None, f"no decoder for message encoding '{enc}' with schema encoding '{schema.encoding}'"
+    except Exception as exc:  # the decoder factories raise their own types for bad schemas
+        return None, f"schema '{schema.name}' cannot be parsed: {exc}"
+    if fn is None:
+        return None, f"no decoder for message encoding '{enc}'"
+    return fn, None
+
+
+def stamp_ns(stamp: Any) -> int:
+    """Nanoseconds of a ROS time, whichever library decoded it (sec/nanosec, secs/nsecs, to_nsec)."""
+    if hasattr(stamp, "nanosec"):
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    if hasattr(stamp, "nsecs"):
+        return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)
+    if hasattr(stamp, "to_nsec"):
+        return int(stamp.to_nsec())
+    if isinstance(stamp, dict):
+        return int(stamp.get("sec", 0)) * 1_000_000_000 + int(stamp.get("nanosec", stamp.get("nsec", 0)))
+    raise RecordingError(f"unrecognized time stamp {stamp!r}")

@@ -1,0 +1,90 @@
+"""`pipeline inspect` on real third-party files (skipped without ../shared) and on files written here."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from pipeline.cli import cli
+from pipeline.inspection import inspect_file, suggest_map
+
+from .conftest import SHARED
+
+EXTERNAL = SHARED / "data" / "external"
+needs_shared = pytest.mark.skipif(not EXTERNAL.is_dir(), reason="../shared/data/external is not present")
+
+
+@needs_shared
+def test_conformance_message_counts_match_expected_records():
+    files = sorted((EXTERNAL / "mcap-conformance").glob("*/*.mcap"))
+    assert len(files) == 416
+    for f in files:
+        expected = json.loads(f.with_suffix(".json").read_text())["records"]
+        n = sum(1 for r in expected if r["type"] == "Message")
+        s = inspect_file(f)
+        assert "error" not in s, f
+        assert s["messages"] == n, f
+        assert sum(t["count"] for t in s["topics"]) == n
+
+
+@needs_shared
+def test_bags_report_topics_with_counts_of_rosbags():
+    from rosbags.highlevel import AnyReader
+
+    bags = EXTERNAL / "bags"
+    s = inspect_file(bags / "rosbag.js" / "example-lz4.bag")
+    with AnyReader([bags / "rosbag.js" / "example-lz4.bag"]) as r:
+        expected: dict[str, int] = {}
+        for c in r.connections:
+            expected[c.topic] = expected.get(c.topic, 0) + c.msgcount
+    assert {t["topic"]: t["count"] for t in s["topics"]} == expected
+    assert {(f["parent"], f["child"]) for f in s["tf_frames"]} == {
+        ("world", "turtle1"),
+        ("world", "turtle2"),
+        ("turtle1", "carrot"),
+    }
+    tf = next(t for t in s["topics"] if t["topic"] == "/tf")
+    assert tf["type"] == "tf/msg/tfMessage" and tf["rate_hz"] == pytest.approx(125, rel=0.01)
+    # old bag with roslib/Header definitions
+    old = inspect_file(bags / "robot_state_publisher" / "joint_states_indexed.bag")
+    assert old["messages"] == 1598 and old["topics"][0]["decoded"] == 1598
+    zero = inspect_file(bags / "more-dmps" / "C-Shape-1_poses.bag")
+    assert zero["topics"][0]["stamp_problems"]["zero"] == 150
+
+
+@needs_shared
+def test_truncated_and_unindexed_files():
+    web = EXTERNAL / "bags" / "rosbag-analyzer-web"
+    cut = inspect_file(web / "test_sample_truncated.mcap")
+    assert cut["messages"] == 14 and "truncated" in cut
+    for name in ("test_truncated.bag", "test_unindexed.bag"):
+        s = inspect_file(web / name)
+        assert s["error"].endswith("Bag is not indexed, reindex before reading.")
+    res = CliRunner().invoke(cli, ["inspect", str(web / "test_unindexed.bag")])
+    assert res.exit_code == 1 and "test_unindexed.bag: Bag is not indexed" in res.output
+
+
+def test_inspect_json_of_a_file_written_here(tmp_path: Path, library_05m):
+    from pipeline.synthesize import synthesize, write_mcap
+
+    path = write_mcap(synthesize(library_05m, [[3.0, 1.0]])[0], tmp_path / "t.mcap", "lib")
+    res = CliRunner().invoke(cli, ["inspect", "--json", str(path)])
+    assert res.exit_code == 0
+    doc = json.loads(res.output)
+    f = doc["files"][0]
+    assert set(f) >= {"path", "format", "messages", "start_s", "end_s", "topics"}
+    topics = {t["topic"]: t for t in f["topics"]}
+    assert topics["/synthesized/hand"]["rate_hz"] == pytest.approx(500, rel=1e-3)
+    assert topics["/goal"]["count"] == 1 and topics["/goal"]["encoding"] == "cdr"
+    assert all(set(t) >= {"topic", "type", "encoding", "count", "rate_hz"} for t in f["topics"])
+    assert "[hand]" in suggest_map(f)
+
+
+def test_not_a_recording(tmp_path: Path):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"hello world, not mcap")
+    s = inspect_file(p)
+    assert "unknown magic bytes" in s["error"] and str(p) in s["error"]
