@@ -236,5 +236,6 @@ def stamp_ns(stamp: Any) -> int:
     if hasattr(stamp, "to_nsec"):
         return int(stamp.to_nsec())
     if isinstance(stamp, dict):
-        return int(stamp.get("sec", 0)) * 1_000_000_000 + int(stamp.get("nanosec", stamp.get("nsec", 0)))
+        frac = stamp.get("nanosec", stamp.get("nsec", 0))
+        return int(stamp.get("sec", 0)) * 1_000_000_000 + int(frac or 0)
     raise RecordingError(f"unrecognized time stamp {stamp!r}")
