@@ -54,6 +54,8 @@ def cli() -> None:
 
     \b
     Data flows one way:
+      inspect FILE...     what a recording holds   -> text or --json
+      ingest FILE...      recordings               -> INGESTED/ (Parquet)
       simulate            designed demonstrations  -> DEMOS/ (Parquet)
       build DEMOS         common-knot library      -> LIB/ (Parquet + manifest.json)
       synthesize LIB      movement for a new goal  -> .mcap (ROS 2, opens in Foxglove)
@@ -201,6 +203,44 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
     failed = [s for s in summaries if "error" in s]
     if failed:
         raise click.ClickException(f"{failed[0]['path']}: {failed[0]['error'].split(': ', 1)[-1]}")
+
+
+@cli.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--map", "map_path", type=click.Path(path_type=Path), required=True, help="Topic map (TOML).")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Ingested folder to write.")
+@click.option("--keep-going", is_flag=True, help="Ingest every good recording and list the bad ones.")
+@click.option("--workers", type=int, help="Parallel processes [default: one per core, at most one per file].")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def ingest(
+    inputs: tuple[Path, ...], map_path: Path, out: Path, keep_going: bool, workers: int | None, quiet: bool
+) -> None:
+    """Recordings (MCAP, ROS 1 .bag, ROS 2 bag folders; files or folders of them) -> canonical Parquet.
+
+    \b
+    The topic map (TOML) names a topic per role and, for TF topics, the child frame:
+      world_frame = "world"
+      [hand]                       # required: the throwing hand / end effector
+      topic = "/tf"
+      child_frame = "mocap/right_hand"
+      [ball]   topic = "/vicon/ball/ball"
+      [target] topic = "/basket/position"
+      [joints] topic = "/joint_states"
+      [release] topic = "/gripper/release"
+    Positions (PoseStamped, PointStamped, TransformStamped, Vector3Stamped, Odometry, TF) are
+    resolved into world_frame through /tf and /tf_static. Time: header stamps, or log times with
+    time = "log" or when all stamps are zero. Every message is used or counted as skipped with a
+    reason (report.md, accounting.parquet); gaps are reported, never filled.
+    """
+    from pipeline import ingest as stage
+
+    topic_map = stage.TopicMap.load(map_path)
+    done, errors = stage.run(list(inputs), topic_map, out, keep_going, workers, _progress(quiet))
+    read = sum(r.messages_read for r in done)
+    used = sum(r.messages_used for r in done)
+    click.echo(f"wrote {out}: {len(done)} recording(s), {read} messages read, {used} used, {read - used} skipped")
+    for e in errors:
+        click.echo(f"failed: {e}", err=True)
 
 
 @cli.group()
