@@ -68,18 +68,51 @@ def cli() -> None:
 
 @cli.command()
 @click.option("--grid", "spacing", type=float, default=0.5, show_default=True, help="Spacing of the basket grid, m.")
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Demonstrations folder to write.")
-def simulate(spacing: float, out: Path) -> None:
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Folder to write.")
+@click.option("--as-recording", is_flag=True, help="Write raw recordings (MCAP and ROS 1 bag) instead of tables.")
+@click.option("--throws-per-file", type=int, default=5, show_default=True, help="With --as-recording.")
+@click.option("--rate", type=float, default=500.0, show_default=True, help="Mocap frame rate, Hz (--as-recording).")
+@click.option("--noise-mm", type=float, default=1.5, show_default=True, help="Marker noise (std), mm.")
+@click.option("--gaps", type=int, default=1, show_default=True, help="Occlusion gaps of the hand per throw.")
+@click.option("--misses", type=int, default=0, show_default=True, help="Throws per file that miss the basket.")
+@click.option("--format", "formats", type=click.Choice(["mcap", "bag", "both"]), default="both", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+def simulate(
+    spacing: float,
+    out: Path,
+    as_recording: bool,
+    throws_per_file: int,
+    rate: float,
+    noise_mm: float,
+    gaps: int,
+    misses: int,
+    formats: str,
+    seed: int,
+) -> None:
     """Designed throwing demonstrations of the paper's simulation (§IV-A).
 
     One throw per basket on a grid over the 4 x 2 m area with lower-left corner (1.2, 0.1) m, thrown
     by an arm at (-0.5, 0.1) m; hand path sampled at 500 Hz. --grid 1.0, 0.5 and 0.25 give the
     paper's 15, 45 and 153 examples.
+
+    With --as-recording the throws are written as a lab would record them: continuous sessions
+    with rest between throws, hand and ball on /tf (mocap frame on /tf_static), the basket as a
+    PointStamped, marker noise and occlusion gaps; plus topic_map.toml and truth.json.
     """
     from pipeline import simulate as stage
 
-    demos = stage.run(spacing, out)
-    click.echo(f"wrote {len(demos)} demonstrations to {out}")
+    if not as_recording:
+        demos = stage.run(spacing, out)
+        click.echo(f"wrote {len(demos)} demonstrations to {out}")
+        return
+    from pipeline.core.session import SessionOptions
+
+    options = SessionOptions(
+        rate_hz=rate, noise_m=noise_mm / 1000, gaps=gaps, misses=tuple(range(1, 1 + 2 * misses, 2))
+    )
+    fmt = ("mcap", "bag") if formats == "both" else (formats,)
+    paths = stage.simulate_recordings(spacing, out, throws_per_file, options, fmt, seed)
+    click.echo(f"wrote {len(paths)} recording(s), topic_map.toml and truth.json to {out}")
 
 
 @cli.command()

@@ -278,12 +278,14 @@ def ingest_file(path: Path, topic_map: TopicMap, recording_id: str | None = None
     used_tf: set[int] = set()
     world = topic_map.world_frame
 
-    def chain(frame: str, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-        """World <- frame at stamps ``at``; marks the TF messages it uses."""
+    def chain(
+        frame: str, at: NDArray[np.int64], child: str | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """World <- frame at stamps ``at`` (``child``: the frame below it, for messages); marks TF used."""
         t = np.zeros((len(at), 3))
         q = np.tile([0.0, 0.0, 0.0, 1.0], (len(at), 1))
         valid = np.ones(len(at), dtype=bool)
-        seen = [frame]
+        seen = [child, frame] if child else [frame]
         while frame != world:
             if frame not in edges:
                 raise IngestError(
@@ -332,7 +334,7 @@ def ingest_file(path: Path, topic_map: TopicMap, recording_id: str | None = None
                 if anc in edges:
                     stamps, _, _, msg_idx = edges[anc].arrays()
                     et, eq = np.repeat(et[-1:], len(stamps), 0), np.repeat(eq[-1:], len(stamps), 0)
-            pt, pq, ok = chain(edges[rchild].parent, stamps)
+            pt, pq, ok = chain(edges[rchild].parent, stamps, rchild)
             wt, wq_tf = tf.compose(pt, pq, et, eq)
             wq: NDArray[np.float64] | None = wq_tf
             log = np.asarray(log_times, dtype=np.int64)[msg_idx]
@@ -578,10 +580,12 @@ def collect_inputs(inputs: list[Path]) -> list[Path]:
 
 
 def _unique_ids(paths: list[Path]) -> list[str]:
+    """File stems, or whole names where stems collide (``a.mcap`` beside ``a.bag``), made unique."""
+    stems = Counter(p.stem for p in paths)
     ids: list[str] = []
     for p in paths:
-        base, k = p.stem if p.is_file() else p.name, 1
-        name = base
+        base = p.stem if stems[p.stem] == 1 else p.name
+        name, k = base, 1
         while name in ids:
             k += 1
             name = f"{base}_{k}"
