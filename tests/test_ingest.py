@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -192,8 +191,10 @@ def test_ros1_bag_with_joint_states_and_release_events(tmp_path):
         ch = w.add_connection("/ee", "geometry_msgs/msg/PointStamped", typestore=ts)
         cr = w.add_connection("/release", "std_msgs/msg/Header", typestore=ts)
         for k in range(10):
-            js = T["sensor_msgs/msg/JointState"](header=header(k), name=[f"joint_{i}" for i in range(1, 8)],
-                                                 position=np.arange(7.0) * k, velocity=np.ones(7), effort=np.zeros(0))  # fmt: skip
+            names = [f"joint_{i}" for i in range(1, 8)]
+            js = T["sensor_msgs/msg/JointState"](
+                header=header(k), name=names, position=np.arange(7.0) * k, velocity=np.ones(7), effort=np.zeros(0)
+            )
             t = 5 * 10**9 + k * 10**7
             w.write(cj, t, ts.serialize_ros1(js, "sensor_msgs/msg/JointState"))
             pt = T["geometry_msgs/msg/PointStamped"](

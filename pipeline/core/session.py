@@ -107,7 +107,7 @@ def simulate_session(
             x = np.arange(n) / n
             hand_parts.append(_min_jerk(prev_end, start, x))
             ball_parts.append(np.full((n, 3), np.nan))
-            time_parts.append(clock + dt * np.arange(n))
+            time_parts.append(np.asarray(clock + dt * np.arange(n), dtype=np.float64))
             basket_events.append((clock + options.fetch_s / 2, basket))
             clock += n * dt
         else:
@@ -116,7 +116,7 @@ def simulate_session(
         n_rest = round(rest / dt)
         hand_parts.append(np.repeat(start[None], n_rest, 0))
         ball_parts.append(np.repeat(start[None], n_rest, 0))
-        time_parts.append(clock + dt * np.arange(n_rest))
+        time_parts.append(np.asarray(clock + dt * np.arange(n_rest), dtype=np.float64))
         clock += n_rest * dt
         # The throw, sampled on the session's frame grid.
         t0 = clock
