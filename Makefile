@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    := out/demo
 
-.PHONY: install demo test bench lint clean
+.PHONY: install demo test bench lint clean recordings
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,10 +16,12 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
+	$(BIN)/pipeline inspect recordings/sim/session_00.mcap
+	$(BIN)/pipeline ingest recordings/sim --map recordings/sim/topic_map.toml --out $(OUT)/ingested
 	$(BIN)/pipeline simulate --grid 0.5 --out $(OUT)/demos
 	$(BIN)/pipeline build $(OUT)/demos --out $(OUT)/library
 	$(BIN)/pipeline synthesize $(OUT)/library --goal 3.1,1.25 --out $(OUT)/throw_3.1_1.25.mcap
-	@echo "demo outputs in $(OUT)/ (open the .mcap in Foxglove)"
+	@echo "demo outputs in $(OUT)/: ingested/report.md, library/, throw_3.1_1.25.mcap (opens in Foxglove)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -32,6 +34,9 @@ lint: $(STAMP)
 	$(BIN)/ruff check pipeline tests
 	$(BIN)/ruff format --check pipeline tests
 	$(BIN)/mypy
+
+recordings: $(STAMP)
+	$(BIN)/pipeline simulate --grid 0.5 --as-recording --rate 250 --throws-per-file 9 --misses 1 --bag-files 1 --out recordings/sim
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

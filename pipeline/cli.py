@@ -76,6 +76,7 @@ def cli() -> None:
 @click.option("--gaps", type=int, default=1, show_default=True, help="Occlusion gaps of the hand per throw.")
 @click.option("--misses", type=int, default=0, show_default=True, help="Throws per file that miss the basket.")
 @click.option("--format", "formats", type=click.Choice(["mcap", "bag", "both"]), default="both", show_default=True)
+@click.option("--bag-files", type=int, help="Write ROS 1 bags of the first N sessions only [default: all].")
 @click.option("--seed", type=int, default=0, show_default=True)
 def simulate(
     spacing: float,
@@ -87,6 +88,7 @@ def simulate(
     gaps: int,
     misses: int,
     formats: str,
+    bag_files: int | None,
     seed: int,
 ) -> None:
     """Designed throwing demonstrations of the paper's simulation (§IV-A).
@@ -111,7 +113,7 @@ def simulate(
         rate_hz=rate, noise_m=noise_mm / 1000, gaps=gaps, misses=tuple(range(1, 1 + 2 * misses, 2))
     )
     fmt = ("mcap", "bag") if formats == "both" else (formats,)
-    paths = stage.simulate_recordings(spacing, out, throws_per_file, options, fmt, seed)
+    paths = stage.simulate_recordings(spacing, out, throws_per_file, options, fmt, seed, bag_files=bag_files)
     click.echo(f"wrote {len(paths)} recording(s), topic_map.toml and truth.json to {out}")
 
 

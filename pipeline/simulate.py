@@ -52,16 +52,17 @@ def simulate_recordings(
     formats: tuple[str, ...] = ("mcap", "bag"),
     seed: int = 0,
     scenario: ThrowScenario = ThrowScenario(),
+    bag_files: int | None = None,
 ) -> list[Path]:
     """Continuous recordings of the grid's throws (baskets in random order), ``throws_per_file`` per file.
 
     Writes ``session_NN.mcap`` and/or ``session_NN.bag``, ``topic_map.toml`` and ``truth.json`` (the
     true start, end and release time of every throw, its goal and where the ball landed) into ``out``.
+    ``bag_files`` limits the ROS 1 bags to the first sessions (all by default).
     """
     rng = np.random.default_rng(seed)
     goals = scenario.area_grid(spacing)[rng.permutation(len(scenario.area_grid(spacing)))]
     chunks = [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
-    written: list[Path] = []
 
     def fill(tmp: Path) -> None:
         truth = []
@@ -70,7 +71,7 @@ def simulate_recordings(
             name = f"session_{k:02d}"
             if "mcap" in formats:
                 mocap_recording.write_mcap(session, tmp / f"{name}.mcap", options.latency_ms, seed + k)
-            if "bag" in formats:
+            if "bag" in formats and (bag_files is None or k < bag_files):
                 mocap_recording.write_bag(session, tmp / f"{name}.bag", options.latency_ms, seed + k)
             epoch = mocap_recording.EPOCH_NS / 1e9
             truth.append(
@@ -96,6 +97,4 @@ def simulate_recordings(
         (tmp / "truth.json").write_text(json.dumps(truth, indent=2))
 
     write_atomic_dir(out, fill)
-    for k in range(len(chunks)):
-        written += [out / f"session_{k:02d}.{ext}" for ext in formats]
-    return written
+    return sorted(p for p in out.iterdir() if p.suffix in (".mcap", ".bag"))

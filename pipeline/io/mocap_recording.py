@@ -105,7 +105,7 @@ def write_mcap(session: Session, path: Path, latency_ms: tuple[float, float] = (
 
 
 def write_bag(session: Session, path: Path, latency_ms: tuple[float, float] = (1.0, 1.5), seed: int = 0) -> Path:
-    """The same session as a ROS 1 bag (``rosbags`` writer, Noetic types plus tf2_msgs/TFMessage)."""
+    """The same session as a ROS 1 bag with LZ4 chunks (``rosbags`` writer, Noetic types plus tf2_msgs/TFMessage)."""
     store = get_typestore(Stores.ROS1_NOETIC)
     store.register(get_types_from_msg(_TF2_MSG, "tf2_msgs/msg/TFMessage"))
     T = store.types
@@ -132,7 +132,9 @@ def write_bag(session: Session, path: Path, latency_ms: tuple[float, float] = (1
     tmp.unlink()  # the rosbags writer refuses to overwrite
     ident = np.array([0.0, 0.0, 0.0, 1.0])
     try:
-        with Ros1Writer(tmp) as w:
+        writer = Ros1Writer(tmp)
+        writer.set_compression(Ros1Writer.CompressionFormat.LZ4)
+        with writer as w:
             c_static = w.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=store, latching=1)
             c_tf = w.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=store)
             c_basket = w.add_connection("/basket/position", "geometry_msgs/msg/PointStamped", typestore=store)
