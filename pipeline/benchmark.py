@@ -245,3 +245,43 @@ def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
     tmp = path.with_name(f".{path.name}.partial")
     tmp.write_text(json.dumps(current + entries, indent=2))
     tmp.replace(path)
+
+
+def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeats: int = 3) -> list[dict[str, Any]]:
+    """Ingest time per message of each file against plain ``rosbags`` ``AnyReader`` deserialization of the
+    same file in the same run (best of ``repeats``, one process each)."""
+    from rosbags.highlevel import AnyReader
+
+    from pipeline.ingest import TopicMap, ingest_file
+
+    topic_map = TopicMap.load(topic_map_path)
+    entries = []
+    for path in files:
+        base = ours = float("inf")
+        n = 0
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            with AnyReader([path]) as reader:
+                n = 0
+                for conn, _, raw in reader.messages():
+                    reader.deserialize(raw, conn.msgtype)
+                    n += 1
+            base = min(base, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            rec = ingest_file(path, topic_map)
+            ours = min(ours, time.perf_counter() - t0)
+        if rec.messages_read != n:
+            raise RuntimeError(f"{path}: ingest read {rec.messages_read} messages, AnyReader {n}")
+        entries.append(
+            {
+                "name": f"ingest_{path.suffix.lstrip('.')}_per_message",
+                "value": ours / n,
+                "unit": "s/message",
+                "baseline": "rosbags AnyReader messages() + deserialize() of the same file",
+                "baseline_value": base / n,
+                "ratio": base / ours,
+                "detail": {"file": str(path), "messages": n, "msgs_per_s": n / ours, "baseline_msgs_per_s": n / base},
+            }
+        )
+    merge_bench(out_json, entries)
+    return entries

@@ -61,6 +61,7 @@ def cli() -> None:
       synthesize LIB      movement for a new goal  -> .mcap (ROS 2, opens in Foxglove)
       benchmark ude2007   the paper's Tables I-II  -> reports/ude2007/
       benchmark speed     batched vs naive solve   -> reports/bench.json
+      benchmark ingest    ingest vs rosbags        -> reports/bench.json
 
     Units are SI (m, s, rad), frames follow REP 103 (world: z up).
     """
@@ -320,6 +321,24 @@ def bench_speed(out: Path) -> None:
         click.echo(
             f"{e['name']}: {e['value'] * 1e3:.3f} ms/goal vs {e['baseline_value'] * 1e3:.1f} ms/goal naive "
             f"-> {e['ratio']:.0f}x (max difference {e['detail']['max_abs_difference']:.1e})"
+        )
+    click.echo(f"wrote {out}")
+
+
+@benchmark.command("ingest")
+@click.argument("files", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--map", "map_path", type=click.Path(path_type=Path), default=Path("recordings/sim/topic_map.toml"))
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+def bench_ingest(files: tuple[Path, ...], map_path: Path, out: Path) -> None:
+    """Ingest throughput against rosbags AnyReader deserialization of the same files (same run)."""
+    from pipeline import benchmark as stage
+
+    paths = list(files) or [Path("recordings/sim/session_00.mcap"), Path("recordings/sim/session_00.bag")]
+    for e in stage.ingest_speed(out, paths, map_path):
+        d = e["detail"]
+        click.echo(
+            f"{e['name']}: {d['msgs_per_s']:.0f} msg/s vs {d['baseline_msgs_per_s']:.0f} msg/s AnyReader "
+            f"-> {e['ratio']:.2f}x ({d['messages']} messages)"
         )
     click.echo(f"wrote {out}")
 

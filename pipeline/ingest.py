@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from pipeline.core import transforms as tf
 from pipeline.errors import PipelineError
+from pipeline.io import fastmsg
 from pipeline.io.recordings import Recording, RecordingError, stamp_ns
 from pipeline.io.tables import make_table, write_dataset
 
@@ -135,13 +136,30 @@ def _position_of(msgtype: str, msg: Any) -> tuple[str, tuple[float, ...], tuple[
     raise IngestError(f"unsupported position type {msgtype}")
 
 
+def _tf_records(msg: Any) -> list[fastmsg.Record]:
+    """``(parent, child, stamp_ns, xyz, xyzw)`` of every transform in a decoded TF message."""
+    out: list[fastmsg.Record] = []
+    for tr in _get(msg, "transforms"):
+        header, tt = _get(tr, "header"), _get(tr, "transform")
+        out.append(
+            (
+                str(_get(header, "frame_id")),
+                str(_get(tr, "child_frame_id")),
+                stamp_ns(_get(header, "stamp")),
+                _xyz(_get(tt, "translation")),
+                _xyzw(_get(tt, "rotation")),
+            )
+        )
+    return out
+
+
 @dataclass
 class _Edge:
     parent: str
     static: bool
     times: list[int] = field(default_factory=list)
-    t: list[tuple[float, float, float]] = field(default_factory=list)
-    q: list[tuple[float, float, float, float]] = field(default_factory=list)
+    t: list[tuple[float, ...]] = field(default_factory=list)
+    q: list[tuple[float, ...]] = field(default_factory=list)
     msg_index: list[int] = field(default_factory=list)
 
     def arrays(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
@@ -200,45 +218,39 @@ def ingest_file(path: Path, topic_map: TopicMap, recording_id: str | None = None
     topic_of: list[tuple[str, str]] = []
     log_times: list[int] = []
     edges: dict[str, _Edge] = {}
-    tf_children: dict[int, list[str]] = {}
     raw_pos: dict[str, list[tuple[int, int, int, str, tuple[float, ...], tuple[float, ...] | None]]] = {}
     joints: list[tuple[int, int, int, list[str], list[float], list[float] | None]] = []
     events: list[tuple[int, int, int, str, str]] = []
     seen_topics: dict[str, str] = {}
-    first = last = None
     try:
         for i, m in enumerate(rec.messages()):
             topic_of.append((m.topic, m.msgtype))
             log_times.append(m.log_ns)
-            seen_topics.setdefault(m.topic, m.msgtype)
-            first = m.log_ns if first is None else min(first, m.log_ns)
-            last = m.log_ns if last is None else max(last, m.log_ns)
+            if m.topic not in seen_topics:
+                seen_topics[m.topic] = m.msgtype
             specs = role_topics.get(m.topic, [])
             is_tf = m.msgtype in TF_TYPES
-            if m.msg is None:
+            if not is_tf and not specs:
+                outcome.append("skip:topic not in the topic map")
+                continue
+            fast = fastmsg.decode(m.encoding, m.msgtype, m.data) if m.data is not None else None
+            if fast is None and m.msg is None:
                 outcome.append(f"skip:undecodable ({m.skip_reason})")
                 continue
             if is_tf:
-                static = m.topic.endswith("tf_static")
-                children = []
-                for tr in _get(m.msg, "transforms"):
-                    child = str(_get(tr, "child_frame_id")).lstrip("/")
-                    parent = str(_get(_get(tr, "header"), "frame_id")).lstrip("/")
-                    edge = edges.setdefault(child, _Edge(parent, static))
-                    if edge.parent != parent:
+                for parent, child, st, xyz, quat in fast if fast is not None else _tf_records(m.msg):
+                    if child[:1] == "/" or parent[:1] == "/":
+                        child, parent = child.lstrip("/"), parent.lstrip("/")
+                    edge = edges.get(child)
+                    if edge is None:
+                        edge = edges[child] = _Edge(parent, m.topic.endswith("tf_static"))
+                    elif edge.parent != parent:
                         raise IngestError(f"{path}: TF frame '{child}' has two parents, '{edge.parent}' and '{parent}'")
-                    st = stamp_ns(_get(_get(tr, "header"), "stamp"))
-                    tt = _get(tr, "transform")
                     edge.times.append(st)
-                    edge.t.append(_xyz(_get(tt, "translation")))
-                    edge.q.append(_xyzw(_get(tt, "rotation")))
+                    edge.t.append(xyz)
+                    edge.q.append(quat if quat is not None else (0.0, 0.0, 0.0, 1.0))
                     edge.msg_index.append(i)
-                    children.append(child)
-                tf_children[i] = children
                 outcome.append("tf")
-                continue
-            if not specs:
-                outcome.append("skip:topic not in the topic map")
                 continue
             spec = specs[0]
             if spec.role == "release":
@@ -262,8 +274,12 @@ def ingest_file(path: Path, topic_map: TopicMap, recording_id: str | None = None
                         f"{path}: topic {m.topic} of role {spec.role} has type {m.msgtype}, which carries no "
                         f"position (accepted: {', '.join(t.rsplit('/', 1)[-1] for t in POSITION_TYPES)}, TFMessage)"
                     )
-                frame, xyz, quat = _position_of(m.msgtype, m.msg)
-                st = stamp_ns(_get(_get(m.msg, "header"), "stamp"))
+                if fast is not None:
+                    frame, _, st, xyz, quat = fast[0]
+                    frame = frame.lstrip("/")
+                else:
+                    frame, xyz, quat = _position_of(m.msgtype, m.msg)
+                    st = stamp_ns(_get(_get(m.msg, "header"), "stamp"))
                 raw_pos.setdefault(spec.role, []).append((i, st, m.log_ns, frame, xyz, quat))
                 outcome.append(f"used:{spec.role}")
     except RecordingError as exc:
@@ -436,8 +452,8 @@ def ingest_file(path: Path, topic_map: TopicMap, recording_id: str | None = None
         format=rec.format,
         messages_read=len(outcome),
         messages_used=used,
-        start_ns=first,
-        end_ns=last,
+        start_ns=int(min(log_times)) if log_times else None,
+        end_ns=int(max(log_times)) if log_times else None,
         world_frame=world,
         time_sources=time_sources,
         positions=positions,

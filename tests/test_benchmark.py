@@ -58,3 +58,17 @@ def test_speed_entries_are_well_formed(tmp_path):
         assert set(e) >= {"name", "value", "unit", "baseline", "baseline_value", "ratio"}
         assert np.isclose(e["ratio"], e["baseline_value"] / e["value"])
         assert e["detail"]["max_abs_difference"] < 1e-9
+
+
+def test_ingest_speed_entry(tmp_path):
+    from pipeline.benchmark import ingest_speed
+    from pipeline.core.session import SessionOptions, simulate_session
+    from pipeline.core.throw_design import ThrowScenario
+    from pipeline.io import mocap_recording
+
+    s = simulate_session(ThrowScenario().area_grid(1.0)[:1], options=SessionOptions(rate_hz=100.0))
+    path = mocap_recording.write_mcap(s, tmp_path / "a.mcap")
+    (tmp_path / "map.toml").write_text(mocap_recording.TOPIC_MAP)
+    (e,) = ingest_speed(tmp_path / "b.json", [path], tmp_path / "map.toml", repeats=1)
+    assert e["name"] == "ingest_mcap_per_message" and e["unit"] == "s/message"
+    assert np.isclose(e["ratio"], e["baseline_value"] / e["value"])

@@ -218,3 +218,53 @@ def test_topic_map_round_trip(tmp_path):
     tm = TopicMap.load(p)
     assert tm.roles["ball"].child_frame == "mocap/ball" and tm.world_frame == "world"
     assert TopicMap.from_dict(json.loads(json.dumps(tm.to_dict()))) == tm
+
+
+def test_unseen_layout_vicon_style_rosbag2_mcap_at_120hz(tmp_path):
+    """Other topic names and types (PoseStamped per subject, PointStamped basket in another frame),
+    another rate, written by rosbags' own ROS 2 writer with MCAP storage; only a topic map is needed."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    goals = ThrowScenario().area_grid(1.0)[[3, 11]]
+    s = simulate_session(goals, options=SessionOptions(rate_hz=120.0, gaps=1), seed=5)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+
+    def header(t, frame):
+        ns = int(round(t * 1e9)) + 2_000_000_000
+        return T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id=frame
+        )
+
+    def pose(t, p):
+        quat = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+        body = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](*map(float, p)), orientation=quat)
+        return T["geometry_msgs/msg/PoseStamped"](header=header(t, "map"), pose=body)
+
+    bag = tmp_path / "vicon_bag"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        ch = w.add_connection("/vicon/right_hand/right_hand", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        cb = w.add_connection("/vicon/ball/ball", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        ck = w.add_connection("/basket", "geometry_msgs/msg/PointStamped", typestore=ts)
+        for t, hp, bp in zip(s.t, s.hand, s.ball, strict=True):
+            log = int(round(t * 1e9)) + 2_000_000_000 + 3_000_000
+            if np.isfinite(hp[0]):
+                w.write(ch, log, ts.serialize_cdr(pose(t, hp), "geometry_msgs/msg/PoseStamped"))
+            if np.isfinite(bp[0]):
+                w.write(cb, log, ts.serialize_cdr(pose(t, bp), "geometry_msgs/msg/PoseStamped"))
+        for t, p in zip(s.basket_t, s.basket, strict=True):
+            msg = T["geometry_msgs/msg/PointStamped"](
+                header=header(t, "map"), point=T["geometry_msgs/msg/Point"](*map(float, p))
+            )
+            w.write(ck, int(round(t * 1e9)) + 2_000_000_000, ts.serialize_cdr(msg, "geometry_msgs/msg/PointStamped"))
+    tm = TopicMap.from_dict(
+        {"world_frame": "map", "hand": {"topic": "/vicon/right_hand/right_hand"}, "ball": {"topic": "/vicon/ball/ball"},
+         "target": {"topic": "/basket"}}
+    )  # fmt: skip
+    rec = ingest_file(bag, tm)
+    assert rec.format == "rosbag2" and rec.messages_used == rec.messages_read
+    seen = np.isfinite(s.hand[:, 0])
+    assert np.allclose(rec.positions["hand"]["position"], s.hand[seen], atol=1e-12)
+    assert np.allclose(rec.positions["hand"]["t_s"], 2.0 + s.t[seen], atol=1e-6)
+    assert len([g for g in rec.gaps if g[0] == "hand"]) == 2

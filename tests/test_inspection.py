@@ -88,3 +88,21 @@ def test_not_a_recording(tmp_path: Path):
     p.write_bytes(b"hello world, not mcap")
     s = inspect_file(p)
     assert "unknown magic bytes" in s["error"] and str(p) in s["error"]
+
+
+def test_write_map_then_ingest_with_it(tmp_path: Path):
+    from pipeline.core.session import SessionOptions, simulate_session
+    from pipeline.core.throw_design import ThrowScenario
+    from pipeline.io import mocap_recording
+
+    s = simulate_session(ThrowScenario().area_grid(1.0)[:2], options=SessionOptions(rate_hz=200.0))
+    path = mocap_recording.write_mcap(s, tmp_path / "lab.mcap")
+    res = CliRunner().invoke(cli, ["inspect", str(path), "--write-map", str(tmp_path / "map.toml")])
+    assert res.exit_code == 0 and "mocap -> mocap/right_hand" in res.output
+    text = (tmp_path / "map.toml").read_text()
+    assert 'child_frame = "mocap/right_hand"' in text and 'child_frame = "mocap/ball"' in text
+    assert 'world_frame = "world"' in text and 'topic = "/basket/position"' in text
+    res = CliRunner().invoke(
+        cli, ["ingest", str(path), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 0 and "0 skipped" in res.output

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,24 +27,47 @@ class RecordingError(PipelineError, ValueError):
     """A recording that cannot be read."""
 
 
-@dataclass(frozen=True)
+_UNSET = object()
+
+
 class RawMessage:
-    """One message as read.
+    """One message as read; ``msg`` decodes it on first access.
 
     Attributes:
         topic, msgtype: channel topic and message type (ROS 2 style ``pkg/msg/Name`` where known).
         encoding: message encoding (``cdr``, ``ros1``, ``json``, or whatever the file says).
         log_ns: log (receive) time, ns.
-        msg: the decoded message (attribute access), or ``None``.
+        data: the serialized payload.
+        msg: the decoded message (attribute access; dicts for JSON), or ``None``.
         skip_reason: why ``msg`` is ``None``.
     """
 
-    topic: str
-    msgtype: str
-    encoding: str
-    log_ns: int
-    msg: Any
-    skip_reason: str | None = None
+    __slots__ = ("_decode", "_msg", "data", "encoding", "log_ns", "msgtype", "skip_reason", "topic")
+
+    def __init__(
+        self,
+        topic: str,
+        msgtype: str,
+        encoding: str,
+        log_ns: int,
+        data: bytes | None = None,
+        decode: Callable[[bytes], Any] | None = None,
+        skip_reason: str | None = None,
+    ) -> None:
+        self.topic, self.msgtype, self.encoding, self.log_ns = topic, msgtype, encoding, log_ns
+        self.data, self._decode, self.skip_reason = data, decode, skip_reason
+        self._msg: Any = _UNSET
+
+    @property
+    def msg(self) -> Any:
+        if self._msg is _UNSET:
+            self._msg = None
+            if self._decode is not None and self.data is not None:
+                try:
+                    self._msg = self._decode(self.data)
+                except Exception as exc:  # a payload its decoder rejects is skipped, with the reason
+                    self.skip_reason = f"decode failed: {exc}"
+        return self._msg
 
 
 def detect_format(path: Path) -> str:
@@ -89,7 +111,33 @@ class Recording:
             yield from self._bag(topics, decode)
 
     # MCAP -------------------------------------------------------------------------------------
+    def _ros2_indexed(self) -> bool:
+        """An intact, indexed MCAP whose channels are all ROS 2 CDR: rosbags reads those fastest."""
+        from mcap.reader import make_reader
+
+        try:
+            with open(self.path, "rb") as f:
+                summary = make_reader(f).get_summary()
+        except Exception:  # no or damaged summary: the stream reader handles it
+            return False
+        if summary is None or not summary.channels or summary.statistics is None:
+            return False
+        schemas = summary.schemas
+        return all(
+            ch.message_encoding == "cdr" and ch.schema_id in schemas and schemas[ch.schema_id].encoding == "ros2msg"
+            for ch in summary.channels.values()
+        )
+
     def _mcap(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
+        if self._ros2_indexed():
+            try:
+                yield from self._bag(topics, decode)
+                return
+            except RecordingError:
+                pass  # fall back to the stream reader, which reads up to any damage
+        yield from self._mcap_stream(topics, decode)
+
+    def _mcap_stream(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
         from mcap.exceptions import McapError
         from mcap.records import Channel, Message, Schema
         from mcap.stream_reader import StreamReader
@@ -114,36 +162,25 @@ class Recording:
                 elif isinstance(rec, Message):
                     ch = channels.get(rec.channel_id)
                     if ch is None:
-                        yield RawMessage("", "", "", rec.log_time, None, f"message on unknown channel {rec.channel_id}")
+                        yield RawMessage(
+                            "", "", "", rec.log_time, None, None, f"message on unknown channel {rec.channel_id}"
+                        )
                         continue
                     if topics is not None and ch.topic not in topics:
                         continue
                     schema = schemas.get(ch.schema_id)
                     msgtype = _ros2_name(schema.name) if schema is not None else ""
-                    if not decode:
-                        yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, None, "not decoded")
-                        continue
                     if ch.id not in decoders:
-                        decoders[ch.id] = _mcap_decoder(ch, schema)
+                        decoders[ch.id] = _mcap_decoder(ch, schema) if decode else (None, "not decoded")
                     fn, why = decoders[ch.id]
-                    if fn is None:
-                        yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, None, why)
-                        continue
-                    try:
-                        msg = fn(rec.data)
-                    except Exception as exc:  # a payload the decoder rejects is skipped, with its reason
-                        yield RawMessage(
-                            ch.topic, msgtype, ch.message_encoding, rec.log_time, None, f"decode failed: {exc}"
-                        )
-                        continue
-                    yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, msg)
+                    yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, rec.data, fn, why)
 
     # Bags -------------------------------------------------------------------------------------
     def _bag(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
         from rosbags.highlevel import AnyReader, AnyReaderError
 
         encoding = "ros1" if self.format == "ros1" else "cdr"
-        target = self.path if self.format == "ros1" or self.path.is_dir() else self.path.parent
+        target = self.path if self.format in ("ros1", "mcap") or self.path.is_dir() else self.path.parent
         try:
             reader = AnyReader([target])
             reader.open()
@@ -155,15 +192,8 @@ class Recording:
         try:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
             for conn, log_ns, raw in reader.messages(connections=conns):
-                if not decode:
-                    yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, None, "not decoded")
-                    continue
-                try:
-                    msg = reader.deserialize(raw, conn.msgtype)
-                except Exception as exc:  # rosbags raises several types for bad payloads
-                    yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, None, f"decode failed: {exc}")
-                    continue
-                yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, msg)
+                fn = (lambda data, t=conn.msgtype: reader.deserialize(data, t)) if decode else None
+                yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, raw, fn, None if decode else "not decoded")
         finally:
             reader.close()
 
@@ -181,18 +211,12 @@ class Recording:
         try:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
             for conn, log_ns, raw in reader.messages(connections=conns):
-                if not decode:
-                    yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, None, "not decoded")
+                if not decode or conn.msgtype not in store.types:
+                    why = "not decoded" if not decode else f"unknown type {conn.msgtype}"
+                    yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, raw, None, why)
                     continue
-                if conn.msgtype not in store.types:
-                    yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, None, f"unknown type {conn.msgtype}")
-                    continue
-                try:
-                    msg = store.deserialize_ros1(raw, conn.msgtype)
-                except Exception as exc:  # layout differs from the Noetic definition
-                    yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, None, f"decode failed: {exc}")
-                    continue
-                yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, msg)
+                fn = lambda data, t=conn.msgtype: store.deserialize_ros1(data, t)  # noqa: E731
+                yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, raw, fn)
         finally:
             reader.close()
 
