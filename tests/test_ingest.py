@@ -232,7 +232,7 @@ def test_unseen_layout_vicon_style_rosbag2_mcap_at_120hz(tmp_path):
     T = ts.types
 
     def header(t, frame):
-        ns = int(round(t * 1e9)) + 2_000_000_000
+        ns = round(t * 1e9) + 2_000_000_000
         return T["std_msgs/msg/Header"](
             stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id=frame
         )
@@ -248,7 +248,7 @@ def test_unseen_layout_vicon_style_rosbag2_mcap_at_120hz(tmp_path):
         cb = w.add_connection("/vicon/ball/ball", "geometry_msgs/msg/PoseStamped", typestore=ts)
         ck = w.add_connection("/basket", "geometry_msgs/msg/PointStamped", typestore=ts)
         for t, hp, bp in zip(s.t, s.hand, s.ball, strict=True):
-            log = int(round(t * 1e9)) + 2_000_000_000 + 3_000_000
+            log = round(t * 1e9) + 2_000_000_000 + 3_000_000
             if np.isfinite(hp[0]):
                 w.write(ch, log, ts.serialize_cdr(pose(t, hp), "geometry_msgs/msg/PoseStamped"))
             if np.isfinite(bp[0]):
@@ -257,7 +257,7 @@ def test_unseen_layout_vicon_style_rosbag2_mcap_at_120hz(tmp_path):
             msg = T["geometry_msgs/msg/PointStamped"](
                 header=header(t, "map"), point=T["geometry_msgs/msg/Point"](*map(float, p))
             )
-            w.write(ck, int(round(t * 1e9)) + 2_000_000_000, ts.serialize_cdr(msg, "geometry_msgs/msg/PointStamped"))
+            w.write(ck, round(t * 1e9) + 2_000_000_000, ts.serialize_cdr(msg, "geometry_msgs/msg/PointStamped"))
     tm = TopicMap.from_dict(
         {"world_frame": "map", "hand": {"topic": "/vicon/right_hand/right_hand"}, "ball": {"topic": "/vicon/ball/ball"},
          "target": {"topic": "/basket"}}
