@@ -16,12 +16,16 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/pipeline inspect recordings/sim/session_00.mcap
-	$(BIN)/pipeline ingest recordings/sim --map recordings/sim/topic_map.toml --out $(OUT)/ingested
-	$(BIN)/pipeline simulate --grid 0.5 --out $(OUT)/demos
-	$(BIN)/pipeline build $(OUT)/demos --out $(OUT)/library
+	$(BIN)/pipeline inspect recordings/sim/session_00.mcap recordings/sim/session_00.bag
+	$(BIN)/pipeline ingest recordings/sim/session_00.bag --map recordings/sim/topic_map.toml --out $(OUT)/ingested_bag
+	$(BIN)/pipeline ingest recordings/sim/*.mcap --map recordings/sim/topic_map.toml --out $(OUT)/ingested
+	$(BIN)/pipeline segment $(OUT)/ingested --out $(OUT)/demos
+	$(BIN)/pipeline build $(OUT)/demos --out $(OUT)/library --kernel-neighbors 3 --timing local
 	$(BIN)/pipeline synthesize $(OUT)/library --goal 3.1,1.25 --out $(OUT)/throw_3.1_1.25.mcap
-	@echo "demo outputs in $(OUT)/: ingested/report.md, library/, throw_3.1_1.25.mcap (opens in Foxglove)"
+	$(BIN)/pipeline simulate --grid 0.5 --out $(OUT)/designed
+	$(BIN)/pipeline build $(OUT)/designed --out $(OUT)/designed_library
+	$(BIN)/pipeline synthesize $(OUT)/designed_library --goal 3.1,1.25 --out $(OUT)/designed_throw_3.1_1.25.mcap
+	@echo "demo outputs in $(OUT)/: ingested/report.md, demos/report.md, library/, throw_3.1_1.25.mcap (opens in Foxglove)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

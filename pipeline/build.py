@@ -52,6 +52,10 @@ class BuildOptions:
     velocity_weight: weight of velocity rows for ``pos+vel``.
     max_interior_knots: cap on knot insertions.
     knot_criterion: ``pos`` or ``pos+vel`` error in knot extraction; default: same as ``fit``.
+    kernel_neighbors: kernel radius from the k-th nearest example (1 = the paper's eq. 8).
+    timing: ``spline`` (the paper's eqs. 10-11: a tensor-product B-spline of the goal) or ``local``
+        (duration and release time by the same locally weighted model and weights as the
+        trajectory; consistent with it where the examples' timings scatter, as recorded ones do).
     """
 
     fit: str = "pos+vel"
@@ -61,6 +65,8 @@ class BuildOptions:
     velocity_weight: float = DEFAULT_VELOCITY_WEIGHT
     max_interior_knots: int = 120
     knot_criterion: str | None = None
+    kernel_neighbors: int = 1
+    timing: str = "spline"
 
 
 @dataclass(frozen=True)
@@ -192,6 +198,8 @@ class Library:
 
 def build_library(demos: Demonstrations, options: BuildOptions = BuildOptions(), source: str = "") -> Library:
     """Common knots, per-example normal equations and the timing function for ``demos``."""
+    if options.timing not in ("spline", "local"):
+        raise BuildError(f"unknown timing '{options.timing}'; choose spline or local")
     if options.fit not in FITS:
         raise BuildError(f"unknown fit '{options.fit}'; choose one of {', '.join(FITS)}")
     criterion = options.knot_criterion or options.fit
@@ -202,11 +210,11 @@ def build_library(demos: Demonstrations, options: BuildOptions = BuildOptions(),
         raise BuildError(f"{source or 'demonstrations'}: no velocities in the samples; use --fit pos")
     if len(demos) < 2:
         raise BuildError(f"{source or 'demonstrations'}: a library needs at least 2 examples, got {len(demos)}")
-    scales = kernel_scales(demos.goals, demos.ids)
+    scales = kernel_scales(demos.goals, demos.ids, options.kernel_neighbors)
     frame = _frame(demos, options, source)
     samples = library_samples(demos, frame)
-    tolerance = options.tolerance if options.tolerance is not None else DEFAULT_TOLERANCE[criterion]
     vw_knots = options.velocity_weight if criterion == "pos+vel" else 0.0
+    tolerance = options.tolerance if options.tolerance is not None else DEFAULT_TOLERANCE[criterion]
     vw_fit = options.velocity_weight if options.fit == "pos+vel" else 0.0
     result: KnotResult = extract_common_knots(samples, tolerance, vw_knots, options.max_interior_knots)
     gram, rhs = normal_equations(samples, result.knots, vw_fit)
@@ -242,12 +250,13 @@ def build_library(demos: Demonstrations, options: BuildOptions = BuildOptions(),
             "knot_velocity_weight": vw_knots,
             "knot_tolerance": tolerance,
             "max_interior_knots": options.max_interior_knots,
+            "kernel_neighbors": options.kernel_neighbors,
             "converged": result.converged,
             "max_error": result.max_error,
             "stopped_because": result.stopped_because,
             "error_history": result.history,
         },
-        "timing": timing.to_dict(),
+        "timing": {**timing.to_dict(), "mode": options.timing},
         "default_method": DEFAULT_METHOD,
         "sample_rate_hz": float(np.median(rates)),
         "source": source,

@@ -56,6 +56,7 @@ def cli() -> None:
     Data flows one way:
       inspect FILE...     what a recording holds   -> text or --json
       ingest FILE...      recordings               -> INGESTED/ (Parquet)
+      segment INGESTED    throws, releases, goals  -> DEMOS/ (Parquet)
       simulate            designed demonstrations  -> DEMOS/ (Parquet)
       build DEMOS         common-knot library      -> LIB/ (Parquet + manifest.json)
       synthesize LIB      movement for a new goal  -> .mcap (ROS 2, opens in Foxglove)
@@ -119,6 +120,74 @@ def simulate(
 
 
 @cli.command()
+@click.argument("ingested", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Demonstrations folder to write.")
+@click.option("--v-on", type=float, default=0.5, show_default=True, help="Hand speed that starts a movement, m/s.")
+@click.option("--v-off", type=float, default=0.1, show_default=True, help="Hand speed of rest, m/s.")
+@click.option("--min-rest", type=float, default=0.15, show_default=True, help="Rest that ends a movement, s.")
+@click.option("--min-peak-speed", type=float, default=1.5, show_default=True, help="Slower movements are no throws.")
+@click.option("--min-duration", type=float, default=0.25, show_default=True, help="Shorter movements are no throws, s.")
+@click.option("--margin", type=float, default=0.05, show_default=True, help="Rest kept on each side of a throw, s.")
+@click.option("--max-gap", type=float, default=0.05, show_default=True, help="Longest gap bridged in a throw, s.")
+@click.option("--basket-height", type=float, help="Basket-opening height, m, when no target is tracked.")
+@click.option("--hit-radius", type=float, default=0.15, show_default=True, help="Landing within this is a hit, m.")
+@click.option("--relabel-misses/--keep-miss-goals", default=True, show_default=True,
+              help="A miss keeps the point where it landed as its goal.")  # fmt: skip
+@click.option("--only-hits", is_flag=True, help="Drop misses.")
+@click.option("--base", help="Thrower's vertical axis X,Y in m [default: estimated from the throw directions].")
+@click.option("--smooth", type=float, default=0.1, show_default=True,
+              help="Savitzky-Golay window for the examples' hand positions and velocities, s.")  # fmt: skip
+def segment(
+    ingested: Path,
+    out: Path,
+    v_on: float,
+    v_off: float,
+    min_rest: float,
+    min_peak_speed: float,
+    min_duration: float,
+    margin: float,
+    max_gap: float,
+    basket_height: float | None,
+    hit_radius: float,
+    relabel_misses: bool,
+    only_hits: bool,
+    base: str | None,
+    smooth: float,
+) -> None:
+    """Cut throws out of ingested continuous recordings -> demonstrations (Parquet) + report.md.
+
+    A throw is a movement of the hand from rest to rest (speed hysteresis) fast and long enough.
+    Release time: a release event if mapped; else where the ball leaves the hand (its ballistic
+    flight, fitted, meets the hand with the hand's velocity); else the hand's peak speed (an
+    estimate). Goal: the tracked target during the throw, else where the ball flight descends
+    through --basket-height. Outcome from the observed flight: hit, or a miss relabeled with where
+    it landed (--relabel-misses) or dropped (--only-hits).
+    """
+    from pipeline import segment as stage
+
+    options = stage.SegmentOptions(
+        v_on=v_on,
+        v_off=v_off,
+        min_rest_s=min_rest,
+        min_peak_speed=min_peak_speed,
+        min_duration_s=min_duration,
+        margin_s=margin,
+        max_gap_s=max_gap,
+        basket_height=basket_height,
+        hit_radius=hit_radius,
+        relabel_misses=relabel_misses,
+        only_hits=only_hits,
+        base_xy=_xy(base),
+        smooth_s=smooth,
+    )
+    demos, report = stage.run(ingested, out, options)
+    click.echo(
+        f"wrote {len(demos)} throws to {out} ({len(report.rejected)} candidates rejected, "
+        f"{sum(o == 'relabeled' for o in demos.outcomes)} misses relabeled); see {out / 'report.md'}"
+    )
+
+
+@cli.command()
 @click.argument("demos", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Library folder to write.")
 @click.option(
@@ -139,6 +208,20 @@ def simulate(
 @click.option("--tolerance", type=float, help="Knot tolerance, m [default: 1e-4 for pos, 2e-4 for pos+vel].")
 @click.option("--velocity-weight", type=float, default=0.01, show_default=True, help="Weight of velocity rows.")
 @click.option("--max-knots", type=int, default=120, show_default=True, help="Most interior knots to insert.")
+@click.option(
+    "--kernel-neighbors",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Kernel radius = 2 x distance to the k-th nearest example (1: the paper; 3 suits scattered goals).",
+)
+@click.option(
+    "--timing",
+    type=click.Choice(["spline", "local"]),
+    default="spline",
+    show_default=True,
+    help="Duration/release time: tensor B-spline of the goal (paper) or the trajectory's own local model.",
+)
 def build(
     demos: Path,
     out: Path,
@@ -148,6 +231,8 @@ def build(
     tolerance: float | None,
     velocity_weight: float,
     max_knots: int,
+    kernel_neighbors: int,
+    timing: str,
 ) -> None:
     """Build a common-knot library from a demonstrations folder (§III-A, §III-C).
 
@@ -165,6 +250,8 @@ def build(
         tolerance=tolerance,
         velocity_weight=velocity_weight,
         max_interior_knots=max_knots,
+        kernel_neighbors=kernel_neighbors,
+        timing=timing,
     )
     lib = stage.run(demos, out, options)
     f = lib.manifest["fit"]

@@ -85,8 +85,8 @@ class Demonstrations:
             if not np.all(np.isfinite(p)):
                 raise DatasetError(f"{where}: example '{eid}' has non-finite positions")
 
-    def write(self, out: Path) -> Path:
-        """Write the two Parquet tables into folder ``out`` (atomically)."""
+    def write(self, out: Path, extra: dict[str, str] | None = None) -> Path:
+        """Write the two Parquet tables (and ``extra`` text files) into folder ``out``, atomically."""
         self.validate(out)
         meta: dict[str, object] = {
             "goal_names": self.goal_names,
@@ -135,7 +135,7 @@ class Demonstrations:
                 "velocity": vel,
             },
         )
-        return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples})
+        return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples}, extra)
 
     @staticmethod
     def read(path: Path) -> Demonstrations:

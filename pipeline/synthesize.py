@@ -121,12 +121,16 @@ def synthesize(library: Library, goals: ArrayLike, method: str | None = None) ->
 def timing(
     library: Library, goals: NDArray[np.float64], method: str, weights: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Duration ``(g,)`` and release time ``(g,)`` (or ``None``): the timing function (eq. 11), or
-    for ``nearest`` the nearest example's own timing."""
+    """Duration ``(g,)`` and release time ``(g,)`` (or ``None``): the timing function (eq. 11), or the
+    local model of the library's ``local`` timing mode, or for ``nearest`` the nearest example's own."""
     if method == "nearest":
         near = np.argmax(weights, axis=1)
         return library.durations[near], (library.release_times[near] if library.has_release else None)
-    values = library.timing(goals)
+    if library.manifest["timing"].get("mode") == "local":
+        cols = [library.durations] + ([library.release_times] if library.has_release else [])
+        values = library.regressor.local_values(goals, weights, np.column_stack(cols), method)
+    else:
+        values = library.timing(goals)
     durations = values[:, 0]
     bad = np.nonzero(~(durations > 0))[0]
     if bad.size:

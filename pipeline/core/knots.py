@@ -49,6 +49,8 @@ def extract_common_knots(
     max_interior_knots: int = 120,
     min_samples_per_span: int = 2,
     max_candidates: int = 256,
+    plateau_knots: int = 10,
+    plateau_gain: float = 0.05,
     degree: int = DEGREE,
 ) -> KnotResult:
     """Greedy common knot sequence for all examples in ``samples``.
@@ -62,6 +64,8 @@ def extract_common_knots(
         min_samples_per_span: samples of every example that every knot span must hold (see
             :func:`spans_well_sampled`).
         max_candidates: how many of the worst samples are tried as the next knot before giving up.
+        plateau_knots, plateau_gain: stop, at the data's noise floor, when the last ``plateau_knots``
+            insertions lowered the largest error by less than the fraction ``plateau_gain``.
     """
     if tolerance <= 0:
         raise SplineError(f"knot tolerance must be positive, got {tolerance}")
@@ -87,6 +91,12 @@ def extract_common_knots(
             return KnotResult(knots, worst, history, True, "tolerance met")
         if len(interior) >= max_interior_knots:
             return KnotResult(knots, worst, history, False, f"reached {max_interior_knots} interior knots")
+        if len(history) > plateau_knots and worst > (1 - plateau_gain) * history[-1 - plateau_knots]:
+            # Noisy (recorded) data: more knots would fit the noise, not the movement.
+            return KnotResult(
+                knots, worst, history, True,
+                f"error plateau: the last {plateau_knots} knots gained less than {plateau_gain:.0%} (noise floor)",
+            )  # fmt: skip
         # Worst samples first (stable sort: ties in sample order); the first admissible one wins.
         # Sites too close to a knot (fewer samples than needed between them) are not candidates.
         distinct = np.unique(knots)

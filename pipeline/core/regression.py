@@ -56,21 +56,28 @@ def tricube(d: ArrayLike) -> NDArray[np.float64]:
     return np.where(x < 1.0, (1.0 - x**3) ** 3, 0.0)
 
 
-def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None) -> NDArray[np.float64]:
-    """``a_i = 2 min_{j != i} ||q_i - q_j||`` (eq. 8) for goals ``(n, m)``; shape ``(n,)``."""
+def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors: int = 1) -> NDArray[np.float64]:
+    """``a_i = 2 min_{j != i} ||q_i - q_j||`` (eq. 8) for goals ``(n, m)``; shape ``(n,)``.
+
+    ``neighbors = k > 1`` takes twice the distance to the k-th nearest example instead: for
+    scattered goals (recorded throws, relabeled misses), where two close examples would otherwise
+    get tiny supports that no local linear model can be fitted on.
+    """
     q = np.asarray(goals, dtype=np.float64)
     if q.ndim != 2:
         raise SynthesisError(f"goals must be a 2-D array (examples x goal dimensions), got shape {q.shape}")
     names = list(ids) if ids is not None else [str(i) for i in range(len(q))]
     if len(q) < 2:
         raise SynthesisError(f"a library needs at least 2 examples with distinct goals, got {len(q)}")
+    if not 1 <= neighbors < len(q):
+        raise SynthesisError(f"kernel neighbors must be between 1 and {len(q) - 1}, got {neighbors}")
     dist = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
     np.fill_diagonal(dist, np.inf)
     i, j = np.unravel_index(np.argmin(dist), dist.shape)
     if dist[i, j] == 0:
         i, j = min(i, j), max(i, j)
         raise SynthesisError(f"duplicate goals: examples '{names[i]}' and '{names[j]}' both have goal {_fmt(q[i])}")
-    return 2.0 * dist.min(axis=1)
+    return 2.0 * np.sort(dist, axis=1)[:, neighbors - 1]
 
 
 @dataclass(frozen=True)
@@ -140,6 +147,26 @@ class GoalRegressor:
             sl = slice(lo, lo + _CHUNK)
             out[sl] = self._solve_local(q[sl], w[sl], linear=method == "linear")
         return out, w
+
+    def local_values(
+        self, queries: ArrayLike, weights: NDArray[np.float64], values: ArrayLike, method: str
+    ) -> NDArray[np.float64]:
+        """Per-example scalars ``values (n, k)`` (e.g. durations) at the queries ``(g, m)`` by the same
+        locally weighted model and weights as the coefficients: ``(g, k)``.
+
+        ``linear`` fits a weighted linear model in the goal, ``constant`` and ``blend`` take the
+        weighted mean, ``nearest`` the nearest example's value.
+        """
+        q = self._queries(queries)
+        y = np.asarray(values, dtype=np.float64).reshape(len(self.goals), -1)
+        if method == "nearest":
+            return y[np.argmax(weights, axis=1)]
+        if method != "linear":
+            return (weights @ y) / weights.sum(axis=1, keepdims=True)
+        z = self._design_offsets(q)
+        moment = np.einsum("gi,gia,gib->gab", weights, z, z)
+        rhs = np.einsum("gi,gia,ik->gak", weights, z, y)
+        return np.asarray(np.linalg.solve(moment, rhs)[:, 0, :], dtype=np.float64)
 
     @cached_property
     def _gram_band(self) -> tuple[NDArray[np.float64], int]:

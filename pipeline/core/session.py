@@ -30,7 +30,8 @@ class SessionOptions:
     gaps: occlusion gaps of the hand marker per throw.
     gap_ms: range of gap lengths (ms).
     latency_ms: range of the delay from a frame's stamp to its log (receive) time.
-    miss_scale: release-velocity scale for throws listed in ``misses`` (1 = a hit).
+    miss_offset_m: how far the throws listed in ``misses`` are aimed from the basket (a consistent
+        throw for another point, in a random direction).
     misses: indices of throws that miss.
     """
 
@@ -42,7 +43,7 @@ class SessionOptions:
     gaps: int = 1
     gap_ms: tuple[float, float] = (6.0, 24.0)
     latency_ms: tuple[float, float] = (1.0, 1.5)
-    miss_scale: float = 0.93
+    miss_offset_m: float = 0.4
     misses: tuple[int, ...] = ()
 
 
@@ -99,7 +100,11 @@ def simulate_session(
     prev_end: NDArray[np.float64] | None = None
     design = replace(sc, sample_rate_hz=options.rate_hz)
     for j, goal in enumerate(np.atleast_2d(goals)):
-        th = design_throw(goal, design)
+        aim = goal
+        if j in options.misses:
+            angle = rng.uniform(0, 2 * np.pi)
+            aim = goal + options.miss_offset_m * np.array([np.cos(angle), np.sin(angle)])
+        th = design_throw(aim, design)
         start, end = th.position[0], th.position[-1]
         basket = np.array([goal[0], goal[1], sc.basket_height])
         if prev_end is not None:  # fetch: slow move to the new start; the basket is moved meanwhile
@@ -121,7 +126,7 @@ def simulate_session(
         # The throw, sampled on the session's frame grid.
         t0 = clock
         tt, pos = th.t, th.position
-        release_v = th.release_velocity * (options.miss_scale if j in options.misses else 1.0)
+        release_v = th.release_velocity
         held = tt <= th.release_time
         ball = np.where(held[:, None], pos, np.nan)
         after = ~held

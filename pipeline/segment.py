@@ -1,0 +1,394 @@
+"""``pipeline segment``: throws, release times, goals and outcomes from ingested continuous recordings.
+
+Writes the demonstrations tables of ``schemas/demonstrations.json`` (one example per throw, traced
+back to its recording and time span) and ``report.md`` (throws found, candidates rejected and why,
+release method, gaps inside throws, relabeled misses).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.core import ballistics
+from pipeline.core import segmentation as seg
+from pipeline.demonstrations import Demonstrations
+from pipeline.errors import PipelineError
+from pipeline.io.tables import read_dataset
+
+
+class SegmentError(PipelineError, ValueError):
+    """Ingested data that cannot be segmented."""
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Attributes (SI units):
+    v_on, v_off: hand speed (m/s) that starts a movement / below which the hand is at rest.
+    min_rest_s: how long the speed must stay below ``v_off`` to end a movement.
+    min_peak_speed: slower movements are not throws (walking, adjustments), m/s.
+    min_duration_s: shorter movements are not throws.
+    margin_s: rest kept on each side of a throw.
+    smooth_s: Savitzky–Golay window for the examples' hand positions and velocities.
+    detect_smooth_s: longer window for the speed that finds movements (rest must read as rest).
+    max_gap_s: longest occlusion gap bridged inside a throw; longer ones reject the throw.
+    release_distance: ball-hand distance (m) that marks "the ball has left", before refinement.
+    basket_height: basket-opening height (m) when no target is tracked.
+    hit_radius: a throw landing within this distance (m) of the goal is a hit.
+    target_jump: the target may not move more than this (m) during a throw.
+    relabel_misses: keep a miss with the point where it landed as its goal (else keep or drop).
+    only_hits: drop misses.
+    base_xy: the thrower's vertical axis (x, y), m; default: estimated from the throw directions.
+    """
+
+    v_on: float = 0.5
+    v_off: float = 0.1
+    min_rest_s: float = 0.15
+    min_peak_speed: float = 1.5
+    min_duration_s: float = 0.25
+    margin_s: float = 0.05
+    smooth_s: float = 0.1
+    detect_smooth_s: float = 0.1
+    max_gap_s: float = 0.05
+    release_distance: float = 0.02
+    basket_height: float | None = None
+    hit_radius: float = 0.15
+    target_jump: float = 0.02
+    relabel_misses: bool = True
+    only_hits: bool = False
+    base_xy: tuple[float, float] | None = None
+
+
+@dataclass
+class _Throw:
+    recording: str
+    source: str
+    t: NDArray[np.float64]
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+    start: float
+    end: float
+    release: float
+    release_method: str
+    goal: NDArray[np.float64]
+    height: float
+    outcome: str
+    miss: float
+    release_state: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class SegmentReport:
+    throws: list[_Throw] = field(default_factory=list)
+    rejected: list[tuple[str, float, float, str]] = field(default_factory=list)
+    gaps: list[tuple[str, float, float]] = field(default_factory=list)
+    pivot: tuple[float, float] | None = None
+    pivot_rms: float | None = None
+
+    def markdown(self, options: SegmentOptions) -> str:
+        lines = ["# Segmentation report", ""]
+        methods: dict[str, int] = {}
+        for th in self.throws:
+            methods[th.release_method] = methods.get(th.release_method, 0) + 1
+        lines.append(f"- throws found: {len(self.throws)}; candidates rejected: {len(self.rejected)}")
+        lines.append(f"- release method: {', '.join(f'{k} {v}' for k, v in sorted(methods.items())) or 'none'}")
+        relabeled = [th for th in self.throws if th.outcome == "relabeled"]
+        lines.append(f"- misses relabeled with where they landed: {len(relabeled)}")
+        if self.pivot is not None:
+            how = "given" if options.base_xy else f"estimated from throw directions, RMS {self.pivot_rms:.3f} m"
+            lines.append(f"- thrower's vertical axis: ({self.pivot[0]:.3f}, {self.pivot[1]:.3f}) m ({how})")
+        lines += ["", "| recording | start (s) | end (s) | release (s) | method | goal (m) | outcome | miss (m) |"]
+        lines.append("|---|---|---|---|---|---|---|---|")
+        for th in self.throws:
+            lines.append(
+                f"| {th.recording} | {th.start:.3f} | {th.end:.3f} | {th.release:.4f} | {th.release_method} | "
+                f"({th.goal[0]:.3f}, {th.goal[1]:.3f}) | {th.outcome} | "
+                + (f"{th.miss:.3f}" if np.isfinite(th.miss) else "-")
+                + " |"
+            )
+        if self.rejected:
+            lines += [
+                "",
+                "## Rejected candidates",
+                "",
+                "| recording | start (s) | end (s) | reason |",
+                "|---|---|---|---|",
+            ]
+            lines += [f"| {r} | {a:.3f} | {b:.3f} | {why} |" for r, a, b, why in self.rejected]
+        if self.gaps:
+            lines += [
+                "",
+                "## Occlusion gaps bridged inside throws",
+                "",
+                "| recording | from (s) | to (s) |",
+                "|---|---|---|",
+            ]
+            lines += [f"| {r} | {a:.3f} | {b:.3f} |" for r, a, b in self.gaps]
+        return "\n".join(lines) + "\n"
+
+
+def _track(pos: Any, rid: str, role: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    sel = (pos["recording_id"] == rid) & (pos["role"] == role)
+    t = pos["t_s"][sel]
+    p = np.asarray(pos["position"][sel].tolist(), dtype=np.float64).reshape(-1, 3)
+    return np.asarray(t, dtype=np.float64), p
+
+
+def segment_recording(
+    rid: str,
+    source: str,
+    hand: tuple[NDArray[np.float64], NDArray[np.float64]],
+    ball: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    target: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    events: NDArray[np.float64],
+    options: SegmentOptions,
+    report: SegmentReport,
+) -> list[_Throw]:
+    """Throws of one recording."""
+    th_t, th_p = hand
+    if len(th_t) < 10:
+        raise SegmentError(f"{source}: the hand has {len(th_t)} samples; nothing to segment")
+    ps, vs = seg.smooth_track(th_t, th_p, options.smooth_s)
+    speed = np.linalg.norm(seg.smooth_track(th_t, th_p, options.detect_smooth_s)[1], axis=1)
+    dt = seg.nominal_period(th_t)
+    found: list[_Throw] = []
+    for i0, i1 in seg.movements(th_t, speed, options.v_on, options.v_off, options.min_rest_s):
+        a, b = float(th_t[i0]), float(th_t[i1])
+        peak = float(speed[i0 : i1 + 1].max())
+        if peak < options.min_peak_speed:
+            report.rejected.append(
+                (rid, a, b, f"peak hand speed {peak:.2f} m/s < {options.min_peak_speed} (not a throw)")
+            )
+            continue
+        if b - a < options.min_duration_s:
+            report.rejected.append((rid, a, b, f"lasts {b - a:.3f} s < {options.min_duration_s} s"))
+            continue
+        start, end = a - options.margin_s, b + options.margin_s
+        inside = (th_t >= start) & (th_t <= end)
+        gaps = np.nonzero(np.diff(th_t[inside]) > 1.5 * dt)[0]
+        tt = th_t[inside]
+        long_gap = next((g for g in gaps if tt[g + 1] - tt[g] > options.max_gap_s), None)
+        if long_gap is not None:
+            gl = tt[long_gap + 1] - tt[long_gap]
+            report.rejected.append(
+                (rid, a, b, f"occlusion gap of {gl * 1000:.0f} ms inside (max {options.max_gap_s * 1000:.0f} ms)")
+            )
+            continue
+        try:
+            release, method, state = _release(th_t, ps, th_p, speed, i0, i1, ball, events, options)
+        except SegmentError as exc:
+            report.rejected.append((rid, a, b, str(exc)))
+            continue
+        if any(tt[g] < release < tt[g + 1] for g in gaps):
+            report.rejected.append((rid, a, b, "an occlusion gap spans the release"))
+            continue
+        try:
+            goal, height, outcome, miss = _goal(a, b, release, state, ball, target, options)
+        except SegmentError as exc:
+            report.rejected.append((rid, a, b, str(exc)))
+            continue
+        if outcome in ("miss", "relabeled") and options.only_hits:
+            report.rejected.append((rid, a, b, f"missed the basket by {miss:.3f} m (--only-hits)"))
+            continue
+        report.gaps += [(rid, float(tt[g]), float(tt[g + 1])) for g in gaps]
+        found.append(
+            _Throw(
+                rid,
+                source,
+                tt - start,
+                ps[inside],
+                vs[inside],
+                start,
+                end,
+                release,
+                method,
+                goal,
+                height,
+                outcome,
+                miss,
+                state,
+            )
+        )
+    if not found:
+        raise SegmentError(f"{source}: no throw found ({len(report.rejected)} candidate(s) rejected)")
+    return found
+
+
+def _release(
+    t: NDArray[np.float64],
+    ps: NDArray[np.float64],
+    hand_raw: NDArray[np.float64],
+    speed: NDArray[np.float64],
+    i0: int,
+    i1: int,
+    ball: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    events: NDArray[np.float64],
+    options: SegmentOptions,
+) -> tuple[float, str, tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
+    a, b = t[i0], t[i1]
+    ev = events[(events >= a) & (events <= b)]
+    if ev.size:
+        return float(ev[0]), "event", None
+    if ball is not None and len(ball[0]):
+        tb, pb = ball
+        sel = (tb >= a) & (tb <= b + 1.0)
+        if sel.sum() >= 12:
+            hand_at = np.column_stack([np.interp(tb[sel], t, ps[:, d]) for d in range(3)])
+            dist = np.linalg.norm(pb[sel] - hand_at, axis=1)
+            away = dist > options.release_distance
+            # "for good": the first sample after which the ball stays away from the hand
+            stays = np.flip(np.logical_and.accumulate(np.flip(away)))
+            if stays.any():
+                t_cross = float(tb[sel][np.argmax(stays)])
+                try:
+                    rel = seg.fit_release(t, hand_raw, tb, pb, t_cross)
+                except ValueError as exc:
+                    raise SegmentError(f"release: {exc}") from exc
+                return rel.time, "ball", (rel.position, rel.velocity)
+    k = i0 + int(np.argmax(speed[i0 : i1 + 1]))
+    tr = float(t[k])
+    if 0 < k < len(t) - 1:
+        y0, y1, y2 = speed[k - 1], speed[k], speed[k + 1]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            tr += float(0.5 * (y0 - y2) / den * (t[k + 1] - t[k - 1]) / 2)
+    return tr, "peak_speed (estimate)", None
+
+
+def _goal(
+    a: float,
+    b: float,
+    release: float,
+    state: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    ball: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    target: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    options: SegmentOptions,
+) -> tuple[NDArray[np.float64], float, str, float]:
+    goal = None
+    height = options.basket_height
+    if target is not None and len(target[0]):
+        tt, tp = target
+        sel = (tt >= a) & (tt <= b)
+        if not sel.any():
+            sel = np.zeros(len(tt), dtype=bool)
+            sel[int(np.argmin(np.abs(tt - 0.5 * (a + b))))] = True
+        span = float(np.max(np.ptp(tp[sel], axis=0))) if sel.sum() > 1 else 0.0
+        if span > options.target_jump:
+            raise SegmentError(f"the target moved {span:.3f} m during the throw (max {options.target_jump})")
+        med = np.median(tp[sel], axis=0)
+        goal, height = med[:2], float(med[2]) if options.basket_height is None else options.basket_height
+    landing = None
+    if ball is not None and state is not None and height is not None:
+        tb, pb = ball
+        sel = (tb > release + 0.01) & (tb < release + 3.0)
+        idx = np.nonzero(sel)[0]
+        if idx.size >= 6:
+            cut = np.nonzero(np.diff(tb[idx]) > 0.05)[0]
+            idx = idx[: cut[0] + 1] if cut.size else idx
+        if idx.size >= 6:
+            p0, v0, _ = seg.fit_flight(tb[idx], pb[idx], release)
+            landing = ballistics.landing_point(p0, v0, height)[0]
+        else:
+            landing = ballistics.landing_point(state[0], state[1], height)[0]
+    if goal is None:
+        if landing is None or not np.all(np.isfinite(landing)):
+            raise SegmentError("no target is tracked and the ball flight gives no landing point (need --basket-height)")
+        return landing, float(height), "unobserved target", float("nan")  # type: ignore[arg-type]
+    if landing is None or not np.all(np.isfinite(landing)):
+        return goal, float(height), "unobserved", float("nan")  # type: ignore[arg-type]
+    miss = float(np.linalg.norm(landing - goal))
+    if miss <= options.hit_radius:
+        return goal, float(height), "hit", miss  # type: ignore[arg-type]
+    if options.relabel_misses:
+        return landing, float(height), "relabeled", miss  # type: ignore[arg-type]
+    return goal, float(height), "miss", miss  # type: ignore[arg-type]
+
+
+def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple[Demonstrations, SegmentReport]:
+    """Throws of every recording of an ingested folder, as demonstrations."""
+    tabs = read_dataset(ingested, "ingested")
+    recs = tabs["recordings"].to_pandas()
+    pos = tabs["positions"].to_pandas()
+    ev = tabs["events"].to_pandas()
+    report = SegmentReport()
+    throws: list[_Throw] = []
+    for rid, source in zip(recs["recording_id"], recs["source"], strict=True):
+        hand = _track(pos, rid, "hand")
+        ball = _track(pos, rid, "ball")
+        target = _track(pos, rid, "target")
+        events = np.asarray(ev["t_s"][(ev["recording_id"] == rid) & (ev["role"] == "release")], dtype=np.float64)
+        throws += segment_recording(
+            rid,
+            source,
+            hand,
+            ball if len(ball[0]) else None,
+            target if len(target[0]) else None,
+            events,
+            options,
+            report,
+        )
+    report.throws = throws
+    pivot = options.base_xy
+    if pivot is None:
+        pts = [th.release_state for th in throws if th.release_state is not None]
+        if len(pts) >= 2:
+            est, rms = seg.estimate_pivot(np.array([p[0][:2] for p in pts]), np.array([p[1][:2] for p in pts]))
+            pivot, report.pivot_rms = (float(est[0]), float(est[1])), rms
+    report.pivot = pivot
+    heights = [th.height for th in throws]
+    demos = Demonstrations(
+        ids=[f"{th.recording}_throw{k:02d}" for k, th in enumerate(throws)],
+        sources=[f"{th.source}#t={th.start:.3f}..{th.end:.3f}" for th in throws],
+        goals=np.array([th.goal for th in throws]),
+        durations=np.array([th.end - th.start for th in throws]),
+        release_times=np.array([th.release - th.start for th in throws]),
+        outcomes=[th.outcome for th in throws],
+        miss_distances=np.array([th.miss for th in throws]),
+        times=[th.t for th in throws],
+        positions=[th.position for th in throws],
+        velocities=[th.velocity for th in throws],
+        goal_names=["basket_x", "basket_y"],
+        goal_units=["m", "m"],
+        goal_height=float(np.median(heights)),
+        base_xy=pivot,
+    )
+    return demos, report
+
+
+def run(ingested: Path, out: Path, options: SegmentOptions) -> tuple[Demonstrations, SegmentReport]:
+    demos, report = segment(ingested, options)
+    demos.write(out, extra={"report.md": report.markdown(options)})
+    return demos, report
+
+
+def compare_truth(demos: Demonstrations, truth_path: Path) -> dict[str, Any]:
+    """Errors against ``truth.json`` of simulated recordings: counts, release-time and goal errors.
+
+    Each example is matched to the true throw of its own recording with the nearest release time.
+    """
+    truth = {r["recording"]: r["throws"] for r in json.loads(Path(truth_path).read_text())}
+    rel_err, goal_err, matched = [], [], set()
+    for i, src in enumerate(demos.sources):
+        rid = demos.ids[i].rsplit("_throw", 1)[0]
+        name = rid.rsplit(".", 1)[0] if rid not in truth else rid
+        start = float(src.split("#t=")[1].split("..")[0])
+        rel = start + demos.release_times[i]
+        true = truth[name]
+        k = int(np.argmin([abs(t["release_s"] - rel) for t in true]))
+        matched.add((rid, k))
+        t = true[k]
+        rel_err.append(rel - t["release_s"])
+        goal_err.append(float(np.linalg.norm(demos.goals[i] - np.asarray(t["goal"] if t["hit"] else t["landing"]))))
+    return {
+        "found": len(demos),
+        "matched": len(matched),
+        "true": sum(len(v) for v in truth.values()),
+        "release_error_s": rel_err,
+        "goal_error_m": goal_err,
+    }

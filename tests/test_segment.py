@@ -1,0 +1,134 @@
+"""Segmentation of simulated lab recordings (written and read back by the real writers and readers)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.core.session import SessionOptions, simulate_session
+from pipeline.core.throw_design import ThrowScenario
+from pipeline.demonstrations import Demonstrations
+from pipeline.ingest import TopicMap
+from pipeline.ingest import run as ingest_run
+from pipeline.segment import SegmentError, SegmentOptions, SegmentReport, compare_truth, segment, segment_recording
+from pipeline.simulate import simulate_recordings
+
+MAP = TopicMap.from_dict(
+    {"hand": {"topic": "/tf", "child_frame": "mocap/right_hand"}, "ball": {"topic": "/tf", "child_frame": "mocap/ball"},
+     "target": {"topic": "/basket/position"}}
+)  # fmt: skip
+
+
+def _segmented(tmp_path, rate, misses=(), seed=0, rest=(0.8, 1.4), noise=0.0015):
+    opts = SessionOptions(rate_hz=rate, misses=misses, rest_s=rest, noise_m=noise)
+    recs = simulate_recordings(1.0, tmp_path / "rec", throws_per_file=8, options=opts, formats=("mcap",), seed=seed)
+    ingest_run(recs, MAP, tmp_path / "ing")
+    demos, report = segment(tmp_path / "ing")
+    return demos, report, compare_truth(demos, tmp_path / "rec" / "truth.json")
+
+
+@pytest.mark.parametrize("rate", [500.0, 120.0])
+def test_throw_count_release_and_goal_accuracy(tmp_path, rate):
+    demos, report, c = _segmented(tmp_path, rate)
+    assert c["found"] == c["matched"] == c["true"] == 15
+    assert np.max(np.abs(c["release_error_s"])) < 1.0 / rate  # within one sample
+    assert np.max(c["goal_error_m"]) < 0.005
+    assert all(th.release_method == "ball" for th in report.throws)
+    assert sum("not a throw" in r[3] for r in report.rejected) == 15 - 2  # the fetches between throws
+    assert report.pivot == pytest.approx(ThrowScenario().base_xy, abs=0.01)
+    # every example starts and ends at rest and is traced back to its recording
+    for t, v, src in zip(demos.times, demos.velocities, demos.sources, strict=True):
+        assert np.linalg.norm(v[0]) < 0.2 and np.linalg.norm(v[-1]) < 0.2 and "#t=" in src and t[0] >= 0
+
+
+def test_unseen_rates_rest_and_misses_relabeled(tmp_path):
+    demos, report, c = _segmented(tmp_path, 200.0, misses=(2, 5), seed=4, rest=(0.4, 0.7), noise=0.002)
+    assert c["found"] == 15
+    assert np.max(np.abs(c["release_error_s"])) < 1.0 / 200.0
+    assert np.max(c["goal_error_m"]) < 0.005  # a miss's goal is where it landed
+    assert demos.outcomes.count("relabeled") == 4  # two per file, two files
+    text = report.markdown(SegmentOptions())
+    assert "misses relabeled with where they landed: 4" in text
+    dropped, _ = segment(tmp_path / "ing", SegmentOptions(only_hits=True))
+    assert len(dropped) == 11
+
+
+def test_library_from_segmented_recordings_lands_near_goals(tmp_path):
+    from pipeline.build import BuildOptions, build_library
+    from pipeline.core.ballistics import landing_error
+    from pipeline.synthesize import release_states
+
+    opts = SessionOptions(rate_hz=250.0)
+    recs = simulate_recordings(0.5, tmp_path / "rec", throws_per_file=15, options=opts, formats=("mcap",))
+    ingest_run(recs, MAP, tmp_path / "ing")
+    demos, _ = segment(tmp_path / "ing")
+    lib = build_library(demos, BuildOptions(kernel_neighbors=3, timing="local"))
+    rng = np.random.default_rng(1)
+    goals = np.column_stack([rng.uniform(1.5, 4.9, 40), rng.uniform(0.4, 1.8, 40)])
+    _, _, p, v = release_states(lib, goals)
+    err = landing_error(p, v, goals, demos.goal_height)
+    assert np.mean(err) < 0.05 and np.max(err) < 0.2, (np.mean(err), np.max(err))
+
+
+def test_bad_input(tmp_path):
+    sc = ThrowScenario()
+    s = simulate_session(sc.area_grid(1.0)[:2], options=SessionOptions(rate_hz=200.0))
+    t, hand, ball = s.t, s.hand, s.ball
+    seen = np.isfinite(hand[:, 0])
+    rest_only = (t[seen][:400], np.repeat(hand[seen][:1], 400, axis=0))
+    with pytest.raises(SegmentError, match="rec.mcap: no throw found"):
+        segment_recording("r", "rec.mcap", rest_only, None, None, np.array([]), SegmentOptions(), SegmentReport())
+    # no ball: the release falls back to the hand's peak speed, flagged as an estimate; no target: no goal
+    rep = SegmentReport()
+    with pytest.raises(SegmentError, match="no throw found"):
+        segment_recording("r", "rec.mcap", (t[seen], hand[seen]), None, None, np.array([]), SegmentOptions(), rep)
+    assert any("no target is tracked" in r[3] for r in rep.rejected)
+    bt = s.basket_t
+    target = (bt, s.basket.copy())
+    throws = segment_recording(
+        "r", "rec.mcap", (t[seen], hand[seen]), None, target, np.array([]), SegmentOptions(), SegmentReport()
+    )
+    assert [th.release_method for th in throws] == ["peak_speed (estimate)"] * 2
+    # a target that jumps during a throw
+    moved = s.basket.copy()
+    first = s.throws[0]
+    moved[(bt > first.release_s) & (bt < first.end_s + 0.2)] += [0.5, 0.0, 0.0]
+    rep = SegmentReport()
+    segment_recording("r", "rec.mcap", (t[seen], hand[seen]), None, (bt, moved), np.array([]), SegmentOptions(), rep)
+    assert any(r[3].startswith("the target moved 0.5") for r in rep.rejected)
+    # a long occlusion gap inside a throw, and a short one across the release
+    long_gap = seen & ~((t > first.release_s - 0.1) & (t < first.release_s - 0.02))
+    rep = SegmentReport()
+    segment_recording("r", "rec.mcap", (t[long_gap], hand[long_gap]), None, target, np.array([]), SegmentOptions(), rep)
+    assert any(r[3].startswith("occlusion gap of 8") and "(max 50 ms)" in r[3] for r in rep.rejected)
+    short = seen & ~((t > first.release_s - 0.01) & (t < first.release_s + 0.01))
+    vis = np.isfinite(ball[:, 0])
+    rep = SegmentReport()
+    segment_recording(
+        "r", "rec.mcap", (t[short], hand[short]), (t[vis], ball[vis]), target, np.array([]), SegmentOptions(), rep
+    )
+    assert any(r[3] == "an occlusion gap spans the release" for r in rep.rejected)
+    # a release event wins over everything else
+    ev = np.array([first.release_s])
+    throws = segment_recording(
+        "r", "rec.mcap", (t[seen], hand[seen]), None, target, ev, SegmentOptions(), SegmentReport()
+    )
+    assert throws[0].release_method == "event" and throws[0].release == first.release_s
+
+
+def test_cli_segment_writes_demonstrations_and_report(tmp_path):
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    recs = simulate_recordings(
+        1.0, tmp_path / "rec", throws_per_file=8, options=SessionOptions(rate_hz=150.0), formats=("mcap",)
+    )
+    ingest_run(recs, MAP, tmp_path / "ing")
+    res = CliRunner().invoke(cli, ["segment", str(tmp_path / "ing"), "--out", str(tmp_path / "demos")])
+    assert res.exit_code == 0, res.output
+    demos = Demonstrations.read(tmp_path / "demos")
+    assert len(demos) == 15 and demos.base_xy is not None
+    assert "# Segmentation report" in (tmp_path / "demos" / "report.md").read_text()
+    res = CliRunner().invoke(cli, ["segment", str(tmp_path / "nope"), "--out", str(tmp_path / "x")])
+    assert res.exit_code == 1 and "not a ingested folder" in res.output
