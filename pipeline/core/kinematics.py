@@ -1,0 +1,197 @@
+"""Arm kinematics with Pinocchio: forward kinematics, Jacobians and inverse kinematics along a path.
+
+An :class:`Arm` is a Pinocchio model, the frame of its end effector (the hand) and where its base
+sits in ``world`` (translation and yaw). Positions are in ``world`` (m), joint angles in rad.
+
+Inverse kinematics is damped least squares on the frame Jacobian (position task, optionally
+orientation), warm-started from the previous sample along a trajectory, with a null-space pull
+towards a rest posture (so the redundant seventh degree of freedom is resolved smoothly and the
+same way every time) and joint limits enforced by clipping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.errors import PipelineError
+
+DEFAULT_URDF = Path(__file__).resolve().parents[1] / "robots" / "arm7.urdf"
+DEFAULT_EE = "hand"
+SHOULDER_HEIGHT_ABOVE_BASE = 0.36
+"""Height of the default arm's shoulder (joint 2) above its base, m."""
+DEFAULT_REST = np.array([0.0, 0.3, 0.0, -0.8, 0.0, 0.4, 0.0])
+"""Rest posture of the default arm hung upside down at the shoulder: elbow slightly bent (rad)."""
+
+
+class KinematicsError(PipelineError, ValueError):
+    """A robot model, frame or target that inverse kinematics cannot serve."""
+
+
+@dataclass
+class Arm:
+    model: pin.Model
+    data: pin.Data
+    ee_frame: int
+    ee_name: str
+    base: NDArray[np.float64]
+    yaw: float
+    inverted: bool
+    urdf: str
+    rest: NDArray[np.float64]
+
+    @staticmethod
+    def load(
+        urdf: Path = DEFAULT_URDF,
+        ee_frame: str = DEFAULT_EE,
+        base: ArrayLike = (0.0, 0.0, 0.0),
+        yaw: float = 0.0,
+        rest: ArrayLike | None = None,
+        inverted: bool = False,
+    ) -> Arm:
+        path = Path(urdf)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise KinematicsError(f"{path}: cannot read the URDF ({exc.strerror})") from exc
+        try:
+            model = pin.buildModelFromXML(text)
+        except (RuntimeError, ValueError) as exc:
+            raise KinematicsError(f"{path}: not a URDF Pinocchio can read ({exc})") from exc
+        if not model.existFrame(ee_frame):
+            names = ", ".join(f.name for f in model.frames if f.name != "universe")
+            raise KinematicsError(f"{path}: no frame named '{ee_frame}' (frames: {names})")
+        if rest is not None:
+            q_rest = np.asarray(rest, dtype=np.float64)
+        else:
+            q_rest = DEFAULT_REST if model.nq == 7 else np.asarray(pin.neutral(model), dtype=np.float64)
+        if q_rest.shape != (model.nq,):
+            raise KinematicsError(f"{path}: rest posture has {q_rest.size} values, the model has {model.nq} joints")
+        return Arm(model, model.createData(), model.getFrameId(ee_frame), ee_frame,
+                   np.asarray(base, dtype=np.float64), float(yaw), inverted, text, q_rest)  # fmt: skip
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [str(self.model.names[i]) for i in range(1, self.model.njoints)]
+
+    @property
+    def lower(self) -> NDArray[np.float64]:
+        return np.asarray(self.model.lowerPositionLimit, dtype=np.float64)
+
+    @property
+    def upper(self) -> NDArray[np.float64]:
+        return np.asarray(self.model.upperPositionLimit, dtype=np.float64)
+
+    @property
+    def velocity_limit(self) -> NDArray[np.float64]:
+        return np.asarray(self.model.velocityLimit, dtype=np.float64)
+
+    def _rot(self) -> NDArray[np.float64]:
+        """Orientation of the base in world: yaw about z, after a half turn about x if hung upside down."""
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return rz @ np.diag([1.0, -1.0, -1.0]) if self.inverted else rz
+
+    def fk(self, q: ArrayLike) -> NDArray[np.float64]:
+        """Hand positions in world ``(n, 3)`` for joint angles ``(n, nq)``."""
+        qq = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        out = np.empty((len(qq), 3))
+        rot = self._rot()
+        for k, qk in enumerate(qq):
+            pin.framesForwardKinematics(self.model, self.data, qk)
+            out[k] = rot @ self.data.oMf[self.ee_frame].translation + self.base
+        return out
+
+    def link_poses(self, q: ArrayLike) -> list[tuple[str, str, NDArray[np.float64], NDArray[np.float64]]]:
+        """``(parent, child, translation, quaternion xyzw)`` of every joint and fixed frame, for ``/tf``."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=np.float64))
+        out = []
+        for f in self.model.frames:
+            if f.name == "universe" or f.parentFrame >= len(self.model.frames):
+                continue
+            parent = self.model.frames[f.parentFrame]
+            if parent.name == f.name:
+                continue
+            rel = self.data.oMf[f.parentFrame].inverse() * self.data.oMf[self.model.getFrameId(f.name)]
+            quat = pin.Quaternion(rel.rotation)
+            out.append((parent.name, f.name, np.array(rel.translation), np.array([quat.x, quat.y, quat.z, quat.w])))
+        return out
+
+    def jacobian(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Linear velocity Jacobian of the hand in world ``(3, nv)``."""
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        j = pin.getFrameJacobian(self.model, self.data, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
+        return np.asarray(self._rot() @ j)
+
+    def hand_velocity(self, q: ArrayLike, qdot: ArrayLike) -> NDArray[np.float64]:
+        """Hand velocities in world ``(n, 3)`` from joint angles and velocities ``(n, nq)``."""
+        qq, dd = np.atleast_2d(q), np.atleast_2d(qdot)
+        return np.array([self.jacobian(qk) @ dk for qk, dk in zip(qq, dd, strict=True)])
+
+    def reach(self) -> tuple[NDArray[np.float64], float]:
+        """Shoulder (the second joint) in world and the largest hand distance from it, m."""
+        pin.framesForwardKinematics(self.model, self.data, pin.neutral(self.model))
+        joints = [self.data.oMi[i].translation for i in range(1, self.model.njoints)]
+        shoulder_b = joints[1] if len(joints) > 1 else joints[0]
+        hand_b = self.data.oMf[self.ee_frame].translation
+        chain = np.r_[[shoulder_b], joints[2:], [hand_b]]
+        length = float(np.sum(np.linalg.norm(np.diff(chain, axis=0), axis=1)))
+        return self._rot() @ shoulder_b + self.base, length
+
+
+@dataclass(frozen=True)
+class IkOptions:
+    damping: float = 1e-3
+    null_gain: float = 0.05
+    tolerance: float = 1e-6
+    max_iterations: int = 60
+
+
+def ik_path(
+    arm: Arm, targets: ArrayLike, q0: ArrayLike | None = None, options: IkOptions = IkOptions()
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """Joint angles ``(n, nq)`` reaching hand targets ``(n, 3)`` in order, the residual (m) and iterations.
+
+    Each sample starts from the previous solution (the first from ``q0`` or the rest posture).
+    """
+    p = np.atleast_2d(np.asarray(targets, dtype=np.float64))
+    q = np.array(arm.rest if q0 is None else q0, dtype=np.float64)
+    lo, hi = arm.lower, arm.upper
+    out = np.empty((len(p), arm.model.nq))
+    res = np.empty(len(p))
+    its = np.empty(len(p), dtype=np.int64)
+    rot = arm._rot()
+    lam2 = options.damping**2
+    eye = np.eye(arm.model.nv)
+    for k in range(len(p)):
+        # The first sample starts from afar (the rest posture): give it more iterations.
+        it = 0
+        for it in range(options.max_iterations * (20 if k == 0 else 1)):  # noqa: B007
+            pin.computeJointJacobians(arm.model, arm.data, q)
+            pin.updateFramePlacements(arm.model, arm.data)
+            err = p[k] - (rot @ arm.data.oMf[arm.ee_frame].translation + arm.base)
+            if np.dot(err, err) < options.tolerance**2:
+                break
+            jac = rot @ pin.getFrameJacobian(arm.model, arm.data, arm.ee_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
+            jjt = jac @ jac.T + lam2 * np.eye(3)
+            pinv = jac.T @ np.linalg.inv(jjt)
+            dq = pinv @ err + (eye - pinv @ jac) @ (options.null_gain * (arm.rest - q))
+            q = np.clip(pin.integrate(arm.model, q, dq), lo, hi)
+        out[k], res[k], its[k] = q, float(np.linalg.norm(err)), it
+    return out, res, its
+
+
+def joint_velocities(
+    arm: Arm, q: NDArray[np.float64], v: NDArray[np.float64], damping: float = 1e-4
+) -> NDArray[np.float64]:
+    """Joint velocities ``(n, nv)`` that move the hand with world velocities ``v (n, 3)`` (damped pseudo-inverse)."""
+    out = np.empty((len(q), arm.model.nv))
+    for k in range(len(q)):
+        jac = arm.jacobian(q[k])
+        out[k] = jac.T @ np.linalg.solve(jac @ jac.T + damping**2 * np.eye(3), v[k])
+    return out
