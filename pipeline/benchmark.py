@@ -33,7 +33,7 @@ GRIDS_M = (1.0, 0.5, 0.25)
 TEST_SPACING_M = 0.025
 FITS = ("pos+vel", "pos")
 FRAMES = ("world", "goal_facing")
-DEFAULT_BUILD = BuildOptions()
+DEFAULT_BUILD = BuildOptions(frame="goal_facing")
 
 PAPER_CARTESIAN_CM: dict[str, dict[float, dict[str, float]]] = {
     # Ude et al. 2010, Table I (positions and velocities) and Table II (positions only), Cartesian space.

@@ -46,7 +46,8 @@ class BuildError(PipelineError, ValueError):
 class BuildOptions:
     """Attributes:
     fit: rows of the fits and of eq. (6): ``pos`` (the paper's Table II) or ``pos+vel`` (Table I).
-    frame: ``world`` or ``goal_facing`` (see :mod:`pipeline.core.frames`).
+    frame: ``world``, ``goal_facing`` (see :mod:`pipeline.core.frames`) or ``auto``: goal_facing for
+        Cartesian demonstrations with a known thrower base, else world.
     pivot: vertical axis of ``goal_facing`` (x, y), m; default: the demonstrations' base.
     tolerance: knot tolerance, m; default per fit in :data:`DEFAULT_TOLERANCE`.
     velocity_weight: weight of velocity rows for ``pos+vel``.
@@ -59,7 +60,7 @@ class BuildOptions:
     """
 
     fit: str = "pos+vel"
-    frame: str = "goal_facing"
+    frame: str = "auto"
     pivot: tuple[float, float] | None = None
     tolerance: float | None = None
     velocity_weight: float = DEFAULT_VELOCITY_WEIGHT
@@ -261,6 +262,7 @@ def build_library(demos: Demonstrations, options: BuildOptions = BuildOptions(),
         "sample_rate_hz": float(np.median(rates)),
         "source": source,
         "n_examples": len(demos),
+        "robot": _robot(demos),
     }
     assert DEFAULT_METHOD in METHODS
     regressor = GoalRegressor(demos.goals.copy(), scales, gram, rhs, coefficients, tuple(demos.ids))
@@ -279,6 +281,19 @@ def build_library(demos: Demonstrations, options: BuildOptions = BuildOptions(),
     )
 
 
+def _robot(demos: Demonstrations) -> dict[str, Any] | None:
+    """The arm of joint-space demonstrations, with its URDF text so that the library stands alone."""
+    if demos.robot is None:
+        return None
+    robot = dict(demos.robot)
+    if "urdf_text" not in robot:
+        try:
+            robot["urdf_text"] = Path(robot["urdf"]).read_text()
+        except OSError as exc:
+            raise BuildError(f"{robot['urdf']}: cannot read the robot's URDF ({exc.strerror})") from exc
+    return robot
+
+
 def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:
     """The demonstrations' samples, time-normalized and turned into the library frame."""
     yaw = frame.yaw(demos.goals)
@@ -293,6 +308,9 @@ def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:
 
 
 def _frame(demos: Demonstrations, options: BuildOptions, source: str) -> TrajectoryFrame:
+    if options.frame == "auto":
+        known = demos.space == "cartesian" and (options.pivot or demos.base_xy) is not None
+        options = BuildOptions(**{**options.__dict__, "frame": "goal_facing" if known else "world"})
     if options.frame == "world":
         return TrajectoryFrame("world")
     if options.frame != "goal_facing":

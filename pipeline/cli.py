@@ -199,10 +199,11 @@ def segment(
 )
 @click.option(
     "--frame",
-    type=click.Choice(["goal_facing", "world"]),
-    default="goal_facing",
+    type=click.Choice(["auto", "goal_facing", "world"]),
+    default="auto",
     show_default=True,
-    help="Store trajectories turned to face their goal about the thrower's vertical axis, or as recorded.",
+    help="Store trajectories turned to face their goal about the thrower's vertical axis (goal_facing), or as "
+    "recorded (world); auto: goal_facing for Cartesian demonstrations with a known base.",
 )
 @click.option("--pivot", help="Thrower's vertical axis X,Y in m for goal_facing [default: the demonstrations' base].")
 @click.option("--tolerance", type=float, help="Knot tolerance, m [default: 1e-4 for pos, 2e-4 for pos+vel].")

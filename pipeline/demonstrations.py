@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -34,6 +35,7 @@ class Demonstrations:
         space: ``"cartesian"`` or ``"joint"``.
         goal_height: height of the basket opening, m, or ``None``.
         base_xy: the thrower's base (x, y), m, or ``None``.
+        robot: for joint space, the arm: ``{urdf, ee_frame, base, yaw, inverted}``.
     """
 
     ids: list[str]
@@ -53,6 +55,7 @@ class Demonstrations:
     space: str = "cartesian"
     goal_height: float | None = None
     base_xy: tuple[float, float] | None = None
+    robot: dict[str, Any] | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -99,6 +102,8 @@ class Demonstrations:
             meta["goal_height_m"] = self.goal_height
         if self.base_xy is not None:
             meta["base_xy"] = list(self.base_xy)
+        if self.robot is not None:
+            meta["robot"] = self.robot
         nan_to_none = lambda a: [None if np.isnan(v) else float(v) for v in a]  # noqa: E731
         examples = make_table(
             SCHEMA,
@@ -192,6 +197,7 @@ class Demonstrations:
             space=str(meta["space"]),
             goal_height=meta.get("goal_height_m"),
             base_xy=(float(meta["base_xy"][0]), float(meta["base_xy"][1])) if "base_xy" in meta else None,
+            robot=meta.get("robot"),
         )
         demos.validate(path)
         return demos

@@ -103,6 +103,7 @@ def validate_manifest(manifest: dict[str, Any], where: str | Path) -> None:
         "float64": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
         "float64|null": lambda v: v is None or (isinstance(v, int | float) and not isinstance(v, bool)),
         "object": lambda v: isinstance(v, dict),
+        "object|null": lambda v: v is None or isinstance(v, dict),
         "list<float64>": lambda v: isinstance(v, list) and all(isinstance(x, int | float) for x in v),
         "list<string>": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
     }

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -269,3 +270,33 @@ def run(
         return [(write_mcap(movements[0], out, str(library_path)), movements[0])]
     out.mkdir(parents=True, exist_ok=True)
     return [(write_mcap(m, out / f"throw_{i:04d}.mcap", str(library_path)), m) for i, m in enumerate(movements)]
+
+
+def library_arm(library: Library) -> Any:
+    """The arm of a joint-space library (from the URDF text its manifest carries)."""
+    import tempfile
+
+    from pipeline.core.kinematics import Arm
+
+    robot = library.manifest.get("robot")
+    if robot is None:
+        raise SynthesisError(f"{library.manifest['source']}: a Cartesian library has no arm")
+    with tempfile.NamedTemporaryFile("w", suffix=".urdf", delete=False) as f:
+        f.write(robot["urdf_text"])
+        path = Path(f.name)
+    try:
+        return Arm.load(path, robot["ee_frame"], robot["base"], robot["yaw"], inverted=robot["inverted"])
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def hand_release_states(
+    library: Library, goals: ArrayLike, method: str | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Hand position and velocity ``(g, 3)`` in world at the synthesized release, for either space
+    (joint space: forward kinematics and Jacobian of the synthesized joints)."""
+    _, _, p, v = release_states(library, goals, method)
+    if library.manifest["space"] == "cartesian":
+        return p, v
+    arm = library_arm(library)
+    return arm.fk(p), arm.hand_velocity(p, v)

@@ -23,7 +23,10 @@ from pipeline.errors import PipelineError
 DEFAULT_URDF = Path(__file__).resolve().parents[1] / "robots" / "arm7.urdf"
 DEFAULT_EE = "hand"
 SHOULDER_HEIGHT_ABOVE_BASE = 0.36
-"""Height of the default arm's shoulder (joint 2) above its base, m."""
+"""Distance of the default arm's shoulder (joint 2) from its base along the first joint axis, m."""
+DEFAULT_MOUNT_YAW = np.pi / 2
+"""The default arm hangs upside down from above the shoulder, turned 90 deg about z, so that the
+throws stay clear of its joint limits and of the shoulder singularity (joints 1 and 3 aligned)."""
 DEFAULT_REST = np.array([0.0, 0.3, 0.0, -0.8, 0.0, 0.4, 0.0])
 """Rest posture of the default arm hung upside down at the shoulder: elbow slightly bent (rad)."""
 
@@ -169,19 +172,26 @@ def ik_path(
     lam2 = options.damping**2
     eye = np.eye(arm.model.nv)
     for k in range(len(p)):
-        # The first sample starts from afar (the rest posture): give it more iterations.
+        # The first sample starts from afar (the rest posture) and must also settle in the null
+        # space, or the redundant joints would drift during the first samples of the movement.
+        first = k == 0
         it = 0
-        for it in range(options.max_iterations * (20 if k == 0 else 1)):  # noqa: B007
+        for it in range(options.max_iterations * (50 if first else 1)):
             pin.computeJointJacobians(arm.model, arm.data, q)
             pin.updateFramePlacements(arm.model, arm.data)
             err = p[k] - (rot @ arm.data.oMf[arm.ee_frame].translation + arm.base)
-            if np.dot(err, err) < options.tolerance**2:
+            close = np.dot(err, err) < options.tolerance**2
+            if close and not first and it > 0:
                 break
             jac = rot @ pin.getFrameJacobian(arm.model, arm.data, arm.ee_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
             jjt = jac @ jac.T + lam2 * np.eye(3)
             pinv = jac.T @ np.linalg.inv(jjt)
-            dq = pinv @ err + (eye - pinv @ jac) @ (options.null_gain * (arm.rest - q))
+            dq = pinv @ err
+            if first or it == 0:  # one null-space step per sample: the same pull whatever the iterations
+                dq += (eye - pinv @ jac) @ (options.null_gain * (arm.rest - q))
             q = np.clip(pin.integrate(arm.model, q, dq), lo, hi)
+            if close and np.linalg.norm(dq) < 1e-9:
+                break
         out[k], res[k], its[k] = q, float(np.linalg.norm(err)), it
     return out, res, its
 

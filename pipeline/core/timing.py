@@ -69,6 +69,16 @@ class TimingFunction:
         )
 
 
+def _levels(values: NDArray[np.float64], rel_tol: float = 0.01) -> int:
+    """Distinct coordinate levels, counting values within ``rel_tol`` of the range as one (a grid of
+    goals that were achieved rather than designed is still a grid)."""
+    v = np.sort(values)
+    span = float(v[-1] - v[0])
+    if span <= 0:
+        return 1
+    return int(1 + np.sum(np.diff(v) > rel_tol * span))
+
+
 def _axis_basis(values: NDArray[np.float64], nb: int, degree: int) -> tuple[NDArray[np.float64], int]:
     """Clamped uniform knots with ``nb`` basis functions over the range of ``values``."""
     lo, hi = float(values.min()), float(values.max())
@@ -94,7 +104,7 @@ def fit_timing(
     if not np.all(np.isfinite(y)):
         raise TimingError("timing values must be finite")
     n, m = q.shape
-    distinct = [np.unique(np.round(q[:, d], 9)).size for d in range(m)]
+    distinct = [_levels(q[:, d]) for d in range(m)]
     # A full grid of goals gets one basis function per grid line (interpolation); scattered goals
     # get about n**(1/m) per dimension, so that the fit stays overdetermined.
     per_axis = distinct if int(np.prod(distinct)) == n else [min(u, max(2, int(n ** (1 / m)))) for u in distinct]

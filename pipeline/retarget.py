@@ -1,0 +1,198 @@
+"""``pipeline retarget``: Cartesian demonstrations -> joint-space demonstrations of a 7-DoF arm (Pinocchio IK).
+
+Every sample of every demonstration is solved by damped least-squares IK, warm-started along the
+trajectory. Examples whose IK misses by more than a tolerance are rejected with the reason. By
+default each example is then indexed by the goal the robot's own movement achieves: forward
+kinematics and Jacobian at the release give the ball's release state, and its ballistic flight the
+landing point (the recorded goal is kept in the report).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.core import ballistics
+from pipeline.core.kinematics import (
+    DEFAULT_EE,
+    DEFAULT_MOUNT_YAW,
+    DEFAULT_URDF,
+    SHOULDER_HEIGHT_ABOVE_BASE,
+    Arm,
+    IkOptions,
+    ik_path,
+)
+from pipeline.demonstrations import Demonstrations
+from pipeline.errors import PipelineError
+
+
+class RetargetError(PipelineError, ValueError):
+    """Demonstrations or a robot that cannot be retargeted."""
+
+
+@dataclass(frozen=True)
+class RetargetOptions:
+    """Attributes:
+    urdf, ee_frame: the robot model and its hand frame.
+    base: base position in world (m); default: hung upside down above the demonstrator's shoulder.
+    yaw: base yaw (rad). inverted: the base hangs upside down (its z axis pointing down).
+    shoulder_height: height of the demonstrator's shoulder (m), with the demonstrations' base x, y.
+    anchor, scale: human demonstrations are mapped as ``shoulder + scale (p - anchor)``; no mapping
+        when ``anchor`` is None.
+    max_residual: examples whose IK misses a sample by more than this (m) are rejected.
+    index_by_achieved: index each example by the goal its joint movement achieves.
+    """
+
+    urdf: Path = DEFAULT_URDF
+    ee_frame: str = DEFAULT_EE
+    base: tuple[float, float, float] | None = None
+    yaw: float = DEFAULT_MOUNT_YAW
+    inverted: bool = True
+    shoulder_height: float = 1.2
+    anchor: tuple[float, float, float] | None = None
+    scale: float = 1.0
+    max_residual: float = 1e-3
+    index_by_achieved: bool = True
+
+
+@dataclass
+class RetargetReport:
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    rejected: list[tuple[str, str]] = field(default_factory=list)
+
+    def markdown(self, arm: Arm, options: RetargetOptions) -> str:
+        lines = [
+            "# Retargeting report",
+            "",
+            f"- robot: `{options.urdf}`, hand frame `{arm.ee_name}`, base at {np.round(arm.base, 4).tolist()} m, "
+            f"yaw {np.degrees(arm.yaw):.1f} deg, {'hung upside down' if arm.inverted else 'upright'}",
+            "- mapping: "
+            + (
+                f"shoulder + {options.scale:g} x (p - {list(options.anchor)})"
+                if options.anchor is not None
+                else "none (the demonstrations are in the robot's workspace)"
+            ),
+            f"- examples retargeted: {len(self.rows)}; rejected: {len(self.rejected)}",
+            f"- worst IK residual: {max((r['max_residual_m'] for r in self.rows), default=0):.2e} m",
+            "",
+            "| example | worst residual (m) | recorded goal (m) | achieved goal (m) | joint speed / limit (worst) |",
+            "|---|---|---|---|---|",
+        ]
+        for r in self.rows:
+            lines.append(
+                f"| {r['example_id']} | {r['max_residual_m']:.2e} | {np.round(r['recorded_goal'], 4).tolist()} | "
+                f"{np.round(r['achieved_goal'], 4).tolist()} | "
+                f"{r['worst_speed_ratio']:.2f} (joint {r['worst_joint']}) |"
+            )
+        if self.rejected:
+            lines += ["", "## Rejected", ""] + [f"- {e}: {why}" for e, why in self.rejected]
+        return "\n".join(lines) + "\n"
+
+
+def make_arm(demos: Demonstrations, options: RetargetOptions) -> Arm:
+    base = options.base
+    if base is None:
+        if demos.base_xy is None:
+            raise RetargetError("the demonstrations name no thrower base; give --base X,Y,Z")
+        up = -1.0 if options.inverted else 1.0
+        base = (demos.base_xy[0], demos.base_xy[1], options.shoulder_height - up * SHOULDER_HEIGHT_ABOVE_BASE)
+    return Arm.load(options.urdf, options.ee_frame, base, options.yaw, inverted=options.inverted)
+
+
+def retarget(
+    demos: Demonstrations, options: RetargetOptions = RetargetOptions()
+) -> tuple[Demonstrations, RetargetReport, Arm]:
+    """Joint-space demonstrations of ``demos`` (Cartesian) for the arm."""
+    if demos.space != "cartesian" or len(demos.position_names) != 3:
+        raise RetargetError(f"retargeting needs Cartesian (x, y, z) demonstrations, these are '{demos.space}'")
+    arm = make_arm(demos, options)
+    shoulder, reach = arm.reach()
+    report = RetargetReport()
+    keep: list[int] = []
+    joints: list[NDArray[np.float64]] = []
+    joint_vel: list[NDArray[np.float64]] = []
+    goals: list[NDArray[np.float64]] = []
+    height = demos.goal_height if demos.goal_height is not None else 0.0
+    for i, eid in enumerate(demos.ids):
+        p = demos.positions[i]
+        if options.anchor is not None:
+            p = shoulder + options.scale * (p - np.asarray(options.anchor))
+        far = float(np.max(np.linalg.norm(p - shoulder, axis=1)))
+        if far > reach:
+            report.rejected.append((eid, f"reaches {far:.3f} m from the shoulder, beyond the arm's {reach:.3f} m"))
+            continue
+        q, res, _ = ik_path(arm, p, options=IkOptions())
+        if res.max() > options.max_residual:
+            k = int(np.argmax(res))
+            report.rejected.append((eid, f"IK misses sample {k} by {res[k]:.4f} m (max {options.max_residual} m)"))
+            continue
+        # The joints' own rate (null-space motion included), not J^+ v: the two must agree for pos+vel fits.
+        qd = np.gradient(q, demos.times[i], axis=0, edge_order=2)
+        ratio = np.max(np.abs(qd), axis=0) / arm.velocity_limit
+        achieved = demos.goals[i]
+        tr = demos.release_times[i]
+        if np.isfinite(tr):
+            t = demos.times[i]
+            qr = np.array([np.interp(tr, t, q[:, j]) for j in range(q.shape[1])])
+            qdr = np.array([np.interp(tr, t, qd[:, j]) for j in range(q.shape[1])])
+            pr, vr = arm.fk(qr)[0], arm.hand_velocity(qr, qdr)[0]
+            land = ballistics.landing_point(pr, vr, height)[0]
+            if np.all(np.isfinite(land)):
+                achieved = land if options.index_by_achieved else demos.goals[i]
+        report.rows.append(
+            {
+                "example_id": eid,
+                "max_residual_m": float(res.max()),
+                "recorded_goal": demos.goals[i].tolist(),
+                "achieved_goal": np.asarray(achieved).tolist(),
+                "worst_speed_ratio": float(ratio.max()),
+                "worst_joint": int(np.argmax(ratio)) + 1,
+            }
+        )
+        keep.append(i)
+        joints.append(q)
+        joint_vel.append(qd)
+        goals.append(np.asarray(achieved, dtype=np.float64))
+    if not keep:
+        raise RetargetError(f"no example could be retargeted: {report.rejected[0][1] if report.rejected else ''}")
+    robot = {
+        "urdf": str(options.urdf),
+        "ee_frame": arm.ee_name,
+        "base": arm.base.tolist(),
+        "yaw": arm.yaw,
+        "inverted": arm.inverted,
+    }
+    out = Demonstrations(
+        ids=[demos.ids[i] for i in keep],
+        sources=[demos.sources[i] for i in keep],
+        goals=np.array(goals),
+        durations=demos.durations[keep],
+        release_times=demos.release_times[keep],
+        outcomes=[demos.outcomes[i] for i in keep],
+        miss_distances=demos.miss_distances[keep],
+        times=[demos.times[i] for i in keep],
+        positions=joints,
+        velocities=joint_vel,
+        goal_names=demos.goal_names,
+        goal_units=demos.goal_units,
+        position_names=arm.joint_names,
+        position_units=["rad"] * len(arm.joint_names),
+        space="joint",
+        goal_height=demos.goal_height,
+        base_xy=demos.base_xy,
+        robot=robot,
+    )
+    return out, report, arm
+
+
+def run(demos_path: Path, out: Path, options: RetargetOptions) -> tuple[Demonstrations, RetargetReport]:
+    demos = Demonstrations.read(demos_path)
+    joint, report, arm = retarget(demos, options)
+    joint.write(out, extra={"report.md": report.markdown(arm, options), "robot.urdf": arm.urdf,
+                            "retarget.json": json.dumps(report.rows, indent=2)})  # fmt: skip
+    return joint, report

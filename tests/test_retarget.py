@@ -1,0 +1,50 @@
+"""Retargeting designed throws to the default 7-DoF arm with Pinocchio IK."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.demonstrations import Demonstrations
+from pipeline.retarget import RetargetError, RetargetOptions, retarget, run
+from pipeline.synthesize import library_arm
+
+
+def test_retarget_residual_continuity_and_achieved_goals(tmp_path, demos_1m):
+    joint, report, arm = retarget(demos_1m)
+    assert len(joint) == len(demos_1m) and not report.rejected
+    assert max(r["max_residual_m"] for r in report.rows) < 1e-4  # 0.1 mm
+    for q in joint.positions:
+        assert np.abs(np.diff(q, axis=0)).max() < 0.1  # no branch flip between samples
+    # forward kinematics of the joints reproduces the hand path
+    assert np.allclose(arm.fk(joint.positions[3]), demos_1m.positions[3], atol=1e-4)
+    # the robot's own movement sends the ball close to the designed goal
+    assert np.max(np.linalg.norm(joint.goals - demos_1m.goals, axis=1)) < 0.03
+    assert joint.space == "joint" and joint.position_units == ["rad"] * 7
+    run_dir = tmp_path / "j"
+    demos_1m.write(tmp_path / "d")
+    run(tmp_path / "d", run_dir, RetargetOptions())
+    back = Demonstrations.read(run_dir)
+    assert back.robot is not None and back.robot["ee_frame"] == "hand"
+    assert "worst IK residual" in (run_dir / "report.md").read_text()
+
+
+def test_joint_library_carries_its_arm(demos_1m):
+    from pipeline.build import BuildOptions, build_library
+
+    joint, _, arm = retarget(demos_1m)
+    lib = build_library(joint, BuildOptions(fit="pos"))
+    assert lib.frame.kind == "world" and lib.manifest["robot"]["urdf_text"].startswith("<?xml")
+    again = library_arm(lib)
+    q = joint.positions[0][100]
+    assert np.allclose(again.fk(q), arm.fk(q))
+
+
+def test_unreachable_and_bad_robot(demos_1m):
+    far = Demonstrations(**{**demos_1m.__dict__, "positions": [p * 3 for p in demos_1m.positions]})
+    with pytest.raises(RetargetError, match="no example could be retargeted: reaches .* beyond the arm's 1.046 m"):
+        retarget(far)
+    from pipeline.core.kinematics import KinematicsError
+
+    with pytest.raises(KinematicsError, match="no frame named 'tool0'"):
+        retarget(demos_1m, RetargetOptions(ee_frame="tool0"))
