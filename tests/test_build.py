@@ -42,7 +42,8 @@ def test_bad_demonstrations(demos_1m):
     with pytest.raises(BuildError, match="no velocities in the samples; use --fit pos"):
         build_library(_subset(demos_1m, [0, 1, 2], velocities=None))
     with pytest.raises(BuildError, match="no thrower base is known for the goal_facing frame"):
-        build_library(_subset(demos_1m, [0, 1, 2], base_xy=None))
+        build_library(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="goal_facing"))
+    assert build_library(_subset(demos_1m, [0, 1, 2], base_xy=None)).frame.kind == "world"  # auto
     with pytest.raises(BuildError, match="unknown fit 'acc'; choose one of pos, pos\\+vel"):
         build_library(demos_1m, BuildOptions(fit="acc"))
     lib = build_library(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="world", fit="pos"))

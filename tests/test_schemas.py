@@ -34,8 +34,8 @@ def test_demonstrations_folder_matches_schema(tmp_path, demos_1m):
     demos_1m.write(tmp_path / "d")
     _check_folder(tmp_path / "d", "demonstrations")
     meta = pq.read_schema(tmp_path / "d" / "examples.parquet").metadata
-    for key in load_schema("demonstrations")["tables"]["examples"]["metadata"]:
-        assert key.encode() in meta
+    for key, text in load_schema("demonstrations")["tables"]["examples"]["metadata"].items():
+        assert key.encode() in meta or "absent if" in text
 
 
 def test_library_folder_matches_schema(library_dir):
