@@ -308,28 +308,53 @@ def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:
 
 
 def _frame(demos: Demonstrations, options: BuildOptions, source: str) -> TrajectoryFrame:
+    where = source or "demonstrations"
     if options.frame == "auto":
-        known = demos.space == "cartesian" and (options.pivot or demos.base_xy) is not None
+        if demos.space == "cartesian":
+            known = (options.pivot or demos.base_xy) is not None
+        else:
+            known = demos.robot is not None and _vertical_first_joint(demos, where, strict=False) != 0.0
         options = BuildOptions(**{**options.__dict__, "frame": "goal_facing" if known else "world"})
     if options.frame == "world":
         return TrajectoryFrame("world")
     if options.frame != "goal_facing":
         raise BuildError(f"unknown frame '{options.frame}'; choose world or goal_facing")
-    if demos.space != "cartesian":
-        raise BuildError(
-            f"{source or 'demonstrations'}: the goal_facing frame needs Cartesian positions; use --frame world"
-        )
+    joint_axis_z = 0.0
     pivot = options.pivot or demos.base_xy
+    if demos.space != "cartesian":
+        joint_axis_z = _vertical_first_joint(demos, where)
+        base = demos.robot["base"] if demos.robot is not None else None
+        pivot = (float(base[0]), float(base[1])) if base is not None else pivot
     if pivot is None:
         raise BuildError(
-            f"{source or 'demonstrations'}: no thrower base is known for the goal_facing frame; "
-            "give --pivot X,Y or use --frame world"
+            f"{where}: no thrower base is known for the goal_facing frame; give --pivot X,Y or use --frame world"
         )
     try:
         gx, gy = demos.goal_names.index("basket_x"), demos.goal_names.index("basket_y")
     except ValueError:
         gx, gy = 0, 1
-    return TrajectoryFrame("goal_facing", (float(pivot[0]), float(pivot[1])), (gx, gy))
+    return TrajectoryFrame("goal_facing", (float(pivot[0]), float(pivot[1])), (gx, gy), joint_axis_z)
+
+
+def _vertical_first_joint(demos: Demonstrations, where: str, strict: bool = True) -> float:
+    """+1/-1 if the arm's first joint turns it about the vertical through its base (0, or an error if
+    ``strict``, otherwise)."""
+    from pipeline.core.kinematics import Arm
+
+    if demos.robot is None:
+        if not strict:
+            return 0.0
+        raise BuildError(
+            f"{where}: joint-space goal_facing needs the arm (retargeted demonstrations); use --frame world"
+        )
+    r = demos.robot
+    arm = Arm.load(Path(r["urdf"]), r["ee_frame"], r["base"], r["yaw"], inverted=r["inverted"])
+    axis, point = arm.first_joint_axis()
+    if abs(abs(axis[2]) - 1.0) > 1e-9 or np.hypot(*(point[:2] - np.asarray(r["base"])[:2])) > 1e-9:
+        if not strict:
+            return 0.0
+        raise BuildError(f"{where}: the arm's first joint is not a vertical axis through its base; use --frame world")
+    return float(np.sign(axis[2]))
 
 
 def run(demos_path: Path, out: Path, options: BuildOptions) -> Library:

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.interpolate import CubicHermiteSpline
 
 from pipeline.core import ballistics
 from pipeline.core.kinematics import (
@@ -26,6 +27,7 @@ from pipeline.core.kinematics import (
     Arm,
     IkOptions,
     ik_path,
+    joint_velocities,
 )
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
@@ -131,15 +133,23 @@ def retarget(
             k = int(np.argmax(res))
             report.rejected.append((eid, f"IK misses sample {k} by {res[k]:.4f} m (max {options.max_residual} m)"))
             continue
-        # The joints' own rate (null-space motion included), not J^+ v: the two must agree for pos+vel fits.
-        qd = np.gradient(q, demos.times[i], axis=0, edge_order=2)
+        # The hand's velocity mapped exactly (J^+ v) plus the null-space drift of the IK path (from its
+        # finite differences): J qdot = v, and qdot is the derivative of q, as pos+vel fits need.
+        v = (
+            demos.velocities[i] * options.scale
+            if demos.velocities is not None
+            else np.gradient(p, demos.times[i], axis=0)
+        )
+        qd = joint_velocities(arm, q, v, np.gradient(q, demos.times[i], axis=0, edge_order=2))
         ratio = np.max(np.abs(qd), axis=0) / arm.velocity_limit
         achieved = demos.goals[i]
         tr = demos.release_times[i]
         if np.isfinite(tr):
             t = demos.times[i]
-            qr = np.array([np.interp(tr, t, q[:, j]) for j in range(q.shape[1])])
-            qdr = np.array([np.interp(tr, t, qd[:, j]) for j in range(q.shape[1])])
+            k = int(np.clip(np.searchsorted(t, tr), 1, len(t) - 1))
+            hand = CubicHermiteSpline(t[k - 1 : k + 1], p[k - 1 : k + 1], v[k - 1 : k + 1], axis=0)
+            qr, _, _ = ik_path(arm, hand(tr)[None], q[k - 1])
+            qdr = joint_velocities(arm, qr, hand(tr, 1)[None])
             pr, vr = arm.fk(qr)[0], arm.hand_velocity(qr, qdr)[0]
             land = ballistics.landing_point(pr, vr, height)[0]
             if np.all(np.isfinite(land)):

@@ -34,7 +34,8 @@ def test_joint_library_carries_its_arm(demos_1m):
 
     joint, _, arm = retarget(demos_1m)
     lib = build_library(joint, BuildOptions(fit="pos"))
-    assert lib.frame.kind == "world" and lib.manifest["robot"]["urdf_text"].startswith("<?xml")
+    assert lib.frame.kind == "goal_facing" and lib.frame.joint_axis_z == -1.0  # the first joint is vertical
+    assert lib.manifest["robot"]["urdf_text"].startswith("<?xml")
     again = library_arm(lib)
     q = joint.positions[0][100]
     assert np.allclose(again.fk(q), arm.fk(q))

@@ -3,10 +3,12 @@
 ``world``        positions as recorded (the paper's setting).
 ``goal_facing``  each example is turned about the vertical (z) axis through a pivot — the
                  thrower's base — so that its goal lies straight ahead along +x; a synthesized
-                 movement is turned back towards the query goal. This is the symmetry the paper
+                 movement is turned back towards the query goal. In joint space the same turn is
+                 an offset of the first joint, when that joint turns the arm about the vertical
+                 through the pivot. This is the symmetry the paper
                  points out in §IV ("a humanoid robot could normally turn towards the basket"):
                  turning towards the goal is then exact, and regression only has to interpolate
-                 what really changes with the goal (distance, release speed). Cartesian only.
+                 what really changes with the goal (distance, release speed).
 
 All functions take positions or velocities ``(..., 3)`` in ``world`` (m, m/s; z up) and yaw angles
 broadcastable to the leading shape.
@@ -40,6 +42,9 @@ class TrajectoryFrame:
     kind: str = "world"
     pivot: tuple[float, float] = (0.0, 0.0)
     goal_xy: tuple[int, int] = (0, 1)
+    joint_axis_z: float = 0.0
+    """Joint space: +1 or -1 when the first joint turns the arm about the world's +z or -z axis through
+    the pivot (turning towards the goal is then an offset of that joint); 0 for Cartesian."""
 
     def __post_init__(self) -> None:
         if self.kind not in FRAMES:
@@ -64,6 +69,10 @@ class TrajectoryFrame:
         """World -> library frame for samples whose goals have heading ``yaw``."""
         if self.kind == "world":
             return position, velocity
+        if self.joint_axis_z:
+            q = np.array(position, dtype=np.float64, copy=True)
+            q[..., 0] -= self.joint_axis_z * np.asarray(yaw, dtype=np.float64)
+            return q, velocity
         origin = np.array([self.pivot[0], self.pivot[1], 0.0])
         neg = -np.asarray(yaw, dtype=np.float64)
         p = rotate_z(position - origin, neg)
@@ -75,17 +84,23 @@ class TrajectoryFrame:
         """Library frame -> world for a movement towards goals of heading ``yaw``."""
         if self.kind == "world":
             return position, velocity
+        if self.joint_axis_z:
+            q = np.array(position, dtype=np.float64, copy=True)
+            q[..., 0] += self.joint_axis_z * np.asarray(yaw, dtype=np.float64)
+            return q, velocity
         origin = np.array([self.pivot[0], self.pivot[1], 0.0])
         p = rotate_z(position, yaw) + origin
         return p, None if velocity is None else rotate_z(velocity, yaw)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "pivot": list(self.pivot), "goal_xy": list(self.goal_xy)}
+        return {"kind": self.kind, "pivot": list(self.pivot), "goal_xy": list(self.goal_xy),
+                "joint_axis_z": self.joint_axis_z}  # fmt: skip
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> TrajectoryFrame:
         pivot = (float(d["pivot"][0]), float(d["pivot"][1]))
-        return TrajectoryFrame(str(d["kind"]), pivot, (int(d["goal_xy"][0]), int(d["goal_xy"][1])))
+        goal_xy = (int(d["goal_xy"][0]), int(d["goal_xy"][1]))
+        return TrajectoryFrame(str(d["kind"]), pivot, goal_xy, float(d.get("joint_axis_z", 0.0)))
 
 
 def rotate_z(v: NDArray[np.float64], yaw: ArrayLike) -> NDArray[np.float64]:

@@ -124,6 +124,15 @@ class Arm:
             out.append((parent.name, f.name, np.array(rel.translation), np.array([quat.x, quat.y, quat.z, quat.w])))
         return out
 
+    def first_joint_axis(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """World direction of the first joint's axis and a point on it (the joint's origin)."""
+        q = pin.neutral(self.model)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        jac = pin.getFrameJacobian(self.model, self.data, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)
+        axis = self._rot() @ jac[3:, 0]
+        return axis / np.linalg.norm(axis), self._rot() @ self.data.oMi[1].translation + self.base
+
     def jacobian(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """Linear velocity Jacobian of the hand in world ``(3, nv)``."""
         pin.computeJointJacobians(self.model, self.data, q)
@@ -197,11 +206,21 @@ def ik_path(
 
 
 def joint_velocities(
-    arm: Arm, q: NDArray[np.float64], v: NDArray[np.float64], damping: float = 1e-4
+    arm: Arm,
+    q: NDArray[np.float64],
+    v: NDArray[np.float64],
+    null_rate: NDArray[np.float64] | None = None,
+    damping: float = 1e-6,
 ) -> NDArray[np.float64]:
-    """Joint velocities ``(n, nv)`` that move the hand with world velocities ``v (n, 3)`` (damped pseudo-inverse)."""
+    """Joint velocities ``(n, nv)`` that move the hand with world velocities ``v (n, 3)``: the damped
+    pseudo-inverse ``J^+ v``, plus the null-space part of ``null_rate (n, nv)`` (e.g. the finite
+    difference of an IK path, whose redundant joints drift towards the rest posture)."""
     out = np.empty((len(q), arm.model.nv))
+    eye = np.eye(arm.model.nv)
     for k in range(len(q)):
         jac = arm.jacobian(q[k])
-        out[k] = jac.T @ np.linalg.solve(jac @ jac.T + damping**2 * np.eye(3), v[k])
+        pinv = jac.T @ np.linalg.inv(jac @ jac.T + damping**2 * np.eye(3))
+        out[k] = pinv @ v[k]
+        if null_rate is not None:
+            out[k] += (eye - pinv @ jac) @ null_rate[k]
     return out
