@@ -57,6 +57,7 @@ def cli() -> None:
       inspect FILE...     what a recording holds   -> text or --json
       ingest FILE...      recordings               -> INGESTED/ (Parquet)
       segment INGESTED    throws, releases, goals  -> DEMOS/ (Parquet)
+      retarget DEMOS      hand paths -> arm joints -> DEMOS_JOINT/ (Parquet)
       simulate            designed demonstrations  -> DEMOS/ (Parquet)
       build DEMOS         common-knot library      -> LIB/ (Parquet + manifest.json)
       synthesize LIB      movement for a new goal  -> .mcap (ROS 2, opens in Foxglove)
@@ -184,6 +185,79 @@ def segment(
     click.echo(
         f"wrote {len(demos)} throws to {out} ({len(report.rejected)} candidates rejected, "
         f"{sum(o == 'relabeled' for o in demos.outcomes)} misses relabeled); see {out / 'report.md'}"
+    )
+
+
+@cli.command()
+@click.argument("demos", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Joint-space demonstrations to write.")
+@click.option("--urdf", type=click.Path(path_type=Path), help="Robot model [default: the shipped 7-DoF arm].")
+@click.option("--ee-frame", default="hand", show_default=True, help="Frame of the hand in the URDF.")
+@click.option("--base", help="Base X,Y,Z[,YAW] in world (m, deg) [default: hung upside down above the shoulder].")
+@click.option("--upright", is_flag=True, help="The base stands upright (default: hung upside down).")
+@click.option("--anchor", help="Human shoulder X,Y,Z (m): map demonstrations into the robot's workspace.")
+@click.option("--scale", type=float, default=1.0, show_default=True, help="Arm-length scale of that mapping.")
+@click.option(
+    "--max-residual", type=float, default=1e-3, show_default=True, help="Reject examples IK misses by more, m."
+)
+@click.option("--keep-recorded-goals", is_flag=True, help="Index by the recorded goal, not the achieved one.")
+def retarget(
+    demos: Path,
+    out: Path,
+    urdf: Path | None,
+    ee_frame: str,
+    base: str | None,
+    upright: bool,
+    anchor: str | None,
+    scale: float,
+    max_residual: float,
+    keep_recorded_goals: bool,
+) -> None:
+    """Cartesian demonstrations -> joint-space demonstrations of a 7-DoF arm (Pinocchio IK).
+
+    Damped least squares on the frame Jacobian, warm-started along each trajectory, joint limits
+    respected, a null-space pull towards a rest posture. Each example is indexed by the goal the
+    robot's own movement achieves (forward kinematics and Jacobian at the release, ballistic
+    flight). report.md lists the worst IK residual and joint-speed use per example.
+    """
+    import math
+
+    from pipeline import retarget as stage
+    from pipeline.core.kinematics import DEFAULT_MOUNT_YAW, DEFAULT_URDF
+
+    base_xyz, yaw = None, DEFAULT_MOUNT_YAW
+    if base is not None:
+        try:
+            vals = [float(v) for v in base.split(",")]
+        except ValueError:
+            raise click.BadParameter(f"'{base}' is not X,Y,Z[,YAW]") from None
+        if len(vals) not in (3, 4):
+            raise click.BadParameter(f"'{base}' is not X,Y,Z[,YAW]")
+        base_xyz = (vals[0], vals[1], vals[2])
+        yaw = math.radians(vals[3]) if len(vals) == 4 else yaw
+    anchor_xyz = None
+    if anchor is not None:
+        try:
+            ax, ay, az = (float(v) for v in anchor.split(","))
+        except ValueError:
+            raise click.BadParameter(f"'{anchor}' is not X,Y,Z") from None
+        anchor_xyz = (ax, ay, az)
+    options = stage.RetargetOptions(
+        urdf=urdf or DEFAULT_URDF,
+        ee_frame=ee_frame,
+        base=base_xyz,
+        yaw=yaw,
+        inverted=not upright,
+        anchor=anchor_xyz,
+        scale=scale,
+        max_residual=max_residual,
+        index_by_achieved=not keep_recorded_goals,
+    )
+    joint, report = stage.run(demos, out, options)
+    worst = max(r["max_residual_m"] for r in report.rows)
+    click.echo(
+        f"wrote {len(joint)} joint-space demonstrations to {out} ({len(report.rejected)} rejected), "
+        f"worst IK residual {worst * 1000:.4f} mm; see {out / 'report.md'}"
     )
 
 

@@ -49,3 +49,17 @@ def test_unreachable_and_bad_robot(demos_1m):
 
     with pytest.raises(KinematicsError, match="no frame named 'tool0'"):
         retarget(demos_1m, RetargetOptions(ee_frame="tool0"))
+
+
+def test_cli_retarget_then_build(tmp_path, demos_1m):
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    demos_1m.write(tmp_path / "d")
+    res = CliRunner().invoke(cli, ["retarget", str(tmp_path / "d"), "--out", str(tmp_path / "j")])
+    assert res.exit_code == 0 and "worst IK residual 0.00" in res.output, res.output
+    res = CliRunner().invoke(cli, ["build", str(tmp_path / "j"), "--out", str(tmp_path / "lib"), "--fit", "pos"])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(cli, ["retarget", str(tmp_path / "d"), "--out", str(tmp_path / "x"), "--base", "1,2"])
+    assert res.exit_code == 2 and "is not X,Y,Z[,YAW]" in res.output
