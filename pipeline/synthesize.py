@@ -76,8 +76,11 @@ class SynthesizedMovement:
             return text
         text += f", release at {self.release_time:.3f} s"
         height = self.library.manifest["goal_height_m"]
-        if height is not None and self.library.manifest["space"] == "cartesian":
+        if height is not None:
             p, v = self.release_state()
+            if self.library.manifest["space"] == "joint":
+                arm = library_arm(self.library)
+                p, v = arm.fk(p)[0], arm.hand_velocity(p, v)[0]
             gx, gy = self.library.frame.goal_xy
             err = ballistics.landing_error(p, v, [self.goal[gx], self.goal[gy]], height)[0]
             text += f" at {np.linalg.norm(v):.2f} m/s, predicted landing {err * 1000:.1f} mm from the goal"
@@ -163,24 +166,41 @@ def release_states(
     return durations, release, wp, wv
 
 
-def _require_throw(library: Library) -> float:
-    if library.manifest["space"] != "cartesian" or len(library.manifest["position_names"]) != 3:
+def _goal_height(library: Library) -> float:
+    joint = library.manifest["space"] == "joint"
+    if not joint and (library.manifest["space"] != "cartesian" or len(library.manifest["position_names"]) != 3):
         raise SynthesisError(
-            f"{library.manifest['source']}: MCAP output needs a Cartesian (x, y, z) library, "
-            f"this one is '{library.manifest['space']}' with {len(library.manifest['position_names'])} dimensions"
+            f"{library.manifest['source']}: MCAP output needs a Cartesian (x, y, z) or a retargeted joint-space "
+            f"library, this one is '{library.manifest['space']}' with "
+            f"{len(library.manifest['position_names'])} dimensions"
+        )
+    if joint and library.manifest.get("robot") is None:
+        raise SynthesisError(
+            f"{library.manifest['source']}: a joint-space library without its arm cannot give the hand"
         )
     height = library.manifest["goal_height_m"]
     return float(height) if height is not None else 0.0
 
 
 def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> Path:
-    """Write one synthesized movement as an MCAP file (topics in ``schemas/synthesized.json``)."""
+    """Write one synthesized movement as an MCAP file (topics in ``schemas/synthesized.json``).
+
+    For a joint-space library the hand topics are forward kinematics of the synthesized joints, which
+    are written too (``/synthesized/joint_states``), with the arm's link transforms on ``/tf`` and its
+    URDF as an attachment and on ``/robot_description``.
+    """
     lib = movement.library
-    height = _require_throw(lib)
+    height = _goal_height(lib)
     rate = float(lib.manifest["sample_rate_hz"])
     t = movement.sample_times(rate)
-    pos, vel = movement.state(t)
     ns = np.round(t * 1e9).astype(np.int64)
+    arm = None
+    if lib.manifest["space"] == "joint":
+        arm = library_arm(lib)
+        q, qd = movement.state(t)
+        pos, vel = arm.fk(q), arm.hand_velocity(q, qd)
+    else:
+        pos, vel = movement.state(t)
     goal3 = np.array([movement.goal[lib.frame.goal_xy[0]], movement.goal[lib.frame.goal_xy[1]], height])
     meta: dict[str, str] = {
         "goal": json.dumps(movement.goal.tolist()),
@@ -201,8 +221,12 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
         for k in range(len(t)):
             w.write(ch_hand, mw.pose_stamped(int(ns[k]), FRAME_ID, pos[k]), int(ns[k]))
             w.write(ch_vel, mw.twist_stamped(int(ns[k]), FRAME_ID, vel[k], zero), int(ns[k]))
+        if arm is not None:
+            _write_arm(w, arm, q, qd, ns)
         if movement.release_time is not None:
             p_r, v_r = movement.release_state()
+            if arm is not None:
+                p_r, v_r = arm.fk(p_r)[0], arm.hand_velocity(p_r, v_r)[0]
             t_r_ns = int(np.round(movement.release_time * 1e9))
             ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
             w.write(ch_rel, mw.point_stamped(t_r_ns, FRAME_ID, p_r), t_r_ns)
@@ -221,6 +245,47 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
             meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
         w.metadata("synthesis", meta)
     return path
+
+
+def _write_arm(
+    w: mw.Ros2McapWriter, arm: Any, q: NDArray[np.float64], qd: NDArray[np.float64], ns: NDArray[np.int64]
+) -> None:
+    """Joint states, the arm's TF tree (``world -> base_link`` static, links from forward kinematics) and its URDF."""
+    T = mw.TYPESTORE.types
+    w.attachment("robot_description.urdf", "application/xml", arm.urdf.encode(), int(ns[0]))
+    ch_desc = w.channel("/robot_description", "std_msgs/msg/String")
+    w.write(ch_desc, T["std_msgs/msg/String"](data=arm.urdf), int(ns[0]))
+    rot = arm._rot()
+    qw = _quat_of(rot)
+    root = arm.model.frames[1].name if len(arm.model.frames) > 1 else "base_link"
+    ch_static = w.channel("/tf_static", "tf2_msgs/msg/TFMessage")
+    w.write(ch_static, T["tf2_msgs/msg/TFMessage"](transforms=[_transform(int(ns[0]), FRAME_ID, root, arm.base, qw)]),
+            int(ns[0]))  # fmt: skip
+    ch_js = w.channel("/synthesized/joint_states", "sensor_msgs/msg/JointState")
+    ch_tf = w.channel("/tf", "tf2_msgs/msg/TFMessage")
+    names = arm.joint_names
+    for k in range(len(ns)):
+        js = T["sensor_msgs/msg/JointState"](
+            header=mw.header(int(ns[k]), ""), name=names, position=q[k].astype(np.float64),
+            velocity=qd[k].astype(np.float64), effort=np.zeros(0),
+        )  # fmt: skip
+        w.write(ch_js, js, int(ns[k]))
+        trs = [_transform(int(ns[k]), parent, child, tr, qu) for parent, child, tr, qu in arm.link_poses(q[k])]
+        w.write(ch_tf, T["tf2_msgs/msg/TFMessage"](transforms=trs), int(ns[k]))
+
+
+def _transform(stamp: int, parent: str, child: str, t: NDArray[np.float64], q: NDArray[np.float64]) -> Any:
+    T = mw.TYPESTORE.types
+    rot = T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+    tr = T["geometry_msgs/msg/Transform"](translation=mw.vector3(t), rotation=rot)
+    return T["geometry_msgs/msg/TransformStamped"](header=mw.header(stamp, parent), child_frame_id=child, transform=tr)
+
+
+def _quat_of(rot: NDArray[np.float64]) -> NDArray[np.float64]:
+    import pinocchio as pin
+
+    quat = pin.Quaternion(rot)
+    return np.array([quat.x, quat.y, quat.z, quat.w])
 
 
 def parse_goal(text: str, dims: int) -> NDArray[np.float64]:

@@ -63,3 +63,40 @@ def test_cli_retarget_then_build(tmp_path, demos_1m):
     assert res.exit_code == 0, res.output
     res = CliRunner().invoke(cli, ["retarget", str(tmp_path / "d"), "--out", str(tmp_path / "x"), "--base", "1,2"])
     assert res.exit_code == 2 and "is not X,Y,Z[,YAW]" in res.output
+
+
+def test_joint_space_mcap_fk_of_joint_states_reproduces_the_hand(tmp_path, demos_1m):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from pipeline.build import BuildOptions, build_library
+    from pipeline.core.kinematics import Arm
+    from pipeline.synthesize import synthesize, write_mcap
+
+    joint, _, arm = retarget(demos_1m)
+    lib = build_library(joint, BuildOptions(fit="pos"))
+    path = write_mcap(synthesize(lib, [[3.2, 1.1]])[0], tmp_path / "j.mcap", "lib")
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        msgs: dict[str, list] = {}
+        for _, ch, m, dec in reader.iter_decoded_messages():
+            msgs.setdefault(ch.topic, []).append((m.log_time, dec))
+        urdf = next(a for a in reader.iter_attachments() if a.name == "robot_description.urdf").data
+    (tmp_path / "arm.urdf").write_bytes(urdf)
+    assert msgs["/robot_description"][0][1].data == urdf.decode()
+    static = msgs["/tf_static"][0][1].transforms[0]
+    assert (static.header.frame_id, static.child_frame_id) == ("world", "base_link")
+    t = static.transform.translation
+    again = Arm.load(tmp_path / "arm.urdf", "hand", [t.x, t.y, t.z], arm.yaw, inverted=arm.inverted)
+    q = np.array([list(js.position) for _, js in msgs["/synthesized/joint_states"]])
+    hand = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in msgs["/synthesized/hand"]])
+    assert q.shape[1] == 7 and np.max(np.linalg.norm(again.fk(q) - hand, axis=1)) < 1e-4
+    assert {tr.child_frame_id for tr in msgs["/tf"][0][1].transforms} >= {"link_1", "link_7", "hand"}
+
+
+def test_joint_topics_are_in_the_schema():
+    from pipeline.schema import load_schema
+
+    topics = {t["topic"]: t["type"] for t in load_schema("synthesized")["joint_topics"]}
+    assert topics["/synthesized/joint_states"] == "sensor_msgs/msg/JointState"
+    assert topics["/robot_description"] == "std_msgs/msg/String"

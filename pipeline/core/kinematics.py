@@ -110,18 +110,23 @@ class Arm:
         return out
 
     def link_poses(self, q: ArrayLike) -> list[tuple[str, str, NDArray[np.float64], NDArray[np.float64]]]:
-        """``(parent, child, translation, quaternion xyzw)`` of every joint and fixed frame, for ``/tf``."""
+        """``(parent link, child link, translation, quaternion xyzw)`` of every link below the root, for ``/tf``."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=np.float64))
+        frames = self.model.frames
         out = []
-        for f in self.model.frames:
-            if f.name == "universe" or f.parentFrame >= len(self.model.frames):
+        for i, f in enumerate(frames):
+            if f.type != pin.FrameType.BODY:
                 continue
-            parent = self.model.frames[f.parentFrame]
-            if parent.name == f.name:
-                continue
-            rel = self.data.oMf[f.parentFrame].inverse() * self.data.oMf[self.model.getFrameId(f.name)]
+            parent = f.parentFrame
+            while parent and frames[parent].type != pin.FrameType.BODY:
+                parent = frames[parent].parentFrame
+            if frames[parent].type != pin.FrameType.BODY or parent == i:
+                continue  # the root link: placed in world by the static base transform
+            rel = self.data.oMf[parent].inverse() * self.data.oMf[i]
             quat = pin.Quaternion(rel.rotation)
-            out.append((parent.name, f.name, np.array(rel.translation), np.array([quat.x, quat.y, quat.z, quat.w])))
+            out.append(
+                (frames[parent].name, f.name, np.array(rel.translation), np.array([quat.x, quat.y, quat.z, quat.w]))
+            )
         return out
 
     def first_joint_axis(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
