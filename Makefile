@@ -33,6 +33,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/pipeline benchmark speed --out reports/bench.json
 	$(BIN)/pipeline benchmark ingest --out reports/bench.json
+	$(BIN)/pipeline benchmark ik --out reports/bench.json
 	$(BIN)/pipeline benchmark ude2007 --out reports/ude2007
 
 lint: $(STAMP)

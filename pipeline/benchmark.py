@@ -26,8 +26,9 @@ from pipeline.core.regression import METHODS, naive_solve
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.demonstrations import Demonstrations
 from pipeline.io.tables import write_atomic_dir
+from pipeline.retarget import retarget
 from pipeline.simulate import simulate_grid
-from pipeline.synthesize import release_states
+from pipeline.synthesize import hand_release_states
 
 GRIDS_M = (1.0, 0.5, 0.25)
 TEST_SPACING_M = 0.025
@@ -48,6 +49,20 @@ PAPER_CARTESIAN_CM: dict[str, dict[float, dict[str, float]]] = {
         1.0: {"mean_full_cm": 10.23, "mean_reduced_cm": 6.40, "max_full_cm": 37.78, "max_reduced_cm": 12.94},
     },
 }
+PAPER_JOINT_CM: dict[str, dict[float, dict[str, float]]] = {
+    # Ude et al. 2010, Tables I and II, joint space.
+    "pos+vel": {
+        0.25: {"mean_full_cm": 2.18, "mean_reduced_cm": 1.52, "max_full_cm": 10.39, "max_reduced_cm": 5.79},
+        0.5: {"mean_full_cm": 2.72, "mean_reduced_cm": 1.75, "max_full_cm": 12.57, "max_reduced_cm": 7.08},
+        1.0: {"mean_full_cm": 10.15, "mean_reduced_cm": 7.03, "max_full_cm": 38.97, "max_reduced_cm": 15.27},
+    },
+    "pos": {
+        0.25: {"mean_full_cm": 2.25, "mean_reduced_cm": 1.50, "max_full_cm": 10.03, "max_reduced_cm": 4.89},
+        0.5: {"mean_full_cm": 2.41, "mean_reduced_cm": 1.54, "max_full_cm": 13.35, "max_reduced_cm": 6.17},
+        1.0: {"mean_full_cm": 10.39, "mean_reduced_cm": 6.55, "max_full_cm": 38.31, "max_reduced_cm": 13.34},
+    },
+}
+PAPER_CM = {"cartesian": PAPER_CARTESIAN_CM, "joint": PAPER_JOINT_CM}
 CELLS = ("mean_full_cm", "mean_reduced_cm", "max_full_cm", "max_reduced_cm")
 
 Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
@@ -62,13 +77,15 @@ class Condition:
     grid_m: float
     fit: str
     frame: str
+    space: str = "cartesian"
 
 
 def evaluate_library(
     library: Library, test_goals: NDArray[np.float64], method: str, height: float
 ) -> NDArray[np.float64]:
-    """Landing error (m) of the throw synthesized for every test goal ``(g, 2)``."""
-    _, _, p, v = release_states(library, test_goals, method)
+    """Landing error (m) of the throw synthesized for every test goal ``(g, 2)``; in joint space the
+    release state is forward kinematics and Jacobian of the synthesized joints."""
+    p, v = hand_release_states(library, test_goals, method)
     return landing_error(p, v, test_goals, height)
 
 
@@ -88,15 +105,21 @@ def ude2007(
     grids: tuple[float, ...] = GRIDS_M,
     progress: Progress = _no_progress,
     test_spacing: float = TEST_SPACING_M,
+    spaces: tuple[str, ...] = ("cartesian", "joint"),
 ) -> list[dict[str, Any]]:
     """Run the protocol, write ``tables.json``, ``tables.md`` and figures into ``out``; return the rows."""
     test = scenario.area_grid(test_spacing)
     rows: list[dict[str, Any]] = []
     heat: dict[str, NDArray[np.float64]] = {}
-    conditions = [Condition(g, f, fr) for g in grids for f in FITS for fr in FRAMES]
+    conditions = [Condition(g, f, fr, sp) for sp in spaces for g in grids for f in FITS for fr in FRAMES]
     demos_by_grid: dict[float, Demonstrations] = {}
+    joint_by_grid: dict[float, Demonstrations] = {}
     for cond in progress(conditions, "ude2007", len(conditions)):
         demos = demos_by_grid.setdefault(cond.grid_m, simulate_grid(cond.grid_m, scenario))
+        if cond.space == "joint":
+            if cond.grid_m not in joint_by_grid:
+                joint_by_grid[cond.grid_m] = retarget(demos)[0]
+            demos = joint_by_grid[cond.grid_m]
         library = build_library(demos, BuildOptions(fit=cond.fit, frame=cond.frame), source=f"grid {cond.grid_m} m")
         reduced = scenario.reduced_mask(test, cond.grid_m)
         for method in METHODS:
@@ -107,7 +130,7 @@ def ude2007(
             rows.append(
                 {
                     "method": method,
-                    "space": "cartesian",
+                    "space": cond.space,
                     "fit": cond.fit,
                     "frame": cond.frame,
                     "grid_m": cond.grid_m,
@@ -118,7 +141,11 @@ def ude2007(
                     "default": bool(is_default),
                 }
             )
-            if cond.grid_m == (0.5 if 0.5 in grids else grids[0]) and cond.fit == "pos+vel":
+            if (
+                cond.grid_m == (0.5 if 0.5 in grids else grids[0])
+                and cond.fit == "pos+vel"
+                and cond.space == "cartesian"
+            ):
                 heat[f"{method}/{cond.frame}"] = err
 
     def fill(tmp: Path) -> None:
@@ -144,43 +171,50 @@ def ude2007(
 
 
 def tables_markdown(rows: list[dict[str, Any]]) -> str:
-    """Tables I and II side by side with the paper's Cartesian numbers (cm)."""
+    """Tables I and II side by side with the paper's numbers (cm), Cartesian then joint space."""
     lines = [
         "# Ude et al. (2010) protocol: errors of synthesized throws (cm)",
         "",
         "Training grids of 1.0, 0.5 and 0.25 m over the 4 x 2 m basket area; "
         f"{rows[0]['n_test'] if rows else 0} test throws on a regular grid. Full = whole area, "
-        "reduced = area shrunk by one grid side along each edge. Cartesian space. "
-        "`default` marks what `pipeline build` + `pipeline synthesize` use without options. "
-        "Ratio = paper / ours (> 1: ours is better).",
+        "reduced = area shrunk by one grid side along each edge. Joint space: the designed throws "
+        "retargeted to the 7-DoF arm (Pinocchio IK), evaluated through forward kinematics at the "
+        "synthesized release. `default` marks what `pipeline build` + `pipeline synthesize` use "
+        "without options. Ratio = paper / ours (> 1: ours is better).",
         "",
     ]
     titles = {"pos+vel": "Table I: positions and velocities in the data", "pos": "Table II: positions only"}
-    for fit in FITS:
-        lines += [f"## {titles[fit]}", ""]
-        lines.append("| grid (m) | method | frame | mean full | mean reduced | max full | max reduced | knots |")
-        lines.append("|---|---|---|---|---|---|---|---|")
-        for grid in sorted({r["grid_m"] for r in rows}):
-            paper = PAPER_CARTESIAN_CM[fit][grid]
-            lines.append(f"| {grid:g} | **paper** | world | " + " | ".join(f"{paper[c]:.2f}" for c in CELLS) + " | |")
-            for r in rows:
-                if r["fit"] != fit or r["grid_m"] != grid:
-                    continue
-                name = f"{r['method']} (default)" if r["default"] else r["method"]
+    for space in ("cartesian", "joint"):
+        srows = [r for r in rows if r["space"] == space]
+        if not srows:
+            continue
+        for fit in FITS:
+            lines += [f"## {titles[fit]} ({space} space)", ""]
+            lines.append("| grid (m) | method | frame | mean full | mean reduced | max full | max reduced | knots |")
+            lines.append("|---|---|---|---|---|---|---|---|")
+            for grid in sorted({r["grid_m"] for r in srows}):
+                paper = PAPER_CM[space][fit][grid]
                 lines.append(
-                    f"| {grid:g} | {name} | {r['frame']} | "
-                    + " | ".join(f"{r[c]:.2f}" for c in CELLS)
-                    + f" | {r['n_knots']} |"
+                    f"| {grid:g} | **paper** | world | " + " | ".join(f"{paper[c]:.2f}" for c in CELLS) + " | |"
                 )
+                for r in srows:
+                    if r["fit"] != fit or r["grid_m"] != grid:
+                        continue
+                    name = f"{r['method']} (default)" if r["default"] else r["method"]
+                    lines.append(
+                        f"| {grid:g} | {name} | {r['frame']} | "
+                        + " | ".join(f"{r[c]:.2f}" for c in CELLS)
+                        + f" | {r['n_knots']} |"
+                    )
+            lines.append("")
+        lines += [f"## Default method against the paper's Table I ({space} space)", ""]
+        lines.append("| grid (m) | " + " | ".join(f"{c} ratio" for c in CELLS) + " |")
+        lines.append("|---|" + "---|" * len(CELLS))
+        for r in srows:
+            if r["default"]:
+                paper = PAPER_CM[space][r["fit"]][r["grid_m"]]
+                lines.append(f"| {r['grid_m']:g} | " + " | ".join(f"{paper[c] / r[c]:.1f}x" for c in CELLS) + " |")
         lines.append("")
-    lines += ["## Default method against the paper's Table I (Cartesian)", ""]
-    lines.append("| grid (m) | " + " | ".join(f"{c} ratio" for c in CELLS) + " |")
-    lines.append("|---|" + "---|" * len(CELLS))
-    for r in rows:
-        if r["default"]:
-            paper = PAPER_CARTESIAN_CM[r["fit"]][r["grid_m"]]
-            lines.append(f"| {r['grid_m']:g} | " + " | ".join(f"{paper[c] / r[c]:.1f}x" for c in CELLS) + " |")
-    lines.append("")
     return "\n".join(lines)
 
 
@@ -285,3 +319,47 @@ def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeat
         )
     merge_bench(out_json, entries)
     return entries
+
+
+def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 0) -> list[dict[str, Any]]:
+    """Retargeting throughput (IK warm-started along every trajectory of the grid's designed throws)
+    against cold-started per-sample solves from the rest posture, in the same run."""
+    from pipeline.core.kinematics import ik_path
+    from pipeline.retarget import RetargetOptions, make_arm
+
+    demos = simulate_grid(grid)
+    arm = make_arm(demos, RetargetOptions())
+    n = sum(len(p) for p in demos.positions)
+    t0 = time.perf_counter()
+    worst = 0.0
+    for p in demos.positions:
+        _, res, _ = ik_path(arm, p)
+        worst = max(worst, float(res.max()))
+    warm = (time.perf_counter() - t0) / n
+    rng = np.random.default_rng(seed)
+    allp = np.concatenate(demos.positions)
+    pick = allp[rng.choice(len(allp), size=min(n_cold, len(allp)), replace=False)]
+    t0 = time.perf_counter()
+    cold_worst = 0.0
+    for p in pick:
+        _, res, _ = ik_path(arm, p[None])
+        cold_worst = max(cold_worst, float(res.max()))
+    cold = (time.perf_counter() - t0) / len(pick)
+    entry = {
+        "name": "retarget_ik_per_sample",
+        "value": warm,
+        "unit": "s/sample",
+        "baseline": "cold-started per-sample IK from the rest posture",
+        "baseline_value": cold,
+        "ratio": cold / warm,
+        "detail": {
+            "examples": len(demos),
+            "samples": n,
+            "samples_per_s": 1 / warm,
+            "worst_residual_m": worst,
+            "cold_worst_residual_m": cold_worst,
+            "cold_samples": len(pick),
+        },
+    }
+    merge_bench(out_json, [entry])
+    return [entry]

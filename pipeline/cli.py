@@ -466,7 +466,7 @@ def bench_ude2007(out: Path, grids: str, quiet: bool) -> None:
     for r in rows:
         if r["default"]:
             click.echo(
-                f"grid {r['grid_m']:g} m, default ({r['method']}, {r['fit']}, {r['frame']}): mean "
+                f"{r['space']}, grid {r['grid_m']:g} m, default ({r['method']}, {r['fit']}, {r['frame']}): mean "
                 f"{r['mean_full_cm']:.2f}/{r['mean_reduced_cm']:.2f} cm, max "
                 f"{r['max_full_cm']:.2f}/{r['max_reduced_cm']:.2f} cm (full/reduced)"
             )
@@ -501,6 +501,23 @@ def bench_ingest(files: tuple[Path, ...], map_path: Path, out: Path) -> None:
         click.echo(
             f"{e['name']}: {d['msgs_per_s']:.0f} msg/s vs {d['baseline_msgs_per_s']:.0f} msg/s AnyReader "
             f"-> {e['ratio']:.2f}x ({d['messages']} messages)"
+        )
+    click.echo(f"wrote {out}")
+
+
+@benchmark.command("ik")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+@click.option("--grid", type=float, default=0.25, show_default=True, help="Training grid of the designed throws, m.")
+def bench_ik(out: Path, grid: float) -> None:
+    """Retargeting (warm-started IK along trajectories) against cold-started per-sample IK (same run)."""
+    from pipeline import benchmark as stage
+
+    for e in stage.ik_speed(out, grid):
+        d = e["detail"]
+        click.echo(
+            f"{e['name']}: {d['samples_per_s']:.0f} samples/s ({d['samples']} samples, worst residual "
+            f"{d['worst_residual_m'] * 1000:.4f} mm) vs cold start {1 / e['baseline_value']:.0f} samples/s "
+            f"-> {e['ratio']:.1f}x"
         )
     click.echo(f"wrote {out}")
 

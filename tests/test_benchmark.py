@@ -7,14 +7,17 @@ from pipeline.benchmark import CELLS, PAPER_CARTESIAN_CM, merge_bench, speed, ta
 
 def test_small_protocol_run_writes_tables_and_figures(tmp_path):
     rows = ude2007(tmp_path / "u", grids=(1.0,), test_spacing=0.25)
-    assert len(rows) == 2 * 2 * 4  # fits x frames x methods
+    assert len(rows) == 2 * 2 * 2 * 4  # spaces x fits x frames x methods
     assert {r["n_examples"] for r in rows} == {15} and {r["n_test"] for r in rows} == {153}
     defaults = [r for r in rows if r["default"]]
-    assert len(defaults) == 1 and defaults[0]["method"] == "linear" and defaults[0]["frame"] == "goal_facing"
+    assert [(r["space"], r["method"], r["frame"]) for r in defaults] == [
+        ("cartesian", "linear", "goal_facing"),
+        ("joint", "linear", "goal_facing"),
+    ]
     for r in rows:
-        assert set(CELLS) <= set(r) and r["space"] == "cartesian"
+        assert set(CELLS) <= set(r) and r["space"] in ("cartesian", "joint")
         assert r["mean_reduced_cm"] <= r["max_reduced_cm"] and r["mean_full_cm"] <= r["max_full_cm"]
-    by = {(r["method"], r["fit"], r["frame"]): r for r in rows}
+    by = {(r["method"], r["fit"], r["frame"]): r for r in rows if r["space"] == "cartesian"}
     # the paper's method in the paper's setting errs by centimetres, like the paper's Table I
     paper = by[("constant", "pos+vel", "world")]
     assert 0.3 < paper["mean_full_cm"] / PAPER_CARTESIAN_CM["pos+vel"][1.0]["mean_full_cm"] < 3
@@ -31,6 +34,7 @@ def test_small_protocol_run_writes_tables_and_figures(tmp_path):
 def test_markdown_ratio_row():
     row = {
         "method": "linear",
+        "space": "cartesian",
         "fit": "pos+vel",
         "frame": "goal_facing",
         "grid_m": 0.5,
@@ -71,4 +75,12 @@ def test_ingest_speed_entry(tmp_path):
     (tmp_path / "map.toml").write_text(mocap_recording.TOPIC_MAP)
     (e,) = ingest_speed(tmp_path / "b.json", [path], tmp_path / "map.toml", repeats=1)
     assert e["name"] == "ingest_mcap_per_message" and e["unit"] == "s/message"
+    assert np.isclose(e["ratio"], e["baseline_value"] / e["value"])
+
+
+def test_ik_speed_entry(tmp_path):
+    from pipeline.benchmark import ik_speed
+
+    (e,) = ik_speed(tmp_path / "b.json", grid=1.0, n_cold=5)
+    assert e["name"] == "retarget_ik_per_sample" and e["detail"]["worst_residual_m"] < 1e-4
     assert np.isclose(e["ratio"], e["baseline_value"] / e["value"])
