@@ -164,7 +164,7 @@ class Arm:
 @dataclass(frozen=True)
 class IkOptions:
     damping: float = 1e-3
-    null_gain: float = 0.05
+    null_gain: float = 0.5
     tolerance: float = 1e-6
     max_iterations: int = 60
 
