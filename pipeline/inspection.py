@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -186,6 +185,3 @@ def collect(paths: list[Path]) -> list[Path]:
             out.append(p)
     return out
 
-
-def finite(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else x

@@ -20,7 +20,6 @@ from pipeline.errors import PipelineError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROSBAG_MAGIC = b"#ROSBAG V2.0"
-FORMATS = ("mcap", "ros1", "rosbag2")
 
 
 class RecordingError(PipelineError, ValueError):
