@@ -184,4 +184,3 @@ def collect(paths: list[Path]) -> list[Path]:
         else:
             out.append(p)
     return out
-
