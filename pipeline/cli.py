@@ -64,6 +64,7 @@ def cli() -> None:
       benchmark ude2007   the paper's Tables I-II  -> reports/ude2007/
       benchmark speed     batched vs naive solve   -> reports/bench.json
       benchmark ingest    ingest vs rosbags        -> reports/bench.json
+      benchmark ik        warm vs cold-started IK  -> reports/bench.json
 
     Units are SI (m, s, rad), frames follow REP 103 (world: z up).
     """
@@ -421,10 +422,11 @@ def ingest(
       [hand]                       # required: the throwing hand / end effector
       topic = "/tf"
       child_frame = "mocap/right_hand"
-      [ball]   topic = "/vicon/ball/ball"
-      [target] topic = "/basket/position"
-      [joints] topic = "/joint_states"
-      [release] topic = "/gripper/release"
+      [ball]
+      topic = "/vicon/ball/ball"
+      [target]
+      topic = "/basket/position"
+    and optionally [joints] (JointState) and [release] (an event topic), each with a topic.
     Positions (PoseStamped, PointStamped, TransformStamped, Vector3Stamped, Odometry, TF) are
     resolved into world_frame through /tf and /tf_static. Time: header stamps, or log times with
     time = "log" or when all stamps are zero. Every message is used or counted as skipped with a
