@@ -115,7 +115,9 @@ def ude2007(
     demos_by_grid: dict[float, Demonstrations] = {}
     joint_by_grid: dict[float, Demonstrations] = {}
     for cond in progress(conditions, "ude2007", len(conditions)):
-        demos = demos_by_grid.setdefault(cond.grid_m, simulate_grid(cond.grid_m, scenario))
+        if cond.grid_m not in demos_by_grid:
+            demos_by_grid[cond.grid_m] = simulate_grid(cond.grid_m, scenario)
+        demos = demos_by_grid[cond.grid_m]
         if cond.space == "joint":
             if cond.grid_m not in joint_by_grid:
                 joint_by_grid[cond.grid_m] = retarget(demos)[0]

@@ -161,8 +161,15 @@ class _Edge:
     t: list[tuple[float, ...]] = field(default_factory=list)
     q: list[tuple[float, ...]] = field(default_factory=list)
     msg_index: list[int] = field(default_factory=list)
+    _arrays: Any = field(default=None, repr=False)
 
     def arrays(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+        """Sorted samples as arrays; built once, after the reading pass (several roles share edges)."""
+        if self._arrays is None:
+            self._arrays = self._build()
+        return self._arrays
+
+    def _build(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
         times = np.asarray(self.times, dtype=np.int64)
         order = np.argsort(times, kind="stable")
         return (

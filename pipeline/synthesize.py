@@ -339,20 +339,19 @@ def run(
 
 def library_arm(library: Library) -> Any:
     """The arm of a joint-space library (from the URDF text its manifest carries)."""
-    import tempfile
-
     from pipeline.core.kinematics import Arm
 
     robot = library.manifest.get("robot")
     if robot is None:
         raise SynthesisError(f"{library.manifest['source']}: a Cartesian library has no arm")
-    with tempfile.NamedTemporaryFile("w", suffix=".urdf", delete=False) as f:
-        f.write(robot["urdf_text"])
-        path = Path(f.name)
-    try:
-        return Arm.load(path, robot["ee_frame"], robot["base"], robot["yaw"], inverted=robot["inverted"])
-    finally:
-        path.unlink(missing_ok=True)
+    return Arm.from_text(
+        robot["urdf_text"],
+        robot["ee_frame"],
+        robot["base"],
+        robot["yaw"],
+        inverted=robot["inverted"],
+        where=f"{library.manifest['source']} (robot URDF)",
+    )
 
 
 def hand_release_states(

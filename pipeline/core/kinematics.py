@@ -61,6 +61,20 @@ class Arm:
             text = path.read_text()
         except OSError as exc:
             raise KinematicsError(f"{path}: cannot read the URDF ({exc.strerror})") from exc
+        return Arm.from_text(text, ee_frame, base, yaw, rest, inverted, where=str(path))
+
+    @staticmethod
+    def from_text(
+        text: str,
+        ee_frame: str = DEFAULT_EE,
+        base: ArrayLike = (0.0, 0.0, 0.0),
+        yaw: float = 0.0,
+        rest: ArrayLike | None = None,
+        inverted: bool = False,
+        where: str = "URDF",
+    ) -> Arm:
+        """An arm from URDF text (``where`` names it in errors)."""
+        path = where
         try:
             model = pin.buildModelFromXML(text)
         except (RuntimeError, ValueError) as exc:
