@@ -202,6 +202,15 @@ def segment(
     "--max-residual", type=float, default=1e-3, show_default=True, help="Reject examples IK misses by more, m."
 )
 @click.option("--keep-recorded-goals", is_flag=True, help="Index by the recorded goal, not the achieved one.")
+@click.option(
+    "--accel-limits",
+    help="Joint acceleration limits A1,...,An (rad/s^2) to check against [default: none; a URDF carries none].",
+)
+@click.option(
+    "--rest-heading",
+    type=float,
+    help="Goal heading (deg about z from the base) the rest posture is meant for [default: mount yaw - 90].",
+)
 def retarget(
     demos: Path,
     out: Path,
@@ -213,13 +222,18 @@ def retarget(
     scale: float,
     max_residual: float,
     keep_recorded_goals: bool,
+    accel_limits: str | None,
+    rest_heading: float | None,
 ) -> None:
     """Cartesian demonstrations -> joint-space demonstrations of a 7-DoF arm (Pinocchio IK).
 
     Damped least squares on the frame Jacobian, warm-started along each trajectory, joint limits
-    respected, a null-space pull towards a rest posture. Each example is indexed by the goal the
-    robot's own movement achieves (forward kinematics and Jacobian at the release, ballistic
-    flight). report.md lists the worst IK residual and joint-speed use per example.
+    respected, a null-space pull towards a rest posture turned (by the first joint) towards each
+    example's goal, so every goal direction resolves redundancy the same way. Each example is
+    indexed by the goal the robot's own movement achieves (forward kinematics and Jacobian at the
+    release, ballistic flight). Writes beside the demonstrations: report.md (worst IK residual,
+    joint speed and acceleration use, every limit exceeded, rejected examples with the reason),
+    ik_examples/ik_samples/ik_rejected.parquet (schemas/retargeting.json) and robot.urdf.
     """
     import math
 
@@ -243,7 +257,15 @@ def retarget(
         except ValueError:
             raise click.BadParameter(f"'{anchor}' is not X,Y,Z") from None
         anchor_xyz = (ax, ay, az)
+    accel = None
+    if accel_limits is not None:
+        try:
+            accel = tuple(float(v) for v in accel_limits.split(","))
+        except ValueError:
+            raise click.BadParameter(f"'{accel_limits}' is not a comma-separated list of numbers") from None
     options = stage.RetargetOptions(
+        acceleration_limits=accel,
+        rest_heading=None if rest_heading is None else math.radians(rest_heading),
         urdf=urdf or DEFAULT_URDF,
         ee_frame=ee_frame,
         base=base_xyz,
@@ -258,7 +280,8 @@ def retarget(
     worst = max(r["max_residual_m"] for r in report.rows)
     click.echo(
         f"wrote {len(joint)} joint-space demonstrations to {out} ({len(report.rejected)} rejected), "
-        f"worst IK residual {worst * 1000:.4f} mm; see {out / 'report.md'}"
+        f"worst IK residual {worst * 1000:.4f} mm, "
+        f"{sum(bool(r['limits'].exceeded) for r in report.rows)} exceeding a joint limit; see {out / 'report.md'}"
     )
 
 

@@ -88,8 +88,11 @@ class Demonstrations:
             if not np.all(np.isfinite(p)):
                 raise DatasetError(f"{where}: example '{eid}' has non-finite positions")
 
-    def write(self, out: Path, extra: dict[str, str] | None = None) -> Path:
-        """Write the two Parquet tables (and ``extra`` text files) into folder ``out``, atomically."""
+    def write(
+        self, out: Path, extra: dict[str, str] | None = None, also: dict[str, dict[str, pa.Table]] | None = None
+    ) -> Path:
+        """Write the two Parquet tables (and ``extra`` text files, and tables of other schemas ``also``)
+        into folder ``out``, atomically."""
         self.validate(out)
         meta: dict[str, object] = {
             "goal_names": self.goal_names,
@@ -140,7 +143,7 @@ class Demonstrations:
                 "velocity": vel,
             },
         )
-        return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples}, extra)
+        return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples}, extra, also)
 
     @staticmethod
     def read(path: Path) -> Demonstrations:

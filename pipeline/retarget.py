@@ -9,12 +9,12 @@ landing point (the recorded goal is kept in the report).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 from numpy.typing import NDArray
 from scipy.interpolate import CubicHermiteSpline
 
@@ -28,9 +28,11 @@ from pipeline.core.kinematics import (
     IkOptions,
     ik_path,
     joint_velocities,
+    limit_use,
 )
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
+from pipeline.io.tables import make_table
 
 
 class RetargetError(PipelineError, ValueError):
@@ -48,6 +50,10 @@ class RetargetOptions:
         when ``anchor`` is None.
     max_residual: examples whose IK misses a sample by more than this (m) are rejected.
     index_by_achieved: index each example by the goal its joint movement achieves.
+    rest_heading: goal heading (rad, about z from the base) the arm's rest posture is meant for; for
+        other goals the IK pulls towards the rest posture turned by the first joint. Default: the
+        mount yaw - 90 deg (the default arm hangs turned so that it throws along world +x).
+    acceleration_limits: per joint, rad/s^2 (URDF carries none); exceedances are then reported too.
     """
 
     urdf: Path = DEFAULT_URDF
@@ -60,14 +66,26 @@ class RetargetOptions:
     scale: float = 1.0
     max_residual: float = 1e-3
     index_by_achieved: bool = True
+    rest_heading: float | None = None
+    acceleration_limits: tuple[float, ...] | None = None
 
 
 @dataclass
 class RetargetReport:
+    """Per retargeted example: ``example_id``, ``max_residual_m``, ``recorded_goal``, ``achieved_goal``,
+    ``limits`` (:class:`LimitUse`); per-sample ``residuals`` and ``times``; ``rejected`` (id, reason)."""
+
     rows: list[dict[str, Any]] = field(default_factory=list)
     rejected: list[tuple[str, str]] = field(default_factory=list)
+    robot: dict[str, Any] = field(default_factory=dict)
+    rest_heading: float = 0.0
 
     def markdown(self, arm: Arm, options: RetargetOptions) -> str:
+        acc = (
+            str(list(options.acceleration_limits)) + " rad/s^2"
+            if options.acceleration_limits is not None
+            else "none given (a URDF carries none; see --accel-limits)"
+        )
         lines = [
             "# Retargeting report",
             "",
@@ -79,21 +97,73 @@ class RetargetReport:
                 if options.anchor is not None
                 else "none (the demonstrations are in the robot's workspace)"
             ),
+            f"- joint speed limits (rad/s): {np.round(arm.velocity_limit, 3).tolist()}; acceleration limits: {acc}",
             f"- examples retargeted: {len(self.rows)}; rejected: {len(self.rejected)}",
             f"- worst IK residual: {max((r['max_residual_m'] for r in self.rows), default=0):.2e} m",
+            f"- examples exceeding a joint limit: {sum(bool(r['limits'].exceeded) for r in self.rows)}",
             "",
-            "| example | worst residual (m) | recorded goal (m) | achieved goal (m) | joint speed / limit (worst) |",
-            "|---|---|---|---|---|",
+            "| example | worst residual (m) | recorded goal (m) | achieved goal (m) | joint speed / limit (worst) "
+            "| peak acceleration (rad/s^2, worst joint) |",
+            "|---|---|---|---|---|---|",
         ]
         for r in self.rows:
+            lim = r["limits"]
+            ratio = lim.peak_speed / lim.speed_limit
+            ja = int(np.argmax(lim.peak_acceleration))
             lines.append(
                 f"| {r['example_id']} | {r['max_residual_m']:.2e} | {np.round(r['recorded_goal'], 4).tolist()} | "
-                f"{np.round(r['achieved_goal'], 4).tolist()} | "
-                f"{r['worst_speed_ratio']:.2f} (joint {r['worst_joint']}) |"
+                f"{np.round(r['achieved_goal'], 4).tolist()} | {ratio.max():.2f} (joint {int(np.argmax(ratio)) + 1}) "
+                f"| {lim.peak_acceleration[ja]:.1f} (joint {ja + 1}) |"
             )
+        exceeded = [(r["example_id"], line) for r in self.rows for line in r["limits"].exceeded]
+        if exceeded:
+            lines += ["", "## Joint limits exceeded", ""] + [f"- {e}: {line}" for e, line in exceeded]
         if self.rejected:
             lines += ["", "## Rejected", ""] + [f"- {e}: {why}" for e, why in self.rejected]
         return "\n".join(lines) + "\n"
+
+    def tables(self, robot: dict[str, Any], options: RetargetOptions, rest_heading: float) -> dict[str, pa.Table]:
+        """The tables of ``schemas/retargeting.json``."""
+        meta = {
+            "robot": robot,
+            "mapping": {"anchor": None if options.anchor is None else list(options.anchor), "scale": options.scale},
+            "rest_heading_rad": rest_heading,
+        }
+        lim = [r["limits"] for r in self.rows]
+        examples = make_table(
+            "retargeting",
+            "examples",
+            {
+                "example_id": [r["example_id"] for r in self.rows],
+                "max_residual_m": [r["max_residual_m"] for r in self.rows],
+                "recorded_goal": [list(r["recorded_goal"]) for r in self.rows],
+                "achieved_goal": [list(r["achieved_goal"]) for r in self.rows],
+                "peak_speed_rad_s": [u.peak_speed.tolist() for u in lim],
+                "speed_limit_rad_s": [u.speed_limit.tolist() for u in lim],
+                "peak_acceleration_rad_s2": [u.peak_acceleration.tolist() for u in lim],
+                "acceleration_limit_rad_s2": [
+                    None if u.acceleration_limit is None else u.acceleration_limit.tolist() for u in lim
+                ],
+                "limits_exceeded": [list(u.exceeded) for u in lim],
+            },
+            meta,
+        )
+        counts = [len(r["residuals"]) for r in self.rows]
+        samples = make_table(
+            "retargeting",
+            "samples",
+            {
+                "example_id": np.repeat(np.array([r["example_id"] for r in self.rows], dtype=object), counts).tolist(),
+                "t_s": np.concatenate([r["times"] for r in self.rows]) if self.rows else [],
+                "residual_m": np.concatenate([r["residuals"] for r in self.rows]) if self.rows else [],
+            },
+        )
+        rejected = make_table(
+            "retargeting",
+            "rejected",
+            {"example_id": [e for e, _ in self.rejected], "reason": [w for _, w in self.rejected]},
+        )
+        return {"examples": examples, "samples": samples, "rejected": rejected}
 
 
 def make_arm(demos: Demonstrations, options: RetargetOptions) -> Arm:
@@ -120,6 +190,16 @@ def retarget(
     joint_vel: list[NDArray[np.float64]] = []
     goals: list[NDArray[np.float64]] = []
     height = demos.goal_height if demos.goal_height is not None else 0.0
+    accel = None
+    if options.acceleration_limits is not None:
+        accel = np.asarray(options.acceleration_limits, dtype=np.float64)
+        if accel.shape != (arm.model.nv,) or np.any(accel <= 0):
+            raise RetargetError(
+                f"acceleration limits: {arm.model.nv} positive values needed (rad/s^2), got {list(accel)}"
+            )
+    rest_heading = options.yaw - np.pi / 2 if options.rest_heading is None else options.rest_heading
+    names = demos.goal_names
+    gx, gy = (names.index("basket_x"), names.index("basket_y")) if {"basket_x", "basket_y"} <= set(names) else (0, 1)
     for i, eid in enumerate(demos.ids):
         p = demos.positions[i]
         if options.anchor is not None:
@@ -128,7 +208,8 @@ def retarget(
         if far > reach:
             report.rejected.append((eid, f"reaches {far:.3f} m from the shoulder, beyond the arm's {reach:.3f} m"))
             continue
-        q, res, _ = ik_path(arm, p, options=IkOptions())
+        rest = arm.rest_towards(float(np.arctan2(*(demos.goals[i, [gy, gx]] - arm.base[[1, 0]]))), rest_heading)
+        q, res, _ = ik_path(arm, p, options=IkOptions(), rest=rest)
         if res.max() > options.max_residual:
             k = int(np.argmax(res))
             report.rejected.append((eid, f"IK misses sample {k} by {res[k]:.4f} m (max {options.max_residual} m)"))
@@ -141,14 +222,14 @@ def retarget(
             else np.gradient(p, demos.times[i], axis=0)
         )
         qd = joint_velocities(arm, q, v, np.gradient(q, demos.times[i], axis=0, edge_order=2))
-        ratio = np.max(np.abs(qd), axis=0) / arm.velocity_limit
+        limits = limit_use(demos.times[i], qd, arm.joint_names, arm.velocity_limit, accel)
         achieved = demos.goals[i]
         tr = demos.release_times[i]
         if np.isfinite(tr):
             t = demos.times[i]
             k = int(np.clip(np.searchsorted(t, tr), 1, len(t) - 1))
             hand = CubicHermiteSpline(t[k - 1 : k + 1], p[k - 1 : k + 1], v[k - 1 : k + 1], axis=0)
-            qr, _, _ = ik_path(arm, hand(tr)[None], q[k - 1])
+            qr, _, _ = ik_path(arm, hand(tr)[None], q[k - 1], rest=rest)
             qdr = joint_velocities(arm, qr, hand(tr, 1)[None])
             pr, vr = arm.fk(qr)[0], arm.hand_velocity(qr, qdr)[0]
             land = ballistics.landing_point(pr, vr, height)[0]
@@ -160,8 +241,9 @@ def retarget(
                 "max_residual_m": float(res.max()),
                 "recorded_goal": demos.goals[i].tolist(),
                 "achieved_goal": np.asarray(achieved).tolist(),
-                "worst_speed_ratio": float(ratio.max()),
-                "worst_joint": int(np.argmax(ratio)) + 1,
+                "limits": limits,
+                "residuals": res,
+                "times": demos.times[i],
             }
         )
         keep.append(i)
@@ -176,6 +258,7 @@ def retarget(
         "base": arm.base.tolist(),
         "yaw": arm.yaw,
         "inverted": arm.inverted,
+        "acceleration_limits": None if accel is None else accel.tolist(),
     }
     out = Demonstrations(
         ids=[demos.ids[i] for i in keep],
@@ -197,12 +280,17 @@ def retarget(
         base_xy=demos.base_xy,
         robot=robot,
     )
+    report.robot = robot
+    report.rest_heading = rest_heading
     return out, report, arm
 
 
 def run(demos_path: Path, out: Path, options: RetargetOptions) -> tuple[Demonstrations, RetargetReport]:
     demos = Demonstrations.read(demos_path)
     joint, report, arm = retarget(demos, options)
-    joint.write(out, extra={"report.md": report.markdown(arm, options), "robot.urdf": arm.urdf,
-                            "retarget.json": json.dumps(report.rows, indent=2)})  # fmt: skip
+    joint.write(
+        out,
+        extra={"report.md": report.markdown(arm, options), "robot.urdf": arm.urdf},
+        also={"retargeting": report.tables(report.robot, options, report.rest_heading)},
+    )
     return joint, report

@@ -13,13 +13,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 from numpy.typing import NDArray
 
 from pipeline.core import ballistics
 from pipeline.core import segmentation as seg
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
-from pipeline.io.tables import read_dataset
+from pipeline.io.tables import make_table, read_dataset
 
 
 class SegmentError(PipelineError, ValueError):
@@ -90,6 +91,48 @@ class SegmentReport:
     gaps: list[tuple[str, float, float]] = field(default_factory=list)
     pivot: tuple[float, float] | None = None
     pivot_rms: float | None = None
+    recordings: list[dict[str, Any]] = field(default_factory=list)
+
+    def tables(self, ids: list[str]) -> dict[str, pa.Table]:
+        """The tables of ``schemas/segmentation.json``; ``ids`` are the example ids of ``throws``."""
+        recs = self.recordings
+        for r in recs:
+            r["throws"] = sum(th.recording == r["recording_id"] for th in self.throws)
+            r["rejected"] = sum(x[0] == r["recording_id"] for x in self.rejected)
+        cols = ["recording_id", "source", "duration_s", "hand_samples", "hand_rate_hz", "messages_read",
+                "messages_used", "throws", "rejected"]  # fmt: skip
+        meta = {"pivot": None if self.pivot is None else list(self.pivot), "pivot_rms_m": self.pivot_rms}
+        th = self.throws
+        return {
+            "recordings": make_table("segmentation", "recordings", {c: [r[c] for r in recs] for c in cols}, meta),
+            "throws": make_table(
+                "segmentation",
+                "throws",
+                {
+                    "example_id": ids,
+                    "recording_id": [t.recording for t in th],
+                    "start_s": [t.start for t in th],
+                    "end_s": [t.end for t in th],
+                    "release_s": [t.release for t in th],
+                    "release_method": [t.release_method for t in th],
+                    "outcome": [t.outcome for t in th],
+                    "notes": [list(t.notes) for t in th],
+                },
+            ),
+            "rejected": make_table(
+                "segmentation",
+                "rejected",
+                {
+                    k: [r[i] for r in self.rejected]
+                    for i, k in enumerate(["recording_id", "start_s", "end_s", "reason"])
+                },
+            ),
+            "gaps": make_table(
+                "segmentation",
+                "gaps",
+                {k: [g[i] for g in self.gaps] for i, k in enumerate(["recording_id", "start_s", "end_s"])},
+            ),
+        }
 
     def markdown(self, options: SegmentOptions) -> str:
         lines = ["# Segmentation report", ""]
@@ -318,8 +361,22 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
     ev = tabs["events"].to_pandas()
     report = SegmentReport()
     throws: list[_Throw] = []
-    for rid, source in zip(recs["recording_id"], recs["source"], strict=True):
+    for rid, source, n_read, n_used in zip(
+        recs["recording_id"], recs["source"], recs["messages_read"], recs["messages_used"], strict=True
+    ):
         hand = _track(pos, rid, "hand")
+        dt = np.diff(hand[0])
+        report.recordings.append(
+            {
+                "recording_id": str(rid),
+                "source": str(source),
+                "duration_s": float(hand[0][-1] - hand[0][0]) if len(hand[0]) else 0.0,
+                "hand_samples": len(hand[0]),
+                "hand_rate_hz": float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else 0.0,
+                "messages_read": int(n_read),
+                "messages_used": int(n_used),
+            }
+        )
         ball = _track(pos, rid, "ball")
         target = _track(pos, rid, "target")
         events = np.asarray(ev["t_s"][(ev["recording_id"] == rid) & (ev["role"] == "release")], dtype=np.float64)
@@ -363,7 +420,7 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
 
 def run(ingested: Path, out: Path, options: SegmentOptions) -> tuple[Demonstrations, SegmentReport]:
     demos, report = segment(ingested, options)
-    demos.write(out, extra={"report.md": report.markdown(options)})
+    demos.write(out, extra={"report.md": report.markdown(options)}, also={"segmentation": report.tables(demos.ids)})
     return demos, report
 
 

@@ -84,7 +84,24 @@ class SynthesizedMovement:
             gx, gy = self.library.frame.goal_xy
             err = ballistics.landing_error(p, v, [self.goal[gx], self.goal[gy]], height)[0]
             text += f" at {np.linalg.norm(v):.2f} m/s, predicted landing {err * 1000:.1f} mm from the goal"
+        if self.library.manifest["space"] == "joint":
+            lim = self.limit_use()
+            text += f", joint speed up to {lim.worst_speed_ratio:.2f}x its limit"
+            if lim.exceeded:
+                text += f" ({len(lim.exceeded)} joint limit(s) exceeded: {lim.exceeded[0]}" + (
+                    ", ...)" if len(lim.exceeded) > 1 else ")"
+                )
         return text + (" (extrapolated)" if self.extrapolated else "")
+
+    def limit_use(self, rate_hz: float = 500.0) -> Any:
+        """Joint-space movement: :class:`~pipeline.core.kinematics.LimitUse` of the re-timed joints."""
+        from pipeline.core.kinematics import limit_use
+
+        arm = library_arm(self.library)
+        t = self.sample_times(rate_hz)
+        _, qd = self.state(t)
+        acc = self.library.manifest["robot"].get("acceleration_limits")
+        return limit_use(t, qd, arm.joint_names, arm.velocity_limit, None if acc is None else np.asarray(acc))
 
     def release_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         if self.release_time is None:

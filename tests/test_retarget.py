@@ -100,3 +100,56 @@ def test_joint_topics_are_in_the_schema():
     topics = {t["topic"]: t["type"] for t in load_schema("synthesized")["joint_topics"]}
     assert topics["/synthesized/joint_states"] == "sensor_msgs/msg/JointState"
     assert topics["/robot_description"] == "std_msgs/msg/String"
+
+
+def test_retargeting_tables_keep_every_residual_and_limit(tmp_path, demos_1m):
+    from pipeline.io.tables import read_dataset
+
+    demos_1m.write(tmp_path / "d")
+    far = Demonstrations(
+        **{**demos_1m.__dict__, "positions": [p * (3 if i == 2 else 1) for i, p in enumerate(demos_1m.positions)]}
+    )
+    far.write(tmp_path / "far")
+    joint, report = run(tmp_path / "far", tmp_path / "j", RetargetOptions(acceleration_limits=(50.0,) * 7))
+    tabs = read_dataset(tmp_path / "j", "retargeting")
+    ex, sm, rej = (tabs[k].to_pydict() for k in ("examples", "samples", "rejected"))
+    assert rej["example_id"] == [demos_1m.ids[2]] and "beyond the arm's" in rej["reason"][0]
+    assert ex["example_id"] == joint.ids and len(sm["t_s"]) == sum(len(t) for t in joint.times)
+    assert max(sm["residual_m"]) == pytest.approx(max(ex["max_residual_m"])) and max(sm["residual_m"]) < 1e-4
+    # the designed throws are faster than the iiwa's joints: speed limits are exceeded and listed
+    assert all(any("speed" in line for line in lines) for lines in ex["limits_exceeded"])
+    assert any("acceleration" in line for lines in ex["limits_exceeded"] for line in lines)
+    text = (tmp_path / "j" / "report.md").read_text()
+    assert "## Joint limits exceeded" in text and "## Rejected" in text
+    assert tabs["examples"].schema.metadata[b"mapping"] == b'{"anchor": null, "scale": 1.0}'
+    with pytest.raises(RetargetError, match="7 positive values needed"):
+        retarget(demos_1m, RetargetOptions(acceleration_limits=(1.0, 2.0)))
+
+
+def test_joint_library_is_one_family_in_the_goal_facing_frame(demos_1m):
+    """A throw and the same throw turned about the base towards another goal give the same joint
+    trajectories once the first joint is turned back: the goal_facing library sees one family."""
+    from pipeline.core.frames import TrajectoryFrame
+    from pipeline.core.throw_design import ThrowScenario, design_throw
+
+    base = np.array([*demos_1m.base_xy])
+    goal = np.array([3.2, 1.1])
+    r = goal - base
+    c, s = np.cos(0.35), np.sin(0.35)
+    turned = base + np.array([c * r[0] - s * r[1], s * r[0] + c * r[1]])
+    pair = Demonstrations(**{**demos_1m.__dict__, "goals": np.array([goal, turned])})
+    for name in ("ids", "sources", "outcomes"):
+        setattr(pair, name, [f"{getattr(demos_1m, name)[0]}_{k}" for k in range(2)])
+    throws = [design_throw(g, ThrowScenario()) for g in pair.goals]
+    pair.times, pair.positions, pair.velocities = (
+        [getattr(t, a) for t in throws] for a in ("t", "position", "velocity")
+    )
+    pair.durations = np.array([t.duration for t in throws])
+    pair.release_times = np.array([t.release_time for t in throws])
+    pair.miss_distances = np.zeros(2)
+    joint, _, _ = retarget(pair)
+    frame = TrajectoryFrame("goal_facing", demos_1m.base_xy, (0, 1), joint_axis_z=-1.0)
+    yaw = frame.yaw(joint.goals)
+    a, b = (frame.to_local(joint.positions[i], None, yaw[i])[0] for i in range(2))
+    assert a.shape == b.shape and np.abs(a - b).max() < 1e-4
+    assert np.abs(joint.positions[0][:, 0] - joint.positions[1][:, 0]).min() > 0.3  # in world: turned

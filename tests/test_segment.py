@@ -130,5 +130,12 @@ def test_cli_segment_writes_demonstrations_and_report(tmp_path):
     demos = Demonstrations.read(tmp_path / "demos")
     assert len(demos) == 15 and demos.base_xy is not None
     assert "# Segmentation report" in (tmp_path / "demos" / "report.md").read_text()
+    from pipeline.io.tables import read_dataset
+
+    seg = {k: v.to_pydict() for k, v in read_dataset(tmp_path / "demos", "segmentation").items()}
+    assert seg["throws"]["example_id"] == demos.ids
+    assert sum(seg["recordings"]["throws"]) == 15 and len(seg["recordings"]["recording_id"]) == 2
+    assert sum(seg["recordings"]["rejected"]) == len(seg["rejected"]["reason"]) > 0
+    assert seg["recordings"]["hand_rate_hz"] == pytest.approx([150.0, 150.0], rel=1e-3)
     res = CliRunner().invoke(cli, ["segment", str(tmp_path / "nope"), "--out", str(tmp_path / "x")])
     assert res.exit_code == 1 and "not a ingested folder" in res.output

@@ -123,6 +123,19 @@ class Arm:
             out[k] = rot @ self.data.oMf[self.ee_frame].translation + self.base
         return out
 
+    def chain_points(self, q: ArrayLike) -> NDArray[np.float64]:
+        """World positions ``(n, njoints + 1, 3)`` of the base, every joint origin and the hand, for
+        drawing the arm as a polyline, for joint angles ``(n, nq)``."""
+        qq = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        rot = self._rot()
+        out = np.empty((len(qq), self.model.njoints + 1, 3))
+        for k, qk in enumerate(qq):
+            pin.framesForwardKinematics(self.model, self.data, qk)
+            pts = [np.zeros(3)] + [self.data.oMi[i].translation for i in range(1, self.model.njoints)]
+            pts.append(self.data.oMf[self.ee_frame].translation)
+            out[k] = np.asarray(pts) @ rot.T + self.base
+        return out
+
     def link_poses(self, q: ArrayLike) -> list[tuple[str, str, NDArray[np.float64], NDArray[np.float64]]]:
         """``(parent link, child link, translation, quaternion xyzw)`` of every link below the root, for ``/tf``."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=np.float64))
@@ -151,6 +164,29 @@ class Arm:
         jac = pin.getFrameJacobian(self.model, self.data, self.ee_frame, pin.LOCAL_WORLD_ALIGNED)
         axis = self._rot() @ jac[3:, 0]
         return axis / np.linalg.norm(axis), self._rot() @ self.data.oMi[1].translation + self.base
+
+    def vertical_first_joint(self) -> float:
+        """+1/-1 if the first joint turns the arm about world +z/-z through its base, else 0."""
+        axis, point = self.first_joint_axis()
+        if abs(abs(axis[2]) - 1.0) > 1e-9 or np.hypot(*(point[:2] - self.base[:2])) > 1e-9:
+            return 0.0
+        return float(np.sign(axis[2]))
+
+    def rest_towards(self, heading: float, reference: float) -> NDArray[np.float64]:
+        """The rest posture turned by the first joint through ``heading - reference`` (rad, about
+        world z), when that joint is vertical through the base; otherwise the rest posture.
+
+        ``reference`` is the goal heading the rest posture is meant for. Pulling the null space
+        towards a posture turned with the goal makes the IK of a movement turned about the base
+        exactly the turned IK (an offset of the first joint), so redundancy is resolved the same way
+        for every goal direction and a goal-facing library sees one movement family.
+        """
+        s = self.vertical_first_joint()
+        rest = np.array(self.rest, dtype=np.float64)
+        if s != 0.0:
+            turn = float(np.angle(np.exp(1j * (heading - reference))))
+            rest[0] = np.clip(rest[0] + s * turn, self.lower[0], self.upper[0])
+        return rest
 
     def jacobian(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
         """Linear velocity Jacobian of the hand in world ``(3, nv)``."""
@@ -184,14 +220,20 @@ class IkOptions:
 
 
 def ik_path(
-    arm: Arm, targets: ArrayLike, q0: ArrayLike | None = None, options: IkOptions = IkOptions()
+    arm: Arm,
+    targets: ArrayLike,
+    q0: ArrayLike | None = None,
+    options: IkOptions = IkOptions(),
+    rest: ArrayLike | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
     """Joint angles ``(n, nq)`` reaching hand targets ``(n, 3)`` in order, the residual (m) and iterations.
 
     Each sample starts from the previous solution (the first from ``q0`` or the rest posture).
+    ``rest`` (default ``arm.rest``) is the posture the null space is pulled towards.
     """
     p = np.atleast_2d(np.asarray(targets, dtype=np.float64))
-    q = np.array(arm.rest if q0 is None else q0, dtype=np.float64)
+    q_rest = np.asarray(arm.rest if rest is None else rest, dtype=np.float64)
+    q = np.array(q_rest if q0 is None else q0, dtype=np.float64)
     lo, hi = arm.lower, arm.upper
     out = np.empty((len(p), arm.model.nq))
     res = np.empty(len(p))
@@ -216,7 +258,7 @@ def ik_path(
             pinv = jac.T @ np.linalg.inv(jjt)
             dq = pinv @ err
             if first or it == 0:  # one null-space step per sample: the same pull whatever the iterations
-                dq += (eye - pinv @ jac) @ (options.null_gain * (arm.rest - q))
+                dq += (eye - pinv @ jac) @ (options.null_gain * (q_rest - q))
             q = np.clip(pin.integrate(arm.model, q, dq), lo, hi)
             if close and np.linalg.norm(dq) < 1e-9:
                 break
@@ -243,3 +285,55 @@ def joint_velocities(
         if null_rate is not None:
             out[k] += (eye - pinv @ jac) @ null_rate[k]
     return out
+
+
+@dataclass(frozen=True)
+class LimitUse:
+    """Peak joint speeds and accelerations of a timed joint trajectory against the arm's limits.
+
+    Attributes:
+        peak_speed: ``(nv,)`` max |qdot|, rad/s. speed_limit: ``(nv,)`` rad/s.
+        peak_acceleration: ``(nv,)`` max |qddot|, rad/s^2. acceleration_limit: ``(nv,)`` or None (unknown).
+        exceeded: one line per limit exceeded, e.g. ``"joint_2 speed 4.52 rad/s = 2.63x limit at 0.412 s"``.
+    """
+
+    peak_speed: NDArray[np.float64]
+    speed_limit: NDArray[np.float64]
+    peak_acceleration: NDArray[np.float64]
+    acceleration_limit: NDArray[np.float64] | None
+    exceeded: tuple[str, ...]
+
+    @property
+    def worst_speed_ratio(self) -> float:
+        return float(np.max(self.peak_speed / self.speed_limit))
+
+
+def limit_use(
+    t: NDArray[np.float64],
+    qdot: NDArray[np.float64],
+    names: list[str],
+    speed_limit: NDArray[np.float64],
+    acceleration_limit: NDArray[np.float64] | None = None,
+) -> LimitUse:
+    """Which joint limits a trajectory sampled at times ``t (n,)`` s with velocities ``qdot (n, nv)`` exceeds.
+
+    Accelerations are the time derivative of ``qdot`` (second-order finite differences).
+    """
+    qdd = np.gradient(qdot, t, axis=0, edge_order=2) if len(t) > 2 else np.zeros_like(qdot)
+    speed, acc = np.abs(qdot), np.abs(qdd)
+    peak_v, peak_a = speed.max(axis=0), acc.max(axis=0)
+    lines = []
+    for j in np.nonzero(peak_v > speed_limit)[0]:
+        k = int(np.argmax(speed[:, j]))
+        ratio = peak_v[j] / speed_limit[j]
+        lines.append(f"{names[j]} speed {peak_v[j]:.2f} rad/s = {ratio:.2f}x limit at {t[k]:.3f} s")
+    if acceleration_limit is not None:
+        for j in np.nonzero(peak_a > acceleration_limit)[0]:
+            k = int(np.argmax(acc[:, j]))
+            lines.append(
+                f"{names[j]} acceleration {peak_a[j]:.1f} rad/s^2 = {peak_a[j] / acceleration_limit[j]:.2f}x limit "
+                f"at {t[k]:.3f} s"
+            )
+    return LimitUse(peak_v, np.asarray(speed_limit, dtype=np.float64), peak_a,
+                    None if acceleration_limit is None else np.asarray(acceleration_limit, dtype=np.float64),
+                    tuple(lines))  # fmt: skip

@@ -77,14 +77,23 @@ def write_atomic_dir(out: Path, fill: Callable[[Path], None]) -> Path:
     return out
 
 
-def write_dataset(out: Path, name: str, tables: dict[str, pa.Table], extra: dict[str, str] | None = None) -> Path:
-    """Write ``tables`` of schema ``name`` (and extra text files) into folder ``out``, atomically."""
-    spec = load_schema(name)["tables"]
+def write_dataset(
+    out: Path,
+    name: str,
+    tables: dict[str, pa.Table],
+    extra: dict[str, str] | None = None,
+    also: dict[str, dict[str, pa.Table]] | None = None,
+) -> Path:
+    """Write ``tables`` of schema ``name`` (and extra text files, and the tables of other schemas
+    ``also = {schema: {table: tab}}`` beside them) into folder ``out``, atomically."""
+    groups = {name: tables, **(also or {})}
 
     def fill(tmp: Path) -> None:
-        for table, tab in tables.items():
-            validate_table(tab, name, table, tmp / spec[table]["file"])
-            pq.write_table(tab, tmp / spec[table]["file"], compression="zstd")
+        for schema, tabs in groups.items():
+            spec = load_schema(schema)["tables"]
+            for table, tab in tabs.items():
+                validate_table(tab, schema, table, tmp / spec[table]["file"])
+                pq.write_table(tab, tmp / spec[table]["file"], compression="zstd")
         for fname, text in (extra or {}).items():
             (tmp / fname).write_text(text)
 

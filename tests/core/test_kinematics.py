@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pipeline.core.kinematics import DEFAULT_URDF, Arm, KinematicsError, ik_path, joint_velocities
+from pipeline.core.kinematics import DEFAULT_MOUNT_YAW, DEFAULT_URDF, Arm, KinematicsError, ik_path, joint_velocities
 from pipeline.core.throw_design import ThrowScenario, design_throw
 
 SC = ThrowScenario()
@@ -49,3 +49,40 @@ def test_bad_models(tmp_path):
     with pytest.raises(KinematicsError, match="cannot read the URDF"):
         Arm.load(tmp_path / "missing.urdf")
     assert DEFAULT_URDF.is_file()
+
+
+def test_ik_with_turned_rest_is_the_turned_ik(arm):
+    """A throw turned about the base by the first joint's axis is solved as the same joints with the
+    first one offset, when the null space pulls towards the rest posture turned with it."""
+    from pipeline.core.frames import rotate_z
+
+    arm = Arm.load(base=arm.base, yaw=DEFAULT_MOUNT_YAW, inverted=True)  # the default mount
+    th = design_throw([3.2, 0.1], SC)  # straight ahead of the base (y = 0.1)
+    turn = 0.4
+    base = np.array([arm.base[0], arm.base[1], 0.0])
+    turned = rotate_z(th.position - base, turn) + base
+    assert arm.vertical_first_joint() == -1.0  # hung upside down: joint 1 turns about world -z
+    q, _, _ = ik_path(arm, th.position, rest=arm.rest_towards(0.0, 0.0))
+    qt, res, _ = ik_path(arm, turned, rest=arm.rest_towards(turn, 0.0))
+    assert res.max() < 1e-4
+    assert np.allclose(qt[:, 0], q[:, 0] - turn, atol=1e-5)
+    assert np.allclose(qt[:, 1:], q[:, 1:], atol=1e-5)
+    # without the turned rest the redundancy is resolved differently for the turned throw
+    qf, _, _ = ik_path(arm, turned)
+    assert np.abs(qf[:, 1:] - q[:, 1:]).max() > 1e-2
+
+
+def test_limit_use_reports_every_exceeded_limit():
+    from pipeline.core.kinematics import limit_use
+
+    t = np.linspace(0.0, 1.0, 1001)
+    qd = np.column_stack([2.0 * np.sin(np.pi * t), 0.5 * t**2])  # joint a peaks at 2 rad/s at 0.5 s
+    use = limit_use(t, qd, ["a", "b"], np.array([1.0, 1.0]), np.array([100.0, 0.1]))
+    assert use.peak_speed == pytest.approx([2.0, 0.5], abs=1e-6)
+    assert use.peak_acceleration == pytest.approx([2 * np.pi, 1.0], rel=1e-4)
+    assert use.worst_speed_ratio == pytest.approx(2.0, abs=1e-6)
+    assert use.exceeded == (
+        "a speed 2.00 rad/s = 2.00x limit at 0.500 s",
+        "b acceleration 1.0 rad/s^2 = 10.00x limit at 1.000 s",
+    )
+    assert limit_use(t, qd, ["a", "b"], np.array([3.0, 3.0])).exceeded == ()
