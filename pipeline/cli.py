@@ -61,6 +61,8 @@ def cli() -> None:
       simulate            designed demonstrations  -> DEMOS/ (Parquet)
       build DEMOS         common-knot library      -> LIB/ (Parquet + manifest.json)
       synthesize LIB      movement for a new goal  -> .mcap (ROS 2, opens in Foxglove)
+      replay INPUT        any stage's output       -> .rrd (Rerun) or a live viewer
+      report INPUT...     demonstrations/libraries -> reports/NAME/ (HTML + Markdown)
       benchmark ude2007   the paper's Tables I-II  -> reports/ude2007/
       benchmark speed     batched vs naive solve   -> reports/bench.json
       benchmark ingest    ingest vs rosbags        -> reports/bench.json
@@ -464,6 +466,33 @@ def ingest(
     click.echo(f"wrote {out}: {len(done)} recording(s), {read} messages read, {used} used, {read - used} skipped")
     for e in errors:
         click.echo(f"failed: {e}", err=True)
+
+
+@cli.command()
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), help="Rerun recording (.rrd) to write.")
+@click.option("--spawn", is_flag=True, help="Open the Rerun viewer instead of writing a file.")
+@click.option("--map", "map_path", type=click.Path(path_type=Path), help="Topic map (TOML) for a raw recording.")
+def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None) -> None:
+    """Look at any stage's output in Rerun: a 3-D scene in world (z up, m) on a timeline in seconds.
+
+    SOURCE is a raw recording (.mcap, .bag, ROS 2 bag folder; needs --map), an ingested folder, a
+    demonstrations folder (Cartesian or joint space), a library folder, or a synthesized .mcap. Each
+    throw is its own entity (hand path and position, basket, release point and velocity, the ball's
+    flight after release, the arm for joint space) with its hand speed and joint angles plotted.
+    Open the file with `rerun FILE.rrd`.
+    """
+    from pipeline import replay as stage
+
+    if out is None and not spawn:
+        raise click.UsageError("give --out FILE.rrd or --spawn")
+    if out is not None and out.suffix != ".rrd":
+        raise click.BadParameter(f"'{out}' should end in .rrd", param_hint="--out")
+    scene = stage.run(source, None if spawn else out, map_path, spawn)
+    where = "the viewer" if spawn else str(out)
+    click.echo(f"wrote {len(scene.throws)} movement(s) of {scene.kind} {source} to {where}")
+    for note in scene.notes:
+        click.echo(f"note: {note}")
 
 
 @cli.group()

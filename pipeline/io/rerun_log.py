@@ -1,0 +1,113 @@
+"""Write a replay :class:`~pipeline.replay.Scene` as a Rerun recording (``.rrd``) or stream it to a viewer.
+
+Entities (``world`` is REP 103: metres, z up; one timeline ``time`` in seconds):
+
+- ``world/<group>/<throw>/path``      the hand path (static line strip)
+- ``world/<group>/<throw>/hand``      the hand position over time
+- ``world/<group>/<throw>/goal``      the basket (static point and rim circle)
+- ``world/<group>/<throw>/release``   the release point (at the release time) and its velocity arrow
+- ``world/<group>/<throw>/flight``    the ball's flight after release (static line strip)
+- ``world/<group>/<throw>/ball``      the ball over time (the flight, or the tracked ball)
+- ``world/<group>/<throw>/arm``       the arm as a polyline of its joints over time (joint space)
+- ``plots/hand_speed/<group>/<throw>``   hand speed, m/s
+- ``plots/joints/<group>/<throw>/<joint>``  joint angles, rad
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+from numpy.typing import NDArray
+
+from pipeline.replay import Scene, Throw
+
+APP_ID = "pipeline"
+BASKET_RADIUS_M = 0.15
+
+
+def _name(text: str) -> str:
+    """An entity-path part: anything but letters, digits, '-' and '_' becomes '_'."""
+    return re.sub(r"[^A-Za-z0-9_\-]", "_", text) or "_"
+
+
+def _time(t: NDArray[np.float64]) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn("time", duration=np.asarray(t, dtype=np.float64))]
+
+
+def _circle(centre: NDArray[np.float64], radius: float, n: int = 48) -> NDArray[np.float64]:
+    a = np.linspace(0.0, 2 * np.pi, n + 1)
+    return centre + radius * np.column_stack([np.cos(a), np.sin(a), np.zeros_like(a)])
+
+
+def _log_throw(rec: rr.RecordingStream, group: str, th: Throw) -> None:
+    base = f"world/{_name(group)}/{_name(th.name)}"
+    rec.log(f"{base}/path", rr.LineStrips3D([th.hand], radii=0.004), static=True)
+    rec.send_columns(f"{base}/hand", indexes=_time(th.t), columns=rr.Points3D.columns(positions=th.hand))
+    rec.log(f"{base}/hand", rr.Points3D.from_fields(radii=0.03, colors=[230, 120, 30]), static=True)
+    plot = f"plots/hand_speed/{_name(group)}/{_name(th.name)}"
+    rec.send_columns(plot, indexes=_time(th.t), columns=rr.Scalars.columns(scalars=th.speed))
+    if th.goal is not None:
+        rec.log(f"{base}/goal", rr.Points3D([th.goal], radii=0.03, colors=[40, 160, 60]), static=True)
+        rec.log(f"{base}/goal/rim", rr.LineStrips3D([_circle(th.goal, BASKET_RADIUS_M)], colors=[40, 160, 60]),
+                static=True)  # fmt: skip
+    if th.release is not None:
+        t_r, p, v = th.release
+        rec.set_time("time", duration=t_r)
+        rec.log(f"{base}/release", rr.Points3D([p], radii=0.04, colors=[220, 40, 40]))
+        rec.log(f"{base}/release/velocity", rr.Arrows3D(origins=[p], vectors=[0.1 * v], colors=[220, 40, 40]))
+        rec.reset_time()
+    if th.flight is not None:
+        rec.log(f"{base}/flight", rr.LineStrips3D([th.flight[1]], radii=0.003, colors=[60, 90, 220]), static=True)
+    ball = th.flight if th.flight is not None else th.ball
+    if ball is not None and len(ball[0]):
+        rec.send_columns(f"{base}/ball", indexes=_time(ball[0]), columns=rr.Points3D.columns(positions=ball[1]))
+        rec.log(f"{base}/ball", rr.Points3D.from_fields(radii=0.035, colors=[60, 90, 220]), static=True)
+    if th.arm is not None:
+        rec.send_columns(f"{base}/arm", indexes=_time(th.t), columns=rr.LineStrips3D.columns(strips=list(th.arm)))
+        rec.log(f"{base}/arm", rr.LineStrips3D.from_fields(radii=0.02, colors=[150, 150, 160]), static=True)
+    if th.joints is not None and th.joint_names is not None:
+        for j, name in enumerate(th.joint_names):
+            rec.send_columns(f"plots/joints/{_name(group)}/{_name(th.name)}/{_name(name)}", indexes=_time(th.t),
+                             columns=rr.Scalars.columns(scalars=th.joints[:, j]))  # fmt: skip
+
+
+def write_scene(scene: Scene, out: Path | None, spawn: bool = False) -> Path | None:
+    """Write ``scene`` to ``out`` (atomically: a temporary name renamed at the end) and/or spawn a viewer."""
+    rec = rr.RecordingStream(APP_ID)
+    tmp = None
+    if spawn:
+        rec.spawn()
+    elif out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+        rec.save(str(tmp))
+    try:
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("world/origin", rr.Arrows3D(origins=[[0, 0, 0]] * 3, vectors=np.eye(3) * 0.3,
+                                            colors=[[220, 0, 0], [0, 200, 0], [0, 0, 220]]), static=True)  # fmt: skip
+        rec.log("description", rr.TextDocument(_describe(scene), media_type=rr.MediaType.MARKDOWN), static=True)
+        for group, throws in scene.groups.items():
+            for th in throws:
+                _log_throw(rec, group, th)
+        rec.flush()
+    except BaseException:
+        rec.disconnect()
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        raise
+    rec.disconnect()
+    if tmp is not None and out is not None:
+        tmp.replace(out)
+    return out
+
+
+def _describe(scene: Scene) -> str:
+    lines = [f"# {scene.kind}: `{scene.source}`", ""]
+    lines += [f"- {g}: {len(t)} movement(s)" for g, t in scene.groups.items()]
+    lines += [f"- {n}" for n in scene.notes]
+    return "\n".join(lines)

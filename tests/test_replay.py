@@ -1,0 +1,131 @@
+"""`pipeline replay`: .rrd files written by the real rerun-sdk, read back with its RrdReader."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from click.testing import CliRunner
+
+from pipeline.cli import cli
+from pipeline.replay import ReplayError, load_scene, run
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def read_rrd(path: Path) -> dict[str, list[pa.RecordBatch]]:
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list[pa.RecordBatch]] = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out
+
+
+def timed(batches: list[pa.RecordBatch], component: str) -> tuple[np.ndarray, list]:
+    """Seconds on the ``time`` timeline and the values of ``component`` over the temporal rows."""
+    t, vals = [], []
+    for b in batches:
+        if "time" not in b.schema.names or component not in b.schema.names:
+            continue
+        t += [v.value / 1e9 for v in b.column("time")]
+        vals += b.column(component).to_pylist()
+    order = np.argsort(t)
+    return np.asarray(t)[order], [vals[i] for i in order]
+
+
+@pytest.fixture(scope="module")
+def synthesized(tmp_path_factory, library_05m):
+    from pipeline.synthesize import synthesize, write_mcap
+
+    d = tmp_path_factory.mktemp("syn")
+    movement = synthesize(library_05m, [[3.1, 1.25]])[0]
+    return write_mcap(movement, d / "throw.mcap", "lib"), movement
+
+
+def test_rrd_of_a_synthesized_throw_holds_path_release_and_flight_at_the_right_times(tmp_path, synthesized):
+    from mcap.reader import make_reader
+
+    path, movement = synthesized
+    with open(path, "rb") as f:
+        meta = next(m for m in make_reader(f).iter_metadata() if m.name == "synthesis").metadata
+    run(path, tmp_path / "s.rrd")
+    ents = read_rrd(tmp_path / "s.rrd")
+    base = "/world/synthesized/throw"
+    t, hand = timed(ents[f"{base}/hand"], "Points3D:positions")
+    n = len(movement.sample_times(float(movement.library.manifest["sample_rate_hz"])))
+    assert (
+        len(t) == n
+        and t[0] == pytest.approx(movement.sample_times(500.0)[0], abs=1e-9)
+        and t[-1] == pytest.approx(movement.duration, abs=2e-3)
+    )
+    p, _ = movement.state(t)
+    assert np.allclose(np.array([h[0] for h in hand]), p, atol=1e-5)  # float32 in Rerun
+    tr, rel = timed(ents[f"{base}/release"], "Points3D:positions")
+    assert tr == pytest.approx([float(meta["release_time_s"])], abs=1e-9)
+    assert np.allclose(rel[0][0], json.loads(meta["release_position"]), atol=1e-5)
+    tb, ball = timed(ents[f"{base}/ball"], "Points3D:positions")
+    assert tb[0] == pytest.approx(tr[0], abs=1e-6)
+    end = np.array(ball[-1][0])
+    height = movement.library.manifest["goal_height_m"]
+    assert end[2] == pytest.approx(height, abs=0.03)
+    assert np.hypot(*(end[:2] - np.array([3.1, 1.25]))) < 0.03
+    assert "/plots/hand_speed/synthesized/throw" in ents and f"{base}/goal" in ents
+
+
+def test_rrd_of_joint_space_demonstrations_has_the_arm_and_joint_plots(tmp_path, demos_1m):
+    from pipeline.retarget import retarget
+
+    joint, _, _ = retarget(demos_1m)
+    joint.write(tmp_path / "j")
+    scene = run(tmp_path / "j", tmp_path / "j.rrd")
+    assert scene.kind == "demonstrations" and len(scene.throws) == len(joint)
+    ents = read_rrd(tmp_path / "j.rrd")
+    for i, eid in enumerate(joint.ids):
+        name = eid.replace(".", "_")
+        t, arm = timed(ents[f"/world/examples/{name}/arm"], "LineStrips3D:strips")
+        assert len(t) == len(joint.times[i]) and len(arm[0][0]) == 9  # base, 7 joints, hand
+        for j in range(1, 8):
+            tj, q = timed(ents[f"/plots/joints/examples/{name}/joint_{j}"], "Scalars:scalars")
+            assert len(tj) == len(joint.times[i])
+            assert np.allclose(np.concatenate(q), joint.positions[i][:, j - 1], atol=1e-5)
+        assert f"/world/examples/{name}/release" in ents and f"/world/examples/{name}/flight" in ents
+
+
+def test_rrd_of_a_raw_recording_and_a_library(tmp_path, library_dir):
+    rec = REPO / "recordings" / "sim" / "session_00.mcap"
+    scene = run(rec, tmp_path / "r.rrd", REPO / "recordings" / "sim" / "topic_map.toml")
+    truth = json.loads((REPO / "recordings" / "sim" / "truth.json").read_text())
+    n_true = len(next(r for r in truth if r["recording"] == "session_00")["throws"])
+    (group,) = scene.groups
+    assert len(scene.groups[group]) == 1 + n_true  # the whole recording and each throw
+    ents = read_rrd(tmp_path / "r.rrd")
+    t, _ = timed(ents[f"/world/{group}/recording/hand"], "Points3D:positions")
+    assert len(t) == len(scene.groups[group][0].t) and t[0] >= 0
+    assert sum(f"/world/{group}/throw" in e and e.endswith("/release") for e in ents) == n_true
+    lib = run(library_dir, tmp_path / "l.rrd")
+    assert lib.kind == "library" and len(lib.throws) == 45
+    assert sum(e.endswith("/path") for e in read_rrd(tmp_path / "l.rrd")) == 45
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(ReplayError, match="no such file or folder"):
+        load_scene(tmp_path / "nope")
+    rec = REPO / "recordings" / "sim" / "session_00.mcap"
+    with pytest.raises(ReplayError, match="session_00.mcap: no /synthesized/hand topic; a raw recording needs --map"):
+        load_scene(rec)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ReplayError, match="not a recording, ingested, demonstrations or library folder"):
+        load_scene(tmp_path / "empty")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap")
+    with pytest.raises(ReplayError, match="bad.mcap: not a readable MCAP"):
+        load_scene(bad)
+    res = CliRunner().invoke(cli, ["replay", str(rec), "--out", str(tmp_path / "x.txt")])
+    assert res.exit_code == 2 and "should end in .rrd" in res.output
+    res = CliRunner().invoke(cli, ["replay", str(rec), "--out", str(tmp_path / "x.rrd")])
+    assert res.exit_code == 1 and "needs --map" in res.output and not (tmp_path / "x.rrd").exists()
+    assert not list(tmp_path.glob(".*partial*"))
