@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    := out/demo
 
-.PHONY: install demo test bench lint clean recordings
+.PHONY: install demo test bench lint clean recordings browser report-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,10 +25,36 @@ demo: $(STAMP)
 	$(BIN)/pipeline simulate --grid 0.5 --out $(OUT)/designed
 	$(BIN)/pipeline build $(OUT)/designed --out $(OUT)/designed_library
 	$(BIN)/pipeline synthesize $(OUT)/designed_library --goal 3.1,1.25 --out $(OUT)/designed_throw_3.1_1.25.mcap
-	@echo "demo outputs in $(OUT)/: ingested/report.md, demos/report.md, library/, throw_3.1_1.25.mcap (opens in Foxglove)"
+	$(BIN)/pipeline retarget $(OUT)/designed --out $(OUT)/designed_joint
+	$(BIN)/pipeline build $(OUT)/designed_joint --out $(OUT)/joint_library
+	$(BIN)/pipeline synthesize $(OUT)/joint_library --goal 3.1,1.25 --out $(OUT)/joint_throw_3.1_1.25.mcap
+	$(BIN)/pipeline replay recordings/sim/session_00.mcap --map recordings/sim/topic_map.toml --out $(OUT)/recording.rrd
+	$(BIN)/pipeline replay $(OUT)/joint_throw_3.1_1.25.mcap --out $(OUT)/joint_throw.rrd
+	$(BIN)/pipeline report $(OUT)/demos --kernel-neighbors 3 --timing local --benchmark reports/ude2007 --out $(OUT)/report
+	@echo ""
+	@echo "demo outputs in $(OUT)/:"
+	@echo "  report/index.html        report on the shipped recordings (open in a browser; summary.md beside it)"
+	@echo "  recording.rrd            session_00 in 3-D (rerun $(OUT)/recording.rrd)"
+	@echo "  joint_throw.rrd          a synthesized joint-space throw with the arm (rerun $(OUT)/joint_throw.rrd)"
+	@echo "  throw_3.1_1.25.mcap      synthesized from the recordings (opens in Foxglove)"
+	@echo "  ingested/, demos/, library/, designed_joint/ with their report.md"
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/python -m pytest -q
+
+# The report test opens the page in a real headless Chromium (Debian's package). Installed here when
+# missing and this is a Debian/Ubuntu machine run as root (CI); otherwise that one test is skipped.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	{ if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing chromium for the report's browser test"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
+	    echo "could not install chromium: the browser test will be skipped"; \
+	  else echo "chromium not found: the report's browser test will be skipped (apt-get install chromium)"; fi; }
+
+# Open the demo's report in headless Chromium: every figure must render (screenshot beside it).
+report-check: $(STAMP) browser
+	$(BIN)/python -m pipeline.io.browser $(OUT)/report/index.html $(OUT)/report/screenshot.png
 
 bench: $(STAMP)
 	$(BIN)/pipeline benchmark speed --out reports/bench.json

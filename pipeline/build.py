@@ -69,6 +69,22 @@ class BuildOptions:
     kernel_neighbors: int = 1
     timing: str = "spline"
 
+    @staticmethod
+    def from_manifest(manifest: dict[str, Any]) -> BuildOptions:
+        """The options a library was built with (to rebuild it from a subset of its examples)."""
+        fit, frame = manifest["fit"], manifest["frame"]
+        return BuildOptions(
+            fit=fit["rows"],
+            frame=frame["kind"],
+            pivot=(float(frame["pivot"][0]), float(frame["pivot"][1])) if frame["kind"] == "goal_facing" else None,
+            tolerance=fit["knot_tolerance"],
+            velocity_weight=fit["velocity_weight"] or fit["knot_velocity_weight"] or DEFAULT_VELOCITY_WEIGHT,
+            max_interior_knots=fit["max_interior_knots"],
+            knot_criterion=fit["knot_criterion"],
+            kernel_neighbors=fit.get("kernel_neighbors", 1),
+            timing=manifest["timing"].get("mode", "spline"),
+        )
+
 
 @dataclass(frozen=True)
 class Library:
@@ -93,6 +109,34 @@ class Library:
     @property
     def goals(self) -> NDArray[np.float64]:
         return self.regressor.goals
+
+    def without(self, index: int) -> Library:
+        """This library without example ``index``, on the same common knots: kernel radii and the
+        timing function are refitted on the others (the knots still saw the example)."""
+        keep = np.arange(len(self.ids)) != index
+        reg = self.regressor
+        ids = tuple(i for k, i in enumerate(reg.ids) if keep[k])
+        neighbors = int(self.manifest["fit"].get("kernel_neighbors", 1))
+        goals = reg.goals[keep]
+        cols = [self.durations[keep]] + ([self.release_times[keep]] if self.has_release else [])
+        timing = fit_timing(goals, np.column_stack(cols), self.timing.names)
+        mode = self.manifest["timing"].get("mode", "spline")
+        manifest = {**self.manifest, "n_examples": len(ids), "timing": {**timing.to_dict(), "mode": mode}}
+        return Library(
+            manifest=manifest,
+            regressor=GoalRegressor(
+                goals, kernel_scales(goals, ids, neighbors), reg.gram[keep], reg.rhs[keep], reg.coefficients[keep], ids
+            ),
+            timing=timing,
+            frame=self.frame,
+            knots=self.knots,
+            durations=self.durations[keep],
+            release_times=self.release_times[keep],
+            sources=tuple(s for k, s in enumerate(self.sources) if keep[k]),
+            fit_rms=self.fit_rms[keep],
+            fit_max=self.fit_max[keep],
+            n_samples=self.n_samples[keep],
+        )
 
     @property
     def has_release(self) -> bool:

@@ -213,6 +213,7 @@ def segment(
     type=float,
     help="Goal heading (deg about z from the base) the rest posture is meant for [default: mount yaw - 90].",
 )
+@click.option("--quiet", is_flag=True, help="No progress bar.")
 def retarget(
     demos: Path,
     out: Path,
@@ -226,6 +227,7 @@ def retarget(
     keep_recorded_goals: bool,
     accel_limits: str | None,
     rest_heading: float | None,
+    quiet: bool,
 ) -> None:
     """Cartesian demonstrations -> joint-space demonstrations of a 7-DoF arm (Pinocchio IK).
 
@@ -278,7 +280,7 @@ def retarget(
         max_residual=max_residual,
         index_by_achieved=not keep_recorded_goals,
     )
-    joint, report = stage.run(demos, out, options)
+    joint, report = stage.run(demos, out, options, _progress(quiet))
     worst = max(r["max_residual_m"] for r in report.rows)
     click.echo(
         f"wrote {len(joint)} joint-space demonstrations to {out} ({len(report.rejected)} rejected), "
@@ -493,6 +495,57 @@ def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None) -
     click.echo(f"wrote {len(scene.throws)} movement(s) of {scene.kind} {source} to {where}")
     for note in scene.notes:
         click.echo(f"note: {note}")
+
+
+@cli.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Report folder, e.g. reports/NAME/.")
+@click.option(
+    "--loo",
+    type=click.Choice(["auto", "refit", "shared", "off"]),
+    default="auto",
+    show_default=True,
+    help="Leave-one-out: rebuild each fold from the demonstrations (refit), keep the library's knots and fits "
+    "(shared), refit when the demonstrations are at hand (auto), or skip it.",
+)
+@click.option("--benchmark", "bench", type=click.Path(path_type=Path), help="`benchmark ude2007` folder to include.")
+@click.option("--fit", type=click.Choice(["pos", "pos+vel"]), default="pos+vel", show_default=True,
+              help="For demonstrations inputs: as `build --fit`.")  # fmt: skip
+@click.option("--kernel-neighbors", type=int, default=1, show_default=True, help="As `build --kernel-neighbors`.")
+@click.option("--timing", type=click.Choice(["spline", "local"]), default="spline", show_default=True,
+              help="As `build --timing`.")  # fmt: skip
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def report(
+    inputs: tuple[Path, ...],
+    out: Path,
+    loo: str,
+    bench: Path | None,
+    fit: str,
+    kernel_neighbors: int,
+    timing: str,
+    quiet: bool,
+) -> None:
+    """HTML page + Markdown summary for demonstration sets or libraries, side by side.
+
+    Each INPUT is a demonstrations folder (a library is built from it with --fit, --kernel-neighbors,
+    --timing, as `build` would) or a library folder. Per set: recordings, throws found and rejected
+    (with the reasons), release detection, rates and gaps (from `segment`); velocity profiles with
+    the common knots (Fig. 2); the timing function over the goal area (Figs. 4/7); fit residuals; IK
+    residuals and joint-limit use (from `retarget`); a coverage map of where synthesis is supported,
+    extrapolated or refused; leave-one-out cross-validation for every method (each example
+    synthesized from the others: trajectory difference, timing errors, landing error of the thrown
+    ball; no simulator involved). Writes OUT/index.html (figures as PNG beside it), summary.md, loo.json.
+    """
+    from pipeline import report as stage
+    from pipeline.build import BuildOptions
+
+    options = stage.ReportOptions(
+        loo=loo, build=BuildOptions(fit=fit, kernel_neighbors=kernel_neighbors, timing=timing), benchmark=bench
+    )
+    sets = stage.run(list(inputs), out, options, _progress(quiet))
+    for s in sets:
+        click.echo(s.headline())
+    click.echo(f"wrote {out / 'index.html'} and {out / 'summary.md'}")
 
 
 @cli.group()

@@ -81,3 +81,150 @@ def velocity_profiles(demos: Demonstrations, path: Path, knots: NDArray[np.float
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(lo, hi))
     fig.colorbar(sm, ax=list(axes[0]), label="goal distance from the thrower (m)")
     _save(fig, path)
+
+
+def timing_maps(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    values: dict[str, NDArray[np.float64]],
+    goals: NDArray[np.float64],
+    own: dict[str, NDArray[np.float64]],
+    path: Path,
+) -> None:
+    """The timing function over the goal area (the paper's Figs. 4 and 7): one map per output
+    ``values[name] (ny, nx)`` (s; NaN where refused), with the examples' own values ``own[name] (n,)``
+    drawn at their goals on the same colour scale."""
+    fig, axes = plt.subplots(1, len(values), figsize=(6.2 * len(values), 4.2), squeeze=False)
+    for ax, (name, grid) in zip(axes[0], values.items(), strict=True):
+        # colour scale of the examples' own values (+-20 %): extrapolated predictions far outside it saturate
+        span = float(np.ptp(own[name])) or abs(float(own[name][0])) or 1.0
+        lo, hi = float(np.min(own[name])) - 0.2 * span, float(np.max(own[name])) + 0.2 * span
+        im = ax.pcolormesh(x, y, grid, cmap="viridis", vmin=lo, vmax=hi, shading="auto")
+        ax.contour(x, y, grid, levels=np.linspace(lo, hi, 9), colors="white", linewidths=0.5, alpha=0.7)
+        ax.scatter(
+            goals[:, 0],
+            goals[:, 1],
+            c=own[name],
+            cmap="viridis",
+            vmin=lo,
+            vmax=hi,
+            edgecolors="black",
+            s=36,
+            linewidths=0.8,
+            label="examples (own value)",
+        )
+        ax.set_aspect("equal")
+        ax.set_title(name.replace("_s", " (s)").replace("_", " "))
+        ax.set_xlabel("goal x (m)")
+        ax.set_ylabel("goal y (m)")
+        fig.colorbar(im, ax=ax, label="s (white: refused)", shrink=0.85, extend="both")
+    axes[0, 0].legend(loc="lower left", fontsize=8)
+    _save(fig, path)
+
+
+def coverage_map(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    status: NDArray[np.int64],
+    support: NDArray[np.int64],
+    goals: NDArray[np.float64],
+    path: Path,
+) -> None:
+    """Where synthesis is interpolated, extrapolated or refused over the goal area, with the number
+    of examples that carry weight."""
+    from matplotlib.colors import ListedColormap
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    colors = ["#cfe8cf", "#f6dfa8", "#e8b0b0"]
+    cmap = ListedColormap(colors)
+    ax.pcolormesh(x, y, status, cmap=cmap, vmin=-0.5, vmax=2.5, shading="auto")
+    cs = ax.contour(x, y, support, levels=[1, 2, 3, 5, 8], colors="0.3", linewidths=0.7)
+    ax.clabel(cs, fmt="%d", fontsize=7)
+    ax.scatter(goals[:, 0], goals[:, 1], c="black", s=14, label="example goals")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colors] + [ax.collections[-1]]
+    ax.legend(
+        handles,
+        [
+            "interpolated (inside the goals' hull)",
+            "extrapolated",
+            "refused (no support, or undetermined)",
+            "example goals",
+        ],
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=8,
+    )
+    ax.set_aspect("equal")
+    ax.set_xlabel("goal x (m)")
+    ax.set_ylabel("goal y (m)")
+    ax.set_title("Coverage of the goal area (contours: examples with weight)")
+    _save(fig, path)
+
+
+def per_example_bars(
+    ids: list[str], series: dict[str, NDArray[np.float64]], ylabel: str, title: str, path: Path, log: bool = False
+) -> None:
+    """Grouped bars, one group per example (x axis), one bar per series."""
+    n, k = len(ids), len(series)
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.16 * n * k + 2), 3.8))
+    width = 0.8 / max(k, 1)
+    for j, (name, vals) in enumerate(series.items()):
+        ax.bar(np.arange(n) + (j - (k - 1) / 2) * width, vals, width, label=name)
+    ax.set_xticks(np.arange(n))
+    ax.set_xticklabels([i[-18:] for i in ids], rotation=90, fontsize=6)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    if log:
+        ax.set_yscale("log")
+    ax.grid(axis="y", alpha=0.3)
+    if k > 1:
+        ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def goal_scatter(
+    goals: NDArray[np.float64], values: dict[str, NDArray[np.float64]], label: str, title: str, path: Path
+) -> None:
+    """One map per entry: each example's goal coloured by its value (NaN drawn as an open circle)."""
+    cols = min(2, len(values))
+    rows = -(-len(values) // cols)
+    fig, axes2 = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.6 * rows), squeeze=False)
+    axes = axes2.reshape(1, -1)
+    for ax in axes[0][len(values) :]:
+        ax.set_visible(False)
+    finite = np.concatenate([v[np.isfinite(v)] for v in values.values()] + [np.zeros(1)])
+    vmax = float(np.percentile(finite, 98)) if finite.size > 1 else 1.0
+    for ax, (name, v) in zip(axes[0], values.items(), strict=False):
+        ok = np.isfinite(v)
+        sc = ax.scatter(
+            goals[ok, 0],
+            goals[ok, 1],
+            c=v[ok],
+            cmap="magma_r",
+            vmin=0,
+            vmax=max(vmax, 1e-9),
+            s=40,
+            edgecolors="black",
+            linewidths=0.5,
+        )
+        ax.scatter(goals[~ok, 0], goals[~ok, 1], facecolors="none", edgecolors="red", s=40)
+        ax.set_title(f"{name}: mean {np.nanmean(v) if ok.any() else np.nan:.2f}", fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xlabel("goal x (m)")
+        ax.set_ylabel("goal y (m)")
+        fig.colorbar(sc, ax=ax, label=label, shrink=0.85)
+    fig.suptitle(title)
+    _save(fig, path)
+
+
+def limit_use_map(ids: list[str], ratios: NDArray[np.float64], joints: list[str], title: str, path: Path) -> None:
+    """Peak joint speed over its limit, examples x joints (> 1: the limit is exceeded)."""
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.14 * len(ids) + 2.5), 3.6))
+    im = ax.imshow(ratios.T, aspect="auto", cmap="RdYlGn_r", vmin=0, vmax=max(2.0, float(ratios.max())))
+    ax.set_yticks(np.arange(len(joints)))
+    ax.set_yticklabels(joints, fontsize=8)
+    ax.set_xticks(np.arange(len(ids)))
+    ax.set_xticklabels([i[-18:] for i in ids], rotation=90, fontsize=6)
+    ax.set_title(title)
+    fig.colorbar(im, ax=ax, label="peak speed / limit")
+    _save(fig, path)

@@ -121,8 +121,9 @@ def _arm_from_robot(robot: dict[str, Any]) -> Any:
     from pipeline.core.kinematics import Arm
 
     if "urdf_text" in robot:
-        return Arm.from_text(robot["urdf_text"], robot["ee_frame"], robot["base"], robot["yaw"],
-                             inverted=robot["inverted"])  # fmt: skip
+        return Arm.from_text(
+            robot["urdf_text"], robot["ee_frame"], robot["base"], robot["yaw"], inverted=robot["inverted"]
+        )
     return Arm.load(Path(robot["urdf"]), robot["ee_frame"], robot["base"], robot["yaw"], inverted=robot["inverted"])
 
 
@@ -141,8 +142,18 @@ def scene_from_demonstrations(path: Path) -> Scene:
         v = demos.velocities[i] if demos.velocities is not None else np.gradient(p, t, axis=0)
         if arm is not None:
             hand, hv, chain = arm.fk(p), arm.hand_velocity(p, v), arm.chain_points(p)
-            th = _throw(eid, t, hand, hv, None if goals is None else goals[i], demos.goal_height,
-                        demos.release_times[i], demos.position_names, p, chain)  # fmt: skip
+            th = _throw(
+                eid,
+                t,
+                hand,
+                hv,
+                None if goals is None else goals[i],
+                demos.goal_height,
+                demos.release_times[i],
+                demos.position_names,
+                p,
+                chain,
+            )
         else:
             th = _throw(eid, t, p, v, None if goals is None else goals[i], demos.goal_height, demos.release_times[i])
         throws.append(th)
@@ -166,13 +177,26 @@ def scene_from_library(path: Path) -> Scene:
         T = float(lib.durations[i])
         t = np.linspace(0.0, T, max(2, int(np.floor(T * rate)) + 1))
         k = retime(lib.knots, T)
-        p, v = lib.frame.to_world(evaluate(lib.regressor.coefficients[i], k, t),
-                                  evaluate(lib.regressor.coefficients[i], k, t, nu=1), yaw[i])  # fmt: skip
+        p, v = lib.frame.to_world(
+            evaluate(lib.regressor.coefficients[i], k, t), evaluate(lib.regressor.coefficients[i], k, t, nu=1), yaw[i]
+        )
         assert v is not None
         g = None if goals is None else goals[i]
         if arm is not None:
-            throws.append(_throw(eid, t, arm.fk(p), arm.hand_velocity(p, v), g, height, float(lib.release_times[i]),
-                                 list(lib.manifest["position_names"]), p, arm.chain_points(p)))  # fmt: skip
+            throws.append(
+                _throw(
+                    eid,
+                    t,
+                    arm.fk(p),
+                    arm.hand_velocity(p, v),
+                    g,
+                    height,
+                    float(lib.release_times[i]),
+                    list(lib.manifest["position_names"]),
+                    p,
+                    arm.chain_points(p),
+                )
+            )
         else:
             throws.append(_throw(eid, t, p, v, g, height, float(lib.release_times[i])))
     scene.groups["examples"] = throws
@@ -259,8 +283,10 @@ def scene_from_ingested(path: Path, source: str | None = None) -> Scene:
         for role in ("hand", "ball", "target"):
             sel = (pos["recording_id"] == rid) & (pos["role"] == role)
             if sel.any():
-                tracks[role] = (np.asarray(pos["t_s"][sel], dtype=np.float64),
-                                np.asarray(pos["position"][sel].tolist(), dtype=np.float64).reshape(-1, 3))  # fmt: skip
+                tracks[role] = (
+                    np.asarray(pos["t_s"][sel], dtype=np.float64),
+                    np.asarray(pos["position"][sel].tolist(), dtype=np.float64).reshape(-1, 3),
+                )
         if "hand" not in tracks:
             scene.notes.append(f"{rid}: no hand track")
             continue
@@ -272,8 +298,9 @@ def scene_from_ingested(path: Path, source: str | None = None) -> Scene:
         throws = [whole]
         for k, seg_th in enumerate(by_rec.get(rid, [])):
             tt = seg_th.t + seg_th.start
-            throws.append(_throw(f"throw{k:02d}", tt, seg_th.position, seg_th.velocity, seg_th.goal, height,
-                                 seg_th.release))  # fmt: skip
+            throws.append(
+                _throw(f"throw{k:02d}", tt, seg_th.position, seg_th.velocity, seg_th.goal, height, seg_th.release)
+            )
         scene.groups[str(rid)] = throws
     return scene
 

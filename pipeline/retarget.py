@@ -9,6 +9,7 @@ landing point (the recorded goal is kept in the report).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,8 @@ from pipeline.core.kinematics import (
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
 from pipeline.io.tables import make_table
+
+Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
 
 
 class RetargetError(PipelineError, ValueError):
@@ -177,9 +180,10 @@ def make_arm(demos: Demonstrations, options: RetargetOptions) -> Arm:
 
 
 def retarget(
-    demos: Demonstrations, options: RetargetOptions = RetargetOptions()
+    demos: Demonstrations, options: RetargetOptions = RetargetOptions(), progress: Progress | None = None
 ) -> tuple[Demonstrations, RetargetReport, Arm]:
-    """Joint-space demonstrations of ``demos`` (Cartesian) for the arm."""
+    """Joint-space demonstrations of ``demos`` (Cartesian) for the arm; ``progress(iterable, desc, total)``
+    wraps the loop over examples (a progress bar)."""
     if demos.space != "cartesian" or len(demos.position_names) != 3:
         raise RetargetError(f"retargeting needs Cartesian (x, y, z) demonstrations, these are '{demos.space}'")
     arm = make_arm(demos, options)
@@ -200,7 +204,8 @@ def retarget(
     rest_heading = options.yaw - np.pi / 2 if options.rest_heading is None else options.rest_heading
     names = demos.goal_names
     gx, gy = (names.index("basket_x"), names.index("basket_y")) if {"basket_x", "basket_y"} <= set(names) else (0, 1)
-    for i, eid in enumerate(demos.ids):
+    examples = enumerate(demos.ids)
+    for i, eid in progress(examples, "retarget", len(demos)) if progress else examples:
         p = demos.positions[i]
         if options.anchor is not None:
             p = shoulder + options.scale * (p - np.asarray(options.anchor))
@@ -285,9 +290,11 @@ def retarget(
     return out, report, arm
 
 
-def run(demos_path: Path, out: Path, options: RetargetOptions) -> tuple[Demonstrations, RetargetReport]:
+def run(
+    demos_path: Path, out: Path, options: RetargetOptions, progress: Progress | None = None
+) -> tuple[Demonstrations, RetargetReport]:
     demos = Demonstrations.read(demos_path)
-    joint, report, arm = retarget(demos, options)
+    joint, report, arm = retarget(demos, options, progress)
     joint.write(
         out,
         extra={"report.md": report.markdown(arm, options), "robot.urdf": arm.urdf},

@@ -143,7 +143,22 @@ def timing(
     library: Library, goals: NDArray[np.float64], method: str, weights: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """Duration ``(g,)`` and release time ``(g,)`` (or ``None``): the timing function (eq. 11), or the
-    local model of the library's ``local`` timing mode, or for ``nearest`` the nearest example's own."""
+    local model of the library's ``local`` timing mode, or for ``nearest`` the nearest example's own.
+    Raises :class:`SynthesisError` where the predicted duration is not positive."""
+    durations, release = timing_values(library, goals, method, weights)
+    bad = np.nonzero(~(durations > 0))[0]
+    if bad.size:
+        raise SynthesisError(
+            f"goal {goals[bad[0]].tolist()}: the timing function predicts a duration of {durations[bad[0]]:.4g} s; "
+            "the goal is too far outside the examples"
+        )
+    return durations, None if release is None else np.clip(release, 0.0, durations)
+
+
+def timing_values(
+    library: Library, goals: NDArray[np.float64], method: str, weights: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """What :func:`timing` predicts, unchecked and unclipped (for maps over the goal area)."""
     if method == "nearest":
         near = np.argmax(weights, axis=1)
         return library.durations[near], (library.release_times[near] if library.has_release else None)
@@ -152,15 +167,7 @@ def timing(
         values = library.regressor.local_values(goals, weights, np.column_stack(cols), method)
     else:
         values = library.timing(goals)
-    durations = values[:, 0]
-    bad = np.nonzero(~(durations > 0))[0]
-    if bad.size:
-        raise SynthesisError(
-            f"goal {goals[bad[0]].tolist()}: the timing function predicts a duration of {durations[bad[0]]:.4g} s; "
-            "the goal is too far outside the examples"
-        )
-    release = np.clip(values[:, 1], 0.0, durations) if library.has_release else None
-    return durations, release
+    return values[:, 0], (values[:, 1] if library.has_release else None)
 
 
 def release_states(

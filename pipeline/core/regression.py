@@ -185,6 +185,14 @@ class GoalRegressor:
         diff = (self.goals[None, :, :] - q[:, None, :]) / ref
         return np.concatenate([np.ones((*diff.shape[:2], 1)), diff], axis=2)
 
+    def undetermined(self, queries: ArrayLike, weights: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """``(g,)`` True where the supporting examples do not span the goal space, so that the local
+        linear model (method ``linear``) is undetermined and synthesis refuses the goal."""
+        q = self._queries(queries)
+        z = self._design_offsets(q)
+        moment = np.einsum("gi,gia,gib->gab", weights, z, z)
+        return np.asarray(~(np.linalg.cond(moment) < 1e10))
+
     def _check_spread(self, q: NDArray[np.float64], w: NDArray[np.float64], z: NDArray[np.float64]) -> None:
         moment = np.einsum("gi,gia,gib->gab", w, z, z)
         bad = np.nonzero(~(np.linalg.cond(moment) < 1e10))[0]

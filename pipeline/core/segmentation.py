@@ -46,12 +46,34 @@ def smooth_track(
 
 
 def movements(
-    t: NDArray[np.float64], speed: NDArray[np.float64], v_on: float, v_off: float, min_rest_s: float
+    t: NDArray[np.float64],
+    speed: NDArray[np.float64],
+    v_on: float,
+    v_off: float,
+    min_rest_s: float,
+    bridge_s: float = 0.05,
 ) -> list[tuple[int, int]]:
     """Index spans ``[i0, i1]`` between rests: a rest is a run of samples at or below ``v_off`` lasting at
     least ``min_rest_s``; a span counts if its speed exceeds ``v_on`` (hysteresis). ``i0`` is the last
-    sample of the rest before, ``i1`` the first of the rest after."""
-    low = np.r_[False, speed <= v_off, False]
+    sample of the rest before, ``i1`` the first of the rest after.
+
+    Marker noise lifts the speed of a resting hand above ``v_off`` now and then; excursions shorter
+    than ``bridge_s`` that stay below ``v_on`` do not break a rest (otherwise the rests around a
+    throw would split into runs too short to count, and the throw would run into the next movement).
+    """
+    low = speed <= v_off
+    high = np.r_[False, ~low, False]
+    edges = np.diff(high.astype(np.int8))
+    h0, h1 = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1  # inclusive runs above v_off
+    if h0.size:
+        peak = np.maximum.reduceat(speed, h0)  # each run's max: what follows it until the next is below v_off
+        inner = (h0 > 0) & (h1 < len(t) - 1)
+        short = inner & (t[np.minimum(h1 + 1, len(t) - 1)] - t[np.maximum(h0 - 1, 0)] <= bridge_s) & (peak < v_on)
+        fill = np.zeros(len(t) + 1, dtype=np.int64)
+        np.add.at(fill, h0[short], 1)
+        np.add.at(fill, h1[short] + 1, -1)
+        low |= np.cumsum(fill)[:-1] > 0
+    low = np.r_[False, low, False]
     edges = np.diff(low.astype(np.int8))
     starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1  # inclusive runs
     long = (t[stops] - t[starts] >= min_rest_s) | (starts == 0) | (stops == len(t) - 1)

@@ -52,8 +52,9 @@ def _log_throw(rec: rr.RecordingStream, group: str, th: Throw) -> None:
     rec.send_columns(plot, indexes=_time(th.t), columns=rr.Scalars.columns(scalars=th.speed))
     if th.goal is not None:
         rec.log(f"{base}/goal", rr.Points3D([th.goal], radii=0.03, colors=[40, 160, 60]), static=True)
-        rec.log(f"{base}/goal/rim", rr.LineStrips3D([_circle(th.goal, BASKET_RADIUS_M)], colors=[40, 160, 60]),
-                static=True)  # fmt: skip
+        rec.log(
+            f"{base}/goal/rim", rr.LineStrips3D([_circle(th.goal, BASKET_RADIUS_M)], colors=[40, 160, 60]), static=True
+        )
     if th.release is not None:
         t_r, p, v = th.release
         rec.set_time("time", duration=t_r)
@@ -71,8 +72,11 @@ def _log_throw(rec: rr.RecordingStream, group: str, th: Throw) -> None:
         rec.log(f"{base}/arm", rr.LineStrips3D.from_fields(radii=0.02, colors=[150, 150, 160]), static=True)
     if th.joints is not None and th.joint_names is not None:
         for j, name in enumerate(th.joint_names):
-            rec.send_columns(f"plots/joints/{_name(group)}/{_name(th.name)}/{_name(name)}", indexes=_time(th.t),
-                             columns=rr.Scalars.columns(scalars=th.joints[:, j]))  # fmt: skip
+            rec.send_columns(
+                f"plots/joints/{_name(group)}/{_name(th.name)}/{_name(name)}",
+                indexes=_time(th.t),
+                columns=rr.Scalars.columns(scalars=th.joints[:, j]),
+            )
 
 
 def write_scene(scene: Scene, out: Path | None, spawn: bool = False) -> Path | None:
@@ -88,8 +92,13 @@ def write_scene(scene: Scene, out: Path | None, spawn: bool = False) -> Path | N
         rec.save(str(tmp))
     try:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        rec.log("world/origin", rr.Arrows3D(origins=[[0, 0, 0]] * 3, vectors=np.eye(3) * 0.3,
-                                            colors=[[220, 0, 0], [0, 200, 0], [0, 0, 220]]), static=True)  # fmt: skip
+        rec.log(
+            "world/origin",
+            rr.Arrows3D(
+                origins=[[0, 0, 0]] * 3, vectors=np.eye(3) * 0.3, colors=[[220, 0, 0], [0, 200, 0], [0, 0, 220]]
+            ),
+            static=True,
+        )
         rec.log("description", rr.TextDocument(_describe(scene), media_type=rr.MediaType.MARKDOWN), static=True)
         for group, throws in scene.groups.items():
             for th in throws:

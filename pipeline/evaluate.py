@@ -1,0 +1,225 @@
+"""Evaluation without a simulator: leave-one-out cross-validation and the coverage of the goal area.
+
+Leave-one-out: for each example, a library is built from all the others (``refit``: common knots,
+fits, kernel radii and timing all without it; ``shared``: the library's own knots and fits with the
+example's rows dropped, when only a library is at hand), a movement is synthesized at the example's
+goal with every method, and it is compared with the example: the trajectory difference over
+normalized time, the duration and release-time errors and, for a throw, where the synthesized ball
+lands relative to the example's goal (its own release state flown ballistically). These are the
+numbers to trust on recorded data, where no simulator can score a new goal.
+
+Coverage: over a grid of the goal area, whether a goal is inside the convex hull of the examples'
+goals (interpolated), outside it but within some example's kernel support (extrapolated), or refused
+(outside every support, or, for the ``linear`` method, supported by examples that do not span the
+goal space), and how many examples carry weight there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.build import BuildOptions, Library, build_library
+from pipeline.core.ballistics import landing_error
+from pipeline.core.bspline import evaluate, retime
+from pipeline.core.regression import METHODS, tricube
+from pipeline.demonstrations import Demonstrations
+from pipeline.errors import PipelineError
+from pipeline.synthesize import hand_release_states, library_arm, synthesize, timing_values
+
+Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
+
+
+def _no_progress(it: Iterable[Any], desc: str, total: int) -> Iterable[Any]:
+    return it
+
+
+@dataclass(frozen=True)
+class LooRow:
+    """One held-out example under one method. Errors are NaN where they do not apply; ``refused``
+    holds the reason when the method could not synthesize at that goal."""
+
+    example_id: str
+    method: str
+    goal: tuple[float, ...]
+    trajectory_rms: float
+    """RMS over the example's samples at equal normalized time, in the trajectory's units (m or rad)."""
+    hand_rms_m: float
+    """The same for the hand in world (m): equals trajectory_rms in Cartesian space, FK in joint space."""
+    duration_error_s: float
+    release_error_s: float
+    landing_error_m: float
+    refused: str = ""
+
+
+def _example_world(lib: Library, demos: Demonstrations | None, i: int) -> tuple[NDArray[np.float64], ...]:
+    """Sample times and positions in world of example ``i``: the recording, or the library's own fit."""
+    if demos is not None:
+        return demos.times[i], demos.positions[i]
+    T = float(lib.durations[i])
+    t = np.linspace(0.0, T, max(2, int(np.floor(T * float(lib.manifest["sample_rate_hz"]))) + 1))
+    p = evaluate(lib.regressor.coefficients[i], retime(lib.knots, T), t)
+    return t, lib.frame.to_world(p, None, lib.frame.yaw(lib.goals[i : i + 1])[0])[0]
+
+
+def leave_one_out(
+    library: Library,
+    demos: Demonstrations | None = None,
+    options: BuildOptions | None = None,
+    methods: tuple[str, ...] = METHODS,
+    progress: Progress = _no_progress,
+) -> list[LooRow]:
+    """Leave-one-out rows for every example and method. With ``demos`` (the library's examples, in its
+    order) each fold is rebuilt from the others with ``options`` (default: the library's own)."""
+    if demos is not None and tuple(demos.ids) != tuple(library.ids):
+        raise PipelineError("leave-one-out: the demonstrations are not the library's examples")
+    opts = options or BuildOptions.from_manifest(library.manifest)
+    height = library.manifest["goal_height_m"]
+    arm = library_arm(library) if library.manifest["space"] == "joint" else None
+    gx, gy = library.frame.goal_xy
+    rows: list[LooRow] = []
+    n = len(library.ids)
+    for i in progress(range(n), "leave-one-out", n):
+        goal = library.goals[i]
+        if demos is not None:
+            keep = [k for k in range(n) if k != i]
+            sub = Demonstrations(**{**demos.__dict__, **_subset(demos, keep)})
+            fold = build_library(sub, opts, source=f"{library.manifest['source']} without {library.ids[i]}")
+        else:
+            fold = library.without(i)
+        t, p_ex = _example_world(library, demos, i)
+        s = t / float(library.durations[i])
+        hand_ex = arm.fk(p_ex) if arm is not None else p_ex
+        for method in methods:
+            try:
+                mv = synthesize(fold, goal[None], method)[0]
+            except PipelineError as exc:
+                nan = np.nan
+                rows.append(LooRow(library.ids[i], method, tuple(goal), nan, nan, nan, nan, nan, str(exc)))
+                continue
+            p_syn, _ = mv.state(s * mv.duration)
+            traj = float(np.sqrt(np.mean(np.sum((p_syn - p_ex) ** 2, axis=1))))
+            hand = traj if arm is None else float(np.sqrt(np.mean(np.sum((arm.fk(p_syn) - hand_ex) ** 2, axis=1))))
+            rel_err = land = np.nan
+            if mv.release_time is not None and np.isfinite(library.release_times[i]):
+                rel_err = mv.release_time - float(library.release_times[i])
+                if height is not None:
+                    pr, vr = hand_release_states(fold, goal[None], method)
+                    land = float(landing_error(pr, vr, goal[None, [gx, gy]], float(height))[0])
+            rows.append(
+                LooRow(
+                    library.ids[i],
+                    method,
+                    tuple(goal),
+                    traj,
+                    hand,
+                    mv.duration - float(library.durations[i]),
+                    rel_err,
+                    land,
+                )
+            )
+    return rows
+
+
+def _subset(demos: Demonstrations, keep: list[int]) -> dict[str, Any]:
+    idx = np.asarray(keep)
+    pick = lambda xs: [xs[k] for k in keep]  # noqa: E731
+    return {
+        "ids": pick(demos.ids),
+        "sources": pick(demos.sources),
+        "goals": demos.goals[idx],
+        "durations": demos.durations[idx],
+        "release_times": demos.release_times[idx],
+        "outcomes": pick(demos.outcomes),
+        "miss_distances": demos.miss_distances[idx],
+        "times": pick(demos.times),
+        "positions": pick(demos.positions),
+        "velocities": None if demos.velocities is None else pick(demos.velocities),
+    }
+
+
+def loo_summary(rows: list[LooRow]) -> list[dict[str, Any]]:
+    """Per method: examples, refused, mean/median/max landing error (cm), mean trajectory RMS."""
+    out = []
+    for method in dict.fromkeys(r.method for r in rows):
+        rs = [r for r in rows if r.method == method]
+        ok = [r for r in rs if not r.refused]
+        land = np.array([r.landing_error_m for r in ok], dtype=np.float64)
+        land = land[np.isfinite(land)]
+        traj = np.array([r.trajectory_rms for r in ok])
+        hand = np.array([r.hand_rms_m for r in ok])
+        dur = np.abs([r.duration_error_s for r in ok])
+        out.append(
+            {
+                "method": method,
+                "examples": len(rs),
+                "refused": len(rs) - len(ok),
+                "landing_mean_cm": float(np.mean(land) * 100) if land.size else np.nan,
+                "landing_median_cm": float(np.median(land) * 100) if land.size else np.nan,
+                "landing_max_cm": float(np.max(land) * 100) if land.size else np.nan,
+                "trajectory_rms_mean": float(np.mean(traj)) if traj.size else np.nan,
+                "hand_rms_mean_cm": float(np.mean(hand) * 100) if hand.size else np.nan,
+                "duration_error_mean_ms": float(np.mean(dur) * 1000) if dur.size else np.nan,
+            }
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """Attributes:
+    x, y: ``(nx,)``, ``(ny,)`` grid lines, m. support: ``(ny, nx)`` examples with non-zero kernel weight.
+    status: ``(ny, nx)`` 0 interpolated (inside the goals' convex hull), 1 extrapolated, 2 refused.
+    """
+
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    support: NDArray[np.int64]
+    status: NDArray[np.int64]
+
+    def fractions(self) -> dict[str, float]:
+        n = self.status.size
+        return {
+            k: float(np.sum(self.status == v)) / n
+            for k, v in (("interpolated", 0), ("extrapolated", 1), ("refused", 2))
+        }
+
+
+def coverage(library: Library, margin: float = 0.25, resolution: int = 80, method: str | None = None) -> Coverage:
+    """Coverage of the goals' bounding box grown by ``margin`` of its size on each side (2-D goals),
+    for ``method`` (default: the library's)."""
+    from scipy.spatial import Delaunay
+
+    gx, gy = library.frame.goal_xy
+    goals = library.goals
+    if goals.shape[1] != 2:
+        raise PipelineError(f"coverage maps need 2-D goals, this library's have {goals.shape[1]}")
+    lo, hi = goals.min(axis=0), goals.max(axis=0)
+    span = np.maximum(hi - lo, 1e-3)
+    x = np.linspace(lo[gx] - margin * span[gx], hi[gx] + margin * span[gx], resolution)
+    y = np.linspace(
+        lo[gy] - margin * span[gy], hi[gy] + margin * span[gy], max(2, int(resolution * span[gy] / span[gx]))
+    )
+    xx, yy = np.meshgrid(x, y)
+    q = np.zeros((xx.size, 2))
+    q[:, gx], q[:, gy] = xx.ravel(), yy.ravel()
+    reg = library.regressor
+    dist = np.linalg.norm(q[:, None, :] - reg.goals[None, :, :], axis=2)
+    support = np.sum(dist < reg.scales[None, :], axis=1)
+    refused = support == 0
+    method = method or str(library.manifest["default_method"])
+    w = tricube(dist / reg.scales[None, :])
+    if method == "linear":
+        refused[~refused] = reg.undetermined(q[~refused], w[~refused])
+    dur, _ = timing_values(library, q[~refused], method, w[~refused])
+    refused[~refused] = ~(dur > 0)
+    try:
+        inside = Delaunay(reg.goals).find_simplex(q) >= 0
+    except Exception:  # collinear goals: no 2-D hull
+        inside = np.zeros(len(q), dtype=bool)
+    status = np.where(refused, 2, np.where(inside, 0, 1))
+    return Coverage(x, y, support.reshape(xx.shape), status.reshape(xx.shape))

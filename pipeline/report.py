@@ -1,0 +1,620 @@
+"""``pipeline report``: one self-contained HTML page (figures as PNG files beside it) and a Markdown
+summary for one demonstration set or library, or several side by side.
+
+Per set: where it came from (recordings, throws found and rejected with the reasons, release
+detection, rates, gaps), the examples' velocity profiles with the common knots (Fig. 2), the timing
+function over the goal area with the examples' own durations and release times (Figs. 4/7), the fit
+residual per example, IK residuals and joint-limit use when retargeted, the coverage of the goal
+area, and leave-one-out cross-validation for every method; with ``--benchmark``, the Tables I-II
+figures and the error heat map (Fig. 3) of ``pipeline benchmark ude2007``.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import re
+import shutil
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from numpy.typing import NDArray
+
+from pipeline import evaluate, plots
+from pipeline.build import BuildOptions, Library, build_library
+from pipeline.core.regression import METHODS, tricube
+from pipeline.demonstrations import Demonstrations
+from pipeline.errors import PipelineError
+from pipeline.io.tables import DatasetError, read_dataset, write_atomic_dir
+from pipeline.schema import load_schema
+from pipeline.synthesize import library_arm, timing
+
+Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
+LOO_MODES = ("auto", "refit", "shared", "off")
+
+
+class ReportError(PipelineError, ValueError):
+    """Inputs a report cannot be made of."""
+
+
+def _no_progress(it: Iterable[Any], desc: str, total: int) -> Iterable[Any]:
+    return it
+
+
+@dataclass(frozen=True)
+class ReportOptions:
+    """Attributes:
+    loo: leave-one-out: ``refit`` (rebuild every fold from the demonstrations), ``shared`` (the
+        library's knots and fits without the example), ``auto`` (refit when the demonstrations are
+        at hand) or ``off``.
+    build: how a library is built from a demonstrations input (a library input keeps its own).
+    benchmark: folder of ``pipeline benchmark ude2007`` output to include.
+    """
+
+    loo: str = "auto"
+    build: BuildOptions = field(default_factory=BuildOptions)
+    benchmark: Path | None = None
+    methods: tuple[str, ...] = METHODS
+
+
+@dataclass
+class SetReport:
+    name: str
+    path: Path
+    kind: str
+    library: Library
+    demos: Demonstrations | None
+    segmentation: dict[str, pa.Table] | None
+    retargeting: dict[str, pa.Table] | None
+    loo_mode: str = "off"
+    loo: list[evaluate.LooRow] = field(default_factory=list)
+    coverage: evaluate.Coverage | None = None
+    figures: dict[str, str] = field(default_factory=dict)
+
+    def headline(self) -> str:
+        """One line: the set and its leave-one-out result for the default method."""
+        line = f"{self.name}: {len(self.library.ids)} examples"
+        summary = {r["method"]: r for r in evaluate.loo_summary(self.loo)}
+        d = summary.get(str(self.library.manifest["default_method"]))
+        if d is None:
+            return line
+        if self.is_throw:
+            return line + (
+                f", leave-one-out ({self.loo_mode}) {d['method']}: landing error mean "
+                f"{d['landing_mean_cm']:.2f} cm, max {d['landing_max_cm']:.2f} cm"
+            )
+        return line + f", leave-one-out ({self.loo_mode}) {d['method']}: hand path RMS {d['hand_rms_mean_cm']:.2f} cm"
+
+    @property
+    def is_throw(self) -> bool:
+        return self.library.manifest["goal_height_m"] is not None and self.library.has_release
+
+
+def _optional(path: Path, schema: str) -> dict[str, pa.Table] | None:
+    files = [path / t["file"] for t in load_schema(schema)["tables"].values()]
+    return read_dataset(path, schema) if all(f.is_file() for f in files) else None
+
+
+def load_set(path: Path, options: ReportOptions) -> SetReport:
+    """A demonstrations or library folder, with the demonstrations and stage tables found beside it."""
+    path = Path(path)
+    if (path / "manifest.json").is_file():
+        library = Library.load(path)
+        demos_path = Path(str(library.manifest["source"]))
+        demos = None
+        if (demos_path / "samples.parquet").is_file():
+            try:
+                demos = Demonstrations.read(demos_path)
+            except DatasetError:
+                demos = None
+            if demos is not None and tuple(demos.ids) != tuple(library.ids):
+                demos = None
+        where, kind = (demos_path if demos is not None else None), "library"
+    elif (path / "samples.parquet").is_file():
+        demos = Demonstrations.read(path)
+        library = build_library(demos, options.build, source=str(path))
+        where, kind = path, "demonstrations"
+    else:
+        raise ReportError(f"{path}: not a demonstrations or library folder")
+    seg = _optional(where, "segmentation") if where is not None else None
+    ik = _optional(where, "retargeting") if where is not None else None
+    return SetReport(path.name or str(path), path, kind, library, demos, seg, ik)
+
+
+def _hand_view(rep: SetReport) -> Demonstrations:
+    """The examples as hand paths in world (Cartesian: as recorded or as fitted; joint space: FK)."""
+    lib, demos = rep.library, rep.demos
+    n = len(lib.ids)
+    times, pos, vel = [], [], []
+    arm = library_arm(lib) if lib.manifest["space"] == "joint" else None
+    for i in range(n):
+        if demos is not None and demos.velocities is not None:
+            t, p, v = demos.times[i], demos.positions[i], demos.velocities[i]
+        else:
+            from pipeline.core.bspline import evaluate as ev
+            from pipeline.core.bspline import retime
+
+            T = float(lib.durations[i])
+            t = np.linspace(0.0, T, max(2, int(np.floor(T * float(lib.manifest["sample_rate_hz"]))) + 1))
+            k = retime(lib.knots, T)
+            yaw = lib.frame.yaw(lib.goals[i : i + 1])[0]
+            p, vv = lib.frame.to_world(
+                ev(lib.regressor.coefficients[i], k, t), ev(lib.regressor.coefficients[i], k, t, nu=1), yaw
+            )
+            assert vv is not None
+            v = vv
+        if arm is not None:
+            p, v = arm.fk(p), arm.hand_velocity(p, v)
+        times.append(t)
+        pos.append(p)
+        vel.append(v)
+    base = None
+    if lib.frame.kind == "goal_facing":
+        base = lib.frame.pivot
+    elif demos is not None:
+        base = demos.base_xy
+    return Demonstrations(
+        ids=list(lib.ids),
+        sources=list(lib.sources),
+        goals=lib.goals,
+        durations=lib.durations,
+        release_times=lib.release_times,
+        outcomes=["-"] * n,
+        miss_distances=np.full(n, np.nan),
+        times=times,
+        positions=pos,
+        velocities=vel,
+        goal_names=list(lib.manifest["goal_names"]),
+        goal_units=list(lib.manifest["goal_units"]),
+        base_xy=base,
+    )
+
+
+def _timing_grid(lib: Library, cov: evaluate.Coverage) -> dict[str, NDArray[np.float64]]:
+    gx, gy = lib.frame.goal_xy
+    xx, yy = np.meshgrid(cov.x, cov.y)
+    q = np.zeros((xx.size, 2))
+    q[:, gx], q[:, gy] = xx.ravel(), yy.ravel()
+    reg = lib.regressor
+    w = tricube(np.linalg.norm(q[:, None, :] - reg.goals[None], axis=2) / reg.scales[None])
+    ok = cov.status.ravel() != 2
+    dur = np.full(len(q), np.nan)
+    rel = np.full(len(q), np.nan)
+    d, r = timing(lib, q[ok], str(lib.manifest["default_method"]), w[ok])
+    dur[ok] = d
+    out = {"duration_s": dur.reshape(xx.shape)}
+    if r is not None:
+        rel[ok] = r
+        out["release_time_s"] = rel.reshape(xx.shape)
+    return out
+
+
+def analyse(rep: SetReport, options: ReportOptions, progress: Progress = _no_progress) -> None:
+    """Leave-one-out and coverage for one set (fills ``rep``)."""
+    mode = options.loo
+    if mode not in LOO_MODES:
+        raise ReportError(f"unknown leave-one-out mode '{mode}'; choose one of {', '.join(LOO_MODES)}")
+    if mode == "auto":
+        mode = "refit" if rep.demos is not None else "shared"
+    if mode == "refit" and rep.demos is None:
+        raise ReportError(f"{rep.path}: leave-one-out refit needs the library's demonstrations; use --loo shared")
+    rep.loo_mode = mode
+    if mode != "off":
+        opts = options.build if rep.kind == "demonstrations" else BuildOptions.from_manifest(rep.library.manifest)
+        rep.loo = evaluate.leave_one_out(
+            rep.library, rep.demos if mode == "refit" else None, opts, options.methods, progress
+        )
+    if rep.library.goals.shape[1] == 2:
+        rep.coverage = evaluate.coverage(rep.library)
+
+
+def draw(rep: SetReport, out: Path, prefix: str) -> None:
+    """Every figure of one set into ``out`` (names recorded in ``rep.figures``)."""
+    lib = rep.library
+
+    def name(key: str) -> str:
+        rep.figures[key] = f"{prefix}_{key}.png"
+        return str(out / rep.figures[key])
+
+    hand = _hand_view(rep)
+    plots.velocity_profiles(hand, Path(name("velocity")), lib.knots)
+    if rep.coverage is not None:
+        cov = rep.coverage
+        grid = _timing_grid(lib, cov)
+        own = {"duration_s": lib.durations}
+        if "release_time_s" in grid:
+            own["release_time_s"] = lib.release_times
+        plots.timing_maps(cov.x, cov.y, grid, lib.goals, own, Path(name("timing")))
+        plots.coverage_map(cov.x, cov.y, cov.status, cov.support, lib.goals, Path(name("coverage")))
+    unit, scale = ("mrad", 1e3) if lib.manifest["space"] == "joint" else ("mm", 1e3)
+    plots.per_example_bars(
+        list(lib.ids),
+        {"RMS": lib.fit_rms * scale, "max": lib.fit_max * scale},
+        f"fit residual ({unit})",
+        "Spline fit residual per example (common knots)",
+        Path(name("fit")),
+    )
+    if rep.retargeting is not None:
+        ex = rep.retargeting["examples"].to_pydict()
+        plots.per_example_bars(
+            ex["example_id"],
+            {"worst IK residual": np.array(ex["max_residual_m"]) * 1e6},
+            "residual (um)",
+            "Worst IK residual per example",
+            Path(name("ik")),
+            log=True,
+        )
+        ratios = np.array(ex["peak_speed_rad_s"]) / np.array(ex["speed_limit_rad_s"])
+        joints = [f"joint {k + 1}" for k in range(ratios.shape[1])]
+        plots.limit_use_map(ex["example_id"], ratios, joints, "Peak joint speed / limit", Path(name("limits")))
+    if rep.loo:
+        goals = np.array([r.goal for r in rep.loo if r.method == rep.loo[0].method])
+        metric = "landing_error_m" if rep.is_throw else "hand_rms_m"
+        label = "landing error (cm)" if rep.is_throw else "hand RMS difference (cm)"
+        vals = {
+            m: np.array([getattr(r, metric) for r in rep.loo if r.method == m]) * 100
+            for m in dict.fromkeys(r.method for r in rep.loo)
+        }
+        plots.goal_scatter(
+            goals[:, list(lib.frame.goal_xy)],
+            vals,
+            label,
+            f"Leave-one-out ({rep.loo_mode}): each example predicted from the others",
+            Path(name("loo")),
+        )
+
+
+# ---------------------------------------------------------------------------------------------- text
+
+
+def _fmt(v: Any, digits: int = 2) -> str:
+    if isinstance(v, float):
+        return "-" if not np.isfinite(v) else f"{v:.{digits}f}"
+    return str(v)
+
+
+def overview(rep: SetReport) -> list[tuple[str, str]]:
+    """``(label, value)`` rows summarizing one set."""
+    lib, m = rep.library, rep.library.manifest
+    g = lib.goals
+    rows = [
+        ("input", f"{rep.kind} {rep.path}"),
+        ("examples", str(len(lib.ids))),
+        ("space / frame", f"{m['space']} / {lib.frame.kind}"),
+        (
+            "fit rows / kernel neighbours / timing",
+            f"{m['fit']['rows']} / {m['fit'].get('kernel_neighbors', 1)} / {m['timing'].get('mode', 'spline')}",
+        ),
+        ("common interior knots", str(len(lib.knots) - 12)),
+        ("sample rate (Hz)", f"{float(m['sample_rate_hz']):.1f}"),
+        (
+            "goal range (m)",
+            f"x {g[:, 0].min():.2f}..{g[:, 0].max():.2f}, y {g[:, 1].min():.2f}..{g[:, 1].max():.2f}"
+            if g.shape[1] >= 2
+            else "-",
+        ),
+        ("duration (s)", f"{lib.durations.min():.3f}..{lib.durations.max():.3f}"),
+        (
+            "fit residual RMS, worst max",
+            f"{lib.fit_rms.mean() * 1e3:.3f}, {lib.fit_max.max() * 1e3:.3f} "
+            + ("mrad" if m["space"] == "joint" else "mm"),
+        ),
+    ]
+    if rep.segmentation is not None:
+        recs = rep.segmentation["recordings"].to_pydict()
+        th = rep.segmentation["throws"].to_pydict()
+        methods: dict[str, int] = {}
+        for k in th["release_method"]:
+            methods[k] = methods.get(k, 0) + 1
+        rates = sorted({round(r, 1) for r in recs["hand_rate_hz"]})
+        rows += [
+            ("recordings", str(len(recs["recording_id"]))),
+            ("throws found / candidates rejected", f"{sum(recs['throws'])} / {sum(recs['rejected'])}"),
+            ("release detection", ", ".join(f"{k} {v}" for k, v in sorted(methods.items()))),
+            ("outcomes", ", ".join(f"{k} {th['outcome'].count(k)}" for k in sorted(set(th["outcome"])))),
+            ("hand rate (Hz)", ", ".join(f"{r:g}" for r in rates)),
+            ("occlusion gaps bridged", str(rep.segmentation["gaps"].num_rows)),
+            ("messages read / used", f"{sum(recs['messages_read'])} / {sum(recs['messages_used'])}"),
+        ]
+    if rep.retargeting is not None:
+        ex = rep.retargeting["examples"].to_pydict()
+        rows += [
+            ("worst IK residual (mm)", f"{max(ex['max_residual_m']) * 1e3:.4f}"),
+            (
+                "examples exceeding a joint limit",
+                f"{sum(bool(x) for x in ex['limits_exceeded'])} of {len(ex['example_id'])}",
+            ),
+            ("examples rejected by retargeting", str(rep.retargeting["rejected"].num_rows)),
+        ]
+    if rep.coverage is not None:
+        f = rep.coverage.fractions()
+        rows.append(
+            (
+                "coverage of the mapped area",
+                f"interpolated {f['interpolated']:.0%}, "
+                f"extrapolated {f['extrapolated']:.0%}, refused {f['refused']:.0%}",
+            )
+        )
+    if rep.loo:
+        s = {r["method"]: r for r in evaluate.loo_summary(rep.loo)}
+        d = s.get(str(m["default_method"])) or next(iter(s.values()))
+        key = "landing" if rep.is_throw else "hand RMS"
+        val = (
+            f"mean {_fmt(d['landing_mean_cm'])}, max {_fmt(d['landing_max_cm'])} cm"
+            if rep.is_throw
+            else f"mean {_fmt(d['hand_rms_mean_cm'])} cm"
+        )
+        rows.append((f"leave-one-out {key}, {d['method']} ({rep.loo_mode})", val))
+    return rows
+
+
+LOO_COLUMNS = (
+    ("method", "method"),
+    ("examples", "examples"),
+    ("refused", "refused"),
+    ("landing_mean_cm", "landing mean (cm)"),
+    ("landing_median_cm", "landing median (cm)"),
+    ("landing_max_cm", "landing max (cm)"),
+    ("hand_rms_mean_cm", "hand path RMS (cm)"),
+    ("duration_error_mean_ms", "mean abs. duration error (ms)"),
+)
+
+
+def _benchmark_rows(bench: Path) -> list[dict[str, Any]]:
+    try:
+        return list(json.loads((bench / "tables.json").read_text()))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ReportError(f"{bench / 'tables.json'}: cannot read the benchmark tables ({exc})") from exc
+
+
+def _table_html(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _table_md(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + [
+        "| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows
+    ]
+
+
+SECTIONS = (
+    ("velocity", "Velocity profiles with the common knots (Fig. 2)"),
+    ("timing", "Timing function over the goal area (Figs. 4 and 7)"),
+    ("fit", "Fit residual per example"),
+    ("ik", "IK residuals"),
+    ("limits", "Joint-speed limit use"),
+    ("coverage", "Coverage: where synthesis is supported"),
+    ("loo", "Leave-one-out cross-validation"),
+)
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2rem auto;max-width:1400px;
+padding:0 1rem;color:#222}
+h1{font-size:1.6rem}h2{font-size:1.25rem;margin-top:2.2rem;border-bottom:1px solid #ddd}h3{font-size:1rem}
+table{border-collapse:collapse;margin:.6rem 0;font-size:.85rem}td,th{border:1px solid #ccc;padding:.25rem .5rem;
+text-align:left;vertical-align:top}th{background:#f3f3f3}.sets{display:flex;flex-wrap:wrap;gap:1.2rem}
+.sets figure{margin:0;flex:1 1 520px}figure img{max-width:100%;border:1px solid #eee}figcaption{font-size:.8rem;
+color:#555}.status{font-size:.8rem;color:#555}details{margin:.4rem 0}
+"""
+
+SCRIPT = """
+window.addEventListener('load', function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; });
+  var bad = imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); });
+  document.body.setAttribute('data-figures-total', imgs.length);
+  document.body.setAttribute('data-figures-loaded', ok.length);
+  document.body.setAttribute('data-figures-broken', bad.map(function (i) { return i.getAttribute('src'); }).join(' '));
+  document.getElementById('status').textContent = ok.length + ' of ' + imgs.length + ' figures loaded';
+});
+"""
+
+
+def render(sets: list[SetReport], bench: Path | None, title: str) -> tuple[str, str]:
+    """The HTML page and the Markdown summary."""
+    names = [s.name for s in sets]
+    h: list[str] = [
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+        f"<style>{CSS}</style><script>{SCRIPT}</script></head><body>",
+        f"<h1>{html.escape(title)}</h1><p class='status' id='status'>figures loading</p>",
+    ]
+    md: list[str] = [f"# {title}", ""]
+    # overview, one column per set
+    labels = list(dict.fromkeys(lab for s in sets for lab, _ in overview(s)))
+    per = [dict(overview(s)) for s in sets]
+    rows = [[lab] + [p.get(lab, "-") for p in per] for lab in labels]
+    h += ["<h2>Overview</h2>", _table_html(["", *names], rows)]
+    md += ["## Overview", "", *_table_md(["", *names], rows), ""]
+    for s in sets:
+        if s.segmentation is not None:
+            recs = s.segmentation["recordings"].to_pydict()
+            rrows = [
+                [
+                    recs["recording_id"][k],
+                    recs["source"][k],
+                    f"{recs['duration_s'][k]:.1f}",
+                    f"{recs['hand_rate_hz'][k]:.1f}",
+                    str(recs["throws"][k]),
+                    str(recs["rejected"][k]),
+                ]
+                for k in range(len(recs["recording_id"]))
+            ]
+            hdr = ["recording", "file", "duration (s)", "hand rate (Hz)", "throws", "rejected"]
+            h += [f"<h2>Recordings of {html.escape(s.name)}</h2>", _table_html(hdr, rrows)]
+            md += [f"## Recordings of {s.name}", "", *_table_md(hdr, rrows), ""]
+            rej = s.segmentation["rejected"].to_pydict()
+            reasons: dict[str, list[str]] = {}
+            for r in rej["reason"]:  # grouped by the reason with its numbers taken out
+                reasons.setdefault(re.sub(r"-?\d+(\.\d+)?", "#", r), []).append(r)
+            rrows = [[k, str(len(v)), v[0]] for k, v in sorted(reasons.items(), key=lambda kv: -len(kv[1]))]
+            hdr = ["reason", "count", "for example"]
+            h += ["<h3>Candidates rejected, by reason</h3>", _table_html(hdr, rrows)]
+            detail = [
+                [rej["recording_id"][k], f"{rej['start_s'][k]:.2f}", f"{rej['end_s'][k]:.2f}", rej["reason"][k]]
+                for k in range(len(rej["reason"]))
+            ]
+            h.append(
+                "<details><summary>every rejected candidate</summary>"
+                + _table_html(["recording", "start (s)", "end (s)", "reason"], detail)
+                + "</details>"
+            )
+            md += ["### Candidates rejected, by reason", "", *_table_md(hdr, rrows), ""]
+        if s.retargeting is not None:
+            ex = s.retargeting["examples"].to_pydict()
+            lines = [(e, x) for e, xs in zip(ex["example_id"], ex["limits_exceeded"], strict=True) for x in xs]
+            h.append(f"<h2>Joint limits exceeded in {html.escape(s.name)}</h2>")
+            h.append(f"<p>{len(lines)} limit(s) exceeded over {len(ex['example_id'])} examples.</p>")
+            h.append(
+                "<details><summary>every limit exceeded</summary>"
+                + _table_html(["example", "limit"], [list(x) for x in lines])
+                + "</details>"
+            )
+            rej = s.retargeting["rejected"].to_pydict()
+            if rej["example_id"]:
+                h.append(
+                    _table_html(
+                        ["rejected example", "reason"],
+                        [list(x) for x in zip(rej["example_id"], rej["reason"], strict=True)],
+                    )
+                )
+    for key, heading in SECTIONS:
+        have = [s for s in sets if key in s.figures]
+        if not have:
+            continue
+        h.append(f"<h2>{html.escape(heading)}</h2><div class='sets'>")
+        md += [f"## {heading}", ""]
+        for s in have:
+            src = s.figures[key]
+            h.append(
+                f"<figure><img src='{src}' alt='{html.escape(heading)}: {html.escape(s.name)}'>"
+                f"<figcaption>{html.escape(s.name)}</figcaption></figure>"
+            )
+            md += [f"![{heading}: {s.name}]({src})", ""]
+        h.append("</div>")
+        if key == "loo":
+            for s in have:
+                summ = evaluate.loo_summary(s.loo)
+                hdr = [c[1] for c in LOO_COLUMNS]
+                rows = [[_fmt(r[c[0]]) for c in LOO_COLUMNS] for r in summ]
+                note = (
+                    "every fold rebuilt from the other examples (knots, fits, kernel radii, timing)"
+                    if s.loo_mode == "refit"
+                    else "the library's knots and fits without the example"
+                )
+                h += [f"<h3>{html.escape(s.name)}: {note}</h3>", _table_html(hdr, rows)]
+                md += [f"### {s.name}: {note}", "", *_table_md(hdr, rows), ""]
+                detail = [
+                    [
+                        r.example_id,
+                        r.method,
+                        _fmt(r.landing_error_m * 100),
+                        _fmt(r.hand_rms_m * 100),
+                        _fmt(r.duration_error_s * 1000, 1),
+                        _fmt(r.release_error_s * 1000, 1),
+                        r.refused,
+                    ]
+                    for r in s.loo
+                ]
+                h.append(
+                    "<details><summary>per example</summary>"
+                    + _table_html(
+                        [
+                            "example",
+                            "method",
+                            "landing (cm)",
+                            "hand RMS (cm)",
+                            "duration error (ms)",
+                            "release error (ms)",
+                            "refused",
+                        ],
+                        detail,
+                    )
+                    + "</details>"
+                )
+    if bench is not None:
+        brows = _benchmark_rows(bench)
+        from pipeline.benchmark import CELLS, PAPER_CM
+
+        hdr = [
+            "space",
+            "fit",
+            "grid (m)",
+            "method",
+            "frame",
+            "mean full",
+            "mean reduced",
+            "max full",
+            "max reduced",
+            "paper (mean full / reduced / max full / reduced)",
+        ]
+        rows = []
+        for r in brows:
+            if r["method"] not in ("linear", "constant") or (r["method"] == "constant") != (r["frame"] == "world"):
+                continue
+            paper = PAPER_CM[r["space"]][r["fit"]][r["grid_m"]]
+            rows.append(
+                [r["space"], r["fit"], f"{r['grid_m']:g}", r["method"], r["frame"]]
+                + [f"{r[c]:.2f}" for c in CELLS]
+                + [" / ".join(f"{paper[c]:.2f}" for c in CELLS)]
+            )
+        h += [
+            "<h2>Benchmark: the paper's protocol (Tables I and II, cm)</h2>",
+            "<p>Default (linear, goal-facing) and the paper's method (constant, world) beside the paper's numbers; "
+            "every row is in tables.md.</p>",
+            _table_html(hdr, rows),
+        ]
+        md += ["## Benchmark: the paper's protocol (Tables I and II, cm)", "", *_table_md(hdr, rows), ""]
+        if (bench / "fig3_error_heatmap.png").is_file():
+            h.append(
+                "<figure><img src='benchmark_fig3_error_heatmap.png' alt='Fig. 3 error heat map'>"
+                "<figcaption>Landing error over the basket area (Fig. 3)</figcaption></figure>"
+            )
+            md += ["![Fig. 3 error heat map](benchmark_fig3_error_heatmap.png)", ""]
+    h.append("</body></html>")
+    return "\n".join(h), "\n".join(md) + "\n"
+
+
+def run(
+    inputs: list[Path], out: Path, options: ReportOptions = ReportOptions(), progress: Progress = _no_progress
+) -> list[SetReport]:
+    """Analyse every input and write ``index.html``, ``summary.md`` and the figures into ``out``."""
+    if not inputs:
+        raise ReportError("give at least one demonstrations or library folder")
+    sets = [load_set(p, options) for p in inputs]
+    seen: dict[str, int] = {}
+    for s in sets:  # distinct names for sets whose folders share a name
+        seen[s.name] = seen.get(s.name, 0) + 1
+        if seen[s.name] > 1:
+            s.name = f"{s.name} ({seen[s.name]})"
+    for s in sets:
+        analyse(s, options, progress)
+    if options.benchmark is not None and not (options.benchmark / "tables.json").is_file():
+        raise ReportError(f"{options.benchmark}: no tables.json; run `pipeline benchmark ude2007 --out` first")
+
+    def fill(tmp: Path) -> None:
+        for k, s in enumerate(sets):
+            draw(s, tmp, f"set{k + 1}")
+        if options.benchmark is not None and (options.benchmark / "fig3_error_heatmap.png").is_file():
+            shutil.copyfile(options.benchmark / "fig3_error_heatmap.png", tmp / "benchmark_fig3_error_heatmap.png")
+        page, summary = render(sets, options.benchmark, f"Library report: {', '.join(s.name for s in sets)}")
+        (tmp / "index.html").write_text(page)
+        (tmp / "summary.md").write_text(summary)
+        loo = [{"set": s.name, "mode": s.loo_mode, **r.__dict__} for s in sets for r in s.loo]
+        (tmp / "loo.json").write_text(json.dumps(loo, indent=1, default=_json_default))
+
+    write_atomic_dir(out, fill)
+    return sets
+
+
+def _json_default(v: Any) -> Any:
+    if isinstance(v, float | np.floating):
+        return None if not np.isfinite(v) else float(v)
+    if isinstance(v, tuple):
+        return list(v)
+    raise TypeError(type(v))

@@ -1,0 +1,65 @@
+"""Leave-one-out and coverage on designed libraries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.benchmark import evaluate_library
+from pipeline.core.throw_design import ThrowScenario
+from pipeline.evaluate import coverage, leave_one_out, loo_summary
+from pipeline.synthesize import synthesize
+
+
+def test_library_without_an_example_never_uses_it(library_05m):
+    i = 20
+    fold = library_05m.without(i)
+    assert len(fold.ids) == 44 and library_05m.ids[i] not in fold.ids
+    mv = synthesize(fold, library_05m.goals[i][None])[0]
+    assert mv.contributors and all(eid != library_05m.ids[i] for eid, _ in mv.contributors)
+    # the held-out goal is supported by its neighbours, whose kernel radii grew to reach it
+    assert np.all(fold.regressor.scales >= np.delete(library_05m.regressor.scales, i) - 1e-12)
+
+
+def test_leave_one_out_agrees_with_the_benchmark_in_order_of_magnitude(library_05m):
+    rows = leave_one_out(library_05m)  # shared knots: the library alone
+    assert len(rows) == 4 * 45 and not any(r.refused for r in rows)
+    summary = {s["method"]: s for s in loo_summary(rows)}
+    sc = ThrowScenario()
+    test = sc.area_grid(0.25)
+    bench_cm = float(np.mean(evaluate_library(library_05m, test, "linear", sc.basket_height))) * 100
+    loo_cm = summary["linear"]["landing_mean_cm"]
+    assert 0.1 < loo_cm / bench_cm < 10, (loo_cm, bench_cm)
+    # a held-out example is harder than a goal between examples, and nearest is worst
+    assert loo_cm > bench_cm
+    assert summary["nearest"]["landing_mean_cm"] > summary["linear"]["landing_mean_cm"]
+    assert all(np.isfinite(r.hand_rms_m) and r.hand_rms_m > 0 for r in rows)
+
+
+def test_refit_folds_rebuild_the_knots(demos_1m):
+    from pipeline.build import BuildOptions, build_library
+
+    lib = build_library(demos_1m, BuildOptions())
+    shared = leave_one_out(lib, methods=("linear",))
+    refit = leave_one_out(lib, demos_1m, methods=("linear",))
+    assert [r.example_id for r in refit] == list(lib.ids)
+    a = np.array([r.hand_rms_m for r in shared])
+    b = np.array([r.hand_rms_m for r in refit])
+    assert np.all(np.isfinite(b)) and not np.allclose(a, b, rtol=1e-9)  # other knots, other fits
+    assert np.allclose(a, b, rtol=0.5)  # but the same picture
+
+
+def test_coverage_classes(library_05m):
+    cov = coverage(library_05m)
+    f = cov.fractions()
+    assert f["interpolated"] > 0.4 and f["refused"] > 0 and sum(f.values()) == pytest.approx(1.0)
+    xx, yy = np.meshgrid(cov.x, cov.y)
+    centre = np.argmin(np.hypot(xx - 3.2, yy - 1.1))
+    corner = np.argmin(np.hypot(xx - cov.x[0], yy - cov.y[0]))
+    assert cov.status.ravel()[centre] == 0 and cov.support.ravel()[centre] >= 3
+    assert cov.status.ravel()[corner] == 2  # far outside the basket area: no example reaches it
+    # where the map says refused, synthesis refuses too
+    from pipeline.errors import PipelineError
+
+    with pytest.raises(PipelineError):
+        synthesize(library_05m, [[cov.x[0], cov.y[0]]])

@@ -1,0 +1,130 @@
+"""`pipeline report`: HTML + Markdown for demonstration sets and libraries, checked in a real browser."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from pipeline.cli import cli
+from pipeline.io.browser import check_page, find_chromium, screenshot
+from pipeline.report import ReportError, ReportOptions, run
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A set the project has not seen: segmented from recordings at 200 Hz with misses and gaps."""
+    from pipeline.core.session import SessionOptions
+    from pipeline.ingest import TopicMap
+    from pipeline.ingest import run as ingest_run
+    from pipeline.io import mocap_recording
+    from pipeline.segment import SegmentOptions
+    from pipeline.segment import run as segment_run
+    from pipeline.simulate import simulate_recordings
+
+    d = tmp_path_factory.mktemp("recorded")
+    opts = SessionOptions(rate_hz=200.0, misses=(3,), noise_m=0.002)
+    recs = simulate_recordings(0.5, d / "rec", throws_per_file=15, options=opts, formats=("mcap",), seed=11)
+    ingest_run(recs, TopicMap.from_dict(_toml(mocap_recording.TOPIC_MAP)), d / "ing")
+    segment_run(d / "ing", d / "demos", SegmentOptions())
+    return d / "demos"
+
+
+def _toml(text):
+    import tomllib
+
+    return tomllib.loads(text)
+
+
+def test_report_of_a_library_and_joint_demonstrations_side_by_side(tmp_path, library_dir, demos_1m):
+    from pipeline.retarget import RetargetOptions
+    from pipeline.retarget import run as retarget_run
+
+    demos_1m.write(tmp_path / "d")
+    retarget_run(tmp_path / "d", tmp_path / "joint", RetargetOptions())
+    sets = run([library_dir, tmp_path / "joint"], tmp_path / "rep", ReportOptions(loo="shared"))
+    assert [s.kind for s in sets] == ["library", "demonstrations"]
+    out = tmp_path / "rep"
+    page = (out / "index.html").read_text()
+    md = (out / "summary.md").read_text()
+    images = re.findall(r"<img src='([^']+)'", page)
+    assert images and all((out / src).is_file() for src in images)
+    for key in ("velocity", "timing", "fit", "coverage", "loo"):
+        assert f"set1_{key}.png" in images and f"set2_{key}.png" in images
+    assert "set2_ik.png" in images and "set2_limits.png" in images and "set1_ik.png" not in images
+    assert "worst IK residual (mm)" in md and "Joint limits exceeded in joint" in page
+    loo = json.loads((out / "loo.json").read_text())
+    assert len(loo) == 4 * (45 + 15) and {r["set"] for r in loo} == {"library", "joint"}
+    joint_lin = [r for r in loo if r["set"] == "joint" and r["method"] == "linear"]
+    assert all(r["landing_error_m"] is not None for r in joint_lin)
+    assert np.median([r["landing_error_m"] for r in joint_lin]) < 0.4  # 15 examples 1 m apart: coarse
+
+
+def test_leave_one_out_on_an_unseen_recorded_set_needs_no_simulator(tmp_path, recorded, monkeypatch):
+    import pipeline.core.session
+    import pipeline.core.throw_design
+    import pipeline.simulate
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the report must not simulate anything")
+
+    for mod, name in (
+        (pipeline.core.throw_design, "design_throw"),
+        (pipeline.core.throw_design, "design_release"),
+        (pipeline.simulate, "simulate_grid"),
+        (pipeline.core.session, "simulate_session"),
+    ):
+        monkeypatch.setattr(mod, name, forbidden)
+    from pipeline.build import BuildOptions
+
+    opts = ReportOptions(build=BuildOptions(kernel_neighbors=3, timing="local"))
+    (s,) = run([recorded], tmp_path / "rep", opts)
+    assert s.loo_mode == "refit" and s.segmentation is not None
+    lin = [r for r in s.loo if r.method == "linear" and not r.refused]
+    assert len(lin) >= 40 and np.median([r.landing_error_m for r in lin]) < 0.05
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert "| throws found / candidates rejected | 45 /" in md and "| release detection | ball 45 |" in md
+    assert "relabeled 3" in md and "| hand rate (Hz) | 200 |" in md
+    assert "Candidates rejected, by reason" in md
+
+
+@pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed (Debian: apt-get install chromium)")
+def test_report_opens_in_headless_chromium_with_every_figure(tmp_path, recorded):
+    from pipeline.build import BuildOptions
+
+    run([recorded], tmp_path / "rep", ReportOptions(loo="shared", build=BuildOptions(kernel_neighbors=3)))
+    page = tmp_path / "rep" / "index.html"
+    check = check_page(page)
+    n_img = len(re.findall(r"<img ", page.read_text()))
+    assert check.ok and check.total == n_img >= 5 and not check.broken and check.title.startswith("Library report")
+    # the check itself fails on a missing figure
+    (tmp_path / "rep" / "set1_coverage.png").unlink()
+    bad = check_page(page)
+    assert not bad.ok and bad.broken == ("set1_coverage.png",)
+    shot = screenshot(page, tmp_path / "shot.png", height=3000)
+    import matplotlib.image
+
+    img = matplotlib.image.imread(shot)
+    assert img.shape[:2] == (3000, 1400) and img.std() > 0.05  # not a blank page
+
+
+def test_bad_inputs(tmp_path, library_dir):
+    with pytest.raises(ReportError, match="nope: not a demonstrations or library folder"):
+        run([tmp_path / "nope"], tmp_path / "rep")
+    with pytest.raises(ReportError, match="no tables.json"):
+        run([library_dir], tmp_path / "rep", ReportOptions(loo="off", benchmark=tmp_path))
+    with pytest.raises(ReportError, match="refit needs the library's demonstrations"):
+        run([library_dir], tmp_path / "rep", ReportOptions(loo="refit"))
+    assert not (tmp_path / "rep").exists()
+    res = CliRunner().invoke(cli, ["report", str(tmp_path / "nope"), "--out", str(tmp_path / "rep")])
+    assert res.exit_code == 1 and res.output.count("\n") == 1 and "not a demonstrations or library folder" in res.output
+    assert not (tmp_path / "rep").exists()
+
+
+def test_cli_report_prints_the_headline(tmp_path, library_dir):
+    res = CliRunner().invoke(cli, ["report", str(library_dir), "--out", str(tmp_path / "rep"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert "leave-one-out (shared) linear: landing error mean" in res.output and "index.html" in res.output
