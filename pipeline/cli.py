@@ -534,7 +534,8 @@ def report(
     residuals and joint-limit use (from `retarget`); a coverage map of where synthesis is supported,
     extrapolated or refused; leave-one-out cross-validation for every method (each example
     synthesized from the others: trajectory difference, timing errors, landing error of the thrown
-    ball; no simulator involved). Writes OUT/index.html (figures as PNG beside it), summary.md, loo.json.
+    ball; no simulator involved). Writes OUT/index.html (figures as PNG beside it), summary.md and
+    loo.parquet (schemas/evaluation.json).
     """
     from pipeline import report as stage
     from pipeline.build import BuildOptions

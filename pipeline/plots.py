@@ -208,7 +208,8 @@ def goal_scatter(
             linewidths=0.5,
         )
         ax.scatter(goals[~ok, 0], goals[~ok, 1], facecolors="none", edgecolors="red", s=40)
-        ax.set_title(f"{name}: mean {np.nanmean(v) if ok.any() else np.nan:.2f}", fontsize=10)
+        refused = f", {int((~ok).sum())} refused (red rings)" if (~ok).any() else ""
+        ax.set_title(f"{name}: mean {np.nanmean(v) if ok.any() else np.nan:.2f}{refused}", fontsize=10)
         ax.set_aspect("equal")
         ax.set_xlabel("goal x (m)")
         ax.set_ylabel("goal y (m)")

@@ -43,7 +43,8 @@ class Throw:
         goal: ``(3,)`` basket opening centre (z = its height), or None.
         release: ``(t_r, p (3,), v (3,))`` or None. flight: ``(t (k,), p (k, 3))`` of the ball after release.
         ball: observed ball ``(t (k,), p (k, 3))`` or None.
-        joint_names, joints: ``(n, nq)`` rad, or None. arm: ``(n, L, 3)`` polyline of the arm, or None.
+        joint_names, joints: ``(n, nq)`` rad (at ``joint_t`` if given, else at ``t``), or None.
+        arm: ``(n, L, 3)`` polyline of the arm, or None.
     """
 
     name: str
@@ -57,6 +58,8 @@ class Throw:
     joint_names: list[str] | None = None
     joints: NDArray[np.float64] | None = None
     arm: NDArray[np.float64] | None = None
+    joint_t: NDArray[np.float64] | None = None
+    """Times of ``joints`` when they are not sampled with the hand (a robot's own log)."""
 
 
 @dataclass
@@ -268,6 +271,7 @@ def scene_from_ingested(path: Path, source: str | None = None) -> Scene:
 
     tabs = read_dataset(path, "ingested")
     pos = tabs["positions"].to_pandas()
+    joints = tabs["joints"].to_pandas()
     scene = Scene("recording", source or str(path))
     try:
         demos, report = segment(path)
@@ -293,6 +297,12 @@ def scene_from_ingested(path: Path, source: str | None = None) -> Scene:
         t, hand = tracks["hand"]
         speed = np.linalg.norm(np.gradient(hand, t, axis=0), axis=1) if len(t) > 1 else np.zeros(len(t))
         whole = Throw("recording", t, hand, speed, ball=tracks.get("ball"))
+        js = joints[joints["recording_id"] == rid]
+        if len(js):  # a robot's own joint log: plotted on the recording's time
+            names = [str(n) for n in js["names"].iloc[0]]
+            q = np.array(js["position"].tolist(), dtype=np.float64)
+            if q.ndim == 2 and q.shape[1] == len(names):
+                whole.joint_names, whole.joints, whole.joint_t = names, q, np.asarray(js["t_s"], dtype=np.float64)
         if "target" in tracks:
             whole.goal = tracks["target"][1][-1]
         throws = [whole]

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from pipeline import evaluate, plots
@@ -29,8 +30,8 @@ from pipeline.build import BuildOptions, Library, build_library
 from pipeline.core.regression import METHODS, tricube
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
-from pipeline.io.tables import DatasetError, read_dataset, write_atomic_dir
-from pipeline.schema import load_schema
+from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
+from pipeline.schema import load_schema, validate_table
 from pipeline.synthesize import library_arm, timing
 
 Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
@@ -263,7 +264,7 @@ def draw(rep: SetReport, out: Path, prefix: str) -> None:
             goals[:, list(lib.frame.goal_xy)],
             vals,
             label,
-            f"Leave-one-out ({rep.loo_mode}): each example predicted from the others",
+            f"Leave-one-out ({rep.loo_mode}): each example predicted from the others ({label})",
             Path(name("loo")),
         )
 
@@ -605,16 +606,26 @@ def run(
         page, summary = render(sets, options.benchmark, f"Library report: {', '.join(s.name for s in sets)}")
         (tmp / "index.html").write_text(page)
         (tmp / "summary.md").write_text(summary)
-        loo = [{"set": s.name, "mode": s.loo_mode, **r.__dict__} for s in sets for r in s.loo]
-        (tmp / "loo.json").write_text(json.dumps(loo, indent=1, default=_json_default))
+        pq.write_table(loo_table(sets), tmp / "loo.parquet", compression="zstd")
 
     write_atomic_dir(out, fill)
     return sets
 
 
-def _json_default(v: Any) -> Any:
-    if isinstance(v, float | np.floating):
-        return None if not np.isfinite(v) else float(v)
-    if isinstance(v, tuple):
-        return list(v)
-    raise TypeError(type(v))
+def loo_table(sets: list[SetReport]) -> pa.Table:
+    """Leave-one-out rows of every set as the table of ``schemas/evaluation.json``."""
+    rows = [(s, r) for s in sets for r in s.loo]
+    nan_none = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
+    cols: dict[str, Any] = {
+        "set": [s.name for s, _ in rows],
+        "mode": [s.loo_mode for s, _ in rows],
+        "example_id": [r.example_id for _, r in rows],
+        "method": [r.method for _, r in rows],
+        "goal": [[float(g) for g in r.goal] for _, r in rows],
+    }
+    for key in ("trajectory_rms", "hand_rms_m", "duration_error_s", "release_error_s", "landing_error_m"):
+        cols[key] = [nan_none(getattr(r, key)) for _, r in rows]
+    cols["refused"] = [r.refused for _, r in rows]
+    tab = make_table("evaluation", "loo", cols)
+    validate_table(tab, "evaluation", "loo", "loo.parquet")
+    return tab

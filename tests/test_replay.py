@@ -25,6 +25,26 @@ def read_rrd(path: Path) -> dict[str, list[pa.RecordBatch]]:
     return out
 
 
+def check_entities(ents: dict[str, list[pa.RecordBatch]]) -> None:
+    """Every entity written is one of schemas/replay.json, with that archetype's components."""
+    import re
+
+    from pipeline.schema import load_schema
+
+    spec = [
+        (re.compile("^/" + re.sub(r"<[^>]+>", "[^/]+", e["path"]) + "$"), e) for e in load_schema("replay")["entities"]
+    ]
+    for path, batches in ents.items():
+        if path.startswith("/__"):
+            continue
+        match = [e for rx, e in spec if rx.match(path)]
+        assert match, f"{path} is not in schemas/replay.json"
+        comps = {n.split(":")[0] for b in batches for n in b.schema.names if ":" in n and not n.startswith("rerun.")}
+        assert comps <= {match[0]["archetype"], "RecordingInfo"}, (path, comps)
+        temporal = any("time" in b.schema.names for b in batches)
+        assert temporal == match[0]["temporal"], path
+
+
 def timed(batches: list[pa.RecordBatch], component: str) -> tuple[np.ndarray, list]:
     """Seconds on the ``time`` timeline and the values of ``component`` over the temporal rows."""
     t, vals = [], []
@@ -54,6 +74,7 @@ def test_rrd_of_a_synthesized_throw_holds_path_release_and_flight_at_the_right_t
         meta = next(m for m in make_reader(f).iter_metadata() if m.name == "synthesis").metadata
     run(path, tmp_path / "s.rrd")
     ents = read_rrd(tmp_path / "s.rrd")
+    check_entities(ents)
     base = "/world/synthesized/throw"
     t, hand = timed(ents[f"{base}/hand"], "Points3D:positions")
     n = len(movement.sample_times(float(movement.library.manifest["sample_rate_hz"])))
@@ -84,6 +105,7 @@ def test_rrd_of_joint_space_demonstrations_has_the_arm_and_joint_plots(tmp_path,
     scene = run(tmp_path / "j", tmp_path / "j.rrd")
     assert scene.kind == "demonstrations" and len(scene.throws) == len(joint)
     ents = read_rrd(tmp_path / "j.rrd")
+    check_entities(ents)
     for i, eid in enumerate(joint.ids):
         name = eid.replace(".", "_")
         t, arm = timed(ents[f"/world/examples/{name}/arm"], "LineStrips3D:strips")
@@ -103,6 +125,7 @@ def test_rrd_of_a_raw_recording_and_a_library(tmp_path, library_dir):
     (group,) = scene.groups
     assert len(scene.groups[group]) == 1 + n_true  # the whole recording and each throw
     ents = read_rrd(tmp_path / "r.rrd")
+    check_entities(ents)
     t, _ = timed(ents[f"/world/{group}/recording/hand"], "Points3D:positions")
     assert len(t) == len(scene.groups[group][0].t) and t[0] >= 0
     assert sum(f"/world/{group}/throw" in e and e.endswith("/release") for e in ents) == n_true
@@ -129,3 +152,40 @@ def test_bad_inputs(tmp_path):
     res = CliRunner().invoke(cli, ["replay", str(rec), "--out", str(tmp_path / "x.rrd")])
     assert res.exit_code == 1 and "needs --map" in res.output and not (tmp_path / "x.rrd").exists()
     assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_rrd_of_a_robot_log_plots_its_joint_states(tmp_path):
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    path = tmp_path / "robot.bag"
+    names = [f"joint_{i}" for i in range(1, 8)]
+    with Writer(path) as w:
+        cj = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
+        ch = w.add_connection("/ee", "geometry_msgs/msg/PointStamped", typestore=ts)
+        for k in range(50):
+            t = 5 * 10**9 + k * 10**7
+            hdr = T["std_msgs/msg/Header"](
+                seq=k, stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=k * 10**7), frame_id="world"
+            )
+            js = T["sensor_msgs/msg/JointState"](
+                header=hdr, name=names, position=np.full(7, 0.01 * k), velocity=np.ones(7), effort=np.zeros(0)
+            )
+            w.write(cj, t, ts.serialize_ros1(js, "sensor_msgs/msg/JointState"))
+            pt = T["geometry_msgs/msg/PointStamped"](
+                header=hdr, point=T["geometry_msgs/msg/Point"](x=0.01 * k, y=0, z=1)
+            )
+            w.write(ch, t, ts.serialize_ros1(pt, "geometry_msgs/msg/PointStamped"))
+    (tmp_path / "map.toml").write_text('[hand]\ntopic = "/ee"\n[joints]\ntopic = "/joint_states"\n')
+    scene = run(path, tmp_path / "r.rrd", tmp_path / "map.toml")
+    assert scene.kind == "recording" and any("no throws segmented" in n for n in scene.notes)
+    ents = read_rrd(tmp_path / "r.rrd")
+    (group,) = scene.groups
+    t, q = timed(ents[f"/plots/joints/{group}/recording/joint_3"], "Scalars:scalars")
+    assert (
+        len(t) == 50 and t[1] - t[0] == pytest.approx(0.01) and np.concatenate(q) == pytest.approx(0.01 * np.arange(50))
+    )
+    t, _ = timed(ents[f"/world/{group}/recording/hand"], "Points3D:positions")
+    assert len(t) == 50

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import re
 
 import numpy as np
@@ -56,7 +55,9 @@ def test_report_of_a_library_and_joint_demonstrations_side_by_side(tmp_path, lib
         assert f"set1_{key}.png" in images and f"set2_{key}.png" in images
     assert "set2_ik.png" in images and "set2_limits.png" in images and "set1_ik.png" not in images
     assert "worst IK residual (mm)" in md and "Joint limits exceeded in joint" in page
-    loo = json.loads((out / "loo.json").read_text())
+    from pipeline.io.tables import read_dataset
+
+    loo = read_dataset(out, "evaluation")["loo"].to_pylist()
     assert len(loo) == 4 * (45 + 15) and {r["set"] for r in loo} == {"library", "joint"}
     joint_lin = [r for r in loo if r["set"] == "joint" and r["method"] == "linear"]
     assert all(r["landing_error_m"] is not None for r in joint_lin)

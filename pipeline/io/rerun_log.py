@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
 from pipeline.replay import Scene, Throw
@@ -74,9 +75,24 @@ def _log_throw(rec: rr.RecordingStream, group: str, th: Throw) -> None:
         for j, name in enumerate(th.joint_names):
             rec.send_columns(
                 f"plots/joints/{_name(group)}/{_name(th.name)}/{_name(name)}",
-                indexes=_time(th.t),
+                indexes=_time(th.t if th.joint_t is None else th.joint_t),
                 columns=rr.Scalars.columns(scalars=th.joints[:, j]),
             )
+
+
+def blueprint(scene: Scene) -> rrb.Blueprint:
+    """A 3-D view of ``world`` beside the hand-speed plot (and joint angles when there are joints)."""
+    plots: list[rrb.View] = [rrb.TimeSeriesView(origin="plots/hand_speed", name="hand speed (m/s)")]
+    if any(th.joints is not None for th in scene.throws):
+        plots.append(rrb.TimeSeriesView(origin="plots/joints", name="joint angles (rad)"))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="world (z up, m)"),
+            rrb.Vertical(*plots, rrb.TextDocumentView(origin="description", name="what this is")),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=False,
+    )
 
 
 def write_scene(scene: Scene, out: Path | None, spawn: bool = False) -> Path | None:
@@ -91,6 +107,7 @@ def write_scene(scene: Scene, out: Path | None, spawn: bool = False) -> Path | N
         tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
         rec.save(str(tmp))
     try:
+        rec.send_blueprint(blueprint(scene))
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log(
             "world/origin",
