@@ -189,3 +189,25 @@ def test_rrd_of_a_robot_log_plots_its_joint_states(tmp_path):
     )
     t, _ = timed(ents[f"/world/{group}/recording/hand"], "Points3D:positions")
     assert len(t) == 50
+
+
+def test_rerun_verifies_the_recording(tmp_path, synthesized):
+    """Rerun's own checker (`rerun rrd verify`, no viewer, no network) accepts what we write."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if exe is None:
+        pytest.skip("the rerun command of rerun-sdk is not installed")
+    run(synthesized[0], tmp_path / "s.rrd")
+    res = subprocess.run(
+        [exe, "rrd", "verify", str(tmp_path / "s.rrd")],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "CI": "true"},
+        timeout=120,
+        check=False,
+    )
+    assert res.returncode == 0 and "verified without error" in res.stdout + res.stderr, res.stderr[-500:]
