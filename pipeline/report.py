@@ -247,7 +247,6 @@ def draw(rep: SetReport, out: Path, prefix: str) -> None:
             "residual (um)",
             "Worst IK residual per example",
             Path(name("ik")),
-            log=True,
         )
         ratios = np.array(ex["peak_speed_rad_s"]) / np.array(ex["speed_limit_rad_s"])
         joints = [f"joint {k + 1}" for k in range(ratios.shape[1])]
