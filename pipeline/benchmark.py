@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from pipeline.core.regression import METHODS, naive_solve
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.demonstrations import Demonstrations
 from pipeline.io.tables import write_atomic_dir
+from pipeline.progress import Progress, no_progress
 from pipeline.retarget import retarget
 from pipeline.simulate import simulate_grid
 from pipeline.synthesize import hand_release_states
@@ -65,12 +65,6 @@ PAPER_JOINT_CM: dict[str, dict[float, dict[str, float]]] = {
 PAPER_CM = {"cartesian": PAPER_CARTESIAN_CM, "joint": PAPER_JOINT_CM}
 CELLS = ("mean_full_cm", "mean_reduced_cm", "max_full_cm", "max_reduced_cm")
 
-Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
-
-
-def _no_progress(it: Iterable[Any], desc: str, total: int) -> Iterable[Any]:
-    return it
-
 
 @dataclass(frozen=True)
 class Condition:
@@ -103,7 +97,7 @@ def ude2007(
     out: Path,
     scenario: ThrowScenario = ThrowScenario(),
     grids: tuple[float, ...] = GRIDS_M,
-    progress: Progress = _no_progress,
+    progress: Progress = no_progress,
     test_spacing: float = TEST_SPACING_M,
     spaces: tuple[str, ...] = ("cartesian", "joint"),
 ) -> list[dict[str, Any]]:

@@ -16,7 +16,6 @@ goal space), and how many examples carry weight there.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,13 +28,8 @@ from pipeline.core.bspline import evaluate, retime
 from pipeline.core.regression import METHODS, tricube
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
+from pipeline.progress import Progress, no_progress
 from pipeline.synthesize import hand_release_states, library_arm, synthesize, timing_values
-
-Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
-
-
-def _no_progress(it: Iterable[Any], desc: str, total: int) -> Iterable[Any]:
-    return it
 
 
 @dataclass(frozen=True)
@@ -71,7 +65,7 @@ def leave_one_out(
     demos: Demonstrations | None = None,
     options: BuildOptions | None = None,
     methods: tuple[str, ...] = METHODS,
-    progress: Progress = _no_progress,
+    progress: Progress = no_progress,
 ) -> list[LooRow]:
     """Leave-one-out rows for every example and method. With ``demos`` (the library's examples, in its
     order) each fold is rebuilt from the others with ``options`` (default: the library's own)."""

@@ -162,7 +162,7 @@ def coverage_map(
 
 
 def per_example_bars(
-    ids: list[str], series: dict[str, NDArray[np.float64]], ylabel: str, title: str, path: Path, log: bool = False
+    ids: list[str], series: dict[str, NDArray[np.float64]], ylabel: str, title: str, path: Path
 ) -> None:
     """Grouped bars, one group per example (x axis), one bar per series."""
     n, k = len(ids), len(series)
@@ -174,8 +174,6 @@ def per_example_bars(
     ax.set_xticklabels([i[-18:] for i in ids], rotation=90, fontsize=6)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    if log:
-        ax.set_yscale("log")
     ax.grid(axis="y", alpha=0.3)
     if k > 1:
         ax.legend(fontsize=8)

@@ -15,7 +15,6 @@ import html
 import json
 import re
 import shutil
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,19 +30,15 @@ from pipeline.core.regression import METHODS, tricube
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
 from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
+from pipeline.progress import Progress, no_progress
 from pipeline.schema import load_schema, validate_table
 from pipeline.synthesize import library_arm, timing
 
-Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
 LOO_MODES = ("auto", "refit", "shared", "off")
 
 
 class ReportError(PipelineError, ValueError):
     """Inputs a report cannot be made of."""
-
-
-def _no_progress(it: Iterable[Any], desc: str, total: int) -> Iterable[Any]:
-    return it
 
 
 @dataclass(frozen=True)
@@ -194,7 +189,7 @@ def _timing_grid(lib: Library, cov: evaluate.Coverage) -> dict[str, NDArray[np.f
     return out
 
 
-def analyse(rep: SetReport, options: ReportOptions, progress: Progress = _no_progress) -> None:
+def analyse(rep: SetReport, options: ReportOptions, progress: Progress = no_progress) -> None:
     """Leave-one-out and coverage for one set (fills ``rep``)."""
     mode = options.loo
     if mode not in LOO_MODES:
@@ -581,7 +576,7 @@ def render(sets: list[SetReport], bench: Path | None, title: str) -> tuple[str, 
 
 
 def run(
-    inputs: list[Path], out: Path, options: ReportOptions = ReportOptions(), progress: Progress = _no_progress
+    inputs: list[Path], out: Path, options: ReportOptions = ReportOptions(), progress: Progress = no_progress
 ) -> list[SetReport]:
     """Analyse every input and write ``index.html``, ``summary.md`` and the figures into ``out``."""
     if not inputs:

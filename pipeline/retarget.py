@@ -9,7 +9,6 @@ landing point (the recorded goal is kept in the report).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,8 +33,7 @@ from pipeline.core.kinematics import (
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
 from pipeline.io.tables import make_table
-
-Progress = Callable[[Iterable[Any], str, int], Iterable[Any]]
+from pipeline.progress import Progress
 
 
 class RetargetError(PipelineError, ValueError):
