@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.core.bspline import DEGREE, n_basis
+from pipeline.core.bspline import DEGREE, evaluate, n_basis, retime
 from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.knots import KnotResult, extract_common_knots
@@ -109,6 +109,18 @@ class Library:
     @property
     def goals(self) -> NDArray[np.float64]:
         return self.regressor.goals
+
+    def example_fit(self, index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Example ``index`` as the library holds it, its own spline fit on the common knots, sampled at the
+        library's rate over its duration: times ``(n,)`` s, positions and velocities ``(n, D)`` in world."""
+        T = float(self.durations[index])
+        t = np.linspace(0.0, T, max(2, int(np.floor(T * float(self.manifest["sample_rate_hz"]))) + 1))
+        k = retime(self.knots, T)
+        c = self.regressor.coefficients[index]
+        yaw = self.frame.yaw(self.goals[index : index + 1])[0]
+        p, v = self.frame.to_world(evaluate(c, k, t), evaluate(c, k, t, nu=1), yaw)
+        assert v is not None
+        return t, p, v
 
     def without(self, index: int) -> Library:
         """This library without example ``index``, on the same common knots: kernel radii and the

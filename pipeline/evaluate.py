@@ -24,7 +24,6 @@ from numpy.typing import NDArray
 
 from pipeline.build import BuildOptions, Library, build_library
 from pipeline.core.ballistics import landing_error
-from pipeline.core.bspline import evaluate, retime
 from pipeline.core.regression import METHODS, tricube
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
@@ -54,10 +53,8 @@ def _example_world(lib: Library, demos: Demonstrations | None, i: int) -> tuple[
     """Sample times and positions in world of example ``i``: the recording, or the library's own fit."""
     if demos is not None:
         return demos.times[i], demos.positions[i]
-    T = float(lib.durations[i])
-    t = np.linspace(0.0, T, max(2, int(np.floor(T * float(lib.manifest["sample_rate_hz"]))) + 1))
-    p = evaluate(lib.regressor.coefficients[i], retime(lib.knots, T), t)
-    return t, lib.frame.to_world(p, None, lib.frame.yaw(lib.goals[i : i + 1])[0])[0]
+    t, p, _ = lib.example_fit(i)
+    return t, p
 
 
 def leave_one_out(

@@ -166,24 +166,15 @@ def scene_from_demonstrations(path: Path) -> Scene:
 
 def scene_from_library(path: Path) -> Scene:
     from pipeline.build import Library
-    from pipeline.core.bspline import evaluate, retime
 
     lib = Library.load(path)
     scene = Scene("library", str(path))
-    rate = float(lib.manifest["sample_rate_hz"] or 500.0)
-    yaw = lib.frame.yaw(lib.goals)
     goals = _goal_xy(list(lib.manifest["goal_names"]), lib.goals)
     height = lib.manifest["goal_height_m"]
     arm = _arm_from_robot(lib.manifest["robot"]) if lib.manifest["space"] == "joint" else None
     throws = []
     for i, eid in enumerate(lib.ids):
-        T = float(lib.durations[i])
-        t = np.linspace(0.0, T, max(2, int(np.floor(T * rate)) + 1))
-        k = retime(lib.knots, T)
-        p, v = lib.frame.to_world(
-            evaluate(lib.regressor.coefficients[i], k, t), evaluate(lib.regressor.coefficients[i], k, t, nu=1), yaw[i]
-        )
-        assert v is not None
+        t, p, v = lib.example_fit(i)
         g = None if goals is None else goals[i]
         if arm is not None:
             throws.append(

@@ -131,18 +131,7 @@ def _hand_view(rep: SetReport) -> Demonstrations:
         if demos is not None and demos.velocities is not None:
             t, p, v = demos.times[i], demos.positions[i], demos.velocities[i]
         else:
-            from pipeline.core.bspline import evaluate as ev
-            from pipeline.core.bspline import retime
-
-            T = float(lib.durations[i])
-            t = np.linspace(0.0, T, max(2, int(np.floor(T * float(lib.manifest["sample_rate_hz"]))) + 1))
-            k = retime(lib.knots, T)
-            yaw = lib.frame.yaw(lib.goals[i : i + 1])[0]
-            p, vv = lib.frame.to_world(
-                ev(lib.regressor.coefficients[i], k, t), ev(lib.regressor.coefficients[i], k, t, nu=1), yaw
-            )
-            assert vv is not None
-            v = vv
+            t, p, v = lib.example_fit(i)
         if arm is not None:
             p, v = arm.fk(p), arm.hand_velocity(p, v)
         times.append(t)
