@@ -11,7 +11,7 @@ numbers to trust on recorded data, where no simulator can score a new goal.
 Coverage: over a grid of the goal area, whether a goal is inside the convex hull of the examples'
 goals (interpolated), outside it but within some example's kernel support (extrapolated), or refused
 (outside every support, or, for the ``linear`` method, supported by examples that do not span the
-goal space), and how many examples carry weight there.
+goal space, or with a predicted duration far outside the examples'), and how many examples carry weight there.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from pipeline.core.regression import METHODS, tricube
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress, no_progress
-from pipeline.synthesize import hand_release_states, library_arm, synthesize, timing_values
+from pipeline.synthesize import hand_release_states, library_arm, plausible_durations, synthesize, timing_values
 
 
 @dataclass(frozen=True)
@@ -207,7 +207,7 @@ def coverage(library: Library, margin: float = 0.25, resolution: int = 80, metho
     if method == "linear":
         refused[~refused] = reg.undetermined(q[~refused], w[~refused])
     dur, _ = timing_values(library, q[~refused], method, w[~refused])
-    refused[~refused] = ~(dur > 0)
+    refused[~refused] = ~plausible_durations(library, dur)
     try:
         inside = Delaunay(reg.goals).find_simplex(q) >= 0
     except Exception:  # collinear goals: no 2-D hull

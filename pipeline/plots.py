@@ -147,7 +147,7 @@ def coverage_map(
         [
             "interpolated (inside the goals' hull)",
             "extrapolated",
-            "refused (no support, or undetermined)",
+            "refused (no support, undetermined, or implausible timing)",
             "example goals",
         ],
         loc="upper left",

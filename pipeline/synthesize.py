@@ -144,15 +144,29 @@ def timing(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """Duration ``(g,)`` and release time ``(g,)`` (or ``None``): the timing function (eq. 11), or the
     local model of the library's ``local`` timing mode, or for ``nearest`` the nearest example's own.
-    Raises :class:`SynthesisError` where the predicted duration is not positive."""
+    Raises :class:`SynthesisError` where the predicted duration is implausible (see :func:`plausible_durations`)."""
     durations, release = timing_values(library, goals, method, weights)
-    bad = np.nonzero(~(durations > 0))[0]
+    bad = np.nonzero(~plausible_durations(library, durations))[0]
     if bad.size:
+        lo, hi = float(library.durations.min()), float(library.durations.max())
         raise SynthesisError(
-            f"goal {goals[bad[0]].tolist()}: the timing function predicts a duration of {durations[bad[0]]:.4g} s; "
+            f"goal {goals[bad[0]].tolist()}: the timing function predicts a duration of {durations[bad[0]]:.4g} s, "
+            f"more than {DURATION_FACTOR:g}x outside the examples' {lo:.3f}..{hi:.3f} s; "
             "the goal is too far outside the examples"
         )
     return durations, None if release is None else np.clip(release, 0.0, durations)
+
+
+DURATION_FACTOR = 2.0
+"""A synthesized duration must lie within this factor of the examples' shortest and longest."""
+
+
+def plausible_durations(library: Library, durations: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(g,)`` True where a predicted duration lies in ``[min / f, max * f]`` of the examples' durations
+    (``f`` = :data:`DURATION_FACTOR`): far outside the examples a timing model extrapolates wildly."""
+    lo, hi = float(library.durations.min()), float(library.durations.max())
+    d = np.asarray(durations, dtype=np.float64)
+    return np.asarray((d >= lo / DURATION_FACTOR) & (d <= hi * DURATION_FACTOR))
 
 
 def timing_values(

@@ -130,3 +130,19 @@ def test_goal_parsing(tmp_path):
     f.write_text("3.0,1.0\n3.0,x\n")
     with pytest.raises(SynthesisError, match=r"goals.csv:2: '3.0,x' is not a list of numbers"):
         read_goals(f, 2)
+
+
+def test_implausible_durations_are_refused(library_05m):
+    from pipeline.core.regression import SynthesisError
+    from pipeline.synthesize import plausible_durations, timing, timing_values
+
+    lo, hi = library_05m.durations.min(), library_05m.durations.max()
+    assert plausible_durations(library_05m, np.array([lo, hi, lo / 2.01, hi * 2.01, -1.0])).tolist() == [
+        True, True, False, False, False,
+    ]  # fmt: skip
+    far = np.array([[20.0, -15.0]])  # the timing spline extrapolates wildly out there
+    w = np.ones((1, len(library_05m.ids)))
+    d, _ = timing_values(library_05m, far, "linear", w)
+    assert not plausible_durations(library_05m, d)[0]
+    with pytest.raises(SynthesisError, match=r"predicts a duration of .* more than 2x outside the examples' "):
+        timing(library_05m, far, "linear", w)
