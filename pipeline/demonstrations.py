@@ -5,7 +5,7 @@ Written by ``pipeline simulate`` (and by segmentation of recordings); read by ``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,24 @@ class Demonstrations:
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def subset(self, keep: list[int]) -> Demonstrations:
+        """The examples at indices ``keep``, in that order (metadata unchanged)."""
+        idx = np.asarray(keep, dtype=np.int64)
+        pick = lambda xs: [xs[k] for k in keep]  # noqa: E731
+        return replace(
+            self,
+            ids=pick(self.ids),
+            sources=pick(self.sources),
+            goals=self.goals[idx],
+            durations=self.durations[idx],
+            release_times=self.release_times[idx],
+            outcomes=pick(self.outcomes),
+            miss_distances=self.miss_distances[idx],
+            times=pick(self.times),
+            positions=pick(self.positions),
+            velocities=None if self.velocities is None else pick(self.velocities),
+        )
 
     def validate(self, where: str | Path = "demonstrations") -> None:
         """Consistency checks with messages naming the offending example."""

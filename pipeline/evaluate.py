@@ -28,7 +28,7 @@ from pipeline.core.regression import METHODS, tricube
 from pipeline.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress, no_progress
-from pipeline.synthesize import hand_release_states, library_arm, plausible_durations, synthesize, timing_values
+from pipeline.synthesize import library_arm, plausible_durations, synthesize, timing_values
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def leave_one_out(
         goal = library.goals[i]
         if demos is not None:
             keep = [k for k in range(n) if k != i]
-            sub = Demonstrations(**{**demos.__dict__, **_subset(demos, keep)})
+            sub = demos.subset(keep)
             fold = build_library(sub, opts, source=f"{library.manifest['source']} without {library.ids[i]}")
         else:
             fold = library.without(i)
@@ -99,7 +99,9 @@ def leave_one_out(
             if mv.release_time is not None and np.isfinite(library.release_times[i]):
                 rel_err = mv.release_time - float(library.release_times[i])
                 if height is not None:
-                    pr, vr = hand_release_states(fold, goal[None], method)
+                    pr, vr = mv.release_state()
+                    if arm is not None:
+                        pr, vr = arm.fk(pr)[0], arm.hand_velocity(pr, vr)[0]
                     land = float(landing_error(pr, vr, goal[None, [gx, gy]], float(height))[0])
             rows.append(
                 LooRow(
@@ -114,23 +116,6 @@ def leave_one_out(
                 )
             )
     return rows
-
-
-def _subset(demos: Demonstrations, keep: list[int]) -> dict[str, Any]:
-    idx = np.asarray(keep)
-    pick = lambda xs: [xs[k] for k in keep]  # noqa: E731
-    return {
-        "ids": pick(demos.ids),
-        "sources": pick(demos.sources),
-        "goals": demos.goals[idx],
-        "durations": demos.durations[idx],
-        "release_times": demos.release_times[idx],
-        "outcomes": pick(demos.outcomes),
-        "miss_distances": demos.miss_distances[idx],
-        "times": pick(demos.times),
-        "positions": pick(demos.positions),
-        "velocities": None if demos.velocities is None else pick(demos.velocities),
-    }
 
 
 def loo_summary(rows: list[LooRow]) -> list[dict[str, Any]]:

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import CubicHermiteSpline
 
 from pipeline.core import ballistics
+from pipeline.core.fit import state_at
 from pipeline.errors import PipelineError
 
 FLIGHT_RATE_HZ = 200.0
@@ -79,18 +79,11 @@ def ball_flight(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Ballistic flight ``(t (k,), p (k, 3))`` from release time ``t_r`` until it descends through
     ``height`` (or for ``max_s`` s when there is no height or it never gets there)."""
-    tau = float(ballistics.descent_time(p, v, height)[0]) if height is not None else np.nan
-    end = tau if np.isfinite(tau) and tau > 0 else max_s
-    dt = np.linspace(0.0, end, max(2, int(np.ceil(end * FLIGHT_RATE_HZ)) + 1))
-    return t_r + dt, ballistics.flight(p, v, dt)[0]
-
-
-def _release_state(
-    t: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.float64], t_r: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    k = int(np.clip(np.searchsorted(t, t_r), 1, len(t) - 1))
-    h = CubicHermiteSpline(t[k - 1 : k + 1], p[k - 1 : k + 1], v[k - 1 : k + 1], axis=0)
-    return np.asarray(h(t_r)), np.asarray(h(t_r, 1))
+    sampled = ballistics.sampled_flight(p, v, height, FLIGHT_RATE_HZ) if height is not None else None
+    if sampled is None:
+        dt = np.arange(0.0, max_s, 1.0 / FLIGHT_RATE_HZ)
+        return t_r + dt, ballistics.flight(p, v, dt)[0]
+    return t_r + sampled[0], sampled[1]
 
 
 def _throw(
@@ -108,7 +101,7 @@ def _throw(
     goal = None if goal_xy is None else np.array([goal_xy[0], goal_xy[1], height if height is not None else 0.0])
     th = Throw(name, t, hand, np.linalg.norm(vel, axis=1), goal, joint_names=joint_names, joints=joints, arm=arm)
     if t_r is not None and np.isfinite(t_r):
-        p, v = _release_state(t, hand, vel, t_r)
+        p, v = state_at(t, hand, vel, t_r)
         th.release = (float(t_r), p, v)
         th.flight = ball_flight(float(t_r), p, v, height)
     return th

@@ -9,16 +9,16 @@ landing point (the recorded goal is kept in the report).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
-from scipy.interpolate import CubicHermiteSpline
 
 from pipeline.core import ballistics
+from pipeline.core.fit import state_at
 from pipeline.core.kinematics import (
     DEFAULT_EE,
     DEFAULT_MOUNT_YAW,
@@ -231,9 +231,9 @@ def retarget(
         if np.isfinite(tr):
             t = demos.times[i]
             k = int(np.clip(np.searchsorted(t, tr), 1, len(t) - 1))
-            hand = CubicHermiteSpline(t[k - 1 : k + 1], p[k - 1 : k + 1], v[k - 1 : k + 1], axis=0)
-            qr, _, _ = ik_path(arm, hand(tr)[None], q[k - 1], rest=rest)
-            qdr = joint_velocities(arm, qr, hand(tr, 1)[None])
+            hand_p, hand_v = state_at(t, p, v, tr)
+            qr, _, _ = ik_path(arm, hand_p[None], q[k - 1], rest=rest)  # warm start: the sample before
+            qdr = joint_velocities(arm, qr, hand_v[None])
             pr, vr = arm.fk(qr)[0], arm.hand_velocity(qr, qdr)[0]
             land = ballistics.landing_point(pr, vr, height)[0]
             if np.all(np.isfinite(land)):
@@ -263,24 +263,14 @@ def retarget(
         "inverted": arm.inverted,
         "acceleration_limits": None if accel is None else accel.tolist(),
     }
-    out = Demonstrations(
-        ids=[demos.ids[i] for i in keep],
-        sources=[demos.sources[i] for i in keep],
+    out = replace(
+        demos.subset(keep),
         goals=np.array(goals),
-        durations=demos.durations[keep],
-        release_times=demos.release_times[keep],
-        outcomes=[demos.outcomes[i] for i in keep],
-        miss_distances=demos.miss_distances[keep],
-        times=[demos.times[i] for i in keep],
         positions=joints,
         velocities=joint_vel,
-        goal_names=demos.goal_names,
-        goal_units=demos.goal_units,
         position_names=arm.joint_names,
         position_units=["rad"] * len(arm.joint_names),
         space="joint",
-        goal_height=demos.goal_height,
-        base_xy=demos.base_xy,
         robot=robot,
     )
     report.robot = robot

@@ -268,11 +268,10 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
             t_r_ns = int(np.round(movement.release_time * 1e9))
             ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
             w.write(ch_rel, mw.point_stamped(t_r_ns, FRAME_ID, p_r), t_r_ns)
-            tau = float(ballistics.descent_time(p_r, v_r, height)[0])
             landing = ballistics.landing_point(p_r, v_r, height)[0]
-            if np.isfinite(tau):
-                ft = np.append(np.arange(0.0, tau, 1.0 / rate), tau)
-                flight = ballistics.flight(p_r, v_r, ft)[0]
+            sampled = ballistics.sampled_flight(p_r, v_r, height, rate)
+            if sampled is not None:
+                ft, flight = sampled
                 ch_ball = w.channel("/synthesized/ball", "geometry_msgs/msg/PointStamped")
                 for k in range(len(ft)):
                     tk = t_r_ns + int(np.round(ft[k] * 1e9))

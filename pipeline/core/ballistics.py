@@ -51,6 +51,19 @@ def descent_time(
     return (v0[:, 2] + root) / gravity
 
 
+def sampled_flight(
+    release: ArrayLike, velocity: ArrayLike, height: float, rate_hz: float, gravity: float = GRAVITY
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """One ball's flight sampled at ``rate_hz`` from release until it descends through ``height``
+    (the last sample exactly there): times after release ``(k,)`` s and positions ``(k, 3)``; None if
+    it never gets there."""
+    tau = float(descent_time(release, velocity, height, gravity)[0])
+    if not np.isfinite(tau):
+        return None
+    dt = np.append(np.arange(0.0, tau, 1.0 / rate_hz), tau)
+    return dt, flight(release, velocity, dt, gravity)[0]
+
+
 def landing_point(
     release: ArrayLike, velocity: ArrayLike, height: float | ArrayLike, gravity: float = GRAVITY
 ) -> NDArray[np.float64]:

@@ -143,3 +143,15 @@ def sample_errors(
         dv = evaluate_samples(samples, knots, coefficients, 1, degree) - samples.velocity
         err = err + velocity_weight * np.sum(dv**2, axis=1)
     return err
+
+
+def state_at(
+    t: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.float64], tq: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Position and velocity ``(D,)`` at time ``tq`` between samples ``t (n,)`` of positions and
+    velocities ``(n, D)``: the cubic Hermite segment through the two samples around it."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    k = int(np.clip(np.searchsorted(t, tq), 1, len(t) - 1))
+    h = CubicHermiteSpline(t[k - 1 : k + 1], p[k - 1 : k + 1], v[k - 1 : k + 1], axis=0)
+    return np.asarray(h(tq)), np.asarray(h(tq, 1))
