@@ -19,16 +19,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.build import DEFAULT_METHOD, BuildOptions, Library, build_library, library_samples
 from pipeline.core.ballistics import landing_error
 from pipeline.core.regression import METHODS, naive_solve
 from pipeline.core.throw_design import ThrowScenario
-from pipeline.demonstrations import Demonstrations
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.designed import simulate_grid
+from pipeline.domain.library import DEFAULT_METHOD, BuildOptions, Library, library_samples
+from pipeline.domain.paper import CELLS, PAPER_CM
+from pipeline.domain.retargeting import retarget
+from pipeline.domain.synthesis import synthesize_many
 from pipeline.io.tables import write_atomic_dir
 from pipeline.progress import Progress, no_progress
-from pipeline.retarget import retarget
-from pipeline.simulate import simulate_grid
-from pipeline.synthesize import hand_release_states
 
 GRIDS_M = (1.0, 0.5, 0.25)
 TEST_SPACING_M = 0.025
@@ -36,42 +37,18 @@ FITS = ("pos+vel", "pos")
 FRAMES = ("world", "goal_facing")
 DEFAULT_BUILD = BuildOptions(frame="goal_facing")
 
-PAPER_CARTESIAN_CM: dict[str, dict[float, dict[str, float]]] = {
-    # Ude et al. 2010, Table I (positions and velocities) and Table II (positions only), Cartesian space.
-    "pos+vel": {
-        0.25: {"mean_full_cm": 1.70, "mean_reduced_cm": 1.28, "max_full_cm": 9.63, "max_reduced_cm": 4.67},
-        0.5: {"mean_full_cm": 2.25, "mean_reduced_cm": 1.40, "max_full_cm": 13.79, "max_reduced_cm": 6.01},
-        1.0: {"mean_full_cm": 9.85, "mean_reduced_cm": 6.37, "max_full_cm": 37.71, "max_reduced_cm": 13.23},
-    },
-    "pos": {
-        0.25: {"mean_full_cm": 2.25, "mean_reduced_cm": 1.60, "max_full_cm": 9.69, "max_reduced_cm": 4.58},
-        0.5: {"mean_full_cm": 2.43, "mean_reduced_cm": 1.61, "max_full_cm": 13.77, "max_reduced_cm": 5.91},
-        1.0: {"mean_full_cm": 10.23, "mean_reduced_cm": 6.40, "max_full_cm": 37.78, "max_reduced_cm": 12.94},
-    },
-}
-PAPER_JOINT_CM: dict[str, dict[float, dict[str, float]]] = {
-    # Ude et al. 2010, Tables I and II, joint space.
-    "pos+vel": {
-        0.25: {"mean_full_cm": 2.18, "mean_reduced_cm": 1.52, "max_full_cm": 10.39, "max_reduced_cm": 5.79},
-        0.5: {"mean_full_cm": 2.72, "mean_reduced_cm": 1.75, "max_full_cm": 12.57, "max_reduced_cm": 7.08},
-        1.0: {"mean_full_cm": 10.15, "mean_reduced_cm": 7.03, "max_full_cm": 38.97, "max_reduced_cm": 15.27},
-    },
-    "pos": {
-        0.25: {"mean_full_cm": 2.25, "mean_reduced_cm": 1.50, "max_full_cm": 10.03, "max_reduced_cm": 4.89},
-        0.5: {"mean_full_cm": 2.41, "mean_reduced_cm": 1.54, "max_full_cm": 13.35, "max_reduced_cm": 6.17},
-        1.0: {"mean_full_cm": 10.39, "mean_reduced_cm": 6.55, "max_full_cm": 38.31, "max_reduced_cm": 13.34},
-    },
-}
-PAPER_CM = {"cartesian": PAPER_CARTESIAN_CM, "joint": PAPER_JOINT_CM}
-CELLS = ("mean_full_cm", "mean_reduced_cm", "max_full_cm", "max_reduced_cm")
-
 
 @dataclass(frozen=True)
 class Condition:
     grid_m: float
     fit: str
     frame: str
-    space: str = "cartesian"
+    joint: bool = False
+
+    @property
+    def space(self) -> str:
+        """The label of the space in the tables."""
+        return "joint" if self.joint else "cartesian"
 
 
 def evaluate_library(
@@ -79,7 +56,7 @@ def evaluate_library(
 ) -> NDArray[np.float64]:
     """Landing error (m) of the throw synthesized for every test goal ``(g, 2)``; in joint space the
     release state is forward kinematics and Jacobian of the synthesized joints."""
-    p, v = hand_release_states(library, test_goals, method)
+    p, v = synthesize_many(library, test_goals, method).release
     return landing_error(p, v, test_goals, height)
 
 
@@ -99,12 +76,13 @@ def ude2007(
     grids: tuple[float, ...] = GRIDS_M,
     progress: Progress = no_progress,
     test_spacing: float = TEST_SPACING_M,
-    spaces: tuple[str, ...] = ("cartesian", "joint"),
+    joint_space: bool = True,
 ) -> list[dict[str, Any]]:
     """Run the protocol, write ``tables.json``, ``tables.md`` and figures into ``out``; return the rows."""
     test = scenario.area_grid(test_spacing)
     rows: list[dict[str, Any]] = []
     heat: dict[str, NDArray[np.float64]] = {}
+    spaces = (False, True) if joint_space else (False,)
     conditions = [Condition(g, f, fr, sp) for sp in spaces for g in grids for f in FITS for fr in FRAMES]
     demos_by_grid: dict[float, Demonstrations] = {}
     joint_by_grid: dict[float, Demonstrations] = {}
@@ -112,11 +90,11 @@ def ude2007(
         if cond.grid_m not in demos_by_grid:
             demos_by_grid[cond.grid_m] = simulate_grid(cond.grid_m, scenario)
         demos = demos_by_grid[cond.grid_m]
-        if cond.space == "joint":
+        if cond.joint:
             if cond.grid_m not in joint_by_grid:
                 joint_by_grid[cond.grid_m] = retarget(demos)[0]
             demos = joint_by_grid[cond.grid_m]
-        library = build_library(demos, BuildOptions(fit=cond.fit, frame=cond.frame), source=f"grid {cond.grid_m} m")
+        library = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame))
         reduced = scenario.reduced_mask(test, cond.grid_m)
         for method in METHODS:
             err = evaluate_library(library, test, method, scenario.basket_height)
@@ -137,17 +115,13 @@ def ude2007(
                     "default": bool(is_default),
                 }
             )
-            if (
-                cond.grid_m == (0.5 if 0.5 in grids else grids[0])
-                and cond.fit == "pos+vel"
-                and cond.space == "cartesian"
-            ):
+            if cond.grid_m == (0.5 if 0.5 in grids else grids[0]) and cond.fit == "pos+vel" and not cond.joint:
                 heat[f"{method}/{cond.frame}"] = err
 
     def fill(tmp: Path) -> None:
         (tmp / "tables.json").write_text(json.dumps(rows, indent=2))
         (tmp / "tables.md").write_text(tables_markdown(rows))
-        from pipeline import plots
+        from pipeline.io import plots
 
         plots.error_heatmaps(
             test,
@@ -159,8 +133,9 @@ def ude2007(
             title=f"Landing error, {0.5 if 0.5 in grids else grids[0]:g} m training grid, positions + velocities",
         )
         fig2 = demos_by_grid.get(0.5) or simulate_grid(0.5, scenario)
-        fig2_lib = build_library(fig2, DEFAULT_BUILD)
-        plots.velocity_profiles(fig2, tmp / "fig2_velocity_profiles.png", fig2_lib.knots)
+        fig2_lib = Library.build(fig2, DEFAULT_BUILD)
+        plots.velocity_profiles(fig2.times, fig2.velocities or [], fig2.durations, fig2.goals[:, :2], fig2.base_xy,
+                                tmp / "fig2_velocity_profiles.png", fig2_lib.knots)  # fmt: skip
 
     write_atomic_dir(out, fill)
     return rows
@@ -224,12 +199,12 @@ def speed(
     """
     scenario = ThrowScenario()
     demos = simulate_grid(grid, scenario)
-    library = build_library(demos, DEFAULT_BUILD, source=f"grid {grid:g} m")
+    library = Library.build(demos, DEFAULT_BUILD)
     samples = library_samples(demos, library.frame)
     rng = np.random.default_rng(seed)
     lo = np.asarray(scenario.area_origin)
     goals = lo + rng.random((n_goals, 2)) * np.asarray(scenario.area_size)
-    vw = float(library.manifest["fit"]["velocity_weight"])
+    vw = float(library.manifest.fit.velocity_weight)
     entries = []
     for method in ("constant", "linear"):
         library.regressor.solve(goals[:16], method)  # warm-up
@@ -254,7 +229,7 @@ def speed(
                 "detail": {
                     "n_examples": len(demos),
                     "n_samples": int(samples.s.size),
-                    "n_basis": int(library.manifest["n_basis"]),
+                    "n_basis": library.manifest.n_basis,
                     "batched_goals": n_goals,
                     "naive_goals": n_naive,
                     "max_abs_difference": diff,
@@ -282,7 +257,8 @@ def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeat
     same file in the same run (best of ``repeats``, one process each)."""
     from rosbags.highlevel import AnyReader
 
-    from pipeline.ingest import TopicMap, ingest_file
+    from pipeline.io.topic_map import TopicMap
+    from pipeline.io.tracks import read_recording
 
     topic_map = TopicMap.load(topic_map_path)
     entries = []
@@ -298,7 +274,7 @@ def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeat
                     n += 1
             base = min(base, time.perf_counter() - t0)
             t0 = time.perf_counter()
-            rec = ingest_file(path, topic_map)
+            rec = read_recording(path, topic_map)
             ours = min(ours, time.perf_counter() - t0)
         if rec.messages_read != n:
             raise RuntimeError(f"{path}: ingest read {rec.messages_read} messages, AnyReader {n}")
@@ -321,10 +297,10 @@ def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 
     """Retargeting throughput (IK warm-started along every trajectory of the grid's designed throws)
     against cold-started per-sample solves from the rest posture, in the same run."""
     from pipeline.core.kinematics import ik_path
-    from pipeline.retarget import RetargetOptions, make_arm
+    from pipeline.domain.retargeting import RetargetOptions, make_robot
 
     demos = simulate_grid(grid)
-    arm = make_arm(demos, RetargetOptions())
+    arm = make_robot(demos, RetargetOptions()).arm()
     n = sum(len(p) for p in demos.positions)
     t0 = time.perf_counter()
     worst = 0.0

@@ -243,6 +243,7 @@ def retarget(
 
     from pipeline import retarget as stage
     from pipeline.core.kinematics import DEFAULT_MOUNT_YAW, DEFAULT_URDF
+    from pipeline.domain.retargeting import RetargetOptions
 
     base_xyz, yaw = None, DEFAULT_MOUNT_YAW
     if base is not None:
@@ -267,7 +268,7 @@ def retarget(
             accel = tuple(float(v) for v in accel_limits.split(","))
         except ValueError:
             raise click.BadParameter(f"'{accel_limits}' is not a comma-separated list of numbers") from None
-    options = stage.RetargetOptions(
+    options = RetargetOptions(
         acceleration_limits=accel,
         rest_heading=None if rest_heading is None else math.radians(rest_heading),
         urdf=urdf or DEFAULT_URDF,
@@ -345,8 +346,9 @@ def build(
     tensor-product B-spline of the goal).
     """
     from pipeline import build as stage
+    from pipeline.domain.library import BuildOptions
 
-    options = stage.BuildOptions(
+    options = BuildOptions(
         fit=fit,
         frame=frame,
         pivot=_xy(pivot),
@@ -357,14 +359,14 @@ def build(
         timing=timing,
     )
     lib = stage.run(demos, out, options)
-    f = lib.manifest["fit"]
-    state = "converged" if f["converged"] else f"NOT converged ({f['stopped_because']})"
+    f = lib.manifest.fit
+    state = "converged" if f.converged else f"NOT converged ({f.stopped_because})"
     click.echo(
         f"wrote library of {len(lib.ids)} examples to {out}: {len(lib.knots) - 12} interior knots, "
-        f"max fit error {f['max_error']:.3g} ({state})"
+        f"max fit error {f.max_error:.3g} ({state})"
     )
-    if not f["converged"]:
-        click.echo(f"warning: knot extraction stopped: {f['stopped_because']}", err=True)
+    if not f.converged:
+        click.echo(f"warning: knot extraction stopped: {f.stopped_because}", err=True)
 
 
 @cli.command()
@@ -372,30 +374,65 @@ def build(
 @click.option("--goal", help="Goal, comma-separated in the library's goal dimensions, e.g. 3.1,1.25 (m).")
 @click.option("--goals", "goals_file", type=click.Path(path_type=Path), help="Text/CSV file, one goal per line.")
 @click.option(
-    "--out", type=click.Path(path_type=Path), required=True, help="MCAP file (--goal) or folder of them (--goals)."
+    "--out", type=click.Path(path_type=Path), help="MCAP file (--goal) or folder of them plus an index (--goals)."
+)
+@click.option(
+    "--table",
+    "table_out",
+    type=click.Path(path_type=Path),
+    help="With --goals: write the index table (Parquet: goal, status, reason, timing, release, landing) here; "
+    "without --out no MCAP is written (maps over many goals).",
 )
 @click.option(
     "--method",
     type=click.Choice(["linear", "constant", "blend", "nearest"]),
     help="Regression method [default: the library's, linear].",
 )
-def synthesize(library: Path, goal: str | None, goals_file: Path | None, out: Path, method: str | None) -> None:
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def synthesize(
+    library: Path,
+    goal: str | None,
+    goals_file: Path | None,
+    out: Path | None,
+    table_out: Path | None,
+    method: str | None,
+    quiet: bool,
+) -> None:
     """Synthesize the movement for a new goal and write it as MCAP (ROS 2 messages, frame world).
 
     Topics: /synthesized/hand (PoseStamped), /synthesized/hand_velocity (TwistStamped),
     /synthesized/release (PointStamped), /synthesized/ball (predicted flight), /goal; and a
     metadata record 'synthesis' with the method, timing and contributing examples.
+
+    With --goals FILE every good goal gets its own MCAP in the --out folder, listed with every refused
+    or invalid line in index.parquet and index.csv (schemas/synthesis_index.json); the command exits 1
+    when any goal was refused, after writing the others.
     """
     from pipeline import synthesize as stage
-    from pipeline.build import Library
 
     if (goal is None) == (goals_file is None):
         raise click.UsageError("give exactly one of --goal or --goals")
-    lib = Library.load(library)
-    dims = len(lib.manifest["goal_names"])
-    goals = stage.parse_goal(goal, dims)[None, :] if goal is not None else stage.read_goals(goals_file, dims)  # type: ignore[arg-type]
-    for path, movement in stage.run(library, goals, out, method, many=goals_file is not None):
-        click.echo(f"wrote {path}: {movement.describe()}")
+    if goal is not None:
+        if out is None or table_out is not None:
+            raise click.UsageError("--goal writes one MCAP: give --out FILE.mcap (and no --table)")
+        from pipeline.domain.library import Library
+
+        lib = Library.load(library)
+        movement = stage.run_one(library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method)
+        click.echo(f"wrote {out}: {movement.describe()}")
+        return
+    assert goals_file is not None
+    if out is None and table_out is None:
+        raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
+    res = stage.run_many(library, goals_file, out, method, table_out, _progress(quiet))
+    where = ", ".join(str(p) for p in (out, table_out) if p is not None)
+    click.echo(f"wrote {where}: {len(res.batch)} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
+    for line in res.refused[:20]:
+        click.echo(f"refused: {line}", err=True)
+    if len(res.refused) > 20:
+        click.echo(f"refused: ... and {len(res.refused) - 20} more (see the index table)", err=True)
+    if res.refused:
+        raise click.ClickException(f"{goals_file}: {len(res.refused)} of {len(res.batch)} goal(s) refused")
 
 
 @cli.command("inspect")
@@ -460,8 +497,9 @@ def ingest(
     reason (report.md, accounting.parquet); gaps are reported, never filled.
     """
     from pipeline import ingest as stage
+    from pipeline.io.topic_map import TopicMap
 
-    topic_map = stage.TopicMap.load(map_path)
+    topic_map = TopicMap.load(map_path)
     done, errors = stage.run(list(inputs), topic_map, out, keep_going, workers, _progress(quiet))
     read = sum(r.messages_read for r in done)
     used = sum(r.messages_used for r in done)
@@ -475,13 +513,20 @@ def ingest(
 @click.option("--out", type=click.Path(path_type=Path), help="Rerun recording (.rrd) to write.")
 @click.option("--spawn", is_flag=True, help="Open the Rerun viewer instead of writing a file.")
 @click.option("--map", "map_path", type=click.Path(path_type=Path), help="Topic map (TOML) for a raw recording.")
-def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None) -> None:
+@click.option(
+    "--throws",
+    type=click.Path(path_type=Path),
+    help="With a recording or ingested folder: the demonstrations `pipeline segment` wrote from it (its throws).",
+)
+def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None, throws: Path | None) -> None:
     """Look at any stage's output in Rerun: a 3-D scene in world (z up, m) on a timeline in seconds.
 
     SOURCE is a raw recording (.mcap, .bag, ROS 2 bag folder; needs --map), an ingested folder, a
-    demonstrations folder (Cartesian or joint space), a library folder, or a synthesized .mcap. Each
-    throw is its own entity (hand path and position, basket, release point and velocity, the ball's
-    flight after release, the arm for joint space) with its hand speed and joint angles plotted.
+    demonstrations folder (Cartesian or joint space), a library folder, or a synthesized .mcap. A
+    recording or ingested folder shows the tracks; --throws DEMOS adds the throws your `segment` run
+    found in it (replay never re-runs a stage). Each throw is its own entity (hand path and
+    position, basket, release point and velocity, the ball's flight after release, the arm for
+    joint space) with its hand speed and joint angles plotted.
     Open the file with `rerun FILE.rrd`.
     """
     from pipeline import replay as stage
@@ -490,7 +535,7 @@ def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None) -
         raise click.UsageError("give --out FILE.rrd or --spawn")
     if out is not None and out.suffix != ".rrd":
         raise click.BadParameter(f"'{out}' should end in .rrd", param_hint="--out")
-    scene = stage.run(source, None if spawn else out, map_path, spawn)
+    scene = stage.run(source, None if spawn else out, map_path, spawn, throws)
     where = "the viewer" if spawn else str(out)
     click.echo(f"wrote {len(scene.throws)} movement(s) of {scene.kind} {source} to {where}")
     for note in scene.notes:
@@ -538,7 +583,7 @@ def report(
     loo.parquet (schemas/evaluation.json).
     """
     from pipeline import report as stage
-    from pipeline.build import BuildOptions
+    from pipeline.domain.library import BuildOptions
 
     options = stage.ReportOptions(
         loo=loo, build=BuildOptions(fit=fit, kernel_neighbors=kernel_neighbors, timing=timing), benchmark=bench

@@ -24,15 +24,18 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from pipeline import evaluate, plots
-from pipeline.build import BuildOptions, Library, build_library
 from pipeline.core.regression import METHODS, tricube
-from pipeline.demonstrations import Demonstrations
+from pipeline.domain import evaluation as evaluate
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.library import BuildOptions, Library
+from pipeline.domain.paper import CELLS, PAPER_CM
+from pipeline.domain.synthesis import timing_values
 from pipeline.errors import PipelineError
+from pipeline.io import plots
+from pipeline.io.artifacts import ArtifactError, detect
 from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
 from pipeline.progress import Progress, no_progress
 from pipeline.schema import load_schema, validate_table
-from pipeline.synthesize import library_arm, timing
 
 LOO_MODES = ("auto", "refit", "shared", "off")
 
@@ -75,7 +78,7 @@ class SetReport:
         """One line: the set and its leave-one-out result for the default method."""
         line = f"{self.name}: {len(self.library.ids)} examples"
         summary = {r["method"]: r for r in evaluate.loo_summary(self.loo)}
-        d = summary.get(str(self.library.manifest["default_method"]))
+        d = summary.get(self.library.manifest.default_method)
         if d is None:
             return line
         if self.is_throw:
@@ -87,7 +90,7 @@ class SetReport:
 
     @property
     def is_throw(self) -> bool:
-        return self.library.manifest["goal_height_m"] is not None and self.library.has_release
+        return self.library.is_throw
 
 
 def _optional(path: Path, schema: str) -> dict[str, pa.Table] | None:
@@ -98,22 +101,26 @@ def _optional(path: Path, schema: str) -> dict[str, pa.Table] | None:
 def load_set(path: Path, options: ReportOptions) -> SetReport:
     """A demonstrations or library folder, with the demonstrations and stage tables found beside it."""
     path = Path(path)
-    if (path / "manifest.json").is_file():
+    try:
+        kind = detect(path)
+    except ArtifactError as exc:
+        raise ReportError(f"{path}: not a demonstrations or library folder ({str(exc).split(': ', 1)[-1]})") from None
+    if kind == "library":
         library = Library.load(path)
-        demos_path = Path(str(library.manifest["source"]))
+        demos_path = library.manifest.provenance.source
         demos = None
-        if (demos_path / "samples.parquet").is_file():
+        if demos_path is not None and (demos_path / "samples.parquet").is_file():
             try:
                 demos = Demonstrations.read(demos_path)
             except DatasetError:
                 demos = None
             if demos is not None and tuple(demos.ids) != tuple(library.ids):
                 demos = None
-        where, kind = (demos_path if demos is not None else None), "library"
-    elif (path / "samples.parquet").is_file():
+        where = demos_path if demos is not None else None
+    elif kind == "demonstrations":
         demos = Demonstrations.read(path)
-        library = build_library(demos, options.build, source=str(path))
-        where, kind = path, "demonstrations"
+        library = Library.build(demos, options.build, source=path)
+        where = path
     else:
         raise ReportError(f"{path}: not a demonstrations or library folder")
     seg = _optional(where, "segmentation") if where is not None else None
@@ -126,14 +133,12 @@ def _hand_view(rep: SetReport) -> Demonstrations:
     lib, demos = rep.library, rep.demos
     n = len(lib.ids)
     times, pos, vel = [], [], []
-    arm = library_arm(lib) if lib.manifest["space"] == "joint" else None
     for i in range(n):
         if demos is not None and demos.velocities is not None:
             t, p, v = demos.times[i], demos.positions[i], demos.velocities[i]
         else:
             t, p, v = lib.example_fit(i)
-        if arm is not None:
-            p, v = arm.fk(p), arm.hand_velocity(p, v)
+        p, v = lib.manifest.space.hand(p, v)
         times.append(t)
         pos.append(p)
         vel.append(v)
@@ -153,8 +158,8 @@ def _hand_view(rep: SetReport) -> Demonstrations:
         times=times,
         positions=pos,
         velocities=vel,
-        goal_names=list(lib.manifest["goal_names"]),
-        goal_units=list(lib.manifest["goal_units"]),
+        goal_names=list(lib.manifest.goal_names),
+        goal_units=list(lib.manifest.goal_units),
         base_xy=base,
     )
 
@@ -169,7 +174,9 @@ def _timing_grid(lib: Library, cov: evaluate.Coverage) -> dict[str, NDArray[np.f
     ok = cov.status.ravel() != 2
     dur = np.full(len(q), np.nan)
     rel = np.full(len(q), np.nan)
-    d, r = timing(lib, q[ok], str(lib.manifest["default_method"]), w[ok])
+    d, r = timing_values(lib, q[ok], lib.manifest.default_method, w[ok])
+    if r is not None:
+        r = np.clip(r, 0.0, d)
     dur[ok] = d
     out = {"duration_s": dur.reshape(xx.shape)}
     if r is not None:
@@ -189,7 +196,7 @@ def analyse(rep: SetReport, options: ReportOptions, progress: Progress = no_prog
         raise ReportError(f"{rep.path}: leave-one-out refit needs the library's demonstrations; use --loo shared")
     rep.loo_mode = mode
     if mode != "off":
-        opts = options.build if rep.kind == "demonstrations" else BuildOptions.from_manifest(rep.library.manifest)
+        opts = options.build if rep.kind == "demonstrations" else BuildOptions.of(rep.library.manifest)
         rep.loo = evaluate.leave_one_out(
             rep.library, rep.demos if mode == "refit" else None, opts, options.methods, progress
         )
@@ -206,7 +213,9 @@ def draw(rep: SetReport, out: Path, prefix: str) -> None:
         return str(out / rep.figures[key])
 
     hand = _hand_view(rep)
-    plots.velocity_profiles(hand, Path(name("velocity")), lib.knots)
+    gx, gy = lib.frame.goal_xy
+    plots.velocity_profiles(hand.times, hand.velocities or [], hand.durations, hand.goals[:, [gx, gy]],
+                            hand.base_xy, Path(name("velocity")), lib.knots)  # fmt: skip
     if rep.coverage is not None:
         cov = rep.coverage
         grid = _timing_grid(lib, cov)
@@ -215,7 +224,7 @@ def draw(rep: SetReport, out: Path, prefix: str) -> None:
             own["release_time_s"] = lib.release_times
         plots.timing_maps(cov.x, cov.y, grid, lib.goals, own, Path(name("timing")))
         plots.coverage_map(cov.x, cov.y, cov.status, cov.support, lib.goals, Path(name("coverage")))
-    unit, scale = ("mrad", 1e3) if lib.manifest["space"] == "joint" else ("mm", 1e3)
+    unit, scale = ("mrad", 1e3) if lib.manifest.space.is_joint else ("mm", 1e3)
     plots.per_example_bars(
         list(lib.ids),
         {"RMS": lib.fit_rms * scale, "max": lib.fit_max * scale},
@@ -264,17 +273,15 @@ def _fmt(v: Any, digits: int = 2) -> str:
 def overview(rep: SetReport) -> list[tuple[str, str]]:
     """``(label, value)`` rows summarizing one set."""
     lib, m = rep.library, rep.library.manifest
+    unit = "mrad" if m.space.is_joint else "mm"
     g = lib.goals
     rows = [
         ("input", f"{rep.kind} {rep.path}"),
         ("examples", str(len(lib.ids))),
-        ("space / frame", f"{m['space']} / {lib.frame.kind}"),
-        (
-            "fit rows / kernel neighbours / timing",
-            f"{m['fit']['rows']} / {m['fit'].get('kernel_neighbors', 1)} / {m['timing'].get('mode', 'spline')}",
-        ),
+        ("space / frame", f"{m.space.kind} / {lib.frame.kind}"),
+        ("fit rows / kernel neighbours / timing", f"{m.fit.rows} / {m.fit.kernel_neighbors} / {m.timing.mode}"),
         ("common interior knots", str(len(lib.knots) - 12)),
-        ("sample rate (Hz)", f"{float(m['sample_rate_hz']):.1f}"),
+        ("sample rate (Hz)", f"{m.sample_rate_hz:.1f}"),
         (
             "goal range (m)",
             f"x {g[:, 0].min():.2f}..{g[:, 0].max():.2f}, y {g[:, 1].min():.2f}..{g[:, 1].max():.2f}"
@@ -284,8 +291,7 @@ def overview(rep: SetReport) -> list[tuple[str, str]]:
         ("duration (s)", f"{lib.durations.min():.3f}..{lib.durations.max():.3f}"),
         (
             "fit residual RMS, worst max",
-            f"{lib.fit_rms.mean() * 1e3:.3f}, {lib.fit_max.max() * 1e3:.3f} "
-            + ("mrad" if m["space"] == "joint" else "mm"),
+            f"{lib.fit_rms.mean() * 1e3:.3f}, {lib.fit_max.max() * 1e3:.3f} {unit}",
         ),
     ]
     if rep.segmentation is not None:
@@ -325,7 +331,7 @@ def overview(rep: SetReport) -> list[tuple[str, str]]:
         )
     if rep.loo:
         s = {r["method"]: r for r in evaluate.loo_summary(rep.loo)}
-        d = s.get(str(m["default_method"])) or next(iter(s.values()))
+        d = s.get(m.default_method) or next(iter(s.values()))
         key = "landing" if rep.is_throw else "hand RMS"
         val = (
             f"mean {_fmt(d['landing_mean_cm'])}, max {_fmt(d['landing_max_cm'])} cm"
@@ -523,8 +529,6 @@ def render(sets: list[SetReport], bench: Path | None, title: str) -> tuple[str, 
                 )
     if bench is not None:
         brows = _benchmark_rows(bench)
-        from pipeline.benchmark import CELLS, PAPER_CM
-
         hdr = [
             "space",
             "fit",

@@ -7,6 +7,8 @@ Writers build their Arrow schemas with :func:`arrow_schema`; readers check what 
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -91,22 +93,69 @@ def _optional_meta(description: str) -> bool:
     return "absent if" in description
 
 
-def validate_manifest(manifest: dict[str, Any], where: str | Path) -> None:
-    """Check that a library manifest has every key of ``schemas/library.json`` with the right kind of value."""
-    keys = load_schema("library")["manifest"]["keys"]
-    missing = [k for k in keys if k not in manifest]
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+_CHECKS: dict[str, Callable[[object], bool]] = {
+    "string": lambda v: isinstance(v, str),
+    "integer": _is_int,
+    "bool": lambda v: isinstance(v, bool),
+    "float64": _is_number,
+    "float64|null": lambda v: v is None or _is_number(v),
+    "object": lambda v: isinstance(v, dict),
+    "object|null": lambda v: v is None or isinstance(v, dict),
+    "list": lambda v: isinstance(v, list),
+    "list<float64>": lambda v: isinstance(v, list) and all(_is_number(x) for x in v),
+    "list<float64>|null": lambda v: v is None or (isinstance(v, list) and all(_is_number(x) for x in v)),
+    "list<integer>": lambda v: isinstance(v, list) and all(_is_int(x) for x in v),
+    "list<string>": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+}
+
+
+def validate_keys(doc: dict[str, Any], keys: dict[str, Any], where: str | Path, prefix: str = "") -> None:
+    """Check ``doc`` against a schema's ``keys``: every key present with its type, and the
+    ``enum``, ``minimum``, ``maximum``, ``exclusive_minimum``, ``min_items``, ``max_items`` and nested
+    ``keys`` the schema gives. Raises :class:`SchemaError` naming the key."""
+    missing = [prefix + k for k in keys if k not in doc]
     if missing:
         raise SchemaError(f"{where}: missing manifest key(s) {', '.join(missing)}")
-    checks = {
-        "string": lambda v: isinstance(v, str),
-        "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-        "float64": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
-        "float64|null": lambda v: v is None or (isinstance(v, int | float) and not isinstance(v, bool)),
-        "object": lambda v: isinstance(v, dict),
-        "object|null": lambda v: v is None or isinstance(v, dict),
-        "list<float64>": lambda v: isinstance(v, list) and all(isinstance(x, int | float) for x in v),
-        "list<string>": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
-    }
     for key, spec in keys.items():
-        if not checks[spec["type"]](manifest[key]):
-            raise SchemaError(f"{where}: manifest key '{key}' should be {spec['type']}, got {manifest[key]!r}")
+        value, name = doc[key], prefix + key
+        if not _CHECKS[spec["type"]](value):
+            shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+            raise SchemaError(f"{where}: manifest key '{name}' should be {spec['type']}, got {shown}")
+        if value is None:
+            continue
+        if "enum" in spec and value not in spec["enum"]:
+            raise SchemaError(f"{where}: manifest key '{name}' is {value!r}, expected one of {spec['enum']}")
+        _check_range(value, spec, where, name)
+        if "keys" in spec:
+            validate_keys(value, spec["keys"], where, name + ".")
+
+
+def _check_range(value: Any, spec: dict[str, Any], where: str | Path, name: str) -> None:
+    if isinstance(value, list):
+        lo, hi = spec.get("min_items", 0), spec.get("max_items", 1_000_000)
+        if not lo <= len(value) <= hi:
+            raise SchemaError(f"{where}: manifest key '{name}' has {len(value)} items, expected {lo} to {hi}")
+        return
+    if not _is_number(value):
+        return
+    if "minimum" in spec and value < spec["minimum"]:
+        raise SchemaError(f"{where}: manifest key '{name}' is {value}, at least {spec['minimum']} expected")
+    if "maximum" in spec and value > spec["maximum"]:
+        raise SchemaError(f"{where}: manifest key '{name}' is {value}, at most {spec['maximum']} expected")
+    if "exclusive_minimum" in spec and not value > spec["exclusive_minimum"]:
+        raise SchemaError(f"{where}: manifest key '{name}' is {value}, more than {spec['exclusive_minimum']} expected")
+
+
+def validate_manifest(manifest: dict[str, Any], where: str | Path) -> None:
+    """Check a library manifest against ``schemas/library.json``, nested keys, types and ranges included."""
+    if not isinstance(manifest, dict):
+        raise SchemaError(f"{where}: a manifest is a JSON object")
+    validate_keys(manifest, load_schema("library")["manifest"]["keys"], where)

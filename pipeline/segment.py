@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from pipeline.core import ballistics
 from pipeline.core import segmentation as seg
-from pipeline.demonstrations import Demonstrations
+from pipeline.domain.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
 from pipeline.io.tables import make_table, read_dataset
 

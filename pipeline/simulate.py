@@ -9,36 +9,15 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.core.session import SessionOptions, simulate_session
-from pipeline.core.throw_design import ThrowScenario, design_throw
-from pipeline.demonstrations import Demonstrations
+from pipeline.core.throw_design import ThrowScenario
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.designed import simulate_grid
 from pipeline.io import mocap_recording
 from pipeline.io.tables import write_atomic_dir
 
 
-def simulate_grid(spacing: float, scenario: ThrowScenario = ThrowScenario()) -> Demonstrations:
-    """Designed throws for baskets on a regular grid of ``spacing`` m over the scenario's area."""
-    goals = scenario.area_grid(spacing)
-    throws = [design_throw(g, scenario) for g in goals]
-    n = len(throws)
-    return Demonstrations(
-        ids=[f"throw_{i:03d}_x{g[0]:.3f}_y{g[1]:.3f}" for i, g in enumerate(goals)],
-        sources=[f"simulate:ude2007:grid={spacing:g}m"] * n,
-        goals=goals,
-        durations=np.array([t.duration for t in throws]),
-        release_times=np.array([t.release_time for t in throws]),
-        outcomes=["designed"] * n,
-        miss_distances=np.zeros(n),
-        times=[t.t for t in throws],
-        positions=[t.position for t in throws],
-        velocities=[t.velocity for t in throws],
-        goal_names=["basket_x", "basket_y"],
-        goal_units=["m", "m"],
-        goal_height=scenario.basket_height,
-        base_xy=scenario.base_xy,
-    )
-
-
 def run(spacing: float, out: Path) -> Demonstrations:
+    """Write the designed demonstrations of a grid of ``spacing`` m to ``out``."""
     demos = simulate_grid(spacing)
     demos.write(out)
     return demos

@@ -1,8 +1,8 @@
-"""``pipeline synthesize``: a movement for a new goal from a library (paper §III-B, §III-C).
+"""``pipeline synthesize``: movements for new goals from a library, written as MCAP (or as one table).
 
-Regression gives the spline coefficients on normalized time, the timing function the duration T
-and release time t_r; the knots are scaled by T (eq. 12), and the movement is turned from the
-library frame back into ``world``.
+The synthesis is :mod:`pipeline.domain.synthesis`; this stage reads goals, writes one MCAP file per
+goal (topics in ``schemas/synthesized.json``) and, for a goals file, the index table of
+``schemas/synthesis_index.json`` saying which file holds which goal and why a goal was refused.
 """
 
 from __future__ import annotations
@@ -13,211 +13,29 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+import pyarrow as pa
+from numpy.typing import NDArray
 
-from pipeline.build import Library
 from pipeline.core import ballistics
-from pipeline.core.bspline import design_matrix, evaluate, retime
-from pipeline.core.regression import SynthesisError
+from pipeline.core.kinematics import Arm
+from pipeline.domain.library import Library
+from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement, synthesize_many
 from pipeline.io import mcap_writer as mw
+from pipeline.io.tables import make_table, write_atomic_dir, write_table_atomic
+from pipeline.progress import Progress, no_progress
 
 FRAME_ID = "world"
-
-
-@dataclass(frozen=True)
-class SynthesizedMovement:
-    """A movement for one goal.
-
-    Attributes:
-        goal: ``(m,)`` query goal.
-        method: regression method.
-        knots: normalized knot vector K_L (the re-timed one is ``knots * duration``).
-        coefficients: ``(N, D)`` in the library frame.
-        duration: T, s.
-        release_time: t_r, s, or ``None``.
-        yaw: heading of the library frame, rad (0 for ``world``).
-        contributors: ``(example_id, weight)`` with non-zero weight, largest first.
-        extrapolated: the goal lies outside the bounding box of the examples' goals.
-    """
-
-    goal: NDArray[np.float64]
-    method: str
-    knots: NDArray[np.float64]
-    coefficients: NDArray[np.float64]
-    duration: float
-    release_time: float | None
-    yaw: float
-    contributors: tuple[tuple[str, float], ...]
-    extrapolated: bool
-    library: Library
-
-    def state(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Position ``(n, D)`` and velocity ``(n, D)`` (per second) in ``world`` at times ``t`` in [0, T]."""
-        tt = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
-        k = retime(self.knots, self.duration)
-        p = evaluate(self.coefficients, k, tt)
-        v = evaluate(self.coefficients, k, tt, nu=1)
-        wp, wv = self.library.frame.to_world(p, v, self.yaw)
-        assert wv is not None
-        return wp, wv
-
-    def sample_times(self, rate_hz: float) -> NDArray[np.float64]:
-        """Sample times over [0, T] at ``rate_hz``, on a grid that contains the release time exactly."""
-        dt = 1.0 / rate_hz
-        anchor = self.release_time if self.release_time is not None else 0.0
-        k0 = -int(np.floor(anchor / dt + 1e-9))
-        k1 = int(np.floor((self.duration - anchor) / dt + 1e-9))
-        return np.asarray(anchor + dt * np.arange(k0, k1 + 1), dtype=np.float64)
-
-    def describe(self) -> str:
-        """One line for people: timing and, for a throw, where the ball is predicted to land."""
-        text = f"{self.method}, T = {self.duration:.3f} s"
-        if self.release_time is None:
-            return text
-        text += f", release at {self.release_time:.3f} s"
-        height = self.library.manifest["goal_height_m"]
-        if height is not None:
-            p, v = self.release_state()
-            if self.library.manifest["space"] == "joint":
-                arm = library_arm(self.library)
-                p, v = arm.fk(p)[0], arm.hand_velocity(p, v)[0]
-            gx, gy = self.library.frame.goal_xy
-            err = ballistics.landing_error(p, v, [self.goal[gx], self.goal[gy]], height)[0]
-            text += f" at {np.linalg.norm(v):.2f} m/s, predicted landing {err * 1000:.1f} mm from the goal"
-        if self.library.manifest["space"] == "joint":
-            lim = self.limit_use()
-            text += f", joint speed up to {lim.worst_speed_ratio:.2f}x its limit"
-            if lim.exceeded:
-                text += f" ({len(lim.exceeded)} joint limit(s) exceeded: {lim.exceeded[0]}" + (
-                    ", ...)" if len(lim.exceeded) > 1 else ")"
-                )
-        return text + (" (extrapolated)" if self.extrapolated else "")
-
-    def limit_use(self, rate_hz: float = 500.0) -> Any:
-        """Joint-space movement: :class:`~pipeline.core.kinematics.LimitUse` of the re-timed joints."""
-        from pipeline.core.kinematics import limit_use
-
-        arm = library_arm(self.library)
-        t = self.sample_times(rate_hz)
-        _, qd = self.state(t)
-        acc = self.library.manifest["robot"].get("acceleration_limits")
-        return limit_use(t, qd, arm.joint_names, arm.velocity_limit, None if acc is None else np.asarray(acc))
-
-    def release_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        if self.release_time is None:
-            raise SynthesisError("this library's movements have no release time")
-        p, v = self.state([self.release_time])
-        return p[0], v[0]
-
-
-def synthesize(library: Library, goals: ArrayLike, method: str | None = None) -> list[SynthesizedMovement]:
-    """One movement per goal ``(g, m)``."""
-    method = method or str(library.manifest["default_method"])
-    q = np.atleast_2d(np.asarray(goals, dtype=np.float64))
-    coeffs, weights = library.regressor.solve(q, method)
-    durations, release = timing(library, q, method, weights)
-    yaw = library.frame.yaw(q)
-    lo, hi = library.goals.min(axis=0), library.goals.max(axis=0)
-    out = []
-    for g in range(len(q)):
-        order = np.argsort(-weights[g], kind="stable")
-        contrib = tuple((library.ids[i], float(weights[g, i])) for i in order if weights[g, i] > 0)
-        out.append(
-            SynthesizedMovement(
-                goal=q[g],
-                method=method,
-                knots=library.knots,
-                coefficients=coeffs[g],
-                duration=float(durations[g]),
-                release_time=None if release is None else float(release[g]),
-                yaw=float(yaw[g]),
-                contributors=contrib,
-                extrapolated=bool(np.any(q[g] < lo - 1e-9) or np.any(q[g] > hi + 1e-9)),
-                library=library,
-            )
-        )
-    return out
-
-
-def timing(
-    library: Library, goals: NDArray[np.float64], method: str, weights: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Duration ``(g,)`` and release time ``(g,)`` (or ``None``): the timing function (eq. 11), or the
-    local model of the library's ``local`` timing mode, or for ``nearest`` the nearest example's own.
-    Raises :class:`SynthesisError` where the predicted duration is implausible (see :func:`plausible_durations`)."""
-    durations, release = timing_values(library, goals, method, weights)
-    bad = np.nonzero(~plausible_durations(library, durations))[0]
-    if bad.size:
-        lo, hi = float(library.durations.min()), float(library.durations.max())
-        raise SynthesisError(
-            f"goal {goals[bad[0]].tolist()}: the timing function predicts a duration of {durations[bad[0]]:.4g} s, "
-            f"more than {DURATION_FACTOR:g}x outside the examples' {lo:.3f}..{hi:.3f} s; "
-            "the goal is too far outside the examples"
-        )
-    return durations, None if release is None else np.clip(release, 0.0, durations)
-
-
-DURATION_FACTOR = 2.0
-"""A synthesized duration must lie within this factor of the examples' shortest and longest."""
-
-
-def plausible_durations(library: Library, durations: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """``(g,)`` True where a predicted duration lies in ``[min / f, max * f]`` of the examples' durations
-    (``f`` = :data:`DURATION_FACTOR`): far outside the examples a timing model extrapolates wildly."""
-    lo, hi = float(library.durations.min()), float(library.durations.max())
-    d = np.asarray(durations, dtype=np.float64)
-    return np.asarray((d >= lo / DURATION_FACTOR) & (d <= hi * DURATION_FACTOR))
-
-
-def timing_values(
-    library: Library, goals: NDArray[np.float64], method: str, weights: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """What :func:`timing` predicts, unchecked and unclipped (for maps over the goal area)."""
-    if method == "nearest":
-        near = np.argmax(weights, axis=1)
-        return library.durations[near], (library.release_times[near] if library.has_release else None)
-    if library.manifest["timing"].get("mode") == "local":
-        cols = [library.durations] + ([library.release_times] if library.has_release else [])
-        values = library.regressor.local_values(goals, weights, np.column_stack(cols), method)
-    else:
-        values = library.timing(goals)
-    return values[:, 0], (values[:, 1] if library.has_release else None)
-
-
-def release_states(
-    library: Library, goals: ArrayLike, method: str | None = None
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Vectorized release state for many goals: ``T (g,)``, ``t_r (g,)``, position and velocity ``(g, D)`` in world."""
-    method = method or str(library.manifest["default_method"])
-    q = np.atleast_2d(np.asarray(goals, dtype=np.float64))
-    coeffs, weights = library.regressor.solve(q, method)
-    durations, release = timing(library, q, method, weights)
-    if release is None:
-        raise SynthesisError("this library's movements have no release time")
-    s = np.clip(release / durations, 0.0, 1.0)
-    b0 = design_matrix(s, library.knots).toarray()
-    b1 = design_matrix(s, library.knots, nu=1).toarray()
-    p = np.einsum("gk,gkd->gd", b0, coeffs)
-    v = np.einsum("gk,gkd->gd", b1, coeffs) / durations[:, None]
-    wp, wv = library.frame.to_world(p, v, library.frame.yaw(q))
-    assert wv is not None
-    return durations, release, wp, wv
+INDEX = "synthesis_index"
 
 
 def _goal_height(library: Library) -> float:
-    joint = library.manifest["space"] == "joint"
-    if not joint and (library.manifest["space"] != "cartesian" or len(library.manifest["position_names"]) != 3):
+    m = library.manifest
+    if not m.space.is_joint and len(m.position_names) != 3:
         raise SynthesisError(
-            f"{library.manifest['source']}: MCAP output needs a Cartesian (x, y, z) or a retargeted joint-space "
-            f"library, this one is '{library.manifest['space']}' with "
-            f"{len(library.manifest['position_names'])} dimensions"
+            f"{m.source_name}: MCAP output needs a Cartesian (x, y, z) or a joint-space library, this one has "
+            f"{len(m.position_names)} dimensions"
         )
-    if joint and library.manifest.get("robot") is None:
-        raise SynthesisError(
-            f"{library.manifest['source']}: a joint-space library without its arm cannot give the hand"
-        )
-    height = library.manifest["goal_height_m"]
-    return float(height) if height is not None else 0.0
+    return float(m.goal_height) if m.goal_height is not None else 0.0
 
 
 def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> Path:
@@ -229,20 +47,16 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
     """
     lib = movement.library
     height = _goal_height(lib)
-    rate = float(lib.manifest["sample_rate_hz"])
+    rate = lib.manifest.sample_rate_hz
     t = movement.sample_times(rate)
     ns = np.round(t * 1e9).astype(np.int64)
-    arm = None
-    if lib.manifest["space"] == "joint":
-        arm = library_arm(lib)
-        q, qd = movement.state(t)
-        pos, vel = arm.fk(q), arm.hand_velocity(q, qd)
-    else:
-        pos, vel = movement.state(t)
-    goal3 = np.array([movement.goal[lib.frame.goal_xy[0]], movement.goal[lib.frame.goal_xy[1]], height])
+    q, qd = movement.state(t)
+    pos, vel = lib.manifest.space.hand(q, qd)
+    arm = lib.manifest.space.arm() if lib.manifest.space.is_joint else None
+    goal3 = np.array([*movement.goal_xy(), height])
     meta: dict[str, str] = {
         "goal": json.dumps(movement.goal.tolist()),
-        "goal_names": json.dumps(lib.manifest["goal_names"]),
+        "goal_names": json.dumps(list(lib.manifest.goal_names)),
         "method": movement.method,
         "library": library_name,
         "duration_s": repr(movement.duration),
@@ -262,9 +76,7 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
         if arm is not None:
             _write_arm(w, arm, q, qd, ns)
         if movement.release_time is not None:
-            p_r, v_r = movement.release_state()
-            if arm is not None:
-                p_r, v_r = arm.fk(p_r)[0], arm.hand_velocity(p_r, v_r)[0]
+            p_r, v_r = movement.hand_release()
             t_r_ns = int(np.round(movement.release_time * 1e9))
             ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
             w.write(ch_rel, mw.point_stamped(t_r_ns, FRAME_ID, p_r), t_r_ns)
@@ -285,7 +97,7 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
 
 
 def _write_arm(
-    w: mw.Ros2McapWriter, arm: Any, q: NDArray[np.float64], qd: NDArray[np.float64], ns: NDArray[np.int64]
+    w: mw.Ros2McapWriter, arm: Arm, q: NDArray[np.float64], qd: NDArray[np.float64], ns: NDArray[np.int64]
 ) -> None:
     """Joint states, the arm's TF tree (``world -> base_link`` static, links from forward kinematics) and its URDF."""
     T = mw.TYPESTORE.types
@@ -333,71 +145,161 @@ def parse_goal(text: str, dims: int) -> NDArray[np.float64]:
         raise SynthesisError(f"goal '{text}' is not a comma-separated list of numbers") from exc
     if values.size != dims:
         raise SynthesisError(f"goal '{text}' has {values.size} values, the library's goals have {dims}")
+    if not np.all(np.isfinite(values)):
+        raise SynthesisError(f"goal '{text}': coordinates must be finite numbers")
     return values
 
 
-def read_goals(path: Path, dims: int) -> NDArray[np.float64]:
-    """Goals from a CSV/whitespace text file, one goal per line (``#`` comments and a header line allowed)."""
-    rows: list[list[float]] = []
+@dataclass(frozen=True)
+class GoalsFile:
+    """The goals of a text file: ``goals (g, m)`` (NaN rows where a line is not a goal), the ``lines``
+    they are on, and ``errors`` (``""`` for a good line)."""
+
+    goals: NDArray[np.float64]
+    lines: tuple[int, ...]
+    errors: tuple[str, ...]
+
+
+MAX_GOALS = 10_000_000
+
+
+def read_goals(path: Path, dims: int) -> GoalsFile:
+    """Goals from a CSV/whitespace text file, one goal per line (``#`` comments and a header line allowed);
+    a line that is not a goal is kept as an error, so that every other goal can still be synthesized."""
     try:
-        lines = Path(path).read_text().splitlines()
+        text = Path(path).read_bytes().decode("utf-8")
     except OSError as exc:
         raise SynthesisError(f"{path}: cannot read goals ({exc.strerror})") from exc
-    for no, line in enumerate(lines, 1):
-        text = line.split("#", 1)[0].strip()
-        if not text:
+    except UnicodeDecodeError:
+        raise SynthesisError(f"{path}: not UTF-8 text") from None
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    errors: list[str] = []
+    for no, line in enumerate(text.splitlines(), 1):
+        body = line.split("#", 1)[0].strip()
+        if not body:
             continue
-        parts = [p for p in text.replace(",", " ").split() if p]
+        parts = body.replace(",", " ").split()
         try:
             row = [float(p) for p in parts]
         except ValueError:
             if not rows and no == 1:
                 continue  # a header line
-            raise SynthesisError(f"{path}:{no}: '{line.strip()}' is not a list of numbers") from None
-        if len(row) != dims:
-            raise SynthesisError(f"{path}:{no}: {len(row)} values, the library's goals have {dims}")
-        rows.append(row)
+            rows.append([np.nan] * dims)
+            lines.append(no)
+            errors.append(f"{path}:{no}: '{body[:40]}' is not a list of numbers")
+            continue
+        ok = len(row) == dims and all(np.isfinite(row))
+        rows.append(row if ok else [np.nan] * dims)
+        lines.append(no)
+        errors.append("" if ok else f"{path}:{no}: {len(row)} finite values expected {dims}" if len(row) != dims
+                      else f"{path}:{no}: coordinates must be finite numbers")  # fmt: skip
+        if len(rows) > MAX_GOALS:
+            raise SynthesisError(f"{path}: more than {MAX_GOALS} goals")
     if not rows:
         raise SynthesisError(f"{path}: no goals in the file")
-    return np.array(rows)
+    return GoalsFile(np.array(rows, dtype=np.float64).reshape(-1, dims), tuple(lines), tuple(errors))
 
 
-def run(
-    library_path: Path, goals: NDArray[np.float64], out: Path, method: str | None, many: bool
-) -> list[tuple[Path, SynthesizedMovement]]:
-    """Synthesize and write: one file at ``out``, or (``many``) one file per goal in folder ``out``."""
+@dataclass(frozen=True)
+class BatchResult:
+    """What a goals file gave: the batch, the index table and the refused or invalid lines."""
+
+    batch: Batch
+    index: pa.Table
+    refused: tuple[str, ...]
+    written: int
+
+
+def index_table(
+    batch: Batch, goals: GoalsFile, files: list[str | None], library_path: Path
+) -> tuple[pa.Table, tuple[str, ...]]:
+    """The table of ``schemas/synthesis_index.json`` and a line per refused or invalid goal."""
+    status = np.where(batch.ok, "ok", "refused")
+    reasons = list(batch.reasons)
+    for k, err in enumerate(goals.errors):
+        if err:
+            status[k], reasons[k] = "invalid", err
+    p, v = batch.release
+    land, err_m = batch.landing, batch.landing_error
+
+    def vec(a: NDArray[np.float64]) -> list[list[float] | None]:
+        return [row.tolist() if np.all(np.isfinite(row)) else None for row in a]
+
+    def num(a: NDArray[np.float64]) -> list[float | None]:
+        return [float(x) if np.isfinite(x) else None for x in a]
+
+    cols = {
+        "file": files,
+        "line": list(goals.lines),
+        "goal": goals.goals.tolist(),
+        "status": status.tolist(),
+        "reason": reasons,
+        "duration_s": num(batch.durations),
+        "release_time_s": num(batch.release_times),
+        "release_position": vec(p),
+        "release_velocity": vec(v),
+        "predicted_landing": vec(land),
+        "landing_error_m": num(err_m),
+    }
+    meta = {"library": str(library_path), "method": batch.method}
+    table = make_table(INDEX, "index", cols, meta)
+    refused = tuple(f"line {ln}: {r}" if st == "refused" else r
+                    for ln, r, st in zip(goals.lines, reasons, status, strict=True) if st != "ok")  # fmt: skip
+    return table, refused
+
+
+def index_csv(table: pa.Table, goal_names: tuple[str, ...]) -> str:
+    """``index.parquet`` as CSV, with every vector column split into one column per component."""
+    df = table.to_pandas()
+    split = {"goal": [f"goal_{n}" for n in goal_names], "release_position": ["release_x_m", "release_y_m",
+             "release_z_m"], "release_velocity": ["release_vx_m_s", "release_vy_m_s", "release_vz_m_s"],
+             "predicted_landing": ["landing_x_m", "landing_y_m"]}  # fmt: skip
+    out = df[["file", "line"]].copy()
+    for col in df.columns[2:]:
+        if col in split:
+            for k, name in enumerate(split[col]):
+                out[name] = [None if v is None else v[k] for v in df[col]]
+        else:
+            out[col] = df[col]
+    return str(out.to_csv(index=False))
+
+
+def run_one(library_path: Path, goal: NDArray[np.float64], out: Path, method: str | None) -> SynthesizedMovement:
+    """Synthesize one goal and write it to ``out`` (an error if the goal is refused)."""
     library = Library.load(library_path)
-    movements = synthesize(library, goals, method)
-    if not many:
-        return [(write_mcap(movements[0], out, str(library_path)), movements[0])]
-    out.mkdir(parents=True, exist_ok=True)
-    return [(write_mcap(m, out / f"throw_{i:04d}.mcap", str(library_path)), m) for i, m in enumerate(movements)]
+    batch = synthesize_many(library, goal[None], method)
+    movement = batch.movement(0)
+    write_mcap(movement, out, str(library_path))
+    return movement
 
 
-def library_arm(library: Library) -> Any:
-    """The arm of a joint-space library (from the URDF text its manifest carries)."""
-    from pipeline.core.kinematics import Arm
+def run_many(
+    library_path: Path,
+    goals_path: Path,
+    out: Path | None,
+    method: str | None,
+    table_out: Path | None = None,
+    progress: Progress = no_progress,
+) -> BatchResult:
+    """Synthesize every goal of a goals file: one MCAP per good goal plus ``index.parquet`` and ``index.csv``
+    in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``."""
+    library = Library.load(library_path)
+    goals = read_goals(goals_path, len(library.manifest.goal_names))
+    batch = synthesize_many(library, goals.goals, method)
+    good = [k for k in range(len(batch)) if batch.ok[k]]
+    files: list[str | None] = [f"throw_{k:05d}.mcap" if batch.ok[k] and out is not None else None
+                               for k in range(len(batch))]  # fmt: skip
+    table, refused = index_table(batch, goals, files, library_path)
+    if out is not None:
 
-    robot = library.manifest.get("robot")
-    if robot is None:
-        raise SynthesisError(f"{library.manifest['source']}: a Cartesian library has no arm")
-    return Arm.from_text(
-        robot["urdf_text"],
-        robot["ee_frame"],
-        robot["base"],
-        robot["yaw"],
-        inverted=robot["inverted"],
-        where=f"{library.manifest['source']} (robot URDF)",
-    )
+        def fill(tmp: Path) -> None:
+            for k in progress(good, "synthesize", len(good)):
+                write_mcap(batch.movement(k), tmp / str(files[k]), str(library_path))
+            write_table_atomic(table, tmp / "index.parquet", INDEX, "index")
+            (tmp / "index.csv").write_text(index_csv(table, library.manifest.goal_names))
 
-
-def hand_release_states(
-    library: Library, goals: ArrayLike, method: str | None = None
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Hand position and velocity ``(g, 3)`` in world at the synthesized release, for either space
-    (joint space: forward kinematics and Jacobian of the synthesized joints)."""
-    _, _, p, v = release_states(library, goals, method)
-    if library.manifest["space"] == "cartesian":
-        return p, v
-    arm = library_arm(library)
-    return arm.fk(p), arm.hand_velocity(p, v)
+        write_atomic_dir(out, fill)
+    if table_out is not None:
+        write_table_atomic(table, table_out, INDEX, "index")
+    return BatchResult(batch, table, refused, len(good) if out is not None else 0)

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.build import BuildOptions, Library, build_library
-from pipeline.demonstrations import Demonstrations
-from pipeline.simulate import simulate_grid
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.designed import simulate_grid
+from pipeline.domain.library import BuildOptions, Library
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -26,7 +26,7 @@ def demos_05m() -> Demonstrations:
 
 @pytest.fixture(scope="session")
 def library_05m(demos_05m: Demonstrations) -> Library:
-    return build_library(demos_05m, BuildOptions(), source="grid 0.5 m")
+    return Library.build(demos_05m, BuildOptions())
 
 
 @pytest.fixture(scope="session")

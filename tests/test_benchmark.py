@@ -2,7 +2,8 @@ import json
 
 import numpy as np
 
-from pipeline.benchmark import CELLS, PAPER_CARTESIAN_CM, merge_bench, speed, tables_markdown, ude2007
+from pipeline.benchmark import merge_bench, speed, tables_markdown, ude2007
+from pipeline.domain.paper import CELLS, PAPER_CARTESIAN_CM
 
 
 def test_small_protocol_run_writes_tables_and_figures(tmp_path):

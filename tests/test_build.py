@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from pipeline.build import BuildError, BuildOptions, Library, build_library
 from pipeline.core.regression import SynthesisError
-from pipeline.demonstrations import Demonstrations
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.library import BuildError, BuildOptions, Library
 from pipeline.io.tables import DatasetError
 
 
@@ -28,25 +28,25 @@ def test_library_round_trip(tmp_path, library_05m):
     assert np.array_equal(back.regressor.solve(q)[0], library_05m.regressor.solve(q)[0])
     assert np.allclose(back.timing(q), library_05m.timing(q))
     m = back.manifest
-    assert m["fit"]["converged"] and m["fit"]["max_error"] <= m["fit"]["knot_tolerance"]
-    assert m["n_examples"] == 45 and m["sample_rate_hz"] == pytest.approx(500.0)
+    assert m.fit.converged and m.fit.max_error <= m.fit.knot_tolerance
+    assert m.provenance.n_examples == 45 and m.sample_rate_hz == pytest.approx(500.0)
     assert back.fit_max.max() < 1e-3
 
 
 def test_bad_demonstrations(demos_1m):
     with pytest.raises(BuildError, match="a library needs at least 2 examples, got 1"):
-        build_library(_subset(demos_1m, [0]))
+        Library.build(_subset(demos_1m, [0]))
     dup = _subset(demos_1m, [0, 1, 2], goals=demos_1m.goals[[0, 1, 1]])
     with pytest.raises(SynthesisError, match="duplicate goals: examples '.*' and '.*' both have goal"):
-        build_library(dup)
+        Library.build(dup)
     with pytest.raises(BuildError, match="no velocities in the samples; use --fit pos"):
-        build_library(_subset(demos_1m, [0, 1, 2], velocities=None))
+        Library.build(_subset(demos_1m, [0, 1, 2], velocities=None))
     with pytest.raises(BuildError, match="no thrower base is known for the goal_facing frame"):
-        build_library(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="goal_facing"))
-    assert build_library(_subset(demos_1m, [0, 1, 2], base_xy=None)).frame.kind == "world"  # auto
+        Library.build(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="goal_facing"))
+    assert Library.build(_subset(demos_1m, [0, 1, 2], base_xy=None)).frame.kind == "world"  # auto
     with pytest.raises(BuildError, match="unknown fit 'acc'; choose one of pos, pos\\+vel"):
-        build_library(demos_1m, BuildOptions(fit="acc"))
-    lib = build_library(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="world", fit="pos"))
+        Library.build(demos_1m, BuildOptions(fit="acc"))
+    lib = Library.build(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="world", fit="pos"))
     assert lib.frame.kind == "world"
 
 

@@ -34,8 +34,10 @@ def test_simulate_build_synthesize(tmp_path):
     goals = tmp_path / "goals.txt"
     goals.write_text("2.0,0.5\n4.0,1.5\n")
     res = _run("synthesize", lib, "--goals", goals, "--out", tmp_path / "many")
-    assert res.exit_code == 0
-    assert sorted(p.name for p in (tmp_path / "many").iterdir()) == ["throw_0000.mcap", "throw_0001.mcap"]
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (tmp_path / "many").iterdir()) == [
+        "index.csv", "index.parquet", "throw_00000.mcap", "throw_00001.mcap"
+    ]  # fmt: skip
 
 
 def test_errors_are_one_line_nonzero_and_leave_nothing(tmp_path):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pipeline.demonstrations import Demonstrations
+from pipeline.domain.demonstrations import Demonstrations
 from pipeline.io.tables import DatasetError
 
 

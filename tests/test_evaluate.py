@@ -7,8 +7,8 @@ import pytest
 
 from pipeline.benchmark import evaluate_library
 from pipeline.core.throw_design import ThrowScenario
-from pipeline.evaluate import coverage, leave_one_out, loo_summary
-from pipeline.synthesize import synthesize
+from pipeline.domain.evaluation import coverage, leave_one_out, loo_summary
+from pipeline.domain.synthesis import synthesize
 
 
 def test_library_without_an_example_never_uses_it(library_05m):
@@ -37,9 +37,9 @@ def test_leave_one_out_agrees_with_the_benchmark_in_order_of_magnitude(library_0
 
 
 def test_refit_folds_rebuild_the_knots(demos_1m):
-    from pipeline.build import BuildOptions, build_library
+    from pipeline.domain.library import BuildOptions, Library
 
-    lib = build_library(demos_1m, BuildOptions())
+    lib = Library.build(demos_1m, BuildOptions())
     shared = leave_one_out(lib, methods=("linear",))
     refit = leave_one_out(lib, demos_1m, methods=("linear",))
     assert [r.example_id for r in refit] == list(lib.ids)

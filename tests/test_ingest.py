@@ -12,8 +12,12 @@ from click.testing import CliRunner
 from pipeline.cli import cli
 from pipeline.core.session import SessionOptions, simulate_session
 from pipeline.core.throw_design import ThrowScenario
-from pipeline.ingest import IngestError, TopicMap, ingest_file, run
+from pipeline.ingest import IngestError, run
+from pipeline.io.topic_map import TopicMapError
+from pipeline.io.tracks import TrackError
 from pipeline.io import mocap_recording
+from pipeline.io.topic_map import TopicMap
+from pipeline.io.tracks import read_recording
 
 from .conftest import SHARED
 
@@ -35,7 +39,7 @@ def session():
 def test_mocap_session_round_trip_resolves_tf_into_world(tmp_path, session, fmt):
     path = tmp_path / f"s.{fmt}"
     (mocap_recording.write_mcap if fmt == "mcap" else mocap_recording.write_bag)(session, path)
-    rec = ingest_file(path, MAP)
+    rec = read_recording(path, MAP)
     assert rec.messages_read == rec.messages_used  # every message used: hand/ball TF, static TF, basket
     seen = np.isfinite(session.hand[:, 0])
     hand = rec.positions["hand"]
@@ -85,7 +89,7 @@ def test_pose_stamped_mcap_from_mcap_ros2_writer_with_zero_stamps(tmp_path):
         w.write_message("/other", schema, msg, log_time=10**9, publish_time=0)
         w.finish()
     tm = TopicMap.from_dict({"hand": {"topic": "/vicon/hand/hand"}})
-    rec = ingest_file(path, tm)
+    rec = read_recording(path, tm)
     assert rec.time_sources["hand"] == {"source": "log", "reason": "all header stamps are zero"}
     assert np.allclose(rec.positions["hand"]["t_s"], (10_000_000 * np.arange(50) + 5) / 1e9)
     assert np.allclose(rec.positions["hand"]["position"][:, 0], 0.01 * np.arange(50))
@@ -108,32 +112,32 @@ def test_rosbag2_sqlite_folder(tmp_path):
                 point=T["geometry_msgs/msg/Point"](x=float(k), y=1.0, z=2.0),
             )
             w.write(conn, 100 * 10**9 + k * 8_333_333 + 1000, ts.serialize_cdr(msg, "geometry_msgs/msg/PointStamped"))
-    rec = ingest_file(bag, TopicMap.from_dict({"hand": {"topic": "/hand"}}))
+    rec = read_recording(bag, TopicMap.from_dict({"hand": {"topic": "/hand"}}))
     assert rec.format == "rosbag2" and len(rec.positions["hand"]["t_s"]) == 20
     assert rec.positions["hand"]["t_s"][1] == pytest.approx(100 + 8_333_333e-9)
 
 
 def test_bad_inputs_are_one_line_errors(tmp_path, session):
     path = mocap_recording.write_mcap(session, tmp_path / "s.mcap")
-    with pytest.raises(IngestError, match=r"s.mcap: topic /nope of role hand is not in the file \(topics: "):
-        ingest_file(path, TopicMap.from_dict({"hand": {"topic": "/nope"}}))
-    with pytest.raises(IngestError, match="TF child frame 'mocap/left_hand' of role hand is not in the file"):
-        ingest_file(path, TopicMap.from_dict({"hand": {"topic": "/tf", "child_frame": "mocap/left_hand"}}))
-    with pytest.raises(IngestError, match="TF frame 'mocap/right_hand' never connects to world frame 'map'"):
-        ingest_file(
+    with pytest.raises((IngestError, TrackError, TopicMapError), match=r"s.mcap: topic /nope of role hand is not in the file \(topics: "):
+        read_recording(path, TopicMap.from_dict({"hand": {"topic": "/nope"}}))
+    with pytest.raises((IngestError, TrackError, TopicMapError), match="TF child frame 'mocap/left_hand' of role hand is not in the file"):
+        read_recording(path, TopicMap.from_dict({"hand": {"topic": "/tf", "child_frame": "mocap/left_hand"}}))
+    with pytest.raises((IngestError, TrackError, TopicMapError), match="TF frame 'mocap/right_hand' never connects to world frame 'map'"):
+        read_recording(
             path,
             TopicMap.from_dict({"world_frame": "map", "hand": {"topic": "/tf", "child_frame": "mocap/right_hand"}}),
         )
-    with pytest.raises(IngestError, match="the role \\[hand\\] is required"):
+    with pytest.raises((IngestError, TrackError, TopicMapError), match="the role \\[hand\\] is required"):
         TopicMap.from_dict({"ball": {"topic": "/b"}})
     bad = tmp_path / "bad.toml"
     bad.write_text("[hand\n")
-    with pytest.raises(IngestError, match="bad.toml: not valid TOML"):
+    with pytest.raises((IngestError, TrackError, TopicMapError), match="bad.toml: not valid TOML"):
         TopicMap.load(bad)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises(IngestError, match="cut.mcap: the file is truncated or corrupt"):
-        ingest_file(cut, MAP)
+    with pytest.raises((IngestError, TrackError, TopicMapError), match="cut.mcap: the file is truncated or corrupt"):
+        read_recording(cut, MAP)
     # CLI: one line, non-zero exit, nothing written; --keep-going ingests the good file
     (tmp_path / "map.toml").write_text(mocap_recording.TOPIC_MAP)
     args = ["ingest", str(path), str(cut), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "o")]
@@ -149,7 +153,7 @@ def test_external_tf_chain_through_static_frame(tmp_path):
     tm = TopicMap.from_dict(
         {"hand": {"topic": "/tf", "child_frame": "turtle1"}, "ball": {"topic": "/tf", "child_frame": "carrot"}}
     )
-    rec = ingest_file(EXTERNAL / "bags" / "rosbag.js" / "example-bz2.bag", tm)
+    rec = read_recording(EXTERNAL / "bags" / "rosbag.js" / "example-bz2.bag", tm)
     hand, carrot = rec.positions["hand"], rec.positions["ball"]
     assert len(hand["t_s"]) == len(carrot["t_s"]) == 1344
     # carrot is 1 m ahead of turtle1 along its heading (the static transform)
@@ -160,12 +164,12 @@ def test_external_tf_chain_through_static_frame(tmp_path):
 
 @needs_shared
 def test_external_joint_states_and_zero_stamps():
-    with pytest.raises(IngestError, match="has type sensor_msgs/msg/JointState, which carries no position"):
-        ingest_file(
+    with pytest.raises((IngestError, TrackError, TopicMapError), match="has type sensor_msgs/msg/JointState, which carries no position"):
+        read_recording(
             EXTERNAL / "bags" / "robot_state_publisher" / "joint_states_indexed.bag",
             TopicMap.from_dict({"hand": {"topic": "joint_states"}}),
         )
-    rec = ingest_file(
+    rec = read_recording(
         EXTERNAL / "bags" / "more-dmps" / "C-Shape-1_poses.bag",
         TopicMap.from_dict({"hand": {"topic": "/pose"}}),
     )
@@ -205,7 +209,7 @@ def test_ros1_bag_with_joint_states_and_release_events(tmp_path):
     tm = TopicMap.from_dict(
         {"hand": {"topic": "/ee"}, "joints": {"topic": "/joint_states"}, "release": {"topic": "/release"}}
     )
-    rec = ingest_file(path, tm)
+    rec = read_recording(path, tm)
     assert rec.messages_used == rec.messages_read == 21
     assert rec.joints["names"][0] == [f"joint_{i}" for i in range(1, 8)]
     assert rec.joints["position"][3] == pytest.approx(list(np.arange(7.0) * 3))
@@ -262,7 +266,7 @@ def test_unseen_layout_vicon_style_rosbag2_mcap_at_120hz(tmp_path):
         {"world_frame": "map", "hand": {"topic": "/vicon/right_hand/right_hand"}, "ball": {"topic": "/vicon/ball/ball"},
          "target": {"topic": "/basket"}}
     )  # fmt: skip
-    rec = ingest_file(bag, tm)
+    rec = read_recording(bag, tm)
     assert rec.format == "rosbag2" and rec.messages_used == rec.messages_read
     seen = np.isfinite(s.hand[:, 0])
     assert np.allclose(rec.positions["hand"]["position"], s.hand[seen], atol=1e-12)

@@ -68,7 +68,8 @@ def test_truncated_and_unindexed_files():
 
 
 def test_inspect_json_of_a_file_written_here(tmp_path: Path, library_05m):
-    from pipeline.synthesize import synthesize, write_mcap
+    from pipeline.domain.synthesis import synthesize
+    from pipeline.synthesize import write_mcap
 
     path = write_mcap(synthesize(library_05m, [[3.0, 1.0]])[0], tmp_path / "t.mcap", "lib")
     res = CliRunner().invoke(cli, ["inspect", "--json", str(path)])

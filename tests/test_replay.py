@@ -59,7 +59,8 @@ def timed(batches: list[pa.RecordBatch], component: str) -> tuple[np.ndarray, li
 
 @pytest.fixture(scope="module")
 def synthesized(tmp_path_factory, library_05m):
-    from pipeline.synthesize import synthesize, write_mcap
+    from pipeline.domain.synthesis import synthesize
+    from pipeline.synthesize import write_mcap
 
     d = tmp_path_factory.mktemp("syn")
     movement = synthesize(library_05m, [[3.1, 1.25]])[0]
@@ -77,7 +78,7 @@ def test_rrd_of_a_synthesized_throw_holds_path_release_and_flight_at_the_right_t
     check_entities(ents)
     base = "/world/synthesized/throw"
     t, hand = timed(ents[f"{base}/hand"], "Points3D:positions")
-    n = len(movement.sample_times(float(movement.library.manifest["sample_rate_hz"])))
+    n = len(movement.sample_times(float(movement.library.manifest.sample_rate_hz)))
     assert (
         len(t) == n
         and t[0] == pytest.approx(movement.sample_times(500.0)[0], abs=1e-9)
@@ -91,14 +92,14 @@ def test_rrd_of_a_synthesized_throw_holds_path_release_and_flight_at_the_right_t
     tb, ball = timed(ents[f"{base}/ball"], "Points3D:positions")
     assert tb[0] == pytest.approx(tr[0], abs=1e-6)
     end = np.array(ball[-1][0])
-    height = movement.library.manifest["goal_height_m"]
+    height = movement.library.manifest.goal_height
     assert end[2] == pytest.approx(height, abs=0.03)
     assert np.hypot(*(end[:2] - np.array([3.1, 1.25]))) < 0.03
     assert "/plots/hand_speed/synthesized/throw" in ents and f"{base}/goal" in ents
 
 
 def test_rrd_of_joint_space_demonstrations_has_the_arm_and_joint_plots(tmp_path, demos_1m):
-    from pipeline.retarget import retarget
+    from pipeline.domain.retargeting import retarget
 
     joint, _, _ = retarget(demos_1m)
     joint.write(tmp_path / "j")
@@ -118,10 +119,18 @@ def test_rrd_of_joint_space_demonstrations_has_the_arm_and_joint_plots(tmp_path,
 
 
 def test_rrd_of_a_raw_recording_and_a_library(tmp_path, library_dir):
+    from pipeline.ingest import run as ingest_run
+    from pipeline.io.topic_map import TopicMap
+    from pipeline.segment import SegmentOptions
+    from pipeline.segment import run as segment_run
+
     rec = REPO / "recordings" / "sim" / "session_00.mcap"
-    scene = run(rec, tmp_path / "r.rrd", REPO / "recordings" / "sim" / "topic_map.toml")
+    topic_map = REPO / "recordings" / "sim" / "topic_map.toml"
     truth = json.loads((REPO / "recordings" / "sim" / "truth.json").read_text())
     n_true = len(next(r for r in truth if r["recording"] == "session_00")["throws"])
+    ingest_run([rec], TopicMap.load(topic_map), tmp_path / "ing")
+    segment_run(tmp_path / "ing", tmp_path / "demos", SegmentOptions())
+    scene = run(rec, tmp_path / "r.rrd", topic_map, throws=tmp_path / "demos")
     (group,) = scene.groups
     assert len(scene.groups[group]) == 1 + n_true  # the whole recording and each throw
     ents = read_rrd(tmp_path / "r.rrd")
@@ -138,14 +147,14 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(ReplayError, match="no such file or folder"):
         load_scene(tmp_path / "nope")
     rec = REPO / "recordings" / "sim" / "session_00.mcap"
-    with pytest.raises(ReplayError, match="session_00.mcap: no /synthesized/hand topic; a raw recording needs --map"):
+    with pytest.raises(ReplayError, match="session_00.mcap: a raw recording needs --map"):
         load_scene(rec)
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ReplayError, match="not a recording, ingested, demonstrations or library folder"):
+    with pytest.raises(ReplayError, match="not a recording, ingested, demonstrations, library or report folder"):
         load_scene(tmp_path / "empty")
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
-    with pytest.raises(ReplayError, match="bad.mcap: not a readable MCAP"):
+    with pytest.raises(ReplayError, match="bad.mcap: a raw recording needs --map"):
         load_scene(bad)
     res = CliRunner().invoke(cli, ["replay", str(rec), "--out", str(tmp_path / "x.txt")])
     assert res.exit_code == 2 and "should end in .rrd" in res.output
@@ -180,7 +189,7 @@ def test_rrd_of_a_robot_log_plots_its_joint_states(tmp_path):
             w.write(ch, t, ts.serialize_ros1(pt, "geometry_msgs/msg/PointStamped"))
     (tmp_path / "map.toml").write_text('[hand]\ntopic = "/ee"\n[joints]\ntopic = "/joint_states"\n')
     scene = run(path, tmp_path / "r.rrd", tmp_path / "map.toml")
-    assert scene.kind == "recording" and any("no throws segmented" in n for n in scene.notes)
+    assert scene.kind == "recording" and any("throws not shown: give --throws DEMOS" in n for n in scene.notes)
     ents = read_rrd(tmp_path / "r.rrd")
     (group,) = scene.groups
     t, q = timed(ents[f"/plots/joints/{group}/recording/joint_3"], "Scalars:scalars")

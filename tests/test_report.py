@@ -17,9 +17,9 @@ from pipeline.report import ReportError, ReportOptions, run
 def recorded(tmp_path_factory):
     """A set the project has not seen: segmented from recordings at 200 Hz with misses and gaps."""
     from pipeline.core.session import SessionOptions
-    from pipeline.ingest import TopicMap
     from pipeline.ingest import run as ingest_run
     from pipeline.io import mocap_recording
+    from pipeline.io.topic_map import TopicMap
     from pipeline.segment import SegmentOptions
     from pipeline.segment import run as segment_run
     from pipeline.simulate import simulate_recordings
@@ -39,7 +39,7 @@ def _toml(text):
 
 
 def test_report_of_a_library_and_joint_demonstrations_side_by_side(tmp_path, library_dir, demos_1m):
-    from pipeline.retarget import RetargetOptions
+    from pipeline.domain.retargeting import RetargetOptions
     from pipeline.retarget import run as retarget_run
 
     demos_1m.write(tmp_path / "d")
@@ -79,7 +79,7 @@ def test_leave_one_out_on_an_unseen_recorded_set_needs_no_simulator(tmp_path, re
         (pipeline.core.session, "simulate_session"),
     ):
         monkeypatch.setattr(mod, name, forbidden)
-    from pipeline.build import BuildOptions
+    from pipeline.domain.library import BuildOptions
 
     opts = ReportOptions(build=BuildOptions(kernel_neighbors=3, timing="local"))
     (s,) = run([recorded], tmp_path / "rep", opts)
@@ -94,7 +94,7 @@ def test_leave_one_out_on_an_unseen_recorded_set_needs_no_simulator(tmp_path, re
 
 @pytest.mark.skipif(find_chromium() is None, reason="Chromium is not installed (Debian: apt-get install chromium)")
 def test_report_opens_in_headless_chromium_with_every_figure(tmp_path, recorded):
-    from pipeline.build import BuildOptions
+    from pipeline.domain.library import BuildOptions
 
     run([recorded], tmp_path / "rep", ReportOptions(loo="shared", build=BuildOptions(kernel_neighbors=3)))
     page = tmp_path / "rep" / "index.html"

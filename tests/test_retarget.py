@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.demonstrations import Demonstrations
-from pipeline.retarget import RetargetError, RetargetOptions, retarget, run
-from pipeline.synthesize import library_arm
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.retargeting import RetargetError, RetargetOptions, retarget
+from pipeline.retarget import run
 
 
 def test_retarget_residual_continuity_and_achieved_goals(tmp_path, demos_1m):
@@ -20,23 +20,23 @@ def test_retarget_residual_continuity_and_achieved_goals(tmp_path, demos_1m):
     assert np.allclose(arm.fk(joint.positions[3]), demos_1m.positions[3], atol=1e-4)
     # the robot's own movement sends the ball close to the designed goal
     assert np.max(np.linalg.norm(joint.goals - demos_1m.goals, axis=1)) < 0.03
-    assert joint.space == "joint" and joint.position_units == ["rad"] * 7
+    assert joint.space.is_joint and joint.position_units == ["rad"] * 7
     run_dir = tmp_path / "j"
     demos_1m.write(tmp_path / "d")
     run(tmp_path / "d", run_dir, RetargetOptions())
     back = Demonstrations.read(run_dir)
-    assert back.robot is not None and back.robot["ee_frame"] == "hand"
+    assert back.space.robot is not None and back.space.robot.ee_frame == "hand"
     assert "worst IK residual" in (run_dir / "report.md").read_text()
 
 
 def test_joint_library_carries_its_arm(demos_1m):
-    from pipeline.build import BuildOptions, build_library
+    from pipeline.domain.library import BuildOptions, Library
 
     joint, _, arm = retarget(demos_1m)
-    lib = build_library(joint, BuildOptions(fit="pos"))
+    lib = Library.build(joint, BuildOptions(fit="pos"))
     assert lib.frame.kind == "goal_facing" and lib.frame.joint_axis_z == -1.0  # the first joint is vertical
-    assert lib.manifest["robot"]["urdf_text"].startswith("<?xml")
-    again = library_arm(lib)
+    assert lib.manifest.space.robot is not None and lib.manifest.space.robot.urdf_text.startswith("<?xml")
+    again = lib.manifest.space.arm()
     q = joint.positions[0][100]
     assert np.allclose(again.fk(q), arm.fk(q))
 
@@ -69,12 +69,13 @@ def test_joint_space_mcap_fk_of_joint_states_reproduces_the_hand(tmp_path, demos
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from pipeline.build import BuildOptions, build_library
     from pipeline.core.kinematics import Arm
-    from pipeline.synthesize import synthesize, write_mcap
+    from pipeline.domain.library import BuildOptions, Library
+    from pipeline.domain.synthesis import synthesize
+    from pipeline.synthesize import write_mcap
 
     joint, _, arm = retarget(demos_1m)
-    lib = build_library(joint, BuildOptions(fit="pos"))
+    lib = Library.build(joint, BuildOptions(fit="pos"))
     path = write_mcap(synthesize(lib, [[3.2, 1.1]])[0], tmp_path / "j.mcap", "lib")
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])

@@ -7,9 +7,9 @@ import pytest
 
 from pipeline.core.session import SessionOptions, simulate_session
 from pipeline.core.throw_design import ThrowScenario
-from pipeline.demonstrations import Demonstrations
-from pipeline.ingest import TopicMap
+from pipeline.domain.demonstrations import Demonstrations
 from pipeline.ingest import run as ingest_run
+from pipeline.io.topic_map import TopicMap
 from pipeline.segment import SegmentError, SegmentOptions, SegmentReport, compare_truth, segment, segment_recording
 from pipeline.simulate import simulate_recordings
 
@@ -54,18 +54,18 @@ def test_unseen_rates_rest_and_misses_relabeled(tmp_path):
 
 
 def test_library_from_segmented_recordings_lands_near_goals(tmp_path):
-    from pipeline.build import BuildOptions, build_library
     from pipeline.core.ballistics import landing_error
-    from pipeline.synthesize import release_states
+    from pipeline.domain.library import BuildOptions, Library
+    from pipeline.domain.synthesis import synthesize_many
 
     opts = SessionOptions(rate_hz=250.0)
     recs = simulate_recordings(0.5, tmp_path / "rec", throws_per_file=15, options=opts, formats=("mcap",))
     ingest_run(recs, MAP, tmp_path / "ing")
     demos, _ = segment(tmp_path / "ing")
-    lib = build_library(demos, BuildOptions(kernel_neighbors=3, timing="local"))
+    lib = Library.build(demos, BuildOptions(kernel_neighbors=3, timing="local"))
     rng = np.random.default_rng(1)
     goals = np.column_stack([rng.uniform(1.5, 4.9, 40), rng.uniform(0.4, 1.8, 40)])
-    _, _, p, v = release_states(lib, goals)
+    p, v = synthesize_many(lib, goals).release
     err = landing_error(p, v, goals, demos.goal_height)
     assert np.mean(err) < 0.05 and np.max(err) < 0.2, (np.mean(err), np.max(err))
 

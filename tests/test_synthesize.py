@@ -11,8 +11,9 @@ from mcap_ros2.decoder import DecoderFactory
 
 from pipeline.core.ballistics import landing_error
 from pipeline.core.regression import SynthesisError
+from pipeline.domain.synthesis import synthesize, synthesize_many
 from pipeline.schema import load_schema
-from pipeline.synthesize import parse_goal, read_goals, release_states, synthesize, write_mcap
+from pipeline.synthesize import parse_goal, read_goals, write_mcap
 
 
 def _read(path):
@@ -106,9 +107,10 @@ def test_rosbags_reads_the_file_too(throws):
 
 def test_release_states_agree_with_sampled_movement(library_05m):
     goals = np.array([[2.0, 1.0], [4.4, 0.3]])
-    T, tr, p, v = release_states(library_05m, goals)
+    batch = synthesize_many(library_05m, goals)
+    T, tr, (p, v) = batch.durations, batch.release_times, batch.release
     for g, m in enumerate(synthesize(library_05m, goals)):
-        pm, vm = m.release_state()
+        pm, vm = m.hand_release()
         assert m.duration == pytest.approx(T[g]) and m.release_time == pytest.approx(tr[g])
         assert np.allclose(pm, p[g], atol=1e-12) and np.allclose(vm, v[g], atol=1e-10)
 
@@ -126,15 +128,17 @@ def test_goal_parsing(tmp_path):
         parse_goal("a,b", 2)
     f = tmp_path / "goals.csv"
     f.write_text("basket_x,basket_y\n3.0,1.0\n# a comment\n4 2\n")
-    assert read_goals(f, 2).tolist() == [[3.0, 1.0], [4.0, 2.0]]
-    f.write_text("3.0,1.0\n3.0,x\n")
-    with pytest.raises(SynthesisError, match=r"goals.csv:2: '3.0,x' is not a list of numbers"):
-        read_goals(f, 2)
+    got = read_goals(f, 2)
+    assert got.goals.tolist() == [[3.0, 1.0], [4.0, 2.0]] and got.lines == (2, 4) and got.errors == ("", "")
+    f.write_text("3.0,1.0\n3.0,x\n1 2 3\n")
+    got = read_goals(f, 2)
+    assert got.goals[0].tolist() == [3.0, 1.0] and np.all(np.isnan(got.goals[1:]))
+    assert "goals.csv:2: '3.0,x' is not a list of numbers" in got.errors[1]
+    assert "goals.csv:3: 3 finite values expected 2" in got.errors[2]
 
 
 def test_implausible_durations_are_refused(library_05m):
-    from pipeline.core.regression import SynthesisError
-    from pipeline.synthesize import plausible_durations, timing, timing_values
+    from pipeline.domain.synthesis import plausible_durations, timing_values
 
     lo, hi = library_05m.durations.min(), library_05m.durations.max()
     assert plausible_durations(library_05m, np.array([lo, hi, lo / 2.01, hi * 2.01, -1.0])).tolist() == [
@@ -144,5 +148,6 @@ def test_implausible_durations_are_refused(library_05m):
     w = np.ones((1, len(library_05m.ids)))
     d, _ = timing_values(library_05m, far, "linear", w)
     assert not plausible_durations(library_05m, d)[0]
-    with pytest.raises(SynthesisError, match=r"predicts a duration of .* more than 2x outside the examples' "):
-        timing(library_05m, far, "linear", w)
+    batch = synthesize_many(library_05m, np.vstack([far, [[3.0, 1.0]]]), "constant")
+    assert batch.ok.tolist() == [False, True]
+    assert "outside the support" in batch.reasons[0] or "more than 2x outside the examples'" in batch.reasons[0]

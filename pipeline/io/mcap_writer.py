@@ -7,8 +7,6 @@ generates. The file is written under a temporary name and renamed when it is com
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -19,6 +17,7 @@ from numpy.typing import NDArray
 from rosbags.typesys import Stores, get_typestore
 
 from pipeline.errors import PipelineError
+from pipeline.io.atomic import atomic_file
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 _T = TYPESTORE.types
@@ -71,10 +70,9 @@ class Ros2McapWriter:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
-        self._tmp = Path(tmp)
-        self._file = os.fdopen(fd, "wb")
+        self._atomic = atomic_file(self.path)
+        self._tmp = self._atomic.__enter__()
+        self._file = open(self._tmp, "wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="throwlib-pipeline")
         self._schemas: dict[str, int] = {}
@@ -119,11 +117,7 @@ class Ros2McapWriter:
             if exc_type is None:
                 self._writer.finish()
             self._file.close()
-        finally:
-            if exc_type is None:
-                mask = os.umask(0)
-                os.umask(mask)
-                self._tmp.chmod(0o666 & ~mask)
-                self._tmp.replace(self.path)
-            else:
-                self._tmp.unlink(missing_ok=True)
+        except BaseException as err:
+            self._atomic.__exit__(type(err), err, err.__traceback__)
+            raise
+        self._atomic.__exit__(exc_type, exc, tb)

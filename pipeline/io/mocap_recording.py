@@ -8,8 +8,6 @@ Header stamps are the frame times; log times add a small receive latency.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -22,6 +20,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from pipeline.core import transforms as tf
 from pipeline.core.session import Session
 from pipeline.io import mcap_writer as mw
+from pipeline.io.atomic import atomic_file
 
 EPOCH_NS = 1_700_000_000_000_000_000
 """Wall-clock time of a session's start (2023-11-14), so stamps look like a real recording's."""
@@ -124,14 +123,9 @@ def write_bag(session: Session, path: Path, latency_ms: tuple[float, float] = (1
             header=header(stamp, parent, "tf"), child_frame_id=child, transform=tr
         )
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    tmp.unlink()  # the rosbags writer refuses to overwrite
     ident = np.array([0.0, 0.0, 0.0, 1.0])
-    try:
+    with atomic_file(Path(path)) as tmp:
+        tmp.unlink()  # the rosbags writer refuses to overwrite
         writer = Ros1Writer(tmp)
         writer.set_compression(Ros1Writer.CompressionFormat.LZ4)
         with writer as w:
@@ -150,11 +144,4 @@ def write_bag(session: Session, path: Path, latency_ms: tuple[float, float] = (1
                     pt = T["geometry_msgs/msg/Point"](x=float(payload[0]), y=float(payload[1]), z=float(payload[2]))
                     msg = T["geometry_msgs/msg/PointStamped"](header=header(stamp, WORLD_FRAME, "basket"), point=pt)
                     w.write(c_basket, log_ns, store.serialize_ros1(msg, "geometry_msgs/msg/PointStamped"))
-        mask = os.umask(0)
-        os.umask(mask)
-        tmp.chmod(0o666 & ~mask)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path

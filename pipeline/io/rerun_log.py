@@ -1,4 +1,4 @@
-"""Write a replay :class:`~pipeline.replay.Scene` as a Rerun recording (``.rrd``) or stream it to a viewer.
+"""A replay :class:`Scene` (plain arrays) written as a Rerun recording (``.rrd``) or streamed to a viewer.
 
 Entities (``world`` is REP 103: metres, z up; one timeline ``time`` in seconds):
 
@@ -15,8 +15,8 @@ Entities (``world`` is REP 103: metres, z up; one timeline ``time`` in seconds):
 
 from __future__ import annotations
 
-import os
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +24,56 @@ import rerun as rr
 import rerun.blueprint as rrb
 from numpy.typing import NDArray
 
-from pipeline.replay import Scene, Throw
+from pipeline.io.atomic import atomic_file
+
+__all__ = ["Scene", "Throw", "write_scene"]
 
 APP_ID = "pipeline"
+
+
+@dataclass
+class Throw:
+    """One movement of a scene.
+
+    Attributes:
+        name: entity name (unique within its group).
+        t: ``(n,)`` s on the ``time`` timeline. hand: ``(n, 3)`` m. speed: ``(n,)`` m/s.
+        goal: ``(3,)`` basket opening centre (z = its height), or None.
+        release: ``(t_r, p (3,), v (3,))`` or None. flight: ``(t (k,), p (k, 3))`` of the ball after release.
+        ball: observed ball ``(t (k,), p (k, 3))`` or None.
+        joint_names, joints: ``(n, nq)`` rad (at ``joint_t`` if given, else at ``t``), or None.
+        arm: ``(n, L, 3)`` polyline of the arm, or None.
+        joint_t: times of ``joints`` when they are not sampled with the hand (a robot's own log).
+    """
+
+    name: str
+    t: NDArray[np.float64]
+    hand: NDArray[np.float64]
+    speed: NDArray[np.float64]
+    goal: NDArray[np.float64] | None = None
+    release: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
+    flight: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    ball: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    joint_names: list[str] | None = None
+    joints: NDArray[np.float64] | None = None
+    arm: NDArray[np.float64] | None = None
+    joint_t: NDArray[np.float64] | None = None
+
+
+@dataclass
+class Scene:
+    """Movements in groups (one entity each) with notes for the description panel."""
+
+    kind: str
+    source: str
+    groups: dict[str, list[Throw]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def throws(self) -> list[Throw]:
+        return [th for g in self.groups.values() for th in g]
+
+
 BASKET_RADIUS_M = 0.15
 
 
@@ -96,40 +143,35 @@ def blueprint(scene: Scene) -> rrb.Blueprint:
 
 
 def write_scene(scene: Scene, out: Path | None, spawn: bool = False) -> Path | None:
-    """Write ``scene`` to ``out`` (atomically: a temporary name renamed at the end) and/or spawn a viewer."""
+    """Write ``scene`` to ``out`` (atomically: a temporary name renamed at the end) or spawn a viewer."""
     rec = rr.RecordingStream(APP_ID)
-    tmp = None
-    if spawn:
+    if spawn or out is None:
         rec.spawn()
-    elif out is not None:
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
-        rec.save(str(tmp))
-    try:
-        rec.send_blueprint(blueprint(scene))
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        rec.log(
-            "world/origin",
-            rr.Arrows3D(
-                origins=[[0, 0, 0]] * 3, vectors=np.eye(3) * 0.3, colors=[[220, 0, 0], [0, 200, 0], [0, 0, 220]]
-            ),
-            static=True,
-        )
-        rec.log("description", rr.TextDocument(_describe(scene), media_type=rr.MediaType.MARKDOWN), static=True)
-        for group, throws in scene.groups.items():
-            for th in throws:
-                _log_throw(rec, group, th)
-        rec.flush()
-    except BaseException:
+        _log_scene(rec, scene)
         rec.disconnect()
-        if tmp is not None:
-            tmp.unlink(missing_ok=True)
-        raise
-    rec.disconnect()
-    if tmp is not None and out is not None:
-        tmp.replace(out)
-    return out
+        return None
+    with atomic_file(Path(out)) as tmp:
+        rec.save(str(tmp))
+        try:
+            _log_scene(rec, scene)
+        finally:
+            rec.disconnect()
+    return Path(out)
+
+
+def _log_scene(rec: rr.RecordingStream, scene: Scene) -> None:
+    rec.send_blueprint(blueprint(scene))
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log(
+        "world/origin",
+        rr.Arrows3D(origins=[[0, 0, 0]] * 3, vectors=np.eye(3) * 0.3, colors=[[220, 0, 0], [0, 200, 0], [0, 0, 220]]),
+        static=True,
+    )
+    rec.log("description", rr.TextDocument(_describe(scene), media_type=rr.MediaType.MARKDOWN), static=True)
+    for group, throws in scene.groups.items():
+        for th in throws:
+            _log_throw(rec, group, th)
+    rec.flush()
 
 
 def _describe(scene: Scene) -> str:

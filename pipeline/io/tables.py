@@ -7,9 +7,6 @@ failed run leaves nothing half-written (and an existing dataset stays as it was 
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -18,6 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.errors import PipelineError
+from pipeline.io.atomic import atomic_file, fill_dir
 from pipeline.schema import SchemaError, arrow_schema, load_schema, validate_table
 
 
@@ -50,31 +48,17 @@ def make_table(name: str, table: str, columns: dict[str, Any], metadata: dict[st
         raise SchemaError(f"cannot build table '{table}' of schemas/{name}.json: {exc}") from exc
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def write_atomic_dir(out: Path, fill: Callable[[Path], None]) -> Path:
-    """Create folder ``out`` by letting ``fill`` write into a temporary sibling, then renaming it."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
-        tmp.chmod(0o777 & ~_umask())
-        fill(tmp)
-        if out.exists():
-            backup = out.with_name(f".{out.name}.old-{os.getpid()}")
-            out.rename(backup)
-            tmp.rename(out)
-            shutil.rmtree(backup)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+    """Create folder ``out`` by letting ``fill`` write into a temporary sibling, then moving it into place."""
+    return fill_dir(out, fill)
+
+
+def write_table_atomic(tab: pa.Table, path: Path, name: str, table: str) -> Path:
+    """Validate ``tab`` against ``schemas/<name>.json`` and write it as one Parquet file, atomically."""
+    validate_table(tab, name, table, path)
+    with atomic_file(path) as tmp:
+        pq.write_table(tab, tmp, compression="zstd")
+    return Path(path)
 
 
 def write_dataset(

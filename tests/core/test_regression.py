@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from pipeline.build import library_samples
 from pipeline.core import bspline
 from pipeline.core.fit import SampleSet, normal_equations, solve_examples
 from pipeline.core.regression import GoalRegressor, SynthesisError, kernel_scales, naive_solve, tricube
+from pipeline.domain.library import library_samples
 
 
 def test_tricube():
@@ -19,7 +19,7 @@ def test_kernel_scales_are_twice_the_nearest_neighbour_distance():
 @pytest.mark.parametrize("method", ["constant", "linear"])
 def test_batched_solve_equals_naive_sparse_solve(demos_05m, library_05m, method):
     samples = library_samples(demos_05m, library_05m.frame)
-    vw = library_05m.manifest["fit"]["velocity_weight"]
+    vw = library_05m.manifest.fit.velocity_weight
     goals = np.array([[3.1, 1.25], [1.2, 0.1], [5.05, 2.0], [2.33, 0.71]])
     batched, _ = library_05m.regressor.solve(goals, method)
     for g, goal in enumerate(goals):

@@ -9,8 +9,9 @@ import pytest
 from mcap.writer import CompressionType, IndexType, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from pipeline.ingest import TopicMap, ingest_file
 from pipeline.io.recordings import Recording, RecordingError, detect_format
+from pipeline.io.topic_map import TopicMap
+from pipeline.io.tracks import read_recording
 
 N = 40
 
@@ -68,7 +69,7 @@ def test_mcap_variants_ingest(tmp_path, kind):
     assert detect_format(path) == "mcap"
     msgs = list(Recording(path).messages())
     assert len(msgs) == N and all(m.msg is not None for m in msgs)
-    rec = ingest_file(path, TopicMap.from_dict({"hand": {"topic": "/hand"}}))
+    rec = read_recording(path, TopicMap.from_dict({"hand": {"topic": "/hand"}}))
     assert rec.messages_used == N
     assert np.allclose(rec.positions["hand"]["position"], [_points(k) for k in range(N)])
     assert np.allclose(rec.positions["hand"]["t_s"], 7 + np.arange(N) * 1e-3)

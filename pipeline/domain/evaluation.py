@@ -22,13 +22,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.build import BuildOptions, Library, build_library
 from pipeline.core.ballistics import landing_error
 from pipeline.core.regression import METHODS, tricube
-from pipeline.demonstrations import Demonstrations
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.library import BuildOptions, Library
+from pipeline.domain.synthesis import plausible_durations, synthesize, timing_values
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress, no_progress
-from pipeline.synthesize import library_arm, plausible_durations, synthesize, timing_values
+
+__all__ = ["Coverage", "LooRow", "coverage", "leave_one_out", "loo_summary"]
 
 
 @dataclass(frozen=True)
@@ -68,9 +70,9 @@ def leave_one_out(
     order) each fold is rebuilt from the others with ``options`` (default: the library's own)."""
     if demos is not None and tuple(demos.ids) != tuple(library.ids):
         raise PipelineError("leave-one-out: the demonstrations are not the library's examples")
-    opts = options or BuildOptions.from_manifest(library.manifest)
-    height = library.manifest["goal_height_m"]
-    arm = library_arm(library) if library.manifest["space"] == "joint" else None
+    opts = options or BuildOptions.of(library.manifest)
+    height = library.manifest.goal_height
+    space = library.manifest.space
     gx, gy = library.frame.goal_xy
     rows: list[LooRow] = []
     n = len(library.ids)
@@ -79,12 +81,12 @@ def leave_one_out(
         if demos is not None:
             keep = [k for k in range(n) if k != i]
             sub = demos.subset(keep)
-            fold = build_library(sub, opts, source=f"{library.manifest['source']} without {library.ids[i]}")
+            fold = Library.build(sub, opts)
         else:
             fold = library.without(i)
         t, p_ex = _example_world(library, demos, i)
         s = t / float(library.durations[i])
-        hand_ex = arm.fk(p_ex) if arm is not None else p_ex
+        hand_ex = space.hand_positions(p_ex)
         for method in methods:
             try:
                 mv = synthesize(fold, goal[None], method)[0]
@@ -94,14 +96,12 @@ def leave_one_out(
                 continue
             p_syn, _ = mv.state(s * mv.duration)
             traj = float(np.sqrt(np.mean(np.sum((p_syn - p_ex) ** 2, axis=1))))
-            hand = traj if arm is None else float(np.sqrt(np.mean(np.sum((arm.fk(p_syn) - hand_ex) ** 2, axis=1))))
+            hand = float(np.sqrt(np.mean(np.sum((space.hand_positions(p_syn) - hand_ex) ** 2, axis=1))))
             rel_err = land = np.nan
             if mv.release_time is not None and np.isfinite(library.release_times[i]):
                 rel_err = mv.release_time - float(library.release_times[i])
                 if height is not None:
-                    pr, vr = mv.release_state()
-                    if arm is not None:
-                        pr, vr = arm.fk(pr)[0], arm.hand_velocity(pr, vr)[0]
+                    pr, vr = mv.hand_release()
                     land = float(landing_error(pr, vr, goal[None, [gx, gy]], float(height))[0])
             rows.append(
                 LooRow(
@@ -187,7 +187,7 @@ def coverage(library: Library, margin: float = 0.25, resolution: int = 80, metho
     dist = np.linalg.norm(q[:, None, :] - reg.goals[None, :, :], axis=2)
     support = np.sum(dist < reg.scales[None, :], axis=1)
     refused = support == 0
-    method = method or str(library.manifest["default_method"])
+    method = method or library.manifest.default_method
     w = tricube(dist / reg.scales[None, :])
     if method == "linear":
         refused[~refused] = reg.undetermined(q[~refused], w[~refused])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -12,20 +11,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.demonstrations import Demonstrations
+from pipeline.io.atomic import atomic_file
 
 
 def _save(fig: plt.Figure, path: Path) -> None:
-    path = Path(path)
-    with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".png", delete=False) as f:
-        tmp = Path(f.name)
     try:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight")
-        tmp.chmod(0o644)
-        tmp.replace(path)
+        with atomic_file(Path(path)) as tmp:
+            fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
 
 
 def error_heatmaps(
@@ -50,25 +44,32 @@ def error_heatmaps(
     _save(fig, path)
 
 
-def velocity_profiles(demos: Demonstrations, path: Path, knots: NDArray[np.float64] | None = None) -> None:
-    """Hand speed of every example over time (the paper's Fig. 2); with ``knots``, a second panel over
-    normalized time s = t / T with the common knots marked."""
-    if demos.velocities is None:
-        raise ValueError("the demonstrations carry no velocities")
+def velocity_profiles(
+    times: list[NDArray[np.float64]],
+    velocities: list[NDArray[np.float64]],
+    durations: NDArray[np.float64],
+    goals_xy: NDArray[np.float64],
+    base_xy: tuple[float, float] | None,
+    path: Path,
+    knots: NDArray[np.float64] | None = None,
+) -> None:
+    """Hand speed of every example over time ``times[i] (n_i,)`` s from hand velocities ``(n_i, 3)`` m/s
+    and durations ``(n,)`` s (the paper's Fig. 2), coloured by the distance of the goal ``(n, 2)`` from
+    the thrower; with ``knots``, a second panel over normalized time s = t / T with the common knots marked."""
     panels = 1 if knots is None else 2
     fig, axes = plt.subplots(1, panels, figsize=(7 * panels, 4), squeeze=False)
     cmap = plt.get_cmap("viridis")
-    origin = np.asarray(demos.base_xy) if demos.base_xy is not None else demos.goals.mean(axis=0)
-    dist = np.linalg.norm(demos.goals[:, :2] - origin, axis=1)
+    origin = np.asarray(base_xy) if base_xy is not None else goals_xy.mean(axis=0)
+    dist = np.linalg.norm(goals_xy - origin, axis=1)
     lo, hi = float(dist.min()), float(dist.max())
     for i in np.argsort(dist):
-        speed = np.linalg.norm(demos.velocities[i], axis=1)
+        speed = np.linalg.norm(velocities[i], axis=1)
         color = cmap((dist[i] - lo) / max(hi - lo, 1e-9))
-        axes[0, 0].plot(demos.times[i] * 1000, speed, color=color, lw=0.8)
+        axes[0, 0].plot(times[i] * 1000, speed, color=color, lw=0.8)
         if knots is not None:
-            axes[0, 1].plot(demos.times[i] / demos.durations[i], speed, color=color, lw=0.8)
+            axes[0, 1].plot(times[i] / durations[i], speed, color=color, lw=0.8)
     axes[0, 0].set_xlabel("time (ms)")
-    axes[0, 0].set_title(f"Hand speed of {len(demos)} example movements")
+    axes[0, 0].set_title(f"Hand speed of {len(times)} example movements")
     if knots is not None:
         inner = np.unique(knots)[1:-1]
         for k in inner:

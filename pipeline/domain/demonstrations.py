@@ -13,7 +13,10 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
+from pipeline.domain.space import CARTESIAN, MovementSpace, SpaceError
 from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_dataset, write_dataset
+
+__all__ = ["Demonstrations"]
 
 SCHEMA = "demonstrations"
 
@@ -32,10 +35,9 @@ class Demonstrations:
         positions: ``n`` arrays ``(n_i, D)``.
         velocities: ``n`` arrays ``(n_i, D)`` per second, or ``None``.
         goal_names, goal_units, position_names, position_units: dimension names and units.
-        space: ``"cartesian"`` or ``"joint"``.
+        space: :class:`~pipeline.domain.space.MovementSpace`: Cartesian, or the joints of its robot.
         goal_height: height of the basket opening, m, or ``None``.
         base_xy: the thrower's base (x, y), m, or ``None``.
-        robot: for joint space, the arm: ``{urdf, ee_frame, base, yaw, inverted}``.
     """
 
     ids: list[str]
@@ -52,10 +54,9 @@ class Demonstrations:
     goal_units: list[str]
     position_names: list[str] = field(default_factory=lambda: ["x", "y", "z"])
     position_units: list[str] = field(default_factory=lambda: ["m", "m", "m"])
-    space: str = "cartesian"
+    space: MovementSpace = CARTESIAN
     goal_height: float | None = None
     base_xy: tuple[float, float] | None = None
-    robot: dict[str, Any] | None = None
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -117,14 +118,14 @@ class Demonstrations:
             "goal_units": self.goal_units,
             "position_names": self.position_names,
             "position_units": self.position_units,
-            "space": self.space,
+            "space": self.space.kind,
         }
         if self.goal_height is not None:
             meta["goal_height_m"] = self.goal_height
         if self.base_xy is not None:
             meta["base_xy"] = list(self.base_xy)
-        if self.robot is not None:
-            meta["robot"] = self.robot
+        if self.space.robot is not None:
+            meta["robot"] = self.space.robot.to_dict()
         nan_to_none = lambda a: [None if np.isnan(v) else float(v) for v in a]  # noqa: E731
         examples = make_table(
             SCHEMA,
@@ -215,13 +216,19 @@ class Demonstrations:
             goal_units=list(meta["goal_units"]),
             position_names=position_names,
             position_units=list(meta["position_units"]),
-            space=str(meta["space"]),
+            space=_space(meta, Path(path) / "examples.parquet"),
             goal_height=meta.get("goal_height_m"),
             base_xy=(float(meta["base_xy"][0]), float(meta["base_xy"][1])) if "base_xy" in meta else None,
-            robot=meta.get("robot"),
         )
         demos.validate(path)
         return demos
+
+
+def _space(meta: dict[str, Any], where: Path) -> MovementSpace:
+    try:
+        return MovementSpace.parse(meta.get("space"), meta.get("robot"), str(where))
+    except SpaceError as exc:
+        raise DatasetError(str(exc)) from exc
 
 
 def _list_column(col: pa.ChunkedArray, width: int, where: Path, name: str) -> NDArray[np.float64]:

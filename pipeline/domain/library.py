@@ -1,0 +1,414 @@
+"""A common-knot movement library (paper §III-A, §III-C): build, save, load.
+
+The library holds the common knots, each example's normal equations and own spline, the kernel
+radii and the timing function: all that synthesis needs, in the folder layout of
+``schemas/library.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.core.bspline import DEGREE, evaluate, retime
+from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
+from pipeline.core.frames import TrajectoryFrame
+from pipeline.core.knots import extract_common_knots
+from pipeline.core.regression import METHODS, GoalRegressor, kernel_scales
+from pipeline.core.timing import TimingFunction, fit_timing
+from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
+from pipeline.errors import PipelineError
+from pipeline.io.tables import DatasetError, make_table, read_dataset, write_dataset
+
+__all__ = ["BuildError", "BuildOptions", "Library"]
+
+SCHEMA = "library"
+FITS = ("pos", "pos+vel")
+DEFAULT_VELOCITY_WEIGHT = 0.01
+"""Weight of velocity rows (normalized time) against position rows in fits and the knot criterion."""
+DEFAULT_TOLERANCE = {"pos": 1e-4, "pos+vel": 2e-4}
+"""Knot-extraction tolerance on the per-sample error, m (or rad)."""
+DEFAULT_METHOD = "linear"
+FRAME_CHOICES = ("auto", "world", "goal_facing")
+
+
+class BuildError(PipelineError, ValueError):
+    """Demonstrations that cannot be made into a library, or options that do not fit them."""
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """How a library is built; every option is checked when the options are made.
+
+    Attributes
+    ----------
+    fit : {"pos+vel", "pos"}
+        Rows of the fits and of eq. (6): positions and velocities (the paper's Table I) or positions
+        only (Table II).
+    frame : {"auto", "goal_facing", "world"}
+        ``goal_facing`` stores examples turned about the thrower's vertical axis to face their goal;
+        ``auto``: goal_facing for Cartesian demonstrations with a known base, or for an arm whose first
+        joint is vertical through its base; else world.
+    pivot : (x, y) or None
+        Vertical axis of ``goal_facing``, m; default: the demonstrations' base.
+    tolerance : float or None
+        Knot tolerance, m (or rad); default per fit (:data:`DEFAULT_TOLERANCE`).
+    velocity_weight : float
+        Weight of velocity rows for ``pos+vel``.
+    max_interior_knots : int
+        Cap on knot insertions.
+    knot_criterion : {"pos", "pos+vel"} or None
+        Error used for knot extraction; default: same as ``fit``.
+    kernel_neighbors : int
+        Kernel radius from the k-th nearest example (1 = the paper's eq. 8).
+    timing : {"spline", "local"}
+        ``spline``: the paper's eqs. 10-11 (a tensor-product B-spline of the goal); ``local``: the same
+        locally weighted model and weights as the trajectory.
+    """
+
+    fit: str = "pos+vel"
+    frame: str = "auto"
+    pivot: tuple[float, float] | None = None
+    tolerance: float | None = None
+    velocity_weight: float = DEFAULT_VELOCITY_WEIGHT
+    max_interior_knots: int = 120
+    knot_criterion: str | None = None
+    kernel_neighbors: int = 1
+    timing: str = "spline"
+
+    def __post_init__(self) -> None:
+        if self.timing not in ("spline", "local"):
+            raise BuildError(f"unknown timing '{self.timing}'; choose spline or local")
+        if self.fit not in FITS:
+            raise BuildError(f"unknown fit '{self.fit}'; choose one of {', '.join(FITS)}")
+        if self.criterion not in FITS:
+            raise BuildError(f"unknown knot criterion '{self.criterion}'; choose one of {', '.join(FITS)}")
+        if self.frame not in FRAME_CHOICES:
+            raise BuildError(f"unknown frame '{self.frame}'; choose world or goal_facing")
+        if self.tolerance is not None and not (np.isfinite(self.tolerance) and self.tolerance > 0):
+            raise BuildError(f"knot tolerance must be a positive number, got {self.tolerance}")
+        if not (np.isfinite(self.velocity_weight) and self.velocity_weight >= 0):
+            raise BuildError(f"velocity weight must be a number >= 0, got {self.velocity_weight}")
+        if not 0 <= self.max_interior_knots <= 10_000:
+            raise BuildError(f"max interior knots must be between 0 and 10000, got {self.max_interior_knots}")
+        if self.kernel_neighbors < 1:
+            raise BuildError(f"kernel neighbors must be at least 1, got {self.kernel_neighbors}")
+        if self.pivot is not None and not all(np.isfinite(self.pivot)):
+            raise BuildError(f"pivot must be finite X,Y in metres, got {self.pivot}")
+
+    @property
+    def criterion(self) -> str:
+        return self.knot_criterion or self.fit
+
+    @staticmethod
+    def of(manifest: Manifest) -> BuildOptions:
+        """The options a library was built with (to rebuild it from a subset of its examples)."""
+        fit, frame = manifest.fit, manifest.frame
+        return BuildOptions(
+            fit=fit.rows,
+            frame=frame.kind,
+            pivot=frame.pivot if frame.kind == "goal_facing" else None,
+            tolerance=fit.knot_tolerance,
+            velocity_weight=fit.velocity_weight or fit.knot_velocity_weight or DEFAULT_VELOCITY_WEIGHT,
+            max_interior_knots=fit.max_interior_knots,
+            knot_criterion=fit.knot_criterion,
+            kernel_neighbors=fit.kernel_neighbors,
+            timing=manifest.timing.mode,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Library:
+    """A built library: its :class:`~pipeline.domain.manifest.Manifest` and the arrays synthesis works on.
+
+    Attributes
+    ----------
+    manifest : Manifest
+    regressor : GoalRegressor
+        Goals ``(n, m)``, kernel radii ``(n,)``, normal equations ``(n, N, N)``, ``(n, N, D)`` and
+        each example's own coefficients ``(n, N, D)`` in the library frame.
+    durations, release_times : ndarray, shape (n,)
+        The examples' T_i and t_r, s (NaN where there is no release).
+    sources : tuple of str
+        Provenance of each example.
+    fit_rms, fit_max : ndarray, shape (n,)
+        Residual of each example's own spline on the common knots, m or rad.
+    n_samples : ndarray, shape (n,)
+        Samples per example.
+    """
+
+    manifest: Manifest
+    regressor: GoalRegressor
+    durations: NDArray[np.float64]
+    release_times: NDArray[np.float64]
+    sources: tuple[str, ...]
+    fit_rms: NDArray[np.float64]
+    fit_max: NDArray[np.float64]
+    n_samples: NDArray[np.int64]
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return self.regressor.ids
+
+    @property
+    def goals(self) -> NDArray[np.float64]:
+        return self.regressor.goals
+
+    @property
+    def knots(self) -> NDArray[np.float64]:
+        return self.manifest.knots
+
+    @property
+    def frame(self) -> TrajectoryFrame:
+        return self.manifest.frame
+
+    @property
+    def timing(self) -> TimingFunction:
+        return self.manifest.timing.function
+
+    @property
+    def has_release(self) -> bool:
+        return "release_time_s" in self.timing.names
+
+    @property
+    def is_throw(self) -> bool:
+        """A throw: examples with release times and a basket height, so a landing can be predicted."""
+        return self.manifest.goal_height is not None and self.has_release
+
+    def example_fit(self, index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Example ``index`` as the library holds it (its own spline on the common knots), sampled at the
+        library's rate: times ``(n,)`` s, positions and velocities ``(n, D)`` in world."""
+        T = float(self.durations[index])
+        t = np.linspace(0.0, T, max(2, int(np.floor(T * self.manifest.sample_rate_hz)) + 1))
+        k = retime(self.knots, T)
+        c = self.regressor.coefficients[index]
+        yaw = self.frame.yaw(self.goals[index : index + 1])[0]
+        p, v = self.frame.to_world(evaluate(c, k, t), evaluate(c, k, t, nu=1), yaw)
+        assert v is not None
+        return t, p, v
+
+    def without(self, index: int) -> Library:
+        """This library without example ``index``, on the same common knots: kernel radii and the timing
+        function are refitted on the others (the knots still saw the example)."""
+        keep = np.arange(len(self.ids)) != index
+        reg = self.regressor
+        ids = tuple(i for k, i in enumerate(reg.ids) if keep[k])
+        goals = reg.goals[keep]
+        cols = [self.durations[keep]] + ([self.release_times[keep]] if self.has_release else [])
+        timing = fit_timing(goals, np.column_stack(cols), self.timing.names)
+        m = self.manifest
+        manifest = replace(
+            m, timing=TimingInfo(m.timing.mode, timing), provenance=Provenance(m.provenance.source, len(ids))
+        )
+        scales = kernel_scales(goals, ids, m.fit.kernel_neighbors)
+        return Library(
+            manifest=manifest,
+            regressor=GoalRegressor(goals, scales, reg.gram[keep], reg.rhs[keep], reg.coefficients[keep], ids),
+            durations=self.durations[keep],
+            release_times=self.release_times[keep],
+            sources=tuple(s for k, s in enumerate(self.sources) if keep[k]),
+            fit_rms=self.fit_rms[keep],
+            fit_max=self.fit_max[keep],
+            n_samples=self.n_samples[keep],
+        )
+
+    # ------------------------------------------------------------------------------------------ build
+
+    @staticmethod
+    def build(demos: Demonstrations, options: BuildOptions | None = None, source: Path | None = None) -> Library:
+        """Common knots, per-example normal equations and the timing function for ``demos``.
+
+        Parameters
+        ----------
+        demos : Demonstrations
+            At least two examples with distinct goals.
+        options : BuildOptions, optional
+        source : Path, optional
+            The demonstrations folder (recorded, relative to where the library is saved).
+        """
+        options = options or BuildOptions()
+        where = str(source) if source is not None else "demonstrations"
+        uses_vel = "pos+vel" in (options.fit, options.criterion)
+        if uses_vel and demos.velocities is None:
+            raise BuildError(f"{where}: no velocities in the samples; use --fit pos")
+        if len(demos) < 2:
+            raise BuildError(f"{where}: a library needs at least 2 examples, got {len(demos)}")
+        scales = kernel_scales(demos.goals, demos.ids, options.kernel_neighbors)
+        frame = _frame(demos, options, where)
+        samples = library_samples(demos, frame)
+        vw_knots = options.velocity_weight if options.criterion == "pos+vel" else 0.0
+        tolerance = options.tolerance if options.tolerance is not None else DEFAULT_TOLERANCE[options.criterion]
+        vw_fit = options.velocity_weight if options.fit == "pos+vel" else 0.0
+        result = extract_common_knots(samples, tolerance, vw_knots, options.max_interior_knots)
+        gram, rhs = normal_equations(samples, result.knots, vw_fit)
+        coefficients = solve_examples(gram, rhs)
+        residual = np.linalg.norm(evaluate_samples(samples, result.knots, coefficients) - samples.position, axis=1)
+        counts = np.bincount(samples.example, minlength=len(demos))
+        fit_rms = np.sqrt(np.bincount(samples.example, residual**2, len(demos)) / counts)
+        fit_max = np.zeros(len(demos))
+        np.maximum.at(fit_max, samples.example, residual)
+        has_release = bool(np.all(np.isfinite(demos.release_times)))
+        values = np.column_stack([demos.durations, demos.release_times]) if has_release else demos.durations[:, None]
+        names = ("duration_s", "release_time_s") if has_release else ("duration_s",)
+        rates = [1.0 / np.median(np.diff(t)) for t in demos.times]
+        fit = FitInfo(options.fit, vw_fit, options.criterion, vw_knots, tolerance, options.max_interior_knots,
+                      options.kernel_neighbors, result.converged, result.max_error, result.stopped_because,
+                      tuple(result.history))  # fmt: skip
+        manifest = Manifest(
+            degree=DEGREE,
+            knots=result.knots,
+            space=demos.space,
+            goal_names=tuple(demos.goal_names),
+            goal_units=tuple(demos.goal_units),
+            position_names=tuple(demos.position_names),
+            position_units=tuple(demos.position_units),
+            goal_height=demos.goal_height,
+            frame=frame,
+            fit=fit,
+            timing=TimingInfo(options.timing, fit_timing(demos.goals, values, names)),
+            default_method=DEFAULT_METHOD,
+            sample_rate_hz=float(np.median(rates)),
+            provenance=Provenance(None if source is None else Path(source).resolve(), len(demos)),
+        )
+        assert DEFAULT_METHOD in METHODS
+        regressor = GoalRegressor(demos.goals.copy(), scales, gram, rhs, coefficients, tuple(demos.ids))
+        return Library(manifest, regressor, demos.durations.copy(), demos.release_times.copy(),
+                       tuple(demos.sources), fit_rms, fit_max, counts.astype(np.int64))  # fmt: skip
+
+    # ------------------------------------------------------------------------------------------ files
+
+    def save(self, out: Path) -> Path:
+        """Write the library folder atomically (the manifest's source relative to ``out``)."""
+        reg = self.regressor
+        n = reg.rhs.shape[0]
+        ids = list(reg.ids)
+        rel = [None if np.isnan(v) else float(v) for v in self.release_times]
+        examples = make_table(
+            SCHEMA,
+            "examples",
+            {
+                "example_id": ids,
+                "source": list(self.sources),
+                "goal": reg.goals.tolist(),
+                "duration_s": self.durations.tolist(),
+                "release_time_s": rel,
+                "kernel_radius": reg.scales.tolist(),
+                "fit_rms": self.fit_rms.tolist(),
+                "fit_max": self.fit_max.tolist(),
+                "n_samples": self.n_samples.tolist(),
+            },
+        )
+        coefficients = make_table(
+            SCHEMA, "coefficients", {"example_id": ids, "coefficients": reg.coefficients.reshape(n, -1).tolist()}
+        )
+        normal = make_table(
+            SCHEMA,
+            "normal_equations",
+            {"example_id": ids, "gram": reg.gram.reshape(n, -1).tolist(), "rhs": reg.rhs.reshape(n, -1).tolist()},
+        )
+        doc = self.manifest.to_dict(Path(out))
+        Manifest.from_dict(doc, Path(out), Path(out) / "manifest.json")  # what is written must read back
+        return write_dataset(
+            out,
+            SCHEMA,
+            {"examples": examples, "coefficients": coefficients, "normal_equations": normal},
+            {"manifest.json": json.dumps(doc, indent=2)},
+        )
+
+    @staticmethod
+    def load(path: Path) -> Library:
+        """Read and validate a library folder written by :meth:`save`."""
+        path = Path(path)
+        manifest = Manifest.read(path / "manifest.json")
+        tabs = read_dataset(path, SCHEMA)
+        ex = tabs["examples"]
+        ids = tuple(str(i) for i in ex.column("example_id").to_pylist())
+        for name in ("coefficients", "normal_equations"):
+            if tuple(str(i) for i in tabs[name].column("example_id").to_pylist()) != ids:
+                raise DatasetError(f"{path}: {name}.parquet lists other examples than examples.parquet")
+        if len(ids) != manifest.provenance.n_examples or len(ids) < 2:
+            raise DatasetError(f"{path}: {len(ids)} examples, the manifest says {manifest.provenance.n_examples}")
+        nb, dim, n = manifest.n_basis, len(manifest.position_names), len(ids)
+
+        def arr(table: str, col: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
+            flat = tabs[table].column(col).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+            if flat.size != int(np.prod(shape)):
+                raise DatasetError(f"{path / (table + '.parquet')}: '{col}' does not hold {shape} values")
+            out = np.asarray(flat, dtype=np.float64).reshape(shape)
+            if not np.all(np.isfinite(out)):
+                raise DatasetError(f"{path / (table + '.parquet')}: '{col}' holds non-finite values")
+            return out
+
+        scales = ex.column("kernel_radius").to_numpy().astype(np.float64)
+        if not np.all(np.isfinite(scales) & (scales > 0)):
+            raise DatasetError(f"{path / 'examples.parquet'}: kernel radii must be positive numbers")
+        reg = GoalRegressor(
+            goals=arr("examples", "goal", (n, len(manifest.goal_names))),
+            scales=scales,
+            gram=arr("normal_equations", "gram", (n, nb, nb)),
+            rhs=arr("normal_equations", "rhs", (n, nb, dim)),
+            coefficients=arr("coefficients", "coefficients", (n, nb, dim)),
+            ids=ids,
+        )
+        durations = ex.column("duration_s").to_numpy().astype(np.float64)
+        if not np.all(np.isfinite(durations) & (durations > 0)):
+            raise DatasetError(f"{path / 'examples.parquet'}: durations must be positive numbers")
+        return Library(
+            manifest=manifest,
+            regressor=reg,
+            durations=durations,
+            release_times=ex.column("release_time_s").to_numpy(zero_copy_only=False).astype(np.float64),
+            sources=tuple(str(s) for s in ex.column("source").to_pylist()),
+            fit_rms=ex.column("fit_rms").to_numpy().astype(np.float64),
+            fit_max=ex.column("fit_max").to_numpy().astype(np.float64),
+            n_samples=ex.column("n_samples").to_numpy().astype(np.int64),
+        )
+
+
+def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:
+    """The demonstrations' samples, time-normalized and turned into the library frame."""
+    yaw = frame.yaw(demos.goals)
+    local_p, local_v = [], []
+    for i in range(len(demos)):
+        vel = demos.velocities[i] if demos.velocities is not None else None
+        p, v = frame.to_local(demos.positions[i], vel, yaw[i])
+        local_p.append(p)
+        if v is not None:
+            local_v.append(v)
+    return SampleSet.from_examples(demos.times, demos.durations, local_p, local_v if local_v else None)
+
+
+def _frame(demos: Demonstrations, options: BuildOptions, where: str) -> TrajectoryFrame:
+    kind = options.frame
+    robot = demos.space.robot
+    if kind == "auto":
+        known = (options.pivot or demos.base_xy) is not None if robot is None else _joint_axis(demos, where) != 0
+        kind = "goal_facing" if known else "world"
+    if kind == "world":
+        return TrajectoryFrame("world")
+    joint_axis_z = 0.0
+    pivot = options.pivot or demos.base_xy
+    if robot is not None:
+        joint_axis_z = _joint_axis(demos, where)
+        if joint_axis_z == 0:
+            raise BuildError(
+                f"{where}: the arm's first joint is not a vertical axis through its base; use --frame world"
+            )
+        pivot = (robot.base[0], robot.base[1])
+    if pivot is None:
+        raise BuildError(
+            f"{where}: no thrower base is known for the goal_facing frame; give --pivot X,Y or use --frame world"
+        )
+    names = demos.goal_names
+    gx, gy = (names.index("basket_x"), names.index("basket_y")) if {"basket_x", "basket_y"} <= set(names) else (0, 1)
+    return TrajectoryFrame("goal_facing", (float(pivot[0]), float(pivot[1])), (gx, gy), joint_axis_z)
+
+
+def _joint_axis(demos: Demonstrations, where: str) -> float:
+    """+1/-1 if the arm's first joint turns it about the vertical through its base, else 0."""
+    return demos.space.arm().vertical_first_joint() if demos.space.is_joint else 0.0

@@ -1,0 +1,433 @@
+"""Synthesis: a movement for a new goal from a library (paper §III-B, §III-C).
+
+Regression gives the spline coefficients on normalized time, the timing function the duration T
+and release time t_r; the knots are scaled by T (eq. 12), and the movement is turned from the
+library frame back into ``world``. :func:`synthesize_many` does this for any number of goals at
+once and refuses goal by goal (outside every example's support, a local linear model the supporting
+examples do not determine, or a predicted duration far outside the examples'), never the batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.core import ballistics
+from pipeline.core.bspline import design_matrix, evaluate, retime
+from pipeline.core.kinematics import LimitUse, limit_use
+from pipeline.core.regression import METHODS, SynthesisError, tricube
+from pipeline.domain.library import Library
+
+__all__ = [
+    "DURATION_FACTOR",
+    "Batch",
+    "SynthesisError",
+    "SynthesizedMovement",
+    "plausible_durations",
+    "synthesize",
+    "synthesize_many",
+]
+
+DURATION_FACTOR = 2.0
+"""A synthesized duration must lie within this factor of the examples' shortest and longest."""
+
+
+@dataclass(frozen=True, eq=False)
+class SynthesizedMovement:
+    """A movement for one goal.
+
+    Attributes
+    ----------
+    goal : ndarray, shape (m,)
+        The query goal, in the library's goal units (m).
+    method : str
+        Regression method.
+    knots : ndarray
+        Normalized knot vector K_L (the re-timed one is ``knots * duration``).
+    coefficients : ndarray, shape (N, D)
+        Spline coefficients in the library frame.
+    duration : float
+        T, s.
+    release_time : float or None
+        t_r, s.
+    yaw : float
+        Heading of the library frame, rad (0 for ``world``).
+    contributors : tuple of (str, float)
+        ``(example_id, weight)`` with non-zero weight, largest first.
+    extrapolated : bool
+        The goal lies outside the bounding box of the examples' goals.
+    library : Library
+    """
+
+    goal: NDArray[np.float64]
+    method: str
+    knots: NDArray[np.float64]
+    coefficients: NDArray[np.float64]
+    duration: float
+    release_time: float | None
+    yaw: float
+    contributors: tuple[tuple[str, float], ...]
+    extrapolated: bool
+    library: Library
+
+    def state(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Position ``(n, D)`` and velocity ``(n, D)`` (per second) in ``world`` at times ``t`` in [0, T] s."""
+        tt = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
+        k = retime(self.knots, self.duration)
+        wp, wv = self.library.frame.to_world(
+            evaluate(self.coefficients, k, tt), evaluate(self.coefficients, k, tt, nu=1), self.yaw
+        )
+        assert wv is not None
+        return wp, wv
+
+    def hand_state(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Hand position and velocity ``(n, 3)`` in world (m, m/s) at times ``t`` s (FK in joint space)."""
+        p, v = self.state(t)
+        return self.library.manifest.space.hand(p, v)
+
+    def sample_times(self, rate_hz: float) -> NDArray[np.float64]:
+        """Sample times over [0, T] at ``rate_hz``, on a grid that contains the release time exactly."""
+        dt = 1.0 / rate_hz
+        anchor = self.release_time if self.release_time is not None else 0.0
+        k0 = -int(np.floor(anchor / dt + 1e-9))
+        k1 = int(np.floor((self.duration - anchor) / dt + 1e-9))
+        return np.asarray(anchor + dt * np.arange(k0, k1 + 1), dtype=np.float64)
+
+    def release_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Trajectory position and velocity ``(D,)`` at the release (joints for joint space)."""
+        if self.release_time is None:
+            raise SynthesisError("this library's movements have no release time")
+        p, v = self.state([self.release_time])
+        return p[0], v[0]
+
+    def hand_release(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Hand position and velocity ``(3,)`` in world at the release."""
+        if self.release_time is None:
+            raise SynthesisError("this library's movements have no release time")
+        p, v = self.hand_state([self.release_time])
+        return p[0], v[0]
+
+    def predicted_landing(self) -> NDArray[np.float64] | None:
+        """Where the ball released by this movement descends through the basket height ``(2,)``, m."""
+        height = self.library.manifest.goal_height
+        if self.release_time is None or height is None:
+            return None
+        p, v = self.hand_release()
+        return np.asarray(ballistics.landing_point(p, v, height)[0], dtype=np.float64)
+
+    def goal_xy(self) -> NDArray[np.float64]:
+        gx, gy = self.library.frame.goal_xy
+        return np.array([self.goal[gx], self.goal[gy]])
+
+    def limit_use(self, rate_hz: float = 500.0) -> LimitUse:
+        """Joint-space movement: peak joint speeds and accelerations of the re-timed joints against the limits."""
+        space = self.library.manifest.space
+        arm = space.arm()
+        t = self.sample_times(rate_hz)
+        _, qd = self.state(t)
+        acc = space.robot.acceleration_array() if space.robot is not None else None
+        return limit_use(t, qd, arm.joint_names, arm.velocity_limit, acc)
+
+    def describe(self) -> str:
+        """One line for people: timing and, for a throw, where the ball is predicted to land."""
+        text = f"{self.method}, T = {self.duration:.3f} s"
+        if self.release_time is None:
+            return text
+        text += f", release at {self.release_time:.3f} s"
+        landing = self.predicted_landing()
+        if landing is not None:
+            _, v = self.hand_release()
+            err = float(np.linalg.norm(landing - self.goal_xy()))
+            text += f" at {np.linalg.norm(v):.2f} m/s, predicted landing {err * 1000:.1f} mm from the goal"
+        if self.library.manifest.space.is_joint:
+            lim = self.limit_use()
+            text += f", joint speed up to {lim.worst_speed_ratio:.2f}x its limit"
+            if lim.exceeded:
+                more = ", ...)" if len(lim.exceeded) > 1 else ")"
+                text += f" ({len(lim.exceeded)} joint limit(s) exceeded: {lim.exceeded[0]}" + more
+        return text + (" (extrapolated)" if self.extrapolated else "")
+
+
+def _method(library: Library, method: str | None) -> str:
+    m = method or library.manifest.default_method
+    if m not in METHODS:
+        raise SynthesisError(f"unknown method '{m}'; choose one of {', '.join(METHODS)}")
+    return m
+
+
+def _queries(library: Library, goals: ArrayLike) -> NDArray[np.float64]:
+    q = np.asarray(goals, dtype=np.float64)
+    q = q.reshape(1, -1) if q.ndim == 1 else q
+    if q.ndim != 2 or q.shape[1] != library.goals.shape[1]:
+        raise SynthesisError(
+            f"goals have shape {q.shape}, the library's goals have {library.goals.shape[1]} dimensions"
+        )
+    return q
+
+
+def synthesize(library: Library, goals: ArrayLike, method: str | None = None) -> list[SynthesizedMovement]:
+    """One movement per goal ``(g, m)``; raises :class:`SynthesisError` if any goal is refused
+    (use :func:`synthesize_many` for a status per goal)."""
+    batch = synthesize_many(library, goals, method)
+    bad = np.nonzero(~batch.ok)[0]
+    if bad.size:
+        raise SynthesisError(batch.reasons[int(bad[0])])
+    return [batch.movement(i) for i in range(len(batch.goals))]
+
+
+@dataclass(frozen=True, eq=False)
+class Batch:
+    """Movements for ``g`` goals with a status per goal.
+
+    Attributes
+    ----------
+    library : Library
+    method : str
+    goals : ndarray, shape (g, m)
+    ok : ndarray of bool, shape (g,)
+        False where the goal was refused; ``reasons[i]`` says why.
+    reasons : tuple of str
+        ``""`` for synthesized goals.
+    coefficients : ndarray, shape (g, N, D)
+        In the library frame (NaN where refused).
+    weights : ndarray, shape (g, n)
+        Kernel weight of every example.
+    durations, release_times : ndarray, shape (g,)
+        T and t_r, s (NaN where refused or without release).
+    """
+
+    library: Library
+    method: str
+    goals: NDArray[np.float64]
+    ok: NDArray[np.bool_]
+    reasons: tuple[str, ...]
+    coefficients: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    durations: NDArray[np.float64]
+    release_times: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.goals)
+
+    def movement(self, i: int) -> SynthesizedMovement:
+        """The movement for goal ``i`` (a :class:`SynthesisError` if it was refused)."""
+        if not self.ok[i]:
+            raise SynthesisError(self.reasons[i])
+        lib, w = self.library, self.weights[i]
+        order = np.argsort(-w, kind="stable")
+        lo, hi = lib.goals.min(axis=0), lib.goals.max(axis=0)
+        q = self.goals[i]
+        rel = self.release_times[i]
+        return SynthesizedMovement(
+            goal=q,
+            method=self.method,
+            knots=lib.knots,
+            coefficients=self.coefficients[i],
+            duration=float(self.durations[i]),
+            release_time=None if not np.isfinite(rel) else float(rel),
+            yaw=float(lib.frame.yaw(q[None])[0]),
+            contributors=tuple((lib.ids[k], float(w[k])) for k in order if w[k] > 0),
+            extrapolated=bool(np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9)),
+            library=lib,
+        )
+
+    @cached_property
+    def release(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Hand position and velocity ``(g, 3)`` in world at the release, m and m/s (NaN where refused)."""
+        g = len(self.goals)
+        p = np.full((g, 3), np.nan)
+        v = np.full((g, 3), np.nan)
+        sel = self.ok & np.isfinite(self.release_times)
+        if np.any(sel):
+            p[sel], v[sel] = _release_states(self.library, self.goals[sel], self.coefficients[sel],
+                                             self.durations[sel], self.release_times[sel])  # fmt: skip
+        return p, v
+
+    @cached_property
+    def landing(self) -> NDArray[np.float64]:
+        """Predicted landing ``(g, 2)`` where the ball descends through the basket height, m (NaN if none)."""
+        height = self.library.manifest.goal_height
+        out = np.full((len(self.goals), 2), np.nan)
+        p, v = self.release
+        sel = np.all(np.isfinite(p), axis=1)
+        if height is not None and np.any(sel):
+            out[sel] = ballistics.landing_point(p[sel], v[sel], height)
+        return out
+
+    @property
+    def landing_error(self) -> NDArray[np.float64]:
+        """Distance ``(g,)`` of the predicted landing from the goal, m (NaN if none)."""
+        gx, gy = self.library.frame.goal_xy
+        return np.asarray(np.linalg.norm(self.landing - self.goals[:, [gx, gy]], axis=1), dtype=np.float64)
+
+    def table(self) -> pd.DataFrame:
+        """One row per goal: goal, status, reason, duration_s, release_time_s, release position and
+        velocity (world, m and m/s), predicted landing (m) and its distance from the goal (m)."""
+        p, v = self.release
+        cols: dict[str, object] = {}
+        for k, name in enumerate(self.library.manifest.goal_names):
+            cols[f"goal_{name}"] = self.goals[:, k]
+        cols["status"] = np.where(self.ok, "ok", "refused")
+        cols["reason"] = list(self.reasons)
+        cols["duration_s"] = self.durations
+        cols["release_time_s"] = self.release_times
+        for k, axis in enumerate("xyz"):
+            cols[f"release_{axis}_m"] = p[:, k]
+        for k, axis in enumerate("xyz"):
+            cols[f"release_v{axis}_m_s"] = v[:, k]
+        cols["landing_x_m"], cols["landing_y_m"] = self.landing[:, 0], self.landing[:, 1]
+        cols["landing_error_m"] = self.landing_error
+        return pd.DataFrame(cols)
+
+
+def synthesize_many(library: Library, goals: ArrayLike, method: str | None = None) -> Batch:
+    """Synthesize every goal ``(g, m)`` at once, with a status per goal.
+
+    Parameters
+    ----------
+    library : Library
+    goals : array_like, shape (g, m) or (m,)
+        In the library's goal units (m).
+    method : {"linear", "constant", "blend", "nearest"}, optional
+        Default: the library's (``linear``).
+
+    Returns
+    -------
+    Batch
+        Coefficients, timing and release states of the goals that could be synthesized; the others are
+        refused with the reason.
+    """
+    method = _method(library, method)
+    q = _queries(library, goals)
+    g = len(q)
+    reasons = refusals(library, q, method)
+    ok = np.array([not r for r in reasons], dtype=bool)
+    reg = library.regressor
+    weights = np.zeros((g, len(library.ids)))
+    coefficients = np.full((g, *reg.rhs.shape[1:]), np.nan)
+    durations = np.full(g, np.nan)
+    release = np.full(g, np.nan)
+    idx = np.nonzero(ok)[0]
+    if idx.size:
+        c, w = _solve(library, q[idx], method, reasons, idx)
+        coefficients[idx], weights[idx] = c, w
+        ok = np.array([not r for r in reasons], dtype=bool)
+        idx = np.nonzero(ok)[0]
+    if idx.size:
+        d, r = timing_values(library, q[idx], method, weights[idx])
+        good = plausible_durations(library, d)
+        lo, hi = float(library.durations.min()), float(library.durations.max())
+        for k in np.nonzero(~good)[0]:
+            reasons[int(idx[k])] = (
+                f"goal {_fmt(q[idx[k]])}: the timing function predicts a duration of {d[k]:.4g} s, more than "
+                f"{DURATION_FACTOR:g}x outside the examples' {lo:.3f}..{hi:.3f} s; the goal is too far outside "
+                "the examples"
+            )
+        durations[idx[good]] = d[good]
+        if r is not None:
+            release[idx[good]] = np.clip(r[good], 0.0, d[good])
+    ok = np.array([not r for r in reasons], dtype=bool)
+    coefficients[~ok] = np.nan
+    durations[~ok] = np.nan
+    return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release)
+
+
+def _fmt(q: NDArray[np.float64]) -> str:
+    return "(" + ", ".join(f"{v:.6g}" for v in q) + ")"
+
+
+def refusals(library: Library, goals: NDArray[np.float64], method: str) -> list[str]:
+    """Per goal ``(g, m)``: why the regression cannot serve it (``""`` where it can): a non-finite goal,
+    no example's support, or (``linear``) supporting examples that do not span the goal space."""
+    reg = library.regressor
+    reasons = ["" if np.all(np.isfinite(row)) else "goal coordinates must be finite numbers" for row in goals]
+    fin = np.nonzero([not r for r in reasons])[0]
+    if method == "nearest" or not fin.size:
+        return reasons
+    q = goals[fin]
+    dist = np.linalg.norm(q[:, None, :] - reg.goals[None, :, :], axis=2)
+    w = tricube(dist / reg.scales)
+    empty = ~np.any(w > 0, axis=1)
+    for k in np.nonzero(empty)[0]:
+        near = int(np.argmin(dist[k]))
+        reasons[int(fin[k])] = (
+            f"goal {_fmt(q[k])} is outside the support of every example: the nearest, '{reg.ids[near]}' at "
+            f"{_fmt(reg.goals[near])}, is {dist[k, near]:.4g} away (its kernel radius is {reg.scales[near]:.4g})"
+        )
+    if method == "linear":
+        sup = np.nonzero(~empty)[0]
+        bad = sup[reg.undetermined(q[sup], w[sup])] if sup.size else sup
+        for k in bad:
+            used = ", ".join(reg.ids[i] for i in np.nonzero(w[k] > 0)[0])
+            reasons[int(fin[k])] = (
+                f"goal {_fmt(q[k])}: the examples that support it ({used}) do not span the {reg.goal_dim}-D goal "
+                "space, so a local linear model is undetermined; use method 'constant' or add examples"
+            )
+    return reasons
+
+
+def _solve(
+    library: Library, q: NDArray[np.float64], method: str, reasons: list[str], idx: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Coefficients and weights for goals that passed :func:`refusals`; a goal whose system turns out
+    singular is refused alone (the rest of its chunk is solved goal by goal)."""
+    reg = library.regressor
+    try:
+        return reg.solve(q, method)
+    except SynthesisError:
+        pass
+    c = np.full((len(q), *reg.rhs.shape[1:]), np.nan)
+    w = np.zeros((len(q), len(library.ids)))
+    for k in range(len(q)):
+        try:
+            ck, wk = reg.solve(q[k : k + 1], method)
+            c[k], w[k] = ck[0], wk[0]
+        except SynthesisError as exc:
+            reasons[int(idx[k])] = str(exc)
+    return c, w
+
+
+def plausible_durations(library: Library, durations: ArrayLike) -> NDArray[np.bool_]:
+    """``(g,)`` True where a predicted duration lies in ``[min / f, max * f]`` of the examples' durations
+    (``f`` = :data:`DURATION_FACTOR`): far outside the examples a timing model extrapolates wildly."""
+    lo, hi = float(library.durations.min()), float(library.durations.max())
+    d = np.asarray(durations, dtype=np.float64)
+    return np.asarray((d >= lo / DURATION_FACTOR) & (d <= hi * DURATION_FACTOR))
+
+
+def timing_values(
+    library: Library, goals: NDArray[np.float64], method: str, weights: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Duration ``(g,)`` and release time ``(g,)`` (or None), s: the timing function (eq. 11), the local
+    model of the ``local`` timing mode, or for ``nearest`` the nearest example's own; unchecked."""
+    if method == "nearest":
+        near = np.argmax(weights, axis=1)
+        return library.durations[near], (library.release_times[near] if library.has_release else None)
+    if library.manifest.timing.mode == "local":
+        cols = [library.durations] + ([library.release_times] if library.has_release else [])
+        values = library.regressor.local_values(goals, weights, np.column_stack(cols), method)
+    else:
+        values = library.timing(goals)
+    return values[:, 0], (values[:, 1] if library.has_release else None)
+
+
+def _release_states(
+    library: Library,
+    goals: NDArray[np.float64],
+    coeffs: NDArray[np.float64],
+    durations: NDArray[np.float64],
+    release: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Hand position and velocity ``(g, 3)`` in world at the release, vectorized over goals."""
+    s = np.clip(release / durations, 0.0, 1.0)
+    b0 = design_matrix(s, library.knots).toarray()
+    b1 = design_matrix(s, library.knots, nu=1).toarray()
+    p = np.einsum("gk,gkd->gd", b0, coeffs)
+    v = np.einsum("gk,gkd->gd", b1, coeffs) / durations[:, None]
+    wp, wv = library.frame.to_world(p, v, library.frame.yaw(goals))
+    assert wv is not None
+    return library.manifest.space.hand(wp, wv)

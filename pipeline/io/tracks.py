@@ -1,0 +1,332 @@
+"""Reading one recording into tracks: the roles of a topic map resolved into the world frame.
+
+One streaming pass over the messages (:class:`~pipeline.io.recordings.Recording`) collects the TF
+tree and the raw samples of every role; then each position role is resolved into ``world_frame``
+through the :class:`~pipeline.core.tf_buffer.TfBuffer`, its time taken by one time-source policy
+(:func:`choose_time`), and every message read is accounted for (:class:`Accounting`): used, or
+skipped with its reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.core import transforms as tf
+from pipeline.core.tf_buffer import TfBuffer, TfError
+from pipeline.errors import PipelineError
+from pipeline.io import fastmsg
+from pipeline.io.messages import (
+    JOINT_TYPES,
+    POSITION_TYPES,
+    TF_TYPES,
+    header_stamp,
+    joint_state,
+    position_of,
+    tf_records,
+)
+from pipeline.io.recordings import RawMessage, Recording, RecordingError
+from pipeline.io.topic_map import POSITION_ROLES, RoleSpec, TopicMap
+
+__all__ = ["Accounting", "IngestedRecording", "TrackError", "choose_time", "find_gaps", "read_recording"]
+
+
+class TrackError(PipelineError, ValueError):
+    """A recording whose roles cannot be read."""
+
+
+@dataclass
+class IngestedRecording:
+    """What one recording contributed (arrays per role; see ``schemas/ingested.json``)."""
+
+    recording_id: str
+    source: str
+    sha256: str
+    format: str
+    messages_read: int
+    messages_used: int
+    start_ns: int | None
+    end_ns: int | None
+    world_frame: str
+    time_sources: dict[str, dict[str, str]]
+    positions: dict[str, dict[str, Any]]
+    joints: dict[str, Any] | None
+    events: list[tuple[str, float, str, str]]
+    accounting: list[tuple[str, str, str, str, int]]
+    gaps: list[tuple[str, float, float, int]]
+
+
+@dataclass
+class Accounting:
+    """Per message read: its topic and type, and what became of it (``used:<role>``, ``tf`` or
+    ``skip:<reason>``); a message used at first can still be dropped later with a reason."""
+
+    topics: list[tuple[str, str]] = field(default_factory=list)
+    outcome: list[str] = field(default_factory=list)
+    dropped: dict[int, str] = field(default_factory=dict)
+
+    def add(self, topic: str, msgtype: str, outcome: str) -> None:
+        self.topics.append((topic, msgtype))
+        self.outcome.append(outcome)
+
+    def drop(self, indices: NDArray[np.int64], reason: str) -> None:
+        for k in indices:
+            self.dropped[int(k)] = reason
+
+    def rows(self, tf_used: set[int]) -> list[tuple[str, str, str, str, int]]:
+        """``(topic, type, used|skipped, reason, count)``, sorted."""
+        counts: Counter[tuple[str, str, str, str]] = Counter()
+        for i, out in enumerate(self.outcome):
+            topic, msgtype = self.topics[i]
+            if i in self.dropped:
+                counts[(topic, msgtype, "skipped", self.dropped[i])] += 1
+            elif out == "tf":
+                key = ("used", "tf") if i in tf_used else ("skipped", "TF transforms of frames no role needs")
+                counts[(topic, msgtype, *key)] += 1
+            elif out.startswith("used:"):
+                counts[(topic, msgtype, "used", out[5:])] += 1
+            else:
+                counts[(topic, msgtype, "skipped", out[5:])] += 1
+        return [(t, mt, o, r, n) for (t, mt, o, r), n in sorted(counts.items())]
+
+
+def choose_time(
+    stamps: NDArray[np.int64], log: NDArray[np.int64], spec: RoleSpec
+) -> tuple[NDArray[np.int64], str, str]:
+    """The time of a role's samples, ns, with its source and why: header stamps unless the map asks for
+    log times (``time = "log"``) or every stamp is zero."""
+    source, reason = spec.time or "header", "asked for" if spec.time else "default"
+    if source == "header" and len(stamps) and np.all(stamps == 0):
+        source, reason = "log", "all header stamps are zero"
+    return (log if source == "log" else stamps), source, reason
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(p for p in path.iterdir() if p.is_file())
+    for f in files:
+        with open(f, "rb") as fh:
+            while block := fh.read(1 << 20):
+                h.update(block)
+    return h.hexdigest()
+
+
+class _Pass:
+    """The state of the streaming pass over one recording."""
+
+    def __init__(self, path: Path, topic_map: TopicMap) -> None:
+        self.path = path
+        self.topic_map = topic_map
+        self.by_topic: dict[str, list[RoleSpec]] = {}
+        for spec in topic_map.roles.values():
+            self.by_topic.setdefault(spec.topic, []).append(spec)
+        self.acc = Accounting()
+        self.log_ns: list[int] = []
+        self.tf = TfBuffer(topic_map.world_frame)
+        self.raw: dict[str, list[tuple[int, int, int, str, tuple[float, ...], tuple[float, ...] | None]]] = {}
+        self.joints: list[tuple[int, int, int, list[str], list[float], list[float] | None]] = []
+        self.events: list[tuple[int, int, int, str, str]] = []
+        self.seen: dict[str, str] = {}
+
+    def take(self, i: int, m: RawMessage) -> None:
+        self.log_ns.append(m.log_ns)
+        self.seen.setdefault(m.topic, m.msgtype)
+        specs = self.by_topic.get(m.topic, [])
+        is_tf = m.msgtype in TF_TYPES
+        if not is_tf and not specs:
+            self.acc.add(m.topic, m.msgtype, "skip:topic not in the topic map")
+            return
+        fast = fastmsg.decode(m.encoding, m.msgtype, m.data) if m.data is not None else None
+        if fast is None and m.msg is None:
+            self.acc.add(m.topic, m.msgtype, f"skip:undecodable ({m.skip_reason})")
+            return
+        if is_tf:
+            static = m.topic.endswith("tf_static")
+            for parent, child, st, xyz, quat in fast if fast is not None else tf_records(m.msg):
+                self.tf.add(parent, child, st, xyz, quat, static, i)
+            self.acc.add(m.topic, m.msgtype, "tf")
+            return
+        self.acc.add(m.topic, m.msgtype, f"used:{self._role_sample(i, m, specs[0], fast)}")
+
+    def _role_sample(self, i: int, m: RawMessage, spec: RoleSpec, fast: list[fastmsg.Record] | None) -> str:
+        if spec.role == "release":
+            self.events.append((i, header_stamp(m.msg), m.log_ns, m.topic, m.msgtype))
+        elif spec.role == "joints":
+            if m.msgtype not in JOINT_TYPES:
+                raise TrackError(f"{self.path}: topic {m.topic} of role joints has type {m.msgtype}, not JointState")
+            st, names, pos, vel = joint_state(m.msg)
+            self.joints.append((i, st, m.log_ns, names, pos, vel))
+        else:
+            if m.msgtype not in POSITION_TYPES:
+                raise TrackError(
+                    f"{self.path}: topic {m.topic} of role {spec.role} has type {m.msgtype}, which carries no "
+                    f"position (accepted: {', '.join(t.rsplit('/', 1)[-1] for t in POSITION_TYPES)}, TFMessage)"
+                )
+            frame, _, st, xyz, quat = fast[0] if fast is not None else position_of(m.msgtype, m.msg)
+            self.raw.setdefault(spec.role, []).append((i, st, m.log_ns, frame.lstrip("/"), xyz, quat))
+        return spec.role
+
+    def check_topics(self) -> None:
+        for topic, specs in self.by_topic.items():
+            if topic not in self.seen:
+                have = ", ".join(sorted(self.seen)) or "none"
+                raise TrackError(
+                    f"{self.path}: topic {topic} of role {specs[0].role} is not in the file (topics: {have})"
+                )
+            if specs[0].role == "joints" and self.seen[topic] in TF_TYPES:
+                raise TrackError(
+                    f"{self.path}: topic {topic} of role joints has type {self.seen[topic]}, not JointState"
+                )
+
+    # ------------------------------------------------------------------------------------ resolving
+
+    def role_in_world(
+        self, spec: RoleSpec
+    ) -> tuple[
+        NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.bool_]
+    ]:
+        """Message indices, stamps, world positions, world orientations (or None) and validity of a role."""
+        if self.seen.get(spec.topic) in TF_TYPES:
+            if spec.child_frame is None:
+                raise TrackError(f"{self.path}: role {spec.role} reads TF topic {spec.topic} but names no child_frame")
+            if spec.child_frame not in self.tf:
+                frames = ", ".join(self.tf.frames()) or "none"
+                raise TrackError(
+                    f"{self.path}: TF child frame '{spec.child_frame}' of role {spec.role} is not in the file "
+                    f"(frames: {frames})"
+                )
+            stamps, wt, wq, idx, ok = self.tf.track(spec.child_frame)
+            return idx, stamps, wt, wq, ok
+        rows = self.raw.get(spec.role, [])
+        idx = np.asarray([r[0] for r in rows], dtype=np.int64)
+        stamps = np.asarray([r[1] for r in rows], dtype=np.int64)
+        pxyz = np.asarray([r[4] for r in rows], dtype=np.float64).reshape(-1, 3)
+        has_q = bool(rows) and rows[0][5] is not None
+        wq = tf.normalize(np.asarray([r[5] for r in rows], dtype=np.float64).reshape(-1, 4)) if has_q else None
+        wt = pxyz.copy()
+        ok = np.ones(len(rows), dtype=bool)
+        frames = np.asarray([r[3] for r in rows], dtype=object)
+        for pframe in sorted(set(frames.tolist())):
+            if pframe in ("", self.tf.world):
+                continue
+            sel = frames == pframe
+            ct, cq, cok = self.tf.chain(pframe, stamps[sel])
+            wt[sel] = ct + tf.rotate(cq, pxyz[sel])
+            if wq is not None:
+                wq[sel] = tf.normalize(tf.quat_multiply(cq, wq[sel]))
+            ok[sel] &= cok
+        return idx, stamps, wt, wq, ok
+
+    def positions(self, spec: RoleSpec) -> tuple[dict[str, Any], dict[str, str]]:
+        """The samples of a position role in world, sorted by time, duplicates dropped; and its time source."""
+        idx, stamps, wt, wq, ok = self.role_in_world(spec)
+        log = np.asarray(self.log_ns, dtype=np.int64)[idx]
+        self.acc.drop(idx[~ok], "TF chain to the world frame not available at the stamp")
+        t_ns, source, reason = choose_time(stamps, log, spec)
+        t_ok = t_ns[ok]
+        order = np.argsort(t_ok, kind="stable")
+        t_sorted = t_ok[order]
+        dup = np.zeros(len(t_sorted), dtype=bool)
+        dup[1:] = np.diff(t_sorted) == 0
+        self.acc.drop(idx[ok][order][dup], f"duplicate {source} time stamp for role {spec.role}")
+        sel = order[~dup]
+        cols = {
+            "t_s": t_sorted[~dup] / 1e9,
+            "stamp_ns": stamps[ok][sel],
+            "log_ns": log[ok][sel],
+            "position": np.asarray(wt)[ok][sel],
+            "orientation": None if wq is None else np.asarray(wq)[ok][sel],
+        }
+        return cols, {"source": source, "reason": reason}
+
+    def joint_table(self) -> tuple[dict[str, Any], dict[str, str]] | None:
+        if not self.joints:
+            return None
+        st = np.asarray([j[1] for j in self.joints], dtype=np.int64)
+        lg = np.asarray([j[2] for j in self.joints], dtype=np.int64)
+        t_ns, source, reason = choose_time(st, lg, self.topic_map.roles["joints"])
+        order = np.argsort(t_ns, kind="stable")
+        cols = {
+            "t_s": (t_ns[order] / 1e9).tolist(),
+            "stamp_ns": st[order].tolist(),
+            "log_ns": lg[order].tolist(),
+            "names": [self.joints[k][3] for k in order],
+            "position": [self.joints[k][4] for k in order],
+            "velocity": [self.joints[k][5] for k in order],
+        }
+        return cols, {"source": source, "reason": reason}
+
+    def event_rows(self) -> tuple[list[tuple[str, float, str, str]], dict[str, str] | None]:
+        if not self.events:
+            return [], None
+        st = np.asarray([e[1] for e in self.events], dtype=np.int64)
+        lg = np.asarray([e[2] for e in self.events], dtype=np.int64)
+        t_ns, source, reason = choose_time(st, lg, self.topic_map.roles["release"])
+        rows = [("release", int(t) / 1e9, e[3], e[4]) for t, e in zip(t_ns, self.events, strict=True)]
+        return rows, {"source": source, "reason": reason}
+
+
+def read_recording(path: Path, topic_map: TopicMap, recording_id: str | None = None) -> IngestedRecording:
+    """Read one recording in a single streaming pass and resolve its roles into ``world_frame``."""
+    path = Path(path)
+    try:
+        rec = Recording(path)
+        state = _Pass(path, topic_map)
+        for i, m in enumerate(rec.messages()):
+            state.take(i, m)
+    except (RecordingError, TfError) as exc:
+        raise TrackError(str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}") from exc
+    if rec.truncated:
+        raise TrackError(f"{path}: the file is truncated or corrupt ({rec.truncated})")
+    state.check_topics()
+    positions: dict[str, dict[str, Any]] = {}
+    time_sources: dict[str, dict[str, str]] = {}
+    try:
+        for role in POSITION_ROLES:
+            if role in topic_map.roles:
+                positions[role], time_sources[role] = state.positions(topic_map.roles[role])
+    except TfError as exc:
+        raise TrackError(f"{path}: {exc}") from exc
+    joints = state.joint_table()
+    if joints is not None:
+        time_sources["joints"] = joints[1]
+    events, ev_time = state.event_rows()
+    if ev_time is not None:
+        time_sources["release"] = ev_time
+    accounting = state.acc.rows(state.tf.used)
+    log = state.log_ns
+    return IngestedRecording(
+        recording_id=recording_id or path.stem,
+        source=str(path),
+        sha256=sha256_of(path),
+        format=rec.format,
+        messages_read=len(state.acc.outcome),
+        messages_used=sum(n for (_, _, o, _, n) in accounting if o == "used"),
+        start_ns=int(min(log)) if log else None,
+        end_ns=int(max(log)) if log else None,
+        world_frame=topic_map.world_frame,
+        time_sources=time_sources,
+        positions=positions,
+        joints=None if joints is None else joints[0],
+        events=events,
+        accounting=accounting,
+        gaps=[g for role, cols in positions.items() for g in find_gaps(role, cols["t_s"])],
+    )
+
+
+def find_gaps(role: str, t_s: NDArray[np.float64], factor: float = 1.5) -> list[tuple[str, float, float, int]]:
+    """Gaps longer than ``factor`` nominal (median) sample periods: ``(role, start_s, end_s, missing)``."""
+    if len(t_s) < 3:
+        return []
+    dt = np.diff(t_s)
+    nominal = float(np.median(dt))
+    if nominal <= 0:
+        return []
+    idx = np.nonzero(dt > factor * nominal)[0]
+    return [(role, float(t_s[i]), float(t_s[i + 1]), round(float(dt[i]) / nominal) - 1) for i in idx]
