@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    := out/demo
 
-.PHONY: install demo test bench lint clean recordings browser report-check
+.PHONY: install demo test test-fast bench lint clean recordings browser report-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +42,10 @@ demo: $(STAMP)
 test: $(STAMP) browser
 	$(BIN)/python -m pytest -q
 
+# The numerical core, the formats and the domain layer without end-to-end runs (seconds).
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow" tests/core tests/io tests/domain tests/test_architecture.py tests/test_schemas.py
+
 # The report test opens the page in a real headless Chromium (Debian's package). Installed here when
 # missing and this is a Debian/Ubuntu machine run as root (CI); otherwise that one test is skipped.
 browser:
@@ -66,6 +70,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check pipeline tests
 	$(BIN)/ruff format --check pipeline tests
 	$(BIN)/mypy
+	$(BIN)/mypy --strict pipeline/core pipeline/domain
 
 recordings: $(STAMP)
 	$(BIN)/pipeline simulate --grid 0.5 --as-recording --rate 250 --throws-per-file 9 --misses 1 --bag-files 1 --out recordings/sim

@@ -406,6 +406,153 @@ window.addEventListener('load', function () {
 """
 
 
+def _set_sections(s: SetReport) -> tuple[list[str], list[str]]:
+    """HTML and Markdown of one set's recordings, rejected candidates and joint limits."""
+    h: list[str] = []
+    md: list[str] = []
+    if s.segmentation is not None:
+        recs = s.segmentation["recordings"].to_pydict()
+        rrows = [
+            [
+                recs["recording_id"][k],
+                recs["source"][k],
+                f"{recs['duration_s'][k]:.1f}",
+                f"{recs['hand_rate_hz'][k]:.1f}",
+                str(recs["throws"][k]),
+                str(recs["rejected"][k]),
+            ]
+            for k in range(len(recs["recording_id"]))
+        ]
+        hdr = ["recording", "file", "duration (s)", "hand rate (Hz)", "throws", "rejected"]
+        h += [f"<h2>Recordings of {html.escape(s.name)}</h2>", _table_html(hdr, rrows)]
+        md += [f"## Recordings of {s.name}", "", *_table_md(hdr, rrows), ""]
+        rej = s.segmentation["rejected"].to_pydict()
+        reasons: dict[str, list[str]] = {}
+        for r in rej["reason"]:  # grouped by the reason with its numbers taken out
+            reasons.setdefault(re.sub(r"-?\d+(\.\d+)?", "#", r), []).append(r)
+        rrows = [[k, str(len(v)), v[0]] for k, v in sorted(reasons.items(), key=lambda kv: -len(kv[1]))]
+        hdr = ["reason", "count", "for example"]
+        h += ["<h3>Candidates rejected, by reason</h3>", _table_html(hdr, rrows)]
+        detail = [
+            [rej["recording_id"][k], f"{rej['start_s'][k]:.2f}", f"{rej['end_s'][k]:.2f}", rej["reason"][k]]
+            for k in range(len(rej["reason"]))
+        ]
+        h.append(
+            "<details><summary>every rejected candidate</summary>"
+            + _table_html(["recording", "start (s)", "end (s)", "reason"], detail)
+            + "</details>"
+        )
+        md += ["### Candidates rejected, by reason", "", *_table_md(hdr, rrows), ""]
+    if s.retargeting is not None:
+        ex = s.retargeting["examples"].to_pydict()
+        lines = [(e, x) for e, xs in zip(ex["example_id"], ex["limits_exceeded"], strict=True) for x in xs]
+        h.append(f"<h2>Joint limits exceeded in {html.escape(s.name)}</h2>")
+        h.append(f"<p>{len(lines)} limit(s) exceeded over {len(ex['example_id'])} examples.</p>")
+        h.append(
+            "<details><summary>every limit exceeded</summary>"
+            + _table_html(["example", "limit"], [list(x) for x in lines])
+            + "</details>"
+        )
+        rej = s.retargeting["rejected"].to_pydict()
+        if rej["example_id"]:
+            h.append(
+                _table_html(
+                    ["rejected example", "reason"],
+                    [list(x) for x in zip(rej["example_id"], rej["reason"], strict=True)],
+                )
+            )
+    return h, md
+
+
+def _loo_sections(have: list[SetReport]) -> tuple[list[str], list[str]]:
+    """HTML and Markdown of the leave-one-out tables of every set."""
+    h: list[str] = []
+    md: list[str] = []
+    for s in have:
+        summ = evaluate.loo_summary(s.loo)
+        hdr = [c[1] for c in LOO_COLUMNS]
+        rows = [[_fmt(r[c[0]]) for c in LOO_COLUMNS] for r in summ]
+        note = (
+            "every fold rebuilt from the other examples (knots, fits, kernel radii, timing)"
+            if s.loo_mode == "refit"
+            else "the library's knots and fits without the example"
+        )
+        h += [f"<h3>{html.escape(s.name)}: {note}</h3>", _table_html(hdr, rows)]
+        md += [f"### {s.name}: {note}", "", *_table_md(hdr, rows), ""]
+        detail = [
+            [
+                r.example_id,
+                r.method,
+                _fmt(r.landing_error_m * 100),
+                _fmt(r.hand_rms_m * 100),
+                _fmt(r.duration_error_s * 1000, 1),
+                _fmt(r.release_error_s * 1000, 1),
+                r.refused,
+            ]
+            for r in s.loo
+        ]
+        h.append(
+            "<details><summary>per example</summary>"
+            + _table_html(
+                [
+                    "example",
+                    "method",
+                    "landing (cm)",
+                    "hand RMS (cm)",
+                    "duration error (ms)",
+                    "release error (ms)",
+                    "refused",
+                ],
+                detail,
+            )
+            + "</details>"
+        )
+    return h, md
+
+
+def _benchmark_section(bench: Path) -> tuple[list[str], list[str]]:
+    """HTML and Markdown of the `benchmark ude2007` tables beside the paper's."""
+    h: list[str] = []
+    md: list[str] = []
+    brows = _benchmark_rows(bench)
+    hdr = [
+        "space",
+        "fit",
+        "grid (m)",
+        "method",
+        "frame",
+        "mean full",
+        "mean reduced",
+        "max full",
+        "max reduced",
+        "paper (mean full / reduced / max full / reduced)",
+    ]
+    rows = []
+    for r in brows:
+        if r["method"] not in ("linear", "constant") or (r["method"] == "constant") != (r["frame"] == "world"):
+            continue
+        paper = PAPER_CM[r["space"]][r["fit"]][r["grid_m"]]
+        rows.append(
+            [r["space"], r["fit"], f"{r['grid_m']:g}", r["method"], r["frame"]]
+            + [f"{r[c]:.2f}" for c in CELLS]
+            + [" / ".join(f"{paper[c]:.2f}" for c in CELLS)]
+        )
+    h += [
+        "<h2>Benchmark: the paper's protocol (Tables I and II, cm)</h2>",
+        "<p>Default (linear, goal-facing) and the paper's method (constant, world) beside the paper's numbers; "
+        "every row is in tables.md.</p>",
+        _table_html(hdr, rows),
+    ]
+    md += ["## Benchmark: the paper's protocol (Tables I and II, cm)", "", *_table_md(hdr, rows), ""]
+    if (bench / "fig3_error_heatmap.png").is_file():
+        h.append(
+            "<figure><img src='benchmark_fig3_error_heatmap.png' alt='Fig. 3 error heat map'>"
+            "<figcaption>Landing error over the basket area (Fig. 3)</figcaption></figure>"
+        )
+        md += ["![Fig. 3 error heat map](benchmark_fig3_error_heatmap.png)", ""]
+    return h, md
+
+
 def render(sets: list[SetReport], bench: Path | None, title: str) -> tuple[str, str]:
     """The HTML page and the Markdown summary."""
     names = [s.name for s in sets]
@@ -422,57 +569,9 @@ def render(sets: list[SetReport], bench: Path | None, title: str) -> tuple[str, 
     h += ["<h2>Overview</h2>", _table_html(["", *names], rows)]
     md += ["## Overview", "", *_table_md(["", *names], rows), ""]
     for s in sets:
-        if s.segmentation is not None:
-            recs = s.segmentation["recordings"].to_pydict()
-            rrows = [
-                [
-                    recs["recording_id"][k],
-                    recs["source"][k],
-                    f"{recs['duration_s'][k]:.1f}",
-                    f"{recs['hand_rate_hz'][k]:.1f}",
-                    str(recs["throws"][k]),
-                    str(recs["rejected"][k]),
-                ]
-                for k in range(len(recs["recording_id"]))
-            ]
-            hdr = ["recording", "file", "duration (s)", "hand rate (Hz)", "throws", "rejected"]
-            h += [f"<h2>Recordings of {html.escape(s.name)}</h2>", _table_html(hdr, rrows)]
-            md += [f"## Recordings of {s.name}", "", *_table_md(hdr, rrows), ""]
-            rej = s.segmentation["rejected"].to_pydict()
-            reasons: dict[str, list[str]] = {}
-            for r in rej["reason"]:  # grouped by the reason with its numbers taken out
-                reasons.setdefault(re.sub(r"-?\d+(\.\d+)?", "#", r), []).append(r)
-            rrows = [[k, str(len(v)), v[0]] for k, v in sorted(reasons.items(), key=lambda kv: -len(kv[1]))]
-            hdr = ["reason", "count", "for example"]
-            h += ["<h3>Candidates rejected, by reason</h3>", _table_html(hdr, rrows)]
-            detail = [
-                [rej["recording_id"][k], f"{rej['start_s'][k]:.2f}", f"{rej['end_s'][k]:.2f}", rej["reason"][k]]
-                for k in range(len(rej["reason"]))
-            ]
-            h.append(
-                "<details><summary>every rejected candidate</summary>"
-                + _table_html(["recording", "start (s)", "end (s)", "reason"], detail)
-                + "</details>"
-            )
-            md += ["### Candidates rejected, by reason", "", *_table_md(hdr, rrows), ""]
-        if s.retargeting is not None:
-            ex = s.retargeting["examples"].to_pydict()
-            lines = [(e, x) for e, xs in zip(ex["example_id"], ex["limits_exceeded"], strict=True) for x in xs]
-            h.append(f"<h2>Joint limits exceeded in {html.escape(s.name)}</h2>")
-            h.append(f"<p>{len(lines)} limit(s) exceeded over {len(ex['example_id'])} examples.</p>")
-            h.append(
-                "<details><summary>every limit exceeded</summary>"
-                + _table_html(["example", "limit"], [list(x) for x in lines])
-                + "</details>"
-            )
-            rej = s.retargeting["rejected"].to_pydict()
-            if rej["example_id"]:
-                h.append(
-                    _table_html(
-                        ["rejected example", "reason"],
-                        [list(x) for x in zip(rej["example_id"], rej["reason"], strict=True)],
-                    )
-                )
+        hs, ms = _set_sections(s)
+        h += hs
+        md += ms
     for key, heading in SECTIONS:
         have = [s for s in sets if key in s.figures]
         if not have:
@@ -488,82 +587,13 @@ def render(sets: list[SetReport], bench: Path | None, title: str) -> tuple[str, 
             md += [f"![{heading}: {s.name}]({src})", ""]
         h.append("</div>")
         if key == "loo":
-            for s in have:
-                summ = evaluate.loo_summary(s.loo)
-                hdr = [c[1] for c in LOO_COLUMNS]
-                rows = [[_fmt(r[c[0]]) for c in LOO_COLUMNS] for r in summ]
-                note = (
-                    "every fold rebuilt from the other examples (knots, fits, kernel radii, timing)"
-                    if s.loo_mode == "refit"
-                    else "the library's knots and fits without the example"
-                )
-                h += [f"<h3>{html.escape(s.name)}: {note}</h3>", _table_html(hdr, rows)]
-                md += [f"### {s.name}: {note}", "", *_table_md(hdr, rows), ""]
-                detail = [
-                    [
-                        r.example_id,
-                        r.method,
-                        _fmt(r.landing_error_m * 100),
-                        _fmt(r.hand_rms_m * 100),
-                        _fmt(r.duration_error_s * 1000, 1),
-                        _fmt(r.release_error_s * 1000, 1),
-                        r.refused,
-                    ]
-                    for r in s.loo
-                ]
-                h.append(
-                    "<details><summary>per example</summary>"
-                    + _table_html(
-                        [
-                            "example",
-                            "method",
-                            "landing (cm)",
-                            "hand RMS (cm)",
-                            "duration error (ms)",
-                            "release error (ms)",
-                            "refused",
-                        ],
-                        detail,
-                    )
-                    + "</details>"
-                )
+            hs, ms = _loo_sections(have)
+            h += hs
+            md += ms
     if bench is not None:
-        brows = _benchmark_rows(bench)
-        hdr = [
-            "space",
-            "fit",
-            "grid (m)",
-            "method",
-            "frame",
-            "mean full",
-            "mean reduced",
-            "max full",
-            "max reduced",
-            "paper (mean full / reduced / max full / reduced)",
-        ]
-        rows = []
-        for r in brows:
-            if r["method"] not in ("linear", "constant") or (r["method"] == "constant") != (r["frame"] == "world"):
-                continue
-            paper = PAPER_CM[r["space"]][r["fit"]][r["grid_m"]]
-            rows.append(
-                [r["space"], r["fit"], f"{r['grid_m']:g}", r["method"], r["frame"]]
-                + [f"{r[c]:.2f}" for c in CELLS]
-                + [" / ".join(f"{paper[c]:.2f}" for c in CELLS)]
-            )
-        h += [
-            "<h2>Benchmark: the paper's protocol (Tables I and II, cm)</h2>",
-            "<p>Default (linear, goal-facing) and the paper's method (constant, world) beside the paper's numbers; "
-            "every row is in tables.md.</p>",
-            _table_html(hdr, rows),
-        ]
-        md += ["## Benchmark: the paper's protocol (Tables I and II, cm)", "", *_table_md(hdr, rows), ""]
-        if (bench / "fig3_error_heatmap.png").is_file():
-            h.append(
-                "<figure><img src='benchmark_fig3_error_heatmap.png' alt='Fig. 3 error heat map'>"
-                "<figcaption>Landing error over the basket area (Fig. 3)</figcaption></figure>"
-            )
-            md += ["![Fig. 3 error heat map](benchmark_fig3_error_heatmap.png)", ""]
+        hs, ms = _benchmark_section(bench)
+        h += hs
+        md += ms
     h.append("</body></html>")
     return "\n".join(h), "\n".join(md) + "\n"
 

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from click.testing import CliRunner
 
 from pipeline.cli import cli
+
+pytestmark = pytest.mark.slow
 
 
 def _run(*args):
@@ -60,3 +63,23 @@ def test_errors_are_one_line_nonzero_and_leave_nothing(tmp_path):
     (tmp_path / "lib" / "manifest.json").write_text("{")
     res = _run("synthesize", tmp_path / "lib", "--goal", "3,1", "--out", tmp_path / "x.mcap")
     assert res.exit_code == 1 and "manifest.json: not valid JSON" in res.output
+
+
+def test_synthesize_goals_file_refuses_goal_by_goal(tmp_path, library_dir):
+    import pandas as pd
+
+    goals = tmp_path / "goals.csv"
+    goals.write_text("basket_x,basket_y\n2.0,0.5\n4.0,x\n40,40\n3.0,1.5\n")
+    out, table = tmp_path / "many", tmp_path / "goals.parquet"
+    res = _run("synthesize", library_dir, "--goals", goals, "--out", out, "--table", table)
+    assert res.exit_code == 1 and "2 of 4 goal(s) refused" in res.output
+    assert "goals.csv:3: '4.0,x' is not a list of numbers" in res.output and "line 4: goal (40, 40)" in res.output
+    index = pd.read_parquet(out / "index.parquet")
+    assert index.status.tolist() == ["ok", "invalid", "refused", "ok"] and index.line.tolist() == [2, 3, 4, 5]
+    assert sorted(p.name for p in out.glob("*.mcap")) == index.file.dropna().tolist()
+    csv = pd.read_csv(out / "index.csv")
+    assert list(csv.columns[:4]) == ["file", "line", "goal_basket_x", "goal_basket_y"]
+    assert pd.read_parquet(table).status.tolist() == index.status.tolist()
+    res = _run("synthesize", library_dir, "--goals", goals, "--table", tmp_path / "only.parquet")
+    assert res.exit_code == 1 and (tmp_path / "only.parquet").is_file() and not (tmp_path / "only").exists()
+    assert pd.read_parquet(tmp_path / "only.parquet").file.isna().all()

@@ -10,6 +10,8 @@ from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.evaluation import coverage, leave_one_out, loo_summary
 from pipeline.domain.synthesis import synthesize
 
+pytestmark = pytest.mark.slow
+
 
 def test_library_without_an_example_never_uses_it(library_05m):
     i = 20

@@ -12,9 +12,8 @@ from click.testing import CliRunner
 from pipeline.cli import cli
 from pipeline.core.session import SessionOptions, simulate_session
 from pipeline.core.throw_design import ThrowScenario
-from pipeline.ingest import IngestError, run
-from pipeline.io.topic_map import TopicMapError
-from pipeline.io.tracks import TrackError
+from pipeline.errors import PipelineError
+from pipeline.ingest import run
 from pipeline.io import mocap_recording
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import read_recording
@@ -119,24 +118,24 @@ def test_rosbag2_sqlite_folder(tmp_path):
 
 def test_bad_inputs_are_one_line_errors(tmp_path, session):
     path = mocap_recording.write_mcap(session, tmp_path / "s.mcap")
-    with pytest.raises((IngestError, TrackError, TopicMapError), match=r"s.mcap: topic /nope of role hand is not in the file \(topics: "):
+    with pytest.raises(PipelineError, match=r"s.mcap: topic /nope of role hand is not in the file \(topics: "):
         read_recording(path, TopicMap.from_dict({"hand": {"topic": "/nope"}}))
-    with pytest.raises((IngestError, TrackError, TopicMapError), match="TF child frame 'mocap/left_hand' of role hand is not in the file"):
+    with pytest.raises(PipelineError, match="TF child frame 'mocap/left_hand' of role hand is not in the file"):
         read_recording(path, TopicMap.from_dict({"hand": {"topic": "/tf", "child_frame": "mocap/left_hand"}}))
-    with pytest.raises((IngestError, TrackError, TopicMapError), match="TF frame 'mocap/right_hand' never connects to world frame 'map'"):
+    with pytest.raises(PipelineError, match="TF frame 'mocap/right_hand' never connects to world frame 'map'"):
         read_recording(
             path,
             TopicMap.from_dict({"world_frame": "map", "hand": {"topic": "/tf", "child_frame": "mocap/right_hand"}}),
         )
-    with pytest.raises((IngestError, TrackError, TopicMapError), match="the role \\[hand\\] is required"):
+    with pytest.raises(PipelineError, match="the role \\[hand\\] is required"):
         TopicMap.from_dict({"ball": {"topic": "/b"}})
     bad = tmp_path / "bad.toml"
     bad.write_text("[hand\n")
-    with pytest.raises((IngestError, TrackError, TopicMapError), match="bad.toml: not valid TOML"):
+    with pytest.raises(PipelineError, match="bad.toml: not valid TOML"):
         TopicMap.load(bad)
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises((IngestError, TrackError, TopicMapError), match="cut.mcap: the file is truncated or corrupt"):
+    with pytest.raises(PipelineError, match="cut.mcap: the file is truncated or corrupt"):
         read_recording(cut, MAP)
     # CLI: one line, non-zero exit, nothing written; --keep-going ingests the good file
     (tmp_path / "map.toml").write_text(mocap_recording.TOPIC_MAP)
@@ -164,7 +163,7 @@ def test_external_tf_chain_through_static_frame(tmp_path):
 
 @needs_shared
 def test_external_joint_states_and_zero_stamps():
-    with pytest.raises((IngestError, TrackError, TopicMapError), match="has type sensor_msgs/msg/JointState, which carries no position"):
+    with pytest.raises(PipelineError, match="has type sensor_msgs/msg/JointState, which carries no position"):
         read_recording(
             EXTERNAL / "bags" / "robot_state_publisher" / "joint_states_indexed.bag",
             TopicMap.from_dict({"hand": {"topic": "joint_states"}}),

@@ -13,6 +13,8 @@ from click.testing import CliRunner
 from pipeline.cli import cli
 from pipeline.replay import ReplayError, load_scene, run
 
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 
 

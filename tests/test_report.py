@@ -12,6 +12,8 @@ from pipeline.cli import cli
 from pipeline.io.browser import check_page, find_chromium, screenshot
 from pipeline.report import ReportError, ReportOptions, run
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):

@@ -9,6 +9,8 @@ from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.retargeting import RetargetError, RetargetOptions, retarget
 from pipeline.retarget import run
 
+pytestmark = pytest.mark.slow
+
 
 def test_retarget_residual_continuity_and_achieved_goals(tmp_path, demos_1m):
     joint, report, arm = retarget(demos_1m)

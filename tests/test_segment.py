@@ -13,6 +13,8 @@ from pipeline.io.topic_map import TopicMap
 from pipeline.segment import SegmentError, SegmentOptions, SegmentReport, compare_truth, segment, segment_recording
 from pipeline.simulate import simulate_recordings
 
+pytestmark = pytest.mark.slow
+
 MAP = TopicMap.from_dict(
     {"hand": {"topic": "/tf", "child_frame": "mocap/right_hand"}, "ball": {"topic": "/tf", "child_frame": "mocap/ball"},
      "target": {"topic": "/basket/position"}}

@@ -76,8 +76,9 @@ def test_throws_from_their_own_release_land_near_the_goal(throws):
         g = msgs["/goal"][0][2].point
         assert [g.x, g.y] == pytest.approx(goal.tolist())
         errors.append(landing_error([rel.x, rel.y, rel.z], [vel.x, vel.y, vel.z], [g.x, g.y], g.z)[0])
-    assert np.mean(errors) < 0.01, errors
-    assert np.max(errors) < 0.03, errors
+    # the README: 0.11 cm mean, 0.43 cm max over the area for the 0.5 m grid (13041 goals); within 2x here
+    assert np.mean(errors) < 2 * 0.0011, errors
+    assert np.max(errors) < 2 * 0.0043, errors
 
 
 def test_velocity_is_the_derivative_of_the_hand_path(throws):

@@ -142,7 +142,7 @@ def sample_errors(
     if velocity_weight > 0 and samples.velocity is not None:
         dv = evaluate_samples(samples, knots, coefficients, 1, degree) - samples.velocity
         err = err + velocity_weight * np.sum(dv**2, axis=1)
-    return err
+    return np.asarray(err, dtype=np.float64)
 
 
 def state_at(

@@ -160,9 +160,9 @@ class GoalRegressor:
         q = self._queries(queries)
         y = np.asarray(values, dtype=np.float64).reshape(len(self.goals), -1)
         if method == "nearest":
-            return y[np.argmax(weights, axis=1)]
+            return np.asarray(y[np.argmax(weights, axis=1)], dtype=np.float64)
         if method != "linear":
-            return (weights @ y) / weights.sum(axis=1, keepdims=True)
+            return np.asarray((weights @ y) / weights.sum(axis=1, keepdims=True), dtype=np.float64)
         z = self._design_offsets(q)
         moment = np.einsum("gi,gia,gib->gab", weights, z, z)
         rhs = np.einsum("gi,gia,ik->gak", weights, z, y)

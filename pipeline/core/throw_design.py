@@ -77,7 +77,7 @@ class ThrowScenario:
         q = np.atleast_2d(np.asarray(goals, dtype=np.float64))
         lo = np.asarray(self.area_origin) + margin - 1e-9
         hi = np.asarray(self.area_origin) + np.asarray(self.area_size) - margin + 1e-9
-        return np.all((q >= lo) & (q <= hi), axis=1)
+        return np.asarray(np.all((q >= lo) & (q <= hi), axis=1))
 
     @property
     def shoulder(self) -> NDArray[np.float64]:
@@ -166,7 +166,7 @@ def _plane_basis(goals: NDArray[np.float64], sc: ThrowScenario) -> NDArray[np.fl
 
 
 def _to_world(rz: NDArray[np.float64], e: NDArray[np.float64], origin: NDArray[np.float64]) -> NDArray[np.float64]:
-    return origin + rz[:, :1] * e + rz[:, 1:] * np.array([0.0, 0.0, 1.0])
+    return np.asarray(origin + rz[:, :1] * e + rz[:, 1:] * np.array([0.0, 0.0, 1.0]), dtype=np.float64)
 
 
 def design_release(

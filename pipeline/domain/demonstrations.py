@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -19,6 +19,7 @@ from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_d
 __all__ = ["Demonstrations"]
 
 SCHEMA = "demonstrations"
+T = TypeVar("T")
 
 
 @dataclass
@@ -64,7 +65,10 @@ class Demonstrations:
     def subset(self, keep: list[int]) -> Demonstrations:
         """The examples at indices ``keep``, in that order (metadata unchanged)."""
         idx = np.asarray(keep, dtype=np.int64)
-        pick = lambda xs: [xs[k] for k in keep]  # noqa: E731
+
+        def pick(xs: list[T]) -> list[T]:
+            return [xs[k] for k in keep]
+
         return replace(
             self,
             ids=pick(self.ids),
@@ -126,7 +130,10 @@ class Demonstrations:
             meta["base_xy"] = list(self.base_xy)
         if self.space.robot is not None:
             meta["robot"] = self.space.robot.to_dict()
-        nan_to_none = lambda a: [None if np.isnan(v) else float(v) for v in a]  # noqa: E731
+
+        def nan_to_none(a: NDArray[np.float64]) -> list[float | None]:
+            return [None if np.isnan(v) else float(v) for v in a]
+
         examples = make_table(
             SCHEMA,
             "examples",

@@ -186,6 +186,29 @@ def make_robot(demos: Demonstrations, options: RetargetOptions) -> RobotSpec:
     )
 
 
+def _achieved_landing(
+    arm: Arm,
+    t: NDArray[np.float64],
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    q: NDArray[np.float64],
+    tr: float,
+    rest: NDArray[np.float64],
+    height: float,
+) -> NDArray[np.float64] | None:
+    """Where the robot's own movement ``q`` sends the ball released at ``tr`` s (FK and Jacobian of the
+    IK of the hand's release state), or None without a release or a landing."""
+    if not np.isfinite(tr):
+        return None
+    k = int(np.clip(np.searchsorted(t, tr), 1, len(t) - 1))
+    hand_p, hand_v = state_at(t, p, v, tr)
+    qr, _, _ = ik_path(arm, hand_p[None], q[k - 1], rest=rest)  # warm start: the sample before
+    qdr = joint_velocities(arm, qr, hand_v[None])
+    pr, vr = arm.fk(qr)[0], arm.hand_velocity(qr, qdr)[0]
+    land = ballistics.landing_point(pr, vr, height)[0]
+    return np.asarray(land, dtype=np.float64) if np.all(np.isfinite(land)) else None
+
+
 def retarget(
     demos: Demonstrations, options: RetargetOptions = RetargetOptions(), progress: Progress | None = None
 ) -> tuple[Demonstrations, RetargetReport, Arm]:
@@ -237,17 +260,9 @@ def retarget(
         qd = joint_velocities(arm, q, v, np.gradient(q, demos.times[i], axis=0, edge_order=2))
         limits = limit_use(demos.times[i], qd, arm.joint_names, arm.velocity_limit, accel)
         achieved = demos.goals[i]
-        tr = demos.release_times[i]
-        if np.isfinite(tr):
-            t = demos.times[i]
-            k = int(np.clip(np.searchsorted(t, tr), 1, len(t) - 1))
-            hand_p, hand_v = state_at(t, p, v, tr)
-            qr, _, _ = ik_path(arm, hand_p[None], q[k - 1], rest=rest)  # warm start: the sample before
-            qdr = joint_velocities(arm, qr, hand_v[None])
-            pr, vr = arm.fk(qr)[0], arm.hand_velocity(qr, qdr)[0]
-            land = ballistics.landing_point(pr, vr, height)[0]
-            if np.all(np.isfinite(land)):
-                achieved = land if options.index_by_achieved else demos.goals[i]
+        land = _achieved_landing(arm, demos.times[i], p, v, q, demos.release_times[i], rest, height)
+        if land is not None and options.index_by_achieved:
+            achieved = land
         report.rows.append(
             {
                 "example_id": eid,

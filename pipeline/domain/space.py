@@ -124,17 +124,17 @@ class RobotSpec:
         if not isinstance(inverted, bool):
             raise SpaceError(f"{where}: robot inverted must be true or false")
         acc = d.get("acceleration_limits")
-        if acc is not None and not (isinstance(acc, list) and all(_finite(v) and float(v) > 0 for v in acc)):  # type: ignore[arg-type]
+        if acc is not None and not (isinstance(acc, list) and all(_finite(v) and float(v) > 0 for v in acc)):
             raise SpaceError(f"{where}: robot acceleration_limits must be positive numbers (rad/s^2) or null")
         name = d.get("urdf")
-        b = [float(v) for v in base]  # type: ignore[arg-type]
+        b = [float(v) for v in base]
         return RobotSpec(
             text,
             ee,
             (b[0], b[1], b[2]),
             float(yaw),  # type: ignore[arg-type]
             inverted,
-            None if acc is None else tuple(float(v) for v in acc),  # type: ignore[arg-type]
+            None if acc is None else tuple(float(v) for v in acc),
             Path(name).name if isinstance(name, str) and name else "robot.urdf",
         )
 

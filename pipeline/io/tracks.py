@@ -201,8 +201,8 @@ class _Pass:
                     f"{self.path}: TF child frame '{spec.child_frame}' of role {spec.role} is not in the file "
                     f"(frames: {frames})"
                 )
-            stamps, wt, wq, idx, ok = self.tf.track(spec.child_frame)
-            return idx, stamps, wt, wq, ok
+            stamps, tt, tq, idx, ok = self.tf.track(spec.child_frame)
+            return idx, stamps, tt, tq, ok
         rows = self.raw.get(spec.role, [])
         idx = np.asarray([r[0] for r in rows], dtype=np.int64)
         stamps = np.asarray([r[1] for r in rows], dtype=np.int64)
@@ -211,11 +211,11 @@ class _Pass:
         wq = tf.normalize(np.asarray([r[5] for r in rows], dtype=np.float64).reshape(-1, 4)) if has_q else None
         wt = pxyz.copy()
         ok = np.ones(len(rows), dtype=bool)
-        frames = np.asarray([r[3] for r in rows], dtype=object)
-        for pframe in sorted(set(frames.tolist())):
+        frame_of = np.asarray([r[3] for r in rows], dtype=object)
+        for pframe in sorted({r[3] for r in rows}):
             if pframe in ("", self.tf.world):
                 continue
-            sel = frames == pframe
+            sel = frame_of == pframe
             ct, cq, cok = self.tf.chain(pframe, stamps[sel])
             wt[sel] = ct + tf.rotate(cq, pxyz[sel])
             if wq is not None:

@@ -1,0 +1,51 @@
+"""The TF buffer on its own: chains, static ancestors, interpolation, cycles, frames that never reach world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.core import transforms as tf
+from pipeline.core.tf_buffer import TfBuffer, TfError
+
+Q90 = tuple(tf.yaw_quaternion(np.pi / 2).tolist())
+
+
+def _buffer() -> TfBuffer:
+    b = TfBuffer("world")
+    b.add("/world", "mocap", 0, (1.0, 0.0, 0.0), Q90, True, 0)  # static: mocap turned 90 deg about z
+    for k in range(5):  # the hand moves along mocap x at 1 m/s, stamps 0.0 .. 0.4 s
+        b.add("mocap", "hand", k * 100_000_000, (0.1 * k, 0.0, 0.0), None, False, 1 + k)
+    b.add("hand", "marker", 0, (0.0, 0.0, 0.5), None, True, 6)  # static child of a moving frame
+    return b
+
+
+def test_chain_composes_static_and_interpolated_edges():
+    b = _buffer()
+    t, q, ok = b.chain("hand", np.array([50_000_000, 250_000_000, 900_000_000]))
+    assert ok.tolist() == [True, True, False]  # 0.9 s is past the last hand sample
+    assert np.allclose(t[:2], [[1.0, 0.05, 0.0], [1.0, 0.25, 0.0]])  # mocap x is world y
+    assert np.allclose(tf.rotate(q[:1], np.array([[1.0, 0.0, 0.0]])), [[0.0, 1.0, 0.0]])
+    assert 0 in b.used and b.used <= set(range(6))  # the static edge and the samples interpolated between
+
+
+def test_static_frame_moves_with_its_moving_ancestor():
+    stamps, pos, _, idx, ok = _buffer().track("marker")
+    assert len(stamps) == 5 and ok.all() and idx.tolist() == [1, 2, 3, 4, 5]
+    assert np.allclose(pos[:, 2], 0.5) and np.allclose(pos[:, 1], 0.1 * np.arange(5))
+
+
+def test_errors_name_the_frames():
+    b = _buffer()
+    b.add("nowhere", "lost", 0, (0.0, 0.0, 0.0), None, True, 7)
+    with pytest.raises(TfError, match="TF frame 'lost' never connects to world frame 'world' .*ends at 'nowhere'"):
+        b.track("lost")
+    with pytest.raises(TfError, match="two parents, 'mocap' and 'world'"):
+        b.add("world", "hand", 0, (0.0, 0.0, 0.0), None, False, 8)
+    c = TfBuffer("world")
+    c.add("a", "b", 0, (0.0, 0.0, 0.0), None, True, 0)
+    c.add("b", "a", 0, (0.0, 0.0, 0.0), None, True, 1)
+    with pytest.raises(TfError, match="cycle through"):
+        c.chain("a", np.array([0]))
+    with pytest.raises(TfError, match="TF child frame 'x' is not in the file"):
+        c.track("x")

@@ -1,0 +1,57 @@
+"""The documented Python API, used as a notebook would: only names that ``import pipeline`` exposes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import pipeline as pl
+
+
+def test_api_names_are_documented():
+    for name in pl.__all__:
+        obj = getattr(pl, name)
+        assert obj.__doc__, name
+    with pytest.raises(AttributeError):
+        pl.not_an_api_name  # noqa: B018
+
+
+def test_ten_thousand_goals_some_outside_the_support(tmp_path):
+    demos = pl.simulate_grid(1.0)
+    demos.write(tmp_path / "demos")
+    lib = pl.Library.build(pl.Demonstrations.read(tmp_path / "demos"))
+    lib.save(tmp_path / "lib")
+    lib = pl.Library.load(tmp_path / "lib")
+    rng = np.random.default_rng(3)
+    goals = np.column_stack([rng.uniform(-2.0, 9.0, 10_000), rng.uniform(-3.0, 5.0, 10_000)])
+    goals[17] = [np.nan, 1.0]
+    batch = pl.synthesize_many(lib, goals)
+    table = batch.table()
+    assert len(table) == 10_000 and set(table["status"]) == {"ok", "refused"}
+    inside = (goals[:, 0] >= 1.2) & (goals[:, 0] <= 5.2) & (goals[:, 1] >= 0.1) & (goals[:, 1] <= 2.1)
+    assert batch.ok[inside].all()  # every goal inside the examples' area is synthesized
+    far = (goals[:, 0] < -1.0) | (goals[:, 0] > 8.0) | (goals[:, 1] < -2.0) | (goals[:, 1] > 4.0)
+    assert not batch.ok[far].any() and far.sum() > 1000
+    assert "finite" in batch.reasons[17]
+    refused = table[table.status == "refused"]
+    assert (refused.reason.str.len() > 0).all() and refused.duration_s.isna().all()
+    ok = table[table.status == "ok"]
+    assert ok[["duration_s", "release_time_s", "release_x_m", "landing_error_m"]].notna().all().all()
+    # the goals inside the area land near their goals: within the README's 1 m-grid figures (mean 0.96 cm)
+    assert float(np.mean(batch.landing_error[inside])) < 0.02
+    # a goal's movement is the same whether synthesized alone or in the batch
+    k = int(np.nonzero(inside)[0][0])
+    alone = pl.synthesize_many(lib, goals[k]).movement(0)
+    assert alone.duration == pytest.approx(batch.durations[k], rel=1e-12)
+    with pytest.raises(pl.SynthesisError):
+        batch.movement(17)
+
+
+def test_batch_agrees_with_single_goals(library_05m):
+    goals = np.array([[2.0, 1.0], [4.4, 0.3], [30.0, 30.0]])
+    batch = pl.synthesize_many(library_05m, goals)
+    assert batch.ok.tolist() == [True, True, False]
+    for k in range(2):
+        one = pl.synthesize_many(library_05m, goals[k : k + 1])
+        assert np.allclose(one.coefficients[0], batch.coefficients[k], atol=1e-12)
+        assert one.durations[0] == pytest.approx(batch.durations[k], rel=1e-12)

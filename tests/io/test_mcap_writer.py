@@ -1,0 +1,53 @@
+"""The MCAP writer on its own, read back with the real mcap and rosbags readers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from pipeline.io import mcap_writer as mw
+from pipeline.io.atomic import atomic_dir, write_text_atomic
+
+
+def test_messages_metadata_and_attachments_round_trip(tmp_path):
+    path = tmp_path / "x.mcap"
+    with mw.Ros2McapWriter(path) as w:
+        ch = w.channel("/p", "geometry_msgs/msg/PointStamped")
+        assert w.channel("/p", "geometry_msgs/msg/PointStamped") == ch
+        for k in range(3):
+            w.write(ch, mw.point_stamped(k * 1000, "world", np.array([k, 2.0 * k, 3.0])), k * 1000)
+        w.metadata("m", {"a": "1"})
+        w.attachment("note.txt", "text/plain", b"hello", 5)
+        with pytest.raises(mw.McapOutputError, match="/p already carries"):
+            w.channel("/p", "geometry_msgs/msg/PoseStamped")
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert r.get_header().profile == "ros2"
+        rows = [(m.log_time, m.sequence, d.point.y, d.header.frame_id) for _, _, m, d in r.iter_decoded_messages()]
+        assert rows == [(0, 0, 0.0, "world"), (1000, 1, 2.0, "world"), (2000, 2, 4.0, "world")]
+        assert {m.name: m.metadata for m in r.iter_metadata()} == {"m": {"a": "1"}}
+        assert [a.data for a in r.iter_attachments()] == [b"hello"]
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        assert sum(1 for _ in reader.messages()) == 3
+
+
+def test_a_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path):
+    path = tmp_path / "x.mcap"
+    path.write_bytes(b"old")
+    with pytest.raises(RuntimeError), mw.Ros2McapWriter(path) as w:
+        w.channel("/p", "geometry_msgs/msg/PointStamped")
+        raise RuntimeError("boom")
+    assert path.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["x.mcap"]
+
+
+def test_atomic_helpers(tmp_path):
+    write_text_atomic(tmp_path / "a.txt", "one")
+    assert (tmp_path / "a.txt").read_text() == "one"
+    with pytest.raises(ValueError), atomic_dir(tmp_path / "d") as tmp:
+        (tmp / "f").write_text("x")
+        raise ValueError
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
