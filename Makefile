@@ -28,7 +28,7 @@ demo: $(STAMP)
 	$(BIN)/pipeline retarget $(OUT)/designed --out $(OUT)/designed_joint
 	$(BIN)/pipeline build $(OUT)/designed_joint --out $(OUT)/joint_library
 	$(BIN)/pipeline synthesize $(OUT)/joint_library --goal 3.1,1.25 --out $(OUT)/joint_throw_3.1_1.25.mcap
-	$(BIN)/pipeline replay recordings/sim/session_00.mcap --map recordings/sim/topic_map.toml --out $(OUT)/recording.rrd
+	$(BIN)/pipeline replay recordings/sim/session_00.mcap --map recordings/sim/topic_map.toml --throws $(OUT)/demos --out $(OUT)/recording.rrd
 	$(BIN)/pipeline replay $(OUT)/joint_throw_3.1_1.25.mcap --out $(OUT)/joint_throw.rrd
 	$(BIN)/pipeline report $(OUT)/demos --kernel-neighbors 3 --timing local --benchmark reports/ude2007 --out $(OUT)/report
 	@echo ""

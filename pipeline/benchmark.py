@@ -28,6 +28,7 @@ from pipeline.domain.library import DEFAULT_METHOD, BuildOptions, Library, libra
 from pipeline.domain.paper import CELLS, PAPER_CM
 from pipeline.domain.retargeting import retarget
 from pipeline.domain.synthesis import synthesize_many
+from pipeline.io.atomic import write_text_atomic
 from pipeline.io.tables import write_atomic_dir
 from pipeline.progress import Progress, no_progress
 
@@ -246,10 +247,7 @@ def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
     current: list[dict[str, Any]] = []
     if path.is_file():
         current = [e for e in json.loads(path.read_text()) if e["name"] not in {x["name"] for x in entries}]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(current + entries, indent=2))
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps(current + entries, indent=2))
 
 
 def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeats: int = 3) -> list[dict[str, Any]]:

@@ -461,7 +461,9 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
         for s in summaries:
             click.echo(stage.format_text(s))
     if write_map is not None and summaries and "topics" in summaries[0]:
-        write_map.write_text(stage.suggest_map(summaries[0]))
+        from pipeline.io.atomic import write_text_atomic
+
+        write_text_atomic(write_map, stage.suggest_map(summaries[0]))
         click.echo(f"wrote {write_map}", err=True)
     failed = [s for s in summaries if "error" in s]
     if failed:
