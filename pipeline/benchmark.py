@@ -28,7 +28,8 @@ from pipeline.domain.library import DEFAULT_METHOD, BuildOptions, Library, libra
 from pipeline.domain.paper import CELLS, PAPER_CM
 from pipeline.domain.retargeting import retarget
 from pipeline.domain.synthesis import synthesize_many
-from pipeline.io.atomic import write_text_atomic
+from pipeline.io.artifacts import is_bench_json
+from pipeline.io.atomic import check_output, write_text_atomic
 from pipeline.io.tables import write_atomic_dir
 from pipeline.progress import Progress, no_progress
 
@@ -80,6 +81,7 @@ def ude2007(
     joint_space: bool = True,
 ) -> list[dict[str, Any]]:
     """Run the protocol, write ``tables.json``, ``tables.md`` and figures into ``out``; return the rows."""
+    check_output(out, "benchmark")
     test = scenario.area_grid(test_spacing)
     rows: list[dict[str, Any]] = []
     heat: dict[str, NDArray[np.float64]] = {}
@@ -138,7 +140,7 @@ def ude2007(
         plots.velocity_profiles(fig2.times, fig2.velocities or [], fig2.durations, fig2.goals[:, :2], fig2.base_xy,
                                 tmp / "fig2_velocity_profiles.png", fig2_lib.knots)  # fmt: skip
 
-    write_atomic_dir(out, fill)
+    write_atomic_dir(out, fill, "benchmark")
     return rows
 
 
@@ -244,6 +246,7 @@ def speed(
 def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
     """Replace entries of the same name in ``path`` (creating it), written atomically."""
     path = Path(path)
+    check_output(path, "benchmark results file", (), False, is_bench_json)
     current: list[dict[str, Any]] = []
     if path.is_file():
         current = [e for e in json.loads(path.read_text()) if e["name"] not in {x["name"] for x in entries}]

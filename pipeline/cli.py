@@ -12,17 +12,29 @@ import click
 from pipeline.errors import PipelineError
 
 
+class _InternalError(click.ClickException):
+    exit_code = 3
+
+
 class _Group(click.Group):
-    """Turns the pipeline's own errors and OS errors into a one-line message and exit status 1."""
+    """Turns the pipeline's own errors and OS errors into a one-line message and exit status 1; anything
+    else (a bug) into one line saying so, exit status 3, never a traceback."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except PipelineError as exc:
-            raise click.ClickException(str(exc)) from exc
+            raise click.ClickException(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
+        except MemoryError:
+            raise click.ClickException("out of memory: the input asks for more than this machine has") from None
         except OSError as exc:
             where = f"{exc.filename}: " if exc.filename else ""
-            raise click.ClickException(f"{where}{exc.strerror or exc}") from exc
+            raise click.ClickException(f"{where}{exc.strerror or exc}") from None
+        except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort, KeyboardInterrupt):
+            raise
+        except Exception as exc:
+            text = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+            raise _InternalError(f"internal error ({type(exc).__name__}: {text}); please report it") from None
 
 
 def _progress(quiet: bool) -> Any:
@@ -75,6 +87,7 @@ def cli() -> None:
 @cli.command()
 @click.option("--grid", "spacing", type=float, default=0.5, show_default=True, help="Spacing of the basket grid, m.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Folder to write.")
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--as-recording", is_flag=True, help="Write raw recordings (MCAP and ROS 1 bag) instead of tables.")
 @click.option("--throws-per-file", type=int, default=5, show_default=True, help="With --as-recording.")
 @click.option("--rate", type=float, default=500.0, show_default=True, help="Mocap frame rate, Hz (--as-recording).")
@@ -96,6 +109,7 @@ def simulate(
     formats: str,
     bag_files: int | None,
     seed: int,
+    force: bool,
 ) -> None:
     """Designed throwing demonstrations of the paper's simulation (§IV-A).
 
@@ -110,7 +124,7 @@ def simulate(
     from pipeline import simulate as stage
 
     if not as_recording:
-        demos = stage.run(spacing, out)
+        demos = stage.run(spacing, out, force)
         click.echo(f"wrote {len(demos)} demonstrations to {out}")
         return
     from pipeline.core.session import SessionOptions
@@ -119,13 +133,16 @@ def simulate(
         rate_hz=rate, noise_m=noise_mm / 1000, gaps=gaps, misses=tuple(range(1, 1 + 2 * misses, 2))
     )
     fmt = ("mcap", "bag") if formats == "both" else (formats,)
-    paths = stage.simulate_recordings(spacing, out, throws_per_file, options, fmt, seed, bag_files=bag_files)
+    paths = stage.simulate_recordings(
+        spacing, out, throws_per_file, options, fmt, seed, bag_files=bag_files, force=force
+    )
     click.echo(f"wrote {len(paths)} recording(s), topic_map.toml and truth.json to {out}")
 
 
 @cli.command()
 @click.argument("ingested", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Demonstrations folder to write.")
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--v-on", type=float, default=0.5, show_default=True, help="Hand speed that starts a movement, m/s.")
 @click.option("--v-off", type=float, default=0.1, show_default=True, help="Hand speed of rest, m/s.")
 @click.option("--min-rest", type=float, default=0.15, show_default=True, help="Rest that ends a movement, s.")
@@ -157,6 +174,7 @@ def segment(
     only_hits: bool,
     base: str | None,
     smooth: float,
+    force: bool,
 ) -> None:
     """Cut throws out of ingested continuous recordings -> demonstrations (Parquet) + report.md.
 
@@ -184,7 +202,7 @@ def segment(
         base_xy=_xy(base),
         smooth_s=smooth,
     )
-    demos, report = stage.run(ingested, out, options)
+    demos, report = stage.run(ingested, out, options, force)
     click.echo(
         f"wrote {len(demos)} throws to {out} ({len(report.rejected)} candidates rejected, "
         f"{sum(o == 'relabeled' for o in demos.outcomes)} misses relabeled); see {out / 'report.md'}"
@@ -194,6 +212,7 @@ def segment(
 @cli.command()
 @click.argument("demos", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Joint-space demonstrations to write.")
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--urdf", type=click.Path(path_type=Path), help="Robot model [default: the shipped 7-DoF arm].")
 @click.option("--ee-frame", default="hand", show_default=True, help="Frame of the hand in the URDF.")
 @click.option("--base", help="Base X,Y,Z[,YAW] in world (m, deg) [default: hung upside down above the shoulder].")
@@ -228,6 +247,7 @@ def retarget(
     accel_limits: str | None,
     rest_heading: float | None,
     quiet: bool,
+    force: bool,
 ) -> None:
     """Cartesian demonstrations -> joint-space demonstrations of a 7-DoF arm (Pinocchio IK).
 
@@ -281,7 +301,7 @@ def retarget(
         max_residual=max_residual,
         index_by_achieved=not keep_recorded_goals,
     )
-    joint, report = stage.run(demos, out, options, _progress(quiet))
+    joint, report = stage.run(demos, out, options, _progress(quiet), force)
     worst = max(r["max_residual_m"] for r in report.rows)
     click.echo(
         f"wrote {len(joint)} joint-space demonstrations to {out} ({len(report.rejected)} rejected), "
@@ -293,6 +313,7 @@ def retarget(
 @cli.command()
 @click.argument("demos", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Library folder to write.")
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option(
     "--fit",
     type=click.Choice(["pos", "pos+vel"]),
@@ -337,6 +358,7 @@ def build(
     max_knots: int,
     kernel_neighbors: int,
     timing: str,
+    force: bool,
 ) -> None:
     """Build a common-knot library from a demonstrations folder (§III-A, §III-C).
 
@@ -358,7 +380,7 @@ def build(
         kernel_neighbors=kernel_neighbors,
         timing=timing,
     )
-    lib = stage.run(demos, out, options)
+    lib = stage.run(demos, out, options, force)
     f = lib.manifest.fit
     state = "converged" if f.converged else f"NOT converged ({f.stopped_because})"
     click.echo(
@@ -376,6 +398,7 @@ def build(
 @click.option(
     "--out", type=click.Path(path_type=Path), help="MCAP file (--goal) or folder of them plus an index (--goals)."
 )
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option(
     "--table",
     "table_out",
@@ -397,6 +420,7 @@ def synthesize(
     table_out: Path | None,
     method: str | None,
     quiet: bool,
+    force: bool,
 ) -> None:
     """Synthesize the movement for a new goal and write it as MCAP (ROS 2 messages, frame world).
 
@@ -418,13 +442,13 @@ def synthesize(
         from pipeline.domain.library import Library
 
         lib = Library.load(library)
-        movement = stage.run_one(library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method)
+        movement = stage.run_one(library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method, force)
         click.echo(f"wrote {out}: {movement.describe()}")
         return
     assert goals_file is not None
     if out is None and table_out is None:
         raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
-    res = stage.run_many(library, goals_file, out, method, table_out, _progress(quiet))
+    res = stage.run_many(library, goals_file, out, method, table_out, _progress(quiet), force)
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
     click.echo(f"wrote {where}: {len(res.batch)} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
     for line in res.refused[:20]:
@@ -474,11 +498,12 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--map", "map_path", type=click.Path(path_type=Path), required=True, help="Topic map (TOML).")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Ingested folder to write.")
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--keep-going", is_flag=True, help="Ingest every good recording and list the bad ones.")
 @click.option("--workers", type=int, help="Parallel processes [default: one per core, at most one per file].")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def ingest(
-    inputs: tuple[Path, ...], map_path: Path, out: Path, keep_going: bool, workers: int | None, quiet: bool
+    inputs: tuple[Path, ...], map_path: Path, out: Path, keep_going: bool, workers: int | None, quiet: bool, force: bool
 ) -> None:
     """Recordings (MCAP, ROS 1 .bag, ROS 2 bag folders; files or folders of them) -> canonical Parquet.
 
@@ -502,7 +527,9 @@ def ingest(
     from pipeline.io.topic_map import TopicMap
 
     topic_map = TopicMap.load(map_path)
-    done, errors = stage.run(list(inputs), topic_map, out, keep_going, workers, _progress(quiet))
+    done, errors = stage.run(
+        list(inputs), topic_map, out, keep_going, workers, _progress(quiet), force=force, map_path=map_path
+    )
     read = sum(r.messages_read for r in done)
     used = sum(r.messages_used for r in done)
     click.echo(f"wrote {out}: {len(done)} recording(s), {read} messages read, {used} used, {read - used} skipped")
@@ -513,6 +540,7 @@ def ingest(
 @cli.command()
 @click.argument("source", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), help="Rerun recording (.rrd) to write.")
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--spawn", is_flag=True, help="Open the Rerun viewer instead of writing a file.")
 @click.option("--map", "map_path", type=click.Path(path_type=Path), help="Topic map (TOML) for a raw recording.")
 @click.option(
@@ -520,7 +548,9 @@ def ingest(
     type=click.Path(path_type=Path),
     help="With a recording or ingested folder: the demonstrations `pipeline segment` wrote from it (its throws).",
 )
-def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None, throws: Path | None) -> None:
+def replay(
+    source: Path, out: Path | None, spawn: bool, map_path: Path | None, throws: Path | None, force: bool
+) -> None:
     """Look at any stage's output in Rerun: a 3-D scene in world (z up, m) on a timeline in seconds.
 
     SOURCE is a raw recording (.mcap, .bag, ROS 2 bag folder; needs --map), an ingested folder, a
@@ -537,7 +567,7 @@ def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None, t
         raise click.UsageError("give --out FILE.rrd or --spawn")
     if out is not None and out.suffix != ".rrd":
         raise click.BadParameter(f"'{out}' should end in .rrd", param_hint="--out")
-    scene = stage.run(source, None if spawn else out, map_path, spawn, throws)
+    scene = stage.run(source, None if spawn else out, map_path, spawn, throws, force)
     where = "the viewer" if spawn else str(out)
     click.echo(f"wrote {len(scene.throws)} movement(s) of {scene.kind} {source} to {where}")
     for note in scene.notes:
@@ -547,6 +577,7 @@ def replay(source: Path, out: Path | None, spawn: bool, map_path: Path | None, t
 @cli.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Report folder, e.g. reports/NAME/.")
+@click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option(
     "--loo",
     type=click.Choice(["auto", "refit", "shared", "off"]),
@@ -571,6 +602,7 @@ def report(
     kernel_neighbors: int,
     timing: str,
     quiet: bool,
+    force: bool,
 ) -> None:
     """HTML page + Markdown summary for demonstration sets or libraries, side by side.
 
@@ -590,7 +622,7 @@ def report(
     options = stage.ReportOptions(
         loo=loo, build=BuildOptions(fit=fit, kernel_neighbors=kernel_neighbors, timing=timing), benchmark=bench
     )
-    sets = stage.run(list(inputs), out, options, _progress(quiet))
+    sets = stage.run(list(inputs), out, options, _progress(quiet), force)
     for s in sets:
         click.echo(s.headline())
     click.echo(f"wrote {out / 'index.html'} and {out / 'summary.md'}")

@@ -19,6 +19,8 @@ import pyarrow as pa
 from numpy.typing import NDArray
 
 from pipeline.errors import PipelineError
+from pipeline.io.atomic import check_output
+from pipeline.io.processes import die_with_parent
 from pipeline.io.tables import make_table, write_dataset
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import IngestedRecording, read_recording
@@ -55,6 +57,7 @@ def write_ingested(out: Path, recs: list[IngestedRecording]) -> Path:
             "end_s": [None if r.end_ns is None else r.end_ns / 1e9 for r in recs],
             "world_frame": [r.world_frame for r in recs],
             "time_sources": [json.dumps(r.time_sources) for r in recs],
+            "cut": [r.cut for r in recs],
         },
     )
     pos_parts = []
@@ -117,6 +120,8 @@ def ingest_report(recs: list[IngestedRecording]) -> str:
             f"- source: `{r.source}` ({r.format}, sha256 {r.sha256[:16]}…)",
             f"- messages read {r.messages_read}, used {r.messages_used}, skipped {r.messages_read - r.messages_used}",
         ]
+        if r.cut:
+            lines.append(f"- **cut short or damaged {r.cut}**: the messages before it were read (--keep-going)")
         for role, ts in r.time_sources.items():
             n = len(r.positions[role]["t_s"]) if role in r.positions else None
             count = f", {n} samples" if n is not None else ""
@@ -160,10 +165,10 @@ def _unique_ids(paths: list[Path]) -> list[str]:
     return ids
 
 
-def _work(args: tuple[Path, dict[str, Any], str]) -> IngestedRecording | str:
-    path, map_dict, rid = args
+def _work(args: tuple[Path, dict[str, Any], str, bool]) -> IngestedRecording | str:
+    path, map_dict, rid, keep_partial = args
     try:
-        return read_recording(path, TopicMap.from_dict(map_dict), rid)
+        return read_recording(path, TopicMap.from_dict(map_dict), rid, keep_partial)
     except PipelineError as exc:
         return str(exc)
 
@@ -175,14 +180,17 @@ def run(
     keep_going: bool = False,
     workers: int | None = None,
     progress: Progress = no_progress,
+    force: bool = False,
+    map_path: Path | None = None,
 ) -> tuple[list[IngestedRecording], list[str]]:
     """Ingest every recording (in parallel across cores) and write one folder; returns (done, errors)."""
+    check_output(out, "ingested", [*inputs, *([map_path] if map_path else [])], force)
     paths = collect_inputs(inputs)
     ids = _unique_ids(paths)
-    jobs = [(p, topic_map.to_dict(), rid) for p, rid in zip(paths, ids, strict=True)]
+    jobs = [(p, topic_map.to_dict(), rid, keep_going) for p, rid in zip(paths, ids, strict=True)]
     n = workers or min(len(jobs), os.cpu_count() or 1)
     if n > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=n) as pool:
+        with ProcessPoolExecutor(max_workers=n, initializer=die_with_parent) as pool:
             results = list(progress(pool.map(_work, jobs), "ingest", len(jobs)))
     else:
         results = [_work(j) for j in progress(jobs, "ingest", len(jobs))]

@@ -30,7 +30,8 @@ from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import Library
 from pipeline.domain.space import MovementSpace
 from pipeline.errors import PipelineError
-from pipeline.io.artifacts import ArtifactError, detect
+from pipeline.io.artifacts import ArtifactError, detect, is_rerun_recording
+from pipeline.io.atomic import check_output
 from pipeline.io.rerun_log import Scene, Throw, write_scene
 from pipeline.io.tables import read_dataset
 from pipeline.io.topic_map import TopicMap
@@ -262,9 +263,8 @@ def scene_of_recordings(recs: dict[str, Recording], source: str, throws_dir: Pat
         group = _recording_group(rid, tracks, log, scene)
         if group is not None:
             scene.groups[rid] = group + segmented.get(rid, [])
-    missing = sorted(set(segmented) - set(recs))
-    if missing:
-        scene.notes.append(f"throws of recordings not in this input: {', '.join(missing)}")
+    if segmented and not set(segmented) & set(recs):
+        scene.notes.append(f"{throws_dir} holds throws of other recordings only: {', '.join(sorted(segmented))}")
     return scene
 
 
@@ -291,9 +291,17 @@ def load_scene(path: Path, topic_map: Path | None = None, throws: Path | None = 
 
 
 def run(
-    path: Path, out: Path | None, topic_map: Path | None = None, spawn: bool = False, throws: Path | None = None
+    path: Path,
+    out: Path | None,
+    topic_map: Path | None = None,
+    spawn: bool = False,
+    throws: Path | None = None,
+    force: bool = False,
 ) -> Scene:
     """Write the scene of ``path`` to ``out`` (``.rrd``), or show it in a viewer (``spawn``)."""
+    if out is not None and not spawn:
+        check_output(out, "Rerun recording", [p for p in (path, topic_map, throws) if p is not None], force,
+                     is_rerun_recording)  # fmt: skip
     scene = load_scene(path, topic_map, throws)
     write_scene(scene, None if spawn else out, spawn=spawn)
     return scene

@@ -33,6 +33,7 @@ from pipeline.domain.synthesis import timing_values
 from pipeline.errors import PipelineError
 from pipeline.io import plots
 from pipeline.io.artifacts import ArtifactError, detect
+from pipeline.io.atomic import check_output
 from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
 from pipeline.progress import Progress, no_progress
 from pipeline.schema import load_schema, validate_table
@@ -599,11 +600,16 @@ def render(sets: list[SetReport], bench: Path | None, title: str) -> tuple[str, 
 
 
 def run(
-    inputs: list[Path], out: Path, options: ReportOptions = ReportOptions(), progress: Progress = no_progress
+    inputs: list[Path],
+    out: Path,
+    options: ReportOptions = ReportOptions(),
+    progress: Progress = no_progress,
+    force: bool = False,
 ) -> list[SetReport]:
     """Analyse every input and write ``index.html``, ``summary.md`` and the figures into ``out``."""
     if not inputs:
         raise ReportError("give at least one demonstrations or library folder")
+    check_output(out, "report", [*inputs, *([options.benchmark] if options.benchmark else [])], force)
     sets = [load_set(p, options) for p in inputs]
     seen: dict[str, int] = {}
     for s in sets:  # distinct names for sets whose folders share a name
@@ -625,7 +631,7 @@ def run(
         (tmp / "summary.md").write_text(summary)
         pq.write_table(loo_table(sets), tmp / "loo.parquet", compression="zstd")
 
-    write_atomic_dir(out, fill)
+    write_atomic_dir(out, fill, "report")
     return sets
 
 

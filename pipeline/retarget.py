@@ -9,14 +9,16 @@ from pathlib import Path
 
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.retargeting import RetargetOptions, RetargetReport, retarget
+from pipeline.io.atomic import check_output
 from pipeline.progress import Progress
 
 
 def run(
-    demos_path: Path, out: Path, options: RetargetOptions, progress: Progress | None = None
+    demos_path: Path, out: Path, options: RetargetOptions, progress: Progress | None = None, force: bool = False
 ) -> tuple[Demonstrations, RetargetReport]:
     """Retarget the demonstrations at ``demos_path`` and write the joint-space set (with ``report.md``,
     the retargeting tables and the URDF beside it) to ``out``."""
+    check_output(out, "demonstrations", [demos_path, options.urdf], force)
     demos = Demonstrations.read(demos_path)
     joint, report, arm = retarget(demos, options, progress)
     joint.write(

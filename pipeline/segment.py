@@ -20,6 +20,7 @@ from pipeline.core import ballistics
 from pipeline.core import segmentation as seg
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
+from pipeline.io.atomic import check_output
 from pipeline.io.tables import make_table, read_dataset
 
 
@@ -418,7 +419,11 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
     return demos, report
 
 
-def run(ingested: Path, out: Path, options: SegmentOptions) -> tuple[Demonstrations, SegmentReport]:
+def run(
+    ingested: Path, out: Path, options: SegmentOptions, force: bool = False
+) -> tuple[Demonstrations, SegmentReport]:
+    """Segment the ingested folder ``ingested`` and write the demonstrations (and ``report.md``) to ``out``."""
+    check_output(out, "demonstrations", [ingested], force)
     demos, report = segment(ingested, options)
     demos.write(out, extra={"report.md": report.markdown(options)}, also={"segmentation": report.tables(demos.ids)})
     return demos, report

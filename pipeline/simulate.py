@@ -13,11 +13,13 @@ from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.designed import simulate_grid
 from pipeline.io import mocap_recording
+from pipeline.io.atomic import check_output
 from pipeline.io.tables import write_atomic_dir
 
 
-def run(spacing: float, out: Path) -> Demonstrations:
+def run(spacing: float, out: Path, force: bool = False) -> Demonstrations:
     """Write the designed demonstrations of a grid of ``spacing`` m to ``out``."""
+    check_output(out, "demonstrations", (), force)
     demos = simulate_grid(spacing)
     demos.write(out)
     return demos
@@ -32,6 +34,7 @@ def simulate_recordings(
     seed: int = 0,
     scenario: ThrowScenario = ThrowScenario(),
     bag_files: int | None = None,
+    force: bool = False,
 ) -> list[Path]:
     """Continuous recordings of the grid's throws (baskets in random order), ``throws_per_file`` per file.
 
@@ -39,6 +42,7 @@ def simulate_recordings(
     true start, end and release time of every throw, its goal and where the ball landed) into ``out``.
     ``bag_files`` limits the ROS 1 bags to the first sessions (all by default).
     """
+    check_output(out, "recordings", (), force)
     rng = np.random.default_rng(seed)
     goals = scenario.area_grid(spacing)[rng.permutation(len(scenario.area_grid(spacing)))]
     chunks = [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
@@ -75,5 +79,5 @@ def simulate_recordings(
         (tmp / "topic_map.toml").write_text(mocap_recording.TOPIC_MAP)
         (tmp / "truth.json").write_text(json.dumps(truth, indent=2))
 
-    write_atomic_dir(out, fill)
+    write_atomic_dir(out, fill, "recordings")
     return sorted(p for p in out.iterdir() if p.suffix in (".mcap", ".bag"))

@@ -21,6 +21,8 @@ from pipeline.core.kinematics import Arm
 from pipeline.domain.library import Library
 from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement, synthesize_many
 from pipeline.io import mcap_writer as mw
+from pipeline.io.artifacts import is_synthesized_mcap, is_table_of
+from pipeline.io.atomic import check_output
 from pipeline.io.tables import make_table, write_atomic_dir, write_table_atomic
 from pipeline.progress import Progress, no_progress
 
@@ -265,8 +267,11 @@ def index_csv(table: pa.Table, goal_names: tuple[str, ...]) -> str:
     return str(out.to_csv(index=False))
 
 
-def run_one(library_path: Path, goal: NDArray[np.float64], out: Path, method: str | None) -> SynthesizedMovement:
+def run_one(
+    library_path: Path, goal: NDArray[np.float64], out: Path, method: str | None, force: bool = False
+) -> SynthesizedMovement:
     """Synthesize one goal and write it to ``out`` (an error if the goal is refused)."""
+    check_output(out, "synthesized MCAP", [library_path], force, is_synthesized_mcap)
     library = Library.load(library_path)
     batch = synthesize_many(library, goal[None], method)
     movement = batch.movement(0)
@@ -281,9 +286,14 @@ def run_many(
     method: str | None,
     table_out: Path | None = None,
     progress: Progress = no_progress,
+    force: bool = False,
 ) -> BatchResult:
     """Synthesize every goal of a goals file: one MCAP per good goal plus ``index.parquet`` and ``index.csv``
     in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``."""
+    if out is not None:
+        check_output(out, "synthesized", [library_path, goals_path], force)
+    if table_out is not None:
+        check_output(table_out, "synthesis index", [library_path, goals_path], force, is_table_of(INDEX))
     library = Library.load(library_path)
     goals = read_goals(goals_path, len(library.manifest.goal_names))
     batch = synthesize_many(library, goals.goals, method)
@@ -299,7 +309,7 @@ def run_many(
             write_table_atomic(table, tmp / "index.parquet", INDEX, "index")
             (tmp / "index.csv").write_text(index_csv(table, library.manifest.goal_names))
 
-        write_atomic_dir(out, fill)
+        write_atomic_dir(out, fill, "synthesized")
     if table_out is not None:
         write_table_atomic(table, table_out, INDEX, "index")
     return BatchResult(batch, table, refused, len(good) if out is not None else 0)

@@ -83,3 +83,45 @@ def test_synthesize_goals_file_refuses_goal_by_goal(tmp_path, library_dir):
     res = _run("synthesize", library_dir, "--goals", goals, "--table", tmp_path / "only.parquet")
     assert res.exit_code == 1 and (tmp_path / "only.parquet").is_file() and not (tmp_path / "only").exists()
     assert pd.read_parquet(tmp_path / "only.parquet").file.isna().all()
+
+
+def test_out_never_destroys_a_users_data(tmp_path, library_dir):
+    """The cases of a user pointing --out at their own files: refused, nothing on disk changed."""
+    import shutil
+
+    from .conftest import REPO
+
+    recs = tmp_path / "myrecs"
+    recs.mkdir()
+    shutil.copy(REPO / "recordings" / "sim" / "session_00.mcap", recs)
+    topic_map = REPO / "recordings" / "sim" / "topic_map.toml"
+    mine = tmp_path / "mine"
+    (mine / "deep").mkdir(parents=True)
+    (mine / "deep" / "thesis.tex").write_text("years of work")
+    (tmp_path / "existing.mcap").write_bytes(b"someone's recording")
+
+    def snapshot():
+        return sorted((str(p.relative_to(tmp_path)), p.stat().st_size) for p in tmp_path.rglob("*"))
+
+    before = snapshot()
+    res = _run("ingest", recs, "--map", topic_map, "--out", recs)
+    assert res.exit_code == 1 and "myrecs: is an input of this run" in res.output
+    res = _run("ingest", recs / "session_00.mcap", "--map", topic_map, "--out", tmp_path / "existing.mcap")
+    assert res.exit_code == 1 and "existing.mcap: exists and is not a ingested" in res.output
+    res = _run("synthesize", library_dir, "--goal", "3,1", "--out", tmp_path / "existing.mcap")
+    assert res.exit_code == 1 and "is not a synthesized MCAP written by this tool" in res.output
+    res = _run("build", library_dir, "--out", mine)
+    assert res.exit_code == 1 and "mine: exists and is not an output of this tool" in res.output
+    res = _run("report", library_dir, "--out", tmp_path, "--loo", "off")
+    assert res.exit_code == 1 and "exists and is not an output of this tool" in res.output
+    assert snapshot() == before
+    assert "Traceback" not in res.output
+    # an earlier output of the same command is replaced; --force replaces a user's folder, never an input
+    ing = tmp_path / "ing"
+    assert _run("ingest", recs, "--map", topic_map, "--out", ing).exit_code == 0
+    assert _run("ingest", recs, "--map", topic_map, "--out", ing).exit_code == 0
+    res = _run("segment", ing, "--out", ing)
+    assert res.exit_code == 1 and "is an input of this run" in res.output
+    res = _run("segment", ing, "--out", ing, "--force")
+    assert res.exit_code == 1 and (ing / "recordings.parquet").is_file()
+    assert _run("segment", ing, "--out", mine, "--force").exit_code == 0 and not (mine / "deep").exists()

@@ -69,6 +69,7 @@ def test_report_of_a_library_and_joint_demonstrations_side_by_side(tmp_path, lib
 def test_leave_one_out_on_an_unseen_recorded_set_needs_no_simulator(tmp_path, recorded, monkeypatch):
     import pipeline.core.session
     import pipeline.core.throw_design
+    import pipeline.domain.designed
     import pipeline.simulate
 
     def forbidden(*args, **kwargs):
@@ -78,6 +79,7 @@ def test_leave_one_out_on_an_unseen_recorded_set_needs_no_simulator(tmp_path, re
         (pipeline.core.throw_design, "design_throw"),
         (pipeline.core.throw_design, "design_release"),
         (pipeline.simulate, "simulate_grid"),
+        (pipeline.domain.designed, "simulate_grid"),
         (pipeline.core.session, "simulate_session"),
     ):
         monkeypatch.setattr(mod, name, forbidden)
@@ -131,3 +133,27 @@ def test_cli_report_prints_the_headline(tmp_path, library_dir):
     res = CliRunner().invoke(cli, ["report", str(library_dir), "--out", str(tmp_path / "rep"), "--quiet"])
     assert res.exit_code == 0, res.output
     assert "leave-one-out (shared) linear: landing error mean" in res.output and "index.html" in res.output
+
+
+def test_the_readme_figures_of_the_shipped_recordings(tmp_path):
+    """README: segmentation finds all 45 throws; leave-one-out (linear) lands 3.6 cm from the held-out goal
+    on average (11.8 cm at worst), nearest 28.2 cm. Asserted within 2x."""
+    from pipeline.domain.evaluation import loo_summary
+    from pipeline.domain.library import BuildOptions
+    from pipeline.ingest import run as ingest_run
+    from pipeline.io.topic_map import TopicMap
+    from pipeline.segment import SegmentOptions
+    from pipeline.segment import run as segment_run
+
+    from .conftest import REPO
+
+    sim = REPO / "recordings" / "sim"
+    ingest_run(sorted(sim.glob("*.mcap")), TopicMap.load(sim / "topic_map.toml"), tmp_path / "ing")
+    demos, _ = segment_run(tmp_path / "ing", tmp_path / "demos", SegmentOptions())
+    assert len(demos) == 45
+    opts = ReportOptions(build=BuildOptions(kernel_neighbors=3, timing="local"), methods=("linear", "nearest"))
+    (s,) = run([tmp_path / "demos"], tmp_path / "rep", opts)
+    summary = {r["method"]: r for r in loo_summary(s.loo)}
+    assert 3.6 / 2 < summary["linear"]["landing_mean_cm"] < 3.6 * 2, summary["linear"]
+    assert 11.8 / 2 < summary["linear"]["landing_max_cm"] < 11.8 * 2, summary["linear"]
+    assert 28.2 / 2 < summary["nearest"]["landing_mean_cm"] < 28.2 * 2, summary["nearest"]

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.ballistics import descent_time, flight, landing_point
-from pipeline.core.throw_design import ThrowScenario, design_throw
+from pipeline.core.throw_design import DesignedThrow, ThrowScenario, design_throw
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,44 @@ def _min_jerk(a: NDArray[np.float64], b: NDArray[np.float64], x: NDArray[np.floa
     return a + s[:, None] * (b - a)
 
 
+def _after_throw(
+    th: DesignedThrow,
+    goal: NDArray[np.float64],
+    height: float,
+    clock: float,
+    t0: float,
+    dt: float,
+    rest_s: float,
+) -> tuple[NDArray[np.float64], bool, NDArray[np.float64], NDArray[np.float64]]:
+    """After the throw the ball keeps flying until it is in the basket or on the floor: its landing
+    ``(2,)``, whether it hit, and the times and ball positions (NaN once it is down) of the rest."""
+    land = landing_point(th.release_position, th.release_velocity, height)[0]
+    hit = bool(np.linalg.norm(land - goal) < 0.15)
+    tau = float(descent_time(th.release_position, th.release_velocity, height if hit else 0.0)[0])
+    ta = clock + dt * np.arange(round(rest_s / dt))
+    fly_t = ta - (t0 + th.release_time)
+    ball = np.where((fly_t <= tau)[:, None], flight(th.release_position, th.release_velocity, fly_t)[0], np.nan)
+    return land, hit, np.asarray(ta, dtype=np.float64), np.asarray(ball, dtype=np.float64)
+
+
+def _occlude(
+    hand: NDArray[np.float64],
+    t: NDArray[np.float64],
+    truths: list[ThrowTruth],
+    options: SessionOptions,
+    rng: np.random.Generator,
+) -> None:
+    """Occlusion gaps of the hand marker inside each throw, away from the release (NaN in place)."""
+    for tr in truths:
+        for _ in range(options.gaps):
+            length = rng.uniform(*options.gap_ms) / 1000
+            for _attempt in range(20):
+                g0 = rng.uniform(tr.start_s, tr.end_s - length)
+                if g0 > tr.release_s + 0.06 or g0 + length < tr.release_s - 0.06:
+                    break
+            hand[(t >= g0) & (t < g0 + length)] = np.nan
+
+
 def simulate_session(
     goals: NDArray[np.float64],
     scenario: ThrowScenario = ThrowScenario(),
@@ -136,19 +174,11 @@ def simulate_session(
         ball_parts.append(ball)
         time_parts.append(t0 + tt)
         clock = t0 + tt[-1] + dt
-        # After the throw: the ball keeps flying until it is in the basket or on the floor.
-        land = landing_point(th.release_position, release_v, sc.basket_height)[0]
-        hit = bool(np.linalg.norm(land - goal) < 0.15)
-        floor = sc.basket_height if hit else 0.0
-        tau = float(descent_time(th.release_position, release_v, floor)[0])
-        n_after = round(options.rest_after_s / dt)
-        ta = clock + dt * np.arange(n_after)
-        fly_t = ta - (t0 + th.release_time)
-        ball_after = np.where((fly_t <= tau)[:, None], flight(th.release_position, release_v, fly_t)[0], np.nan)
-        hand_parts.append(np.repeat(pos[-1:], n_after, 0))
+        land, hit, ta, ball_after = _after_throw(th, goal, sc.basket_height, clock, t0, dt, options.rest_after_s)
+        hand_parts.append(np.repeat(pos[-1:], len(ta), 0))
         ball_parts.append(ball_after)
         time_parts.append(ta)
-        clock += n_after * dt
+        clock += len(ta) * dt
         truths.append(
             ThrowTruth(
                 float(t0),
@@ -165,14 +195,7 @@ def simulate_session(
     ball = np.concatenate(ball_parts)
     hand = hand + rng.normal(scale=options.noise_m, size=hand.shape)
     ball = ball + rng.normal(scale=options.noise_m, size=ball.shape)
-    for tr in truths:  # occlusion gaps of the hand marker inside each throw, away from the release
-        for _ in range(options.gaps):
-            length = rng.uniform(*options.gap_ms) / 1000
-            for _attempt in range(20):
-                g0 = rng.uniform(tr.start_s, tr.end_s - length)
-                if g0 > tr.release_s + 0.06 or g0 + length < tr.release_s - 0.06:
-                    break
-            hand[(t >= g0) & (t < g0 + length)] = np.nan
+    _occlude(hand, t, truths, options, rng)
     bt = np.arange(0.0, t[-1], 0.1)
     times = np.array([e[0] for e in basket_events])
     which = np.searchsorted(times, bt, side="right") - 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from pipeline.errors import PipelineError
@@ -49,3 +50,45 @@ def _has_synthesis_metadata(path: Path) -> bool:
             return any(m.name == "synthesis" for m in make_reader(f).iter_metadata())
     except Exception:  # any damage: not one of ours; the recording readers will say what is wrong
         return False
+
+
+def is_synthesized_mcap(path: Path) -> bool:
+    """A file ``pipeline synthesize`` wrote (an MCAP with its ``synthesis`` metadata record)."""
+    return Path(path).suffix == ".mcap" and _has_synthesis_metadata(Path(path))
+
+
+def is_rerun_recording(path: Path) -> bool:
+    """A Rerun ``.rrd`` file (by its magic bytes)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(4) == b"RRF2"
+    except OSError:
+        return False
+
+
+def is_table_of(schema: str) -> Callable[[Path], bool]:
+    """A recogniser for a Parquet file whose columns are exactly those of ``schemas/<schema>.json``'s table."""
+
+    def check(path: Path) -> bool:
+        import pyarrow.parquet as pq
+
+        from pipeline.schema import load_schema
+
+        try:
+            names = pq.read_schema(path).names
+        except Exception:  # not Parquet at all
+            return False
+        return any(names == [c["name"] for c in t["columns"]] for t in load_schema(schema)["tables"].values())
+
+    return check
+
+
+def is_bench_json(path: Path) -> bool:
+    """A ``reports/bench.json`` written by ``pipeline benchmark``: a JSON list of named entries."""
+    import json
+
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, list) and all(isinstance(e, dict) and "name" in e and "ratio" in e for e in doc)

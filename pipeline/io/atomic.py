@@ -1,19 +1,50 @@
-"""The one way this project writes an output: into a temporary sibling, moved into place when complete.
+"""The one way this project writes an output: into a fresh temporary sibling, swapped into place when
+complete, and only over a path that is this tool's own earlier output of the same kind.
 
-A failed or interrupted run therefore leaves no half-written output under the final name, and an
-earlier output stays as it was until the new one is complete.
+- A folder output carries a marker file (:data:`MARKER`: kind and version). An existing path is
+  replaced only when it is a complete output of the same kind (a folder with that marker, or a file
+  :func:`check_output` recognises); a user's folder or file, an input of the same run or a parent of
+  one is refused with a one-line error, and nothing on disk changes.
+- The swap is one ``renameat2(RENAME_EXCHANGE)`` on Linux (the old output stays whole under the final
+  name until the new one takes its place), two renames elsewhere.
+- Temporaries are named after the writing process; those of processes that no longer run (a killed
+  run) are removed by the next write beside them.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import json
 import os
+import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_dir", "atomic_file", "write_bytes_atomic", "write_text_atomic"]
+from pipeline.errors import PipelineError
+
+__all__ = [
+    "MARKER",
+    "OutputError",
+    "atomic_dir",
+    "atomic_file",
+    "check_output",
+    "fill_dir",
+    "write_bytes_atomic",
+    "write_text_atomic",
+]
+
+MARKER = ".throwlib-output.json"
+MARKER_VERSION = 1
+TOOL = "throwlib-pipeline"
+_TMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[^.]+\.(partial|old)$")
+
+
+class OutputError(PipelineError, ValueError):
+    """An output path the pipeline refuses to write (it would destroy data that is not its own output)."""
 
 
 def _umask() -> int:
@@ -22,12 +53,92 @@ def _umask() -> int:
     return mask
 
 
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_leftovers(path: Path) -> None:
+    """Remove temporaries beside ``path`` that processes no longer running left behind."""
+    parent = Path(path).parent
+    if not parent.is_dir():
+        return
+    for p in parent.iterdir():
+        m = _TMP.match(p.name)
+        if m and m["name"] == Path(path).name and not _alive(int(m["pid"])):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+
+
+def _prefix(path: Path) -> str:
+    return f".{path.name}.{os.getpid()}."
+
+
+def read_marker(folder: Path) -> dict[str, object] | None:
+    """The marker of one of our folder outputs, or None."""
+    try:
+        doc = json.loads((Path(folder) / MARKER).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) and doc.get("tool") == TOOL else None
+
+
+def _is_relative(child: Path, parent: Path) -> bool:
+    return child == parent or parent in child.parents
+
+
+def check_output(
+    out: Path,
+    kind: str,
+    inputs: Sequence[Path] = (),
+    force: bool = False,
+    recognise: Callable[[Path], bool] | None = None,
+) -> None:
+    """Refuse ``out`` unless it is new, or this tool's own output of ``kind`` (``recognise`` says so for a
+    file), or ``force`` is given; never when it is an input of the run or a parent of one."""
+    out = Path(out)
+    target = out.resolve()
+    for inp in inputs:
+        src = Path(inp).resolve()
+        if _is_relative(src, target):
+            what = "an input of this run" if src == target else f"a parent of the input {inp}"
+            raise OutputError(f"{out}: is {what}; choose another --out (nothing was changed)")
+    if not out.exists() and not out.is_symlink():
+        return
+    if force:
+        return
+    if out.is_dir() and not out.is_symlink():
+        marker = read_marker(out)
+        if marker is not None and marker.get("kind") == kind:
+            return
+        if marker is not None:
+            raise OutputError(f"{out}: holds a {marker.get('kind')} output, not {kind}; choose another --out")
+        if not any(out.iterdir()):
+            return
+        raise OutputError(
+            f"{out}: exists and is not an output of this tool; choose another --out or give --force "
+            "(nothing was changed)"
+        )
+    if recognise is not None and out.is_file() and recognise(out):
+        return
+    raise OutputError(
+        f"{out}: exists and is not a {kind} written by this tool; choose another --out (nothing was changed)"
+    )
+
+
 @contextmanager
 def atomic_file(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it becomes ``path`` (permissions as a new file's)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+    clean_leftovers(path)
+    fd, name = tempfile.mkstemp(prefix=_prefix(path), suffix=".partial", dir=path.parent)
     os.close(fd)
     tmp = Path(name)
     try:
@@ -40,28 +151,50 @@ def atomic_file(path: Path) -> Iterator[Path]:
 
 
 @contextmanager
-def atomic_dir(path: Path) -> Iterator[Path]:
-    """Yield a temporary folder beside ``path``; on success it replaces ``path``."""
+def atomic_dir(path: Path, kind: str | None = None) -> Iterator[Path]:
+    """Yield a temporary folder beside ``path``; on success it replaces ``path``, marked as a ``kind`` output."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    clean_leftovers(out)
+    tmp = Path(tempfile.mkdtemp(prefix=_prefix(out), suffix=".partial", dir=out.parent))
     try:
         tmp.chmod(0o777 & ~_umask())
         yield tmp
+        if kind is not None:
+            doc = {"tool": TOOL, "kind": kind, "version": MARKER_VERSION}
+            (tmp / MARKER).write_text(json.dumps(doc) + "\n", encoding="utf-8")
         _swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux ``renameat2``); False where the platform cannot."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    return fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0
+
+
 def _swap_in(tmp: Path, out: Path) -> None:
-    if not out.exists():
+    if not out.exists() and not out.is_symlink():
         tmp.rename(out)
         return
-    backup = out.with_name(f".{out.name}.old-{os.getpid()}")
-    out.rename(backup)
+    if out.is_dir() and not out.is_symlink() and _exchange(tmp, out):
+        shutil.rmtree(tmp)  # now the old output
+        return
+    old = out.with_name(f"{_prefix(out)}x.old")
+    out.rename(old)
     tmp.rename(out)
-    shutil.rmtree(backup) if backup.is_dir() else backup.unlink()
+    shutil.rmtree(old) if old.is_dir() and not old.is_symlink() else old.unlink()
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
@@ -75,8 +208,8 @@ def write_bytes_atomic(path: Path, data: bytes) -> Path:
     return Path(path)
 
 
-def fill_dir(path: Path, fill: Callable[[Path], None]) -> Path:
+def fill_dir(path: Path, fill: Callable[[Path], None], kind: str | None = None) -> Path:
     """Create folder ``path`` by letting ``fill`` write into the temporary folder of :func:`atomic_dir`."""
-    with atomic_dir(path) as tmp:
+    with atomic_dir(path, kind) as tmp:
         fill(tmp)
     return Path(path)

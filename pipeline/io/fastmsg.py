@@ -185,5 +185,5 @@ def decode(encoding: str, msgtype: str, data: bytes) -> list[Record] | None:
         return None
     try:
         return fn(data)
-    except (struct.error, UnicodeDecodeError, IndexError):
+    except (struct.error, UnicodeDecodeError, IndexError, ValueError, OverflowError, MemoryError):
         return None

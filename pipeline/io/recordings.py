@@ -88,13 +88,15 @@ def detect_format(path: Path) -> str:
         if (path.parent / "metadata.yaml").is_file():
             return "rosbag2"
         raise RecordingError(f"{path}: an SQLite file without metadata.yaml beside it is not a ROS 2 bag")
-    raise RecordingError(f"{path}: not an MCAP file, ROS 1 bag or ROS 2 bag (unknown magic bytes {head[:8]!r})")
+    raise RecordingError(f"{path}: not an MCAP file, ROS 1 bag or ROS 2 bag (its first bytes are no such signature)")
 
 
 class Recording:
     """A recording opened for reading; iterate :meth:`messages` (each call is a new pass).
 
-    After a pass, ``truncated`` holds the reason if the file ended before its last record.
+    A pass never raises for damage inside the file: whatever ``mcap``, ``rosbags`` or their decompressors
+    raise while reading ends the pass, and ``truncated`` then says where (after which message) and why,
+    in one line, so that the caller can refuse the file or keep what came before the damage.
     """
 
     def __init__(self, path: Path) -> None:
@@ -104,10 +106,21 @@ class Recording:
 
     def messages(self, topics: set[str] | None = None, decode: bool = True) -> Iterator[RawMessage]:
         self.truncated = None
-        if self.format == "mcap":
-            yield from self._mcap(topics, decode)
-        else:
-            yield from self._bag(topics, decode)
+        count = 0
+        try:
+            for m in self._mcap(topics, decode) if self.format == "mcap" else self._bag(topics, decode):
+                count += 1
+                yield m
+        except RecordingError as exc:
+            if count == 0:
+                raise
+            self.truncated = f"after message {count}: {str(exc).split(': ', 1)[-1]}"
+        except (KeyboardInterrupt, GeneratorExit):
+            raise
+        except Exception as exc:  # any damage the libraries trip over: zstd, lz4, struct, asserts, ...
+            if count == 0 and not isinstance(exc, MemoryError | OverflowError):
+                raise RecordingError(f"{self.path}: cannot be read ({_cause(exc)})") from None
+            self.truncated = f"after message {count}: {_cause(exc)}"
 
     # MCAP -------------------------------------------------------------------------------------
     def _ros2_indexed(self) -> bool:
@@ -129,11 +142,16 @@ class Recording:
 
     def _mcap(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
         if self._ros2_indexed():
+            count = 0
             try:
-                yield from self._bag(topics, decode)
+                for m in self._bag(topics, decode):
+                    count += 1
+                    yield m
                 return
-            except RecordingError:
-                pass  # fall back to the stream reader, which reads up to any damage
+            except Exception:
+                if count:  # damage after some messages: the stream reader would yield them again
+                    raise
+            # nothing read yet: the stream reader reads up to any damage
         yield from self._mcap_stream(topics, decode)
 
     def _mcap_stream(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
@@ -152,7 +170,7 @@ class Recording:
                 except StopIteration:
                     break
                 except (McapError, struct.error, EOFError, ValueError) as exc:
-                    self.truncated = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                    self.truncated = _cause(exc)
                     break
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec
@@ -187,7 +205,9 @@ class Recording:
             if self.format == "ros1" and "is unknown" in str(exc):
                 yield from self._ros1_noetic(topics, decode)
                 return
-            raise RecordingError(f"{self.path}: {exc}") from exc
+            raise RecordingError(f"{self.path}: {_cause(exc)}") from None
+        except Exception as exc:  # rosbags raises assorted errors for damaged headers and indexes
+            raise RecordingError(f"{self.path}: cannot be opened ({_cause(exc)})") from None
         try:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
             for conn, log_ns, raw in reader.messages(connections=conns):
@@ -206,7 +226,9 @@ class Recording:
             reader = Reader(self.path)
             reader.open()
         except ReaderError as exc:
-            raise RecordingError(f"{self.path}: {exc}") from exc
+            raise RecordingError(f"{self.path}: {_cause(exc)}") from None
+        except Exception as exc:
+            raise RecordingError(f"{self.path}: cannot be opened ({_cause(exc)})") from None
         try:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
             for conn, log_ns, raw in reader.messages(connections=conns):
@@ -218,6 +240,14 @@ class Recording:
                 yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, raw, fn)
         finally:
             reader.close()
+
+
+def _cause(exc: BaseException) -> str:
+    """One line naming an exception: its type and the first line of its message (no file content)."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    if len(text) > 120:
+        text = text[:117] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def _ros2_name(name: str) -> str:

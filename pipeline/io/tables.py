@@ -48,9 +48,10 @@ def make_table(name: str, table: str, columns: dict[str, Any], metadata: dict[st
         raise SchemaError(f"cannot build table '{table}' of schemas/{name}.json: {exc}") from exc
 
 
-def write_atomic_dir(out: Path, fill: Callable[[Path], None]) -> Path:
-    """Create folder ``out`` by letting ``fill`` write into a temporary sibling, then moving it into place."""
-    return fill_dir(out, fill)
+def write_atomic_dir(out: Path, fill: Callable[[Path], None], kind: str) -> Path:
+    """Create folder ``out`` (a ``kind`` output) by letting ``fill`` write into a temporary sibling, then
+    swapping it into place."""
+    return fill_dir(out, fill, kind)
 
 
 def write_table_atomic(tab: pa.Table, path: Path, name: str, table: str) -> Path:
@@ -81,7 +82,7 @@ def write_dataset(
         for fname, text in (extra or {}).items():
             (tmp / fname).write_text(text)
 
-    return write_atomic_dir(out, fill)
+    return write_atomic_dir(out, fill, name)
 
 
 def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:

@@ -60,6 +60,8 @@ class IngestedRecording:
     events: list[tuple[str, float, str, str]]
     accounting: list[tuple[str, str, str, str, int]]
     gaps: list[tuple[str, float, float, int]]
+    cut: str | None = None
+    """Where the file is cut short or damaged (its messages before that were read), or None."""
 
 
 @dataclass
@@ -272,8 +274,12 @@ class _Pass:
         return rows, {"source": source, "reason": reason}
 
 
-def read_recording(path: Path, topic_map: TopicMap, recording_id: str | None = None) -> IngestedRecording:
-    """Read one recording in a single streaming pass and resolve its roles into ``world_frame``."""
+def read_recording(
+    path: Path, topic_map: TopicMap, recording_id: str | None = None, keep_partial: bool = False
+) -> IngestedRecording:
+    """Read one recording in a single streaming pass and resolve its roles into ``world_frame``.
+
+    A file cut short or damaged is refused, or with ``keep_partial`` read up to the damage (``cut``)."""
     path = Path(path)
     try:
         rec = Recording(path)
@@ -282,8 +288,8 @@ def read_recording(path: Path, topic_map: TopicMap, recording_id: str | None = N
             state.take(i, m)
     except (RecordingError, TfError) as exc:
         raise TrackError(str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}") from exc
-    if rec.truncated:
-        raise TrackError(f"{path}: the file is truncated or corrupt ({rec.truncated})")
+    if rec.truncated and not keep_partial:
+        raise TrackError(f"{path}: the file is truncated or corrupt ({rec.truncated}); --keep-going reads up to there")
     state.check_topics()
     positions: dict[str, dict[str, Any]] = {}
     time_sources: dict[str, dict[str, str]] = {}
@@ -317,6 +323,7 @@ def read_recording(path: Path, topic_map: TopicMap, recording_id: str | None = N
         events=events,
         accounting=accounting,
         gaps=[g for role, cols in positions.items() for g in find_gaps(role, cols["t_s"])],
+        cut=rec.truncated,
     )
 
 

@@ -8,14 +8,14 @@ from pipeline.schema import SchemaError
 
 def test_failed_write_leaves_nothing_and_keeps_the_old_folder(tmp_path):
     out = tmp_path / "ds"
-    write_atomic_dir(out, lambda d: (d / "a.txt").write_text("old"))
+    write_atomic_dir(out, lambda d: (d / "a.txt").write_text("old"), "ds")
 
     def boom(d):
         (d / "a.txt").write_text("new")
         raise RuntimeError("disk full")
 
     with pytest.raises(RuntimeError):
-        write_atomic_dir(out, boom)
+        write_atomic_dir(out, boom, "ds")
     assert (out / "a.txt").read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
 
