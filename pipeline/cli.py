@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -10,6 +11,38 @@ from typing import Any
 import click
 
 from pipeline.errors import PipelineError
+
+
+class _Number(click.ParamType):
+    """A finite number in a range (click's own ranges let NaN through)."""
+
+    def __init__(self, lo: float | None = None, hi: float | None = None, lo_open: bool = False, integer: bool = False):
+        self.lo, self.hi, self.lo_open, self.integer = lo, hi, lo_open, integer
+        self.name = "integer" if integer else "number"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            v = value
+        else:
+            try:
+                v = int(value) if self.integer else float(value)
+            except (TypeError, ValueError):
+                self.fail(f"{value!r} is not {'a whole number' if self.integer else 'a number'}", param, ctx)
+        if not math.isfinite(v):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        low = self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo)
+        if low or (self.hi is not None and v > self.hi):
+            lo = "" if self.lo is None else (f"> {self.lo:g}" if self.lo_open else f">= {self.lo:g}")
+            hi = "" if self.hi is None else f"<= {self.hi:g}"
+            self.fail(f"{value!r} is out of range (must be {' and '.join(x for x in (lo, hi) if x)})", param, ctx)
+        return v
+
+
+POSITIVE = _Number(0, lo_open=True)
+NON_NEGATIVE = _Number(0)
+FINITE = _Number()
+COUNT = _Number(1, integer=True)
+NON_NEGATIVE_COUNT = _Number(0, integer=True)
 
 
 class _InternalError(click.ClickException):
@@ -85,17 +118,35 @@ def cli() -> None:
 
 
 @cli.command()
-@click.option("--grid", "spacing", type=float, default=0.5, show_default=True, help="Spacing of the basket grid, m.")
+@click.option(
+    "--grid", "spacing", type=_Number(0.05, 10.0), default=0.5, show_default=True, help="Spacing of the basket grid, m."
+)
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Folder to write.")
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--as-recording", is_flag=True, help="Write raw recordings (MCAP and ROS 1 bag) instead of tables.")
-@click.option("--throws-per-file", type=int, default=5, show_default=True, help="With --as-recording.")
-@click.option("--rate", type=float, default=500.0, show_default=True, help="Mocap frame rate, Hz (--as-recording).")
-@click.option("--noise-mm", type=float, default=1.5, show_default=True, help="Marker noise (std), mm.")
-@click.option("--gaps", type=int, default=1, show_default=True, help="Occlusion gaps of the hand per throw.")
-@click.option("--misses", type=int, default=0, show_default=True, help="Throws per file that miss the basket.")
+@click.option("--throws-per-file", type=COUNT, default=5, show_default=True, help="With --as-recording.")
+@click.option(
+    "--rate",
+    type=_Number(1.0, 10_000.0),
+    default=500.0,
+    show_default=True,
+    help="Mocap frame rate, Hz (--as-recording).",
+)
+@click.option("--noise-mm", type=_Number(0.0, 1000.0), default=1.5, show_default=True, help="Marker noise (std), mm.")
+@click.option(
+    "--gaps",
+    type=_Number(0, 100, integer=True),
+    default=1,
+    show_default=True,
+    help="Occlusion gaps of the hand per throw.",
+)
+@click.option(
+    "--misses", type=NON_NEGATIVE_COUNT, default=0, show_default=True, help="Throws per file that miss the basket."
+)
 @click.option("--format", "formats", type=click.Choice(["mcap", "bag", "both"]), default="both", show_default=True)
-@click.option("--bag-files", type=int, help="Write ROS 1 bags of the first N sessions only [default: all].")
+@click.option(
+    "--bag-files", type=NON_NEGATIVE_COUNT, help="Write ROS 1 bags of the first N sessions only [default: all]."
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 def simulate(
     spacing: float,
@@ -143,20 +194,26 @@ def simulate(
 @click.argument("ingested", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Demonstrations folder to write.")
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
-@click.option("--v-on", type=float, default=0.5, show_default=True, help="Hand speed that starts a movement, m/s.")
-@click.option("--v-off", type=float, default=0.1, show_default=True, help="Hand speed of rest, m/s.")
-@click.option("--min-rest", type=float, default=0.15, show_default=True, help="Rest that ends a movement, s.")
-@click.option("--min-peak-speed", type=float, default=1.5, show_default=True, help="Slower movements are no throws.")
-@click.option("--min-duration", type=float, default=0.25, show_default=True, help="Shorter movements are no throws, s.")
-@click.option("--margin", type=float, default=0.05, show_default=True, help="Rest kept on each side of a throw, s.")
-@click.option("--max-gap", type=float, default=0.05, show_default=True, help="Longest gap bridged in a throw, s.")
-@click.option("--basket-height", type=float, help="Basket-opening height, m, when no target is tracked.")
-@click.option("--hit-radius", type=float, default=0.15, show_default=True, help="Landing within this is a hit, m.")
+@click.option("--v-on", type=POSITIVE, default=0.5, show_default=True, help="Hand speed that starts a movement, m/s.")
+@click.option("--v-off", type=POSITIVE, default=0.1, show_default=True, help="Hand speed of rest, m/s.")
+@click.option("--min-rest", type=POSITIVE, default=0.15, show_default=True, help="Rest that ends a movement, s.")
+@click.option("--min-peak-speed", type=POSITIVE, default=1.5, show_default=True, help="Slower movements are no throws.")
+@click.option(
+    "--min-duration", type=POSITIVE, default=0.25, show_default=True, help="Shorter movements are no throws, s."
+)
+@click.option(
+    "--margin", type=NON_NEGATIVE, default=0.05, show_default=True, help="Rest kept on each side of a throw, s."
+)
+@click.option(
+    "--max-gap", type=NON_NEGATIVE, default=0.05, show_default=True, help="Longest gap bridged in a throw, s."
+)
+@click.option("--basket-height", type=FINITE, help="Basket-opening height, m, when no target is tracked.")
+@click.option("--hit-radius", type=POSITIVE, default=0.15, show_default=True, help="Landing within this is a hit, m.")
 @click.option("--relabel-misses/--keep-miss-goals", default=True, show_default=True,
               help="A miss keeps the point where it landed as its goal.")  # fmt: skip
 @click.option("--only-hits", is_flag=True, help="Drop misses.")
 @click.option("--base", help="Thrower's vertical axis X,Y in m [default: estimated from the throw directions].")
-@click.option("--smooth", type=float, default=0.1, show_default=True,
+@click.option("--smooth", type=POSITIVE, default=0.1, show_default=True,
               help="Savitzky-Golay window for the examples' hand positions and velocities, s.")  # fmt: skip
 def segment(
     ingested: Path,
@@ -218,9 +275,9 @@ def segment(
 @click.option("--base", help="Base X,Y,Z[,YAW] in world (m, deg) [default: hung upside down above the shoulder].")
 @click.option("--upright", is_flag=True, help="The base stands upright (default: hung upside down).")
 @click.option("--anchor", help="Human shoulder X,Y,Z (m): map demonstrations into the robot's workspace.")
-@click.option("--scale", type=float, default=1.0, show_default=True, help="Arm-length scale of that mapping.")
+@click.option("--scale", type=POSITIVE, default=1.0, show_default=True, help="Arm-length scale of that mapping.")
 @click.option(
-    "--max-residual", type=float, default=1e-3, show_default=True, help="Reject examples IK misses by more, m."
+    "--max-residual", type=POSITIVE, default=1e-3, show_default=True, help="Reject examples IK misses by more, m."
 )
 @click.option("--keep-recorded-goals", is_flag=True, help="Index by the recorded goal, not the achieved one.")
 @click.option(
@@ -229,7 +286,7 @@ def segment(
 )
 @click.option(
     "--rest-heading",
-    type=float,
+    type=FINITE,
     help="Goal heading (deg about z from the base) the rest posture is meant for [default: mount yaw - 90].",
 )
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -330,12 +387,18 @@ def retarget(
     "recorded (world); auto: goal_facing for Cartesian demonstrations with a known base.",
 )
 @click.option("--pivot", help="Thrower's vertical axis X,Y in m for goal_facing [default: the demonstrations' base].")
-@click.option("--tolerance", type=float, help="Knot tolerance, m [default: 1e-4 for pos, 2e-4 for pos+vel].")
-@click.option("--velocity-weight", type=float, default=0.01, show_default=True, help="Weight of velocity rows.")
-@click.option("--max-knots", type=int, default=120, show_default=True, help="Most interior knots to insert.")
+@click.option("--tolerance", type=POSITIVE, help="Knot tolerance, m [default: 1e-4 for pos, 2e-4 for pos+vel].")
+@click.option("--velocity-weight", type=NON_NEGATIVE, default=0.01, show_default=True, help="Weight of velocity rows.")
+@click.option(
+    "--max-knots",
+    type=_Number(0, 10_000, integer=True),
+    default=120,
+    show_default=True,
+    help="Most interior knots to insert.",
+)
 @click.option(
     "--kernel-neighbors",
-    type=int,
+    type=COUNT,
     default=1,
     show_default=True,
     help="Kernel radius = 2 x distance to the k-th nearest example (1: the paper; 3 suits scattered goals).",
@@ -500,7 +563,11 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Ingested folder to write.")
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--keep-going", is_flag=True, help="Ingest every good recording and list the bad ones.")
-@click.option("--workers", type=int, help="Parallel processes [default: one per core, at most one per file].")
+@click.option(
+    "--workers",
+    type=_Number(1, 64, integer=True),
+    help="Parallel processes [default: one per core, at most one per file].",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def ingest(
     inputs: tuple[Path, ...], map_path: Path, out: Path, keep_going: bool, workers: int | None, quiet: bool, force: bool
@@ -589,7 +656,7 @@ def replay(
 @click.option("--benchmark", "bench", type=click.Path(path_type=Path), help="`benchmark ude2007` folder to include.")
 @click.option("--fit", type=click.Choice(["pos", "pos+vel"]), default="pos+vel", show_default=True,
               help="For demonstrations inputs: as `build --fit`.")  # fmt: skip
-@click.option("--kernel-neighbors", type=int, default=1, show_default=True, help="As `build --kernel-neighbors`.")
+@click.option("--kernel-neighbors", type=COUNT, default=1, show_default=True, help="As `build --kernel-neighbors`.")
 @click.option("--timing", type=click.Choice(["spline", "local"]), default="spline", show_default=True,
               help="As `build --timing`.")  # fmt: skip
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -694,7 +761,9 @@ def bench_ingest(files: tuple[Path, ...], map_path: Path, out: Path) -> None:
 
 @benchmark.command("ik")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
-@click.option("--grid", type=float, default=0.25, show_default=True, help="Training grid of the designed throws, m.")
+@click.option(
+    "--grid", type=_Number(0.05, 10.0), default=0.25, show_default=True, help="Training grid of the designed throws, m."
+)
 def bench_ik(out: Path, grid: float) -> None:
     """Retargeting (warm-started IK along trajectories) against cold-started per-sample IK (same run)."""
     from pipeline import benchmark as stage

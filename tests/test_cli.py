@@ -39,7 +39,7 @@ def test_simulate_build_synthesize(tmp_path):
     res = _run("synthesize", lib, "--goals", goals, "--out", tmp_path / "many")
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in (tmp_path / "many").iterdir()) == [
-        "index.csv", "index.parquet", "throw_00000.mcap", "throw_00001.mcap"
+        ".throwlib-output.json", "index.csv", "index.parquet", "throw_00000.mcap", "throw_00001.mcap"
     ]  # fmt: skip
 
 

@@ -88,7 +88,8 @@ def test_not_a_recording(tmp_path: Path):
     p = tmp_path / "x.mcap"
     p.write_bytes(b"hello world, not mcap")
     s = inspect_file(p)
-    assert "unknown magic bytes" in s["error"] and str(p) in s["error"]
+    assert "its first bytes are no such signature" in s["error"] and str(p) in s["error"]
+    assert "hello" not in s["error"]  # never the file's own bytes
 
 
 def test_write_map_then_ingest_with_it(tmp_path: Path):

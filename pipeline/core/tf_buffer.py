@@ -63,6 +63,8 @@ class TfBuffer:
         self.world = world
         self.edges: dict[str, _Edge] = {}
         self.used: set[int] = set()
+        self.rejected: dict[str, str] = {}
+        """Frames with at least one transform refused (not finite, or not a rotation), with the reason."""
 
     def add(
         self,
@@ -73,9 +75,17 @@ class TfBuffer:
         xyzw: tuple[float, ...] | None,
         static: bool,
         msg_index: int,
-    ) -> None:
-        """One transform of message ``msg_index``; frame names are taken without a leading '/'."""
+    ) -> bool:
+        """One transform of message ``msg_index`` (frame names without a leading '/'); False, and nothing
+        added, for a translation that is not finite or a rotation that is not a unit quaternion."""
         parent, child = parent.lstrip("/"), child.lstrip("/")
+        q = IDENTITY if xyzw is None else xyzw
+        if not all(np.isfinite(xyz)):
+            self.rejected.setdefault(child, "its translation is not finite")
+            return False
+        if not bool(tf.valid_rotation(q)):
+            self.rejected.setdefault(child, f"its rotation has norm {float(np.linalg.norm(q)):.3g}, not 1")
+            return False
         edge = self.edges.get(child)
         if edge is None:
             edge = self.edges[child] = _Edge(parent, static)
@@ -84,8 +94,9 @@ class TfBuffer:
         edge.arrays = None
         edge.times.append(stamp_ns)
         edge.t.append(xyz)
-        edge.q.append(xyzw if xyzw is not None else IDENTITY)
+        edge.q.append(q)
         edge.msg_index.append(msg_index)
+        return True
 
     def __contains__(self, frame: str) -> bool:
         return frame in self.edges
@@ -104,6 +115,8 @@ class TfBuffer:
         valid = np.ones(len(at), dtype=bool)
         seen = [child, frame] if child else [frame]
         while frame != self.world:
+            if frame not in self.edges and frame in self.rejected:
+                raise TfError(f"TF frame '{frame}' has no usable transform: {self.rejected[frame]}")
             if frame not in self.edges:
                 raise TfError(
                     f"TF frame '{seen[0]}' never connects to world frame '{self.world}' "
@@ -133,6 +146,8 @@ class TfBuffer:
         ``(k, 4)``, the message index of each sample and ``(k,)`` True where the chain covers it.
 
         A static frame moves with its nearest moving ancestor: it is sampled at that one's stamps."""
+        if child not in self.edges and child in self.rejected:
+            raise TfError(f"TF child frame '{child}' has no usable transform: {self.rejected[child]}")
         if child not in self.edges:
             raise TfError(f"TF child frame '{child}' is not in the file (frames: {', '.join(self.frames()) or 'none'})")
         edge = self.edges[child]

@@ -16,6 +16,18 @@ def normalize(q: ArrayLike) -> NDArray[np.float64]:
     return np.asarray(np.where(n > 0, a / np.where(n > 0, n, 1.0), np.array([0.0, 0.0, 0.0, 1.0])))
 
 
+UNIT_TOLERANCE = 0.01
+"""A quaternion whose norm is within this of 1 is a rotation (and normalized); any other is refused."""
+
+
+def valid_rotation(q: ArrayLike, tolerance: float = UNIT_TOLERANCE) -> NDArray[np.bool_]:
+    """``(...)`` True where quaternions ``(..., 4)`` are finite with a norm within ``tolerance`` of 1."""
+    a = np.asarray(q, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        n = np.linalg.norm(a, axis=-1)
+        return np.asarray(np.isfinite(n) & (np.abs(n - 1.0) <= tolerance))
+
+
 def quat_multiply(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Hamilton product ``a * b`` of quaternions ``(..., 4)`` in x, y, z, w order."""
     ax, ay, az, aw = np.moveaxis(a, -1, 0)

@@ -91,4 +91,4 @@ def is_bench_json(path: Path) -> bool:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    return isinstance(doc, list) and all(isinstance(e, dict) and "name" in e and "ratio" in e for e in doc)
+    return isinstance(doc, list) and all(isinstance(e, dict) and "name" in e for e in doc)

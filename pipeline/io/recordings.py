@@ -247,7 +247,7 @@ def _cause(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
     if len(text) > 120:
         text = text[:117] + "..."
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return text or type(exc).__name__
 
 
 def _ros2_name(name: str) -> str:

@@ -150,9 +150,10 @@ class _Pass:
             return
         if is_tf:
             static = m.topic.endswith("tf_static")
-            for parent, child, st, xyz, quat in fast if fast is not None else tf_records(m.msg):
-                self.tf.add(parent, child, st, xyz, quat, static, i)
-            self.acc.add(m.topic, m.msgtype, "tf")
+            records = fast if fast is not None else tf_records(m.msg)
+            kept = [self.tf.add(parent, child, st, xyz, quat, static, i) for parent, child, st, xyz, quat in records]
+            bad = "skip:transforms not finite or not rotations (unit quaternions)"
+            self.acc.add(m.topic, m.msgtype, "tf" if any(kept) or not kept else bad)
             return
         self.acc.add(m.topic, m.msgtype, f"used:{self._role_sample(i, m, specs[0], fast)}")
 
@@ -210,14 +211,19 @@ class _Pass:
         stamps = np.asarray([r[1] for r in rows], dtype=np.int64)
         pxyz = np.asarray([r[4] for r in rows], dtype=np.float64).reshape(-1, 3)
         has_q = bool(rows) and rows[0][5] is not None
-        wq = tf.normalize(np.asarray([r[5] for r in rows], dtype=np.float64).reshape(-1, 4)) if has_q else None
+        raw_q = np.asarray([r[5] for r in rows], dtype=np.float64).reshape(-1, 4) if has_q else None
+        wq = tf.normalize(raw_q) if raw_q is not None else None
         wt = pxyz.copy()
-        ok = np.ones(len(rows), dtype=bool)
+        good = np.all(np.isfinite(pxyz), axis=1) & (tf.valid_rotation(raw_q) if raw_q is not None else True)
+        self.acc.drop(idx[~good], "position not finite, or orientation not a unit quaternion")
+        ok = good.copy()
         frame_of = np.asarray([r[3] for r in rows], dtype=object)
         for pframe in sorted({r[3] for r in rows}):
             if pframe in ("", self.tf.world):
                 continue
-            sel = frame_of == pframe
+            sel = (frame_of == pframe) & good
+            if not sel.any():
+                continue
             ct, cq, cok = self.tf.chain(pframe, stamps[sel])
             wt[sel] = ct + tf.rotate(cq, pxyz[sel])
             if wq is not None:
@@ -229,8 +235,10 @@ class _Pass:
         """The samples of a position role in world, sorted by time, duplicates dropped; and its time source."""
         idx, stamps, wt, wq, ok = self.role_in_world(spec)
         log = np.asarray(self.log_ns, dtype=np.int64)[idx]
-        self.acc.drop(idx[~ok], "TF chain to the world frame not available at the stamp")
+        chain_gap = ~ok & np.array([int(k) not in self.acc.dropped for k in idx], dtype=bool)
+        self.acc.drop(idx[chain_gap], "TF chain to the world frame not available at the stamp")
         t_ns, source, reason = choose_time(stamps, log, spec)
+        self._check_clock(spec, idx[ok], t_ns[ok], source)
         t_ok = t_ns[ok]
         order = np.argsort(t_ok, kind="stable")
         t_sorted = t_ok[order]
@@ -246,6 +254,23 @@ class _Pass:
             "orientation": None if wq is None else np.asarray(wq)[ok][sel],
         }
         return cols, {"source": source, "reason": reason}
+
+    def _check_clock(self, spec: RoleSpec, idx: NDArray[np.int64], t_ns: NDArray[np.int64], source: str) -> None:
+        """Refuse a role whose clock jumps back (two time bases mixed in one file); small reorderings
+        (messages delivered out of order) are sorted."""
+        if len(t_ns) < 3:
+            return
+        in_order = t_ns[np.argsort(idx, kind="stable")].astype(np.float64) / 1e9
+        steps = np.diff(in_order)
+        nominal = float(np.median(steps[steps > 0])) if np.any(steps > 0) else 0.0
+        back = np.nonzero(steps < -max(0.5, 50 * nominal))[0]
+        if back.size:
+            k = int(back[0])
+            raise TrackError(
+                f"{self.path}: the {source} time of role {spec.role} jumps back by {-steps[k]:.3f} s at its sample "
+                f"{k + 1}: two time bases in one file; split the recording there"
+                + (', or read log times (time = "log" in the topic map)' if source == "header" else "")
+            )
 
     def joint_table(self) -> tuple[dict[str, Any], dict[str, str]] | None:
         if not self.joints:
