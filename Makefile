@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    := out/demo
 
-.PHONY: install demo test test-fast bench lint clean recordings browser report-check
+.PHONY: install demo test test-fast bench lint fuzz clean recordings browser report-check
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -71,6 +71,12 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check pipeline tests
 	$(BIN)/mypy
 	$(BIN)/mypy --strict pipeline/core pipeline/domain
+
+# A longer mutation campaign of the shipped recordings through inspect and ingest (FILES, SEED to change).
+FILES ?= 3000
+SEED  ?= 424242
+fuzz: $(STAMP)
+	$(BIN)/python -m tests.fuzz --files $(FILES) --seed $(SEED)
 
 recordings: $(STAMP)
 	$(BIN)/pipeline simulate --grid 0.5 --as-recording --rate 250 --throws-per-file 9 --misses 1 --bag-files 1 --out recordings/sim

@@ -47,6 +47,8 @@ class TimingFunction:
         q = np.atleast_2d(np.asarray(goals, dtype=np.float64))
         if q.shape[1] != len(self.knots):
             raise TimingError(f"goal has {q.shape[1]} dimensions, the timing function has {len(self.knots)}")
+        if len(q) == 0:
+            return np.zeros((0, len(self.names)))
         spline = NdBSpline(self.knots, self.coefficients, self.degrees, extrapolate=True)
         return np.asarray(spline(q)).reshape(len(q), -1)
 

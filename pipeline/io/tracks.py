@@ -137,6 +137,10 @@ class _Pass:
         self.seen: dict[str, str] = {}
 
     def take(self, i: int, m: RawMessage) -> None:
+        if not 0 <= m.log_ns < 2**63:  # a damaged record: no time this pipeline can place
+            self.log_ns.append(0)
+            self.acc.add(m.topic, m.msgtype, "skip:log time out of range")
+            return
         self.log_ns.append(m.log_ns)
         self.seen.setdefault(m.topic, m.msgtype)
         specs = self.by_topic.get(m.topic, [])
@@ -182,7 +186,7 @@ class _Pass:
                 raise TrackError(
                     f"{self.path}: topic {topic} of role {specs[0].role} is not in the file (topics: {have})"
                 )
-            if specs[0].role == "joints" and self.seen[topic] in TF_TYPES:
+            if any(s.role == "joints" for s in specs) and self.seen[topic] in TF_TYPES:
                 raise TrackError(
                     f"{self.path}: topic {topic} of role joints has type {self.seen[topic]}, not JointState"
                 )
@@ -331,7 +335,7 @@ def read_recording(
     if ev_time is not None:
         time_sources["release"] = ev_time
     accounting = state.acc.rows(state.tf.used)
-    log = state.log_ns
+    log = [t for t in state.log_ns if t > 0]
     return IngestedRecording(
         recording_id=recording_id or path.stem,
         source=str(path),
