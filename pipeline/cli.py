@@ -513,13 +513,13 @@ def synthesize(
         raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
     res = stage.run_many(library, goals_file, out, method, table_out, _progress(quiet), force)
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
-    click.echo(f"wrote {where}: {len(res.batch)} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
+    click.echo(f"wrote {where}: {res.n_goals} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
     for line in res.refused[:20]:
         click.echo(f"refused: {line}", err=True)
     if len(res.refused) > 20:
         click.echo(f"refused: ... and {len(res.refused) - 20} more (see the index table)", err=True)
     if res.refused:
-        raise click.ClickException(f"{goals_file}: {len(res.refused)} of {len(res.batch)} goal(s) refused")
+        raise click.ClickException(f"{goals_file}: {len(res.refused)} of {res.n_goals} goal(s) refused")
 
 
 @cli.command("inspect")

@@ -163,6 +163,8 @@ class GoalsFile:
 
 
 MAX_GOALS = 10_000_000
+CHUNK = 20_000
+"""Goals synthesized at a time by :func:`run_many` (bounds memory to some hundred MB)."""
 
 
 def read_goals(path: Path, dims: int) -> GoalsFile:
@@ -189,7 +191,7 @@ def read_goals(path: Path, dims: int) -> GoalsFile:
                 continue  # a header line
             rows.append([np.nan] * dims)
             lines.append(no)
-            errors.append(f"{path}:{no}: '{body[:40]}' is not a list of numbers")
+            errors.append(f"{path}:{no}: not a list of numbers")
             continue
         ok = len(row) == dims and all(np.isfinite(row))
         rows.append(row if ok else [np.nan] * dims)
@@ -205,9 +207,9 @@ def read_goals(path: Path, dims: int) -> GoalsFile:
 
 @dataclass(frozen=True)
 class BatchResult:
-    """What a goals file gave: the batch, the index table and the refused or invalid lines."""
+    """What a goals file gave: how many goals, the index table, the refused or invalid lines, MCAPs written."""
 
-    batch: Batch
+    n_goals: int
     index: pa.Table
     refused: tuple[str, ...]
     written: int
@@ -296,20 +298,42 @@ def run_many(
         check_output(table_out, "synthesis index", [library_path, goals_path], force, is_table_of(INDEX))
     library = Library.load(library_path)
     goals = read_goals(goals_path, len(library.manifest.goal_names))
-    batch = synthesize_many(library, goals.goals, method)
-    good = [k for k in range(len(batch)) if batch.ok[k]]
-    files: list[str | None] = [f"throw_{k:05d}.mcap" if batch.ok[k] and out is not None else None
-                               for k in range(len(batch))]  # fmt: skip
-    table, refused = index_table(batch, goals, files, library_path)
+    parts: list[pa.Table] = []
+    refused: list[str] = []
+    written = 0
+
+    def chunks(tmp: Path | None) -> None:
+        nonlocal written
+        n = len(goals.goals)
+        ticks = iter(progress(range(n), "synthesize", n))
+        for lo in range(0, n, CHUNK):  # bounded memory: the movements of one chunk at a time
+            sub = GoalsFile(goals.goals[lo : lo + CHUNK], goals.lines[lo : lo + CHUNK], goals.errors[lo : lo + CHUNK])
+            batch = synthesize_many(library, sub.goals, method)
+            files: list[str | None] = [None] * len(batch)
+            for k in range(len(batch)):
+                next(ticks, None)
+                if tmp is None or not batch.ok[k]:
+                    continue
+                name = f"throw_{lo + k:05d}.mcap"
+                write_mcap(batch.movement(k), tmp / name, str(library_path))
+                files[k] = name
+                written += 1
+            table, bad = index_table(batch, sub, files, library_path)
+            parts.append(table)
+            refused.extend(bad)
+
     if out is not None:
 
         def fill(tmp: Path) -> None:
-            for k in progress(good, "synthesize", len(good)):
-                write_mcap(batch.movement(k), tmp / str(files[k]), str(library_path))
+            chunks(tmp)
+            table = pa.concat_tables(parts)
             write_table_atomic(table, tmp / "index.parquet", INDEX, "index")
             (tmp / "index.csv").write_text(index_csv(table, library.manifest.goal_names))
 
         write_atomic_dir(out, fill, "synthesized")
+    else:
+        chunks(None)
+    table = pa.concat_tables(parts)
     if table_out is not None:
         write_table_atomic(table, table_out, INDEX, "index")
-    return BatchResult(batch, table, refused, len(good) if out is not None else 0)
+    return BatchResult(len(goals.goals), table, tuple(refused), written)

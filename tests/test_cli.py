@@ -73,7 +73,7 @@ def test_synthesize_goals_file_refuses_goal_by_goal(tmp_path, library_dir):
     out, table = tmp_path / "many", tmp_path / "goals.parquet"
     res = _run("synthesize", library_dir, "--goals", goals, "--out", out, "--table", table)
     assert res.exit_code == 1 and "2 of 4 goal(s) refused" in res.output
-    assert "goals.csv:3: '4.0,x' is not a list of numbers" in res.output and "line 4: goal (40, 40)" in res.output
+    assert "goals.csv:3: not a list of numbers" in res.output and "line 4: goal (40, 40)" in res.output
     index = pd.read_parquet(out / "index.parquet")
     assert index.status.tolist() == ["ok", "invalid", "refused", "ok"] and index.line.tolist() == [2, 3, 4, 5]
     assert sorted(p.name for p in out.glob("*.mcap")) == index.file.dropna().tolist()
@@ -125,3 +125,63 @@ def test_out_never_destroys_a_users_data(tmp_path, library_dir):
     res = _run("segment", ing, "--out", ing, "--force")
     assert res.exit_code == 1 and (ing / "recordings.parquet").is_file()
     assert _run("segment", ing, "--out", mine, "--force").exit_code == 0 and not (mine / "deep").exists()
+
+
+def test_a_reused_goals_folder_holds_only_the_new_run(tmp_path, library_dir):
+    goals = tmp_path / "goals.csv"
+    goals.write_text("2.0,0.5\n4.0,1.5\n3.0,1.0\n")
+    assert _run("synthesize", library_dir, "--goals", goals, "--out", tmp_path / "many").exit_code == 0
+    goals.write_text("2.5,0.5\n")
+    assert _run("synthesize", library_dir, "--goals", goals, "--out", tmp_path / "many").exit_code == 0
+    assert sorted(p.name for p in (tmp_path / "many").glob("*.mcap")) == ["throw_00000.mcap"]
+
+
+def test_killed_ingest_leaves_no_workers_and_the_next_run_cleans_up(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from .conftest import REPO
+
+    sim = REPO / "recordings" / "sim"
+    cmd = [sys.executable, "-m", "pipeline.cli", "ingest", *map(str, sorted(sim.glob("*.mcap"))), "--map",
+           str(sim / "topic_map.toml"), "--out", str(tmp_path / "ing"), "--workers", "2", "--quiet"]  # fmt: skip
+
+    def children(pid):
+        out = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(stat.parent.name))
+        return out
+
+    def running(pid):
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    kids: list[int] = []
+    while time.monotonic() < deadline and len(kids) < 2 and proc.poll() is None:
+        kids = children(proc.pid)
+        time.sleep(0.05)
+    if len(kids) < 2:
+        proc.wait()
+        pytest.skip("the run ended before its workers could be seen")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(running(k) for k in kids):
+        time.sleep(0.05)
+    alive = [k for k in kids if running(k)]
+    assert not alive, alive
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ing"]

@@ -134,7 +134,7 @@ def test_goal_parsing(tmp_path):
     f.write_text("3.0,1.0\n3.0,x\n1 2 3\n")
     got = read_goals(f, 2)
     assert got.goals[0].tolist() == [3.0, 1.0] and np.all(np.isnan(got.goals[1:]))
-    assert "goals.csv:2: '3.0,x' is not a list of numbers" in got.errors[1]
+    assert "goals.csv:2: not a list of numbers" in got.errors[1]
     assert "goals.csv:3: 3 finite values expected 2" in got.errors[2]
 
 

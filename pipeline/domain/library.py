@@ -34,6 +34,8 @@ DEFAULT_VELOCITY_WEIGHT = 0.01
 DEFAULT_TOLERANCE = {"pos": 1e-4, "pos+vel": 2e-4}
 """Knot-extraction tolerance on the per-sample error, m (or rad)."""
 DEFAULT_METHOD = "linear"
+MAX_SAMPLES = 10_000_000
+"""Most samples one movement of a library may have (duration x sample rate): bounds what output allocates."""
 FRAME_CHOICES = ("auto", "world", "goal_facing")
 
 
@@ -358,6 +360,11 @@ class Library:
         durations = ex.column("duration_s").to_numpy().astype(np.float64)
         if not np.all(np.isfinite(durations) & (durations > 0)):
             raise DatasetError(f"{path / 'examples.parquet'}: durations must be positive numbers")
+        if durations.max() * manifest.sample_rate_hz > MAX_SAMPLES:
+            raise DatasetError(
+                f"{path}: examples of {durations.max():.4g} s at {manifest.sample_rate_hz:.4g} Hz would be more than "
+                f"{MAX_SAMPLES} samples per movement"
+            )
         return Library(
             manifest=manifest,
             regressor=reg,
