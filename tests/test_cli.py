@@ -107,9 +107,9 @@ def test_out_never_destroys_a_users_data(tmp_path, library_dir):
     res = _run("ingest", recs, "--map", topic_map, "--out", recs)
     assert res.exit_code == 1 and "myrecs: is an input of this run" in res.output
     res = _run("ingest", recs / "session_00.mcap", "--map", topic_map, "--out", tmp_path / "existing.mcap")
-    assert res.exit_code == 1 and "existing.mcap: exists and is not a ingested" in res.output
+    assert res.exit_code == 1 and "existing.mcap: exists and is not this tool's ingested output" in res.output
     res = _run("synthesize", library_dir, "--goal", "3,1", "--out", tmp_path / "existing.mcap")
-    assert res.exit_code == 1 and "is not a synthesized MCAP written by this tool" in res.output
+    assert res.exit_code == 1 and "is not this tool's synthesized MCAP output" in res.output
     res = _run("build", library_dir, "--out", mine)
     assert res.exit_code == 1 and "mine: exists and is not an output of this tool" in res.output
     res = _run("report", library_dir, "--out", tmp_path, "--loo", "off")

@@ -127,9 +127,7 @@ def check_output(
         )
     if recognise is not None and out.is_file() and recognise(out):
         return
-    raise OutputError(
-        f"{out}: exists and is not a {kind} written by this tool; choose another --out (nothing was changed)"
-    )
+    raise OutputError(f"{out}: exists and is not this tool's {kind} output; choose another --out (nothing was changed)")
 
 
 @contextmanager

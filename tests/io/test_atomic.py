@@ -23,7 +23,7 @@ def test_a_users_folder_a_file_an_input_and_its_parent_are_refused(tmp_path):
     before = _tree(tmp_path)
     with pytest.raises(OutputError, match="mine: exists and is not an output of this tool"):
         check_output(user, "library")
-    with pytest.raises(OutputError, match="file.mcap: exists and is not a library written by this tool"):
+    with pytest.raises(OutputError, match="file.mcap: exists and is not this tool's library output"):
         check_output(tmp_path / "file.mcap", "library")
     with pytest.raises(OutputError, match="is an input of this run"):
         check_output(user, "library", [user], force=True)  # --force never overrides an input
