@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(BIN)/pipeline ingest recordings/sim/session_00.bag --map recordings/sim/topic_map.toml --out $(OUT)/ingested_bag
 	$(BIN)/pipeline ingest recordings/sim/*.mcap --map recordings/sim/topic_map.toml --out $(OUT)/ingested
 	$(BIN)/pipeline segment $(OUT)/ingested --out $(OUT)/demos
-	$(BIN)/pipeline build $(OUT)/demos --out $(OUT)/library --kernel-neighbors 3 --timing local
+	$(BIN)/pipeline build $(OUT)/demos --out $(OUT)/library
 	$(BIN)/pipeline synthesize $(OUT)/library --goal 3.1,1.25 --out $(OUT)/throw_3.1_1.25.mcap
 	$(BIN)/pipeline simulate --grid 0.5 --out $(OUT)/designed
 	$(BIN)/pipeline build $(OUT)/designed --out $(OUT)/designed_library
@@ -30,7 +30,7 @@ demo: $(STAMP)
 	$(BIN)/pipeline synthesize $(OUT)/joint_library --goal 3.1,1.25 --out $(OUT)/joint_throw_3.1_1.25.mcap
 	$(BIN)/pipeline replay recordings/sim/session_00.mcap --map recordings/sim/topic_map.toml --throws $(OUT)/demos --out $(OUT)/recording.rrd
 	$(BIN)/pipeline replay $(OUT)/joint_throw_3.1_1.25.mcap --out $(OUT)/joint_throw.rrd
-	$(BIN)/pipeline report $(OUT)/demos --kernel-neighbors 3 --timing local --benchmark reports/ude2007 --out $(OUT)/report
+	$(BIN)/pipeline report $(OUT)/demos --benchmark reports/ude2007 --out $(OUT)/report
 	@echo ""
 	@echo "demo outputs in $(OUT)/:"
 	@echo "  report/index.html        report on the shipped recordings (open in a browser; summary.md beside it)"

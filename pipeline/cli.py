@@ -205,7 +205,11 @@ def simulate(
     "--margin", type=NON_NEGATIVE, default=0.05, show_default=True, help="Rest kept on each side of a throw, s."
 )
 @click.option(
-    "--max-gap", type=NON_NEGATIVE, default=0.05, show_default=True, help="Longest gap bridged in a throw, s."
+    "--max-gap",
+    type=NON_NEGATIVE,
+    default=0.15,
+    show_default=True,
+    help="Longest occlusion gap bridged in a throw, s (a gap that hides the release always rejects it).",
 )
 @click.option("--basket-height", type=FINITE, help="Basket-opening height, m, when no target is tracked.")
 @click.option("--hit-radius", type=POSITIVE, default=0.15, show_default=True, help="Landing within this is a hit, m.")
@@ -213,6 +217,12 @@ def simulate(
               help="A miss keeps the point where it landed as its goal.")  # fmt: skip
 @click.option("--only-hits", is_flag=True, help="Drop misses.")
 @click.option("--base", help="Thrower's vertical axis X,Y in m [default: estimated from the throw directions].")
+@click.option(
+    "--goals-table",
+    type=click.Path(path_type=Path),
+    help="CSV/Parquet of goals: recording_id with throw (index) or start_s,end_s; basket_x, basket_y "
+    "[, basket_height_m], m. For recordings that track neither basket nor ball.",
+)
 @click.option("--smooth", type=POSITIVE, default=0.1, show_default=True,
               help="Savitzky-Golay window for the examples' hand positions and velocities, s.")  # fmt: skip
 def segment(
@@ -230,6 +240,7 @@ def segment(
     relabel_misses: bool,
     only_hits: bool,
     base: str | None,
+    goals_table: Path | None,
     smooth: float,
     force: bool,
 ) -> None:
@@ -257,6 +268,7 @@ def segment(
         relabel_misses=relabel_misses,
         only_hits=only_hits,
         base_xy=_xy(base),
+        goals_table=goals_table,
         smooth_s=smooth,
     )
     demos, report = stage.run(ingested, out, options, force)
@@ -399,16 +411,23 @@ def retarget(
 @click.option(
     "--kernel-neighbors",
     type=COUNT,
-    default=1,
-    show_default=True,
-    help="Kernel radius = 2 x distance to the k-th nearest example (1: the paper; 3 suits scattered goals).",
+    help="Kernel radius = 2 x distance to the k-th nearest target (1: the paper) [default: from the goals: 1 for "
+    "a regular design, 3 for scattered goals].",
 )
 @click.option(
     "--timing",
-    type=click.Choice(["spline", "local"]),
-    default="spline",
+    type=click.Choice(["auto", "spline", "local"]),
+    default="auto",
     show_default=True,
-    help="Duration/release time: tensor B-spline of the goal (paper) or the trajectory's own local model.",
+    help="Duration/release time: tensor B-spline of the goal (the paper), the trajectory's own local model, or "
+    "auto: spline when it fits the examples' timings to 1 ms, else local.",
+)
+@click.option(
+    "--max-miss",
+    type=POSITIVE,
+    default=0.05,
+    show_default=True,
+    help="Synthesis refuses a throw predicted to land farther than this from its goal, m.",
 )
 def build(
     demos: Path,
@@ -419,8 +438,9 @@ def build(
     tolerance: float | None,
     velocity_weight: float,
     max_knots: int,
-    kernel_neighbors: int,
+    kernel_neighbors: int | None,
     timing: str,
+    max_miss: float,
     force: bool,
 ) -> None:
     """Build a common-knot library from a demonstrations folder (§III-A, §III-C).
@@ -442,6 +462,7 @@ def build(
         max_interior_knots=max_knots,
         kernel_neighbors=kernel_neighbors,
         timing=timing,
+        max_miss=max_miss,
     )
     lib = stage.run(demos, out, options, force)
     f = lib.manifest.fit
@@ -450,6 +471,8 @@ def build(
         f"wrote library of {len(lib.ids)} examples to {out}: {len(lib.knots) - 12} interior knots, "
         f"max fit error {f.max_error:.3g} ({state})"
     )
+    for name, why in (lib.manifest.choices or {}).items():
+        click.echo(f"  {name} = {why}")
     if not f.converged:
         click.echo(f"warning: knot extraction stopped: {f.stopped_because}", err=True)
 
@@ -474,6 +497,11 @@ def build(
     type=click.Choice(["linear", "constant", "blend", "nearest"]),
     help="Regression method [default: the library's, linear].",
 )
+@click.option(
+    "--max-miss",
+    type=POSITIVE,
+    help="Refuse a throw predicted to land farther than this from its goal, m [default: the library's, 0.05].",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synthesize(
     library: Path,
@@ -482,6 +510,7 @@ def synthesize(
     out: Path | None,
     table_out: Path | None,
     method: str | None,
+    max_miss: float | None,
     quiet: bool,
     force: bool,
 ) -> None:
@@ -505,13 +534,15 @@ def synthesize(
         from pipeline.domain.library import Library
 
         lib = Library.load(library)
-        movement = stage.run_one(library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method, force)
+        movement = stage.run_one(
+            library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method, force, max_miss
+        )
         click.echo(f"wrote {out}: {movement.describe()}")
         return
     assert goals_file is not None
     if out is None and table_out is None:
         raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
-    res = stage.run_many(library, goals_file, out, method, table_out, _progress(quiet), force)
+    res = stage.run_many(library, goals_file, out, method, table_out, _progress(quiet), force, max_miss)
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
     click.echo(f"wrote {where}: {res.n_goals} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
     for line in res.refused[:20]:
@@ -656,8 +687,8 @@ def replay(
 @click.option("--benchmark", "bench", type=click.Path(path_type=Path), help="`benchmark ude2007` folder to include.")
 @click.option("--fit", type=click.Choice(["pos", "pos+vel"]), default="pos+vel", show_default=True,
               help="For demonstrations inputs: as `build --fit`.")  # fmt: skip
-@click.option("--kernel-neighbors", type=COUNT, default=1, show_default=True, help="As `build --kernel-neighbors`.")
-@click.option("--timing", type=click.Choice(["spline", "local"]), default="spline", show_default=True,
+@click.option("--kernel-neighbors", type=COUNT, help="As `build --kernel-neighbors` [default: from the goals].")
+@click.option("--timing", type=click.Choice(["auto", "spline", "local"]), default="auto", show_default=True,
               help="As `build --timing`.")  # fmt: skip
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def report(
@@ -666,7 +697,7 @@ def report(
     loo: str,
     bench: Path | None,
     fit: str,
-    kernel_neighbors: int,
+    kernel_neighbors: int | None,
     timing: str,
     quiet: bool,
     force: bool,

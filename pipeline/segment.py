@@ -8,6 +8,7 @@ release method, gaps inside throws, relabeled misses).
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,14 +19,81 @@ from numpy.typing import NDArray
 
 from pipeline.core import ballistics
 from pipeline.core import segmentation as seg
+from pipeline.core.fit import state_at
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.errors import PipelineError
-from pipeline.io.atomic import check_output
+from pipeline.io.atomic import check_output, fill_dir
 from pipeline.io.tables import make_table, read_dataset
 
 
 class SegmentError(PipelineError, ValueError):
     """Ingested data that cannot be segmented."""
+
+
+HINTS = (
+    ("--min-peak-speed", "--min-peak-speed"),
+    ("--min-duration", "--min-duration"),
+    ("--max-gap", "--max-gap"),
+    ("--basket-height", "--basket-height or --goals-table"),
+    ("--only-hits", "without --only-hits"),
+)
+
+
+class NoThrowsError(SegmentError):
+    """No throw found: the report (every candidate with its reason) is kept for ``report.md``."""
+
+    def __init__(self, report: SegmentReport, n_recordings: int) -> None:
+        reasons: dict[str, int] = {}
+        for r in report.rejected:
+            key = re.sub(r"-?\d+(\.\d+)?", "#", r[3])
+            reasons[key] = reasons.get(key, 0) + 1
+        top = sorted(reasons.items(), key=lambda kv: -kv[1])[:3]
+        text = "; ".join(f"{n} x {k}" for k, n in top) or "no movement of the hand"
+        super().__init__(
+            f"no throw found in {n_recordings} recording(s): {len(report.rejected)} candidate(s) rejected ({text})"
+        )
+        self.report = report
+
+
+def read_goals_table(path: Path) -> Any:
+    """A goals table (CSV or Parquet) checked for its columns: ``recording_id`` with ``throw`` or
+    ``start_s``/``end_s``, ``basket_x``, ``basket_y`` (m) and optionally ``basket_height_m``."""
+    import pandas as pd
+
+    try:
+        df = pd.read_parquet(path) if Path(path).suffix == ".parquet" else pd.read_csv(path)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise SegmentError(f"{path}: not a readable goals table ({type(exc).__name__})") from None
+    has_index = "throw" in df.columns
+    has_window = {"start_s", "end_s"} <= set(df.columns)
+    needed = {"recording_id", "basket_x", "basket_y"}
+    if not needed <= set(df.columns) or not (has_index or has_window):
+        raise SegmentError(
+            f"{path}: a goals table needs recording_id, basket_x, basket_y and either throw or start_s, end_s; "
+            f"it has {', '.join(map(str, df.columns))}"
+        )
+    cols = ["basket_x", "basket_y"] + [c for c in ("throw", "start_s", "end_s", "basket_height_m") if c in df]
+    values = df[cols].apply(pd.to_numeric, errors="coerce")
+    if not np.all(np.isfinite(values[["basket_x", "basket_y"]].to_numpy())):
+        raise SegmentError(f"{path}: basket_x and basket_y must be numbers (m) on every row")
+    df = df.assign(**{c: values[c] for c in cols}, recording_id=df["recording_id"].astype(str))
+    return df
+
+
+def table_goal(goals: Any, rid: str, index: int, release: float) -> tuple[NDArray[np.float64], float | None] | None:
+    """The goal (x, y) and height of throw ``index`` of recording ``rid`` (released at ``release`` s)."""
+    rows = goals[goals["recording_id"] == rid]
+    if "throw" in rows:
+        hit = rows[rows["throw"] == index]
+    else:
+        hit = rows[(rows["start_s"] <= release) & (rows["end_s"] >= release)]
+    if hit.empty:
+        return None
+    row = hit.iloc[0]
+    h = row.get("basket_height_m")
+    return np.array([row["basket_x"], row["basket_y"]], dtype=np.float64), (
+        None if h is None or not np.isfinite(h) else float(h)
+    )
 
 
 @dataclass(frozen=True)
@@ -46,6 +114,9 @@ class SegmentOptions:
     relabel_misses: keep a miss with the point where it landed as its goal (else keep or drop).
     only_hits: drop misses.
     base_xy: the thrower's vertical axis (x, y), m; default: estimated from the throw directions.
+    goals_table: CSV or Parquet of goals by recording and throw index (``recording_id``, ``throw``) or by
+        time window (``recording_id``, ``start_s``, ``end_s``), with ``basket_x``, ``basket_y`` and
+        optionally ``basket_height_m``: for recordings that track neither basket nor ball.
     """
 
     v_on: float = 0.5
@@ -56,7 +127,7 @@ class SegmentOptions:
     margin_s: float = 0.05
     smooth_s: float = 0.1
     detect_smooth_s: float = 0.1
-    max_gap_s: float = 0.05
+    max_gap_s: float = 0.15
     release_distance: float = 0.02
     basket_height: float | None = None
     hit_radius: float = 0.15
@@ -64,6 +135,7 @@ class SegmentOptions:
     relabel_misses: bool = True
     only_hits: bool = False
     base_xy: tuple[float, float] | None = None
+    goals_table: Path | None = None
 
 
 @dataclass
@@ -193,25 +265,34 @@ def segment_recording(
     events: NDArray[np.float64],
     options: SegmentOptions,
     report: SegmentReport,
+    goals: Any = None,
 ) -> list[_Throw]:
-    """Throws of one recording."""
+    """Throws of one recording (``goals``: the goals table, a pandas DataFrame, or None)."""
     th_t, th_p = hand
     if len(th_t) < 10:
-        raise SegmentError(f"{source}: the hand has {len(th_t)} samples; nothing to segment")
+        span = (float(th_t[0]), float(th_t[-1])) if len(th_t) else (0.0, 0.0)
+        report.rejected.append((rid, *span, f"the hand has {len(th_t)} samples; nothing to segment"))
+        return []
     ps, vs = seg.smooth_track(th_t, th_p, options.smooth_s)
     speed = np.linalg.norm(seg.smooth_track(th_t, th_p, options.detect_smooth_s)[1], axis=1)
     dt = seg.nominal_period(th_t)
     found: list[_Throw] = []
+    n_candidates = 0  # throws that reach the goal stage, in time order: the goals table's index
     for i0, i1 in seg.movements(th_t, speed, options.v_on, options.v_off, options.min_rest_s):
         a, b = float(th_t[i0]), float(th_t[i1])
         peak = float(speed[i0 : i1 + 1].max())
         if peak < options.min_peak_speed:
             report.rejected.append(
-                (rid, a, b, f"peak hand speed {peak:.2f} m/s < {options.min_peak_speed} (not a throw)")
+                (
+                    rid,
+                    a,
+                    b,
+                    f"peak hand speed {peak:.2f} m/s < {options.min_peak_speed} (not a throw; --min-peak-speed)",
+                )
             )
             continue
         if b - a < options.min_duration_s:
-            report.rejected.append((rid, a, b, f"lasts {b - a:.3f} s < {options.min_duration_s} s"))
+            report.rejected.append((rid, a, b, f"lasts {b - a:.3f} s < {options.min_duration_s} s (--min-duration)"))
             continue
         start, end = a - options.margin_s, b + options.margin_s
         inside = (th_t >= start) & (th_t <= end)
@@ -221,7 +302,12 @@ def segment_recording(
         if long_gap is not None:
             gl = tt[long_gap + 1] - tt[long_gap]
             report.rejected.append(
-                (rid, a, b, f"occlusion gap of {gl * 1000:.0f} ms inside (max {options.max_gap_s * 1000:.0f} ms)")
+                (
+                    rid,
+                    a,
+                    b,
+                    f"occlusion gap of {gl * 1000:.0f} ms inside (max {options.max_gap_s * 1000:.0f} ms; --max-gap)",
+                )
             )
             continue
         try:
@@ -230,10 +316,14 @@ def segment_recording(
             report.rejected.append((rid, a, b, str(exc)))
             continue
         if any(tt[g] < release < tt[g + 1] for g in gaps):
-            report.rejected.append((rid, a, b, "an occlusion gap spans the release"))
+            report.rejected.append((rid, a, b, "an occlusion gap hides the release"))
             continue
+        if state is None:  # no ball flight: the ball leaves with the hand's own state
+            state = state_at(th_t, ps, vs, release)
         try:
-            goal, height, outcome, miss = _goal(a, b, release, state, ball, target, options)
+            given = table_goal(goals, rid, n_candidates, release) if goals is not None else None
+            n_candidates += 1
+            goal, height, outcome, miss = _goal(a, b, release, state, ball, target, options, given)
         except SegmentError as exc:
             report.rejected.append((rid, a, b, str(exc)))
             continue
@@ -259,8 +349,6 @@ def segment_recording(
                 state,
             )
         )
-    if not found:
-        raise SegmentError(f"{source}: no throw found ({len(report.rejected)} candidate(s) rejected)")
     return found
 
 
@@ -313,10 +401,13 @@ def _goal(
     ball: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
     target: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
     options: SegmentOptions,
+    given: tuple[NDArray[np.float64], float | None] | None = None,
 ) -> tuple[NDArray[np.float64], float, str, float]:
     goal = None
     height = options.basket_height
-    if target is not None and len(target[0]):
+    if given is not None:
+        goal, height = given[0], given[1] if given[1] is not None else height
+    elif target is not None and len(target[0]):
         tt, tp = target
         sel = (tt >= a) & (tt <= b)
         if not sel.any():
@@ -328,23 +419,29 @@ def _goal(
         med = np.median(tp[sel], axis=0)
         goal, height = med[:2], float(med[2]) if options.basket_height is None else options.basket_height
     landing = None
-    if ball is not None and state is not None and height is not None:
-        tb, pb = ball
-        sel = (tb > release + 0.01) & (tb < release + 3.0)
-        idx = np.nonzero(sel)[0]
-        if idx.size >= 6:
-            cut = np.nonzero(np.diff(tb[idx]) > 0.05)[0]
-            idx = idx[: cut[0] + 1] if cut.size else idx
+    observed = False
+    if state is not None and height is not None:
+        idx = np.zeros(0, dtype=np.int64)
+        if ball is not None:
+            tb, pb = ball
+            idx = np.nonzero((tb > release + 0.01) & (tb < release + 3.0))[0]
+            if idx.size >= 6:
+                cut = np.nonzero(np.diff(tb[idx]) > 0.05)[0]
+                idx = idx[: cut[0] + 1] if cut.size else idx
         if idx.size >= 6:
             p0, v0, _ = seg.fit_flight(tb[idx], pb[idx], release)
             landing = ballistics.landing_point(p0, v0, height)[0]
-        else:
+            observed = True
+        else:  # no flight observed: the ball flies from the hand's release state
             landing = ballistics.landing_point(state[0], state[1], height)[0]
     if goal is None:
         if landing is None or not np.all(np.isfinite(landing)):
-            raise SegmentError("no target is tracked and the ball flight gives no landing point (need --basket-height)")
+            why = "gives no landing point" if height is not None else "needs a basket height"
+            raise SegmentError(
+                f"no target is tracked and no goal given; the release state {why} (--basket-height, --goals-table)"
+            )
         return landing, float(height), "unobserved target", float("nan")  # type: ignore[arg-type]
-    if landing is None or not np.all(np.isfinite(landing)):
+    if not observed or landing is None or not np.all(np.isfinite(landing)):  # hits and misses need the ball
         return goal, float(height), "unobserved", float("nan")  # type: ignore[arg-type]
     miss = float(np.linalg.norm(landing - goal))
     if miss <= options.hit_radius:
@@ -357,6 +454,7 @@ def _goal(
 def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple[Demonstrations, SegmentReport]:
     """Throws of every recording of an ingested folder, as demonstrations."""
     tabs = read_dataset(ingested, "ingested")
+    goals = read_goals_table(options.goals_table) if options.goals_table is not None else None
     recs = tabs["recordings"].to_pandas()
     pos = tabs["positions"].to_pandas()
     ev = tabs["events"].to_pandas()
@@ -390,8 +488,11 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
             events,
             options,
             report,
+            goals,
         )
     report.throws = throws
+    if not throws:
+        raise NoThrowsError(report, len(recs))
     pivot = options.base_xy
     if pivot is None:
         pts = [th.release_state for th in throws if th.release_state is not None]
@@ -423,8 +524,17 @@ def run(
     ingested: Path, out: Path, options: SegmentOptions, force: bool = False
 ) -> tuple[Demonstrations, SegmentReport]:
     """Segment the ingested folder ``ingested`` and write the demonstrations (and ``report.md``) to ``out``."""
-    check_output(out, "demonstrations", [ingested], force)
-    demos, report = segment(ingested, options)
+    check_output(out, "demonstrations", [ingested, *([options.goals_table] if options.goals_table else [])], force)
+    try:
+        demos, report = segment(ingested, options)
+    except NoThrowsError as exc:  # the report still says why every candidate was rejected
+        text = exc.report.markdown(options)
+
+        def fill(tmp: Path) -> None:
+            (tmp / "report.md").write_text(text)
+
+        fill_dir(out, fill, "demonstrations")
+        raise SegmentError(f"{ingested}: {exc}; every candidate with its reason is in {out / 'report.md'}") from None
     demos.write(out, extra={"report.md": report.markdown(options)}, also={"segmentation": report.tables(demos.ids)})
     return demos, report
 

@@ -270,12 +270,17 @@ def index_csv(table: pa.Table, goal_names: tuple[str, ...]) -> str:
 
 
 def run_one(
-    library_path: Path, goal: NDArray[np.float64], out: Path, method: str | None, force: bool = False
+    library_path: Path,
+    goal: NDArray[np.float64],
+    out: Path,
+    method: str | None,
+    force: bool = False,
+    max_miss: float | None = None,
 ) -> SynthesizedMovement:
     """Synthesize one goal and write it to ``out`` (an error if the goal is refused)."""
     check_output(out, "synthesized MCAP", [library_path], force, is_synthesized_mcap)
     library = Library.load(library_path)
-    batch = synthesize_many(library, goal[None], method)
+    batch = synthesize_many(library, goal[None], method, max_miss)
     movement = batch.movement(0)
     write_mcap(movement, out, str(library_path))
     return movement
@@ -289,6 +294,7 @@ def run_many(
     table_out: Path | None = None,
     progress: Progress = no_progress,
     force: bool = False,
+    max_miss: float | None = None,
 ) -> BatchResult:
     """Synthesize every goal of a goals file: one MCAP per good goal plus ``index.parquet`` and ``index.csv``
     in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``."""
@@ -308,7 +314,7 @@ def run_many(
         ticks = iter(progress(range(n), "synthesize", n))
         for lo in range(0, n, CHUNK):  # bounded memory: the movements of one chunk at a time
             sub = GoalsFile(goals.goals[lo : lo + CHUNK], goals.lines[lo : lo + CHUNK], goals.errors[lo : lo + CHUNK])
-            batch = synthesize_many(library, sub.goals, method)
+            batch = synthesize_many(library, sub.goals, method, max_miss)
             files: list[str | None] = [None] * len(batch)
             for k in range(len(batch)):
                 next(ticks, None)

@@ -36,9 +36,9 @@ def test_library_round_trip(tmp_path, library_05m):
 def test_bad_demonstrations(demos_1m):
     with pytest.raises(BuildError, match="a library needs at least 2 examples, got 1"):
         Library.build(_subset(demos_1m, [0]))
-    dup = _subset(demos_1m, [0, 1, 2], goals=demos_1m.goals[[0, 1, 1]])
-    with pytest.raises(SynthesisError, match="duplicate goals: examples '.*' and '.*' both have goal"):
-        Library.build(dup)
+    one = _subset(demos_1m, [0, 1, 2], goals=demos_1m.goals[[1, 1, 1]])
+    with pytest.raises(SynthesisError, match="share one goal"):
+        Library.build(one)
     with pytest.raises(BuildError, match="no velocities in the samples; use --fit pos"):
         Library.build(_subset(demos_1m, [0, 1, 2], velocities=None))
     with pytest.raises(BuildError, match="no thrower base is known for the goal_facing frame"):
@@ -55,3 +55,19 @@ def test_tampered_library_is_refused(tmp_path, library_05m):
     (tmp_path / "lib" / "coefficients.parquet").unlink()
     with pytest.raises(DatasetError, match="coefficients.parquet: missing"):
         Library.load(tmp_path / "lib")
+
+
+def test_repeated_throws_at_one_target_build_and_synthesize(demos_1m):
+    """Labs throw several times at each basket: examples at the same goal (to tracking noise) all count."""
+    from pipeline.domain.synthesis import synthesize_many
+
+    idx = [i for i in range(len(demos_1m)) for _ in range(3)]
+    rep = _subset(demos_1m, idx, goals=demos_1m.goals[idx] + np.random.default_rng(1).normal(0, 0.002, (len(idx), 2)))
+    rep.ids = [f"{e}_{k}" for k, e in enumerate(rep.ids)]
+    lib = Library.build(rep)
+    base = Library.build(demos_1m)
+    assert len(lib.ids) == 45
+    assert np.allclose(lib.regressor.scales[::3], base.regressor.scales, atol=0.02)  # radii from other targets
+    goals = np.array([[2.3, 0.7], [4.1, 1.6]])
+    err = synthesize_many(lib, goals).landing_error
+    assert np.all(err < 2 * synthesize_many(base, goals).landing_error + 0.01)

@@ -141,3 +141,67 @@ def test_cli_segment_writes_demonstrations_and_report(tmp_path):
     assert seg["recordings"]["hand_rate_hz"] == pytest.approx([150.0, 150.0], rel=1e-3)
     res = CliRunner().invoke(cli, ["segment", str(tmp_path / "nope"), "--out", str(tmp_path / "x")])
     assert res.exit_code == 1 and "not a ingested folder" in res.output
+
+
+def _wrist_only(tmp_path, rate=120.0, gap=None):
+    """Two throws recorded as TF of the wrist only (no ball, no basket), under other names."""
+    from pipeline.io import mocap_recording as mr
+
+    session = simulate_session(ThrowScenario().area_grid(1.0)[[2, 9]], options=SessionOptions(rate_hz=rate, gaps=0))
+    if gap is not None:  # an occlusion of the hand [t0, t1) s into the session
+        session.hand[(session.t >= gap[0]) & (session.t < gap[1])] = np.nan
+    frames = mr._frames
+
+    def wrist(*args, **kwargs):
+        for log, st, kind, payload in frames(*args, **kwargs):
+            if kind == "tf":
+                payload = [("vicon/RWRA", p) for c, p in payload if c.endswith("right_hand")]
+                if not payload:
+                    continue
+            if kind != "basket":
+                yield log, st, kind, payload
+
+    mr._frames = wrist
+    try:
+        path = mr.write_mcap(session, tmp_path / "wrist.mcap")
+    finally:
+        mr._frames = frames
+    ingest_run([path], TopicMap.from_dict({"hand": {"topic": "/tf", "child_frame": "vicon/RWRA"}}), tmp_path / "ing")
+    return session
+
+
+def test_wrist_only_recordings_segment_with_a_basket_height_or_a_goals_table(tmp_path):
+    session = _wrist_only(tmp_path)
+    with pytest.raises(SegmentError, match=r"--basket-height, --goals-table"):
+        segment(tmp_path / "ing")
+    demos, _ = segment(tmp_path / "ing", SegmentOptions(basket_height=0.3))
+    truth = np.array([t.landing for t in session.throws])
+    # from the wrist's state at the peak-speed release estimate: within the basket radius of the true landing
+    assert len(demos) == 2 and np.max(np.linalg.norm(demos.goals - truth, axis=1)) < 0.15
+    table = tmp_path / "goals.csv"
+    table.write_text("recording_id,throw,basket_x,basket_y,basket_height_m\nwrist,0,3.2,0.1,0.3\nwrist,1,5.2,1.1,0.3\n")
+    demos, _ = segment(tmp_path / "ing", SegmentOptions(goals_table=table))
+    assert demos.goals.tolist() == [[3.2, 0.1], [5.2, 1.1]] and demos.goal_height == 0.3
+    assert demos.outcomes == ["unobserved", "unobserved"]  # no ball: hit or miss is not known
+
+
+def test_a_long_gap_away_from_the_release_is_bridged(tmp_path):
+    session = _wrist_only(tmp_path, rate=100.0)
+    t0 = session.throws[0].start_s + 0.05  # 70 ms, early in the wind-up
+    _wrist_only(tmp_path / "g", rate=100.0, gap=(t0, t0 + 0.07))
+    demos, report = segment(tmp_path / "g" / "ing", SegmentOptions(basket_height=0.3))
+    assert len(demos) == 2 and len(report.gaps) >= 1
+
+
+def test_no_throw_found_still_writes_the_report(tmp_path):
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    _wrist_only(tmp_path)
+    res = CliRunner().invoke(
+        cli, ["segment", str(tmp_path / "ing"), "--out", str(tmp_path / "d"), "--min-peak-speed", "50"]
+    )
+    assert res.exit_code == 1 and "no throw found in 1 recording(s)" in res.output and "report.md" in res.output
+    report = (tmp_path / "d" / "report.md").read_text()
+    assert "--min-peak-speed" in report and "Rejected candidates" in report

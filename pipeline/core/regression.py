@@ -56,10 +56,36 @@ def tricube(d: ArrayLike) -> NDArray[np.float64]:
     return np.where(x < 1.0, (1.0 - x**3) ** 3, 0.0)
 
 
-def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors: int = 1) -> NDArray[np.float64]:
-    """``a_i = 2 min_{j != i} ||q_i - q_j||`` (eq. 8) for goals ``(n, m)``; shape ``(n,)``.
+SAME_GOAL = 0.02
+"""Goals closer than this (in goal units, m) are one target: repeated throws at it, whose goals differ
+only by the tracking noise of the basket."""
 
-    ``neighbors = k > 1`` takes twice the distance to the k-th nearest example instead: for
+
+def goal_groups(goals: ArrayLike, tolerance: float = SAME_GOAL) -> NDArray[np.int64]:
+    """``(n,)`` group index of each goal ``(n, m)``: goals within ``tolerance`` of each other (transitively)
+    share one (repeated throws at one target), numbered in order of first appearance."""
+    q = np.asarray(goals, dtype=np.float64)
+    close = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2) <= tolerance
+    group = np.full(len(q), -1, dtype=np.int64)
+    for i in range(len(q)):
+        if group[i] >= 0:
+            continue
+        members = np.zeros(len(q), dtype=bool)
+        members[i] = True
+        while True:  # transitive closure, vectorized per sweep
+            grown = np.any(close[members], axis=0)
+            if np.array_equal(grown | members, members):
+                break
+            members |= grown
+        group[members] = group.max() + 1
+    return group
+
+
+def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors: int = 1) -> NDArray[np.float64]:
+    """``a_i = 2 min_j ||q_i - q_j||`` over the examples at *other* targets (eq. 8) for goals ``(n, m)``;
+    shape ``(n,)``. Examples at one target (goals within :data:`SAME_GOAL`: repeated throws) count once.
+
+    ``neighbors = k > 1`` takes twice the distance to the k-th nearest other target instead: for
     scattered goals (recorded throws, relabeled misses), where two close examples would otherwise
     get tiny supports that no local linear model can be fitted on.
     """
@@ -69,15 +95,23 @@ def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors:
     names = list(ids) if ids is not None else [str(i) for i in range(len(q))]
     if len(q) < 2:
         raise SynthesisError(f"a library needs at least 2 examples with distinct goals, got {len(q)}")
-    if not 1 <= neighbors < len(q):
-        raise SynthesisError(f"kernel neighbors must be between 1 and {len(q) - 1}, got {neighbors}")
+    group = goal_groups(q)
+    targets = int(group.max()) + 1
+    if targets < 2:
+        raise SynthesisError(
+            f"all {len(q)} examples ('{names[0]}' ...) share one goal {_fmt(q[0])}: a library needs examples at "
+            "2 or more targets"
+        )
+    if not 1 <= neighbors < targets:
+        raise SynthesisError(
+            f"kernel neighbors must be between 1 and {targets - 1} (distinct targets), got {neighbors}"
+        )
     dist = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
-    np.fill_diagonal(dist, np.inf)
-    i, j = np.unravel_index(np.argmin(dist), dist.shape)
-    if dist[i, j] == 0:
-        i, j = min(i, j), max(i, j)
-        raise SynthesisError(f"duplicate goals: examples '{names[i]}' and '{names[j]}' both have goal {_fmt(q[i])}")
-    return 2.0 * np.sort(dist, axis=1)[:, neighbors - 1]
+    dist[group[:, None] == group[None, :]] = np.inf
+    # the k-th nearest other *target*: each target once, at its nearest example
+    per_target = np.full((len(q), targets), np.inf)
+    np.minimum.at(per_target, (np.repeat(np.arange(len(q)), len(q)), np.tile(group, len(q))), dist.ravel())
+    return 2.0 * np.sort(per_target, axis=1)[:, neighbors - 1]
 
 
 @dataclass(frozen=True)

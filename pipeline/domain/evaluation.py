@@ -23,10 +23,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.ballistics import landing_error
-from pipeline.core.regression import METHODS, tricube
+from pipeline.core.regression import METHODS
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
-from pipeline.domain.synthesis import plausible_durations, synthesize, timing_values
+from pipeline.domain.synthesis import synthesize, synthesize_many
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress, no_progress
 
@@ -89,7 +89,7 @@ def leave_one_out(
         hand_ex = space.hand_positions(p_ex)
         for method in methods:
             try:
-                mv = synthesize(fold, goal[None], method)[0]
+                mv = synthesize(fold, goal[None], method, max_miss=np.inf)[0]  # the miss is what is measured
             except PipelineError as exc:
                 nan = np.nan
                 rows.append(LooRow(library.ids[i], method, tuple(goal), nan, nan, nan, nan, nan, str(exc)))
@@ -186,13 +186,7 @@ def coverage(library: Library, margin: float = 0.25, resolution: int = 80, metho
     reg = library.regressor
     dist = np.linalg.norm(q[:, None, :] - reg.goals[None, :, :], axis=2)
     support = np.sum(dist < reg.scales[None, :], axis=1)
-    refused = support == 0
-    method = method or library.manifest.default_method
-    w = tricube(dist / reg.scales[None, :])
-    if method == "linear":
-        refused[~refused] = reg.undetermined(q[~refused], w[~refused])
-    dur, _ = timing_values(library, q[~refused], method, w[~refused])
-    refused[~refused] = ~plausible_durations(library, dur)
+    refused = ~synthesize_many(library, q, method).ok  # every rule synthesize refuses by
     try:
         inside = Delaunay(reg.goals).find_simplex(q) >= 0
     except Exception:  # collinear goals: no 2-D hull

@@ -18,7 +18,7 @@ from pipeline.core.bspline import DEGREE, evaluate, retime
 from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.knots import extract_common_knots
-from pipeline.core.regression import METHODS, GoalRegressor, kernel_scales
+from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales
 from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
@@ -34,6 +34,8 @@ DEFAULT_VELOCITY_WEIGHT = 0.01
 DEFAULT_TOLERANCE = {"pos": 1e-4, "pos+vel": 2e-4}
 """Knot-extraction tolerance on the per-sample error, m (or rad)."""
 DEFAULT_METHOD = "linear"
+DEFAULT_MAX_MISS = 0.05
+"""A synthesized throw predicted to land farther than this from its goal (m) is refused."""
 MAX_SAMPLES = 10_000_000
 """Most samples one movement of a library may have (duration x sample rate): bounds what output allocates."""
 FRAME_CHOICES = ("auto", "world", "goal_facing")
@@ -66,11 +68,15 @@ class BuildOptions:
         Cap on knot insertions.
     knot_criterion : {"pos", "pos+vel"} or None
         Error used for knot extraction; default: same as ``fit``.
-    kernel_neighbors : int
-        Kernel radius from the k-th nearest example (1 = the paper's eq. 8).
-    timing : {"spline", "local"}
+    kernel_neighbors : int or None
+        Kernel radius from the k-th nearest target (1 = the paper's eq. 8); None: chosen from the goals
+        (1 for a regular design, 3 for scattered goals; see :func:`choose_defaults`).
+    timing : {"auto", "spline", "local"}
         ``spline``: the paper's eqs. 10-11 (a tensor-product B-spline of the goal); ``local``: the same
-        locally weighted model and weights as the trajectory.
+        locally weighted model and weights as the trajectory; ``auto``: spline when it fits the examples'
+        timings to within a millisecond, else local.
+    max_miss : float
+        Synthesis refuses a throw predicted to land farther than this from its goal, m.
     """
 
     fit: str = "pos+vel"
@@ -80,12 +86,15 @@ class BuildOptions:
     velocity_weight: float = DEFAULT_VELOCITY_WEIGHT
     max_interior_knots: int = 120
     knot_criterion: str | None = None
-    kernel_neighbors: int = 1
-    timing: str = "spline"
+    kernel_neighbors: int | None = None
+    timing: str = "auto"
+    max_miss: float = DEFAULT_MAX_MISS
 
     def __post_init__(self) -> None:
-        if self.timing not in ("spline", "local"):
-            raise BuildError(f"unknown timing '{self.timing}'; choose spline or local")
+        if not (np.isfinite(self.max_miss) and self.max_miss > 0):
+            raise BuildError(f"max miss must be a positive number of metres, got {self.max_miss}")
+        if self.timing not in ("auto", "spline", "local"):
+            raise BuildError(f"unknown timing '{self.timing}'; choose auto, spline or local")
         if self.fit not in FITS:
             raise BuildError(f"unknown fit '{self.fit}'; choose one of {', '.join(FITS)}")
         if self.criterion not in FITS:
@@ -98,7 +107,7 @@ class BuildOptions:
             raise BuildError(f"velocity weight must be a number >= 0, got {self.velocity_weight}")
         if not 0 <= self.max_interior_knots <= 10_000:
             raise BuildError(f"max interior knots must be between 0 and 10000, got {self.max_interior_knots}")
-        if self.kernel_neighbors < 1:
+        if self.kernel_neighbors is not None and self.kernel_neighbors < 1:
             raise BuildError(f"kernel neighbors must be at least 1, got {self.kernel_neighbors}")
         if self.pivot is not None and not all(np.isfinite(self.pivot)):
             raise BuildError(f"pivot must be finite X,Y in metres, got {self.pivot}")
@@ -121,6 +130,7 @@ class BuildOptions:
             knot_criterion=fit.knot_criterion,
             kernel_neighbors=fit.kernel_neighbors,
             timing=manifest.timing.mode,
+            max_miss=manifest.max_miss,
         )
 
 
@@ -240,6 +250,12 @@ class Library:
             raise BuildError(f"{where}: no velocities in the samples; use --fit pos")
         if len(demos) < 2:
             raise BuildError(f"{where}: a library needs at least 2 examples, got {len(demos)}")
+        has_release = bool(np.all(np.isfinite(demos.release_times)))
+        values = np.column_stack([demos.durations, demos.release_times]) if has_release else demos.durations[:, None]
+        names = ("duration_s", "release_time_s") if has_release else ("duration_s",)
+        timing_fn = fit_timing(demos.goals, values, names)
+        options, choices = choose_defaults(demos.goals, values, timing_fn, options)
+        assert options.kernel_neighbors is not None
         scales = kernel_scales(demos.goals, demos.ids, options.kernel_neighbors)
         frame = _frame(demos, options, where)
         samples = library_samples(demos, frame)
@@ -254,9 +270,6 @@ class Library:
         fit_rms = np.sqrt(np.bincount(samples.example, residual**2, len(demos)) / counts)
         fit_max = np.zeros(len(demos))
         np.maximum.at(fit_max, samples.example, residual)
-        has_release = bool(np.all(np.isfinite(demos.release_times)))
-        values = np.column_stack([demos.durations, demos.release_times]) if has_release else demos.durations[:, None]
-        names = ("duration_s", "release_time_s") if has_release else ("duration_s",)
         rates = [1.0 / np.median(np.diff(t)) for t in demos.times]
         fit = FitInfo(options.fit, vw_fit, options.criterion, vw_knots, tolerance, options.max_interior_knots,
                       options.kernel_neighbors, result.converged, result.max_error, result.stopped_because,
@@ -272,10 +285,12 @@ class Library:
             goal_height=demos.goal_height,
             frame=frame,
             fit=fit,
-            timing=TimingInfo(options.timing, fit_timing(demos.goals, values, names)),
+            timing=TimingInfo(options.timing, timing_fn),
             default_method=DEFAULT_METHOD,
             sample_rate_hz=float(np.median(rates)),
             provenance=Provenance(None if source is None else Path(source).resolve(), len(demos)),
+            max_miss=options.max_miss,
+            choices=choices,
         )
         assert DEFAULT_METHOD in METHODS
         regressor = GoalRegressor(demos.goals.copy(), scales, gram, rhs, coefficients, tuple(demos.ids))
@@ -375,6 +390,50 @@ class Library:
             fit_max=ex.column("fit_max").to_numpy().astype(np.float64),
             n_samples=ex.column("n_samples").to_numpy().astype(np.int64),
         )
+
+
+REGULAR_CV = 0.1
+"""Goals whose nearest-target distances vary less than this (coefficient of variation) are a regular design."""
+SMOOTH_TIMING_S = 1e-3
+"""Timings that a smooth function of the goal fits to within this (RMS, s) are taken as exact."""
+
+
+def choose_defaults(
+    goals: NDArray[np.float64], values: NDArray[np.float64], timing: TimingFunction, options: BuildOptions
+) -> tuple[BuildOptions, dict[str, str]]:
+    """Resolve ``kernel_neighbors=None`` and ``timing="auto"`` from the examples, with why.
+
+    A regular design (the paper's grids: nearest-target distances all alike) keeps the paper's settings,
+    1 neighbour; scattered goals (recorded throws, relabelled misses) take radii from the 3rd nearest
+    target, so that every local model has support. Timings that the tensor B-spline of the goal fits to
+    within :data:`SMOOTH_TIMING_S` keep it (the paper's eqs. 10-11); scattered ones (segmentation noise
+    of a few ms) use the trajectory's own locally weighted model, which stays consistent with it.
+    """
+    choices: dict[str, str] = {}
+    group = goal_groups(goals)
+    targets = int(group.max()) + 1
+    k = options.kernel_neighbors
+    if k is None:
+        dist = np.linalg.norm(goals[:, None, :] - goals[None, :, :], axis=2)
+        dist[group[:, None] == group[None, :]] = np.inf
+        nn = dist.min(axis=1)
+        cv = float(np.std(nn) / np.mean(nn)) if np.all(np.isfinite(nn)) else 0.0
+        k = 1 if cv < REGULAR_CV else min(3, targets - 1)
+        how = "a regular design" if cv < REGULAR_CV else "scattered"
+        choices["kernel_neighbors"] = f"{k}: the goals are {how} (nearest-target distances vary {cv:.0%})"
+    else:
+        choices["kernel_neighbors"] = f"{k}: given"
+    mode = options.timing
+    if mode == "auto":
+        rms = float(np.max(np.sqrt(np.mean((timing(goals) - values) ** 2, axis=0))))
+        mode = "spline" if rms < SMOOTH_TIMING_S else "local"
+        choices["timing"] = (
+            f"{mode}: the timing spline fits the examples' timings to {rms * 1000:.3g} ms RMS "
+            f"({'<' if mode == 'spline' else '>='} {SMOOTH_TIMING_S * 1000:g} ms)"
+        )
+    else:
+        choices["timing"] = f"{mode}: given"
+    return replace(options, kernel_neighbors=k, timing=mode), choices
 
 
 def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:

@@ -115,6 +115,8 @@ class Manifest:
     sample_rate_hz : float
         Median sample rate of the examples, Hz.
     provenance : Provenance
+    max_miss : float
+        A throw predicted to land farther than this from its goal is refused, m.
     """
 
     degree: int
@@ -131,6 +133,9 @@ class Manifest:
     default_method: str
     sample_rate_hz: float
     provenance: Provenance
+    max_miss: float = 0.05
+    choices: dict[str, str] | None = None
+    """Options chosen from the data, with why (``kernel_neighbors``, ``timing``)."""
 
     @property
     def n_basis(self) -> int:
@@ -163,6 +168,8 @@ class Manifest:
             "source": self.provenance.stored(folder),
             "n_examples": self.provenance.n_examples,
             "robot": None if self.space.robot is None else self.space.robot.to_dict(),
+            "max_miss_m": self.max_miss,
+            "choices": dict(self.choices or {}),
         }
 
     @staticmethod
@@ -246,4 +253,6 @@ def _parse(d: dict[str, JsonValue], folder: Path, where: str) -> Manifest:
         default_method=str(d["default_method"]),
         sample_rate_hz=float(d["sample_rate_hz"]),  # type: ignore[arg-type]
         provenance=Provenance((folder / source).resolve() if source else None, int(d["n_examples"])),  # type: ignore[arg-type]
+        max_miss=float(d["max_miss_m"]),  # type: ignore[arg-type]
+        choices={str(k): str(v) for k, v in d["choices"].items()},  # type: ignore[union-attr]
     )

@@ -169,10 +169,12 @@ def _queries(library: Library, goals: ArrayLike) -> NDArray[np.float64]:
     return q
 
 
-def synthesize(library: Library, goals: ArrayLike, method: str | None = None) -> list[SynthesizedMovement]:
+def synthesize(
+    library: Library, goals: ArrayLike, method: str | None = None, max_miss: float | None = None
+) -> list[SynthesizedMovement]:
     """One movement per goal ``(g, m)``; raises :class:`SynthesisError` if any goal is refused
     (use :func:`synthesize_many` for a status per goal)."""
-    batch = synthesize_many(library, goals, method)
+    batch = synthesize_many(library, goals, method, max_miss)
     bad = np.nonzero(~batch.ok)[0]
     if bad.size:
         raise SynthesisError(batch.reasons[int(bad[0])])
@@ -284,7 +286,9 @@ class Batch:
         return pd.DataFrame(cols)
 
 
-def synthesize_many(library: Library, goals: ArrayLike, method: str | None = None) -> Batch:
+def synthesize_many(
+    library: Library, goals: ArrayLike, method: str | None = None, max_miss: float | None = None
+) -> Batch:
     """Synthesize every goal ``(g, m)`` at once, with a status per goal.
 
     Parameters
@@ -294,6 +298,9 @@ def synthesize_many(library: Library, goals: ArrayLike, method: str | None = Non
         In the library's goal units (m).
     method : {"linear", "constant", "blend", "nearest"}, optional
         Default: the library's (``linear``).
+    max_miss : float, optional
+        Refuse a throw predicted to land farther than this from its goal, m; default: the library's
+        (``inf`` keeps every throw, as a benchmark that measures the miss must).
 
     Returns
     -------
@@ -330,10 +337,37 @@ def synthesize_many(library: Library, goals: ArrayLike, method: str | None = Non
         durations[idx[good]] = d[good]
         if r is not None:
             release[idx[good]] = np.clip(r[good], 0.0, d[good])
+    _refuse_misses(library, q, coefficients, durations, release, reasons,
+                   library.manifest.max_miss if max_miss is None else max_miss)  # fmt: skip
     ok = np.array([not r for r in reasons], dtype=bool)
     coefficients[~ok] = np.nan
     durations[~ok] = np.nan
+    release[~ok] = np.nan
     return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release)
+
+
+def _refuse_misses(
+    library: Library,
+    q: NDArray[np.float64],
+    coefficients: NDArray[np.float64],
+    durations: NDArray[np.float64],
+    release: NDArray[np.float64],
+    reasons: list[str],
+    max_miss: float,
+) -> None:
+    """A throw that misses its goal by its own prediction is no result: refuse it (in ``reasons``)."""
+    height = library.manifest.goal_height
+    sel = np.nonzero([not r for r in reasons] & np.isfinite(release))[0]
+    if height is None or not np.isfinite(max_miss) or not sel.size:
+        return
+    p, v = _release_states(library, q[sel], coefficients[sel], durations[sel], release[sel])
+    gx, gy = library.frame.goal_xy
+    err = np.linalg.norm(ballistics.landing_point(p, v, height) - q[sel][:, [gx, gy]], axis=1)
+    for k in np.nonzero(~(err <= max_miss))[0]:
+        reasons[int(sel[k])] = (
+            f"goal {_fmt(q[sel[k]])}: the synthesized throw is predicted to land {err[k] * 100:.1f} cm from it, "
+            f"more than the {max_miss * 100:g} cm allowed (--max-miss)"
+        )
 
 
 def _fmt(q: NDArray[np.float64]) -> str:

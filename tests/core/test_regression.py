@@ -67,8 +67,10 @@ def test_methods_on_a_goal_linear_family():
 def test_bad_inputs_have_exact_messages():
     with pytest.raises(SynthesisError, match="a library needs at least 2 examples with distinct goals, got 1"):
         kernel_scales([[1.0, 2.0]])
-    with pytest.raises(SynthesisError, match=r"duplicate goals: examples 'b' and 'c' both have goal \(1, 1\)"):
-        kernel_scales([[0.0, 0.0], [1.0, 1.0], [1.0, 1.0]], ids=["a", "b", "c"])
+    with pytest.raises(SynthesisError, match=r"all 3 examples \('a' ...\) share one goal \(1, 1\)"):
+        kernel_scales([[1.0, 1.0], [1.0, 1.0], [1.005, 1.0]], ids=["a", "b", "c"])
+    # repeated throws at one target count once: radii from the other targets
+    assert kernel_scales([[0.0, 0.0], [1.0, 1.0], [1.0, 1.0]]).tolist() == pytest.approx([2 * 2**0.5] * 3)
     gx, gy = np.meshgrid(np.arange(3.0), np.arange(2.0))
     reg, _ = _linear_family(np.column_stack([gx.ravel(), gy.ravel()]))
     with pytest.raises(
