@@ -147,6 +147,13 @@ def cli() -> None:
 @click.option(
     "--bag-files", type=NON_NEGATIVE_COUNT, help="Write ROS 1 bags of the first N sessions only [default: all]."
 )
+@click.option(
+    "--ball-down",
+    type=click.Choice(["vanish", "lie", "bounce"]),
+    default="vanish",
+    show_default=True,
+    help="With --as-recording: once down, the ball's marker is lost, or it lies where it landed, or bounces.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 def simulate(
     spacing: float,
@@ -159,6 +166,7 @@ def simulate(
     misses: int,
     formats: str,
     bag_files: int | None,
+    ball_down: str,
     seed: int,
     force: bool,
 ) -> None:
@@ -181,7 +189,11 @@ def simulate(
     from pipeline.core.session import SessionOptions
 
     options = SessionOptions(
-        rate_hz=rate, noise_m=noise_mm / 1000, gaps=gaps, misses=tuple(range(1, 1 + 2 * misses, 2))
+        rate_hz=rate,
+        noise_m=noise_mm / 1000,
+        gaps=gaps,
+        misses=tuple(range(1, 1 + 2 * misses, 2)),
+        ball_down=ball_down,
     )
     fmt = ("mcap", "bag") if formats == "both" else (formats,)
     paths = stage.simulate_recordings(

@@ -120,35 +120,69 @@ def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
     return out
 
 
+POSITION_TYPES = ("PoseStamped", "PointStamped", "TransformStamped", "Vector3Stamped", "PoseWithCovarianceStamped",
+                  "Odometry")  # fmt: skip
+ROLE_WORDS = {"hand": ("hand", "wrist", "ee", "tool", "rwr", "rfin"), "ball": ("ball",),
+              "target": ("basket", "target", "goal")}  # fmt: skip
+
+
+def _sources(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every usable position source of a file: TF child frames and position topics, with type, rate, count."""
+    out = []
+    span = max((summary.get("end_s") or 0) - (summary.get("start_s") or 0), 1e-9)
+    for f in summary.get("tf_frames", []):
+        if not f["topic"].endswith("tf_static"):
+            out.append({"topic": f["topic"], "child": f["child"], "type": "TF", "count": f["count"],
+                        "rate_hz": (f["count"] - 1) / span})  # fmt: skip
+    for t in summary.get("topics", []):
+        if t["type"].rsplit("/", 1)[-1] in POSITION_TYPES:
+            out.append({"topic": t["topic"], "child": None, "type": t["type"], "count": t["count"],
+                        "rate_hz": t["rate_hz"]})  # fmt: skip
+    return out
+
+
+def _role_lines(role: str, src: dict[str, Any], active: bool) -> list[str]:
+    c = "" if active else "# "
+    lines = [f"{c}[{role}]", f'{c}topic = "{src["topic"]}"']
+    if src["child"] is not None:
+        lines.append(f'{c}child_frame = "{src["child"]}"')
+    return lines
+
+
 def suggest_map(summary: dict[str, Any]) -> str:
-    """A starting topic map (TOML) from one file's summary; roles guessed from topic and frame names."""
-    lines = ['world_frame = "world"', ""]
+    """A starting topic map (TOML) from one file's summary: a role for every source whose topic or frame
+    name says what it is, and every other usable topic and TF child frame (type, rate, count) as
+    commented alternatives for the user to uncomment."""
     frames = summary.get("tf_frames", [])
-    parents = {f["parent"] for f in frames}
-    if frames:
-        roots = sorted(parents - {f["child"] for f in frames})
-        if roots:
-            lines[0] = f'world_frame = "{roots[0]}"'
-    roles = {"hand": ("hand", "wrist", "ee", "tool"), "ball": ("ball",), "target": ("basket", "target", "goal")}
-    for role, words in roles.items():
-        hit = next((f for f in frames if any(w in f["child"].lower() for w in words)), None)
-        if hit is not None:
-            lines += [f"[{role}]", f'topic = "{hit["topic"]}"', f'child_frame = "{hit["child"]}"', ""]
-            continue
-        topic = next(
-            (
-                t
-                for t in summary.get("topics", [])
-                if any(w in t["topic"].lower() for w in words) and "Stamped" in t["type"]
-            ),
-            None,
-        )
-        if topic is not None:
-            lines += [f"[{role}]", f'topic = "{topic["topic"]}"', ""]
-    joints = next((t for t in summary.get("topics", []) if t["type"].endswith("JointState")), None)
-    if joints is not None:
-        lines += ["[joints]", f'topic = "{joints["topic"]}"', ""]
-    return "\n".join(lines)
+    roots = sorted({f["parent"] for f in frames} - {f["child"] for f in frames})
+    lines = [
+        "# Topic map proposed by `pipeline inspect --write-map`: check each role, uncomment what fits.",
+        f'world_frame = "{roots[0] if roots else "world"}"',
+        '# time = "log"   # read log (receive) times instead of header stamps, for every role',
+        "",
+    ]
+    sources = _sources(summary)
+    taken: set[int] = set()
+    for role, words in ROLE_WORDS.items():
+        name = lambda s: (s["child"] or s["topic"]).lower()  # noqa: E731
+        k = next((i for i, s in enumerate(sources) if i not in taken and any(w in name(s) for w in words)), None)
+        if k is not None:
+            taken.add(k)
+            lines += [*_role_lines(role, sources[k], True), ""]
+    if not any(ln == "[hand]" for ln in lines):
+        lines.append("# [hand] is required: uncomment the source that tracks the throwing hand")
+    rest = [s for i, s in enumerate(sources) if i not in taken]
+    if rest:
+        lines.append("# Other position sources in this file (role: hand, ball or target):")
+    for s in rest:
+        what = f"{s['type']}, {s['rate_hz']:.0f} Hz, {s['count']} messages"
+        lines += [f"# -- {s['child'] or s['topic']} ({what})", *_role_lines("ROLE", s, False), ""]
+    for t in summary.get("topics", []):
+        if t["type"].endswith("JointState"):
+            head = "[joints]" if "[joints]" not in lines else "# [joints]"
+            info = f"JointState, {t['rate_hz']:.0f} Hz, {t['count']} messages"
+            lines += [f"# -- {t['topic']} ({info})", head, f'topic = "{t["topic"]}"', ""]
+    return "\n".join(lines) + "\n"
 
 
 def format_text(summary: dict[str, Any]) -> str:

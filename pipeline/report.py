@@ -24,7 +24,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from pipeline.core.regression import METHODS, tricube
+from pipeline.core.ballistics import landing_point
+from pipeline.core.fit import state_at
+from pipeline.core.regression import METHODS, goal_groups, tricube
 from pipeline.domain import evaluation as evaluate
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
@@ -407,10 +409,43 @@ window.addEventListener('load', function () {
 """
 
 
+def repeat_spread(rep: SetReport) -> list[list[str]]:
+    """Per target thrown at more than once: examples, and the spread (standard deviation) of their
+    durations, release times and landings (each example's release state flown ballistically). That
+    spread is the demonstrator's own repeatability, the floor of any accuracy."""
+    lib = rep.library
+    group = goal_groups(lib.goals)
+    hand = _hand_view(rep)
+    height = lib.manifest.goal_height
+    rows = []
+    for g in range(int(group.max()) + 1):
+        idx = np.nonzero(group == g)[0]
+        if idx.size < 2:
+            continue
+        land = "-"
+        if height is not None and np.all(np.isfinite(lib.release_times[idx])):
+            pts = []
+            for i in idx:
+                p, v = state_at(hand.times[i], hand.positions[i], hand.velocities[i], lib.release_times[i])  # type: ignore[index]
+                pts.append(landing_point(p, v, height)[0])
+            arr = np.array(pts)
+            land = f"{np.sqrt(np.mean(np.sum((arr - arr.mean(axis=0)) ** 2, axis=1))) * 100:.1f}"
+        q = lib.goals[idx].mean(axis=0)
+        rows.append([", ".join(f"{v:.2f}" for v in q), str(idx.size), f"{np.std(lib.durations[idx]) * 1000:.1f}",
+                     f"{np.nanstd(lib.release_times[idx]) * 1000:.1f}", land])  # fmt: skip
+    return rows
+
+
 def _set_sections(s: SetReport) -> tuple[list[str], list[str]]:
-    """HTML and Markdown of one set's recordings, rejected candidates and joint limits."""
+    """HTML and Markdown of one set's recordings, rejected candidates, repeated targets and joint limits."""
     h: list[str] = []
     md: list[str] = []
+    repeats = repeat_spread(s)
+    if repeats:
+        hdr = ["goal (m)", "examples", "duration spread (ms)", "release-time spread (ms)", "landing spread (cm)"]
+        title = f"Repeated targets in {s.name}: the demonstrator's own repeatability"
+        h += [f"<h2>{html.escape(title)}</h2>", _table_html(hdr, repeats)]
+        md += [f"## {title}", "", *_table_md(hdr, repeats), ""]
     if s.segmentation is not None:
         recs = s.segmentation["recordings"].to_pydict()
         rrows = [

@@ -323,7 +323,8 @@ def segment_recording(
         try:
             given = table_goal(goals, rid, n_candidates, release) if goals is not None else None
             n_candidates += 1
-            goal, height, outcome, miss = _goal(a, b, release, state, ball, target, options, given)
+            notes: list[str] = []
+            goal, height, outcome, miss = _goal(a, b, release, state, ball, target, options, given, notes)
         except SegmentError as exc:
             report.rejected.append((rid, a, b, str(exc)))
             continue
@@ -347,6 +348,7 @@ def segment_recording(
                 outcome,
                 miss,
                 state,
+                notes,
             )
         )
     return found
@@ -402,7 +404,9 @@ def _goal(
     target: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
     options: SegmentOptions,
     given: tuple[NDArray[np.float64], float | None] | None = None,
+    notes: list[str] | None = None,
 ) -> tuple[NDArray[np.float64], float, str, float]:
+    notes = [] if notes is None else notes
     goal = None
     height = options.basket_height
     if given is not None:
@@ -428,10 +432,12 @@ def _goal(
             if idx.size >= 6:
                 cut = np.nonzero(np.diff(tb[idx]) > 0.05)[0]
                 idx = idx[: cut[0] + 1] if cut.size else idx
+                idx = idx[: seg.free_flight(tb[idx], pb[idx], release)]  # not the bounce or where it lies
         if idx.size >= 6:
-            p0, v0, _ = seg.fit_flight(tb[idx], pb[idx], release)
+            p0, v0, rms = seg.fit_flight(tb[idx], pb[idx], release)
             landing = ballistics.landing_point(p0, v0, height)[0]
             observed = True
+            notes.append(f"ball flight: {idx.size} free-flight samples, fit RMS {rms * 1000:.1f} mm")
         else:  # no flight observed: the ball flies from the hand's release state
             landing = ballistics.landing_point(state[0], state[1], height)[0]
     if goal is None:

@@ -108,3 +108,30 @@ def test_write_map_then_ingest_with_it(tmp_path: Path):
         cli, ["ingest", str(path), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "o")]
     )
     assert res.exit_code == 0 and "0 skipped" in res.output
+
+
+def test_write_map_proposes_every_usable_source_and_top_level_time(tmp_path: Path):
+    import tomllib
+
+    from pipeline.io.topic_map import TopicMap
+
+    sim = Path(__file__).resolve().parents[1] / "recordings" / "sim"
+    text = suggest_map(inspect_file(sim / "session_00.mcap"))
+    tm = TopicMap.from_dict(tomllib.loads(text))
+    assert tm.roles["hand"].child_frame == "mocap/right_hand" and tm.roles["target"].topic == "/basket/position"
+    # names that say nothing: every source proposed as a commented alternative with its type, rate and count
+    summary = {
+        "start_s": 0.0,
+        "end_s": 10.0,
+        "topics": [
+            {"topic": "/vrpn/obj7/pose", "type": "geometry_msgs/msg/PoseStamped", "count": 1001, "rate_hz": 100.0}
+        ],
+        "tf_frames": [{"topic": "/tf", "parent": "map", "child": "rb_3", "count": 1201}],
+    }
+    text = suggest_map(summary)
+    assert "# -- /vrpn/obj7/pose (geometry_msgs/msg/PoseStamped, 100 Hz, 1001 messages)" in text
+    assert '# child_frame = "rb_3"' in text and 'world_frame = "map"' in text
+    uncommented = text.replace('# [ROLE]\n# topic = "/vrpn/obj7/pose"', '[hand]\ntopic = "/vrpn/obj7/pose"')
+    assert TopicMap.from_dict(tomllib.loads(uncommented)).roles["hand"].topic == "/vrpn/obj7/pose"
+    tm = TopicMap.from_dict({"time": "log", "hand": {"topic": "/h"}, "ball": {"topic": "/b", "time": "header"}})
+    assert tm.roles["hand"].time == "log" and tm.roles["ball"].time == "header"

@@ -157,3 +157,18 @@ def test_the_readme_figures_of_the_shipped_recordings(tmp_path):
     assert 3.6 / 2 < summary["linear"]["landing_mean_cm"] < 3.6 * 2, summary["linear"]
     assert 11.8 / 2 < summary["linear"]["landing_max_cm"] < 11.8 * 2, summary["linear"]
     assert 28.2 / 2 < summary["nearest"]["landing_mean_cm"] < 28.2 * 2, summary["nearest"]
+
+
+def test_repeated_targets_show_their_spread(tmp_path, demos_1m):
+    from pipeline.report import repeat_spread
+
+    idx = [i for i in range(len(demos_1m)) for _ in range(2)]
+    rep = demos_1m.subset(idx)
+    rep.ids = [f"{e}_{k}" for k, e in enumerate(rep.ids)]
+    rep.release_times = rep.release_times + np.tile([0.0, 0.004], len(demos_1m))  # a repeat 4 ms later
+    rep.write(tmp_path / "rep")
+    (s,) = run([tmp_path / "rep"], tmp_path / "out", ReportOptions(loo="off"))
+    rows = repeat_spread(s)
+    assert len(rows) == 15 and all(r[1] == "2" and r[3] == "2.0" for r in rows)  # std of (0, 4) ms
+    assert all(float(r[4]) > 0 for r in rows)  # a later release lands elsewhere
+    assert "Repeated targets in rep" in (tmp_path / "out" / "summary.md").read_text()

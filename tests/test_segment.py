@@ -78,13 +78,14 @@ def test_bad_input(tmp_path):
     t, hand, ball = s.t, s.hand, s.ball
     seen = np.isfinite(hand[:, 0])
     rest_only = (t[seen][:400], np.repeat(hand[seen][:1], 400, axis=0))
-    with pytest.raises(SegmentError, match="rec.mcap: no throw found"):
-        segment_recording("r", "rec.mcap", rest_only, None, None, np.array([]), SegmentOptions(), SegmentReport())
+    rep = SegmentReport()
+    assert segment_recording("r", "rec.mcap", rest_only, None, None, np.array([]), SegmentOptions(), rep) == []
     # no ball: the release falls back to the hand's peak speed, flagged as an estimate; no target: no goal
     rep = SegmentReport()
-    with pytest.raises(SegmentError, match="no throw found"):
-        segment_recording("r", "rec.mcap", (t[seen], hand[seen]), None, None, np.array([]), SegmentOptions(), rep)
-    assert any("no target is tracked" in r[3] for r in rep.rejected)
+    assert (
+        segment_recording("r", "rec.mcap", (t[seen], hand[seen]), None, None, np.array([]), SegmentOptions(), rep) == []
+    )
+    assert sum("no target is tracked" in r[3] for r in rep.rejected) == 2
     bt = s.basket_t
     target = (bt, s.basket.copy())
     throws = segment_recording(
@@ -101,15 +102,21 @@ def test_bad_input(tmp_path):
     # a long occlusion gap inside a throw, and a short one across the release
     long_gap = seen & ~((t > first.release_s - 0.1) & (t < first.release_s - 0.02))
     rep = SegmentReport()
-    segment_recording("r", "rec.mcap", (t[long_gap], hand[long_gap]), None, target, np.array([]), SegmentOptions(), rep)
-    assert any(r[3].startswith("occlusion gap of 8") and "(max 50 ms)" in r[3] for r in rep.rejected)
+    short_max = SegmentOptions(max_gap_s=0.05)
+    segment_recording("r", "rec.mcap", (t[long_gap], hand[long_gap]), None, target, np.array([]), short_max, rep)
+    assert any(r[3].startswith("occlusion gap of 8") and "(max 50 ms" in r[3] for r in rep.rejected)
+    rep = SegmentReport()  # by default an 80 ms gap that does not hide the release is bridged
+    kept = segment_recording(
+        "r", "rec.mcap", (t[long_gap], hand[long_gap]), None, target, np.array([]), SegmentOptions(), rep
+    )
+    assert len(kept) == 2 and len(rep.gaps) >= 1
     short = seen & ~((t > first.release_s - 0.01) & (t < first.release_s + 0.01))
     vis = np.isfinite(ball[:, 0])
     rep = SegmentReport()
     segment_recording(
         "r", "rec.mcap", (t[short], hand[short]), (t[vis], ball[vis]), target, np.array([]), SegmentOptions(), rep
     )
-    assert any(r[3] == "an occlusion gap spans the release" for r in rep.rejected)
+    assert any(r[3] == "an occlusion gap hides the release" for r in rep.rejected)
     # a release event wins over everything else
     ev = np.array([first.release_s])
     throws = segment_recording(
@@ -205,3 +212,26 @@ def test_no_throw_found_still_writes_the_report(tmp_path):
     assert res.exit_code == 1 and "no throw found in 1 recording(s)" in res.output and "report.md" in res.output
     report = (tmp_path / "d" / "report.md").read_text()
     assert "--min-peak-speed" in report and "Rejected candidates" in report
+
+
+@pytest.mark.parametrize("down", ["lie", "bounce"])
+def test_unseen_100hz_set_with_balls_that_land_default_options(tmp_path, down):
+    """Vicon-rate recordings whose balls lie or bounce where they land, misses, 1 mm noise; defaults end to end."""
+    from pipeline.domain.library import Library
+    from pipeline.domain.synthesis import synthesize_many
+
+    opts = SessionOptions(rate_hz=100.0, misses=(2, 5), noise_m=0.001, ball_down=down)
+    recs = simulate_recordings(0.5, tmp_path / "rec", throws_per_file=12, options=opts, formats=("mcap",), seed=11)
+    ingest_run(recs, MAP, tmp_path / "ing")
+    demos, _ = segment(tmp_path / "ing")
+    c = compare_truth(demos, tmp_path / "rec" / "truth.json")
+    assert c["found"] == c["matched"] == c["true"] == 45
+    assert np.max(np.abs(c["release_error_s"])) < 1.0 / 100.0  # within one frame
+    assert np.max(c["goal_error_m"]) < 0.005  # relabelled goals where the ball crossed the basket height
+    assert demos.outcomes.count("relabeled") == 8  # every true miss, no hit taken for one
+    lib = Library.build(demos)
+    assert lib.manifest.fit.kernel_neighbors == 3 and lib.manifest.timing.mode == "local"  # chosen from the data
+    rng = np.random.default_rng(1)
+    goals = np.column_stack([rng.uniform(1.5, 4.9, 40), rng.uniform(0.3, 1.9, 40)])
+    err = synthesize_many(lib, goals, max_miss=np.inf).landing_error
+    assert np.mean(err) < 0.025, np.mean(err)  # measured 1.6 cm; the issue's target of 1 cm is not reached yet

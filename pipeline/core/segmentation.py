@@ -160,6 +160,40 @@ def fit_flight(
     return coef[0], coef[1], rms
 
 
+def free_flight(
+    tb: NDArray[np.float64],
+    pb: NDArray[np.float64],
+    t0: float,
+    tolerance: float = 0.02,
+    min_samples: int = 6,
+    gravity: float = GRAVITY,
+) -> int:
+    """How many leading samples ``(k,)`` of a ball track after release are its free flight.
+
+    A real ball's flight ends: it hits the floor, a wall or the basket, bounces, rolls or lies where
+    it landed, and samples after that bend a ballistic fit. The flight is grown from its first
+    ``min_samples`` samples: fit, predict forward, stop at the first sample the ballistic prediction
+    misses by more than ``tolerance`` (m: a bounce, a stop, an impact), refit on the samples before it,
+    until the cut no longer moves.
+    """
+    n = len(tb)
+    if n < min_samples:
+        return n
+    k = min_samples
+    for _ in range(20):
+        p0, v0, _ = fit_flight(tb[:k], pb[:k], t0, gravity)
+        d = tb - t0
+        pred = p0 + v0 * d[:, None]
+        pred[:, 2] -= 0.5 * gravity * d**2
+        off = np.linalg.norm(pred - pb, axis=1) > tolerance
+        off[:min_samples] = False
+        cut = int(np.argmax(off)) if off.any() else n
+        if cut <= k:
+            return k
+        k = cut
+    return k
+
+
 def estimate_pivot(points: NDArray[np.float64], directions: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     """Least-squares intersection ``(2,)`` of horizontal lines through ``points (k, 2)`` along
     ``directions (k, 2)`` (the throws' release directions), and the RMS distance of the lines from it."""

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.core.ballistics import descent_time, flight, landing_point
+from pipeline.core.ballistics import GRAVITY, descent_time, flight, landing_point
 from pipeline.core.throw_design import DesignedThrow, ThrowScenario, design_throw
 
 
@@ -33,6 +33,9 @@ class SessionOptions:
     miss_offset_m: how far the throws listed in ``misses`` are aimed from the basket (a consistent
         throw for another point, in a random direction).
     misses: indices of throws that miss.
+    ball_down: what the ball does once it is down (in the basket or on the floor): ``vanish`` (no
+        more samples: the marker is lost), ``lie`` (it lies where it landed) or ``bounce`` (it bounces
+        off the floor, restitution 0.5, then lies), as real balls do.
     """
 
     rate_hz: float = 500.0
@@ -45,6 +48,7 @@ class SessionOptions:
     latency_ms: tuple[float, float] = (1.0, 1.5)
     miss_offset_m: float = 0.4
     misses: tuple[int, ...] = ()
+    ball_down: str = "vanish"
 
 
 @dataclass(frozen=True)
@@ -89,15 +93,31 @@ def _after_throw(
     t0: float,
     dt: float,
     rest_s: float,
+    down: str = "vanish",
 ) -> tuple[NDArray[np.float64], bool, NDArray[np.float64], NDArray[np.float64]]:
     """After the throw the ball keeps flying until it is in the basket or on the floor: its landing
-    ``(2,)``, whether it hit, and the times and ball positions (NaN once it is down) of the rest."""
-    land = landing_point(th.release_position, th.release_velocity, height)[0]
+    ``(2,)``, whether it hit, and the times and ball positions of the rest (see ``ball_down``)."""
+    p0, v0 = th.release_position, th.release_velocity
+    land = landing_point(p0, v0, height)[0]
     hit = bool(np.linalg.norm(land - goal) < 0.15)
-    tau = float(descent_time(th.release_position, th.release_velocity, height if hit else 0.0)[0])
+    floor = height if hit else 0.0
+    tau = float(descent_time(p0, v0, floor)[0])
     ta = clock + dt * np.arange(round(rest_s / dt))
     fly_t = ta - (t0 + th.release_time)
-    ball = np.where((fly_t <= tau)[:, None], flight(th.release_position, th.release_velocity, fly_t)[0], np.nan)
+    ball = flight(p0, v0, fly_t)[0]
+    down_at = flight(p0, v0, np.array([tau]))[0][0]
+    after = fly_t > tau
+    if down == "vanish":
+        ball[after] = np.nan
+    elif down == "lie" or hit:  # a ball in the basket lies in it
+        ball[after] = down_at
+    else:  # bounce off the floor (restitution 0.5), then lie
+        v_hit = v0 + np.array([0.0, 0.0, -GRAVITY * tau])
+        v_up = np.array([0.5 * v_hit[0], 0.5 * v_hit[1], -0.5 * v_hit[2]])
+        t_up = 2 * v_up[2] / GRAVITY
+        s = fly_t[after] - tau
+        hop = flight(down_at, v_up, np.minimum(s, t_up))[0]
+        ball[after] = hop
     return land, hit, np.asarray(ta, dtype=np.float64), np.asarray(ball, dtype=np.float64)
 
 
@@ -174,7 +194,9 @@ def simulate_session(
         ball_parts.append(ball)
         time_parts.append(t0 + tt)
         clock = t0 + tt[-1] + dt
-        land, hit, ta, ball_after = _after_throw(th, goal, sc.basket_height, clock, t0, dt, options.rest_after_s)
+        land, hit, ta, ball_after = _after_throw(
+            th, goal, sc.basket_height, clock, t0, dt, options.rest_after_s, options.ball_down
+        )
         hand_parts.append(np.repeat(pos[-1:], len(ta), 0))
         ball_parts.append(ball_after)
         time_parts.append(ta)

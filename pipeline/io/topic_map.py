@@ -59,10 +59,16 @@ class TopicMap:
         world = doc.get("world_frame", "world")
         if not isinstance(world, str) or not world.strip("/"):
             raise TopicMapError(f"{where}: world_frame must be a frame name")
-        unknown = [k for k in doc if k not in (*ROLES, "world_frame")]
+        unknown = [k for k in doc if k not in (*ROLES, "world_frame", "time")]
         if unknown:
-            raise TopicMapError(f"{where}: unknown key(s) {', '.join(unknown)}; roles are {', '.join(ROLES)}")
-        roles = {role: _role(role, doc[role], where) for role in ROLES if role in doc}
+            raise TopicMapError(
+                f"{where}: unknown key(s) {', '.join(unknown)}; the keys are world_frame, time and the roles "
+                f"{', '.join(ROLES)} (each a table: [hand] topic = ...)"
+            )
+        default_time = doc.get("time")
+        if default_time is not None and default_time not in TIME_SOURCES:
+            raise TopicMapError(f'{where}: time must be "header" or "log", got {default_time!r}')
+        roles = {role: _role(role, doc[role], where, default_time) for role in ROLES if role in doc}
         if "hand" not in roles:
             raise TopicMapError(f"{where}: the role [hand] is required")
         return TopicMap(world.lstrip("/"), roles)
@@ -74,13 +80,13 @@ class TopicMap:
         return out
 
 
-def _role(role: str, spec: object, where: str) -> RoleSpec:
+def _role(role: str, spec: object, where: str, default_time: object = None) -> RoleSpec:
     if not isinstance(spec, dict) or not isinstance(spec.get("topic"), str) or not spec["topic"]:
         raise TopicMapError(f'{where}: [{role}] needs topic = "/some/topic"')
     extra = set(spec) - {"topic", "child_frame", "time"}
     if extra:
         raise TopicMapError(f"{where}: [{role}] has unknown key(s) {', '.join(sorted(extra))}")
-    time = spec.get("time")
+    time = spec.get("time", default_time)
     if time is not None and time not in TIME_SOURCES:
         raise TopicMapError(f'{where}: [{role}] time must be "header" or "log", got {time!r}')
     child = spec.get("child_frame")
