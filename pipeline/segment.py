@@ -280,35 +280,13 @@ def segment_recording(
     n_candidates = 0  # throws that reach the goal stage, in time order: the goals table's index
     for i0, i1 in seg.movements(th_t, speed, options.v_on, options.v_off, options.min_rest_s):
         a, b = float(th_t[i0]), float(th_t[i1])
-        peak = float(speed[i0 : i1 + 1].max())
-        if peak < options.min_peak_speed:
-            report.rejected.append(
-                (
-                    rid,
-                    a,
-                    b,
-                    f"peak hand speed {peak:.2f} m/s < {options.min_peak_speed} (not a throw; --min-peak-speed)",
-                )
-            )
-            continue
-        if b - a < options.min_duration_s:
-            report.rejected.append((rid, a, b, f"lasts {b - a:.3f} s < {options.min_duration_s} s (--min-duration)"))
-            continue
         start, end = a - options.margin_s, b + options.margin_s
         inside = (th_t >= start) & (th_t <= end)
-        gaps = np.nonzero(np.diff(th_t[inside]) > 1.5 * dt)[0]
         tt = th_t[inside]
-        long_gap = next((g for g in gaps if tt[g + 1] - tt[g] > options.max_gap_s), None)
-        if long_gap is not None:
-            gl = tt[long_gap + 1] - tt[long_gap]
-            report.rejected.append(
-                (
-                    rid,
-                    a,
-                    b,
-                    f"occlusion gap of {gl * 1000:.0f} ms inside (max {options.max_gap_s * 1000:.0f} ms; --max-gap)",
-                )
-            )
+        gaps = np.nonzero(np.diff(tt) > 1.5 * dt)[0]
+        why = _not_a_throw(float(speed[i0 : i1 + 1].max()), a, b, tt, gaps, options)
+        if why:
+            report.rejected.append((rid, a, b, why))
             continue
         try:
             release, method, state = _release(th_t, ps, th_p, speed, i0, i1, ball, events, options)
@@ -352,6 +330,22 @@ def segment_recording(
             )
         )
     return found
+
+
+def _not_a_throw(
+    peak: float, a: float, b: float, tt: NDArray[np.float64], gaps: NDArray[np.intp], options: SegmentOptions
+) -> str:
+    """Why the movement ``[a, b]`` s with peak speed ``peak`` m/s and gaps after samples ``gaps`` of ``tt``
+    is no throw to keep ("" when it may be one)."""
+    if peak < options.min_peak_speed:
+        return f"peak hand speed {peak:.2f} m/s < {options.min_peak_speed} (not a throw; --min-peak-speed)"
+    if b - a < options.min_duration_s:
+        return f"lasts {b - a:.3f} s < {options.min_duration_s} s (--min-duration)"
+    long_gap = next((g for g in gaps if tt[g + 1] - tt[g] > options.max_gap_s), None)
+    if long_gap is not None:
+        gl = tt[long_gap + 1] - tt[long_gap]
+        return f"occlusion gap of {gl * 1000:.0f} ms (max {options.max_gap_s * 1000:.0f} ms; --max-gap)"
+    return ""
 
 
 def _release(
