@@ -34,19 +34,32 @@ class _Edge:
     q: list[tuple[float, ...]] = field(default_factory=list)
     msg_index: list[int] = field(default_factory=list)
     arrays: tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]] | None = None
+    invalid: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Message indices of the samples refused: translation not finite, or rotation not a unit quaternion."""
+    reason: str = ""
 
     def sorted(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
-        """Samples sorted by stamp: stamps (ns), translations ``(k, 3)``, unit quaternions ``(k, 4)``, message
-        indices; built once, after reading (several roles share edges)."""
+        """The usable samples sorted by stamp: stamps (ns), translations ``(k, 3)``, unit quaternions
+        ``(k, 4)``, message indices; built once, after reading (several roles share edges). Samples whose
+        translation is not finite or whose rotation is not a unit quaternion are refused (``invalid``)."""
         if self.arrays is None:
             times = np.asarray(self.times, dtype=np.int64)
-            order = np.argsort(times, kind="stable")
-            self.arrays = (
-                times[order],
-                np.asarray(self.t, dtype=np.float64).reshape(-1, 3)[order],
-                tf.normalize(np.asarray(self.q, dtype=np.float64).reshape(-1, 4)[order]),
-                np.asarray(self.msg_index, dtype=np.int64)[order],
-            )
+            t = np.asarray(self.t, dtype=np.float64).reshape(-1, 3)
+            q = np.asarray(self.q, dtype=np.float64).reshape(-1, 4)
+            idx = np.asarray(self.msg_index, dtype=np.int64)
+            with np.errstate(invalid="ignore"):
+                good = np.all(np.isfinite(t), axis=1) & tf.valid_rotation(q)
+            if not good.all():
+                bad = int(np.nonzero(~good)[0][0])
+                norm = float(np.linalg.norm(q[bad])) if np.all(np.isfinite(q[bad])) else float("nan")
+                self.reason = (
+                    "its translation is not finite"
+                    if not np.all(np.isfinite(t[bad]))
+                    else f"its rotation has norm {norm:.3g}, not 1"
+                )
+                self.invalid = idx[~good]
+            order = np.argsort(times[good], kind="stable")
+            self.arrays = (times[good][order], t[good][order], tf.normalize(q[good][order]), idx[good][order])
         return self.arrays
 
 
@@ -63,8 +76,6 @@ class TfBuffer:
         self.world = world
         self.edges: dict[str, _Edge] = {}
         self.used: set[int] = set()
-        self.rejected: dict[str, str] = {}
-        """Frames with at least one transform refused (not finite, or not a rotation), with the reason."""
 
     def add(
         self,
@@ -75,17 +86,11 @@ class TfBuffer:
         xyzw: tuple[float, ...] | None,
         static: bool,
         msg_index: int,
-    ) -> bool:
-        """One transform of message ``msg_index`` (frame names without a leading '/'); False, and nothing
-        added, for a translation that is not finite or a rotation that is not a unit quaternion."""
+    ) -> None:
+        """One transform of message ``msg_index`` (frame names without a leading '/'). Values are checked
+        in bulk when the edge is first queried (:meth:`_Edge.sorted`)."""
         parent, child = parent.lstrip("/"), child.lstrip("/")
         q = IDENTITY if xyzw is None else xyzw
-        if not all(np.isfinite(xyz)):
-            self.rejected.setdefault(child, "its translation is not finite")
-            return False
-        if not bool(tf.valid_rotation(q)):
-            self.rejected.setdefault(child, f"its rotation has norm {float(np.linalg.norm(q)):.3g}, not 1")
-            return False
         edge = self.edges.get(child)
         if edge is None:
             edge = self.edges[child] = _Edge(parent, static)
@@ -96,7 +101,21 @@ class TfBuffer:
         edge.t.append(xyz)
         edge.q.append(q)
         edge.msg_index.append(msg_index)
-        return True
+
+    def _usable(self, frame: str) -> _Edge:
+        """The edge of ``frame`` with at least one usable sample (else a :class:`TfError` saying why)."""
+        e = self.edges[frame]
+        if len(e.sorted()[0]) == 0:
+            raise TfError(f"TF frame '{frame}' has no usable transform: {e.reason}")
+        return e
+
+    def refused(self) -> NDArray[np.int64]:
+        """Message indices all of whose transforms were refused, among the edges queried so far."""
+        bad = [e.invalid for e in self.edges.values() if e.arrays is not None and e.invalid.size]
+        if not bad:
+            return np.zeros(0, dtype=np.int64)
+        good = [e.arrays[3] for e in self.edges.values() if e.arrays is not None]
+        return np.setdiff1d(np.concatenate(bad), np.concatenate(good) if good else np.zeros(0, dtype=np.int64))
 
     def __contains__(self, frame: str) -> bool:
         return frame in self.edges
@@ -115,14 +134,12 @@ class TfBuffer:
         valid = np.ones(len(at), dtype=bool)
         seen = [child, frame] if child else [frame]
         while frame != self.world:
-            if frame not in self.edges and frame in self.rejected:
-                raise TfError(f"TF frame '{frame}' has no usable transform: {self.rejected[frame]}")
             if frame not in self.edges:
                 raise TfError(
                     f"TF frame '{seen[0]}' never connects to world frame '{self.world}' "
                     f"(its chain {' -> '.join(seen)} ends at '{frame}')"
                 )
-            e = self.edges[frame]
+            e = self._usable(frame)
             times, et, eq, idx = e.sorted()
             if e.static:
                 pt, pq, ok = et[-1:].repeat(len(at), 0), eq[-1:].repeat(len(at), 0), np.ones(len(at), bool)
@@ -146,11 +163,9 @@ class TfBuffer:
         ``(k, 4)``, the message index of each sample and ``(k,)`` True where the chain covers it.
 
         A static frame moves with its nearest moving ancestor: it is sampled at that one's stamps."""
-        if child not in self.edges and child in self.rejected:
-            raise TfError(f"TF child frame '{child}' has no usable transform: {self.rejected[child]}")
         if child not in self.edges:
             raise TfError(f"TF child frame '{child}' is not in the file (frames: {', '.join(self.frames()) or 'none'})")
-        edge = self.edges[child]
+        edge = self._usable(child)
         stamps, et, eq, msg_idx = edge.sorted()
         if edge.static:
             self.used.update(int(v) for v in msg_idx)

@@ -154,10 +154,9 @@ class _Pass:
             return
         if is_tf:
             static = m.topic.endswith("tf_static")
-            records = fast if fast is not None else tf_records(m.msg)
-            kept = [self.tf.add(parent, child, st, xyz, quat, static, i) for parent, child, st, xyz, quat in records]
-            bad = "skip:transforms not finite or not rotations (unit quaternions)"
-            self.acc.add(m.topic, m.msgtype, "tf" if any(kept) or not kept else bad)
+            for parent, child, st, xyz, quat in fast if fast is not None else tf_records(m.msg):
+                self.tf.add(parent, child, st, xyz, quat, static, i)
+            self.acc.add(m.topic, m.msgtype, "tf")
             return
         self.acc.add(m.topic, m.msgtype, f"used:{self._role_sample(i, m, specs[0], fast)}")
 
@@ -334,6 +333,7 @@ def read_recording(
     events, ev_time = state.event_rows()
     if ev_time is not None:
         time_sources["release"] = ev_time
+    state.acc.drop(state.tf.refused(), "transforms not finite or not rotations (unit quaternions)")
     accounting = state.acc.rows(state.tf.used)
     log = [t for t in state.log_ns if t > 0]
     return IngestedRecording(
