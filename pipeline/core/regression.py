@@ -64,21 +64,14 @@ only by the tracking noise of the basket."""
 def goal_groups(goals: ArrayLike, tolerance: float = SAME_GOAL) -> NDArray[np.int64]:
     """``(n,)`` group index of each goal ``(n, m)``: goals within ``tolerance`` of each other (transitively)
     share one (repeated throws at one target), numbered in order of first appearance."""
+    from scipy.sparse.csgraph import connected_components
+
     q = np.asarray(goals, dtype=np.float64)
-    close = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2) <= tolerance
-    group = np.full(len(q), -1, dtype=np.int64)
-    for i in range(len(q)):
-        if group[i] >= 0:
-            continue
-        members = np.zeros(len(q), dtype=bool)
-        members[i] = True
-        while True:  # transitive closure, vectorized per sweep
-            grown = np.any(close[members], axis=0)
-            if np.array_equal(grown | members, members):
-                break
-            members |= grown
-        group[members] = group.max() + 1
-    return group
+    close = sp.csr_array(np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2) <= tolerance)
+    _, labels = connected_components(close, directed=False)
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.argsort(np.argsort(first))  # components renumbered by their first member
+    return np.asarray(rank[inverse], dtype=np.int64)
 
 
 def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors: int = 1) -> NDArray[np.float64]:
@@ -141,18 +134,44 @@ class GoalRegressor:
     def weights(self, queries: ArrayLike) -> NDArray[np.float64]:
         """Kernel weights ``(g, n)``; raises :class:`SynthesisError` for a goal no example supports."""
         q = self._queries(queries)
-        dist = np.linalg.norm(q[:, None, :] - self.goals[None, :, :], axis=2)
-        w = tricube(dist / self.scales)
+        w = tricube(np.linalg.norm(q[:, None, :] - self.goals[None, :, :], axis=2) / self.scales)
         empty = np.nonzero(~np.any(w > 0, axis=1))[0]
         if empty.size:
-            g = int(empty[0])
-            near = int(np.argmin(dist[g]))
-            raise SynthesisError(
-                f"goal {_fmt(q[g])} is outside the support of every example: the nearest, "
-                f"'{self.ids[near]}' at {_fmt(self.goals[near])}, is {dist[g, near]:.4g} away "
-                f"(its kernel radius is {self.scales[near]:.4g})"
-            )
+            raise SynthesisError(self._unsupported(q[int(empty[0])]))
         return w
+
+    def _unsupported(self, q: NDArray[np.float64]) -> str:
+        dist = np.linalg.norm(self.goals - q, axis=1)
+        near = int(np.argmin(dist))
+        return (
+            f"goal {_fmt(q)} is outside the support of every example: the nearest, '{self.ids[near]}' at "
+            f"{_fmt(self.goals[near])}, is {dist[near]:.4g} away (its kernel radius is {self.scales[near]:.4g})"
+        )
+
+    def _unspanned(self, q: NDArray[np.float64], w: NDArray[np.float64]) -> str:
+        used = ", ".join(self.ids[i] for i in np.nonzero(w > 0)[0])
+        return (
+            f"goal {_fmt(q)}: the examples that support it ({used}) do not span the {self.goal_dim}-D goal "
+            "space, so a local linear model is undetermined; use method 'constant' or add examples"
+        )
+
+    def refusals(self, queries: NDArray[np.float64], method: str) -> list[str]:
+        """Per goal ``(g, m)``: why this regression cannot serve it (``""`` where it can): a non-finite goal,
+        no example's support, or (``linear``) supporting examples that do not span the goal space."""
+        q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
+        reasons = ["" if np.all(np.isfinite(row)) else "goal coordinates must be finite numbers" for row in q]
+        fin = np.nonzero([not r for r in reasons])[0]
+        if method == "nearest" or not fin.size:
+            return reasons
+        w = tricube(np.linalg.norm(q[fin][:, None, :] - self.goals[None, :, :], axis=2) / self.scales)
+        empty = ~np.any(w > 0, axis=1)
+        for k in np.nonzero(empty)[0]:
+            reasons[int(fin[k])] = self._unsupported(q[fin[k]])
+        if method == "linear":
+            sup = np.nonzero(~empty)[0]
+            for k in sup[self.undetermined(q[fin][sup], w[sup])] if sup.size else sup:
+                reasons[int(fin[k])] = self._unspanned(q[fin[k]], w[k])
+        return reasons
 
     def _queries(self, queries: ArrayLike) -> NDArray[np.float64]:
         q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
@@ -232,12 +251,7 @@ class GoalRegressor:
         bad = np.nonzero(~(np.linalg.cond(moment) < 1e10))[0]
         if bad.size:
             g = int(bad[0])
-            used = [self.ids[i] for i in np.nonzero(w[g] > 0)[0]]
-            raise SynthesisError(
-                f"goal {_fmt(q[g])}: the examples that support it ({', '.join(used)}) do not span the "
-                f"{self.goal_dim}-D goal space, so a local linear model is undetermined; "
-                "use method 'constant' or add examples"
-            )
+            raise SynthesisError(self._unspanned(q[g], w[g]))
 
     def _solve_local(self, q: NDArray[np.float64], w: NDArray[np.float64], linear: bool) -> NDArray[np.float64]:
         """Weighted normal equations of eq. (6) (``linear=False``) or of the local linear model.

@@ -10,7 +10,6 @@ examples do not determine, or a predicted duration far outside the examples'), n
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -19,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from pipeline.core import ballistics
 from pipeline.core.bspline import design_matrix, evaluate, retime
 from pipeline.core.kinematics import LimitUse, limit_use
-from pipeline.core.regression import METHODS, SynthesisError, tricube
+from pipeline.core.regression import METHODS, SynthesisError
 from pipeline.domain.library import Library
 
 __all__ = [
@@ -200,6 +199,10 @@ class Batch:
         Kernel weight of every example.
     durations, release_times : ndarray, shape (g,)
         T and t_r, s (NaN where refused or without release).
+    release_position, release_velocity : ndarray, shape (g, 3)
+        The hand at the release in world, m and m/s (NaN where refused or without release).
+    landing : ndarray, shape (g, 2)
+        Where the released ball descends through the basket height, m (NaN where there is none).
     """
 
     library: Library
@@ -211,6 +214,9 @@ class Batch:
     weights: NDArray[np.float64]
     durations: NDArray[np.float64]
     release_times: NDArray[np.float64]
+    release_position: NDArray[np.float64]
+    release_velocity: NDArray[np.float64]
+    landing: NDArray[np.float64]
 
     def __len__(self) -> int:
         return len(self.goals)
@@ -237,28 +243,10 @@ class Batch:
             library=lib,
         )
 
-    @cached_property
+    @property
     def release(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Hand position and velocity ``(g, 3)`` in world at the release, m and m/s (NaN where refused)."""
-        g = len(self.goals)
-        p = np.full((g, 3), np.nan)
-        v = np.full((g, 3), np.nan)
-        sel = self.ok & np.isfinite(self.release_times)
-        if np.any(sel):
-            p[sel], v[sel] = _release_states(self.library, self.goals[sel], self.coefficients[sel],
-                                             self.durations[sel], self.release_times[sel])  # fmt: skip
-        return p, v
-
-    @cached_property
-    def landing(self) -> NDArray[np.float64]:
-        """Predicted landing ``(g, 2)`` where the ball descends through the basket height, m (NaN if none)."""
-        height = self.library.manifest.goal_height
-        out = np.full((len(self.goals), 2), np.nan)
-        p, v = self.release
-        sel = np.all(np.isfinite(p), axis=1)
-        if height is not None and np.any(sel):
-            out[sel] = ballistics.landing_point(p[sel], v[sel], height)
-        return out
+        return self.release_position, self.release_velocity
 
     @property
     def landing_error(self) -> NDArray[np.float64]:
@@ -311,7 +299,7 @@ def synthesize_many(
     method = _method(library, method)
     q = _queries(library, goals)
     g = len(q)
-    reasons = refusals(library, q, method)
+    reasons = library.regressor.refusals(q, method)
     ok = np.array([not r for r in reasons], dtype=bool)
     reg = library.regressor
     weights = np.zeros((g, len(library.ids)))
@@ -337,71 +325,44 @@ def synthesize_many(
         durations[idx[good]] = d[good]
         if r is not None:
             release[idx[good]] = np.clip(r[good], 0.0, d[good])
-    _refuse_misses(library, q, coefficients, durations, release, reasons,
-                   library.manifest.max_miss if max_miss is None else max_miss)  # fmt: skip
+    p, v, landing = _release_and_landing(library, q, coefficients, durations, release, reasons)
+    limit = library.manifest.max_miss if max_miss is None else max_miss
+    gx, gy = library.frame.goal_xy
+    err = np.linalg.norm(landing - q[:, [gx, gy]], axis=1)
+    for k in np.nonzero(np.isfinite(err) & ~(err <= limit))[0]:  # a throw that misses by its own prediction
+        reasons[int(k)] = (
+            f"goal {_fmt(q[k])}: the synthesized throw is predicted to land {err[k] * 100:.1f} cm from it, "
+            f"more than the {limit * 100:g} cm allowed (--max-miss)"
+        )
     ok = np.array([not r for r in reasons], dtype=bool)
-    coefficients[~ok] = np.nan
-    durations[~ok] = np.nan
-    release[~ok] = np.nan
-    return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release)
+    for a in (coefficients, durations, release, p, v, landing):
+        a[~ok] = np.nan
+    return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release, p, v, landing)
 
 
-def _refuse_misses(
+def _release_and_landing(
     library: Library,
     q: NDArray[np.float64],
     coefficients: NDArray[np.float64],
     durations: NDArray[np.float64],
     release: NDArray[np.float64],
     reasons: list[str],
-    max_miss: float,
-) -> None:
-    """A throw that misses its goal by its own prediction is no result: refuse it (in ``reasons``)."""
-    height = library.manifest.goal_height
-    sel = np.nonzero([not r for r in reasons] & np.isfinite(release))[0]
-    if height is None or not np.isfinite(max_miss) or not sel.size:
-        return
-    p, v = _release_states(library, q[sel], coefficients[sel], durations[sel], release[sel])
-    gx, gy = library.frame.goal_xy
-    err = np.linalg.norm(ballistics.landing_point(p, v, height) - q[sel][:, [gx, gy]], axis=1)
-    for k in np.nonzero(~(err <= max_miss))[0]:
-        reasons[int(sel[k])] = (
-            f"goal {_fmt(q[sel[k]])}: the synthesized throw is predicted to land {err[k] * 100:.1f} cm from it, "
-            f"more than the {max_miss * 100:g} cm allowed (--max-miss)"
-        )
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Hand position and velocity ``(g, 3)`` at the release and the landing ``(g, 2)`` of the goals not
+    refused so far (NaN elsewhere, and for the landing where the library has no basket height)."""
+    g = len(q)
+    p, v, landing = np.full((g, 3), np.nan), np.full((g, 3), np.nan), np.full((g, 2), np.nan)
+    sel = np.nonzero(np.array([not r for r in reasons], dtype=bool) & np.isfinite(release))[0]
+    if sel.size:
+        p[sel], v[sel] = _release_states(library, q[sel], coefficients[sel], durations[sel], release[sel])
+        height = library.manifest.goal_height
+        if height is not None:
+            landing[sel] = ballistics.landing_point(p[sel], v[sel], height)
+    return p, v, landing
 
 
 def _fmt(q: NDArray[np.float64]) -> str:
     return "(" + ", ".join(f"{v:.6g}" for v in q) + ")"
-
-
-def refusals(library: Library, goals: NDArray[np.float64], method: str) -> list[str]:
-    """Per goal ``(g, m)``: why the regression cannot serve it (``""`` where it can): a non-finite goal,
-    no example's support, or (``linear``) supporting examples that do not span the goal space."""
-    reg = library.regressor
-    reasons = ["" if np.all(np.isfinite(row)) else "goal coordinates must be finite numbers" for row in goals]
-    fin = np.nonzero([not r for r in reasons])[0]
-    if method == "nearest" or not fin.size:
-        return reasons
-    q = goals[fin]
-    dist = np.linalg.norm(q[:, None, :] - reg.goals[None, :, :], axis=2)
-    w = tricube(dist / reg.scales)
-    empty = ~np.any(w > 0, axis=1)
-    for k in np.nonzero(empty)[0]:
-        near = int(np.argmin(dist[k]))
-        reasons[int(fin[k])] = (
-            f"goal {_fmt(q[k])} is outside the support of every example: the nearest, '{reg.ids[near]}' at "
-            f"{_fmt(reg.goals[near])}, is {dist[k, near]:.4g} away (its kernel radius is {reg.scales[near]:.4g})"
-        )
-    if method == "linear":
-        sup = np.nonzero(~empty)[0]
-        bad = sup[reg.undetermined(q[sup], w[sup])] if sup.size else sup
-        for k in bad:
-            used = ", ".join(reg.ids[i] for i in np.nonzero(w[k] > 0)[0])
-            reasons[int(fin[k])] = (
-                f"goal {_fmt(q[k])}: the examples that support it ({used}) do not span the {reg.goal_dim}-D goal "
-                "space, so a local linear model is undetermined; use method 'constant' or add examples"
-            )
-    return reasons
 
 
 def _solve(

@@ -65,15 +65,26 @@ def _alive(pid: int) -> bool:
     return True
 
 
+_LEFTOVERS: dict[Path, dict[str, list[Path]]] = {}
+"""Per folder, the temporaries of dead processes by output name: each folder is listed once per process."""
+
+
 def clean_leftovers(path: Path) -> None:
-    """Remove temporaries beside ``path`` that processes no longer running left behind."""
+    """Remove temporaries beside ``path`` that processes no longer running left behind (a folder is listed
+    once per process, so a batch writing thousands of files into it does not list it once per file)."""
     parent = Path(path).parent
     if not parent.is_dir():
         return
-    for p in parent.iterdir():
-        m = _TMP.match(p.name)
-        if m and m["name"] == Path(path).name and not _alive(int(m["pid"])):
-            shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+    key = parent.resolve()
+    if key not in _LEFTOVERS:
+        found: dict[str, list[Path]] = {}
+        for p in parent.iterdir():
+            m = _TMP.match(p.name)
+            if m and not _alive(int(m["pid"])):
+                found.setdefault(m["name"], []).append(p)
+        _LEFTOVERS[key] = found
+    for p in _LEFTOVERS[key].pop(Path(path).name, []):
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
 
 
 def _prefix(path: Path) -> str:

@@ -37,6 +37,9 @@ from pipeline.io.topic_map import POSITION_ROLES, RoleSpec, TopicMap
 __all__ = ["Accounting", "IngestedRecording", "TrackError", "choose_time", "find_gaps", "read_recording"]
 
 
+CHAIN_GAP = "TF chain to the world frame not available at the stamp"
+
+
 class TrackError(PipelineError, ValueError):
     """A recording whose roles cannot be read."""
 
@@ -197,7 +200,8 @@ class _Pass:
     ) -> tuple[
         NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.bool_]
     ]:
-        """Message indices, stamps, world positions, world orientations (or None) and validity of a role."""
+        """Message indices, stamps, world positions, world orientations (or None) and validity of a role;
+        the samples it cannot use are counted as skipped with the reason."""
         if self.seen.get(spec.topic) in TF_TYPES:
             if spec.child_frame is None:
                 raise TrackError(f"{self.path}: role {spec.role} reads TF topic {spec.topic} but names no child_frame")
@@ -208,6 +212,7 @@ class _Pass:
                     f"(frames: {frames})"
                 )
             stamps, tt, tq, idx, ok = self.tf.track(spec.child_frame)
+            self.acc.drop(idx[~ok], CHAIN_GAP)
             return idx, stamps, tt, tq, ok
         rows = self.raw.get(spec.role, [])
         idx = np.asarray([r[0] for r in rows], dtype=np.int64)
@@ -232,14 +237,13 @@ class _Pass:
             if wq is not None:
                 wq[sel] = tf.normalize(tf.quat_multiply(cq, wq[sel]))
             ok[sel] &= cok
+        self.acc.drop(idx[good & ~ok], CHAIN_GAP)
         return idx, stamps, wt, wq, ok
 
     def positions(self, spec: RoleSpec) -> tuple[dict[str, Any], dict[str, str]]:
         """The samples of a position role in world, sorted by time, duplicates dropped; and its time source."""
         idx, stamps, wt, wq, ok = self.role_in_world(spec)
         log = np.asarray(self.log_ns, dtype=np.int64)[idx]
-        chain_gap = ~ok & np.array([int(k) not in self.acc.dropped for k in idx], dtype=bool)
-        self.acc.drop(idx[chain_gap], "TF chain to the world frame not available at the stamp")
         t_ns, source, reason = choose_time(stamps, log, spec)
         self._check_clock(spec, idx[ok], t_ns[ok], source)
         t_ok = t_ns[ok]
