@@ -38,6 +38,8 @@ TEST_SPACING_M = 0.025
 FITS = ("pos+vel", "pos")
 FRAMES = ("world", "goal_facing")
 DEFAULT_BUILD = BuildOptions(frame="goal_facing")
+PAPER_AIM = "none"
+"""Tables I-II are the paper's method: the timing function's duration as it is (no flight aim)."""
 
 
 @dataclass(frozen=True)
@@ -97,8 +99,15 @@ def ude2007(
             if cond.grid_m not in joint_by_grid:
                 joint_by_grid[cond.grid_m] = retarget(demos)[0]
             demos = joint_by_grid[cond.grid_m]
-        library = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame))
+        library = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame, aim=PAPER_AIM))
         reduced = scenario.reduced_mask(test, cond.grid_m)
+        if cond.fit == DEFAULT_BUILD.fit and cond.frame == DEFAULT_BUILD.frame:  # and as `build` makes it
+            aimed = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame))
+            err = evaluate_library(aimed, test, DEFAULT_METHOD, scenario.basket_height)
+            rows.append({"method": DEFAULT_METHOD, "space": cond.space, "fit": cond.fit, "frame": cond.frame,
+                         "grid_m": cond.grid_m, "n_examples": len(demos), "n_test": len(test),
+                         **summarize(err, reduced), "n_knots": len(aimed.knots) - 12, "default": False,
+                         "aim": aimed.manifest.timing.aim})  # fmt: skip
         for method in METHODS:
             err = evaluate_library(library, test, method, scenario.basket_height)
             is_default = (
@@ -116,6 +125,7 @@ def ude2007(
                     **summarize(err, reduced),
                     "n_knots": len(library.knots) - 12,
                     "default": bool(is_default),
+                    "aim": PAPER_AIM,
                 }
             )
             if cond.grid_m == (0.5 if 0.5 in grids else grids[0]) and cond.fit == "pos+vel" and not cond.joint:
@@ -158,6 +168,8 @@ def tables_markdown(rows: list[dict[str, Any]]) -> str:
         "",
     ]
     titles = {"pos+vel": "Table I: positions and velocities in the data", "pos": "Table II: positions only"}
+    aimed = [r for r in rows if r["aim"] != PAPER_AIM]
+    rows = [r for r in rows if r["aim"] == PAPER_AIM]
     for space in ("cartesian", "joint"):
         srows = [r for r in rows if r["space"] == space]
         if not srows:
@@ -188,6 +200,23 @@ def tables_markdown(rows: list[dict[str, Any]]) -> str:
             if r["default"]:
                 paper = PAPER_CM[space][r["fit"]][r["grid_m"]]
                 lines.append(f"| {r['grid_m']:g} | " + " | ".join(f"{paper[c] / r[c]:.1f}x" for c in CELLS) + " |")
+        lines.append("")
+    if aimed:
+        lines += [
+            "## With `build`'s default flight aim (cm)",
+            "",
+            "The tables above are the paper's method (`--aim none`). `pipeline build` by default also scales each "
+            "synthesized duration so that the released ball reaches the goal's distance along the throw; the "
+            "designed throws lie in the plane of the goal-facing frame, so what is left is what the shape gets "
+            "wrong across the throw.",
+            "",
+            "| space | grid (m) | method | mean full | mean reduced | max full | max reduced |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in aimed:
+            lines.append(
+                f"| {r['space']} | {r['grid_m']:g} | {r['method']} | " + " | ".join(f"{r[c]:.3f}" for c in CELLS) + " |"
+            )
         lines.append("")
     return "\n".join(lines)
 

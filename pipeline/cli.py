@@ -435,6 +435,15 @@ def retarget(
     "auto: spline when it fits the examples' timings to 1 ms, else local.",
 )
 @click.option(
+    "--aim",
+    type=click.Choice(["auto", "flight", "none"]),
+    default="auto",
+    show_default=True,
+    help="flight: scale each synthesized duration (shape and release phase kept) so that the released ball "
+    "reaches the goal's distance along the throw; none: the timing model's duration (the paper); auto: flight "
+    "for throws.",
+)
+@click.option(
     "--max-miss",
     type=POSITIVE,
     default=0.05,
@@ -452,6 +461,7 @@ def build(
     max_knots: int,
     kernel_neighbors: int | None,
     timing: str,
+    aim: str,
     max_miss: float,
     force: bool,
 ) -> None:
@@ -475,6 +485,7 @@ def build(
         kernel_neighbors=kernel_neighbors,
         timing=timing,
         max_miss=max_miss,
+        aim=aim,
     )
     lib = stage.run(demos, out, options, force)
     f = lib.manifest.fit
@@ -702,6 +713,8 @@ def replay(
 @click.option("--kernel-neighbors", type=COUNT, help="As `build --kernel-neighbors` [default: from the goals].")
 @click.option("--timing", type=click.Choice(["auto", "spline", "local"]), default="auto", show_default=True,
               help="As `build --timing`.")  # fmt: skip
+@click.option("--aim", type=click.Choice(["auto", "flight", "none"]), default="auto", show_default=True,
+              help="As `build --aim`.")  # fmt: skip
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def report(
     inputs: tuple[Path, ...],
@@ -711,6 +724,7 @@ def report(
     fit: str,
     kernel_neighbors: int | None,
     timing: str,
+    aim: str,
     quiet: bool,
     force: bool,
 ) -> None:
@@ -730,7 +744,9 @@ def report(
     from pipeline.domain.library import BuildOptions
 
     options = stage.ReportOptions(
-        loo=loo, build=BuildOptions(fit=fit, kernel_neighbors=kernel_neighbors, timing=timing), benchmark=bench
+        loo=loo,
+        build=BuildOptions(fit=fit, kernel_neighbors=kernel_neighbors, timing=timing, aim=aim),
+        benchmark=bench,
     )
     sets = stage.run(list(inputs), out, options, _progress(quiet), force)
     for s in sets:

@@ -282,7 +282,10 @@ def overview(rep: SetReport) -> list[tuple[str, str]]:
         ("input", f"{rep.kind} {rep.path}"),
         ("examples", str(len(lib.ids))),
         ("space / frame", f"{m.space.kind} / {lib.frame.kind}"),
-        ("fit rows / kernel neighbours / timing", f"{m.fit.rows} / {m.fit.kernel_neighbors} / {m.timing.mode}"),
+        (
+            "fit rows / kernel neighbours / timing / aim",
+            f"{m.fit.rows} / {m.fit.kernel_neighbors} / {m.timing.mode} / {m.timing.aim}",
+        ),
         ("common interior knots", str(len(lib.knots) - 12)),
         ("sample rate (Hz)", f"{m.sample_rate_hz:.1f}"),
         (

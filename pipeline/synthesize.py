@@ -64,6 +64,7 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
         "duration_s": repr(movement.duration),
         "release_time_s": repr(movement.release_time),
         "extrapolated": str(movement.extrapolated).lower(),
+        "timing_aim": lib.manifest.timing.aim,
         "contributors": json.dumps([{"example_id": i, "weight": w} for i, w in movement.contributors]),
     }
     zero = np.zeros(3)
@@ -82,7 +83,7 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
             t_r_ns = int(np.round(movement.release_time * 1e9))
             ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
             w.write(ch_rel, mw.point_stamped(t_r_ns, FRAME_ID, p_r), t_r_ns)
-            landing = ballistics.landing_point(p_r, v_r, height)[0]
+            landing = lib.landing(p_r[None], v_r[None])[0]
             sampled = ballistics.sampled_flight(p_r, v_r, height, rate)
             if sampled is not None:
                 ft, flight = sampled

@@ -11,7 +11,9 @@ pytestmark = pytest.mark.slow
 
 def test_small_protocol_run_writes_tables_and_figures(tmp_path):
     rows = ude2007(tmp_path / "u", grids=(1.0,), test_spacing=0.25)
-    assert len(rows) == 2 * 2 * 2 * 4  # spaces x fits x frames x methods
+    assert len(rows) == 2 * 2 * 2 * 4 + 2  # spaces x fits x frames x methods, and the flight-aimed default per space
+    aimed = [r for r in rows if r["aim"] == "flight"]
+    rows = [r for r in rows if r["aim"] == "none"]
     assert {r["n_examples"] for r in rows} == {15} and {r["n_test"] for r in rows} == {153}
     defaults = [r for r in rows if r["default"]]
     assert [(r["space"], r["method"], r["frame"]) for r in defaults] == [
@@ -31,10 +33,15 @@ def test_small_protocol_run_writes_tables_and_figures(tmp_path):
     assert 13.61 / 2 < paper["mean_full_cm"] < 13.61 * 2, paper
     # the default beats nearest-example reuse by far
     assert defaults[0]["mean_full_cm"] < by[("nearest", "pos+vel", "world")]["mean_full_cm"] / 5
+    # the flight aim fixes the range; on designed throws in the goal-facing plane little is left
+    for r in aimed:
+        same = next(d for d in defaults if d["space"] == r["space"])
+        assert r["mean_full_cm"] < same["mean_full_cm"] / 10, (r, same)
     saved = json.loads((tmp_path / "u" / "tables.json").read_text())
-    assert saved == rows
+    assert sorted(map(json.dumps, saved)) == sorted(map(json.dumps, rows + aimed))
     md = (tmp_path / "u" / "tables.md").read_text()
     assert "| 1 | **paper** | world | 9.85 | 6.37 | 37.71 | 13.23 | |" in md
+    assert "With `build`'s default flight aim" in md
     for png in ("fig2_velocity_profiles.png", "fig3_error_heatmap.png"):
         assert (tmp_path / "u" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -49,6 +56,7 @@ def test_markdown_ratio_row():
         "n_test": 1,
         "n_knots": 3,
         "default": True,
+        "aim": "none",
         "mean_full_cm": 1.125,
         "mean_reduced_cm": 0.7,
         "max_full_cm": 6.895,

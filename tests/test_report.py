@@ -136,8 +136,9 @@ def test_cli_report_prints_the_headline(tmp_path, library_dir):
 
 
 def test_the_readme_figures_of_the_shipped_recordings(tmp_path):
-    """README: segmentation finds all 45 throws; leave-one-out (linear) lands 3.6 cm from the held-out goal
-    on average (11.8 cm at worst), nearest 28.2 cm. Asserted within 2x."""
+    """README: segmentation finds all 45 throws; leave-one-out (linear) lands 1.2 cm from the held-out goal
+    on average (5.6 cm at worst), nearest 2.0 cm (3.6, 11.8 and 28.2 cm with the paper's timing alone, `--aim
+    none`). Asserted within 2x."""
     from pipeline.domain.evaluation import loo_summary
     from pipeline.domain.library import BuildOptions
     from pipeline.ingest import run as ingest_run
@@ -154,9 +155,9 @@ def test_the_readme_figures_of_the_shipped_recordings(tmp_path):
     opts = ReportOptions(build=BuildOptions(kernel_neighbors=3, timing="local"), methods=("linear", "nearest"))
     (s,) = run([tmp_path / "demos"], tmp_path / "rep", opts)
     summary = {r["method"]: r for r in loo_summary(s.loo)}
-    assert 3.6 / 2 < summary["linear"]["landing_mean_cm"] < 3.6 * 2, summary["linear"]
-    assert 11.8 / 2 < summary["linear"]["landing_max_cm"] < 11.8 * 2, summary["linear"]
-    assert 28.2 / 2 < summary["nearest"]["landing_mean_cm"] < 28.2 * 2, summary["nearest"]
+    assert 1.24 / 2 < summary["linear"]["landing_mean_cm"] < 1.24 * 2, summary["linear"]
+    assert 5.6 / 2 < summary["linear"]["landing_max_cm"] < 5.6 * 2, summary["linear"]
+    assert 1.97 / 2 < summary["nearest"]["landing_mean_cm"] < 1.97 * 2, summary["nearest"]
 
 
 def test_repeated_targets_show_their_spread(tmp_path, demos_1m):

@@ -217,7 +217,8 @@ def test_no_throw_found_still_writes_the_report(tmp_path):
 @pytest.mark.parametrize("down", ["lie", "bounce"])
 def test_unseen_100hz_set_with_balls_that_land_default_options(tmp_path, down):
     """Vicon-rate recordings whose balls lie or bounce where they land, misses, 1 mm noise; defaults end to end."""
-    from pipeline.domain.library import Library
+    from pipeline.core.ballistics import landing_error
+    from pipeline.domain.library import BuildOptions, Library
     from pipeline.domain.synthesis import synthesize_many
 
     opts = SessionOptions(rate_hz=100.0, misses=(2, 5), noise_m=0.001, ball_down=down)
@@ -230,8 +231,15 @@ def test_unseen_100hz_set_with_balls_that_land_default_options(tmp_path, down):
     assert np.max(c["goal_error_m"]) < 0.005  # relabelled goals where the ball crossed the basket height
     assert demos.outcomes.count("relabeled") == 8  # every true miss, no hit taken for one
     lib = Library.build(demos)
-    assert lib.manifest.fit.kernel_neighbors == 3 and lib.manifest.timing.mode == "local"  # chosen from the data
+    m = lib.manifest
+    assert m.fit.kernel_neighbors == 3 and m.timing.mode == "local" and m.timing.aim == "flight"  # from the data
     rng = np.random.default_rng(1)
     goals = np.column_stack([rng.uniform(1.5, 4.9, 40), rng.uniform(0.3, 1.9, 40)])
-    err = synthesize_many(lib, goals, max_miss=np.inf).landing_error
-    assert np.mean(err) < 0.025, np.mean(err)  # measured 1.6 cm; the issue's target of 1 cm is not reached yet
+    batch = synthesize_many(lib, goals, max_miss=np.inf)
+    p, v = batch.release
+    err = landing_error(p, v, goals, demos.goal_height)  # the simulator's physics: the ball leaves with the hand
+    assert np.all(np.isfinite(err)) and np.mean(err) < 0.01, np.mean(err)  # measured 0.73 cm (lie)
+    # the paper's timing alone (no aim) misses by more: the flight aim is what gets under 1 cm
+    plain = synthesize_many(Library.build(demos, BuildOptions(aim="none")), goals, max_miss=np.inf)
+    before = landing_error(*plain.release, goals, demos.goal_height)
+    assert np.mean(before) > 1.5 * np.mean(err), (np.mean(before), np.mean(err))

@@ -116,9 +116,17 @@ def test_release_states_agree_with_sampled_movement(library_05m):
         assert np.allclose(pm, p[g], atol=1e-12) and np.allclose(vm, v[g], atol=1e-10)
 
 
-def test_nearest_uses_the_examples_own_timing(library_05m):
-    m = synthesize(library_05m, [[3.2, 1.1]], "nearest")[0]
-    assert m.duration == library_05m.durations[list(library_05m.ids).index(m.contributors[0][0])]
+def test_nearest_uses_the_examples_own_timing(library_05m, demos_05m):
+    from pipeline.domain.library import BuildOptions, Library
+
+    plain = Library.build(demos_05m, BuildOptions(aim="none"))
+    m = synthesize(plain, [[3.2, 1.1]], "nearest")[0]
+    own = plain.durations[list(plain.ids).index(m.contributors[0][0])]
+    assert m.duration == own
+    # aimed (the default), the example's timing is scaled so that its ball reaches this goal
+    aimed = synthesize(library_05m, [[3.2, 1.1]], "nearest")[0]
+    assert aimed.duration != own and aimed.duration == pytest.approx(own, rel=0.05)
+    assert aimed.release_time / aimed.duration == pytest.approx(m.release_time / m.duration, rel=1e-12)
 
 
 def test_goal_parsing(tmp_path):

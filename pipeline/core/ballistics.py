@@ -116,3 +116,32 @@ def velocity_for_entry(
     u = dx / tau
     w = gravity * tau - dx * tan_e / tau
     return np.column_stack([horiz / dx[:, None] * u[:, None], w])
+
+
+def speed_scale_to_reach(
+    release: ArrayLike,
+    velocity: ArrayLike,
+    target_xy: ArrayLike,
+    height: float | ArrayLike,
+    gravity: float = GRAVITY,
+) -> NDArray[np.float64]:
+    """Factor ``a (n,)`` by which to scale ``velocity`` so that the ball, descending through ``height``,
+    is as near ``target_xy (n, 2)`` as the release direction allows: at the target's distance along the
+    horizontal direction of the throw.
+
+    With ``D`` that distance, horizontal speed ``u``, vertical ``w`` and ``dz`` the release height above
+    ``height``: the flight time to ``D`` is ``tau = sqrt(2 (dz + D w / u) / g)`` and ``a = D / (u tau)``.
+    NaN where no speed along this direction gets there descending (the target lies behind the throw, the
+    line of the throw passes below it, or the ball would still rise through the height there).
+    """
+    p0 = _as_batch(release, "release")
+    v0 = _as_batch(velocity, "velocity")
+    tgt = np.atleast_2d(np.asarray(target_xy, dtype=np.float64))
+    u = np.linalg.norm(v0[:, :2], axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.sum((tgt - p0[:, :2]) * v0[:, :2], axis=1) / u
+        tau2 = 2.0 * (p0[:, 2] - np.asarray(height, dtype=np.float64) + d * v0[:, 2] / u) / gravity
+        tau = np.sqrt(np.where(tau2 > 0, tau2, np.nan))
+        a = d / (u * tau)
+        descending = a * v0[:, 2] - gravity * tau < 0
+    return np.asarray(np.where((d > 0) & (u > 0) & descending, a, np.nan), dtype=np.float64)

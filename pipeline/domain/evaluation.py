@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.core.ballistics import landing_error
 from pipeline.core.regression import METHODS
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
@@ -71,7 +70,6 @@ def leave_one_out(
     if demos is not None and tuple(demos.ids) != tuple(library.ids):
         raise PipelineError("leave-one-out: the demonstrations are not the library's examples")
     opts = options or BuildOptions.of(library.manifest)
-    height = library.manifest.goal_height
     space = library.manifest.space
     gx, gy = library.frame.goal_xy
     rows: list[LooRow] = []
@@ -100,9 +98,10 @@ def leave_one_out(
             rel_err = land = np.nan
             if mv.release_time is not None and np.isfinite(library.release_times[i]):
                 rel_err = mv.release_time - float(library.release_times[i])
-                if height is not None:
-                    pr, vr = mv.hand_release()
-                    land = float(landing_error(pr, vr, goal[None, [gx, gy]], float(height))[0])
+                landed = mv.predicted_landing()
+                if landed is not None:
+                    d = float(np.linalg.norm(landed - goal[[gx, gy]]))
+                    land = d if np.isfinite(d) else np.inf
             rows.append(
                 LooRow(
                     library.ids[i],

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.core.bspline import DEGREE, evaluate, retime
+from pipeline.core import ballistics
+from pipeline.core.bspline import DEGREE, design_matrix, evaluate, retime
 from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.knots import extract_common_knots
@@ -39,6 +40,7 @@ DEFAULT_MAX_MISS = 0.05
 MAX_SAMPLES = 10_000_000
 """Most samples one movement of a library may have (duration x sample rate): bounds what output allocates."""
 FRAME_CHOICES = ("auto", "world", "goal_facing")
+AIM_CHOICES = ("auto", "flight", "none")
 
 
 class BuildError(PipelineError, ValueError):
@@ -77,6 +79,10 @@ class BuildOptions:
         timings to within a millisecond, else local.
     max_miss : float
         Synthesis refuses a throw predicted to land farther than this from its goal, m.
+    aim : {"auto", "flight", "none"}
+        ``flight``: each synthesized duration is scaled (shape and release phase kept) so that the
+        released ball reaches the goal's distance along the throw; ``none``: the timing model's duration
+        as it is (the paper's method); ``auto``: flight for throws (release times and a basket height).
     """
 
     fit: str = "pos+vel"
@@ -89,8 +95,11 @@ class BuildOptions:
     kernel_neighbors: int | None = None
     timing: str = "auto"
     max_miss: float = DEFAULT_MAX_MISS
+    aim: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.aim not in AIM_CHOICES:
+            raise BuildError(f"unknown aim '{self.aim}'; choose auto, flight or none")
         if not (np.isfinite(self.max_miss) and self.max_miss > 0):
             raise BuildError(f"max miss must be a positive number of metres, got {self.max_miss}")
         if self.timing not in ("auto", "spline", "local"):
@@ -131,6 +140,7 @@ class BuildOptions:
             kernel_neighbors=fit.kernel_neighbors,
             timing=manifest.timing.mode,
             max_miss=manifest.max_miss,
+            aim=manifest.timing.aim,
         )
 
 
@@ -192,6 +202,15 @@ class Library:
         """A throw: examples with release times and a basket height, so a landing can be predicted."""
         return self.manifest.goal_height is not None and self.has_release
 
+    def landing(self, position: NDArray[np.float64], velocity: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where balls released from the hand states ``(g, 3)`` (m, m/s, world) descend through the basket
+        height ``(g, 2)``, m: the ball leaves with the hand's velocity (as a gripper releases it; eq. 13);
+        NaN where it never does or the library has no basket height."""
+        height = self.manifest.goal_height
+        if height is None:
+            return np.full((len(np.atleast_2d(position)), 2), np.nan)
+        return ballistics.landing_point(position, velocity, height)
+
     def example_fit(self, index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Example ``index`` as the library holds it (its own spline on the common knots), sampled at the
         library's rate: times ``(n,)`` s, positions and velocities ``(n, D)`` in world."""
@@ -215,7 +234,7 @@ class Library:
         timing = fit_timing(goals, np.column_stack(cols), self.timing.names)
         m = self.manifest
         manifest = replace(
-            m, timing=TimingInfo(m.timing.mode, timing), provenance=Provenance(m.provenance.source, len(ids))
+            m, timing=replace(m.timing, function=timing), provenance=Provenance(m.provenance.source, len(ids))
         )
         scales = kernel_scales(goals, ids, m.fit.kernel_neighbors)
         return Library(
@@ -292,6 +311,7 @@ class Library:
             max_miss=options.max_miss,
             choices=choices,
         )
+        manifest = _aimed(manifest, options, choices, demos, coefficients)
         assert DEFAULT_METHOD in METHODS
         regressor = GoalRegressor(demos.goals.copy(), scales, gram, rhs, coefficients, tuple(demos.ids))
         return Library(manifest, regressor, demos.durations.copy(), demos.release_times.copy(),
@@ -434,6 +454,78 @@ def choose_defaults(
     else:
         choices["timing"] = f"{mode}: given"
     return replace(options, kernel_neighbors=k, timing=mode), choices
+
+
+def _aimed(
+    manifest: Manifest,
+    options: BuildOptions,
+    choices: dict[str, str],
+    demos: Demonstrations,
+    coefficients: NDArray[np.float64],
+) -> Manifest:
+    """The manifest with the aim resolved; for throws the choice also says how well the hand's release
+    states explain the examples' goals (a ratio far from 1: the tracked point is not where the ball left)."""
+    throw = (
+        manifest.goal_height is not None
+        and bool(np.all(np.isfinite(demos.release_times)))
+        and demos.goals.shape[1] > max(manifest.frame.goal_xy)
+    )
+    ratio = ball_speed_ratio(manifest, demos.goals, coefficients, demos.durations, demos.release_times)
+    aim = options.aim
+    if aim == "auto":
+        aim = "flight" if throw else "none"
+        why = "a throw (release times and a basket height)" if throw else "not a throw (no release or no basket height)"
+        choices["aim"] = f"{aim}: {why}"
+    else:
+        choices["aim"] = f"{aim}: given"
+        if aim == "flight" and not throw:
+            raise BuildError(
+                f"{manifest.source_name}: --aim flight needs throws with release times and a basket height"
+            )
+    if throw:
+        choices["aim"] += (
+            f"; the examples' goals are where their hand release states fly at {ratio:.4g}x the hand's speed "
+            "(median; 1 = the ball leaves with the hand's velocity)"
+        )
+    return replace(manifest, timing=replace(manifest.timing, aim=aim), choices=choices)
+
+
+def hand_release_states(
+    manifest: Manifest,
+    goals: NDArray[np.float64],
+    coeffs: NDArray[np.float64],
+    durations: NDArray[np.float64],
+    release: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Hand position and velocity ``(g, 3)`` in world at the release of movements with spline
+    coefficients ``coeffs (g, N, D)`` (library frame), durations and release times ``(g,)`` s."""
+    s = np.clip(release / durations, 0.0, 1.0)
+    b0 = design_matrix(s, manifest.knots).toarray()
+    b1 = design_matrix(s, manifest.knots, nu=1).toarray()
+    p = np.einsum("gk,gkd->gd", b0, coeffs)
+    v = np.einsum("gk,gkd->gd", b1, coeffs) / durations[:, None]
+    wp, wv = manifest.frame.to_world(p, v, manifest.frame.yaw(goals))
+    assert wv is not None
+    return manifest.space.hand(wp, wv)
+
+
+def ball_speed_ratio(
+    manifest: Manifest,
+    goals: NDArray[np.float64],
+    coeffs: NDArray[np.float64],
+    durations: NDArray[np.float64],
+    release: NDArray[np.float64],
+) -> float:
+    """The ball's speed at release over the hand's: the median over the examples of the factor that
+    flies each example's hand release state (its own spline) to its goal; 1 where that cannot be said
+    (no throws, or fewer than 2 examples whose factor is defined)."""
+    gx, gy = manifest.frame.goal_xy
+    if manifest.goal_height is None or not np.all(np.isfinite(release)) or goals.shape[1] <= max(gx, gy):
+        return 1.0
+    p, v = hand_release_states(manifest, goals, coeffs, durations, release)
+    a = ballistics.speed_scale_to_reach(p, v, goals[:, [gx, gy]], manifest.goal_height)
+    a = a[np.isfinite(a) & (a > 0)]
+    return float(np.median(a)) if a.size >= 2 else 1.0
 
 
 def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:

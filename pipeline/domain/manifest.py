@@ -26,8 +26,9 @@ from pipeline.schema import SchemaError, validate_manifest
 __all__ = ["FORMAT", "FORMAT_VERSION", "FitInfo", "Manifest", "Provenance", "TimingInfo"]
 
 FORMAT = "throwlib-library"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 TIMING_MODES = ("spline", "local")
+AIMS = ("flight", "none")
 
 
 @dataclass(frozen=True)
@@ -64,15 +65,19 @@ class FitInfo:
 
 @dataclass(frozen=True, eq=False)
 class TimingInfo:
-    """The timing function (eqs. 10-11) and whether synthesis uses it (``spline``) or the trajectory's
-    own locally weighted model (``local``)."""
+    """The timing function (eqs. 10-11); whether synthesis uses it (``spline``) or the trajectory's own
+    locally weighted model (``local``); and whether the duration is then aimed by the flight (``flight``:
+    scaled so that the ball, leaving with the hand's velocity, reaches the goal's distance) or kept
+    (``none``)."""
 
     mode: str
     function: TimingFunction
+    aim: str = "none"
 
     def to_dict(self) -> dict[str, JsonValue]:
         d: dict[str, JsonValue] = dict(self.function.to_dict())
         d["mode"] = self.mode
+        d["aim"] = self.aim
         return d
 
 
@@ -249,7 +254,7 @@ def _parse(d: dict[str, JsonValue], folder: Path, where: str) -> Manifest:
             stopped_because=str(fit["stopped_because"]),
             error_history=tuple(float(v) for v in fit["error_history"]),  # type: ignore[union-attr, arg-type]
         ),
-        timing=TimingInfo(str(timing["mode"]), function),
+        timing=TimingInfo(str(timing["mode"]), function, str(timing["aim"])),
         default_method=str(d["default_method"]),
         sample_rate_hz=float(d["sample_rate_hz"]),  # type: ignore[arg-type]
         provenance=Provenance((folder / source).resolve() if source else None, int(d["n_examples"])),  # type: ignore[arg-type]

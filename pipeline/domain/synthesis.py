@@ -16,10 +16,10 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core import ballistics
-from pipeline.core.bspline import design_matrix, evaluate, retime
+from pipeline.core.bspline import evaluate, retime
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.regression import METHODS, SynthesisError
-from pipeline.domain.library import Library
+from pipeline.domain.library import Library, hand_release_states
 
 __all__ = [
     "DURATION_FACTOR",
@@ -116,7 +116,7 @@ class SynthesizedMovement:
         if self.release_time is None or height is None:
             return None
         p, v = self.hand_release()
-        return np.asarray(ballistics.landing_point(p, v, height)[0], dtype=np.float64)
+        return np.asarray(self.library.landing(p[None], v[None])[0], dtype=np.float64)
 
     def goal_xy(self) -> NDArray[np.float64]:
         gx, gy = self.library.frame.goal_xy
@@ -325,6 +325,8 @@ def synthesize_many(
         durations[idx[good]] = d[good]
         if r is not None:
             release[idx[good]] = np.clip(r[good], 0.0, d[good])
+    if library.manifest.timing.aim == "flight" and library.is_throw:
+        _aim(library, q, coefficients, durations, release, reasons)
     p, v, landing = _release_and_landing(library, q, coefficients, durations, release, reasons)
     limit = library.manifest.max_miss if max_miss is None else max_miss
     gx, gy = library.frame.goal_xy
@@ -354,11 +356,37 @@ def _release_and_landing(
     p, v, landing = np.full((g, 3), np.nan), np.full((g, 3), np.nan), np.full((g, 2), np.nan)
     sel = np.nonzero(np.array([not r for r in reasons], dtype=bool) & np.isfinite(release))[0]
     if sel.size:
-        p[sel], v[sel] = _release_states(library, q[sel], coefficients[sel], durations[sel], release[sel])
-        height = library.manifest.goal_height
-        if height is not None:
-            landing[sel] = ballistics.landing_point(p[sel], v[sel], height)
+        p[sel], v[sel] = hand_release_states(library.manifest, q[sel], coefficients[sel], durations[sel], release[sel])
+        landing[sel] = library.landing(p[sel], v[sel])
     return p, v, landing
+
+
+AIM_RANGE = (0.8, 1.25)
+"""Most a duration is scaled by to aim the flight; beyond, the movement would no longer be the examples'."""
+
+
+def _aim(
+    library: Library,
+    q: NDArray[np.float64],
+    coefficients: NDArray[np.float64],
+    durations: NDArray[np.float64],
+    release: NDArray[np.float64],
+    reasons: list[str],
+) -> None:
+    """Scale duration and release time of the goals not refused (in place, release phase kept) so that the
+    ball, leaving with the hand's velocity, reaches the goal's distance along the throw. A goal that no
+    scale within :data:`AIM_RANGE` reaches keeps its timing (``--max-miss`` then judges it)."""
+    sel = np.nonzero(np.array([not r for r in reasons], dtype=bool) & np.isfinite(release))[0]
+    if not sel.size:
+        return
+    m = library.manifest
+    p, v = hand_release_states(m, q[sel], coefficients[sel], durations[sel], release[sel])
+    gx, gy = m.frame.goal_xy
+    assert m.goal_height is not None
+    a = ballistics.speed_scale_to_reach(p, v, q[sel][:, [gx, gy]], m.goal_height)
+    ok = np.isfinite(a) & (a >= AIM_RANGE[0]) & (a <= AIM_RANGE[1])
+    durations[sel[ok]] /= a[ok]  # velocities scale as 1 / T
+    release[sel[ok]] /= a[ok]
 
 
 def _fmt(q: NDArray[np.float64]) -> str:
@@ -408,21 +436,3 @@ def timing_values(
     else:
         values = library.timing(goals)
     return values[:, 0], (values[:, 1] if library.has_release else None)
-
-
-def _release_states(
-    library: Library,
-    goals: NDArray[np.float64],
-    coeffs: NDArray[np.float64],
-    durations: NDArray[np.float64],
-    release: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Hand position and velocity ``(g, 3)`` in world at the release, vectorized over goals."""
-    s = np.clip(release / durations, 0.0, 1.0)
-    b0 = design_matrix(s, library.knots).toarray()
-    b1 = design_matrix(s, library.knots, nu=1).toarray()
-    p = np.einsum("gk,gkd->gd", b0, coeffs)
-    v = np.einsum("gk,gkd->gd", b1, coeffs) / durations[:, None]
-    wp, wv = library.frame.to_world(p, v, library.frame.yaw(goals))
-    assert wv is not None
-    return library.manifest.space.hand(wp, wv)

@@ -40,3 +40,29 @@ def test_bad_inputs():
         b.flight([0, 0], [0, 0, 0], [0])
     with pytest.raises(b.BallisticsError, match="no throw enters the target at 10.0 deg"):
         b.velocity_for_entry([[0, 0, 0]], [[1, 0, -5]], np.radians(10))
+
+
+def test_speed_scale_to_reach_against_a_dense_search():
+    rng = np.random.default_rng(3)
+    p = np.column_stack([rng.uniform(-0.3, 0.3, 50), rng.uniform(-0.3, 0.3, 50), rng.uniform(1.2, 1.8, 50)])
+    v = np.column_stack([rng.uniform(2, 5, 50), rng.uniform(-1, 1, 50), rng.uniform(-0.5, 3, 50)])
+    target = b.landing_point(p, v, 0.3) + rng.normal(0, 0.2, (50, 2))
+    a = b.speed_scale_to_reach(p, v, target, 0.3)
+    assert np.all(np.isfinite(a))
+    scales = np.linspace(0.5, 1.5, 200_001)
+    for k in range(0, 50, 7):  # dense reference: the scale whose landing is nearest the target
+        land = b.landing_point(np.repeat(p[k : k + 1], len(scales), 0), v[k] * scales[:, None], 0.3)
+        best = scales[np.nanargmin(np.linalg.norm(land - target[k], axis=1))]
+        assert a[k] == pytest.approx(best, abs=2e-5)
+    # the scaled throw lands at the target's distance along its own direction
+    land = b.landing_point(p, v * a[:, None], 0.3)
+    u = v[:, :2] / np.linalg.norm(v[:, :2], axis=1, keepdims=True)
+    assert np.allclose(np.sum((land - target) * u, axis=1), 0, atol=1e-9)
+
+
+def test_speed_scale_to_reach_refuses_what_no_speed_reaches():
+    p, v = np.array([[0.0, 0, 1.5]] * 3), np.array([[3.0, 0, 1.0], [3.0, 0, 3.0], [3.0, 0, -2.0]])
+    target = np.array([[-2.0, 0], [0.15, 0], [3.0, 0]])
+    # behind the throw; so near that the ball would still be rising there; above the line of a downward throw
+    a = b.speed_scale_to_reach(p, v, target, 1.6)
+    assert np.all(np.isnan(a))

@@ -55,3 +55,29 @@ def test_batch_agrees_with_single_goals(library_05m):
         one = pl.synthesize_many(library_05m, goals[k : k + 1])
         assert np.allclose(one.coefficients[0], batch.coefficients[k], atol=1e-12)
         assert one.durations[0] == pytest.approx(batch.durations[k], rel=1e-12)
+
+
+def test_flight_aim_scales_the_timing_only(demos_1m, tmp_path):
+    """The aim keeps the shape and the release phase, scales T by a few percent at most, and puts the
+    landing at the goal's distance along the throw; ``aim="none"`` is the paper's timing as it was."""
+    from pipeline.core.ballistics import landing_point
+
+    aimed = pl.Library.build(demos_1m)
+    plain = pl.Library.build(demos_1m, pl.BuildOptions(aim="none"))
+    assert aimed.manifest.timing.aim == "flight" and plain.manifest.timing.aim == "none"
+    assert aimed.manifest.choices["aim"].startswith("flight: a throw")
+    rng = np.random.default_rng(5)
+    goals = np.column_stack([rng.uniform(1.3, 5.1, 200), rng.uniform(0.2, 2.0, 200)])
+    a, b = pl.synthesize_many(aimed, goals, max_miss=np.inf), pl.synthesize_many(plain, goals, max_miss=np.inf)
+    assert a.ok.all() and b.ok.all()
+    assert np.allclose(a.coefficients, b.coefficients)  # same shape
+    assert np.allclose(a.release_times / a.durations, b.release_times / b.durations)  # same release phase
+    scale = b.durations / a.durations
+    assert 0.9 < scale.min() and scale.max() < 1.1 and np.ptp(scale) > 1e-3  # T did change, by little
+    land = landing_point(*a.release, demos_1m.goal_height)
+    v = a.release_velocity[:, :2] / np.linalg.norm(a.release_velocity[:, :2], axis=1, keepdims=True)
+    assert np.allclose(np.sum((land - goals) * v, axis=1), 0.0, atol=1e-9)  # no error along the throw
+    assert np.mean(a.landing_error) < np.mean(b.landing_error) / 5
+    aimed.save(tmp_path / "lib")  # the aim travels with the library
+    again = pl.synthesize_many(pl.Library.load(tmp_path / "lib"), goals, max_miss=np.inf)
+    assert np.allclose(again.durations, a.durations, rtol=1e-12)
