@@ -583,11 +583,13 @@ def synthesize(
     "--write-map", type=click.Path(path_type=Path), help="Write a starting topic map (TOML) for the first file."
 )
 def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) -> None:
-    """What is inside recordings (MCAP, ROS 1 .bag, ROS 2 bag folders), like mcap/rosbag info.
+    """What is inside recordings (MCAP, ROS 1 .bag, ROS 2 bag folders; C3D, BVH, ASF/AMC, mocap CSV).
 
     Per topic: message type, encoding, count (every message the file holds, decodable or not),
     time span, mean rate and header-stamp problems (zero, non-monotonic, duplicate); the TF
     frames with their parents; a file cut short is listed up to the cut and marked truncated.
+    Motion-capture exports: frames, rate, duration, units, up axis, and every marker or skeleton
+    segment with its valid samples.
     Exits 1 if any file could not be read at all.
     """
     import json as _json
@@ -601,7 +603,7 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
     else:
         for s in summaries:
             click.echo(stage.format_text(s))
-    if write_map is not None and summaries and "topics" in summaries[0]:
+    if write_map is not None and summaries and ("topics" in summaries[0] or "points" in summaries[0]):
         from pipeline.io.atomic import write_text_atomic
 
         write_text_atomic(write_map, stage.suggest_map(summaries[0]))

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
+from pipeline.io.mocap_files import RECORDING_SUFFIXES
 from pipeline.io.processes import die_with_parent
 from pipeline.io.tables import make_table, write_dataset
 from pipeline.io.topic_map import TopicMap
@@ -141,10 +142,10 @@ def collect_inputs(inputs: list[Path]) -> list[Path]:
     out: list[Path] = []
     for p in inputs:
         if p.is_dir() and not (p / "metadata.yaml").is_file():
-            found = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix in (".mcap", ".bag"))
+            found = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in RECORDING_SUFFIXES)
             found += sorted(q.parent for q in p.rglob("metadata.yaml"))
             if not found:
-                raise IngestError(f"{p}: no recordings (.mcap, .bag or ROS 2 bag folders) inside")
+                raise IngestError(f"{p}: no recordings (.mcap, .bag, ROS 2 bag folders, .c3d, .bvh, .amc) inside")
             out += found
         else:
             out.append(p)

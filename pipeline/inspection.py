@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.io.mocap_files import MOCAP_SUFFIXES, RECORDING_SUFFIXES, MocapError, read_mocap
 from pipeline.io.recordings import Recording, RecordingError, stamp_ns
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
@@ -58,6 +59,8 @@ def _stamp_problems(stamps: dict[str, list[int]]) -> dict[str, int]:
 
 def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
     """Summary of one recording; a file that cannot be opened gives ``{"path", "error"}``."""
+    if Path(path).suffix.lower() in MOCAP_SUFFIXES and Path(path).is_file():
+        return inspect_take(Path(path))
     try:
         rec = Recording(path)
     except RecordingError as exc:
@@ -120,6 +123,63 @@ def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
     return out
 
 
+def inspect_take(path: Path) -> dict[str, Any]:
+    """Summary of a motion-capture export: format, rate, frames, duration, units, up axis, and per
+    marker or segment its valid samples; what no point carries (analog channels) as skipped."""
+    try:
+        take = read_mocap(path)
+    except MocapError as exc:
+        return {"path": str(path), "error": str(exc)}
+    n = len(take.t_s)
+    points = [
+        {"name": name, "kind": take.kind, "count": n, "valid": int(np.all(np.isfinite(xyz), axis=1).sum())}
+        for name, xyz in take.points.items()
+    ]
+    return {
+        "path": str(path),
+        "format": take.format,
+        "rate_hz": take.rate_hz,
+        "rate_note": take.rate_note,
+        "frames": n,
+        "duration_s": float(take.t_s[-1]) if n else 0.0,
+        "units": take.units,
+        "up": take.up,
+        "points": points,
+        "skipped": [{"name": r[0], "kind": r[1], "reason": r[3], "count": r[4]} for r in take.skipped],
+    }
+
+
+def _suggest_take_map(summary: dict[str, Any]) -> str:
+    """A starting map for a motion-capture export: a role for the point whose name says what it is
+    (the right side first), every other point as a commented alternative."""
+    kind = summary["points"][0]["kind"] if summary["points"] else "marker"
+    names = [p["name"] for p in summary["points"]]
+    lines = [
+        "# Map proposed by `pipeline inspect --write-map` for a motion-capture export: check each role.",
+        f'up = "{summary["up"]}"   # the file\'s up axis, turned into z (REP 103)',
+        f"# scale = 1.0   # metres per file unit, to override the file's own units ({summary['units']})",
+    ]
+    if summary["format"] == "asf/amc":
+        lines.append("# rate = 120   # frames per second: AMC files store none, 120 (CMU's) is assumed")
+    lines.append("")
+    taken: set[str] = set()
+    for role, words in ROLE_WORDS.items():
+        hits = [n for n in names if n not in taken and any(w in n.lower() for w in words)]
+        hits.sort(key=lambda n, ws=words: (not (n.lower().startswith("r") or "right" in n.lower()),
+                                           next(k for k, w in enumerate(ws) if w in n.lower()), n))  # fmt: skip
+        if hits:
+            taken.add(hits[0])
+            lines += [f"[{role}]", f'{kind} = "{hits[0]}"', ""]
+    if not taken or "[hand]" not in lines:
+        lines.append(f"# [hand] is required: name the {kind} on the throwing hand (or markers = [...], their mean)")
+    rest = [p for p in summary["points"] if p["name"] not in taken]
+    if rest:
+        lines.append(f"# Other {kind}s in this file (role: hand, ball or target):")
+    for p in rest:
+        lines += [f'# [ROLE]  {kind} = "{p["name"]}"   # {p["valid"]} of {p["count"]} samples valid']
+    return "\n".join(lines) + "\n"
+
+
 POSITION_TYPES = ("PoseStamped", "PointStamped", "TransformStamped", "Vector3Stamped", "PoseWithCovarianceStamped",
                   "Odometry")  # fmt: skip
 ROLE_WORDS = {"hand": ("hand", "wrist", "ee", "tool", "rwr", "rfin"), "ball": ("ball",),
@@ -153,6 +213,8 @@ def suggest_map(summary: dict[str, Any]) -> str:
     """A starting topic map (TOML) from one file's summary: a role for every source whose topic or frame
     name says what it is, and every other usable topic and TF child frame (type, rate, count) as
     commented alternatives for the user to uncomment."""
+    if "points" in summary:
+        return _suggest_take_map(summary)
     frames = summary.get("tf_frames", [])
     roots = sorted({f["parent"] for f in frames} - {f["child"] for f in frames})
     lines = [
@@ -187,6 +249,18 @@ def suggest_map(summary: dict[str, Any]) -> str:
 
 def format_text(summary: dict[str, Any]) -> str:
     """A human-readable listing like ``mcap info`` / ``rosbag info``."""
+    if "points" in summary:
+        lines = [
+            f"{summary['path']}",
+            f"  format {summary['format']}, {summary['frames']} frames at {summary['rate_hz']:g} Hz "
+            f"({summary['rate_note']}) over {summary['duration_s']:.3f} s; {summary['units']}; up {summary['up']}",
+        ]
+        for p in summary["points"]:
+            bad = p["count"] - p["valid"]
+            lines.append(f"  {p['kind']} {p['name']:32s} {p['valid']:8d} valid" + (f"  invalid {bad}" if bad else ""))
+        for k in summary["skipped"]:
+            lines.append(f"  {k['kind']} {k['name']:32s} {k['count']:8d} samples skipped: {k['reason']}")
+        return "\n".join(lines)
     if "topics" not in summary:
         return f"ERROR {summary.get('error')}"
     dur = (summary["end_s"] or 0) - (summary["start_s"] or 0)
@@ -213,7 +287,7 @@ def collect(paths: list[Path]) -> list[Path]:
     out: list[Path] = []
     for p in paths:
         if p.is_dir() and not (p / "metadata.yaml").is_file():
-            out += sorted(q for q in p.rglob("*") if q.suffix in (".mcap", ".bag") and q.is_file())
+            out += sorted(q for q in p.rglob("*") if q.suffix.lower() in RECORDING_SUFFIXES and q.is_file())
             out += sorted(q.parent for q in p.rglob("metadata.yaml"))
         else:
             out.append(p)

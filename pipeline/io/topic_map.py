@@ -1,4 +1,10 @@
-"""Topic maps: which topic (and TF child frame) of a recording carries which role (TOML)."""
+"""Topic maps: which topic (and TF child frame) of a recording carries which role (TOML).
+
+For motion-capture exports (C3D, BVH, ASF/AMC, CSV) a role names a ``marker``, several ``markers``
+(a rigid body: their mean) or a skeleton ``segment`` instead of a topic, and the map may say the
+file's ``up`` axis, its ``scale`` (metres per file unit) and, for AMC files, which store none, the
+frame ``rate``.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +19,7 @@ __all__ = ["ROLES", "RoleSpec", "TopicMap", "TopicMapError"]
 ROLES = ("hand", "ball", "target", "joints", "release")
 POSITION_ROLES = ("hand", "ball", "target")
 TIME_SOURCES = ("header", "log")
+POINT_KEYS = ("marker", "markers", "segment")
 
 
 class TopicMapError(PipelineError, ValueError):
@@ -28,6 +35,8 @@ class RoleSpec:
     topic: str
     child_frame: str | None = None
     time: str | None = None
+    points: tuple[str, ...] = ()
+    """Motion-capture exports: the marker(s) or the segment whose position (mean) the role is."""
 
 
 @dataclass(frozen=True)
@@ -36,6 +45,12 @@ class TopicMap:
 
     world_frame: str
     roles: dict[str, RoleSpec]
+    up: str | None = None
+    """Motion-capture exports: the file's up axis (x, y or z; default: the format's convention)."""
+    scale: float | None = None
+    """Motion-capture exports: metres per file unit (default: the file's own units)."""
+    rate_hz: float | None = None
+    """AMC files: the frame rate, Hz (they store none)."""
 
     @staticmethod
     def load(path: Path) -> TopicMap:
@@ -59,30 +74,74 @@ class TopicMap:
         world = doc.get("world_frame", "world")
         if not isinstance(world, str) or not world.strip("/"):
             raise TopicMapError(f"{where}: world_frame must be a frame name")
-        unknown = [k for k in doc if k not in (*ROLES, "world_frame", "time")]
+        unknown = [k for k in doc if k not in (*ROLES, "world_frame", "time", "up", "scale", "rate")]
         if unknown:
             raise TopicMapError(
-                f"{where}: unknown key(s) {', '.join(unknown)}; the keys are world_frame, time and the roles "
-                f"{', '.join(ROLES)} (each a table: [hand] topic = ...)"
+                f"{where}: unknown key(s) {', '.join(unknown)}; the keys are world_frame, time, up, scale, rate and "
+                f"the roles {', '.join(ROLES)} (each a table: [hand] topic = ..., or segment/marker = ...)"
             )
+        up = doc.get("up")
+        if up is not None and up not in ("x", "y", "z"):
+            raise TopicMapError(f'{where}: up must be "x", "y" or "z", got {up!r}')
+        scale, rate = (_positive(doc, k, where) for k in ("scale", "rate"))
         default_time = doc.get("time")
         if default_time is not None and default_time not in TIME_SOURCES:
             raise TopicMapError(f'{where}: time must be "header" or "log", got {default_time!r}')
         roles = {role: _role(role, doc[role], where, default_time) for role in ROLES if role in doc}
         if "hand" not in roles:
             raise TopicMapError(f"{where}: the role [hand] is required")
-        return TopicMap(world.lstrip("/"), roles)
+        return TopicMap(world.lstrip("/"), roles, up, scale, rate)  # type: ignore[arg-type]
+
+    @property
+    def is_mocap(self) -> bool:
+        """Roles name markers or segments (a motion-capture export), not topics."""
+        return any(r.points for r in self.roles.values())
 
     def to_dict(self) -> dict[str, object]:
         out: dict[str, object] = {"world_frame": self.world_frame}
+        for key, value in (("up", self.up), ("scale", self.scale), ("rate", self.rate_hz)):
+            if value is not None:
+                out[key] = value
         for r in self.roles.values():
+            if r.points:
+                out[r.role] = {"markers": list(r.points)} if len(r.points) > 1 else {"segment": r.points[0]}
+                continue
             out[r.role] = {k: v for k, v in (("topic", r.topic), ("child_frame", r.child_frame), ("time", r.time)) if v}
         return out
 
 
+def _positive(doc: dict[str, object], key: str, where: str) -> float | None:
+    value = doc.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (0 < float(value) < 1e9):
+        raise TopicMapError(f"{where}: {key} must be a positive number, got {value!r}")
+    return float(value)
+
+
+def _points(role: str, spec: dict[str, object], where: str) -> tuple[str, ...]:
+    given = [k for k in POINT_KEYS if k in spec]
+    if len(given) > 1 or (given and "topic" in spec):
+        raise TopicMapError(f"{where}: [{role}] names its source twice; give one of topic, marker, markers, segment")
+    if not given:
+        return ()
+    value = spec[given[0]]
+    names = value if isinstance(value, list) else [value]
+    if not names or not all(isinstance(n, str) and n.strip() for n in names):
+        raise TopicMapError(f"{where}: [{role}] {given[0]} must name a marker or segment, got {value!r}")
+    return tuple(n.strip() for n in names)  # type: ignore[union-attr]
+
+
 def _role(role: str, spec: object, where: str, default_time: object = None) -> RoleSpec:
+    if isinstance(spec, dict) and role in ("hand", "ball", "target"):
+        points = _points(role, spec, where)
+        if points:
+            extra = set(spec) - set(POINT_KEYS)
+            if extra:
+                raise TopicMapError(f"{where}: [{role}] has unknown key(s) {', '.join(sorted(extra))}")
+            return RoleSpec(role, "", points=points)
     if not isinstance(spec, dict) or not isinstance(spec.get("topic"), str) or not spec["topic"]:
-        raise TopicMapError(f'{where}: [{role}] needs topic = "/some/topic"')
+        raise TopicMapError(f'{where}: [{role}] needs topic = "/some/topic" (or, in a mocap export, segment = ...)')
     extra = set(spec) - {"topic", "child_frame", "time"}
     if extra:
         raise TopicMapError(f"{where}: [{role}] has unknown key(s) {', '.join(sorted(extra))}")

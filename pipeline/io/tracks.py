@@ -31,6 +31,7 @@ from pipeline.io.messages import (
     position_of,
     tf_records,
 )
+from pipeline.io.mocap_files import MOCAP_SUFFIXES, MocapError, MocapTake, read_mocap, to_rep103
 from pipeline.io.recordings import RawMessage, Recording, RecordingError
 from pipeline.io.topic_map import POSITION_ROLES, RoleSpec, TopicMap
 
@@ -311,8 +312,16 @@ def read_recording(
 ) -> IngestedRecording:
     """Read one recording in a single streaming pass and resolve its roles into ``world_frame``.
 
-    A file cut short or damaged is refused, or with ``keep_partial`` read up to the damage (``cut``)."""
+    A file cut short or damaged is refused, or with ``keep_partial`` read up to the damage (``cut``).
+    Motion-capture exports (by suffix: ``.c3d``, ``.bvh``, ``.amc``, ``.csv``) go to :func:`read_take`."""
     path = Path(path)
+    if path.suffix.lower() in MOCAP_SUFFIXES and path.is_file():
+        return read_take(path, topic_map, recording_id)
+    if topic_map.is_mocap:
+        raise TrackError(
+            f"{path}: the topic map names markers or segments (a motion-capture export), but this is a ROS "
+            "recording; map its roles to topics"
+        )
     try:
         rec = Recording(path)
         state = _Pass(path, topic_map)
@@ -370,3 +379,92 @@ def find_gaps(role: str, t_s: NDArray[np.float64], factor: float = 1.5) -> list[
         return []
     idx = np.nonzero(dt > factor * nominal)[0]
     return [(role, float(t_s[i]), float(t_s[i + 1]), round(float(dt[i]) / nominal) - 1) for i in idx]
+
+
+def read_take(path: Path, topic_map: TopicMap, recording_id: str | None = None) -> IngestedRecording:
+    """One motion-capture export: each position role is its segment, its marker, or the mean of its
+    markers (a rigid body; invalid where any of them is), in REP 103 axes and metres; every sample of
+    every point in the file is accounted for."""
+    if not topic_map.is_mocap:
+        raise TrackError(
+            f'{path}: a motion-capture export: map its roles to markers or segments ([hand] segment = "rwrist" '
+            'or marker = "RWRA"; `pipeline inspect --write-map` proposes them)'
+        )
+    try:
+        take = read_mocap(path, topic_map.rate_hz, topic_map.scale)
+    except MocapError as exc:
+        raise TrackError(str(exc)) from exc
+    up = topic_map.up or take.up
+    n = len(take.t_s)
+    t_ns = np.round(take.t_s * 1e9).astype(np.int64)
+    positions: dict[str, dict[str, Any]] = {}
+    time_sources: dict[str, dict[str, str]] = {}
+    used: dict[str, tuple[str, NDArray[np.bool_]]] = {}
+    for role in POSITION_ROLES:
+        spec = topic_map.roles.get(role)
+        if spec is None:
+            continue
+        missing = [p for p in spec.points if p not in take.points]
+        if missing:
+            known = ", ".join(sorted(take.points)[:12]) + (", ..." if len(take.points) > 12 else "")
+            raise TrackError(f"{path}: role {role} names {take.kind} {missing[0]!r}, which the file lacks ({known})")
+        xyz = np.mean([take.points[p] for p in spec.points], axis=0)  # NaN where any marker is
+        ok = np.all(np.isfinite(xyz), axis=1)
+        for p in spec.points:
+            used[p] = (role, ok)
+        positions[role] = {
+            "t_s": take.t_s[ok],
+            "stamp_ns": t_ns[ok],
+            "log_ns": t_ns[ok],
+            "position": to_rep103(xyz[ok], up),
+            "orientation": None,
+        }
+        time_sources[role] = {"source": "frames", "reason": f"{take.rate_hz:g} Hz ({take.rate_note}); {take.units}"}
+    rows = _take_accounting(take, used)
+    return IngestedRecording(
+        recording_id=recording_id or path.stem,
+        source=str(path),
+        sha256=sha256_of(path),
+        format=take.format,
+        messages_read=sum(r[4] for r in rows),
+        messages_used=sum(r[4] for r in rows if r[2] == "used"),
+        start_ns=int(t_ns[0]) if n else None,
+        end_ns=int(t_ns[-1]) if n else None,
+        world_frame=topic_map.world_frame,
+        time_sources=time_sources,
+        positions=positions,
+        joints=None,
+        events=[],
+        accounting=rows,
+        gaps=[g for role, cols in positions.items() for g in find_gaps(role, cols["t_s"])],
+    )
+
+
+def _take_accounting(
+    take: MocapTake, used: dict[str, tuple[str, NDArray[np.bool_]]]
+) -> list[tuple[str, str, str, str, int]]:
+    """``(point, kind, used|skipped, role or reason, samples)`` for every point of a take and what else it holds."""
+    rows: list[tuple[str, str, str, str, int]] = []
+    for name, xyz in take.points.items():
+        valid = np.all(np.isfinite(xyz), axis=1)
+        if name not in used:
+            rows.append((name, take.kind, "skipped", f"no role maps to this {take.kind}", len(xyz)))
+            continue
+        role, ok = used[name]
+        rows.append((name, take.kind, "used", role, int(ok.sum())))
+        if np.any(~valid):
+            rows.append(
+                (name, take.kind, "skipped", "invalid sample (occluded or flagged by the system)", int((~valid).sum()))
+            )
+        if np.any(valid & ~ok):
+            rows.append(
+                (
+                    name,
+                    take.kind,
+                    "skipped",
+                    f"another marker of role {role} is invalid there",
+                    int((valid & ~ok).sum()),
+                )
+            )
+    rows += take.skipped
+    return sorted(rows)

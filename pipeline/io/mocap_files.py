@@ -1,0 +1,515 @@
+"""Motion-capture exports: skeletons (ASF/AMC, BVH) and marker trajectories (C3D, Motive/Nexus CSV).
+
+Each reader gives a :class:`MocapTake`: named points (skeleton segments or markers) sampled at the
+file's rate, already in metres and REP 103 axes (z up), with NaN where a sample is invalid (a marker
+occluded, a residual flagged bad), and an account of everything in the file that no point carries.
+Forward kinematics of the skeletons uses :mod:`scipy.spatial.transform`, vectorized over frames.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from pipeline.errors import PipelineError
+
+__all__ = ["MOCAP_SUFFIXES", "RECORDING_SUFFIXES", "MocapError", "MocapTake", "read_mocap", "to_rep103"]
+
+MOCAP_SUFFIXES = {".amc": "asf/amc", ".bvh": "bvh", ".c3d": "c3d", ".csv": "csv"}
+RECORDING_SUFFIXES = (".mcap", ".bag", ".c3d", ".bvh", ".amc")
+"""What a folder is searched for (CSV files only when named: a folder holds other CSVs too)."""
+INCH = 0.0254
+UP_AXES = ("x", "y", "z")
+
+
+class MocapError(PipelineError, ValueError):
+    """A motion-capture file that cannot be read."""
+
+
+@dataclass
+class MocapTake:
+    """One take of a motion-capture file.
+
+    Attributes
+    ----------
+    source, format : str
+        The file and its format (``asf/amc``, ``bvh``, ``c3d``, ``csv``).
+    rate_hz : float
+        Frame rate, Hz.
+    t_s : ndarray, shape (n,)
+        Frame times from the first frame, s.
+    points : dict of str to ndarray, shape (n, 3)
+        Segment or marker positions in the file's axes, metres (NaN where invalid).
+    kind : str
+        ``segment`` (skeletons: a segment's distal end, or a joint) or ``marker``.
+    units : str
+        What the file's lengths were and how they became metres.
+    skipped : list of (name, kind, "skipped", reason, count)
+        What the file holds that no point carries (analog channels, ...).
+    """
+
+    source: str
+    format: str
+    rate_hz: float
+    t_s: NDArray[np.float64]
+    points: dict[str, NDArray[np.float64]]
+    kind: str
+    units: str
+    up: str = "y"
+    rate_note: str = "from the file"
+    skipped: list[tuple[str, str, str, str, int]] = field(default_factory=list)
+
+
+def to_rep103(xyz: NDArray[np.float64], up: str) -> NDArray[np.float64]:
+    """Positions ``(n, 3)`` with ``up`` (``x``, ``y`` or ``z``) turned into REP 103's z, by a cyclic
+    permutation of the axes (a proper rotation: right-handed stays right-handed)."""
+    order = {"z": [0, 1, 2], "y": [2, 0, 1], "x": [1, 2, 0]}[up]
+    return np.asarray(xyz, dtype=np.float64)[..., order]
+
+
+def read_mocap(path: Path, rate_hz: float | None = None, scale: float | None = None) -> MocapTake:
+    """Read ``path`` by its suffix; ``rate_hz`` (AMC files store none) and ``scale`` (file units to
+    metres) override what the file says."""
+    path = Path(path)
+    kind = MOCAP_SUFFIXES.get(path.suffix.lower())
+    if kind is None:
+        raise MocapError(f"{path}: not a motion-capture export ({', '.join(sorted(MOCAP_SUFFIXES))})")
+    try:
+        text_or_bytes = path.read_bytes()
+    except OSError as exc:
+        raise MocapError(f"{path}: cannot be read ({exc.strerror})") from None
+    if kind == "asf/amc":
+        return read_amc(path, text_or_bytes, rate_hz, scale)
+    if kind == "bvh":
+        return read_bvh(path, text_or_bytes, scale)
+    if kind == "c3d":
+        return read_c3d(path, scale)
+    return read_csv(path, text_or_bytes, scale)
+
+
+def _text(path: Path, data: bytes) -> str:
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        try:
+            return data.decode("latin-1")
+        except UnicodeDecodeError:  # pragma: no cover - latin-1 decodes any bytes
+            raise MocapError(f"{path}: not text") from None
+
+
+def _floats(path: Path, words: list[str], what: str) -> NDArray[np.float64]:
+    try:
+        out = np.asarray([float(w) for w in words], dtype=np.float64)
+    except ValueError:
+        raise MocapError(f"{path}: {what} is not numbers: {' '.join(words)[:60]!r}") from None
+    if not np.all(np.isfinite(out)):
+        raise MocapError(f"{path}: {what} is not finite")
+    return out
+
+
+# ------------------------------------------------------------------------------------------ ASF/AMC
+
+
+@dataclass
+class _Bone:
+    name: str
+    direction: NDArray[np.float64]
+    length: float
+    axis: Rotation
+    dof: tuple[str, ...]
+
+
+def _asf_for(amc: Path) -> Path:
+    """The skeleton of an AMC file: ``<subject>.asf`` beside ``<subject>_<trial>.amc`` (CMU's naming),
+    else the only ``.asf`` in its folder."""
+    subject = amc.parent / (amc.stem.split("_")[0] + ".asf")
+    if subject.is_file():
+        return subject
+    found = sorted(amc.parent.glob("*.asf"))
+    if len(found) == 1:
+        return found[0]
+    raise MocapError(
+        f"{amc}: no skeleton: an AMC file needs its ASF beside it ({subject.name}, or the only .asf in the folder)"
+    )
+
+
+def _parse_asf(path: Path, text: str) -> tuple[dict[str, _Bone], dict[str, list[str]], float, bool, list[str]]:
+    """Bones, children per bone, length unit (``:units length``), angles in degrees, root dof order."""
+    sections = re.split(r"^\s*:", text, flags=re.M)
+    bones: dict[str, _Bone] = {}
+    children: dict[str, list[str]] = {"root": []}
+    length_unit, degrees, root_order = 1.0, True, ["tx", "ty", "tz", "rx", "ry", "rz"]
+    for sec in sections:
+        head, _, body = sec.partition("\n")
+        key = head.split()[0].lower() if head.split() else ""
+        if key == "units":
+            for line in body.splitlines():
+                w = line.split()
+                if len(w) >= 2 and w[0] == "length":
+                    length_unit = float(_floats(path, w[1:2], "the length unit")[0])
+                elif len(w) >= 2 and w[0] == "angle":
+                    degrees = w[1].lower().startswith("deg")
+        elif key == "root":
+            for line in body.splitlines():
+                w = line.split()
+                if w and w[0] == "order":
+                    root_order = [x.lower() for x in w[1:]]
+        elif key == "bonedata":
+            for block in re.findall(r"begin(.*?)end", body, flags=re.S):
+                bones_b = _bone(path, block, degrees)
+                bones[bones_b.name] = bones_b
+        elif key == "hierarchy":
+            for line in body.splitlines():
+                w = line.split()
+                if not w or w[0] in ("begin", "end"):
+                    continue
+                children.setdefault(w[0], []).extend(w[1:])
+    if not bones:
+        raise MocapError(f"{path}: no :bonedata (not an ASF skeleton)")
+    if length_unit <= 0:
+        raise MocapError(f"{path}: the length unit must be positive")
+    return bones, children, length_unit, degrees, root_order
+
+
+def _bone(path: Path, block: str, degrees: bool) -> _Bone:
+    fields: dict[str, list[str]] = {}
+    for line in block.splitlines():
+        w = line.split()
+        if w and w[0] in ("name", "direction", "length", "axis", "dof"):
+            fields[w[0]] = w[1:]
+    if "name" not in fields or "direction" not in fields or "length" not in fields:
+        raise MocapError(f"{path}: a bone lacks its name, direction or length")
+    name = fields["name"][0]
+    direction = _floats(path, fields["direction"][:3], f"the direction of bone {name}")
+    norm = float(np.linalg.norm(direction))
+    length = float(_floats(path, fields["length"][:1], f"the length of bone {name}")[0])
+    ax = fields.get("axis", ["0", "0", "0", "XYZ"])
+    order = ax[3].lower() if len(ax) > 3 else "xyz"
+    if sorted(order) != ["x", "y", "z"]:
+        raise MocapError(f"{path}: bone {name} has axis order {ax[3]!r}")
+    axis = Rotation.from_euler(order, _floats(path, ax[:3], f"the axis of bone {name}"), degrees=degrees)
+    dof = tuple(d.lower() for d in fields.get("dof", []))
+    bad = [d for d in dof if d not in ("rx", "ry", "rz")]
+    if bad:
+        raise MocapError(f"{path}: bone {name} has degrees of freedom {', '.join(bad)}; only rotations are read")
+    return _Bone(name, direction / norm if norm > 0 else direction, length, axis, dof)
+
+
+def _parse_amc(path: Path, text: str, widths: dict[str, int]) -> dict[str, NDArray[np.float64]]:
+    """Per bone ``(n, dof)`` values; frames in file order, each needing every bone that has a dof."""
+    values: dict[str, list[list[str]]] = {b: [] for b in widths}
+    frames = 0
+    for line in text.splitlines():
+        w = line.split()
+        if not w or w[0].startswith(("#", ":")):
+            continue
+        if len(w) == 1 and w[0].isdigit():
+            frames += 1
+            continue
+        if frames == 0:
+            raise MocapError(f"{path}: values before the first frame number")
+        if w[0] in values:
+            values[w[0]].append(w[1:])
+    if frames == 0:
+        raise MocapError(f"{path}: no frames")
+    out = {}
+    for bone, rows in values.items():
+        if len(rows) != frames:
+            raise MocapError(f"{path}: bone {bone} has values in {len(rows)} of {frames} frames (the file is cut?)")
+        if any(len(r) != widths[bone] for r in rows):
+            raise MocapError(f"{path}: bone {bone} needs {widths[bone]} values per frame")
+        flat = _floats(path, [v for r in rows for v in r], f"the values of bone {bone}")
+        out[bone] = flat.reshape(frames, widths[bone])
+    return out
+
+
+def read_amc(path: Path, data: bytes, rate_hz: float | None, scale: float | None) -> MocapTake:
+    """An AMC motion on its ASF skeleton: every segment's distal end (and ``root``), in metres."""
+    asf = _asf_for(path)
+    try:
+        asf_text = _text(asf, asf.read_bytes())
+    except OSError as exc:
+        raise MocapError(f"{asf}: cannot be read ({exc.strerror})") from None
+    bones, children, unit, degrees, root_order = _parse_asf(asf, asf_text)
+    widths = {b.name: len(b.dof) for b in bones.values() if b.dof} | {"root": len(root_order)}
+    motion = _parse_amc(path, _text(path, data), widths)
+    n = len(motion["root"])
+    m = scale if scale is not None else INCH / unit  # CMU: "length 0.45" = 1/0.45 inch
+    root = motion["root"]
+    tcols = [root_order.index(a) for a in ("tx", "ty", "tz")]
+    rcols = [i for i, a in enumerate(root_order) if a.startswith("r")]
+    rot = {"root": Rotation.from_euler("".join(root_order[i][1] for i in rcols), root[:, rcols], degrees=degrees)}
+    pos = {"root": root[:, tcols] * m}
+    stack = ["root"]
+    while stack:
+        parent = stack.pop()
+        for child in children.get(parent, []):
+            if child not in bones:
+                raise MocapError(f"{asf}: the hierarchy names bone {child}, which :bonedata lacks")
+            b = bones[child]
+            if b.dof:
+                local = Rotation.from_euler("".join(d[1] for d in b.dof), motion[child], degrees=degrees)
+            else:
+                local = Rotation.identity(n)
+            rot[child] = rot[parent] * b.axis * local * b.axis.inv()
+            pos[child] = pos[parent] + b.length * m * rot[child].apply(b.direction)
+            stack.append(child)
+    how = f"ASF length unit {unit:g} = 1/{unit:g} inch" if scale is None else f"scale {scale:g} m per unit (the map's)"
+    rate = rate_hz or 120.0
+    note = "the map's rate" if rate_hz else "AMC files store no frame rate: 120 Hz assumed (CMU's); set rate in the map"
+    return MocapTake(str(path), "asf/amc", rate, np.arange(n) / rate, pos, "segment", how, "y", note)
+
+
+# ------------------------------------------------------------------------------------------ BVH
+
+
+def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
+    """A BVH skeleton and motion: every joint's origin and every end site (``<joint>_end``)."""
+    text = _text(path, data)
+    head, sep, motion = text.partition("MOTION")
+    if not sep or "HIERARCHY" not in head:
+        raise MocapError(f"{path}: not a BVH file (HIERARCHY and MOTION sections)")
+    tokens = head.split()
+    joints: list[tuple[str, int, NDArray[np.float64], list[str]]] = []  # name, parent, offset, channels
+    stack: list[int] = []
+    i = tokens.index("HIERARCHY") + 1
+    try:
+        while i < len(tokens):
+            tok = tokens[i]
+            if tok in ("ROOT", "JOINT"):
+                joints.append((tokens[i + 1], stack[-1] if stack else -1, np.zeros(3), []))
+                i += 2
+            elif tok == "End":
+                joints.append((joints[stack[-1]][0] + "_end", stack[-1], np.zeros(3), []))
+                i += 2
+            elif tok == "{":
+                stack.append(len(joints) - 1)
+                i += 1
+            elif tok == "}":
+                stack.pop()
+                i += 1
+            elif tok == "OFFSET":
+                joints[stack[-1]][2][:] = _floats(path, tokens[i + 1 : i + 4], "an OFFSET")
+                i += 4
+            elif tok == "CHANNELS":
+                k = int(tokens[i + 1])
+                joints[stack[-1]][3].extend(tokens[i + 2 : i + 2 + k])
+                i += 2 + k
+            else:
+                raise MocapError(f"{path}: unexpected {tok!r} in the HIERARCHY")
+    except (IndexError, ValueError):
+        raise MocapError(f"{path}: the HIERARCHY is cut or malformed") from None
+    lines = motion.strip().splitlines()
+    frames_m = re.search(r"Frames:\s*(\d+)", motion)
+    dt_m = re.search(r"Frame Time:\s*([0-9.eE+-]+)", motion)
+    if not joints or frames_m is None or dt_m is None:
+        raise MocapError(f"{path}: the MOTION section lacks Frames: or Frame Time:")
+    dt = float(dt_m.group(1))
+    if not (np.isfinite(dt) and dt > 0):
+        raise MocapError(f"{path}: Frame Time must be a positive number of seconds")
+    rows = [ln for ln in lines if ln.strip() and not ln.startswith(("Frames", "Frame Time"))]
+    width = sum(len(j[3]) for j in joints)
+    declared = int(frames_m.group(1))
+    try:
+        values = np.array([[float(v) for v in r.split()] for r in rows], dtype=np.float64)
+    except ValueError:
+        raise MocapError(f"{path}: a frame holds something that is not a number") from None
+    if values.ndim != 2 or values.shape[1] != width or len(values) == 0:
+        raise MocapError(f"{path}: frames must hold {width} values each (the channels of the HIERARCHY)")
+    if len(values) < declared:
+        raise MocapError(f"{path}: {len(values)} frames of the {declared} declared (the file is cut)")
+    m = scale if scale is not None else 0.01  # BVH exports (Motive, MotionBuilder, CMU conversions): cm
+    n, col = len(values), 0
+    rot: list[Rotation] = []
+    pos: dict[str, NDArray[np.float64]] = {}
+    for name, parent, offset, channels in joints:
+        v = values[:, col : col + len(channels)]
+        col += len(channels)
+        trans = np.zeros((n, 3))
+        angles, order = [], ""
+        for k, ch in enumerate(channels):
+            if ch.endswith("position"):
+                trans[:, "XYZ".index(ch[0])] = v[:, k]
+            elif ch.endswith("rotation"):
+                angles.append(v[:, k])
+                order += ch[0].upper()
+        local = Rotation.from_euler(order, np.column_stack(angles), degrees=True) if order else Rotation.identity(n)
+        if parent < 0:
+            pos[name] = (offset + trans) * m
+            rot.append(local)
+        else:
+            pname = joints[parent][0]
+            pos[name] = pos[pname] + rot[parent].apply(offset * m) + trans * m
+            rot.append(rot[parent] * local)
+    if not np.all(np.isfinite(values)):
+        raise MocapError(f"{path}: a frame holds values that are not finite")
+    how = "BVH offsets in cm" if scale is None else f"scale {scale:g} m per unit (the map's)"
+    return MocapTake(str(path), "bvh", 1.0 / dt, np.arange(n) * dt, pos, "segment", how, "y")
+
+
+# ------------------------------------------------------------------------------------------ C3D
+
+
+def read_c3d(path: Path, scale: float | None) -> MocapTake:
+    """C3D marker trajectories (through ``ezc3d``): labels, rate, POINT:UNITS to metres; samples with a
+    negative residual (the C3D mark of an invalid point) become NaN; analog channels are counted."""
+    import ezc3d
+
+    try:
+        c = ezc3d.c3d(str(path))
+    except Exception as exc:  # ezc3d raises plain RuntimeError/IOError for damaged files
+        raise MocapError(
+            f"{path}: not a readable C3D file ({str(exc).splitlines()[0][:80] or type(exc).__name__})"
+        ) from None
+    params = c["parameters"]["POINT"]
+    labels = [str(s).strip() for s in params["LABELS"]["value"]]
+    rate = float(np.asarray(params["RATE"]["value"]).ravel()[0])
+    given = list(params["UNITS"]["value"]) if "UNITS" in params else []
+    units = str(given[0]).strip().lower() if given else "mm"
+    factor = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": INCH}.get(units)
+    if scale is None and factor is None:
+        raise MocapError(f"{path}: POINT:UNITS is {units!r}; give scale (metres per unit) in the map")
+    m = scale if scale is not None else factor
+    pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, markers, frames)
+    meta = c["data"].get("meta_points", {})
+    residual = np.asarray(meta.get("residuals", np.zeros((1, pts.shape[1], pts.shape[2]))), dtype=np.float64)
+    if not (np.isfinite(rate) and rate > 0) or pts.shape[1] != len(labels):
+        raise MocapError(f"{path}: POINT:RATE or POINT:LABELS do not match the data")
+    n = pts.shape[2]
+    declared = _c3d_declared_frames(path)
+    if declared is not None and n < declared:
+        raise MocapError(f"{path}: {n} frames of the {declared} its header declares (the file is cut)")
+    points = {}
+    for k, label in enumerate(labels):
+        xyz = pts[:3, k, :].T * m
+        bad = (residual[0, k, :] < 0) | ~np.all(np.isfinite(xyz), axis=1)
+        xyz[bad] = np.nan
+        points[label] = xyz
+    skipped = []
+    analogs = np.asarray(c["data"].get("analogs", np.zeros((1, 0, 0))))
+    if analogs.size:
+        a_labels = [str(s).strip() for s in c["parameters"].get("ANALOG", {}).get("LABELS", {}).get("value", [])]
+        for k in range(analogs.shape[1]):
+            name = a_labels[k] if k < len(a_labels) else f"analog {k}"
+            skipped.append((name, "c3d analog", "skipped", "analog channels carry no positions", int(analogs.shape[2])))
+    how = (
+        (f"POINT:UNITS {units}" if given else "no POINT:UNITS: mm assumed")
+        if scale is None
+        else f"scale {scale:g} m per unit (the map's)"
+    )
+    return MocapTake(str(path), "c3d", rate, np.arange(n) / rate, points, "marker", how, "z", skipped=skipped)
+
+
+def _c3d_declared_frames(path: Path) -> int | None:
+    """Frames the C3D header declares (first and last frame, 16-bit words 4-5), in the byte order its
+    parameter section's processor type gives; None where they cannot say (more than 65535 frames)."""
+    with open(path, "rb") as f:
+        head = f.read(512)
+        if len(head) < 12:
+            return None
+        f.seek(max(0, head[0] - 1) * 512)
+        param = f.read(4)
+    order = ">" if len(param) == 4 and param[3] == 86 else "<"  # 86: MIPS (big-endian); 84 Intel, 85 DEC
+    first, last = np.frombuffer(head[6:10], dtype=f"{order}u2")
+    if last >= 65535 or last < first:
+        return None
+    return int(last) - int(first) + 1
+
+
+# ------------------------------------------------------------------------------------------ CSV
+
+
+def read_csv(path: Path, data: bytes, scale: float | None) -> MocapTake:
+    """A marker-trajectory CSV export: OptiTrack Motive (header rows with ``Frame,Time (Seconds)``, marker
+    names on a ``Name`` row, ``X,Y,Z`` columns, length units in the first row) or Vicon Nexus
+    (``Trajectories`` / rate / marker row / ``Frame,Sub Frame,X,Y,Z,...`` / units row, mm)."""
+    import io
+
+    import pandas as pd
+
+    text = _text(path, data)
+    lines = text.splitlines()
+    if not lines:
+        raise MocapError(f"{path}: empty")
+    if lines[0].startswith("Format Version") or "Take Name" in lines[0]:
+        return _motive(path, lines, scale, pd, io)
+    if lines[0].strip().lower().startswith("trajectories"):
+        return _nexus(path, lines, scale, pd, io)
+    raise MocapError(f"{path}: not a Motive or Nexus trajectory CSV (its first line names neither)")
+
+
+def _xyz_columns(path: Path, names: list[str], axes: list[str]) -> dict[str, list[int]]:
+    """Marker name -> its X, Y, Z column indices, from a marker row and an axis row."""
+    cols: dict[str, list[int]] = {}
+    current = ""
+    for k, (name, axis) in enumerate(zip(names, axes, strict=False)):
+        current = name.strip() or current
+        if axis.strip().upper() in ("X", "Y", "Z") and current:
+            cols.setdefault(current, []).append(k)
+    bad = [n for n, c in cols.items() if len(c) != 3]
+    if not cols or bad:
+        raise MocapError(f"{path}: no X, Y, Z columns per marker" + (f" ({bad[0]})" if bad else ""))
+    return cols
+
+
+def _table(path: Path, body: list[str], pd: object, io: object) -> NDArray[np.float64]:
+    frame = pd.read_csv(io.StringIO("\n".join(body)), header=None, skip_blank_lines=True)  # type: ignore[attr-defined]
+    values = frame.apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64)  # type: ignore[attr-defined]
+    if values.size == 0:
+        raise MocapError(f"{path}: no frames")
+    return values
+
+
+def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: object) -> MocapTake:
+    first = lines[0].split(",")
+    info = {first[k].strip(): first[k + 1].strip() for k in range(0, len(first) - 1, 2)}
+    header = next((k for k, ln in enumerate(lines) if ln.startswith("Frame,")), None)
+    name_row = next((k for k, ln in enumerate(lines[:header]) if ln.startswith(",Name,")), None)
+    if header is None or name_row is None:
+        raise MocapError(f"{path}: a Motive export needs a Name row and a Frame,Time header row")
+    names, axes = lines[name_row].split(","), lines[header].split(",")
+    cols = _xyz_columns(path, names, axes)
+    values = _table(path, lines[header + 1 :], pd, io)
+    units = info.get("Length Units", "Meters").lower()
+    factor = {"meters": 1.0, "centimeters": 1e-2, "millimeters": 1e-3}.get(units)
+    if scale is None and factor is None:
+        raise MocapError(f"{path}: Length Units {units!r}; give scale (metres per unit) in the map")
+    m = scale if scale is not None else float(factor)  # type: ignore[arg-type]
+    t = values[:, 1]
+    rate = float(info.get("Export Frame Rate", "nan") or "nan")
+    if not np.isfinite(rate) or rate <= 0:
+        rate = 1.0 / float(np.median(np.diff(t)))
+    points = {name: values[:, c] * m for name, c in cols.items()}
+    how = f"Length Units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
+    return MocapTake(str(path), "csv", rate, t - t[0], points, "marker", how, "y")
+
+
+def _nexus(path: Path, lines: list[str], scale: float | None, pd: object, io: object) -> MocapTake:
+    try:
+        rate = float(lines[1].split(",")[0])
+        names, axes, units_row = lines[2].split(","), lines[3].split(","), lines[4].split(",")
+    except (IndexError, ValueError):
+        raise MocapError(f"{path}: a Nexus export needs the rate, marker, axis and units rows") from None
+    if not (np.isfinite(rate) and rate > 0):
+        raise MocapError(f"{path}: the frame rate must be positive")
+    cols = _xyz_columns(path, [n.split(":")[-1] for n in names], axes)
+    body = []
+    for ln in lines[5:]:
+        if not ln.strip():
+            break  # the next section (e.g. Model Outputs) follows a blank line
+        body.append(ln)
+    values = _table(path, body, pd, io)
+    units = next((u.strip() for u in units_row if u.strip()), "mm")
+    factor = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(units)
+    if scale is None and factor is None:
+        raise MocapError(f"{path}: units {units!r}; give scale (metres per unit) in the map")
+    m = scale if scale is not None else float(factor)  # type: ignore[arg-type]
+    frames = values[:, 0]
+    points = {name: values[:, c] * m for name, c in cols.items()}
+    how = f"units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
+    return MocapTake(str(path), "csv", rate, (frames - frames[0]) / rate, points, "marker", how, "z")

@@ -1,0 +1,272 @@
+"""Motion-capture exports: CMU ASF/AMC pitches, BVH, C3D (written with ezc3d) and Motive/Nexus CSV."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.io.mocap_files import MocapError, read_mocap, to_rep103
+from pipeline.io.topic_map import TopicMap, TopicMapError
+from pipeline.io.tracks import TrackError, read_recording
+
+REPO = Path(__file__).resolve().parents[2]
+CMU = REPO.parent / "shared" / "data" / "external" / "mocap" / "cmu-124"
+needs_cmu = pytest.mark.skipif(not (CMU / "124.asf").is_file(), reason="../shared/data/external/mocap/cmu-124 absent")
+
+
+def test_up_axis_is_a_proper_rotation():
+    e = np.eye(3)
+    for up in ("x", "y", "z"):
+        r = to_rep103(e, up)  # rows: where the file's x, y, z axes go
+        assert np.isclose(np.linalg.det(r), 1.0)
+        assert np.allclose(r["xyz".index(up)], [0, 0, 1])  # the file's up is z
+
+
+@needs_cmu
+def test_cmu_pitches_read_straight_from_asf_amc(tmp_path):
+    take = read_mocap(CMU / "124_01.amc")
+    bones = (CMU / "124.asf").read_text().count("begin") - 1  # the :hierarchy block has one too
+    assert len(take.points) == bones + 1 and take.rate_hz == 120.0 and len(take.t_s) == 643
+    assert "1/0.45 inch" in take.units and "120 Hz assumed" in take.rate_note
+    # a standing person: head about 1.5 m above the feet, z up once turned into REP 103
+    head, toes = to_rep103(take.points["head"], "y"), to_rep103(take.points["rtoes"], "y")
+    assert 1.3 < np.median(head[:, 2] - toes[:, 2]) < 1.9
+    assert len(read_mocap(CMU / "124_02.amc").t_s) == 1319
+
+
+@needs_cmu
+def test_cmu_pitches_segment_at_the_wrists_peak_speed(tmp_path):
+    from pipeline.ingest import run as ingest_run
+    from pipeline.segment import SegmentOptions
+    from pipeline.segment import run as segment_run
+
+    topic_map = TopicMap.from_dict({"up": "y", "hand": {"segment": "rwrist"}})
+    done, _ = ingest_run([CMU / "124_01.amc", CMU / "124_02.amc"], topic_map, tmp_path / "ing")
+    acc = {(r.recording_id, a[0], a[2]) for r in done for a in r.accounting}
+    assert ("124_01", "rwrist", "used") in acc and ("124_01", "head", "skipped") in acc
+    demos, report = segment_run(tmp_path / "ing", tmp_path / "demos", SegmentOptions(basket_height=1.0))
+    per = [s.split("#")[0] for s in demos.sources]
+    assert sum("124_01" in s for s in per) == 1 and sum("124_02" in s for s in per) == 2
+    for rec in done:
+        cols = rec.positions["hand"]
+        speed = np.linalg.norm(np.gradient(cols["position"], cols["t_s"], axis=0), axis=1)
+        for th in (th for th in report.throws if th.recording == rec.recording_id):
+            inside = (cols["t_s"] >= th.start) & (cols["t_s"] <= th.end)
+            peak = cols["t_s"][inside][np.argmax(speed[inside])]
+            assert abs(th.release - peak) < 0.05, (rec.recording_id, th.release, peak)
+    text = (tmp_path / "demos" / "report.md").read_text()
+    assert text.count("| 124_01 |") == 1 and text.count("| 124_02 |") == 2
+
+
+BVH = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0.0 100.0 0.0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT RightArm
+  {
+    OFFSET 20.0 50.0 0.0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT RightHand
+    {
+      OFFSET 30.0 0.0 0.0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 10.0 0.0 0.0
+      }
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.008333
+0 0 0 0 0 0 0 0 0 0 0 0
+5 0 0 0 0 0 90 0 0 0 0 0
+0 0 0 0 0 0 0 0 0 0 0 90
+"""
+
+
+def test_bvh_forward_kinematics_in_metres(tmp_path):
+    path = tmp_path / "arm.bvh"
+    path.write_text(BVH)
+    take = read_mocap(path)
+    assert set(take.points) == {"Hips", "RightArm", "RightHand", "RightHand_end"}
+    assert take.rate_hz == pytest.approx(120.0, rel=1e-3)
+    hand = take.points["RightHand"]
+    assert np.allclose(hand[0], [0.5, 1.5, 0.0])  # cm offsets: (0,100,0) + (20,50,0) + (30,0,0)
+    assert np.allclose(hand[1], [0.25, 1.8, 0.0])  # root moved 5 cm, the arm turned 90 deg about z
+    assert np.allclose(take.points["RightHand_end"][2], [0.5, 1.5, -0.1])  # the hand turned 90 deg about y
+    cut = tmp_path / "cut.bvh"
+    cut.write_text(BVH[: BVH.index("5 0 0")])
+    with pytest.raises(MocapError, match=r"cut\.bvh: 1 frames of the 3 declared"):
+        read_mocap(cut)
+    bad = tmp_path / "bad.bvh"
+    bad.write_text(BVH.replace("OFFSET 30.0", "OFFSET thirty"))
+    with pytest.raises(MocapError, match=r"bad\.bvh: "):
+        read_mocap(bad)
+
+
+def _c3d(path: Path, n: int = 200, rate: float = 100.0, units: str | None = "mm") -> np.ndarray:
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("LWRA", "RWRA", "RWRB", "BALL")
+    if units:
+        c["parameters"]["POINT"]["UNITS"]["value"] = [units]
+    t = np.arange(n) / rate
+    xyz = np.zeros((3, 4, n))
+    xyz[0] = 1000.0 * t  # 1 m/s along x, in mm
+    xyz[1, 2] = 40.0  # RWRB 40 mm beside RWRA
+    xyz[2] = 1200.0
+    pts = np.ones((4, 4, n))
+    pts[:3] = xyz
+    residual = np.zeros((1, 4, n))
+    residual[0, 1, 50:60] = -1.0  # RWRA occluded for 10 frames
+    c["data"]["points"] = pts
+    c["data"]["meta_points"] = {"residuals": residual, "camera_masks": np.zeros((7, 4, n), dtype=bool)}
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [1000.0]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ("Fz",)
+    c["data"]["analogs"] = np.zeros((1, 1, n * 10))
+    c.write(str(path))
+    return xyz
+
+
+def test_c3d_written_with_ezc3d(tmp_path):
+    path = tmp_path / "trial.c3d"
+    _c3d(path)
+    take = read_mocap(path)
+    assert sorted(take.points) == ["BALL", "LWRA", "RWRA", "RWRB"] and take.rate_hz == 100.0
+    assert take.units == "POINT:UNITS mm" and take.up == "z"
+    assert np.allclose(take.points["RWRA"][10], [0.1, 0.0, 1.2])  # mm -> m
+    assert np.isnan(take.points["RWRA"][50:60]).all()  # a negative residual is a gap, never a position
+    topic_map = TopicMap.from_dict({"hand": {"markers": ["RWRA", "RWRB"]}, "ball": {"marker": "BALL"}})
+    rec = read_recording(path, topic_map, "trial")
+    hand = rec.positions["hand"]
+    assert len(hand["t_s"]) == 190 and np.allclose(hand["position"][:, 1], 0.02)  # the rigid body's mean
+    assert rec.gaps and rec.gaps[0][0] == "hand"
+    rows = {(a[0], a[2], a[3]): a[4] for a in rec.accounting}
+    assert rows[("RWRA", "skipped", "invalid sample (occluded or flagged by the system)")] == 10
+    assert rows[("RWRB", "skipped", "another marker of role hand is invalid there")] == 10
+    assert rows[("LWRA", "skipped", "no role maps to this marker")] == 200
+    assert rows[("Fz", "skipped", "analog channels carry no positions")] == 2000
+    assert rec.messages_read == 4 * 200 + 2000  # every sample is used or counted as skipped
+
+
+def test_c3d_defects_are_one_line_errors(tmp_path):
+    path = tmp_path / "trial.c3d"
+    _c3d(path)
+    data = path.read_bytes()
+    bad = tmp_path / "garbage.c3d"
+    bad.write_bytes(b"\x00\x01not a c3d" * 40)
+    with pytest.raises(MocapError, match=r"garbage\.c3d: "):
+        read_mocap(bad)
+    cut = tmp_path / "cut.c3d"
+    cut.write_bytes(data[: len(data) // 2])  # ezc3d reads what is there; the header says how much there was
+    with pytest.raises(MocapError, match=r"cut\.c3d: \d+ frames of the 200 its header declares \(the file is cut\)"):
+        read_mocap(cut)
+
+
+MOTIVE = """Format Version,1.23,Take Name,Take 2026-12-15,Capture Frame Rate,120.000000,Export Frame Rate,120.000000,Rotation Type,Quaternion,Length Units,Millimeters,Coordinate Space,Global
+,
+,Type,Marker,Marker,Marker,Marker,Marker,Marker
+,Name,Thrower:RWrist,Thrower:RWrist,Thrower:RWrist,Ball,Ball,Ball
+,ID,1,1,1,2,2,2
+,,Position,Position,Position,Position,Position,Position
+Frame,Time (Seconds),X,Y,Z,X,Y,Z
+0,0.000000,100.0,1200.0,-50.0,110.0,1250.0,-50.0
+1,0.008333,110.0,1200.0,-50.0,,,
+2,0.016667,120.0,1200.0,-50.0,130.0,1250.0,-50.0
+"""
+
+NEXUS = """Trajectories
+250
+,,Subject:RWRA,,,Subject:RWRB,,
+Frame,Sub Frame,X,Y,Z,X,Y,Z
+,,mm,mm,mm,mm,mm,mm
+1,0,100,200,1300,140,200,1300
+2,0,104,200,1300,,,
+3,0,108,200,1300,148,200,1300
+
+Model Outputs
+"""
+
+
+def test_motive_and_nexus_csv(tmp_path):
+    m = tmp_path / "motive.csv"
+    m.write_text(MOTIVE)
+    take = read_mocap(m)
+    assert sorted(take.points) == ["Ball", "Thrower:RWrist"] and take.rate_hz == 120.0 and take.up == "y"
+    assert np.allclose(take.points["Thrower:RWrist"][1], [0.11, 1.2, -0.05])
+    assert np.isnan(take.points["Ball"][1]).all()
+    n = tmp_path / "nexus.csv"
+    n.write_text(NEXUS)
+    take = read_mocap(n)
+    assert sorted(take.points) == ["RWRA", "RWRB"] and take.rate_hz == 250.0 and take.up == "z"
+    assert np.allclose(take.t_s, [0, 0.004, 0.008]) and np.allclose(take.points["RWRA"][2], [0.108, 0.2, 1.3])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b,c\n1,2,3\n")
+    with pytest.raises(MocapError, match=r"bad\.csv: not a Motive or Nexus trajectory CSV"):
+        read_mocap(bad)
+    cut = tmp_path / "cut.csv"
+    cut.write_text(NEXUS.splitlines()[0] + "\n")
+    with pytest.raises(MocapError, match=r"cut\.csv: "):
+        read_mocap(cut)
+
+
+def test_maps_for_mocap_exports(tmp_path):
+    path = tmp_path / "arm.bvh"
+    path.write_text(BVH)
+    with pytest.raises(TrackError, match=r"arm\.bvh: a motion-capture export: map its roles to markers or segments"):
+        read_recording(path, TopicMap.from_dict({"hand": {"topic": "/hand"}}))
+    with pytest.raises(TrackError, match=r"arm\.bvh: role hand names segment 'RightWrist', which the file lacks"):
+        read_recording(path, TopicMap.from_dict({"hand": {"segment": "RightWrist"}}))
+    rec = read_recording(path, TopicMap.from_dict({"up": "y", "hand": {"segment": "RightHand"}}))
+    assert np.allclose(rec.positions["hand"]["position"][0], [0.0, 0.5, 1.5])  # y up turned into z up
+    with pytest.raises(TopicMapError, match="names its source twice"):
+        TopicMap.from_dict({"hand": {"segment": "a", "marker": "b"}})
+    with pytest.raises(TopicMapError, match='up must be "x", "y" or "z"'):
+        TopicMap.from_dict({"up": "-y", "hand": {"segment": "a"}})
+    with pytest.raises(TopicMapError, match="rate must be a positive number"):
+        TopicMap.from_dict({"rate": 0, "hand": {"segment": "a"}})
+
+
+@needs_cmu
+def test_cli_inspect_proposes_a_map_that_ingests_and_segments(tmp_path):
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    run = CliRunner().invoke
+    res = run(cli, ["inspect", str(CMU / "124_01.amc"), "--write-map", str(tmp_path / "map.toml")])
+    assert res.exit_code == 0, res.output
+    assert "format asf/amc, 643 frames at 120 Hz" in res.output and "segment rwrist" in res.output
+    text = (tmp_path / "map.toml").read_text()
+    assert 'up = "y"' in text and '[hand]\nsegment = "rhand"' in text
+    res = run(cli, ["ingest", str(CMU), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "ing")])
+    assert res.exit_code == 0 and "2 recording(s)" in res.output, res.output
+    res = run(cli, ["segment", str(tmp_path / "ing"), "--out", str(tmp_path / "d"), "--basket-height", "1.0"])
+    assert res.exit_code == 0 and "wrote 3 throws" in res.output, res.output
+
+
+@needs_cmu
+def test_a_cut_amc_is_refused_naming_it(tmp_path):
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    (tmp_path / "124.asf").write_bytes((CMU / "124.asf").read_bytes())
+    data = (CMU / "124_01.amc").read_bytes()
+    (tmp_path / "124_01.amc").write_bytes(data[: len(data) // 2])
+    (tmp_path / "map.toml").write_text('[hand]\nsegment = "rwrist"\n')
+    res = CliRunner().invoke(
+        cli, ["ingest", str(tmp_path / "124_01.amc"), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "o")]
+    )
+    assert res.exit_code == 1 and "124_01.amc: bone" in res.output and "the file is cut" in res.output, res.output
+    assert "Traceback" not in res.output and not (tmp_path / "o").exists()
+    (tmp_path / "124_01.amc").write_bytes(data)
+    (tmp_path / "124.asf").write_bytes(b":bonedata\n")  # a skeleton with no bones
+    res = CliRunner().invoke(cli, ["inspect", str(tmp_path / "124_01.amc")])
+    assert res.exit_code == 1 and "124.asf: no :bonedata" in res.output, res.output
