@@ -28,6 +28,11 @@ demo: $(STAMP)
 	$(BIN)/pipeline retarget $(OUT)/designed --out $(OUT)/designed_joint
 	$(BIN)/pipeline build $(OUT)/designed_joint --out $(OUT)/joint_library
 	$(BIN)/pipeline synthesize $(OUT)/joint_library --goal 3.1,1.25 --out $(OUT)/joint_throw_3.1_1.25.mcap
+	$(BIN)/pipeline inspect recordings/robot/session_00.mcap
+	$(BIN)/pipeline ingest recordings/robot/*.mcap --map recordings/robot/topic_map.toml --out $(OUT)/robot_ingested
+	$(BIN)/pipeline segment $(OUT)/robot_ingested --out $(OUT)/robot_demos
+	$(BIN)/pipeline build $(OUT)/robot_demos --out $(OUT)/robot_library
+	$(BIN)/pipeline synthesize $(OUT)/robot_library --goal 3.1,1.25 --out $(OUT)/robot_throw_3.1_1.25.mcap
 	$(BIN)/pipeline replay recordings/sim/session_00.mcap --map recordings/sim/topic_map.toml --throws $(OUT)/demos --out $(OUT)/recording.rrd
 	$(BIN)/pipeline replay $(OUT)/joint_throw_3.1_1.25.mcap --out $(OUT)/joint_throw.rrd
 	$(BIN)/pipeline report $(OUT)/demos --benchmark reports/ude2007 --out $(OUT)/report
@@ -37,7 +42,8 @@ demo: $(STAMP)
 	@echo "  recording.rrd            session_00 in 3-D (rerun $(OUT)/recording.rrd)"
 	@echo "  joint_throw.rrd          a synthesized joint-space throw with the arm (rerun $(OUT)/joint_throw.rrd)"
 	@echo "  throw_3.1_1.25.mcap      synthesized from the recordings (opens in Foxglove)"
-	@echo "  ingested/, demos/, library/, designed_joint/ with their report.md"
+	@echo "  robot_throw_3.1_1.25.mcap joint-space throw built from the robot's own joint log (recordings/robot)"
+	@echo "  ingested/, demos/, library/, designed_joint/, robot_demos/ with their report.md"
 
 test: $(STAMP) browser
 	$(BIN)/python -m pytest -q

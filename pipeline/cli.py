@@ -143,7 +143,16 @@ def cli() -> None:
 @click.option(
     "--misses", type=NON_NEGATIVE_COUNT, default=0, show_default=True, help="Throws per file that miss the basket."
 )
-@click.option("--format", "formats", type=click.Choice(["mcap", "bag", "both"]), default="both", show_default=True)
+@click.option(
+    "--format",
+    "formats",
+    type=click.Choice(["mcap", "bag", "both", "robot", "c3d", "csv"]),
+    default="both",
+    show_default=True,
+    help="mcap/bag/both: mocap on /tf; robot: the shipped arm's own JointState log (500 Hz by --rate) with the "
+    "ball, the basket and the gripper opening, as an MCAP with its URDF and map (no marker noise or gaps); c3d: "
+    "a C3D per session (ezc3d); csv: a Motive-style CSV export per session.",
+)
 @click.option(
     "--bag-files", type=NON_NEGATIVE_COUNT, help="Write ROS 1 bags of the first N sessions only [default: all]."
 )
@@ -188,13 +197,22 @@ def simulate(
         return
     from pipeline.core.session import SessionOptions
 
+    robot = formats == "robot"
     options = SessionOptions(
         rate_hz=rate,
-        noise_m=noise_mm / 1000,
-        gaps=gaps,
+        noise_m=0.0 if robot else noise_mm / 1000,
+        gaps=0 if robot else gaps,
         misses=tuple(range(1, 1 + 2 * misses, 2)),
         ball_down=ball_down,
     )
+    if robot:
+        paths = stage.simulate_robot_recordings(spacing, out, throws_per_file, options, seed, force=force)
+        click.echo(f"wrote {len(paths)} robot recording(s), the arm's URDF, topic_map.toml and truth.json to {out}")
+        return
+    if formats in ("c3d", "csv"):
+        paths = stage.simulate_exports(spacing, out, formats, throws_per_file, options, seed, force=force)
+        click.echo(f"wrote {len(paths)} {formats.upper()} export(s), topic_map.toml and truth.json to {out}")
+        return
     fmt = ("mcap", "bag") if formats == "both" else (formats,)
     paths = stage.simulate_recordings(
         spacing, out, throws_per_file, options, fmt, seed, bag_files=bag_files, force=force
@@ -237,6 +255,8 @@ def simulate(
 )
 @click.option("--smooth", type=POSITIVE, default=0.1, show_default=True,
               help="Savitzky-Golay window for the examples' hand positions and velocities, s.")  # fmt: skip
+@click.option("--joint-smooth", type=POSITIVE, default=0.01, show_default=True,
+              help="Savitzky-Golay window for a robot's own joint log (a map with [robot]), s.")  # fmt: skip
 def segment(
     ingested: Path,
     out: Path,
@@ -254,6 +274,7 @@ def segment(
     base: str | None,
     goals_table: Path | None,
     smooth: float,
+    joint_smooth: float,
     force: bool,
 ) -> None:
     """Cut throws out of ingested continuous recordings -> demonstrations (Parquet) + report.md.
@@ -282,6 +303,7 @@ def segment(
         base_xy=_xy(base),
         goals_table=goals_table,
         smooth_s=smooth,
+        joint_smooth_s=joint_smooth,
     )
     demos, report = stage.run(ingested, out, options, force)
     click.echo(

@@ -18,6 +18,7 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
+from pipeline.domain.space import RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
 from pipeline.io.mocap_files import RECORDING_SUFFIXES
@@ -42,8 +43,9 @@ def _lists(a: NDArray[np.float64] | None, n: int, width: int) -> pa.Array:
     )
 
 
-def write_ingested(out: Path, recs: list[IngestedRecording]) -> Path:
-    """Write the tables of ``schemas/ingested.json`` for ``recs`` into folder ``out`` (atomically)."""
+def write_ingested(out: Path, recs: list[IngestedRecording], robot: RobotSpec | None = None) -> Path:
+    """Write the tables of ``schemas/ingested.json`` for ``recs`` into folder ``out`` (atomically), with
+    ``robot.json`` for a robot's own joint log."""
     recordings = make_table(
         SCHEMA,
         "recordings",
@@ -107,8 +109,34 @@ def write_ingested(out: Path, recs: list[IngestedRecording]) -> Path:
         ),
         "gaps": make_table(SCHEMA, "gaps", columns_of(gaps, ["recording_id", "role", "start_s", "end_s", "missing"])),
     }
-    report = ingest_report(recs)
-    return write_dataset(out, SCHEMA, tables, {"report.md": report})
+    extra = {"report.md": ingest_report(recs)}
+    if robot is not None:
+        extra["robot.json"] = json.dumps(robot.to_dict(), indent=2)
+    return write_dataset(out, SCHEMA, tables, extra)
+
+
+def robot_of(topic_map: TopicMap, recs: list[IngestedRecording]) -> RobotSpec | None:
+    """The map's ``[robot]`` as a spec, checked against every recording's joints (they must name all of
+    the arm's joints)."""
+    if topic_map.robot is None:
+        return None
+    r = topic_map.robot
+    try:
+        spec = RobotSpec.from_urdf_file(r.urdf, r.ee_frame, r.base, r.yaw, r.inverted)
+        names = spec.arm(str(r.urdf)).joint_names
+    except (SpaceError, PipelineError) as exc:
+        raise IngestError(str(exc)) from exc
+    for rec in recs:
+        if not rec.joints or not rec.joints["names"]:
+            raise IngestError(f"{rec.source}: no joint states on the [joints] topic; the [robot] needs them")
+        have = set(rec.joints["names"][0])
+        missing = [n for n in names if n not in have]
+        if missing:
+            raise IngestError(
+                f"{rec.source}: the joint states lack joint(s) {', '.join(missing[:4])} of {r.urdf.name} "
+                f"(they name {', '.join(sorted(have)[:6])}{', ...' if len(have) > 6 else ''})"
+            )
+    return spec
 
 
 def ingest_report(recs: list[IngestedRecording]) -> str:
@@ -185,7 +213,8 @@ def run(
     map_path: Path | None = None,
 ) -> tuple[list[IngestedRecording], list[str]]:
     """Ingest every recording (in parallel across cores) and write one folder; returns (done, errors)."""
-    check_output(out, "ingested", [*inputs, *([map_path] if map_path else [])], force)
+    urdf = [topic_map.robot.urdf] if topic_map.robot is not None else []
+    check_output(out, "ingested", [*inputs, *([map_path] if map_path else []), *urdf], force)
     paths = collect_inputs(inputs)
     ids = _unique_ids(paths)
     jobs = [(p, topic_map.to_dict(), rid, keep_going) for p, rid in zip(paths, ids, strict=True)]
@@ -201,5 +230,5 @@ def run(
         raise IngestError(errors[0] + (f" (and {len(errors) - 1} more failed)" if len(errors) > 1 else ""))
     if not done:
         raise IngestError(f"no recording could be ingested: {errors[0] if errors else 'no inputs'}")
-    write_ingested(out, done)
+    write_ingested(out, done, robot_of(topic_map, done))
     return done, errors

@@ -149,6 +149,12 @@ def inspect_take(path: Path) -> dict[str, Any]:
     }
 
 
+def _name_rank(name: str, words: tuple[str, ...]) -> tuple[bool, int, str]:
+    """Right side first, then the earliest of ``words`` the name holds."""
+    low = name.lower()
+    return (not (low.startswith("r") or "right" in low), next(k for k, w in enumerate(words) if w in low), name)
+
+
 def _suggest_take_map(summary: dict[str, Any]) -> str:
     """A starting map for a motion-capture export: a role for the point whose name says what it is
     (the right side first), every other point as a commented alternative."""
@@ -165,8 +171,7 @@ def _suggest_take_map(summary: dict[str, Any]) -> str:
     taken: set[str] = set()
     for role, words in ROLE_WORDS.items():
         hits = [n for n in names if n not in taken and any(w in n.lower() for w in words)]
-        hits.sort(key=lambda n, ws=words: (not (n.lower().startswith("r") or "right" in n.lower()),
-                                           next(k for k, w in enumerate(ws) if w in n.lower()), n))  # fmt: skip
+        hits.sort(key=lambda n: _name_rank(n, words))
         if hits:
             taken.add(hits[0])
             lines += [f"[{role}]", f'{kind} = "{hits[0]}"', ""]
@@ -244,6 +249,16 @@ def suggest_map(summary: dict[str, Any]) -> str:
             head = "[joints]" if "[joints]" not in lines else "# [joints]"
             info = f"JointState, {t['rate_hz']:.0f} Hz, {t['count']} messages"
             lines += [f"# -- {t['topic']} ({info})", head, f'topic = "{t["topic"]}"', ""]
+    if "[joints]" in lines:
+        lines += [
+            "# A robot's own log: with its [robot] the hand is the joints' forward kinematics ([hand] not needed)",
+            "# [robot]",
+            '# urdf = "arm.urdf"          # relative to this map',
+            '# ee_frame = "tool0"         # the frame that holds the ball',
+            "# base = [0.0, 0.0, 0.0]     # where the base sits in world_frame, m",
+            "# yaw = 0.0                  # its heading about z, rad",
+            "",
+        ]
     return "\n".join(lines) + "\n"
 
 

@@ -84,6 +84,11 @@ class SetReport:
         d = summary.get(self.library.manifest.default_method)
         if d is None:
             return line
+        if d["examples"] == d["refused"]:
+            return line + (
+                f", leave-one-out ({self.loo_mode}) {d['method']}: every held-out example lies outside the others' "
+                "support (too few examples to cross-validate)"
+            )
         if self.is_throw:
             return line + (
                 f", leave-one-out ({self.loo_mode}) {d['method']}: landing error mean "

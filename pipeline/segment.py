@@ -21,6 +21,7 @@ from pipeline.core import ballistics
 from pipeline.core import segmentation as seg
 from pipeline.core.fit import state_at
 from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.space import MovementSpace, RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output, fill_dir
 from pipeline.io.tables import make_table, read_dataset
@@ -106,6 +107,8 @@ class SegmentOptions:
     margin_s: rest kept on each side of a throw.
     smooth_s: Savitzky–Golay window for the examples' hand positions and velocities.
     detect_smooth_s: longer window for the speed that finds movements (rest must read as rest).
+    joint_smooth_s: Savitzky–Golay window for a robot's own joint log (encoders are precise: a long
+        window would only bend the hand path that the joints' forward kinematics makes).
     max_gap_s: longest occlusion gap bridged inside a throw; longer ones reject the throw.
     release_distance: ball-hand distance (m) that marks "the ball has left", before refinement.
     basket_height: basket-opening height (m) when no target is tracked.
@@ -127,6 +130,7 @@ class SegmentOptions:
     margin_s: float = 0.05
     smooth_s: float = 0.1
     detect_smooth_s: float = 0.1
+    joint_smooth_s: float = 0.01
     max_gap_s: float = 0.15
     release_distance: float = 0.02
     basket_height: float | None = None
@@ -155,6 +159,8 @@ class _Throw:
     miss: float
     release_state: tuple[NDArray[np.float64], NDArray[np.float64]] | None
     notes: list[str] = field(default_factory=list)
+    joints: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    """A robot's own log: the joints and their velocities at ``t`` (rad, rad/s)."""
 
 
 @dataclass
@@ -247,6 +253,37 @@ class SegmentReport:
             ]
             lines += [f"| {r} | {a:.3f} | {b:.3f} |" for r, a, b in self.gaps]
         return "\n".join(lines) + "\n"
+
+
+def read_robot(ingested: Path) -> RobotSpec | None:
+    """The robot of an ingested robot joint log (``robot.json``), or None."""
+    path = Path(ingested) / "robot.json"
+    if not path.is_file():
+        return None
+    try:
+        return RobotSpec.from_dict(json.loads(path.read_text(encoding="utf-8")), str(path))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError) as exc:
+        raise SegmentError(f"{path}: not a robot description ({str(exc)[:60]})") from None
+    except SpaceError as exc:
+        raise SegmentError(str(exc)) from None
+
+
+def _joint_track(joints: Any, rid: str, names: list[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Times ``(n,)`` and the arm's joints ``(n, J)`` (in ``names`` order) of one recording's joint states."""
+    sel = joints[joints["recording_id"] == rid]
+    t = np.asarray(sel["t_s"], dtype=np.float64)
+    rows = sel["names"].tolist()
+    pos = sel["position"].tolist()
+    if not rows:
+        return t, np.zeros((0, len(names)))
+    first = list(rows[0])
+    if all(list(r) == first for r in rows):  # the usual case: one fixed order, one strided copy
+        idx = [first.index(n) for n in names]
+        q = np.asarray([list(p) for p in pos], dtype=np.float64)[:, idx]
+    else:
+        q = np.asarray([[list(p)[list(r).index(n)] for n in names] for r, p in zip(rows, pos, strict=True)])
+    keep = np.concatenate([[True], np.diff(t) > 0]) & np.all(np.isfinite(q), axis=1)
+    return t[keep], q[keep]
 
 
 def _track(pos: Any, rid: str, role: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -458,12 +495,20 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
     recs = tabs["recordings"].to_pandas()
     pos = tabs["positions"].to_pandas()
     ev = tabs["events"].to_pandas()
+    robot = read_robot(ingested)
+    arm = robot.arm() if robot is not None else None
+    joints = tabs["joints"].to_pandas() if robot is not None else None
     report = SegmentReport()
     throws: list[_Throw] = []
     for rid, source, n_read, n_used in zip(
         recs["recording_id"], recs["source"], recs["messages_read"], recs["messages_used"], strict=True
     ):
-        hand = _track(pos, rid, "hand")
+        jt = None
+        if arm is not None:  # a robot's own log: the hand is the forward kinematics of its joints
+            jt = _joint_track(joints, rid, arm.joint_names)
+            hand = (jt[0], arm.fk(jt[1]) if len(jt[0]) else np.zeros((0, 3)))
+        else:
+            hand = _track(pos, rid, "hand")
         dt = np.diff(hand[0])
         report.recordings.append(
             {
@@ -479,7 +524,7 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
         ball = _track(pos, rid, "ball")
         target = _track(pos, rid, "target")
         events = np.asarray(ev["t_s"][(ev["recording_id"] == rid) & (ev["role"] == "release")], dtype=np.float64)
-        throws += segment_recording(
+        found = segment_recording(
             rid,
             source,
             hand,
@@ -490,6 +535,12 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
             report,
             goals,
         )
+        if jt is not None and found:
+            qs, qds = seg.smooth_track(jt[0], jt[1], options.joint_smooth_s)
+            for th in found:
+                inside = (jt[0] >= th.start) & (jt[0] <= th.end)
+                th.joints = (qs[inside], qds[inside])
+        throws += found
     report.throws = throws
     if not throws:
         raise NoThrowsError(report, len(recs))
@@ -501,6 +552,10 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
             pivot, report.pivot_rms = (float(est[0]), float(est[1])), rms
     report.pivot = pivot
     heights = [th.height for th in throws]
+    space = {}
+    if robot is not None and arm is not None:
+        space = {"space": MovementSpace(robot), "position_names": list(arm.joint_names),
+                 "position_units": ["rad"] * len(arm.joint_names)}  # fmt: skip
     demos = Demonstrations(
         ids=[f"{th.recording}_throw{k:02d}" for k, th in enumerate(throws)],
         sources=[f"{th.source}#t={th.start:.3f}..{th.end:.3f}" for th in throws],
@@ -510,12 +565,13 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
         outcomes=[th.outcome for th in throws],
         miss_distances=np.array([th.miss for th in throws]),
         times=[th.t for th in throws],
-        positions=[th.position for th in throws],
-        velocities=[th.velocity for th in throws],
+        positions=[th.joints[0] if th.joints is not None else th.position for th in throws],
+        velocities=[th.joints[1] if th.joints is not None else th.velocity for th in throws],
         goal_names=["basket_x", "basket_y"],
         goal_units=["m", "m"],
         goal_height=float(np.median(heights)),
         base_xy=pivot,
+        **space,  # type: ignore[arg-type]
     )
     return demos, report
 

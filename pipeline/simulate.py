@@ -5,16 +5,27 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from pipeline.core.session import SessionOptions, simulate_session
+from pipeline.core.session import Session, SessionOptions, simulate_session
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.designed import simulate_grid
-from pipeline.io import mocap_recording
+from pipeline.domain.retargeting import SHOULDER_HEIGHT_ABOVE_BASE, RetargetOptions, session_joints
+from pipeline.domain.space import RobotSpec
+from pipeline.errors import PipelineError
+from pipeline.io import mocap_export, mocap_recording, robot_recording
 from pipeline.io.atomic import check_output
 from pipeline.io.tables import write_atomic_dir
+
+ROBOT_MARGIN_S = 0.5
+"""A robot session's throw windows reach this far into the rests before and after each throw (s)."""
+
+
+class SimulateError(PipelineError, ValueError):
+    """Options a simulated recording cannot be made with."""
 
 
 def run(spacing: float, out: Path, force: bool = False) -> Demonstrations:
@@ -56,28 +67,123 @@ def simulate_recordings(
                 mocap_recording.write_mcap(session, tmp / f"{name}.mcap", options.latency_ms, seed + k)
             if "bag" in formats and (bag_files is None or k < bag_files):
                 mocap_recording.write_bag(session, tmp / f"{name}.bag", options.latency_ms, seed + k)
-            epoch = mocap_recording.EPOCH_NS / 1e9
-            truth.append(
-                {
-                    "recording": name,
-                    "epoch_s": epoch,
-                    "rate_hz": options.rate_hz,
-                    "throws": [
-                        {
-                            "start_s": epoch + t.start_s,
-                            "end_s": epoch + t.end_s,
-                            "release_s": epoch + t.release_s,
-                            "goal": list(t.goal),
-                            "basket_height_m": scenario.basket_height,
-                            "landing": list(t.landing),
-                            "hit": t.hit,
-                        }
-                        for t in session.throws
-                    ],
-                }
-            )
+            truth.append(_truth(name, options, scenario, session, mocap_recording.EPOCH_NS))
         (tmp / "topic_map.toml").write_text(mocap_recording.TOPIC_MAP)
         (tmp / "truth.json").write_text(json.dumps(truth, indent=2))
 
     write_atomic_dir(out, fill, "recordings")
     return sorted(p for p in out.iterdir() if p.suffix in (".mcap", ".bag"))
+
+
+def _truth(
+    name: str, options: SessionOptions, scenario: ThrowScenario, session: Session, epoch_ns: int
+) -> dict[str, Any]:
+    """One recording's entry of ``truth.json``: every throw's true times (s, on the recording's clock),
+    goal, basket height, landing and whether it hit."""
+    epoch = epoch_ns / 1e9
+    return {
+        "recording": name,
+        "epoch_s": epoch,
+        "rate_hz": options.rate_hz,
+        "throws": [
+            {
+                "start_s": epoch + t.start_s,
+                "end_s": epoch + t.end_s,
+                "release_s": epoch + t.release_s,
+                "goal": list(t.goal),
+                "basket_height_m": scenario.basket_height,
+                "landing": list(t.landing),
+                "hit": t.hit,
+            }
+            for t in session.throws
+        ],
+    }
+
+
+def simulate_robot_recordings(
+    spacing: float,
+    out: Path,
+    throws_per_file: int = 5,
+    options: SessionOptions = SessionOptions(noise_m=0.0, gaps=0),
+    seed: int = 0,
+    scenario: ThrowScenario = ThrowScenario(),
+    force: bool = False,
+) -> list[Path]:
+    """Robot sessions of the grid's throws: the shipped arm (placed as ``retarget`` places it) executes
+    each session's hand path (IK at the session rate), and logs its ``JointState``; the ball is tracked,
+    the basket too, and the gripper opening is an event at each release. Writes ``session_NN.mcap``,
+    the arm's URDF, ``topic_map.toml`` (with the ``[robot]``) and ``truth.json`` into ``out``."""
+    check_output(out, "recordings", (), force)
+    rng = np.random.default_rng(seed)
+    grid = scenario.area_grid(spacing)
+    goals = grid[rng.permutation(len(grid))]
+    chunks = [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
+    opts = RetargetOptions()
+    up = -1.0 if opts.inverted else 1.0
+    base = (scenario.base_xy[0], scenario.base_xy[1], opts.shoulder_height - up * SHOULDER_HEIGHT_ABOVE_BASE)
+    spec = RobotSpec.from_urdf_file(opts.urdf, opts.ee_frame, base, opts.yaw, opts.inverted)
+    arm = spec.arm()
+    rest_heading = opts.yaw - np.pi / 2
+
+    def fill(tmp: Path) -> None:
+        truth = []
+        for k, chunk in enumerate(chunks):
+            session = simulate_session(chunk, scenario, options, seed=seed + k)
+            if np.any(~np.isfinite(session.hand)):
+                raise SimulateError("a robot session needs a hand path without gaps (gaps=0)")
+            windows = np.array([(th.start_s - ROBOT_MARGIN_S, th.end_s + ROBOT_MARGIN_S) for th in session.throws])
+            q, _ = session_joints(spec, session.t, session.hand, windows, chunk, rest_heading)
+            qd = np.gradient(q, session.t, axis=0)
+            releases = np.array([th.release_s for th in session.throws])
+            name = f"session_{k:02d}"
+            robot_recording.write_robot_mcap(tmp / f"{name}.mcap", session.t, arm.joint_names, q, qd, session.ball,
+                                             session.basket_t, session.basket, releases)  # fmt: skip
+            truth.append(_truth(name, options, scenario, session, robot_recording.EPOCH_NS))
+        (tmp / robot_recording.URDF_NAME).write_text(spec.urdf_text)
+        (tmp / "topic_map.toml").write_text(
+            robot_recording.TOPIC_MAP.format(
+                ee_frame=spec.ee_frame, base=", ".join(f"{v:.6g}" for v in spec.base), yaw=f"{spec.yaw:.9g}",
+                inverted=str(spec.inverted).lower(),
+            )
+        )  # fmt: skip
+        (tmp / "truth.json").write_text(json.dumps(truth, indent=2))
+
+    write_atomic_dir(out, fill, "recordings")
+    return sorted(out.glob("*.mcap"))
+
+
+def simulate_exports(
+    spacing: float,
+    out: Path,
+    fmt: str,
+    throws_per_file: int = 5,
+    options: SessionOptions = SessionOptions(),
+    seed: int = 0,
+    scenario: ThrowScenario = ThrowScenario(),
+    force: bool = False,
+) -> list[Path]:
+    """The grid's throws as motion-capture software exports them, one file per session: ``fmt`` is
+    ``c3d`` (ezc3d) or ``csv`` (Motive layout, y up); with ``topic_map.toml`` and ``truth.json``."""
+    if fmt not in ("c3d", "csv"):
+        raise SimulateError(f"unknown export format {fmt!r}; choose c3d or csv")
+    check_output(out, "recordings", (), force)
+    rng = np.random.default_rng(seed)
+    grid = scenario.area_grid(spacing)
+    goals = grid[rng.permutation(len(grid))]
+    chunks = [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
+
+    def fill(tmp: Path) -> None:
+        truth = []
+        for k, chunk in enumerate(chunks):
+            session = simulate_session(chunk, scenario, options, seed=seed + k)
+            name = f"session_{k:02d}"
+            if fmt == "c3d":
+                mocap_export.write_c3d(session, tmp / f"{name}.c3d", options.rate_hz)
+            else:
+                mocap_export.write_motive_csv(session, tmp / f"{name}.csv", options.rate_hz)
+            truth.append(_truth(name, options, scenario, session, 0))
+        (tmp / "topic_map.toml").write_text(mocap_export.TOPIC_MAP.format(fmt=fmt, up="z" if fmt == "c3d" else "y"))
+        (tmp / "truth.json").write_text(json.dumps(truth, indent=2))
+
+    write_atomic_dir(out, fill, "recordings")
+    return sorted(out.glob(f"*.{fmt}"))

@@ -9,6 +9,7 @@ landing point (the recorded goal is kept in the report).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -292,3 +293,33 @@ def retarget(
     report.robot = spec
     report.rest_heading = rest_heading
     return out, report, arm
+
+
+def session_joints(
+    spec: RobotSpec,
+    t: NDArray[np.float64],
+    hand: NDArray[np.float64],
+    windows: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    rest_heading: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Joints ``(n, J)`` of a robot executing a session: inside each throw's window ``(k, 2)`` s, the IK of
+    the hand path ``(n, 3)`` solved as :func:`retarget` solves an example (from the rest posture turned to
+    the throw's goal ``(k, 2)``); between windows a minimum-jerk move in joint space from one window's
+    last posture to the next one's first (a robot moves between throws in its joints, not the hand's
+    path). Also the IK residual ``(n,)``, m (0 outside the windows)."""
+    arm = spec.arm()
+    q = np.empty((len(t), arm.model.nq))
+    res = np.zeros(len(t))
+    spans = [(int(np.searchsorted(t, a)), int(np.searchsorted(t, b, side="right"))) for a, b in windows]
+    for (a, b), goal in zip(spans, goals, strict=True):
+        heading = float(np.arctan2(goal[1] - arm.base[1], goal[0] - arm.base[0]))
+        rest = arm.rest_towards(heading, rest_heading)
+        q[a:b], res[a:b], _ = ik_path(arm, hand[a:b], options=IkOptions(), rest=rest)
+    q[: spans[0][0]] = q[spans[0][0]]
+    q[spans[-1][1] :] = q[spans[-1][1] - 1]
+    for (_, b0), (a1, _) in itertools.pairwise(spans):
+        x = (t[b0:a1] - t[b0 - 1]) / (t[a1] - t[b0 - 1])
+        s = 10 * x**3 - 15 * x**4 + 6 * x**5
+        q[b0:a1] = q[b0 - 1] + s[:, None] * (q[a1] - q[b0 - 1])
+    return q, res

@@ -18,11 +18,17 @@ POSITION_TYPES = (
     "geometry_msgs/msg/PoseWithCovarianceStamped",
     "nav_msgs/msg/Odometry",
 )
-JOINT_TYPES = ("sensor_msgs/msg/JointState",)
+JOINT_TYPES = ("sensor_msgs/msg/JointState", "control_msgs/msg/JointTrajectoryControllerState")
+"""Joint positions: measured (JointState) or a controller's desired ones (its state's ``desired`` point;
+``reference`` in newer ros2_control)."""
 
 
 def _get(obj: Any, name: str) -> Any:
     return obj[name] if isinstance(obj, dict) else getattr(obj, name)
+
+
+def _opt(obj: Any, name: str) -> Any:
+    return obj.get(name) if isinstance(obj, dict) else getattr(obj, name, None)
 
 
 def _xyz(v: Any) -> tuple[float, float, float]:
@@ -83,8 +89,20 @@ def tf_records(msg: Any) -> list[fastmsg.Record]:
     return out
 
 
-def joint_state(msg: Any) -> tuple[int, list[str], list[float], list[float] | None]:
-    """``(stamp_ns, names, positions, velocities or None)`` of a JointState (velocities only when complete)."""
+def joint_state(msg: Any, msgtype: str = JOINT_TYPES[0]) -> tuple[int, list[str], list[float], list[float] | None]:
+    """``(stamp_ns, names, positions, velocities or None)`` of a JointState, or of the desired point of a
+    JointTrajectoryControllerState (velocities only when complete)."""
+    if msgtype.endswith("JointTrajectoryControllerState"):
+        point = _opt(msg, "desired")
+        if point is None or len(_opt(point, "positions") if _opt(point, "positions") is not None else []) == 0:
+            point = _opt(msg, "reference")
+        if point is None:
+            raise ValueError("a controller state without a desired or reference point")
+        names = [str(n) for n in _get(msg, "joint_names")]
+        pos = [float(v) for v in _get(point, "positions")]
+        vel_raw = _opt(point, "velocities")
+        vel = [float(v) for v in vel_raw] if vel_raw is not None and len(vel_raw) == len(pos) else None
+        return header_stamp(msg), names, pos, vel
     names = [str(n) for n in _get(msg, "name")]
     pos = [float(v) for v in _get(msg, "position")]
     vel_raw = list(_get(msg, "velocity"))

@@ -24,6 +24,7 @@ MOCAP_SUFFIXES = {".amc": "asf/amc", ".bvh": "bvh", ".c3d": "c3d", ".csv": "csv"
 RECORDING_SUFFIXES = (".mcap", ".bag", ".c3d", ".bvh", ".amc")
 """What a folder is searched for (CSV files only when named: a folder holds other CSVs too)."""
 INCH = 0.0254
+BVH_CHANNELS = {f"{a}{kind}" for a in "XYZ" for kind in ("position", "rotation")}
 UP_AXES = ("x", "y", "z")
 
 
@@ -83,13 +84,21 @@ def read_mocap(path: Path, rate_hz: float | None = None, scale: float | None = N
         text_or_bytes = path.read_bytes()
     except OSError as exc:
         raise MocapError(f"{path}: cannot be read ({exc.strerror})") from None
-    if kind == "asf/amc":
-        return read_amc(path, text_or_bytes, rate_hz, scale)
-    if kind == "bvh":
-        return read_bvh(path, text_or_bytes, scale)
-    if kind == "c3d":
-        return read_c3d(path, scale)
-    return read_csv(path, text_or_bytes, scale)
+    try:
+        if kind == "asf/amc":
+            return read_amc(path, text_or_bytes, rate_hz, scale)
+        if kind == "bvh":
+            return read_bvh(path, text_or_bytes, scale)
+        if kind == "c3d":
+            return read_c3d(path, scale)
+        return read_csv(path, text_or_bytes, scale)
+    except MocapError:
+        raise
+    except (ValueError, IndexError, KeyError, TypeError, OverflowError, ZeroDivisionError) as exc:
+        # what a damaged file makes numpy, scipy or pandas raise where no check above names it
+        raise MocapError(
+            f"{path}: malformed {kind} file ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
+        ) from None
 
 
 def _text(path: Path, data: bytes) -> str:
@@ -298,7 +307,11 @@ def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
                 i += 4
             elif tok == "CHANNELS":
                 k = int(tokens[i + 1])
-                joints[stack[-1]][3].extend(tokens[i + 2 : i + 2 + k])
+                channels = tokens[i + 2 : i + 2 + k]
+                rot = [c[0] for c in channels if c[1:] == "rotation"]
+                if len(channels) != k or any(c not in BVH_CHANNELS for c in channels) or len(set(rot)) != len(rot):
+                    raise MocapError(f"{path}: joint {joints[stack[-1]][0]} has channels {' '.join(channels)[:60]!r}")
+                joints[stack[-1]][3].extend(channels)
                 i += 2 + k
             else:
                 raise MocapError(f"{path}: unexpected {tok!r} in the HIERARCHY")
@@ -349,7 +362,7 @@ def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
     if not np.all(np.isfinite(values)):
         raise MocapError(f"{path}: a frame holds values that are not finite")
     how = "BVH offsets in cm" if scale is None else f"scale {scale:g} m per unit (the map's)"
-    return MocapTake(str(path), "bvh", 1.0 / dt, np.arange(n) * dt, pos, "segment", how, "y")
+    return MocapTake(str(path), "bvh", 1.0 / dt, np.arange(n, dtype=np.float64) * dt, pos, "segment", how, "y")
 
 
 # ------------------------------------------------------------------------------------------ C3D
@@ -374,7 +387,7 @@ def read_c3d(path: Path, scale: float | None) -> MocapTake:
     factor = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": INCH}.get(units)
     if scale is None and factor is None:
         raise MocapError(f"{path}: POINT:UNITS is {units!r}; give scale (metres per unit) in the map")
-    m = scale if scale is not None else factor
+    m = float(scale if scale is not None else factor)  # type: ignore[arg-type]
     pts = np.asarray(c["data"]["points"], dtype=np.float64)  # (4, markers, frames)
     meta = c["data"].get("meta_points", {})
     residual = np.asarray(meta.get("residuals", np.zeros((1, pts.shape[1], pts.shape[2]))), dtype=np.float64)
@@ -438,17 +451,21 @@ def read_csv(path: Path, data: bytes, scale: float | None) -> MocapTake:
         raise MocapError(f"{path}: empty")
     if lines[0].startswith("Format Version") or "Take Name" in lines[0]:
         return _motive(path, lines, scale, pd, io)
-    if lines[0].strip().lower().startswith("trajectories"):
-        return _nexus(path, lines, scale, pd, io)
+    starts = [k for k, ln in enumerate(lines) if ln.strip().strip(",").lower() == "trajectories"]
+    if starts and (starts[0] == 0 or lines[0].strip().strip(",").lower() == "devices"):
+        return _nexus(path, lines[starts[0] :], scale, pd, io, skipped_rows=starts[0])
     raise MocapError(f"{path}: not a Motive or Nexus trajectory CSV (its first line names neither)")
 
 
-def _xyz_columns(path: Path, names: list[str], axes: list[str]) -> dict[str, list[int]]:
-    """Marker name -> its X, Y, Z column indices, from a marker row and an axis row."""
+def _xyz_columns(path: Path, names: list[str], axes: list[str], kinds: list[str] | None = None) -> dict[str, list[int]]:
+    """Marker name -> its X, Y, Z column indices, from a marker row and an axis row (and, in Motive
+    exports, the row that says which columns are ``Position``: a rigid body's rotation is not)."""
     cols: dict[str, list[int]] = {}
     current = ""
     for k, (name, axis) in enumerate(zip(names, axes, strict=False)):
         current = name.strip() or current
+        if kinds is not None and (k >= len(kinds) or kinds[k].strip() != "Position"):
+            continue
         if axis.strip().upper() in ("X", "Y", "Z") and current:
             cols.setdefault(current, []).append(k)
     bad = [n for n, c in cols.items() if len(c) != 3]
@@ -473,7 +490,8 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     if header is None or name_row is None:
         raise MocapError(f"{path}: a Motive export needs a Name row and a Frame,Time header row")
     names, axes = lines[name_row].split(","), lines[header].split(",")
-    cols = _xyz_columns(path, names, axes)
+    kinds = lines[header - 1].split(",") if header > 0 and lines[header - 1].startswith(",,") else None
+    cols = _xyz_columns(path, names, axes, kinds)
     values = _table(path, lines[header + 1 :], pd, io)
     units = info.get("Length Units", "Meters").lower()
     factor = {"meters": 1.0, "centimeters": 1e-2, "millimeters": 1e-3}.get(units)
@@ -489,7 +507,9 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     return MocapTake(str(path), "csv", rate, t - t[0], points, "marker", how, "y")
 
 
-def _nexus(path: Path, lines: list[str], scale: float | None, pd: object, io: object) -> MocapTake:
+def _nexus(
+    path: Path, lines: list[str], scale: float | None, pd: object, io: object, skipped_rows: int = 0
+) -> MocapTake:
     try:
         rate = float(lines[1].split(",")[0])
         names, axes, units_row = lines[2].split(","), lines[3].split(","), lines[4].split(",")
@@ -512,4 +532,6 @@ def _nexus(path: Path, lines: list[str], scale: float | None, pd: object, io: ob
     frames = values[:, 0]
     points = {name: values[:, c] * m for name, c in cols.items()}
     how = f"units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
-    return MocapTake(str(path), "csv", rate, (frames - frames[0]) / rate, points, "marker", how, "z")
+    skipped = [("Devices", "csv section", "skipped", "analog device rows carry no positions", skipped_rows)]
+    return MocapTake(str(path), "csv", rate, (frames - frames[0]) / rate, points, "marker", how, "z",
+                     skipped=skipped if skipped_rows else [])  # fmt: skip

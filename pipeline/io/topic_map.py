@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pipeline.errors import PipelineError
 
-__all__ = ["ROLES", "RoleSpec", "TopicMap", "TopicMapError"]
+__all__ = ["ROLES", "RobotMap", "RoleSpec", "TopicMap", "TopicMapError"]
 
 ROLES = ("hand", "ball", "target", "joints", "release")
 POSITION_ROLES = ("hand", "ball", "target")
@@ -40,6 +40,22 @@ class RoleSpec:
 
 
 @dataclass(frozen=True)
+class RobotMap:
+    """The ``[robot]`` of a map whose ``[joints]`` are a robot's own log: its URDF (a path relative to
+    the map file), end-effector frame and where its base sits in ``world``."""
+
+    urdf: Path
+    ee_frame: str
+    base: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float = 0.0
+    inverted: bool = False
+
+    def to_dict(self) -> dict[str, object]:
+        return {"urdf": str(self.urdf), "ee_frame": self.ee_frame, "base": list(self.base), "yaw": self.yaw,
+                "inverted": self.inverted}  # fmt: skip
+
+
+@dataclass(frozen=True)
 class TopicMap:
     """The roles of a recording, resolved into ``world_frame``."""
 
@@ -51,6 +67,8 @@ class TopicMap:
     """Motion-capture exports: metres per file unit (default: the file's own units)."""
     rate_hz: float | None = None
     """AMC files: the frame rate, Hz (they store none)."""
+    robot: RobotMap | None = None
+    """A robot's joint log: the arm whose forward kinematics is the hand (then ``[hand]`` is not needed)."""
 
     @staticmethod
     def load(path: Path) -> TopicMap:
@@ -67,14 +85,15 @@ class TopicMap:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise TopicMapError(f"{path}: not valid TOML ({exc})") from exc
-        return TopicMap.from_dict(doc, str(path))
+        return TopicMap.from_dict(doc, str(path), Path(path).parent)
 
     @staticmethod
-    def from_dict(doc: dict[str, object], where: str = "topic map") -> TopicMap:
+    def from_dict(doc: dict[str, object], where: str = "topic map", folder: Path | None = None) -> TopicMap:
+        """A checked map; ``folder`` is where a ``[robot]`` URDF path is relative to (the map's folder)."""
         world = doc.get("world_frame", "world")
         if not isinstance(world, str) or not world.strip("/"):
             raise TopicMapError(f"{where}: world_frame must be a frame name")
-        unknown = [k for k in doc if k not in (*ROLES, "world_frame", "time", "up", "scale", "rate")]
+        unknown = [k for k in doc if k not in (*ROLES, "world_frame", "time", "up", "scale", "rate", "robot")]
         if unknown:
             raise TopicMapError(
                 f"{where}: unknown key(s) {', '.join(unknown)}; the keys are world_frame, time, up, scale, rate and "
@@ -88,9 +107,15 @@ class TopicMap:
         if default_time is not None and default_time not in TIME_SOURCES:
             raise TopicMapError(f'{where}: time must be "header" or "log", got {default_time!r}')
         roles = {role: _role(role, doc[role], where, default_time) for role in ROLES if role in doc}
-        if "hand" not in roles:
-            raise TopicMapError(f"{where}: the role [hand] is required")
-        return TopicMap(world.lstrip("/"), roles, up, scale, rate)  # type: ignore[arg-type]
+        robot = _robot(doc["robot"], where, folder) if "robot" in doc else None
+        if robot is not None and "joints" not in roles:
+            raise TopicMapError(f"{where}: a [robot] needs the [joints] whose forward kinematics is its hand")
+        if "hand" not in roles and robot is None:
+            raise TopicMapError(
+                f"{where}: the role [hand] is required (or, for a robot's own log, [joints] with a [robot]: "
+                'urdf = "arm.urdf", ee_frame = "tool0")'
+            )
+        return TopicMap(world.lstrip("/"), roles, up, scale, rate, robot)
 
     @property
     def is_mocap(self) -> bool:
@@ -102,12 +127,40 @@ class TopicMap:
         for key, value in (("up", self.up), ("scale", self.scale), ("rate", self.rate_hz)):
             if value is not None:
                 out[key] = value
+        if self.robot is not None:
+            out["robot"] = self.robot.to_dict()
         for r in self.roles.values():
             if r.points:
                 out[r.role] = {"markers": list(r.points)} if len(r.points) > 1 else {"segment": r.points[0]}
                 continue
             out[r.role] = {k: v for k, v in (("topic", r.topic), ("child_frame", r.child_frame), ("time", r.time)) if v}
         return out
+
+
+def _robot(spec: object, where: str, folder: Path | None) -> RobotMap:
+    if not isinstance(spec, dict):
+        raise TopicMapError(f'{where}: [robot] must be a table: urdf = "arm.urdf", ee_frame = "tool0"')
+    extra = set(spec) - {"urdf", "ee_frame", "base", "yaw", "inverted"}
+    if extra:
+        raise TopicMapError(f"{where}: [robot] has unknown key(s) {', '.join(sorted(extra))}")
+    urdf, ee = spec.get("urdf"), spec.get("ee_frame")
+    if not isinstance(urdf, str) or not urdf or not isinstance(ee, str) or not ee:
+        raise TopicMapError(f'{where}: [robot] needs urdf = "path/to/arm.urdf" and ee_frame = "its hand frame"')
+    base = spec.get("base", [0.0, 0.0, 0.0])
+    ok = isinstance(base, list) and len(base) == 3
+    if not ok or not all(isinstance(v, int | float) and not isinstance(v, bool) and abs(v) < 1e6 for v in base):
+        raise TopicMapError(f"{where}: [robot] base must be [x, y, z] in metres, got {base!r}")
+    yaw = spec.get("yaw", 0.0)
+    if isinstance(yaw, bool) or not isinstance(yaw, int | float) or not abs(yaw) < 1e3:
+        raise TopicMapError(f"{where}: [robot] yaw must be a number of radians, got {yaw!r}")
+    inverted = spec.get("inverted", False)
+    if not isinstance(inverted, bool):
+        raise TopicMapError(f"{where}: [robot] inverted must be true or false")
+    path = Path(urdf)
+    if not path.is_absolute() and folder is not None:
+        path = folder / path
+    b = [float(v) for v in base]
+    return RobotMap(path, ee, (b[0], b[1], b[2]), float(yaw), inverted)
 
 
 def _positive(doc: dict[str, object], key: str, where: str) -> float | None:

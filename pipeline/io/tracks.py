@@ -162,15 +162,24 @@ class _Pass:
                 self.tf.add(parent, child, st, xyz, quat, static, i)
             self.acc.add(m.topic, m.msgtype, "tf")
             return
-        self.acc.add(m.topic, m.msgtype, f"used:{self._role_sample(i, m, specs[0], fast)}")
+        outcome = self._role_sample(i, m, specs[0], fast)
+        self.acc.add(m.topic, m.msgtype, outcome if outcome.startswith("skip:") else f"used:{outcome}")
 
     def _role_sample(self, i: int, m: RawMessage, spec: RoleSpec, fast: list[fastmsg.Record] | None) -> str:
         if spec.role == "release":
             self.events.append((i, header_stamp(m.msg), m.log_ns, m.topic, m.msgtype))
         elif spec.role == "joints":
             if m.msgtype not in JOINT_TYPES:
-                raise TrackError(f"{self.path}: topic {m.topic} of role joints has type {m.msgtype}, not JointState")
-            st, names, pos, vel = joint_state(m.msg)
+                raise TrackError(
+                    f"{self.path}: topic {m.topic} of role joints has type {m.msgtype}, not JointState or "
+                    "JointTrajectoryControllerState"
+                )
+            try:
+                st, names, pos, vel = joint_state(m.msg, m.msgtype)
+            except (AttributeError, KeyError, TypeError, ValueError) as exc:
+                return f"skip:malformed joint message ({str(exc)[:60]})"
+            if len(names) != len(pos):
+                return "skip:joint names and positions of different lengths"
             self.joints.append((i, st, m.log_ns, names, pos, vel))
         else:
             if m.msgtype not in POSITION_TYPES:
@@ -404,13 +413,10 @@ def read_take(path: Path, topic_map: TopicMap, recording_id: str | None = None) 
         spec = topic_map.roles.get(role)
         if spec is None:
             continue
-        missing = [p for p in spec.points if p not in take.points]
-        if missing:
-            known = ", ".join(sorted(take.points)[:12]) + (", ..." if len(take.points) > 12 else "")
-            raise TrackError(f"{path}: role {role} names {take.kind} {missing[0]!r}, which the file lacks ({known})")
-        xyz = np.mean([take.points[p] for p in spec.points], axis=0)  # NaN where any marker is
+        names = [_point_name(take, p, role, path) for p in spec.points]
+        xyz = np.mean([take.points[p] for p in names], axis=0)  # NaN where any marker is
         ok = np.all(np.isfinite(xyz), axis=1)
-        for p in spec.points:
+        for p in names:
             used[p] = (role, ok)
         positions[role] = {
             "t_s": take.t_s[ok],
@@ -438,6 +444,18 @@ def read_take(path: Path, topic_map: TopicMap, recording_id: str | None = None) 
         accounting=rows,
         gaps=[g for role, cols in positions.items() for g in find_gaps(role, cols["t_s"])],
     )
+
+
+def _point_name(take: MocapTake, name: str, role: str, path: Path) -> str:
+    """The file's name for ``name``: itself, or the one point whose name after a ``Subject:`` prefix is it."""
+    if name in take.points:
+        return name
+    hits = [p for p in take.points if p.rsplit(":", 1)[-1] == name]
+    if len(hits) == 1:
+        return hits[0]
+    known = ", ".join(sorted(take.points)[:12]) + (", ..." if len(take.points) > 12 else "")
+    why = "which the file lacks" if not hits else f"which matches {len(hits)} (give the prefix)"
+    raise TrackError(f"{path}: role {role} names {take.kind} {name!r}, {why} ({known})")
 
 
 def _take_accounting(

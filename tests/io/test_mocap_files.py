@@ -169,8 +169,10 @@ def test_c3d_defects_are_one_line_errors(tmp_path):
         read_mocap(cut)
 
 
-MOTIVE = """Format Version,1.23,Take Name,Take 2026-12-15,Capture Frame Rate,120.000000,Export Frame Rate,120.000000,Rotation Type,Quaternion,Length Units,Millimeters,Coordinate Space,Global
-,
+MOTIVE = (
+    "Format Version,1.23,Take Name,Take 2026-12-15,Capture Frame Rate,120.000000,Export Frame Rate,120.000000,"
+    "Rotation Type,Quaternion,Length Units,Millimeters,Coordinate Space,Global\n"
+    """,
 ,Type,Marker,Marker,Marker,Marker,Marker,Marker
 ,Name,Thrower:RWrist,Thrower:RWrist,Thrower:RWrist,Ball,Ball,Ball
 ,ID,1,1,1,2,2,2
@@ -180,6 +182,7 @@ Frame,Time (Seconds),X,Y,Z,X,Y,Z
 1,0.008333,110.0,1200.0,-50.0,,,
 2,0.016667,120.0,1200.0,-50.0,130.0,1250.0,-50.0
 """
+)
 
 NEXUS = """Trajectories
 250
@@ -270,3 +273,88 @@ def test_a_cut_amc_is_refused_naming_it(tmp_path):
     (tmp_path / "124.asf").write_bytes(b":bonedata\n")  # a skeleton with no bones
     res = CliRunner().invoke(cli, ["inspect", str(tmp_path / "124_01.amc")])
     assert res.exit_code == 1 and "124.asf: no :bonedata" in res.output, res.output
+
+
+MOTIVE_RIGID = (
+    "Format Version,1.23,Take Name,rb,Capture Frame Rate,240.000000,Export Frame Rate,240.000000,"
+    "Rotation Type,Quaternion,Length Units,Meters,Coordinate Space,Global\n"
+    """
+,Type,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Rigid Body,Marker,Marker,Marker
+,Name,Hand,Hand,Hand,Hand,Hand,Hand,Hand,Hand,Ball,Ball,Ball
+,ID,1,1,1,1,1,1,1,1,2,2,2
+,,Rotation,Rotation,Rotation,Rotation,Position,Position,Position,Mean Marker Error,Position,Position,Position
+Frame,Time (Seconds),X,Y,Z,W,X,Y,Z,,X,Y,Z
+0,0.000000,0,0,0,1,0.1,1.2,0.3,0.0002,0.5,1.0,0.2
+1,0.004167,0,0,0,1,0.2,1.2,0.3,0.0002,0.5,1.0,0.2
+"""
+)
+
+NEXUS_DEVICES = """Devices
+1000
+,,Force Plate::Fx
+Frame,Sub Frame,Fx
+,,N
+1,0,0.1
+1,1,0.2
+
+""" + NEXUS
+
+
+def test_real_export_layouts_rigid_bodies_devices_and_subject_prefixes(tmp_path):
+    m = tmp_path / "rigid.csv"
+    m.write_text(MOTIVE_RIGID)
+    take = read_mocap(m)  # a rigid body's rotation columns are not its position
+    assert sorted(take.points) == ["Ball", "Hand"] and take.rate_hz == 240.0
+    assert np.allclose(take.points["Hand"][1], [0.2, 1.2, 0.3])
+    n = tmp_path / "nexus_devices.csv"
+    n.write_text(NEXUS_DEVICES)
+    take = read_mocap(n)  # the Devices section before the Trajectories is counted, not read as markers
+    assert sorted(take.points) == ["RWRA", "RWRB"] and take.rate_hz == 250.0 and take.skipped[0][0] == "Devices"
+    # a map may name a marker without its subject prefix when that is unambiguous
+    mm = tmp_path / "motive.csv"
+    mm.write_text(MOTIVE)
+    rec = read_recording(mm, TopicMap.from_dict({"up": "y", "hand": {"marker": "RWrist"}}))
+    assert len(rec.positions["hand"]["t_s"]) == 3
+    assert ("Thrower:RWrist", "marker", "used", "hand", 3) in rec.accounting
+
+
+def _mutations(data: bytes, rng: np.random.Generator, n: int) -> list[bytes]:
+    out = [data[: int(len(data) * f)] for f in (0.0, 0.01, 0.1, 0.5, 0.9, 0.999)]
+    for _ in range(n):
+        b = bytearray(data)
+        for _ in range(int(rng.integers(1, 8))):
+            k = int(rng.integers(0, len(b)))
+            b[k : k + int(rng.integers(1, 16))] = bytes(rng.integers(0, 256, 1 + int(rng.integers(0, 15))))
+        out.append(bytes(b))
+    return out
+
+
+def test_damaged_exports_give_one_line_errors_naming_the_file(tmp_path):
+    """Truncations and byte damage of every export format: read, or refused with a one-line
+    MocapError naming the file; never another exception."""
+    rng = np.random.default_rng(7)
+    _c3d(tmp_path / "ok.c3d")
+    bvh, motive, nexus = tmp_path / "ok.bvh", tmp_path / "ok.csv", tmp_path / "ok_nexus.csv"
+    bvh.write_text(BVH)
+    motive.write_text(MOTIVE)
+    nexus.write_text(NEXUS)
+    sources = [tmp_path / "ok.c3d", bvh, motive, nexus]
+    if (CMU / "124.asf").is_file():
+        (tmp_path / "124.asf").write_bytes((CMU / "124.asf").read_bytes())
+        amc = tmp_path / "124_01.amc"
+        amc.write_bytes((CMU / "124_01.amc").read_bytes()[:20000])
+        sources.append(amc)
+    outcomes = {"read": 0, "refused": 0}
+    for src in sources:
+        for k, blob in enumerate(_mutations(src.read_bytes(), rng, 25)):
+            bad = tmp_path / f"bad_{k}{src.suffix}"
+            if src.suffix == ".amc":
+                bad = tmp_path / f"124_{k:02d}.amc"  # beside its skeleton, as CMU names them
+            bad.write_bytes(blob)
+            try:
+                read_mocap(bad)
+                outcomes["read"] += 1
+            except MocapError as exc:
+                assert str(exc).startswith(str(bad)) and "\n" not in str(exc), str(exc)
+                outcomes["refused"] += 1
+    assert outcomes["refused"] > 20 and outcomes["read"] > 5, outcomes

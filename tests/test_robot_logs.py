@@ -1,0 +1,136 @@
+"""A robot's own joint log → joint-space demonstrations → library → synthesis, with no retargeting; and the
+mocap exports `simulate` writes (C3D, CSV) read back through ingest and segment."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from pipeline.cli import cli
+from pipeline.core.ballistics import landing_error
+from pipeline.core.session import SessionOptions
+from pipeline.domain.library import Library
+from pipeline.domain.synthesis import synthesize_many
+from pipeline.ingest import IngestError
+from pipeline.ingest import run as ingest_run
+from pipeline.io import mcap_writer as mw
+from pipeline.io.topic_map import TopicMap, TopicMapError
+from pipeline.segment import SegmentOptions, compare_truth, segment
+from pipeline.simulate import simulate_exports, simulate_robot_recordings
+
+ROBOT_OPTS = SessionOptions(noise_m=0.0, gaps=0)
+
+
+@pytest.fixture(scope="module")
+def robot_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("robot")
+    simulate_robot_recordings(1.0, out / "rec", throws_per_file=8, options=ROBOT_OPTS)
+    return out
+
+
+@pytest.mark.slow
+def test_joint_log_to_a_joint_space_library_that_throws_within_a_centimetre(robot_set, tmp_path):
+    rec = robot_set / "rec"
+    done, _ = ingest_run(sorted(rec.glob("*.mcap")), TopicMap.load(rec / "topic_map.toml"), tmp_path / "ing")
+    assert (tmp_path / "ing" / "robot.json").is_file() and all(r.joints for r in done)
+    assert {a[0] for r in done for a in r.accounting} == {"/joint_states", "/ball/position", "/basket/position",
+                                                          "/gripper/open"}  # fmt: skip
+    demos, report = segment(tmp_path / "ing")
+    c = compare_truth(demos, rec / "truth.json")
+    assert c["found"] == c["true"] == 15 and np.max(np.abs(c["release_error_s"])) < 1 / 500
+    assert np.max(c["goal_error_m"]) < 0.005 and {th.release_method for th in report.throws} == {"event"}
+    assert demos.space.is_joint and demos.position_names[0] == "joint_1" and demos.positions[0].shape[1] == 7
+    lib = Library.build(demos)  # joint space straight from the log: no retargeting
+    assert lib.manifest.space.is_joint and lib.manifest.space.robot.urdf_text.startswith("<")
+    rng = np.random.default_rng(1)
+    goals = np.column_stack([rng.uniform(1.5, 4.9, 40), rng.uniform(0.3, 1.9, 40)])
+    batch = synthesize_many(lib, goals, max_miss=np.inf)
+    # the synthesized joints through the URDF's forward kinematics and Jacobian (batch.release)
+    err = landing_error(*batch.release, goals, demos.goal_height)
+    assert np.all(np.isfinite(err)) and np.mean(err) < 0.01, np.mean(err)  # measured 0.84 cm
+    # the map's choice of smoothing matters: the mocap default (0.1 s) would bend the joints' hand path
+    smooth, _ = segment(tmp_path / "ing", SegmentOptions(joint_smooth_s=0.1))
+    worse = synthesize_many(Library.build(smooth), goals, max_miss=np.inf)
+    assert np.mean(landing_error(*worse.release, goals, demos.goal_height)) > np.mean(err)
+
+
+CONTROLLER_STATE = """std_msgs/Header header
+string[] joint_names
+trajectory_msgs/JointTrajectoryPoint desired
+trajectory_msgs/JointTrajectoryPoint actual
+trajectory_msgs/JointTrajectoryPoint error
+"""
+
+
+def test_controller_state_desired_joints_and_map_errors(robot_set, tmp_path):
+    from rosbags.typesys import get_types_from_msg
+
+    mw.TYPESTORE.register(get_types_from_msg(CONTROLLER_STATE, "control_msgs/msg/JointTrajectoryControllerState"))
+    T = mw.TYPESTORE.types
+    names = [f"joint_{k}" for k in range(1, 8)]
+    path = tmp_path / "ctrl.mcap"
+
+    def point(q: np.ndarray) -> object:
+        z = np.zeros(0)
+        return T["trajectory_msgs/msg/JointTrajectoryPoint"](
+            positions=q, velocities=np.zeros(7), accelerations=z, effort=z,
+            time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+        )  # fmt: skip
+
+    with mw.Ros2McapWriter(path) as w:
+        ch = w.channel("/arm_controller/controller_state", "control_msgs/msg/JointTrajectoryControllerState")
+        for k in range(20):
+            desired, actual = np.full(7, 0.01 * k), np.full(7, 0.01 * k - 0.002)
+            msg = T["control_msgs/msg/JointTrajectoryControllerState"](
+                header=mw.header(10**9 + k * 10**7, ""), joint_names=names, desired=point(desired),
+                actual=point(actual), error=point(desired - actual),
+            )  # fmt: skip
+            w.write(ch, msg, 10**9 + k * 10**7)
+    urdf = robot_set / "rec" / "arm7.urdf"
+    doc = {"joints": {"topic": "/arm_controller/controller_state"},
+           "robot": {"urdf": str(urdf), "ee_frame": "hand"}}  # fmt: skip
+    done, _ = ingest_run([path], TopicMap.from_dict(doc), tmp_path / "ing")
+    assert np.allclose(done[0].joints["position"][5], 0.05)  # the desired joints, not the actual ones
+    # a robot whose joints the log does not name, a URDF that is not there, a [robot] without [joints]
+    doc["robot"] = {"urdf": str(urdf), "ee_frame": "hand"}
+    (tmp_path / "other.urdf").write_text(urdf.read_text().replace('"joint_7"', '"wrist_roll"'))
+    doc["robot"]["urdf"] = str(tmp_path / "other.urdf")
+    with pytest.raises(IngestError, match=r"ctrl\.mcap: the joint states lack joint\(s\) wrist_roll of other\.urdf"):
+        ingest_run([path], TopicMap.from_dict(doc), tmp_path / "ing2")
+    assert not (tmp_path / "ing2").exists()
+    doc["robot"]["urdf"] = str(tmp_path / "absent.urdf")
+    with pytest.raises(IngestError, match=r"absent\.urdf: cannot read the URDF"):
+        ingest_run([path], TopicMap.from_dict(doc), tmp_path / "ing3")
+    with pytest.raises(TopicMapError, match=r"a \[robot\] needs the \[joints\]"):
+        TopicMap.from_dict({"hand": {"topic": "/h"}, "robot": {"urdf": "a.urdf", "ee_frame": "hand"}})
+    with pytest.raises(TopicMapError, match=r"or, for a robot's own log, \[joints\] with a \[robot\]"):
+        TopicMap.from_dict({"joints": {"topic": "/joint_states"}})
+
+
+def test_robot_map_urdf_is_relative_to_the_map_and_inspect_proposes_it(robot_set, tmp_path):
+    rec = robot_set / "rec"
+    m = TopicMap.load(rec / "topic_map.toml")
+    assert m.robot is not None and m.robot.urdf == rec / "arm7.urdf" and m.robot.inverted
+    res = CliRunner().invoke(cli, ["inspect", str(rec / "session_00.mcap"), "--write-map", str(tmp_path / "m.toml")])
+    assert res.exit_code == 0, res.output
+    text = (tmp_path / "m.toml").read_text()
+    assert (
+        '[joints]\ntopic = "/joint_states"' in text
+        and "# [robot]" in text
+        and '[ball]\ntopic = "/ball/position"' in text
+    )
+
+
+@pytest.mark.parametrize("fmt", ["c3d", "csv"])
+def test_simulated_exports_read_back(tmp_path, fmt):
+    opts = SessionOptions(rate_hz=100.0, noise_m=0.001, misses=(2,), ball_down="lie")
+    paths = simulate_exports(1.0, tmp_path / "rec", fmt, 8, opts)
+    assert [p.suffix for p in paths] == [f".{fmt}"] * 2
+    ingest_run(paths, TopicMap.load(tmp_path / "rec" / "topic_map.toml"), tmp_path / "ing")
+    demos, _ = segment(tmp_path / "ing")
+    c = compare_truth(demos, tmp_path / "rec" / "truth.json")
+    assert c["found"] == c["true"] == 15 and np.max(np.abs(c["release_error_s"])) < 1 / 100
+    assert np.max(c["goal_error_m"]) < 0.005 and demos.outcomes.count("relabeled") == 2
