@@ -289,7 +289,8 @@ Frame,Time (Seconds),X,Y,Z,W,X,Y,Z,,X,Y,Z
 """
 )
 
-NEXUS_DEVICES = """Devices
+NEXUS_DEVICES = (
+    """Devices
 1000
 ,,Force Plate::Fx
 Frame,Sub Frame,Fx
@@ -297,7 +298,9 @@ Frame,Sub Frame,Fx
 1,0,0.1
 1,1,0.2
 
-""" + NEXUS
+"""
+    + NEXUS
+)
 
 
 def test_real_export_layouts_rigid_bodies_devices_and_subject_prefixes(tmp_path):
