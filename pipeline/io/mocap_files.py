@@ -308,8 +308,9 @@ def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
             elif tok == "CHANNELS":
                 k = int(tokens[i + 1])
                 channels = tokens[i + 2 : i + 2 + k]
-                rot = [c[0] for c in channels if c[1:] == "rotation"]
-                if len(channels) != k or any(c not in BVH_CHANNELS for c in channels) or len(set(rot)) != len(rot):
+                letters = [c[0] for c in channels if c[1:] == "rotation"]
+                bad = any(c not in BVH_CHANNELS for c in channels) or len(set(letters)) != len(letters)
+                if len(channels) != k or bad:
                     raise MocapError(f"{path}: joint {joints[stack[-1]][0]} has channels {' '.join(channels)[:60]!r}")
                 joints[stack[-1]][3].extend(channels)
                 i += 2 + k
