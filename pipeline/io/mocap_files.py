@@ -73,9 +73,12 @@ def to_rep103(xyz: NDArray[np.float64], up: str) -> NDArray[np.float64]:
     return np.asarray(xyz, dtype=np.float64)[..., order]
 
 
-def read_mocap(path: Path, rate_hz: float | None = None, scale: float | None = None) -> MocapTake:
+def read_mocap(
+    path: Path, rate_hz: float | None = None, scale: float | None = None, max_residual: float | None = None
+) -> MocapTake:
     """Read ``path`` by its suffix; ``rate_hz`` (AMC files store none) and ``scale`` (file units to
-    metres) override what the file says."""
+    metres) override what the file says; C3D samples whose residual exceeds ``max_residual`` (the
+    file's units) are gaps, like those it flags invalid."""
     path = Path(path)
     kind = MOCAP_SUFFIXES.get(path.suffix.lower())
     if kind is None:
@@ -90,7 +93,7 @@ def read_mocap(path: Path, rate_hz: float | None = None, scale: float | None = N
         if kind == "bvh":
             return read_bvh(path, text_or_bytes, scale)
         if kind == "c3d":
-            return read_c3d(path, scale)
+            return read_c3d(path, scale, max_residual)
         return read_csv(path, text_or_bytes, scale)
     except MocapError:
         raise
@@ -369,7 +372,7 @@ def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
 # ------------------------------------------------------------------------------------------ C3D
 
 
-def read_c3d(path: Path, scale: float | None) -> MocapTake:
+def read_c3d(path: Path, scale: float | None, max_residual: float | None = None) -> MocapTake:
     """C3D marker trajectories (through ``ezc3d``): labels, rate, POINT:UNITS to metres; samples with a
     negative residual (the C3D mark of an invalid point) become NaN; analog channels are counted."""
     import ezc3d
@@ -402,6 +405,8 @@ def read_c3d(path: Path, scale: float | None) -> MocapTake:
     for k, label in enumerate(labels):
         xyz = pts[:3, k, :].T * m
         bad = (residual[0, k, :] < 0) | ~np.all(np.isfinite(xyz), axis=1)
+        if max_residual is not None:
+            bad |= residual[0, k, :] > max_residual
         xyz[bad] = np.nan
         points[label] = xyz
     skipped = []

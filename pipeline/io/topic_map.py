@@ -67,6 +67,8 @@ class TopicMap:
     """Motion-capture exports: metres per file unit (default: the file's own units)."""
     rate_hz: float | None = None
     """AMC files: the frame rate, Hz (they store none)."""
+    max_residual: float | None = None
+    """C3D exports: samples whose residual exceeds this (the file's length unit) are gaps."""
     robot: RobotMap | None = None
     """A robot's joint log: the arm whose forward kinematics is the hand (then ``[hand]`` is not needed)."""
 
@@ -93,16 +95,19 @@ class TopicMap:
         world = doc.get("world_frame", "world")
         if not isinstance(world, str) or not world.strip("/"):
             raise TopicMapError(f"{where}: world_frame must be a frame name")
-        unknown = [k for k in doc if k not in (*ROLES, "world_frame", "time", "up", "scale", "rate", "robot")]
+        unknown = [
+            k for k in doc if k not in (*ROLES, "world_frame", "time", "up", "scale", "rate", "max_residual", "robot")
+        ]
         if unknown:
             raise TopicMapError(
-                f"{where}: unknown key(s) {', '.join(unknown)}; the keys are world_frame, time, up, scale, rate and "
+                f"{where}: unknown key(s) {', '.join(unknown)}; the keys are world_frame, time, up, scale, rate, "
+                "max_residual, robot and "
                 f"the roles {', '.join(ROLES)} (each a table: [hand] topic = ..., or segment/marker = ...)"
             )
         up = doc.get("up")
         if up is not None and up not in ("x", "y", "z"):
             raise TopicMapError(f'{where}: up must be "x", "y" or "z", got {up!r}')
-        scale, rate = (_positive(doc, k, where) for k in ("scale", "rate"))
+        scale, rate, max_residual = (_positive(doc, k, where) for k in ("scale", "rate", "max_residual"))
         default_time = doc.get("time")
         if default_time is not None and default_time not in TIME_SOURCES:
             raise TopicMapError(f'{where}: time must be "header" or "log", got {default_time!r}')
@@ -115,7 +120,7 @@ class TopicMap:
                 f"{where}: the role [hand] is required (or, for a robot's own log, [joints] with a [robot]: "
                 'urdf = "arm.urdf", ee_frame = "tool0")'
             )
-        return TopicMap(world.lstrip("/"), roles, up, scale, rate, robot)
+        return TopicMap(world.lstrip("/"), roles, up, scale, rate, max_residual, robot)
 
     @property
     def is_mocap(self) -> bool:
@@ -124,7 +129,12 @@ class TopicMap:
 
     def to_dict(self) -> dict[str, object]:
         out: dict[str, object] = {"world_frame": self.world_frame}
-        for key, value in (("up", self.up), ("scale", self.scale), ("rate", self.rate_hz)):
+        for key, value in (
+            ("up", self.up),
+            ("scale", self.scale),
+            ("rate", self.rate_hz),
+            ("max_residual", self.max_residual),
+        ):
             if value is not None:
                 out[key] = value
         if self.robot is not None:

@@ -400,7 +400,7 @@ def read_take(path: Path, topic_map: TopicMap, recording_id: str | None = None) 
             'or marker = "RWRA"; `pipeline inspect --write-map` proposes them)'
         )
     try:
-        take = read_mocap(path, topic_map.rate_hz, topic_map.scale)
+        take = read_mocap(path, topic_map.rate_hz, topic_map.scale, topic_map.max_residual)
     except MocapError as exc:
         raise TrackError(str(exc)) from exc
     up = topic_map.up or take.up

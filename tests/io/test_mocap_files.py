@@ -125,6 +125,7 @@ def _c3d(path: Path, n: int = 200, rate: float = 100.0, units: str | None = "mm"
     pts[:3] = xyz
     residual = np.zeros((1, 4, n))
     residual[0, 1, 50:60] = -1.0  # RWRA occluded for 10 frames
+    residual[0, 2, 100:105] = 3.0  # RWRB badly reconstructed (3 mm residual) for 5 frames
     c["data"]["points"] = pts
     c["data"]["meta_points"] = {"residuals": residual, "camera_masks": np.zeros((7, 4, n), dtype=bool)}
     c["parameters"]["ANALOG"]["RATE"]["value"] = [1000.0]
@@ -153,6 +154,10 @@ def test_c3d_written_with_ezc3d(tmp_path):
     assert rows[("LWRA", "skipped", "no role maps to this marker")] == 200
     assert rows[("Fz", "skipped", "analog channels carry no positions")] == 2000
     assert rec.messages_read == 4 * 200 + 2000  # every sample is used or counted as skipped
+    # residuals above the map's max_residual are gaps too: RWRB's 3 mm at frames 100-104
+    assert np.isfinite(take.points["RWRB"]).all()
+    strict = read_recording(path, TopicMap.from_dict({"max_residual": 2.0, "hand": {"marker": "RWRB"}}))
+    assert len(strict.positions["hand"]["t_s"]) == 195
 
 
 def test_c3d_defects_are_one_line_errors(tmp_path):
