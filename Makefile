@@ -27,12 +27,15 @@ demo: $(STAMP)
 	$(BIN)/pipeline synthesize $(OUT)/designed_library --goal 3.1,1.25 --out $(OUT)/designed_throw_3.1_1.25.mcap
 	$(BIN)/pipeline retarget $(OUT)/designed --out $(OUT)/designed_joint
 	$(BIN)/pipeline build $(OUT)/designed_joint --out $(OUT)/joint_library
-	$(BIN)/pipeline synthesize $(OUT)/joint_library --goal 3.1,1.25 --out $(OUT)/joint_throw_3.1_1.25.mcap
+	@echo "# the designed throws are faster than the arm's joints: synthesize refuses them (exit 1) ..."
+	-$(BIN)/pipeline synthesize $(OUT)/joint_library --goal 3.1,1.25 --out $(OUT)/joint_throw_3.1_1.25.mcap
+	@echo "# ... and writes them, flagged in the metadata, with --allow-over-limits"
+	$(BIN)/pipeline synthesize $(OUT)/joint_library --goal 3.1,1.25 --out $(OUT)/joint_throw_3.1_1.25.mcap --allow-over-limits --trajectory-out $(OUT)/joint_throw_3.1_1.25.yaml
 	$(BIN)/pipeline inspect recordings/robot/session_00.mcap
 	$(BIN)/pipeline ingest recordings/robot/*.mcap --map recordings/robot/topic_map.toml --out $(OUT)/robot_ingested
 	$(BIN)/pipeline segment $(OUT)/robot_ingested --out $(OUT)/robot_demos
 	$(BIN)/pipeline build $(OUT)/robot_demos --out $(OUT)/robot_library
-	$(BIN)/pipeline synthesize $(OUT)/robot_library --goal 3.1,1.25 --out $(OUT)/robot_throw_3.1_1.25.mcap
+	$(BIN)/pipeline synthesize $(OUT)/robot_library --goal 3.1,1.25 --out $(OUT)/robot_throw_3.1_1.25.mcap --allow-over-limits
 	$(BIN)/pipeline replay recordings/sim/session_00.mcap --map recordings/sim/topic_map.toml --throws $(OUT)/demos --out $(OUT)/recording.rrd
 	$(BIN)/pipeline replay $(OUT)/joint_throw_3.1_1.25.mcap --out $(OUT)/joint_throw.rrd
 	$(BIN)/pipeline report $(OUT)/demos --benchmark reports/ude2007 --out $(OUT)/report

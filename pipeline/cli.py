@@ -328,7 +328,13 @@ def segment(
 @click.option("--keep-recorded-goals", is_flag=True, help="Index by the recorded goal, not the achieved one.")
 @click.option(
     "--accel-limits",
-    help="Joint acceleration limits A1,...,An (rad/s^2) to check against [default: none; a URDF carries none].",
+    help="Joint acceleration limits A1,...,An (rad/s^2) to check against [default: the limits file's].",
+)
+@click.option(
+    "--limits",
+    type=click.Path(path_type=Path),
+    help="ros2_control joint_limits.yaml (velocity, acceleration, jerk) [default: the shipped arm's, "
+    "pipeline/robots/arm7_limits.yaml, with its URDF; none with another URDF].",
 )
 @click.option(
     "--rest-heading",
@@ -348,6 +354,7 @@ def retarget(
     max_residual: float,
     keep_recorded_goals: bool,
     accel_limits: str | None,
+    limits: Path | None,
     rest_heading: float | None,
     quiet: bool,
     force: bool,
@@ -393,6 +400,7 @@ def retarget(
             raise click.BadParameter(f"'{accel_limits}' is not a comma-separated list of numbers") from None
     options = RetargetOptions(
         acceleration_limits=accel,
+        limits=limits,
         rest_heading=None if rest_heading is None else math.radians(rest_heading),
         urdf=urdf or DEFAULT_URDF,
         ee_frame=ee_frame,
@@ -547,6 +555,24 @@ def build(
     type=POSITIVE,
     help="Refuse a throw predicted to land farther than this from its goal, m [default: the library's, 0.05].",
 )
+@click.option(
+    "--trajectory-out",
+    type=click.Path(path_type=Path),
+    help="With --goal, joint-space libraries: also write the joints as a FollowJointTrajectory goal (YAML, as "
+    "`ros2 action send_goal` reads it).",
+)
+@click.option(
+    "--start-time",
+    default="now",
+    show_default=True,
+    help="Stamps (= log times) start here: 'now', or seconds since the epoch (0: from zero).",
+)
+@click.option(
+    "--allow-over-limits",
+    is_flag=True,
+    help="Joint-space libraries: write a movement that exceeds a joint's speed, acceleration or jerk limit "
+    "(flagged in the metadata) instead of refusing it.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synthesize(
     library: Path,
@@ -556,14 +582,20 @@ def synthesize(
     table_out: Path | None,
     method: str | None,
     max_miss: float | None,
+    trajectory_out: Path | None,
+    start_time: str,
+    allow_over_limits: bool,
     quiet: bool,
     force: bool,
 ) -> None:
     """Synthesize the movement for a new goal and write it as MCAP (ROS 2 messages, frame world).
 
     Topics: /synthesized/hand (PoseStamped), /synthesized/hand_velocity (TwistStamped),
-    /synthesized/release (PointStamped), /synthesized/ball (predicted flight), /goal; and a
-    metadata record 'synthesis' with the method, timing and contributing examples.
+    /synthesized/release (PointStamped) and /synthesized/release_time (when the gripper must open),
+    /synthesized/ball (predicted flight), /goal, /markers (MarkerArray: basket, hand path, release,
+    flight) and /tf; joint-space libraries add /synthesized/joint_states, /synthesized/joint_trajectory
+    (trajectory_msgs/JointTrajectory), the arm's links on /tf and its URDF. A metadata record
+    'synthesis' holds the method, timing and contributing examples.
 
     With --goals FILE every good goal gets its own MCAP in the --out folder, listed with every refused
     or invalid line in index.parquet and index.csv (schemas/synthesis_index.json); the command exits 1
@@ -573,6 +605,9 @@ def synthesize(
 
     if (goal is None) == (goals_file is None):
         raise click.UsageError("give exactly one of --goal or --goals")
+    start_ns = stage.parse_start_time(start_time)
+    if trajectory_out is not None and goal is None:
+        raise click.UsageError("--trajectory-out goes with --goal (one movement)")
     if goal is not None:
         if out is None or table_out is not None:
             raise click.UsageError("--goal writes one MCAP: give --out FILE.mcap (and no --table)")
@@ -580,14 +615,17 @@ def synthesize(
 
         lib = Library.load(library)
         movement = stage.run_one(
-            library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method, force, max_miss
-        )
-        click.echo(f"wrote {out}: {movement.describe()}")
+            library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method, force, max_miss, start_ns,
+            trajectory_out, allow_over_limits,
+        )  # fmt: skip
+        click.echo(f"wrote {out}: {movement.describe()}" + (f"; and {trajectory_out}" if trajectory_out else ""))
         return
     assert goals_file is not None
     if out is None and table_out is None:
         raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
-    res = stage.run_many(library, goals_file, out, method, table_out, _progress(quiet), force, max_miss)
+    res = stage.run_many(
+        library, goals_file, out, method, table_out, _progress(quiet), force, max_miss, start_ns, allow_over_limits
+    )
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
     click.echo(f"wrote {where}: {res.n_goals} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
     for line in res.refused[:20]:

@@ -122,7 +122,7 @@ def robot_of(topic_map: TopicMap, recs: list[IngestedRecording]) -> RobotSpec | 
         return None
     r = topic_map.robot
     try:
-        spec = RobotSpec.from_urdf_file(r.urdf, r.ee_frame, r.base, r.yaw, r.inverted)
+        spec = RobotSpec.from_urdf_file(r.urdf, r.ee_frame, r.base, r.yaw, r.inverted, limits_file=r.limits)
         names = spec.arm(str(r.urdf)).joint_names
     except (SpaceError, PipelineError) as exc:
         raise IngestError(str(exc)) from exc
@@ -213,7 +213,7 @@ def run(
     map_path: Path | None = None,
 ) -> tuple[list[IngestedRecording], list[str]]:
     """Ingest every recording (in parallel across cores) and write one folder; returns (done, errors)."""
-    urdf = [topic_map.robot.urdf] if topic_map.robot is not None else []
+    urdf = [p for p in (topic_map.robot.urdf, topic_map.robot.limits) if p is not None] if topic_map.robot else []
     check_output(out, "ingested", [*inputs, *([map_path] if map_path else []), *urdf], force)
     paths = collect_inputs(inputs)
     ids = _unique_ids(paths)

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.core.kinematics import DEFAULT_LIMITS
 from pipeline.core.session import Session, SessionOptions, simulate_session
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
@@ -121,7 +122,7 @@ def simulate_robot_recordings(
     opts = RetargetOptions()
     up = -1.0 if opts.inverted else 1.0
     base = (scenario.base_xy[0], scenario.base_xy[1], opts.shoulder_height - up * SHOULDER_HEIGHT_ABOVE_BASE)
-    spec = RobotSpec.from_urdf_file(opts.urdf, opts.ee_frame, base, opts.yaw, opts.inverted)
+    spec = RobotSpec.from_urdf_file(opts.urdf, opts.ee_frame, base, opts.yaw, opts.inverted, limits_file=DEFAULT_LIMITS)
     arm = spec.arm()
     rest_heading = opts.yaw - np.pi / 2
 
@@ -140,6 +141,7 @@ def simulate_robot_recordings(
                                              session.basket_t, session.basket, releases)  # fmt: skip
             truth.append(_truth(name, options, scenario, session, robot_recording.EPOCH_NS))
         (tmp / robot_recording.URDF_NAME).write_text(spec.urdf_text)
+        (tmp / robot_recording.LIMITS_NAME).write_text(DEFAULT_LIMITS.read_text())
         (tmp / "topic_map.toml").write_text(
             robot_recording.TOPIC_MAP.format(
                 ee_frame=spec.ee_frame, base=", ".join(f"{v:.6g}" for v in spec.base), yaw=f"{spec.yaw:.9g}",

@@ -21,12 +21,13 @@ from pipeline.core.kinematics import Arm
 from pipeline.domain.library import Library
 from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement, synthesize_many
 from pipeline.io import mcap_writer as mw
-from pipeline.io.artifacts import is_synthesized_mcap, is_table_of
-from pipeline.io.atomic import check_output
+from pipeline.io.artifacts import TRAJECTORY_GOAL_HEAD, is_synthesized_mcap, is_table_of, is_trajectory_goal
+from pipeline.io.atomic import check_output, write_text_atomic
 from pipeline.io.tables import make_table, write_atomic_dir, write_table_atomic
 from pipeline.progress import Progress, no_progress
 
 FRAME_ID = "world"
+HAND_FRAME = "synthesized_hand"
 INDEX = "synthesis_index"
 
 
@@ -40,18 +41,21 @@ def _goal_height(library: Library) -> float:
     return float(m.goal_height) if m.goal_height is not None else 0.0
 
 
-def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> Path:
-    """Write one synthesized movement as an MCAP file (topics in ``schemas/synthesized.json``).
+def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str, start_ns: int = 0) -> Path:
+    """Write one synthesized movement as an MCAP file (topics in ``schemas/synthesized.json``), its
+    stamps (= log times) from ``start_ns`` (ns since the epoch).
 
     For a joint-space library the hand topics are forward kinematics of the synthesized joints, which
-    are written too (``/synthesized/joint_states``), with the arm's link transforms on ``/tf`` and its
-    URDF as an attachment and on ``/robot_description``.
+    are written too: ``/synthesized/joint_states`` and the same points as one
+    ``trajectory_msgs/JointTrajectory`` a controller takes, with the arm's link transforms on ``/tf``
+    and its URDF as an attachment and on ``/robot_description``. Cartesian files carry the hand on
+    ``/tf``. The basket, the release, the hand path and the predicted flight are ``/markers``.
     """
     lib = movement.library
     height = _goal_height(lib)
     rate = lib.manifest.sample_rate_hz
     t = movement.sample_times(rate)
-    ns = np.round(t * 1e9).astype(np.int64)
+    ns = start_ns + np.round(t * 1e9).astype(np.int64)
     q, qd = movement.state(t)
     pos, vel = lib.manifest.space.hand(q, qd)
     arm = lib.manifest.space.arm() if lib.manifest.space.is_joint else None
@@ -63,11 +67,14 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
         "library": library_name,
         "duration_s": repr(movement.duration),
         "release_time_s": repr(movement.release_time),
+        "start_time_ns": str(start_ns),
         "extrapolated": str(movement.extrapolated).lower(),
         "timing_aim": lib.manifest.timing.aim,
+        **({"over_limits": movement.over_limits or "none"} if lib.manifest.space.is_joint else {}),
         "contributors": json.dumps([{"example_id": i, "weight": w} for i, w in movement.contributors]),
     }
     zero = np.zeros(3)
+    flight = None
     with mw.Ros2McapWriter(path) as w:
         ch_goal = w.channel("/goal", "geometry_msgs/msg/PointStamped")
         w.write(ch_goal, mw.point_stamped(int(ns[0]), FRAME_ID, goal3), int(ns[0]))
@@ -77,12 +84,19 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
             w.write(ch_hand, mw.pose_stamped(int(ns[k]), FRAME_ID, pos[k]), int(ns[k]))
             w.write(ch_vel, mw.twist_stamped(int(ns[k]), FRAME_ID, vel[k], zero), int(ns[k]))
         if arm is not None:
+            qdd = movement.acceleration(t)
             _write_arm(w, arm, q, qd, ns)
+            _write_trajectory(w, arm.joint_names, ns, q, qd, qdd)
+        else:
+            _write_hand_tf(w, pos, ns)
+        p_r = None
         if movement.release_time is not None:
             p_r, v_r = movement.hand_release()
-            t_r_ns = int(np.round(movement.release_time * 1e9))
+            t_r_ns = start_ns + int(np.round(movement.release_time * 1e9))
             ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
             w.write(ch_rel, mw.point_stamped(t_r_ns, FRAME_ID, p_r), t_r_ns)
+            ch_rt = w.channel("/synthesized/release_time", "builtin_interfaces/msg/Time")
+            w.write(ch_rt, mw.stamp(t_r_ns), t_r_ns)
             landing = lib.landing(p_r[None], v_r[None])[0]
             sampled = ballistics.sampled_flight(p_r, v_r, height, rate)
             if sampled is not None:
@@ -95,8 +109,67 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str) -> 
             meta["release_velocity"] = json.dumps(v_r.tolist())
             meta["predicted_landing"] = json.dumps(landing.tolist())
             meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
+        ch_mk = w.channel("/markers", "visualization_msgs/msg/MarkerArray")
+        w.write(ch_mk, mw.scene_markers(int(ns[0]), FRAME_ID, goal3, pos, p_r, flight), int(ns[0]))
         w.metadata("synthesis", meta)
     return path
+
+
+def _write_trajectory(
+    w: mw.Ros2McapWriter,
+    names: list[str],
+    ns: NDArray[np.int64],
+    q: NDArray[np.float64],
+    qd: NDArray[np.float64],
+    qdd: NDArray[np.float64],
+) -> None:
+    """The joints as one ``trajectory_msgs/JointTrajectory`` (what ``joint_trajectory_controller`` takes):
+    the points of ``/synthesized/joint_states`` (stamps ``ns``), with accelerations and ``time_from_start``
+    from the first, stamped at the first."""
+    ch = w.channel("/synthesized/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
+    w.write(ch, mw.joint_trajectory(int(ns[0]), names, ns - ns[0], q, qd, qdd), int(ns[0]))
+
+
+def _write_hand_tf(w: mw.Ros2McapWriter, pos: NDArray[np.float64], ns: NDArray[np.int64]) -> None:
+    """The hand as a TF frame (``world -> synthesized_hand``), so that 3-D panels follow it."""
+    T = mw.TYPESTORE.types
+    ch = w.channel("/tf", "tf2_msgs/msg/TFMessage")
+    ident = np.array([0.0, 0.0, 0.0, 1.0])
+    for k in range(len(ns)):
+        tr = _transform(int(ns[k]), FRAME_ID, HAND_FRAME, pos[k], ident)
+        w.write(ch, T["tf2_msgs/msg/TFMessage"](transforms=[tr]), int(ns[k]))
+
+
+def trajectory_yaml(movement: SynthesizedMovement) -> str:
+    """A ``control_msgs/action/FollowJointTrajectory`` goal as ``ros2 action send_goal`` reads it: the
+    synthesized joints at the library's rate, positions, velocities, accelerations, time_from_start."""
+    import yaml
+
+    lib = movement.library
+    if not lib.manifest.space.is_joint:
+        raise SynthesisError(f"{lib.manifest.source_name}: --trajectory-out needs a joint-space library")
+    t = movement.sample_times(lib.manifest.sample_rate_hz)
+    q, qd = movement.state(t)
+    qdd = movement.acceleration(t)
+    stamps = np.round(t * 1e9).astype(np.int64)
+    ns = stamps - stamps[0]  # as /synthesized/joint_trajectory counts them
+    points = [
+        {
+            "positions": [float(v) for v in q[k]],
+            "velocities": [float(v) for v in qd[k]],
+            "accelerations": [float(v) for v in qdd[k]],
+            "time_from_start": {"sec": int(ns[k] // 1_000_000_000), "nanosec": int(ns[k] % 1_000_000_000)},
+        }
+        for k in range(len(t))
+    ]
+    doc = {"trajectory": {"joint_names": list(lib.manifest.space.arm().joint_names), "points": points}}
+    head = (
+        f"{TRAJECTORY_GOAL_HEAD} for {movement.describe()}\n"
+        f"# release (open the gripper) at {movement.release_time} s from the start\n"
+        "# ros2 action send_goal /joint_trajectory_controller/follow_joint_trajectory "
+        'control_msgs/action/FollowJointTrajectory "$(cat FILE.yaml)"\n'
+    )
+    return head + yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
 
 
 def _write_arm(
@@ -270,6 +343,22 @@ def index_csv(table: pa.Table, goal_names: tuple[str, ...]) -> str:
     return str(out.to_csv(index=False))
 
 
+def parse_start_time(text: str) -> int:
+    """``--start-time``: ``now``, or seconds since the epoch (``0``: stamps from zero) -> ns."""
+    import decimal
+    import time
+
+    if text.strip().lower() == "now":
+        return time.time_ns()
+    try:
+        value = decimal.Decimal(text.strip())  # exact: a float has no nanoseconds left at 1.7e9 s
+    except decimal.InvalidOperation:
+        raise SynthesisError(f"start time '{text}' is neither 'now' nor seconds since the epoch") from None
+    if not (value.is_finite() and 0 <= value < 4_000_000_000):
+        raise SynthesisError(f"start time {text} s is not between 0 and 4e9 s since the epoch")
+    return int(value * 1_000_000_000)
+
+
 def run_one(
     library_path: Path,
     goal: NDArray[np.float64],
@@ -277,13 +366,23 @@ def run_one(
     method: str | None,
     force: bool = False,
     max_miss: float | None = None,
+    start_ns: int = 0,
+    trajectory_out: Path | None = None,
+    allow_over_limits: bool = False,
 ) -> SynthesizedMovement:
-    """Synthesize one goal and write it to ``out`` (an error if the goal is refused)."""
+    """Synthesize one goal and write it to ``out`` (an error if the goal is refused), and with
+    ``trajectory_out`` the joints as a FollowJointTrajectory goal (YAML)."""
     check_output(out, "synthesized MCAP", [library_path], force, is_synthesized_mcap)
+    if trajectory_out is not None:
+        check_output(trajectory_out, "trajectory goal", [library_path], force, is_trajectory_goal)
     library = Library.load(library_path)
-    batch = synthesize_many(library, goal[None], method, max_miss)
+    if trajectory_out is not None and not library.manifest.space.is_joint:
+        raise SynthesisError(f"{library_path}: --trajectory-out needs a joint-space library (retarget, or a robot log)")
+    batch = synthesize_many(library, goal[None], method, max_miss, allow_over_limits)
     movement = batch.movement(0)
-    write_mcap(movement, out, str(library_path))
+    write_mcap(movement, out, str(library_path), start_ns)
+    if trajectory_out is not None:
+        write_text_atomic(trajectory_out, trajectory_yaml(movement))
     return movement
 
 
@@ -296,6 +395,8 @@ def run_many(
     progress: Progress = no_progress,
     force: bool = False,
     max_miss: float | None = None,
+    start_ns: int = 0,
+    allow_over_limits: bool = False,
 ) -> BatchResult:
     """Synthesize every goal of a goals file: one MCAP per good goal plus ``index.parquet`` and ``index.csv``
     in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``."""
@@ -315,14 +416,14 @@ def run_many(
         ticks = iter(progress(range(n), "synthesize", n))
         for lo in range(0, n, CHUNK):  # bounded memory: the movements of one chunk at a time
             sub = GoalsFile(goals.goals[lo : lo + CHUNK], goals.lines[lo : lo + CHUNK], goals.errors[lo : lo + CHUNK])
-            batch = synthesize_many(library, sub.goals, method, max_miss)
+            batch = synthesize_many(library, sub.goals, method, max_miss, allow_over_limits)
             files: list[str | None] = [None] * len(batch)
             for k in range(len(batch)):
                 next(ticks, None)
                 if tmp is None or not batch.ok[k]:
                     continue
                 name = f"throw_{lo + k:05d}.mcap"
-                write_mcap(batch.movement(k), tmp / name, str(library_path))
+                write_mcap(batch.movement(k), tmp / name, str(library_path), start_ns)
                 files[k] = name
                 written += 1
             table, bad = index_table(batch, sub, files, library_path)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pipeline.core.regression import SynthesisError
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.retargeting import RetargetError, RetargetOptions, retarget
 from pipeline.retarget import run
@@ -78,7 +79,14 @@ def test_joint_space_mcap_fk_of_joint_states_reproduces_the_hand(tmp_path, demos
 
     joint, _, arm = retarget(demos_1m)
     lib = Library.build(joint, BuildOptions(fit="pos"))
-    path = write_mcap(synthesize(lib, [[3.2, 1.1]])[0], tmp_path / "j.mcap", "lib")
+    # the designed throws are faster than the arm: refused by default, naming the joint and the ratio
+    with pytest.raises(
+        SynthesisError, match=r"goal \(3.2, 1.1\): the movement exceeds the arm's limits: joint_1 speed"
+    ):
+        synthesize(lib, [[3.2, 1.1]])
+    mv = synthesize(lib, [[3.2, 1.1]], allow_over_limits=True)[0]
+    assert "joint_2 speed" in mv.over_limits and "acceleration" in mv.over_limits
+    path = write_mcap(mv, tmp_path / "j.mcap", "lib")
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         msgs: dict[str, list] = {}

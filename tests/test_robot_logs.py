@@ -31,6 +31,73 @@ def robot_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def robot_library(robot_set: Path) -> Path:
+    rec = robot_set / "rec"
+    ingest_run(sorted(rec.glob("*.mcap")), TopicMap.load(rec / "topic_map.toml"), robot_set / "ing")
+    demos, _ = segment(robot_set / "ing")
+    Library.build(demos).save(robot_set / "lib")
+    return robot_set / "lib"
+
+
+def _raw(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    from mcap.reader import make_reader
+
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, message.data))
+    return out
+
+
+def test_synthesized_joints_go_to_a_controller(robot_library, tmp_path):
+    """JointTrajectory decodes with the standard ROS 2 definitions and equals the joint states; the
+    FollowJointTrajectory YAML carries the same points; markers and the release time decode too."""
+    import yaml
+    from rosbags.typesys import Stores, get_typestore
+
+    std = get_typestore(Stores.ROS2_HUMBLE)  # the standard definitions, not the file's own schemas
+    out, goal_yaml = tmp_path / "t.mcap", tmp_path / "goal.yaml"
+    args = ["synthesize", str(robot_library), "--goal", "3.1,1.25", "--out", str(out), "--trajectory-out",
+            str(goal_yaml), "--start-time", "1700000000.5"]  # fmt: skip
+    res = CliRunner().invoke(cli, args)  # the designed throws exceed the arm's limits: refused, nothing written
+    assert res.exit_code == 1 and "exceeds the arm's limits: joint_" in res.output and not out.exists(), res.output
+    res = CliRunner().invoke(cli, [*args, "--allow-over-limits"])
+    assert res.exit_code == 0, res.output
+    raw = _raw(out)
+    ((t0, data),) = raw["/synthesized/joint_trajectory"]
+    traj = std.deserialize_cdr(data, "trajectory_msgs/msg/JointTrajectory")
+    states = [std.deserialize_cdr(d, "sensor_msgs/msg/JointState") for _, d in raw["/synthesized/joint_states"]]
+    start = 1_700_000_000_500_000_000  # exact to the nanosecond
+    assert t0 == raw["/synthesized/joint_states"][0][0] and start <= t0 < start + 2_000_000  # the first sample
+    assert list(traj.joint_names) == list(states[0].name) and len(traj.points) == len(states)
+    for p, js, (lt, _) in zip(traj.points, states, raw["/synthesized/joint_states"], strict=True):
+        assert np.allclose(p.positions, js.position) and np.allclose(p.velocities, js.velocity)
+        assert p.time_from_start.sec * 10**9 + p.time_from_start.nanosec == lt - t0
+    acc = np.array([p.accelerations for p in traj.points])
+    dt = np.diff([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in traj.points])
+    vel = np.array([p.velocities for p in traj.points])
+    assert np.allclose(np.diff(vel, axis=0) / dt[:, None], 0.5 * (acc[1:] + acc[:-1]), atol=0.05 * np.abs(acc).max())
+    doc = yaml.safe_load(goal_yaml.read_text())
+    pts = doc["trajectory"]["points"]
+    assert doc["trajectory"]["joint_names"] == list(traj.joint_names) and len(pts) == len(traj.points)
+    assert np.allclose([q["positions"] for q in pts], [p.positions for p in traj.points])
+    assert np.allclose([q["accelerations"] for q in pts], acc)
+    assert [q["time_from_start"] for q in pts][-1] == {"sec": traj.points[-1].time_from_start.sec,
+                                                      "nanosec": traj.points[-1].time_from_start.nanosec}  # fmt: skip
+    ((_, mk),) = raw["/markers"]
+    markers = std.deserialize_cdr(mk, "visualization_msgs/msg/MarkerArray").markers
+    assert [m.ns for m in markers] == ["basket", "hand_path", "release", "flight"]
+    assert markers[0].type == 3 and markers[1].type == 4 and len(markers[1].points) == len(states)
+    ((lt, rt),) = raw["/synthesized/release_time"]
+    when = std.deserialize_cdr(rt, "builtin_interfaces/msg/Time")
+    assert when.sec * 10**9 + when.nanosec == lt and lt > t0
+    # a Cartesian library's file follows the hand on /tf; the YAML needs joints
+    res = CliRunner().invoke(cli, ["synthesize", str(robot_library), "--goals", str(goal_yaml), "--trajectory-out",
+                                   str(tmp_path / "x.yaml"), "--out", str(tmp_path / "d")])  # fmt: skip
+    assert res.exit_code == 2 and "--trajectory-out goes with --goal" in res.output
+
+
 @pytest.mark.slow
 def test_joint_log_to_a_joint_space_library_that_throws_within_a_centimetre(robot_set, tmp_path):
     rec = robot_set / "rec"
@@ -47,13 +114,13 @@ def test_joint_log_to_a_joint_space_library_that_throws_within_a_centimetre(robo
     assert lib.manifest.space.is_joint and lib.manifest.space.robot.urdf_text.startswith("<")
     rng = np.random.default_rng(1)
     goals = np.column_stack([rng.uniform(1.5, 4.9, 40), rng.uniform(0.3, 1.9, 40)])
-    batch = synthesize_many(lib, goals, max_miss=np.inf)
+    batch = synthesize_many(lib, goals, max_miss=np.inf, allow_over_limits=True)
     # the synthesized joints through the URDF's forward kinematics and Jacobian (batch.release)
     err = landing_error(*batch.release, goals, demos.goal_height)
     assert np.all(np.isfinite(err)) and np.mean(err) < 0.01, np.mean(err)  # measured 0.84 cm
     # the map's choice of smoothing matters: the mocap default (0.1 s) would bend the joints' hand path
     smooth, _ = segment(tmp_path / "ing", SegmentOptions(joint_smooth_s=0.1))
-    worse = synthesize_many(Library.build(smooth), goals, max_miss=np.inf)
+    worse = synthesize_many(Library.build(smooth), goals, max_miss=np.inf, allow_over_limits=True)
     assert np.mean(landing_error(*worse.release, goals, demos.goal_height)) > np.mean(err)
 
 

@@ -31,6 +31,17 @@ def _t(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+def _headers(m) -> list:
+    """The headers a message carries (its own, its transforms', its markers'); a bare time as one."""
+    if hasattr(m, "header"):
+        return [m.header]
+    if hasattr(m, "transforms"):
+        return [tr.header for tr in m.transforms]
+    if hasattr(m, "markers"):
+        return [mk.header for mk in m.markers]
+    return [type("H", (), {"stamp": m, "frame_id": "world"})]
+
+
 @pytest.fixture(scope="module")
 def throws(tmp_path_factory, library_05m):
     rng = np.random.default_rng(7)
@@ -41,14 +52,16 @@ def throws(tmp_path_factory, library_05m):
 
 
 def test_mcap_topics_types_and_stamps(throws):
-    spec = {t["topic"]: t["type"] for t in load_schema("synthesized")["topics"]}
+    schema = load_schema("synthesized")
+    spec = {t["topic"]: t["type"] for t in schema["topics"] + schema["cartesian_topics"]}
     header, msgs, meta = _read(throws[1][0])
     assert header.profile == "ros2"
     assert set(msgs) == set(spec)
     for topic, items in msgs.items():
         assert {s for s, _, _ in items} == {spec[topic]}
-        for _, log_time, m in items:
-            assert _t(m.header.stamp) == log_time and m.header.frame_id == "world"
+        for _, log_time, m in items:  # stamps = log times, frame world, wherever a message has them
+            for h in _headers(m):
+                assert _t(h.stamp) == log_time and h.frame_id == "world"
     assert len(msgs["/synthesized/release"]) == 1 and len(msgs["/goal"]) == 1
     hand_t = [lt for _, lt, _ in msgs["/synthesized/hand"]]
     assert hand_t == [lt for _, lt, _ in msgs["/synthesized/hand_velocity"]]
@@ -58,8 +71,10 @@ def test_mcap_topics_types_and_stamps(throws):
     assert msgs["/goal"][0][2].point.z == pytest.approx(0.3)
     ball = msgs["/synthesized/ball"]
     assert ball[0][1] == release_t and ball[-1][2].point.z == pytest.approx(0.3)
-    keys = set(load_schema("synthesized")["metadata"]["keys"])
-    assert set(meta["synthesis"]) == keys
+    keys = load_schema("synthesized")["metadata"]["keys"]
+    required = {k for k, v in keys.items() if "absent if" not in v}
+    assert required <= set(meta["synthesis"]) <= set(keys)
+    assert "over_limits" not in meta["synthesis"]  # a Cartesian library has no joints to limit
     contrib = json.loads(meta["synthesis"]["contributors"])
     assert contrib and abs(sum(c["weight"] for c in contrib)) > 0
 

@@ -21,6 +21,8 @@ from numpy.typing import ArrayLike, NDArray
 from pipeline.errors import PipelineError
 
 DEFAULT_URDF = Path(__file__).resolve().parents[1] / "robots" / "arm7.urdf"
+DEFAULT_LIMITS = DEFAULT_URDF.with_name("arm7_limits.yaml")
+"""ros2_control joint limits of the shipped arm (velocities as the URDF's, accelerations)."""
 DEFAULT_EE = "hand"
 SHOULDER_HEIGHT_ABOVE_BASE = 0.36
 """Distance of the default arm's shoulder (joint 2) from its base along the first joint axis, m."""

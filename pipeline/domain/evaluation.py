@@ -87,7 +87,7 @@ def leave_one_out(
         hand_ex = space.hand_positions(p_ex)
         for method in methods:
             try:
-                mv = synthesize(fold, goal[None], method, max_miss=np.inf)[0]  # the miss is what is measured
+                mv = synthesize(fold, goal[None], method, max_miss=np.inf, allow_over_limits=True)[0]  # measured
             except PipelineError as exc:
                 nan = np.nan
                 rows.append(LooRow(library.ids[i], method, tuple(goal), nan, nan, nan, nan, nan, str(exc)))
@@ -148,7 +148,8 @@ def loo_summary(rows: list[LooRow]) -> list[dict[str, Any]]:
 class Coverage:
     """Attributes:
     x, y: ``(nx,)``, ``(ny,)`` grid lines, m. support: ``(ny, nx)`` examples with non-zero kernel weight.
-    status: ``(ny, nx)`` 0 interpolated (inside the goals' convex hull), 1 extrapolated, 2 refused.
+    status: ``(ny, nx)`` 0 interpolated (inside the goals' convex hull), 1 extrapolated, 2 refused,
+    3 beyond the arm's joint limits (joint-space libraries; refused unless allowed).
     """
 
     x: NDArray[np.float64]
@@ -160,7 +161,7 @@ class Coverage:
         n = self.status.size
         return {
             k: float(np.sum(self.status == v)) / n
-            for k, v in (("interpolated", 0), ("extrapolated", 1), ("refused", 2))
+            for k, v in (("interpolated", 0), ("extrapolated", 1), ("refused", 2), ("over_limits", 3))
         }
 
 
@@ -185,10 +186,12 @@ def coverage(library: Library, margin: float = 0.25, resolution: int = 80, metho
     reg = library.regressor
     dist = np.linalg.norm(q[:, None, :] - reg.goals[None, :, :], axis=2)
     support = np.sum(dist < reg.scales[None, :], axis=1)
-    refused = ~synthesize_many(library, q, method).ok  # every rule synthesize refuses by
+    batch = synthesize_many(library, q, method, allow_over_limits=True)  # every other rule synthesize refuses by
+    refused = ~batch.ok
+    over = np.array([bool(o) for o in batch.over_limits] or [False] * len(q))
     try:
         inside = Delaunay(reg.goals).find_simplex(q) >= 0
     except Exception:  # collinear goals: no 2-D hull
         inside = np.zeros(len(q), dtype=bool)
-    status = np.where(refused, 2, np.where(inside, 0, 1))
+    status = np.where(refused, 2, np.where(over, 3, np.where(inside, 0, 1)))
     return Coverage(x, y, support.reshape(xx.shape), status.reshape(xx.shape))

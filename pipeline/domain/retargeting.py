@@ -22,6 +22,7 @@ from pipeline.core import ballistics
 from pipeline.core.fit import state_at
 from pipeline.core.kinematics import (
     DEFAULT_EE,
+    DEFAULT_LIMITS,
     DEFAULT_MOUNT_YAW,
     DEFAULT_URDF,
     SHOULDER_HEIGHT_ABOVE_BASE,
@@ -59,6 +60,7 @@ class RetargetOptions:
         other goals the IK pulls towards the rest posture turned by the first joint. Default: the
         mount yaw - 90 deg (the default arm hangs turned so that it throws along world +x).
     acceleration_limits: per joint, rad/s^2 (URDF carries none); exceedances are then reported too.
+    limits: a joint limits file (see below).
     """
 
     urdf: Path = DEFAULT_URDF
@@ -73,6 +75,9 @@ class RetargetOptions:
     index_by_achieved: bool = True
     rest_heading: float | None = None
     acceleration_limits: tuple[float, ...] | None = None
+    limits: Path | None = None
+    """ros2_control ``joint_limits.yaml`` (velocity, acceleration, jerk); default: the shipped arm's own
+    (``pipeline/robots/arm7_limits.yaml``) for the shipped URDF, none for another."""
 
 
 @dataclass
@@ -86,11 +91,13 @@ class RetargetReport:
     rest_heading: float = 0.0
 
     def markdown(self, arm: Arm, options: RetargetOptions) -> str:
+        spec = self.robot
         acc = (
-            str(list(options.acceleration_limits)) + " rad/s^2"
-            if options.acceleration_limits is not None
-            else "none given (a URDF carries none; see --accel-limits)"
+            str(list(spec.acceleration_limits)) + " rad/s^2"
+            if spec is not None and spec.acceleration_limits is not None
+            else "none given (a URDF carries none; see --limits or --accel-limits)"
         )
+        speeds = spec.speed_limits() if spec is not None else arm.velocity_limit
         lines = [
             "# Retargeting report",
             "",
@@ -103,7 +110,7 @@ class RetargetReport:
                 if options.anchor is not None
                 else "none (the demonstrations are in the robot's workspace)"
             ),
-            f"- joint speed limits (rad/s): {np.round(arm.velocity_limit, 3).tolist()}; acceleration limits: {acc}",
+            f"- joint speed limits (rad/s): {np.round(speeds, 3).tolist()}; acceleration limits: {acc}",
             f"- examples retargeted: {len(self.rows)}; rejected: {len(self.rejected)}",
             f"- worst IK residual: {max((r['max_residual_m'] for r in self.rows), default=0):.2e} m",
             f"- examples exceeding a joint limit: {sum(bool(r['limits'].exceeded) for r in self.rows)}",
@@ -182,8 +189,11 @@ def make_robot(demos: Demonstrations, options: RetargetOptions) -> RobotSpec:
             raise RetargetError("the demonstrations name no thrower base; give --base X,Y,Z")
         up = -1.0 if options.inverted else 1.0
         base = (demos.base_xy[0], demos.base_xy[1], options.shoulder_height - up * SHOULDER_HEIGHT_ABOVE_BASE)
+    limits = options.limits
+    if limits is None and Path(options.urdf).resolve() == DEFAULT_URDF.resolve():
+        limits = DEFAULT_LIMITS
     return RobotSpec.from_urdf_file(
-        options.urdf, options.ee_frame, base, options.yaw, options.inverted, options.acceleration_limits
+        options.urdf, options.ee_frame, base, options.yaw, options.inverted, options.acceleration_limits, limits
     )
 
 
@@ -226,13 +236,10 @@ def retarget(
     joint_vel: list[NDArray[np.float64]] = []
     goals: list[NDArray[np.float64]] = []
     height = demos.goal_height if demos.goal_height is not None else 0.0
-    accel = None
-    if options.acceleration_limits is not None:
-        accel = np.asarray(options.acceleration_limits, dtype=np.float64)
-        if accel.shape != (arm.model.nv,) or np.any(accel <= 0):
-            raise RetargetError(
-                f"acceleration limits: {arm.model.nv} positive values needed (rad/s^2), got {list(accel)}"
-            )
+    accel = spec.acceleration_array()
+    if accel is not None and (accel.shape != (arm.model.nv,) or np.any(accel <= 0)):
+        raise RetargetError(f"acceleration limits: {arm.model.nv} positive values needed (rad/s^2), got {list(accel)}")
+    speed = spec.speed_limits()
     rest_heading = options.yaw - np.pi / 2 if options.rest_heading is None else options.rest_heading
     names = demos.goal_names
     gx, gy = (names.index("basket_x"), names.index("basket_y")) if {"basket_x", "basket_y"} <= set(names) else (0, 1)
@@ -259,7 +266,7 @@ def retarget(
             else np.gradient(p, demos.times[i], axis=0)
         )
         qd = joint_velocities(arm, q, v, np.gradient(q, demos.times[i], axis=0, edge_order=2))
-        limits = limit_use(demos.times[i], qd, arm.joint_names, arm.velocity_limit, accel)
+        limits = limit_use(demos.times[i], qd, arm.joint_names, speed, accel)
         achieved = demos.goals[i]
         land = _achieved_landing(arm, demos.times[i], p, v, q, demos.release_times[i], rest, height)
         if land is not None and options.index_by_achieved:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core.kinematics import Arm
 from pipeline.errors import PipelineError
+from pipeline.io.joint_limits import JointLimitsError, read_joint_limits
 
 __all__ = ["CARTESIAN", "MovementSpace", "RobotSpec", "SpaceError"]
 
@@ -45,9 +46,13 @@ class RobotSpec:
     inverted : bool
         The base hangs upside down (its z axis pointing down).
     acceleration_limits : tuple of float or None
-        Per joint, rad/s^2 (a URDF carries none).
+        Per joint, rad/s^2 (a URDF carries none; a ``joint_limits.yaml`` does).
     urdf_name : str
         File name the URDF came from; for people only, never opened.
+    velocity_limits : tuple of float or None
+        Per joint, rad/s, where a ``joint_limits.yaml`` overrides the URDF's.
+    jerk_limits : tuple of float or None
+        Per joint, rad/s^3.
     """
 
     urdf_text: str
@@ -57,6 +62,8 @@ class RobotSpec:
     inverted: bool
     acceleration_limits: tuple[float, ...] | None = None
     urdf_name: str = "robot.urdf"
+    velocity_limits: tuple[float, ...] | None = None
+    jerk_limits: tuple[float, ...] | None = None
     _cache: dict[str, Arm] = field(default_factory=dict, repr=False, compare=False)
 
     @staticmethod
@@ -67,8 +74,11 @@ class RobotSpec:
         yaw: float,
         inverted: bool,
         acceleration_limits: ArrayLike | None = None,
+        limits_file: Path | None = None,
     ) -> RobotSpec:
-        """A spec from a URDF file the user named (the only place a URDF path is read)."""
+        """A spec from a URDF file the user named (the only place a URDF path is read), with the
+        velocity, acceleration and jerk limits of a ros2_control ``joint_limits.yaml``
+        (``acceleration_limits`` given here win over the file's)."""
         p = Path(path)
         try:
             text = p.read_text(encoding="utf-8")
@@ -80,8 +90,31 @@ class RobotSpec:
         spec = RobotSpec(
             text, ee_frame, (float(b[0]), float(b[1]), float(b[2])), float(yaw), bool(inverted), acc, p.name
         )
-        spec.arm(where=str(p))
+        names = spec.arm(where=str(p)).joint_names
+        if limits_file is not None:
+            try:
+                lim = read_joint_limits(limits_file, names)
+            except JointLimitsError as exc:
+                raise SpaceError(str(exc)) from exc
+            spec = replace(
+                spec,
+                velocity_limits=_whole(lim.velocity, "max_velocity", limits_file),
+                acceleration_limits=acc
+                if acc is not None
+                else _whole(lim.acceleration, "max_acceleration", limits_file),
+                jerk_limits=_whole(lim.jerk, "max_jerk", limits_file),
+                _cache={},
+            )
         return spec
+
+    def speed_limits(self) -> NDArray[np.float64]:
+        """Joint speed limits ``(J,)``, rad/s: the limits file's where given, else the URDF's."""
+        if self.velocity_limits is not None:
+            return np.asarray(self.velocity_limits, dtype=np.float64)
+        return np.asarray(self.arm().velocity_limit, dtype=np.float64)
+
+    def jerk_array(self) -> NDArray[np.float64] | None:
+        return None if self.jerk_limits is None else np.asarray(self.jerk_limits, dtype=np.float64)
 
     def arm(self, where: str = "robot URDF") -> Arm:
         """The Pinocchio arm of this spec (built once per spec)."""
@@ -103,6 +136,8 @@ class RobotSpec:
             "yaw": self.yaw,
             "inverted": self.inverted,
             "acceleration_limits": None if self.acceleration_limits is None else list(self.acceleration_limits),
+            "velocity_limits": None if self.velocity_limits is None else list(self.velocity_limits),
+            "jerk_limits": None if self.jerk_limits is None else list(self.jerk_limits),
         }
 
     @staticmethod
@@ -123,9 +158,7 @@ class RobotSpec:
             raise SpaceError(f"{where}: robot yaw must be a finite number (rad)")
         if not isinstance(inverted, bool):
             raise SpaceError(f"{where}: robot inverted must be true or false")
-        acc = d.get("acceleration_limits")
-        if acc is not None and not (isinstance(acc, list) and all(_finite(v) and float(v) > 0 for v in acc)):
-            raise SpaceError(f"{where}: robot acceleration_limits must be positive numbers (rad/s^2) or null")
+        acc, vel, jerk = (_limits(d, k, where) for k in ("acceleration_limits", "velocity_limits", "jerk_limits"))
         name = d.get("urdf")
         b = [float(v) for v in base]
         return RobotSpec(
@@ -134,9 +167,30 @@ class RobotSpec:
             (b[0], b[1], b[2]),
             float(yaw),  # type: ignore[arg-type]
             inverted,
-            None if acc is None else tuple(float(v) for v in acc),
+            acc,
             Path(name).name if isinstance(name, str) and name else "robot.urdf",
+            vel,
+            jerk,
         )
+
+
+def _limits(d: Mapping[str, object], key: str, where: str) -> tuple[float, ...] | None:
+    value = d.get(key)
+    if value is None:
+        return None
+    if not (isinstance(value, list) and value and all(_finite(v) and float(v) > 0 for v in value)):
+        raise SpaceError(f"{where}: robot {key} must be positive numbers or null")
+    return tuple(float(v) for v in value)
+
+
+def _whole(values: NDArray[np.float64], what: str, path: Path) -> tuple[float, ...] | None:
+    """Limits of every joint, or None if the file gives none; a file giving only some is refused."""
+    given = np.isfinite(values)
+    if not given.any():
+        return None
+    if not given.all():
+        raise SpaceError(f"{path}: {what} is given for some joints only; give it for every joint of the arm or none")
+    return tuple(float(v) for v in values)
 
 
 def _finite(v: object) -> bool:

@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from pipeline.core import ballistics
 from pipeline.core.bspline import evaluate, retime
 from pipeline.core.kinematics import LimitUse, limit_use
+from pipeline.core.limits import peak_rates
 from pipeline.core.regression import METHODS, SynthesisError
 from pipeline.domain.library import Library, hand_release_states
 
@@ -72,6 +73,8 @@ class SynthesizedMovement:
     contributors: tuple[tuple[str, float], ...]
     extrapolated: bool
     library: Library
+    over_limits: str = ""
+    """Joint-space libraries: the limits this movement exceeds (``""``: none), kept with ``allow_over_limits``."""
 
     def state(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Position ``(n, D)`` and velocity ``(n, D)`` (per second) in ``world`` at times ``t`` in [0, T] s."""
@@ -82,6 +85,15 @@ class SynthesizedMovement:
         )
         assert wv is not None
         return wp, wv
+
+    def acceleration(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Second derivative ``(n, D)`` (per second squared) in ``world`` at times ``t`` in [0, T] s."""
+        tt = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
+        k = retime(self.knots, self.duration)
+        a = evaluate(self.coefficients, k, tt, nu=2)
+        _, wa = self.library.frame.to_world(np.zeros_like(a), a, self.yaw)  # turned like a velocity
+        assert wa is not None
+        return wa
 
     def hand_state(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Hand position and velocity ``(n, 3)`` in world (m, m/s) at times ``t`` s (FK in joint space)."""
@@ -128,8 +140,8 @@ class SynthesizedMovement:
         arm = space.arm()
         t = self.sample_times(rate_hz)
         _, qd = self.state(t)
-        acc = space.robot.acceleration_array() if space.robot is not None else None
-        return limit_use(t, qd, arm.joint_names, arm.velocity_limit, acc)
+        assert space.robot is not None
+        return limit_use(t, qd, arm.joint_names, space.robot.speed_limits(), space.robot.acceleration_array())
 
     def describe(self) -> str:
         """One line for people: timing and, for a throw, where the ball is predicted to land."""
@@ -169,11 +181,15 @@ def _queries(library: Library, goals: ArrayLike) -> NDArray[np.float64]:
 
 
 def synthesize(
-    library: Library, goals: ArrayLike, method: str | None = None, max_miss: float | None = None
+    library: Library,
+    goals: ArrayLike,
+    method: str | None = None,
+    max_miss: float | None = None,
+    allow_over_limits: bool = False,
 ) -> list[SynthesizedMovement]:
     """One movement per goal ``(g, m)``; raises :class:`SynthesisError` if any goal is refused
     (use :func:`synthesize_many` for a status per goal)."""
-    batch = synthesize_many(library, goals, method, max_miss)
+    batch = synthesize_many(library, goals, method, max_miss, allow_over_limits)
     bad = np.nonzero(~batch.ok)[0]
     if bad.size:
         raise SynthesisError(batch.reasons[int(bad[0])])
@@ -203,6 +219,8 @@ class Batch:
         The hand at the release in world, m and m/s (NaN where refused or without release).
     landing : ndarray, shape (g, 2)
         Where the released ball descends through the basket height, m (NaN where there is none).
+    over_limits : tuple of str
+        Joint-space libraries: the limits each goal's movement exceeds (kept with ``allow_over_limits``).
     """
 
     library: Library
@@ -217,6 +235,8 @@ class Batch:
     release_position: NDArray[np.float64]
     release_velocity: NDArray[np.float64]
     landing: NDArray[np.float64]
+    over_limits: tuple[str, ...] = ()
+    """Joint-space libraries: per goal, the limits its movement exceeds (``""``: none)."""
 
     def __len__(self) -> int:
         return len(self.goals)
@@ -241,6 +261,7 @@ class Batch:
             contributors=tuple((lib.ids[k], float(w[k])) for k in order if w[k] > 0),
             extrapolated=bool(np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9)),
             library=lib,
+            over_limits=self.over_limits[i] if self.over_limits else "",
         )
 
     @property
@@ -275,7 +296,11 @@ class Batch:
 
 
 def synthesize_many(
-    library: Library, goals: ArrayLike, method: str | None = None, max_miss: float | None = None
+    library: Library,
+    goals: ArrayLike,
+    method: str | None = None,
+    max_miss: float | None = None,
+    allow_over_limits: bool = False,
 ) -> Batch:
     """Synthesize every goal ``(g, m)`` at once, with a status per goal.
 
@@ -289,6 +314,9 @@ def synthesize_many(
     max_miss : float, optional
         Refuse a throw predicted to land farther than this from its goal, m; default: the library's
         (``inf`` keeps every throw, as a benchmark that measures the miss must).
+    allow_over_limits : bool
+        Joint-space libraries: keep a movement that exceeds a joint's speed, acceleration or jerk limit
+        (``over_limits`` says which) instead of refusing it.
 
     Returns
     -------
@@ -336,10 +364,53 @@ def synthesize_many(
             f"goal {_fmt(q[k])}: the synthesized throw is predicted to land {err[k] * 100:.1f} cm from it, "
             f"more than the {limit * 100:g} cm allowed (--max-miss)"
         )
+    over = _over_limits(library, q, coefficients, durations, reasons, allow_over_limits)
     ok = np.array([not r for r in reasons], dtype=bool)
     for a in (coefficients, durations, release, p, v, landing):
         a[~ok] = np.nan
-    return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release, p, v, landing)
+    return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release, p, v, landing,
+                 tuple(over))  # fmt: skip
+
+
+def _over_limits(
+    library: Library,
+    q: NDArray[np.float64],
+    coefficients: NDArray[np.float64],
+    durations: NDArray[np.float64],
+    reasons: list[str],
+    allow: bool,
+) -> list[str]:
+    """Per goal, the joint limits its movement exceeds (``""`` within them): each line names the joint,
+    the rate, the ratio to the limit and when. Without ``allow`` such a goal is refused (in ``reasons``)."""
+    over = [""] * len(q)
+    robot = library.manifest.space.robot
+    sel = np.nonzero(np.array([not r for r in reasons], dtype=bool))[0]
+    if robot is None or not sel.size:
+        return over
+    kinds = [(1, "speed", "rad/s", robot.speed_limits()), (2, "acceleration", "rad/s^2", robot.acceleration_array()),
+             (3, "jerk", "rad/s^3", robot.jerk_array())]  # fmt: skip
+    kinds = [k for k in kinds if k[3] is not None]
+    peaks = peak_rates(library.knots, coefficients[sel], durations[sel], tuple(k[0] for k in kinds))
+    names = robot.arm().joint_names
+    for order, what, unit, limit in kinds:
+        peak, when = peaks[order]
+        ratio = peak / np.asarray(limit)[None, :]
+        for i, j in zip(*np.nonzero(ratio > 1.0 + 1e-9), strict=True):
+            if not over[int(sel[i])]:
+                over[int(sel[i])] = (
+                    f"{names[j]} {what} {peak[i, j]:.3g} {unit} is {ratio[i, j]:.2f}x its limit of "
+                    f"{np.asarray(limit)[j]:.3g} at {when[i, j]:.3f} s"
+                )
+            else:
+                over[int(sel[i])] += f"; {names[j]} {what} {ratio[i, j]:.2f}x"
+    if not allow:
+        for k in sel:
+            if over[int(k)]:
+                reasons[int(k)] = (
+                    f"goal {_fmt(q[k])}: the movement exceeds the arm's limits: {over[int(k)]} "
+                    "(--allow-over-limits writes it anyway)"
+                )
+    return over
 
 
 def _release_and_landing(

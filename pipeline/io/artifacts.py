@@ -57,6 +57,18 @@ def is_synthesized_mcap(path: Path) -> bool:
     return Path(path).suffix == ".mcap" and _has_synthesis_metadata(Path(path))
 
 
+TRAJECTORY_GOAL_HEAD = "# FollowJointTrajectory goal"
+
+
+def is_trajectory_goal(path: Path) -> bool:
+    """A FollowJointTrajectory goal (YAML) that ``pipeline synthesize --trajectory-out`` wrote."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(TRAJECTORY_GOAL_HEAD)).decode("utf-8", "replace") == TRAJECTORY_GOAL_HEAD
+    except OSError:
+        return False
+
+
 def is_rerun_recording(path: Path) -> bool:
     """A Rerun ``.rrd`` file (by its magic bytes)."""
     try:

@@ -60,6 +60,105 @@ def twist_stamped(t_ns: int, frame_id: str, linear: NDArray[np.float64], angular
     return _T["geometry_msgs/msg/TwistStamped"](header=header(t_ns, frame_id), twist=twist)
 
 
+def duration(ns: int) -> Any:
+    """``builtin_interfaces/msg/Duration`` of ``ns`` nanoseconds (>= 0)."""
+    return _T["builtin_interfaces/msg/Duration"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def joint_trajectory(
+    t_ns: int,
+    names: list[str],
+    from_start_ns: NDArray[np.int64],
+    q: NDArray[np.float64],
+    qd: NDArray[np.float64],
+    qdd: NDArray[np.float64],
+) -> Any:
+    """``trajectory_msgs/JointTrajectory``: one point per sample ``(n,)`` with positions, velocities and
+    accelerations ``(n, J)`` and ``time_from_start`` (ns); stamped ``t_ns`` (when it is to start)."""
+    empty = np.zeros(0)
+    points = [
+        _T["trajectory_msgs/msg/JointTrajectoryPoint"](
+            positions=q[k].astype(np.float64),
+            velocities=qd[k].astype(np.float64),
+            accelerations=qdd[k].astype(np.float64),
+            effort=empty,
+            time_from_start=duration(int(from_start_ns[k])),
+        )
+        for k in range(len(q))
+    ]
+    return _T["trajectory_msgs/msg/JointTrajectory"](header=header(t_ns, ""), joint_names=list(names), points=points)
+
+
+SPHERE, CYLINDER, LINE_STRIP = 2, 3, 4
+"""``visualization_msgs/Marker`` types (its constants); ADD is 0."""
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> Any:
+    return _T["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a)
+
+
+def marker(
+    t_ns: int,
+    frame_id: str,
+    ns: str,
+    kind: int,
+    points: NDArray[np.float64],
+    scale: tuple[float, float, float],
+    color: tuple[float, float, float, float],
+) -> Any:
+    """One ``visualization_msgs/Marker`` (ADD, lasting for ever): a shape at ``points[0]``, or a line
+    strip through ``points (n, 3)``."""
+    M = _T["visualization_msgs/msg/Marker"]
+    strip = kind == LINE_STRIP
+    centre = np.zeros(3) if strip else points[0]
+    pose = _T["geometry_msgs/msg/Pose"](
+        position=point(centre), orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+    )
+    return M(
+        header=header(t_ns, frame_id),
+        ns=ns,
+        id=0,
+        type=kind,
+        action=0,  # ADD
+        pose=pose,
+        scale=vector3(np.asarray(scale)),
+        color=_color(*color),
+        lifetime=duration(0),
+        frame_locked=False,
+        points=[point(p) for p in points] if strip else [],
+        colors=[],
+        texture_resource="",
+        texture=_T["sensor_msgs/msg/CompressedImage"](header=header(0, ""), format="", data=np.zeros(0, np.uint8)),
+        uv_coordinates=[],
+        text="",
+        mesh_resource="",
+        mesh_file=_T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+        mesh_use_embedded_materials=False,
+    )
+
+
+def scene_markers(
+    t_ns: int,
+    frame_id: str,
+    basket: NDArray[np.float64],
+    hand_path: NDArray[np.float64],
+    release: NDArray[np.float64] | None,
+    flight: NDArray[np.float64] | None,
+) -> Any:
+    """``visualization_msgs/MarkerArray`` of a synthesized throw, which Foxglove's and RViz's 3-D panels
+    draw: the basket opening (a flat cylinder at ``basket (3,)``), the hand path, the release point and
+    the predicted flight."""
+    ms = [
+        marker(t_ns, frame_id, "basket", CYLINDER, basket[None], (0.3, 0.3, 0.02), (0.2, 0.6, 1.0, 0.8)),
+        marker(t_ns, frame_id, "hand_path", LINE_STRIP, hand_path, (0.01, 0.0, 0.0), (1.0, 0.5, 0.1, 1.0)),
+    ]
+    if release is not None:
+        ms.append(marker(t_ns, frame_id, "release", SPHERE, release[None], (0.06, 0.06, 0.06), (1.0, 0.1, 0.1, 1.0)))
+    if flight is not None and len(flight) > 1:
+        ms.append(marker(t_ns, frame_id, "flight", LINE_STRIP, flight, (0.01, 0.0, 0.0), (0.95, 0.95, 0.2, 1.0)))
+    return _T["visualization_msgs/msg/MarkerArray"](markers=ms)
+
+
 class Ros2McapWriter:
     """Context manager writing one MCAP file (profile ``ros2``, zstd chunks) atomically.
 

@@ -136,9 +136,9 @@ def coverage_map(
     from matplotlib.colors import ListedColormap
 
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
-    colors = ["#cfe8cf", "#f6dfa8", "#e8b0b0"]
+    colors = ["#cfe8cf", "#f6dfa8", "#e8b0b0", "#b9b0e8"]
     cmap = ListedColormap(colors)
-    ax.pcolormesh(x, y, status, cmap=cmap, vmin=-0.5, vmax=2.5, shading="auto")
+    ax.pcolormesh(x, y, status, cmap=cmap, vmin=-0.5, vmax=3.5, shading="auto")
     cs = ax.contour(x, y, support, levels=[1, 2, 3, 5, 8], colors="0.3", linewidths=0.7)
     ax.clabel(cs, fmt="%d", fontsize=7)
     ax.scatter(goals[:, 0], goals[:, 1], c="black", s=14, label="example goals")
@@ -148,7 +148,8 @@ def coverage_map(
         [
             "interpolated (inside the goals' hull)",
             "extrapolated",
-            "refused (no support, undetermined, or implausible timing)",
+            "refused (no support, undetermined, implausible timing, or a predicted miss)",
+            "beyond the arm's joint limits (refused; --allow-over-limits)",
             "example goals",
         ],
         loc="upper left",

@@ -16,6 +16,7 @@ from pipeline.io import mcap_writer as mw
 EPOCH_NS = 1_700_000_000_000_000_000
 WORLD_FRAME = "world"
 URDF_NAME = "arm7.urdf"
+LIMITS_NAME = "arm7_limits.yaml"
 
 TOPIC_MAP = f"""# Topic map for robot sessions written by `pipeline simulate --as-recording --format robot`:
 # the arm's own joint log; the hand is the forward kinematics of [robot].
@@ -30,6 +31,7 @@ ee_frame = "{{ee_frame}}"
 base = [{{base}}]
 yaw = {{yaw}}
 inverted = {{inverted}}
+limits = "{LIMITS_NAME}"    # ros2_control joint_limits.yaml: velocity and acceleration limits
 
 [ball]
 topic = "/ball/position"

@@ -49,10 +49,15 @@ class RobotMap:
     base: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw: float = 0.0
     inverted: bool = False
+    limits: Path | None = None
+    """ros2_control ``joint_limits.yaml`` (relative to the map file), or None."""
 
     def to_dict(self) -> dict[str, object]:
-        return {"urdf": str(self.urdf), "ee_frame": self.ee_frame, "base": list(self.base), "yaw": self.yaw,
-                "inverted": self.inverted}  # fmt: skip
+        out: dict[str, object] = {"urdf": str(self.urdf), "ee_frame": self.ee_frame, "base": list(self.base),
+                                  "yaw": self.yaw, "inverted": self.inverted}  # fmt: skip
+        if self.limits is not None:
+            out["limits"] = str(self.limits)
+        return out
 
 
 @dataclass(frozen=True)
@@ -150,7 +155,7 @@ class TopicMap:
 def _robot(spec: object, where: str, folder: Path | None) -> RobotMap:
     if not isinstance(spec, dict):
         raise TopicMapError(f'{where}: [robot] must be a table: urdf = "arm.urdf", ee_frame = "tool0"')
-    extra = set(spec) - {"urdf", "ee_frame", "base", "yaw", "inverted"}
+    extra = set(spec) - {"urdf", "ee_frame", "base", "yaw", "inverted", "limits"}
     if extra:
         raise TopicMapError(f"{where}: [robot] has unknown key(s) {', '.join(sorted(extra))}")
     urdf, ee = spec.get("urdf"), spec.get("ee_frame")
@@ -166,11 +171,16 @@ def _robot(spec: object, where: str, folder: Path | None) -> RobotMap:
     inverted = spec.get("inverted", False)
     if not isinstance(inverted, bool):
         raise TopicMapError(f"{where}: [robot] inverted must be true or false")
-    path = Path(urdf)
-    if not path.is_absolute() and folder is not None:
-        path = folder / path
+    limits = spec.get("limits")
+    if limits is not None and (not isinstance(limits, str) or not limits):
+        raise TopicMapError(f"{where}: [robot] limits must name a joint_limits.yaml, got {limits!r}")
+
+    def near(name: str) -> Path:
+        p = Path(name)
+        return folder / p if not p.is_absolute() and folder is not None else p
+
     b = [float(v) for v in base]
-    return RobotMap(path, ee, (b[0], b[1], b[2]), float(yaw), inverted)
+    return RobotMap(near(urdf), ee, (b[0], b[1], b[2]), float(yaw), inverted, near(limits) if limits else None)
 
 
 def _positive(doc: dict[str, object], key: str, where: str) -> float | None:
