@@ -36,6 +36,9 @@ demo: $(STAMP)
 	$(BIN)/pipeline segment $(OUT)/robot_ingested --out $(OUT)/robot_demos
 	$(BIN)/pipeline build $(OUT)/robot_demos --out $(OUT)/robot_library
 	$(BIN)/pipeline synthesize $(OUT)/robot_library --goal 3.1,1.25 --out $(OUT)/robot_throw_3.1_1.25.mcap --allow-over-limits
+	$(BIN)/pipeline simulate --robot area --out $(OUT)/robot_designed
+	$(BIN)/pipeline build $(OUT)/robot_designed --out $(OUT)/robot_feasible_library
+	$(BIN)/pipeline synthesize $(OUT)/robot_feasible_library --goal 0.8,0.3 --method constant --out $(OUT)/robot_feasible_throw.mcap --trajectory-out $(OUT)/robot_feasible_throw.yaml
 	$(BIN)/pipeline replay recordings/sim/session_00.mcap --map recordings/sim/topic_map.toml --throws $(OUT)/demos --out $(OUT)/recording.rrd
 	$(BIN)/pipeline replay $(OUT)/joint_throw_3.1_1.25.mcap --out $(OUT)/joint_throw.rrd
 	$(BIN)/pipeline report $(OUT)/demos --benchmark reports/ude2007 --out $(OUT)/report
@@ -46,6 +49,8 @@ demo: $(STAMP)
 	@echo "  joint_throw.rrd          a synthesized joint-space throw with the arm (rerun $(OUT)/joint_throw.rrd)"
 	@echo "  throw_3.1_1.25.mcap      synthesized from the recordings (opens in Foxglove)"
 	@echo "  robot_throw_3.1_1.25.mcap joint-space throw built from the robot's own joint log (recordings/robot)"
+	@echo "  robot_feasible_throw.mcap a throw the arm executes within its joint limits (Foxglove: /markers, /tf, the"
+	@echo "                           URDF on /robot_description); robot_feasible_throw.yaml: its FollowJointTrajectory goal"
 	@echo "  ingested/, demos/, library/, designed_joint/, robot_demos/ with their report.md"
 
 test: $(STAMP) browser

@@ -27,6 +27,7 @@ from pipeline.domain.designed import simulate_grid
 from pipeline.domain.library import DEFAULT_METHOD, BuildOptions, Library, library_samples
 from pipeline.domain.paper import CELLS, PAPER_CM
 from pipeline.domain.retargeting import retarget
+from pipeline.domain.robot_design import area_goals, default_robot_design, line_goals, robot_demonstrations
 from pipeline.domain.synthesis import synthesize_many
 from pipeline.io.artifacts import is_bench_json
 from pipeline.io.atomic import check_output, write_text_atomic
@@ -132,9 +133,12 @@ def ude2007(
             if cond.grid_m == (0.5 if 0.5 in grids else grids[0]) and cond.fit == "pos+vel" and not cond.joint:
                 heat[f"{method}/{cond.frame}"] = err
 
+    robot = robot_protocol(scenario) if joint_space else []
+
     def fill(tmp: Path) -> None:
         (tmp / "tables.json").write_text(json.dumps(rows, indent=2))
-        (tmp / "tables.md").write_text(tables_markdown(rows))
+        (tmp / "robot.json").write_text(json.dumps(robot, indent=2))
+        (tmp / "tables.md").write_text(tables_markdown(rows) + robot_markdown(robot))
         from pipeline.io import plots
 
         plots.error_heatmaps(
@@ -153,6 +157,66 @@ def ude2007(
 
     write_atomic_dir(out, fill, "benchmark")
     return rows
+
+
+PAPER_ROBOT_CM = 3.36
+"""The paper's robot experiment: average landing error over throws tested from 1.4 to 2.1 m."""
+
+
+def robot_protocol(scenario: ThrowScenario) -> list[dict[str, Any]]:
+    """The paper's robot experiment with the shipped arm within its limits (joint space): five examples
+    along a line (the paper's distances scaled to the arm's reach), tested every 1 cm across the paper's
+    1.4-2.1 m (scaled); and a 5 x 5 area in front of the arm, tested on a 15 x 15 grid inside it. Rows:
+    landing error (cm) and how many tested throws exceed a joint limit."""
+    design = default_robot_design(scenario)
+    height = scenario.basket_height
+    base = design.spec.arm().base
+    line, scale = line_goals(design, height)
+    line_test = np.array([[base[0] + scale * d, base[1]] for d in np.arange(1.40, 2.1001, 0.01)])
+    area = area_goals(design, height, 5, 5)
+    area_test = area_goals(design, height, 15, 15, near=0.62, far=0.95, half_angle_deg=24.0)
+    rows = []
+    cases = [("line", line, line_test, 1), ("area", area, area_test, None)]
+    for name, goals, test, k in cases:
+        demos, rejected = robot_demonstrations(design, goals, height, f"benchmark:robot:{name}")
+        for aim in ("flight", "none"):
+            library = Library.build(demos, BuildOptions(kernel_neighbors=k, aim=aim))
+            batch = synthesize_many(library, test, "constant", max_miss=np.inf, allow_over_limits=True)
+            err = landing_error(*batch.release, test, height) * 100
+            k_used = library.manifest.fit.kernel_neighbors
+            rows.append({
+                "protocol": name, "method": "constant", "aim": aim, "kernel_neighbors": k_used,
+                "n_examples": len(demos), "out_of_reach": len(rejected), "n_test": len(test),
+                "mean_cm": float(np.mean(err)), "max_cm": float(np.max(err)),
+                "over_limits": int(sum(bool(o) for o in batch.over_limits)),
+                "scale": float(scale), "max_release_speed_m_s": design.max_speed, "reach_m": design.reach(height),
+            })  # fmt: skip
+    return rows
+
+
+def robot_markdown(rows: list[dict[str, Any]]) -> str:
+    """The robot protocol beside the paper's 3.36 cm."""
+    if not rows:
+        return ""
+    r0 = rows[0]
+    lines = [
+        "",
+        "## The robot experiment (§IV-B), within the arm's limits (joint space)",
+        "",
+        f"The shipped arm (hung at 1.56 m, 90 % of its joint speed and acceleration limits) releases at most at "
+        f"{r0['max_release_speed_m_s']:.2f} m/s and throws {r0['reach_m']:.2f} m from its base, so the paper's line "
+        f"(examples at 1.37-2.18 m, tested 1.4-2.1 m) is scaled by {r0['scale']:.3f}. Method `constant` (the "
+        "paper's); `aim none` is the paper's timing as it is. Over limits: tested throws exceeding any joint's "
+        "speed or acceleration limit.",
+        "",
+        "| protocol | examples | tests | aim | kernel neighbours | mean (cm) | max (cm) | over limits | paper (cm) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        paper = f"{PAPER_ROBOT_CM:.2f}" if r["protocol"] == "line" else "-"
+        lines.append(f"| {r['protocol']} | {r['n_examples']} | {r['n_test']} | {r['aim']} | {r['kernel_neighbors']} | "
+                     f"{r['mean_cm']:.3f} | {r['max_cm']:.3f} | {r['over_limits']} | {paper} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
 
 
 def tables_markdown(rows: list[dict[str, Any]]) -> str:

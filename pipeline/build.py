@@ -13,6 +13,21 @@ from pipeline.domain.library import BuildOptions, Library
 from pipeline.io.atomic import check_output
 
 
+def limits_line(library: Library) -> str | None:
+    """Joint-space libraries: one line on the examples' use of the arm's joint limits, or None."""
+    uses = library.limit_use()
+    if not uses:
+        return None
+    over = [(library.ids[i], u.exceeded[0]) for i, u in enumerate(uses) if u.exceeded]
+    speed = max(float((u.peak_speed / u.speed_limit).max()) for u in uses)
+    acc = [float((u.peak_acceleration / u.acceleration_limit).max()) for u in uses if u.acceleration_limit is not None]
+    line = f"joint limits: {len(uses) - len(over)} of {len(uses)} examples within every limit (peak speed {speed:.2f}x"
+    line += f", acceleration {max(acc):.2f}x)" if acc else ", no acceleration limits known)"
+    if over:
+        line += f"; e.g. {over[0][0]}: {over[0][1]}"
+    return line
+
+
 def run(demos_path: Path, out: Path, options: BuildOptions, force: bool = False) -> Library:
     """Build the library of the demonstrations at ``demos_path`` and write it to ``out``."""
     check_output(out, "library", [demos_path], force)

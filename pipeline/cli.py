@@ -163,6 +163,18 @@ def cli() -> None:
     show_default=True,
     help="With --as-recording: once down, the ball's marker is lost, or it lies where it landed, or bounces.",
 )
+@click.option(
+    "--robot",
+    "robot_layout",
+    type=click.Choice(["area", "line"]),
+    help="Design joint-space throws the arm executes within its velocity and acceleration limits: 'line', the "
+    "paper's robot experiment (five baskets along a line, its distances scaled to the arm's reach), or 'area' "
+    "(5 x 5 baskets in front of the arm); prints the arm's largest release speed and reach.",
+)
+@click.option("--urdf", type=click.Path(path_type=Path), help="With --robot: another arm [default: the shipped one].")
+@click.option(
+    "--limits", type=click.Path(path_type=Path), help="With --robot: its joint_limits.yaml [default: the shipped one]."
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 def simulate(
     spacing: float,
@@ -176,10 +188,14 @@ def simulate(
     formats: str,
     bag_files: int | None,
     ball_down: str,
+    robot_layout: str | None,
+    urdf: Path | None,
+    limits: Path | None,
     seed: int,
     force: bool,
 ) -> None:
-    """Designed throwing demonstrations of the paper's simulation (§IV-A).
+    """Designed throwing demonstrations of the paper's simulation (§IV-A), or with --robot of its robot
+    experiment (§IV-B) within an arm's joint limits.
 
     One throw per basket on a grid over the 4 x 2 m area with lower-left corner (1.2, 0.1) m, thrown
     by an arm at (-0.5, 0.1) m; hand path sampled at 500 Hz. --grid 1.0, 0.5 and 0.25 give the
@@ -191,6 +207,15 @@ def simulate(
     """
     from pipeline import simulate as stage
 
+    if robot_layout is not None:
+        demos, design, rejected = stage.run_robot(out, robot_layout, urdf, limits, force)
+        click.echo(
+            f"wrote {len(demos)} joint-space throws within the arm's limits to {out}: largest release speed "
+            f"{design.max_speed:.2f} m/s within {design.margin:.0%} of its joint speeds, reach "
+            f"{design.reach(demos.goal_height or 0.0):.2f} m from its base"
+            + (f"; {len(rejected)} goal(s) out of reach ({rejected[0][1]})" if rejected else "")
+        )
+        return
     if not as_recording:
         demos = stage.run(spacing, out, force)
         click.echo(f"wrote {len(demos)} demonstrations to {out}")
@@ -526,6 +551,9 @@ def build(
     )
     for name, why in (lib.manifest.choices or {}).items():
         click.echo(f"  {name} = {why}")
+    limits = stage.limits_line(lib)
+    if limits is not None:
+        click.echo(f"  {limits}")
     if not f.converged:
         click.echo(f"warning: knot extraction stopped: {f.stopped_because}", err=True)
 

@@ -4,17 +4,26 @@ as demonstrations tables or as the raw recordings a lab would make of them."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from pipeline.core.kinematics import DEFAULT_LIMITS
+from pipeline.core.kinematics import DEFAULT_LIMITS, DEFAULT_URDF
 from pipeline.core.session import Session, SessionOptions, simulate_session
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.designed import simulate_grid
 from pipeline.domain.retargeting import SHOULDER_HEIGHT_ABOVE_BASE, RetargetOptions, session_joints
+from pipeline.domain.robot_design import (
+    RobotDesign,
+    area_goals,
+    default_robot_design,
+    line_goals,
+    robot_demonstrations,
+    search_release,
+)
 from pipeline.domain.space import RobotSpec
 from pipeline.errors import PipelineError
 from pipeline.io import mocap_export, mocap_recording, robot_recording
@@ -35,6 +44,40 @@ def run(spacing: float, out: Path, force: bool = False) -> Demonstrations:
     demos = simulate_grid(spacing)
     demos.write(out)
     return demos
+
+
+def run_robot(
+    out: Path,
+    layout: str = "area",
+    urdf: Path | None = None,
+    limits: Path | None = None,
+    force: bool = False,
+) -> tuple[Demonstrations, RobotDesign, list[tuple[str, str]]]:
+    """Joint-space demonstrations the arm can execute within its limits (the paper's robot experiment):
+    ``layout`` ``line`` (the paper's five distances, scaled to the arm's reach) or ``area`` (5 x 5 goals
+    in front of it). ``urdf``/``limits``: another arm (the shipped arm's release posture is searched for
+    it). Returns the demonstrations, the design and the goals out of reach with why."""
+    check_output(out, "demonstrations", [p for p in (urdf, limits) if p is not None], force)
+    scenario = ThrowScenario()
+    design = default_robot_design(scenario)
+    if urdf is not None or limits is not None:
+        s = design.spec
+        spec = RobotSpec.from_urdf_file(
+            urdf or DEFAULT_URDF, s.ee_frame, s.base, s.yaw, s.inverted, limits_file=limits or DEFAULT_LIMITS
+        )
+        design = replace(design, spec=spec)
+        if urdf is not None:  # another arm: its own farthest-throwing release posture
+            design = search_release(design, scenario.basket_height)
+    height = scenario.basket_height
+    if layout == "line":
+        goals = line_goals(design, height)[0]
+    elif layout == "area":
+        goals = area_goals(design, height, 5, 5)
+    else:
+        raise SimulateError(f"unknown robot layout {layout!r}; choose line or area")
+    demos, rejected = robot_demonstrations(design, goals, height, f"simulate:robot:{layout}")
+    demos.write(out)
+    return demos, design, rejected
 
 
 def simulate_recordings(

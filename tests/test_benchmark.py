@@ -42,6 +42,13 @@ def test_small_protocol_run_writes_tables_and_figures(tmp_path):
     md = (tmp_path / "u" / "tables.md").read_text()
     assert "| 1 | **paper** | world | 9.85 | 6.37 | 37.71 | 13.23 | |" in md
     assert "With `build`'s default flight aim" in md
+    # the robot experiment within the arm's limits, beside the paper's 3.36 cm
+    robot = json.loads((tmp_path / "u" / "robot.json").read_text())
+    line = {r["aim"]: r for r in robot if r["protocol"] == "line"}
+    assert line["none"]["n_examples"] == 5 and line["none"]["n_test"] == 71
+    assert 0.5 < line["none"]["mean_cm"] < 3.36 * 2 and line["flight"]["mean_cm"] < line["none"]["mean_cm"]
+    assert all(r["over_limits"] == 0 for r in robot)
+    assert "| line | 5 | 71 | none | 1 |" in md and "| 3.36 |" in md
     for png in ("fig2_velocity_profiles.png", "fig3_error_heatmap.png"):
         assert (tmp_path / "u" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

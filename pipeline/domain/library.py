@@ -18,6 +18,7 @@ from pipeline.core import ballistics
 from pipeline.core.bspline import DEGREE, design_matrix, evaluate, retime
 from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
+from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import extract_common_knots
 from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales
 from pipeline.core.timing import TimingFunction, fit_timing
@@ -222,6 +223,19 @@ class Library:
         p, v = self.frame.to_world(evaluate(c, k, t), evaluate(c, k, t, nu=1), yaw)
         assert v is not None
         return t, p, v
+
+    def limit_use(self) -> list[LimitUse]:
+        """Joint-space libraries: each example's peak joint speeds and accelerations against the arm's
+        limits, on its own spline (what synthesis blends); empty for Cartesian libraries."""
+        robot = self.manifest.space.robot
+        if robot is None:
+            return []
+        names = robot.arm().joint_names
+        out = []
+        for i in range(len(self.ids)):
+            t, _, qd = self.example_fit(i)
+            out.append(limit_use(t, qd, names, robot.speed_limits(), robot.acceleration_array()))
+        return out
 
     def without(self, index: int) -> Library:
         """This library without example ``index``, on the same common knots: kernel radii and the timing
