@@ -252,6 +252,11 @@ def draw(rep: SetReport, out: Path, prefix: str) -> None:
         ratios = np.array(ex["peak_speed_rad_s"]) / np.array(ex["speed_limit_rad_s"])
         joints = [f"joint {k + 1}" for k in range(ratios.shape[1])]
         plots.limit_use_map(ex["example_id"], ratios, joints, "Peak joint speed / limit", Path(name("limits")))
+    elif rep.library.manifest.space.is_joint:  # a robot's own log or designed robot throws: no IK report
+        uses = rep.library.limit_use()
+        ratios = np.array([u.peak_speed / u.speed_limit for u in uses])
+        joints = [f"joint {k + 1}" for k in range(ratios.shape[1])]
+        plots.limit_use_map(list(rep.library.ids), ratios, joints, "Peak joint speed / limit", Path(name("limits")))
     if rep.loo:
         goals = np.array([r.goal for r in rep.loo if r.method == rep.loo[0].method])
         metric = "landing_error_m" if rep.is_throw else "hand_rms_m"
