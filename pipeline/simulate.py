@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pipeline.core.kinematics import DEFAULT_LIMITS, DEFAULT_URDF
 from pipeline.core.session import Session, SessionOptions, simulate_session
@@ -98,9 +99,7 @@ def simulate_recordings(
     ``bag_files`` limits the ROS 1 bags to the first sessions (all by default).
     """
     check_output(out, "recordings", (), force)
-    rng = np.random.default_rng(seed)
-    goals = scenario.area_grid(spacing)[rng.permutation(len(scenario.area_grid(spacing)))]
-    chunks = [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
+    chunks = _sessions(scenario, spacing, throws_per_file, seed)
 
     def fill(tmp: Path) -> None:
         truth = []
@@ -117,6 +116,13 @@ def simulate_recordings(
 
     write_atomic_dir(out, fill, "recordings")
     return sorted(p for p in out.iterdir() if p.suffix in (".mcap", ".bag"))
+
+
+def _sessions(scenario: ThrowScenario, spacing: float, throws_per_file: int, seed: int) -> list[NDArray[np.float64]]:
+    """The grid's goals in a random order (``seed``), ``throws_per_file`` per session."""
+    grid = scenario.area_grid(spacing)
+    goals = grid[np.random.default_rng(seed).permutation(len(grid))]
+    return [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
 
 
 def _truth(
@@ -158,10 +164,7 @@ def simulate_robot_recordings(
     the basket too, and the gripper opening is an event at each release. Writes ``session_NN.mcap``,
     the arm's URDF, ``topic_map.toml`` (with the ``[robot]``) and ``truth.json`` into ``out``."""
     check_output(out, "recordings", (), force)
-    rng = np.random.default_rng(seed)
-    grid = scenario.area_grid(spacing)
-    goals = grid[rng.permutation(len(grid))]
-    chunks = [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
+    chunks = _sessions(scenario, spacing, throws_per_file, seed)
     opts = RetargetOptions()
     up = -1.0 if opts.inverted else 1.0
     base = (scenario.base_xy[0], scenario.base_xy[1], opts.shoulder_height - up * SHOULDER_HEIGHT_ABOVE_BASE)
@@ -212,10 +215,7 @@ def simulate_exports(
     if fmt not in ("c3d", "csv"):
         raise SimulateError(f"unknown export format {fmt!r}; choose c3d or csv")
     check_output(out, "recordings", (), force)
-    rng = np.random.default_rng(seed)
-    grid = scenario.area_grid(spacing)
-    goals = grid[rng.permutation(len(grid))]
-    chunks = [goals[i : i + throws_per_file] for i in range(0, len(goals), throws_per_file)]
+    chunks = _sessions(scenario, spacing, throws_per_file, seed)
 
     def fill(tmp: Path) -> None:
         truth = []
