@@ -61,7 +61,7 @@ def evaluate_library(
 ) -> NDArray[np.float64]:
     """Landing error (m) of the throw synthesized for every test goal ``(g, 2)``; in joint space the
     release state is forward kinematics and Jacobian of the synthesized joints."""
-    batch = synthesize_many(library, test_goals, method, max_miss=np.inf, allow_over_limits=True)
+    batch = synthesize_many(library, test_goals, method, max_miss=np.inf, allow_over_limits=True, check_limits=False)
     p, v = batch.release  # the miss is what is measured
     return landing_error(p, v, test_goals, height)
 

@@ -12,8 +12,9 @@ from numpy.typing import NDArray
 
 from pipeline.core.bspline import design_matrix
 
-CHECK_POINTS = 2001
-"""Grid of normalized time the peaks are taken on (0.5 ms apart for a 1 s movement)."""
+CHECK_POINTS = 1001
+"""Grid of normalized time the peaks are taken on (1 ms apart for a 1 s movement, finer than the 500 Hz
+a controller is sent)."""
 CHUNK = 256
 
 

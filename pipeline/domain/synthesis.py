@@ -301,6 +301,7 @@ def synthesize_many(
     method: str | None = None,
     max_miss: float | None = None,
     allow_over_limits: bool = False,
+    check_limits: bool = True,
 ) -> Batch:
     """Synthesize every goal ``(g, m)`` at once, with a status per goal.
 
@@ -317,6 +318,9 @@ def synthesize_many(
     allow_over_limits : bool
         Joint-space libraries: keep a movement that exceeds a joint's speed, acceleration or jerk limit
         (``over_limits`` says which) instead of refusing it.
+    check_limits : bool
+        With ``allow_over_limits``, False skips the check (``over_limits`` stays empty): for benchmarks
+        that measure landings only.
 
     Returns
     -------
@@ -364,7 +368,9 @@ def synthesize_many(
             f"goal {_fmt(q[k])}: the synthesized throw is predicted to land {err[k] * 100:.1f} cm from it, "
             f"more than the {limit * 100:g} cm allowed (--max-miss)"
         )
-    over = _over_limits(library, q, coefficients, durations, reasons, allow_over_limits)
+    over = [""] * g
+    if check_limits or not allow_over_limits:
+        over = _over_limits(library, q, coefficients, durations, reasons, allow_over_limits)
     ok = np.array([not r for r in reasons], dtype=bool)
     for a in (coefficients, durations, release, p, v, landing):
         a[~ok] = np.nan
