@@ -333,8 +333,63 @@ def speed(
                 },
             }
         )
+    entries.append(per_sample_encoding(library, goals[:50]))
     merge_bench(out_json, entries)
     return entries
+
+
+def per_sample_encoding(library: Library, goals: NDArray[np.float64]) -> dict[str, Any]:
+    """Encoding the per-sample topics of synthesized MCAP files (hand pose, hand velocity, hand TF, ball)
+    in bulk (:mod:`pipeline.io.cdr`) against one ``rosbags`` message object and serializer call per
+    sample, for the same movements; the bytes are checked equal."""
+    from pipeline.io import cdr
+    from pipeline.io import mcap_writer as mw
+
+    T = mw.TYPESTORE.types
+    batch = synthesize_many(library, goals)
+    moves = [batch.movement(i) for i in range(len(goals)) if batch.ok[i]]
+    states = []
+    for mv in moves:
+        t = mv.sample_times(library.manifest.sample_rate_hz)
+        p, v = mv.hand_state(t)
+        states.append((np.round(t * 1e9).astype(np.int64), p, v))
+    t0 = time.perf_counter()
+    bulk = [
+        (cdr.pose_stamped(ns, "world", p), cdr.twist_stamped(ns, "world", v), cdr.tf_message(ns, "world", "hand", p),
+         cdr.point_stamped(ns, "world", p))
+        for ns, p, v in states
+    ]  # fmt: skip
+    bulk_s = time.perf_counter() - t0
+    ident, zero = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)
+    ser = mw.TYPESTORE.serialize_cdr
+    t0 = time.perf_counter()
+    naive = []
+    for ns, p, v in states:
+        rows = []
+        for k in range(len(ns)):
+            s = int(ns[k])
+            tr = T["geometry_msgs/msg/TransformStamped"](header=mw.header(s, "world"), child_frame_id="hand",
+                transform=T["geometry_msgs/msg/Transform"](translation=mw.vector3(p[k]),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))  # fmt: skip
+            rows.append((bytes(ser(mw.pose_stamped(s, "world", p[k], ident), "geometry_msgs/msg/PoseStamped")),
+                         bytes(ser(mw.twist_stamped(s, "world", v[k], zero), "geometry_msgs/msg/TwistStamped")),
+                         bytes(ser(T["tf2_msgs/msg/TFMessage"](transforms=[tr]), "tf2_msgs/msg/TFMessage")),
+                         bytes(ser(mw.point_stamped(s, "world", p[k]), "geometry_msgs/msg/PointStamped"))))  # fmt: skip
+        naive.append(rows)
+    naive_s = time.perf_counter() - t0
+    same = all(
+        b[j][k] == rows[k][j] for b, rows in zip(bulk, naive, strict=True) for k in range(len(rows)) for j in range(4)
+    )
+    n_msgs = 4 * sum(len(ns) for ns, _, _ in states)
+    return {
+        "name": "mcap_per_sample_encoding",
+        "value": n_msgs / bulk_s,
+        "unit": "messages/s",
+        "baseline": "one rosbags message object and serialize_cdr call per message",
+        "baseline_value": n_msgs / naive_s,
+        "ratio": naive_s / bulk_s,
+        "detail": {"movements": len(states), "messages": n_msgs, "bytes_identical": bool(same)},
+    }
 
 
 def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:

@@ -20,6 +20,7 @@ from pipeline.core import ballistics
 from pipeline.core.kinematics import Arm
 from pipeline.domain.library import Library
 from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement, synthesize_many
+from pipeline.io import cdr
 from pipeline.io import mcap_writer as mw
 from pipeline.io.artifacts import TRAJECTORY_GOAL_HEAD, is_synthesized_mcap, is_table_of, is_trajectory_goal
 from pipeline.io.atomic import check_output, write_text_atomic
@@ -73,16 +74,14 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str, sta
         **({"over_limits": movement.over_limits or "none"} if lib.manifest.space.is_joint else {}),
         "contributors": json.dumps([{"example_id": i, "weight": w} for i, w in movement.contributors]),
     }
-    zero = np.zeros(3)
     flight = None
     with mw.Ros2McapWriter(path) as w:
         ch_goal = w.channel("/goal", "geometry_msgs/msg/PointStamped")
         w.write(ch_goal, mw.point_stamped(int(ns[0]), FRAME_ID, goal3), int(ns[0]))
         ch_hand = w.channel("/synthesized/hand", "geometry_msgs/msg/PoseStamped")
         ch_vel = w.channel("/synthesized/hand_velocity", "geometry_msgs/msg/TwistStamped")
-        for k in range(len(t)):
-            w.write(ch_hand, mw.pose_stamped(int(ns[k]), FRAME_ID, pos[k]), int(ns[k]))
-            w.write(ch_vel, mw.twist_stamped(int(ns[k]), FRAME_ID, vel[k], zero), int(ns[k]))
+        w.write_many(ch_hand, cdr.pose_stamped(ns, FRAME_ID, pos), ns)  # one encoding pass per topic
+        w.write_many(ch_vel, cdr.twist_stamped(ns, FRAME_ID, vel), ns)
         if arm is not None:
             qdd = movement.acceleration(t)
             _write_arm(w, arm, q, qd, ns)
@@ -102,9 +101,8 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str, sta
             if sampled is not None:
                 ft, flight = sampled
                 ch_ball = w.channel("/synthesized/ball", "geometry_msgs/msg/PointStamped")
-                for k in range(len(ft)):
-                    tk = t_r_ns + int(np.round(ft[k] * 1e9))
-                    w.write(ch_ball, mw.point_stamped(tk, FRAME_ID, flight[k]), tk)
+                tk = t_r_ns + np.round(ft * 1e9).astype(np.int64)
+                w.write_many(ch_ball, cdr.point_stamped(tk, FRAME_ID, flight), tk)
             meta["release_position"] = json.dumps(p_r.tolist())
             meta["release_velocity"] = json.dumps(v_r.tolist())
             meta["predicted_landing"] = json.dumps(landing.tolist())
@@ -132,12 +130,8 @@ def _write_trajectory(
 
 def _write_hand_tf(w: mw.Ros2McapWriter, pos: NDArray[np.float64], ns: NDArray[np.int64]) -> None:
     """The hand as a TF frame (``world -> synthesized_hand``), so that 3-D panels follow it."""
-    T = mw.TYPESTORE.types
     ch = w.channel("/tf", "tf2_msgs/msg/TFMessage")
-    ident = np.array([0.0, 0.0, 0.0, 1.0])
-    for k in range(len(ns)):
-        tr = _transform(int(ns[k]), FRAME_ID, HAND_FRAME, pos[k], ident)
-        w.write(ch, T["tf2_msgs/msg/TFMessage"](transforms=[tr]), int(ns[k]))
+    w.write_many(ch, cdr.tf_message(ns, FRAME_ID, HAND_FRAME, pos), ns)
 
 
 def trajectory_yaml(movement: SynthesizedMovement) -> str:

@@ -200,6 +200,14 @@ class Ros2McapWriter:
         self._sequence[channel_id] = seq + 1
         self._writer.add_message(channel_id, log_time=int(t_ns), data=bytes(data), publish_time=int(t_ns), sequence=seq)
 
+    def write_many(self, channel_id: int, payloads: list[bytes], t_ns: NDArray[np.int64]) -> None:
+        """Write serialized messages (e.g. from :mod:`pipeline.io.cdr`) with log times ``t_ns``."""
+        seq = self._sequence.get(channel_id, 0)
+        add = self._writer.add_message
+        for k, (data, t) in enumerate(zip(payloads, np.asarray(t_ns, dtype=np.int64).tolist(), strict=True)):
+            add(channel_id, log_time=t, data=data, publish_time=t, sequence=seq + k)
+        self._sequence[channel_id] = seq + len(payloads)
+
     def metadata(self, name: str, values: dict[str, str]) -> None:
         self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
 
