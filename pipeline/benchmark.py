@@ -392,6 +392,15 @@ def per_sample_encoding(library: Library, goals: NDArray[np.float64]) -> dict[st
     }
 
 
+def describe_entry(e: dict[str, Any]) -> str:
+    """One line for people: an entry of ``bench.json`` against its baseline."""
+    if e["unit"] == "s/goal":
+        return (f"{e['name']}: {e['value'] * 1e3:.3f} ms/goal vs {e['baseline_value'] * 1e3:.1f} ms/goal naive "
+                f"-> {e['ratio']:.0f}x (max difference {e['detail']['max_abs_difference']:.1e})")  # fmt: skip
+    return (f"{e['name']}: {e['value']:.4g} {e['unit']} vs {e['baseline_value']:.4g} ({e['baseline']}) "
+            f"-> {e['ratio']:.1f}x")  # fmt: skip
+
+
 def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
     """Replace entries of the same name in ``path`` (creating it), written atomically."""
     path = Path(path)

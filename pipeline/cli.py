@@ -883,10 +883,7 @@ def bench_speed(out: Path) -> None:
     from pipeline import benchmark as stage
 
     for e in stage.speed(out):
-        click.echo(
-            f"{e['name']}: {e['value'] * 1e3:.3f} ms/goal vs {e['baseline_value'] * 1e3:.1f} ms/goal naive "
-            f"-> {e['ratio']:.0f}x (max difference {e['detail']['max_abs_difference']:.1e})"
-        )
+        click.echo(stage.describe_entry(e))
     click.echo(f"wrote {out}")
 
 
