@@ -45,33 +45,33 @@ def cholesky_solve_banded(ab: NDArray[np.float64], rhs: NDArray[np.float64]) -> 
     """
     g, n, w = ab.shape
     b = w - 1
-    # Pad with b identity rows so that every column update has a full window.
-    fac = np.zeros((g, n + b, w))
-    fac[:, :n] = ab
-    fac[:, n:, 0] = 1.0
-    d1, d2 = np.nonzero(np.tri(b, b, dtype=bool).T)  # pairs d1 <= d2 in 0..b-1
+    # The batch is the last (contiguous) axis: every step below is a few strided vector operations over
+    # all goals at once. Pad with b identity rows so that every column update has a full window.
+    fac = np.zeros((n + b, w, g))
+    fac[:n] = ab.transpose(1, 2, 0)
+    fac[n:, 0] = 1.0
     bad = np.zeros(g, dtype=bool)
     for j in range(n):
-        piv = fac[:, j, 0]
+        piv = fac[j, 0]
         bad |= ~(piv > 0)
         root = np.sqrt(np.where(piv > 0, piv, 1.0))
-        fac[:, j, 0] = root
-        col = fac[:, j, 1:] / root[:, None]
-        fac[:, j, 1:] = col
-        # A[j+1+d2, j+1+d1] -= L[j+1+d2, j] L[j+1+d1, j], stored at column j+1+d1, offset d2-d1.
-        fac[:, j + 1 + d1, d2 - d1] -= col[:, d1] * col[:, d2]
+        fac[j, 0] = root
+        col = fac[j, 1:] / root
+        fac[j, 1:] = col
+        # A[j+1+d2, j+1+d1] -= L[j+1+d2, j] L[j+1+d1, j] (d1 <= d2), stored at column j+1+d1, offset d2-d1.
+        for d1 in range(b):
+            fac[j + 1 + d1, : b - d1] -= col[d1] * col[d1:]
     if bad.any():
         raise NotPositiveDefinite(np.nonzero(bad)[0])
-    lower = fac[:, :n]
-    x = np.array(rhs, dtype=np.float64, copy=True)
-    pad = np.zeros((g, n + b, x.shape[2]))
+    lower = fac[:n]
+    pad = np.zeros((n + b, rhs.shape[2], g))
+    pad[:n] = np.asarray(rhs, dtype=np.float64).transpose(1, 2, 0)
     # Forward: L y = rhs, column-oriented (subtract column j from the rows below it).
-    pad[:, :n] = x
     for j in range(n):
-        pad[:, j] /= lower[:, j, 0, None]
-        pad[:, j + 1 : j + 1 + b] -= lower[:, j, 1:, None] * pad[:, j, None, :]
+        pad[j] /= lower[j, 0]
+        pad[j + 1 : j + 1 + b] -= lower[j, 1:, None, :] * pad[j][None]
     # Backward: L^T x = y.
     for j in range(n - 1, -1, -1):
-        pad[:, j] -= np.einsum("gd,gdk->gk", lower[:, j, 1:], pad[:, j + 1 : j + 1 + b])
-        pad[:, j] /= lower[:, j, 0, None]
-    return pad[:, :n]
+        pad[j] -= np.einsum("dg,dkg->kg", lower[j, 1:], pad[j + 1 : j + 1 + b])
+        pad[j] /= lower[j, 0]
+    return np.ascontiguousarray(pad[:n].transpose(2, 0, 1))
