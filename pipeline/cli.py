@@ -235,7 +235,7 @@ def simulate(
         click.echo(f"wrote {len(paths)} robot recording(s), the arm's URDF, topic_map.toml and truth.json to {out}")
         return
     if formats in ("c3d", "csv"):
-        paths = stage.simulate_exports(spacing, out, formats, throws_per_file, options, seed, force=force)
+        paths = stage.simulate_recordings(spacing, out, throws_per_file, options, (formats,), seed, force=force)
         click.echo(f"wrote {len(paths)} {formats.upper()} export(s), topic_map.toml and truth.json to {out}")
         return
     fmt = ("mcap", "bag") if formats == "both" else (formats,)

@@ -94,10 +94,15 @@ def simulate_recordings(
 ) -> list[Path]:
     """Continuous recordings of the grid's throws (baskets in random order), ``throws_per_file`` per file.
 
-    Writes ``session_NN.mcap`` and/or ``session_NN.bag``, ``topic_map.toml`` and ``truth.json`` (the
-    true start, end and release time of every throw, its goal and where the ball landed) into ``out``.
-    ``bag_files`` limits the ROS 1 bags to the first sessions (all by default).
+    Writes ``session_NN.mcap`` and/or ``session_NN.bag`` (mocap on /tf), or as motion-capture software
+    exports them ``session_NN.c3d`` (ezc3d) or ``session_NN.csv`` (Motive layout, y up), with
+    ``topic_map.toml`` and ``truth.json`` (the true start, end and release time of every throw, its goal
+    and where the ball landed) into ``out``. ``bag_files`` limits the ROS 1 bags to the first sessions.
     """
+    exports = [f for f in formats if f in ("c3d", "csv")]
+    unknown = set(formats) - {"mcap", "bag", "c3d", "csv"}
+    if unknown or (exports and len(formats) > 1):
+        raise SimulateError(f"formats {', '.join(formats)}: choose mcap and/or bag, or one of c3d, csv")
     check_output(out, "recordings", (), force)
     chunks = _sessions(scenario, spacing, throws_per_file, seed)
 
@@ -110,12 +115,20 @@ def simulate_recordings(
                 mocap_recording.write_mcap(session, tmp / f"{name}.mcap", options.latency_ms, seed + k)
             if "bag" in formats and (bag_files is None or k < bag_files):
                 mocap_recording.write_bag(session, tmp / f"{name}.bag", options.latency_ms, seed + k)
-            truth.append(_truth(name, options, scenario, session, mocap_recording.EPOCH_NS))
-        (tmp / "topic_map.toml").write_text(mocap_recording.TOPIC_MAP)
+            if "c3d" in formats:
+                mocap_export.write_c3d(session, tmp / f"{name}.c3d", options.rate_hz)
+            if "csv" in formats:
+                mocap_export.write_motive_csv(session, tmp / f"{name}.csv", options.rate_hz)
+            truth.append(_truth(name, options, scenario, session, 0 if exports else mocap_recording.EPOCH_NS))
+        if exports:
+            up = "z" if exports[0] == "c3d" else "y"
+            (tmp / "topic_map.toml").write_text(mocap_export.TOPIC_MAP.format(fmt=exports[0], up=up))
+        else:
+            (tmp / "topic_map.toml").write_text(mocap_recording.TOPIC_MAP)
         (tmp / "truth.json").write_text(json.dumps(truth, indent=2))
 
     write_atomic_dir(out, fill, "recordings")
-    return sorted(p for p in out.iterdir() if p.suffix in (".mcap", ".bag"))
+    return sorted(p for p in out.iterdir() if p.suffix in (".mcap", ".bag", ".c3d", ".csv"))
 
 
 def _sessions(scenario: ThrowScenario, spacing: float, throws_per_file: int, seed: int) -> list[NDArray[np.float64]]:
@@ -198,37 +211,3 @@ def simulate_robot_recordings(
 
     write_atomic_dir(out, fill, "recordings")
     return sorted(out.glob("*.mcap"))
-
-
-def simulate_exports(
-    spacing: float,
-    out: Path,
-    fmt: str,
-    throws_per_file: int = 5,
-    options: SessionOptions = SessionOptions(),
-    seed: int = 0,
-    scenario: ThrowScenario = ThrowScenario(),
-    force: bool = False,
-) -> list[Path]:
-    """The grid's throws as motion-capture software exports them, one file per session: ``fmt`` is
-    ``c3d`` (ezc3d) or ``csv`` (Motive layout, y up); with ``topic_map.toml`` and ``truth.json``."""
-    if fmt not in ("c3d", "csv"):
-        raise SimulateError(f"unknown export format {fmt!r}; choose c3d or csv")
-    check_output(out, "recordings", (), force)
-    chunks = _sessions(scenario, spacing, throws_per_file, seed)
-
-    def fill(tmp: Path) -> None:
-        truth = []
-        for k, chunk in enumerate(chunks):
-            session = simulate_session(chunk, scenario, options, seed=seed + k)
-            name = f"session_{k:02d}"
-            if fmt == "c3d":
-                mocap_export.write_c3d(session, tmp / f"{name}.c3d", options.rate_hz)
-            else:
-                mocap_export.write_motive_csv(session, tmp / f"{name}.csv", options.rate_hz)
-            truth.append(_truth(name, options, scenario, session, 0))
-        (tmp / "topic_map.toml").write_text(mocap_export.TOPIC_MAP.format(fmt=fmt, up="z" if fmt == "c3d" else "y"))
-        (tmp / "truth.json").write_text(json.dumps(truth, indent=2))
-
-    write_atomic_dir(out, fill, "recordings")
-    return sorted(out.glob(f"*.{fmt}"))

@@ -19,7 +19,7 @@ from pipeline.ingest import run as ingest_run
 from pipeline.io import mcap_writer as mw
 from pipeline.io.topic_map import TopicMap, TopicMapError
 from pipeline.segment import SegmentOptions, compare_truth, segment
-from pipeline.simulate import simulate_exports, simulate_robot_recordings
+from pipeline.simulate import simulate_recordings, simulate_robot_recordings
 
 ROBOT_OPTS = SessionOptions(noise_m=0.0, gaps=0)
 
@@ -194,10 +194,18 @@ def test_robot_map_urdf_is_relative_to_the_map_and_inspect_proposes_it(robot_set
 @pytest.mark.parametrize("fmt", ["c3d", "csv"])
 def test_simulated_exports_read_back(tmp_path, fmt):
     opts = SessionOptions(rate_hz=100.0, noise_m=0.001, misses=(2,), ball_down="lie")
-    paths = simulate_exports(1.0, tmp_path / "rec", fmt, 8, opts)
+    paths = simulate_recordings(1.0, tmp_path / "rec", 8, opts, (fmt,))
     assert [p.suffix for p in paths] == [f".{fmt}"] * 2
     ingest_run(paths, TopicMap.load(tmp_path / "rec" / "topic_map.toml"), tmp_path / "ing")
     demos, _ = segment(tmp_path / "ing")
     c = compare_truth(demos, tmp_path / "rec" / "truth.json")
     assert c["found"] == c["true"] == 15 and np.max(np.abs(c["release_error_s"])) < 1 / 100
     assert np.max(c["goal_error_m"]) < 0.005 and demos.outcomes.count("relabeled") == 2
+
+
+def test_exports_and_ros_logs_are_not_mixed(tmp_path):
+    from pipeline.simulate import SimulateError
+
+    with pytest.raises(SimulateError, match="choose mcap and/or bag, or one of c3d, csv"):
+        simulate_recordings(1.0, tmp_path / "rec", 8, SessionOptions(), ("mcap", "c3d"))
+    assert not (tmp_path / "rec").exists()
