@@ -247,23 +247,25 @@ def ik_path(
         # The first sample starts from afar (the rest posture) and must also settle in the null
         # space, or the redundant joints would drift during the first samples of the movement.
         first = k == 0
+        settling = first  # the first sample pulls in the null space until its steps vanish
         it = 0
         for it in range(options.max_iterations * (50 if first else 1)):
             pin.computeJointJacobians(arm.model, arm.data, q)
             pin.updateFramePlacements(arm.model, arm.data)
             err = p[k] - (rot @ arm.data.oMf[arm.ee_frame].translation + arm.base)
             close = np.dot(err, err) < options.tolerance**2
-            if close and not first and it > 0:
+            if close and not settling and it > 0:
                 break
             jac = rot @ pin.getFrameJacobian(arm.model, arm.data, arm.ee_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
             jjt = jac @ jac.T + lam2 * np.eye(3)
             pinv = jac.T @ np.linalg.inv(jjt)
             dq = pinv @ err
-            if first or it == 0:  # one null-space step per sample: the same pull whatever the iterations
+            if settling or it == 0:  # one null-space step per sample: the same pull whatever the iterations
                 dq += (eye - pinv @ jac) @ (options.null_gain * (q_rest - q))
             q = np.clip(pin.integrate(arm.model, q, dq), lo, hi)
-            if close and np.linalg.norm(dq) < 1e-9:
-                break
+            # Settled: the damped task step and the pull balance; the last task steps close the residual
+            # the pull leaves (with the pull in every step it would stay above the tolerance).
+            settling = settling and np.linalg.norm(dq) >= 1e-9
         out[k], res[k], its[k] = q, float(np.linalg.norm(err)), it
     return out, res, its
 
