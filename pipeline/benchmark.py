@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -390,6 +391,28 @@ def per_sample_encoding(library: Library, goals: NDArray[np.float64]) -> dict[st
         "ratio": naive_s / bulk_s,
         "detail": {"movements": len(states), "messages": n_msgs, "bytes_identical": bool(same)},
     }
+
+
+T = TypeVar("T")
+PROFILE_HEAD = "# Profile of"
+
+
+def profiled(what: str, out_txt: Path, run: Callable[[], T]) -> T:
+    """Run ``run()`` under cProfile and write where its time went (the 40 functions with the largest
+    cumulative time, and the 25 with the largest own time) to ``out_txt``; returns what it returned."""
+    import cProfile
+    import io
+    import pstats
+
+    check_output(out_txt, "profile", (), False, lambda p: p.read_text(errors="replace").startswith(PROFILE_HEAD))
+    prof = cProfile.Profile()
+    result = prof.runcall(run)
+    text = io.StringIO()
+    stats = pstats.Stats(prof, stream=text).strip_dirs()
+    stats.sort_stats("cumulative").print_stats(40)
+    stats.sort_stats("tottime").print_stats(25)
+    write_text_atomic(out_txt, f"{PROFILE_HEAD} {what}\n\n" + text.getvalue())
+    return result
 
 
 def describe_entry(e: dict[str, Any]) -> str:

@@ -853,7 +853,13 @@ def benchmark() -> None:
 @click.option("--out", type=click.Path(path_type=Path), default=Path("reports/ude2007"), show_default=True)
 @click.option("--grids", default="1.0,0.5,0.25", show_default=True, help="Training grid spacings, m.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def bench_ude2007(out: Path, grids: str, quiet: bool) -> None:
+@click.option(
+    "--profile",
+    "profile_out",
+    type=click.Path(path_type=Path),
+    help="Also write where the time goes (cProfile: cumulative and own time per function) to this text file.",
+)
+def bench_ude2007(out: Path, grids: str, quiet: bool, profile_out: Path | None) -> None:
     """Tables I-II of the paper: landing errors of 13041 synthesized test throws per condition.
 
     Every method x fit (pos, pos+vel) x frame (world, goal_facing) x training grid; writes
@@ -865,7 +871,13 @@ def bench_ude2007(out: Path, grids: str, quiet: bool) -> None:
         spacings = tuple(float(g) for g in grids.split(","))
     except ValueError:
         raise click.BadParameter(f"'{grids}' is not a comma-separated list of spacings") from None
-    rows = stage.ude2007(out, grids=spacings, progress=_progress(quiet))
+
+    def run() -> list[dict[str, Any]]:
+        return stage.ude2007(out, grids=spacings, progress=_progress(quiet))
+
+    rows = run() if profile_out is None else stage.profiled("pipeline benchmark ude2007", profile_out, run)
+    if profile_out is not None:
+        click.echo(f"wrote {profile_out}")
     for r in rows:
         if r["default"]:
             click.echo(

@@ -110,3 +110,20 @@ def test_ik_speed_entry(tmp_path):
     (e,) = ik_speed(tmp_path / "b.json", grid=1.0, n_cold=5)
     assert e["name"] == "retarget_ik_per_sample" and e["detail"]["worst_residual_m"] < 1e-4
     assert e["detail"]["samples"] > 0 and e["value"] > 0 and e["baseline_value"] > 0
+
+
+def test_profile_says_where_the_time_goes(tmp_path):
+    from pipeline.benchmark import profiled
+    from pipeline.io.atomic import OutputError
+
+    def work() -> int:
+        return sum(i * i for i in range(20000))
+
+    assert profiled("a test", tmp_path / "p.txt", work) == work()
+    text = (tmp_path / "p.txt").read_text()
+    assert text.startswith("# Profile of a test") and "Ordered by: cumulative time" in text and "work" in text
+    assert profiled("again", tmp_path / "p.txt", work) == work()  # our own earlier profile is replaced
+    (tmp_path / "notes.txt").write_text("my notes\n")
+    with pytest.raises(OutputError, match="notes.txt"):
+        profiled("a test", tmp_path / "notes.txt", work)
+    assert (tmp_path / "notes.txt").read_text() == "my notes\n"

@@ -265,7 +265,7 @@ def ik_path(
             q = np.clip(pin.integrate(arm.model, q, dq), lo, hi)
             # Settled: the damped task step and the pull balance; the last task steps close the residual
             # the pull leaves (with the pull in every step it would stay above the tolerance).
-            settling = settling and np.linalg.norm(dq) >= 1e-9
+            settling = settling and bool(np.linalg.norm(dq) >= 1e-9)
         out[k], res[k], its[k] = q, float(np.linalg.norm(err)), it
     return out, res, its
 
