@@ -13,6 +13,7 @@ that what synthesis blends from these examples stays within them.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,7 +56,9 @@ class RobotDesign:
     margin: float = 0.9
     rate_hz: float = 500.0
 
+    @cached_property
     def _fastest(self) -> tuple[float, NDArray[np.float64]]:
+        """The fastest release at the design posture (one linear program per design)."""
         arm = self.spec.arm()
         u = np.array([np.cos(self.elevation), 0.0, np.sin(self.elevation)])
         return fastest_release(arm.jacobian(self.release), u, self.margin * self.spec.speed_limits())
@@ -63,7 +66,7 @@ class RobotDesign:
     @property
     def max_speed(self) -> float:
         """The largest release speed within ``margin`` of the joint speed limits, m/s."""
-        return self._fastest()[0]
+        return self._fastest[0]
 
     def reach(self, height: float) -> float:
         """How far from the base (horizontally) the fastest release lands at ``height``, m."""
@@ -99,7 +102,7 @@ class RobotDesign:
         q_r = self._posture(heading)
         p, u = self._release_state(heading)
         speed = float(ballistics.speed_scale_to_reach(p[None], u[None], goal[None], height)[0])
-        s_max, qd_max = self._fastest()
+        s_max, qd_max = self._fastest
         if not np.isfinite(speed) or speed > s_max:
             raise RobotThrowError(
                 f"goal ({goal[0]:.3f}, {goal[1]:.3f}) needs a release at {speed:.2f} m/s, more than the arm's "

@@ -332,7 +332,7 @@ def synthesize_many(
     q = _queries(library, goals)
     g = len(q)
     reasons = library.regressor.refusals(q, method)
-    ok = np.array([not r for r in reasons], dtype=bool)
+    ok = _open(reasons)
     reg = library.regressor
     weights = np.zeros((g, len(library.ids)))
     coefficients = np.full((g, *reg.rhs.shape[1:]), np.nan)
@@ -342,8 +342,7 @@ def synthesize_many(
     if idx.size:
         c, w = _solve(library, q[idx], method, reasons, idx)
         coefficients[idx], weights[idx] = c, w
-        ok = np.array([not r for r in reasons], dtype=bool)
-        idx = np.nonzero(ok)[0]
+        idx = np.nonzero(_open(reasons))[0]
     if idx.size:
         d, r = timing_values(library, q[idx], method, weights[idx])
         good = plausible_durations(library, d)
@@ -357,9 +356,10 @@ def synthesize_many(
         durations[idx[good]] = d[good]
         if r is not None:
             release[idx[good]] = np.clip(r[good], 0.0, d[good])
+    p, v = _release_states(library, q, coefficients, durations, release, reasons)
     if library.manifest.timing.aim == "flight" and library.is_throw:
-        _aim(library, q, coefficients, durations, release, reasons)
-    p, v, landing = _release_and_landing(library, q, coefficients, durations, release, reasons)
+        _aim(library, q, p, v, durations, release)
+    landing = library.landing(p, v)
     limit = library.manifest.max_miss if max_miss is None else max_miss
     gx, gy = library.frame.goal_xy
     err = np.linalg.norm(landing - q[:, [gx, gy]], axis=1)
@@ -371,7 +371,7 @@ def synthesize_many(
     over = [""] * g
     if check_limits or not allow_over_limits:
         over = _over_limits(library, q, coefficients, durations, reasons, allow_over_limits)
-    ok = np.array([not r for r in reasons], dtype=bool)
+    ok = _open(reasons)
     for a in (coefficients, durations, release, p, v, landing):
         a[~ok] = np.nan
     return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release, p, v, landing,
@@ -390,7 +390,7 @@ def _over_limits(
     the rate, the ratio to the limit and when. Without ``allow`` such a goal is refused (in ``reasons``)."""
     over = [""] * len(q)
     robot = library.manifest.space.robot
-    sel = np.nonzero(np.array([not r for r in reasons], dtype=bool))[0]
+    sel = np.nonzero(_open(reasons))[0]
     if robot is None or not sel.size:
         return over
     kinds = [(1, "speed", "rad/s", robot.speed_limits()), (2, "acceleration", "rad/s^2", robot.acceleration_array()),
@@ -419,23 +419,27 @@ def _over_limits(
     return over
 
 
-def _release_and_landing(
+def _open(reasons: list[str]) -> NDArray[np.bool_]:
+    """``(g,)`` True for the goals not refused so far."""
+    return np.array([not r for r in reasons], dtype=bool)
+
+
+def _release_states(
     library: Library,
     q: NDArray[np.float64],
     coefficients: NDArray[np.float64],
     durations: NDArray[np.float64],
     release: NDArray[np.float64],
     reasons: list[str],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Hand position and velocity ``(g, 3)`` at the release and the landing ``(g, 2)`` of the goals not
-    refused so far (NaN elsewhere, and for the landing where the library has no basket height)."""
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Hand position and velocity ``(g, 3)`` at the release of the goals not refused so far (NaN
+    elsewhere and where there is no release)."""
     g = len(q)
-    p, v, landing = np.full((g, 3), np.nan), np.full((g, 3), np.nan), np.full((g, 2), np.nan)
-    sel = np.nonzero(np.array([not r for r in reasons], dtype=bool) & np.isfinite(release))[0]
+    p, v = np.full((g, 3), np.nan), np.full((g, 3), np.nan)
+    sel = np.nonzero(_open(reasons) & np.isfinite(release))[0]
     if sel.size:
         p[sel], v[sel] = hand_release_states(library.manifest, q[sel], coefficients[sel], durations[sel], release[sel])
-        landing[sel] = library.landing(p[sel], v[sel])
-    return p, v, landing
+    return p, v
 
 
 AIM_RANGE = (0.8, 1.25)
@@ -445,25 +449,27 @@ AIM_RANGE = (0.8, 1.25)
 def _aim(
     library: Library,
     q: NDArray[np.float64],
-    coefficients: NDArray[np.float64],
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
     durations: NDArray[np.float64],
     release: NDArray[np.float64],
-    reasons: list[str],
 ) -> None:
-    """Scale duration and release time of the goals not refused (in place, release phase kept) so that the
-    ball, leaving with the hand's velocity, reaches the goal's distance along the throw. A goal that no
+    """Scale duration and release time (in place, release phase kept) of the goals with a release state
+    ``p, v (g, 3)`` so that the ball, leaving with the hand's velocity, reaches the goal's distance along
+    the throw; ``v`` scales with them (the position at the release phase does not move). A goal that no
     scale within :data:`AIM_RANGE` reaches keeps its timing (``--max-miss`` then judges it)."""
-    sel = np.nonzero(np.array([not r for r in reasons], dtype=bool) & np.isfinite(release))[0]
+    m = library.manifest
+    sel = np.nonzero(np.all(np.isfinite(v), axis=1))[0]
     if not sel.size:
         return
-    m = library.manifest
-    p, v = hand_release_states(m, q[sel], coefficients[sel], durations[sel], release[sel])
     gx, gy = m.frame.goal_xy
     assert m.goal_height is not None
-    a = ballistics.speed_scale_to_reach(p, v, q[sel][:, [gx, gy]], m.goal_height)
+    a = ballistics.speed_scale_to_reach(p[sel], v[sel], q[sel][:, [gx, gy]], m.goal_height)
     ok = np.isfinite(a) & (a >= AIM_RANGE[0]) & (a <= AIM_RANGE[1])
-    durations[sel[ok]] /= a[ok]  # velocities scale as 1 / T
-    release[sel[ok]] /= a[ok]
+    k = sel[ok]
+    durations[k] /= a[ok]  # velocities scale as 1 / T
+    release[k] /= a[ok]
+    v[k] *= a[ok, None]
 
 
 def _fmt(q: NDArray[np.float64]) -> str:
