@@ -35,9 +35,11 @@ def band_from_dense(a: NDArray[np.float64], bandwidth: int) -> NDArray[np.float6
     return ab
 
 
-_T = 64
+_T = 32
 """Goals per tile. The innermost loops run over a tile's goals, contiguous in memory, so that they
-compile to SIMD; shorter tiles leave the loop set-up dominant (measured: 8 goals run 2.5x slower)."""
+compile to SIMD; 8 goals leave the loop set-up dominant, 128 spill the tile out of the cache (measured
+for 255 unknowns: 32 is the fastest). The width is read from the arrays, not compiled in: a constant
+width makes LLVM unroll every goal loop, which doubles the compile time and runs slower."""
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -47,18 +49,18 @@ def _solve_tile(ab: NDArray[np.float64], r: NDArray[np.float64], ok: NDArray[np.
 
     Indices are unsigned and the arrays flat so that the goal loops carry no negative-index checks.
     """
-    n, w, _ = ab.shape
+    n, w, tw = ab.shape
     b = w - 1
     k = r.shape[1]
     a_ = ab.reshape(-1)
     r_ = r.reshape(-1)
-    col = np.empty(w * _T)
-    sw = w * _T
-    sk = k * _T
+    col = np.empty(w * tw)
+    sw = w * tw
+    sk = k * tw
     for j in range(n):
         m = min(b, n - 1 - j)
         base = u8(j * sw)
-        for t in range(_T):
+        for t in range(tw):
             piv = a_[base + u8(t)]
             if not piv > 0.0:
                 ok[t] = False
@@ -67,43 +69,43 @@ def _solve_tile(ab: NDArray[np.float64], r: NDArray[np.float64], ok: NDArray[np.
             col[t] = root
             a_[base + u8(t)] = root
         for d in range(1, m + 1):
-            o = base + u8(d * _T)
-            for t in range(_T):
+            o = base + u8(d * tw)
+            for t in range(tw):
                 v = a_[o + u8(t)] / col[t]
                 a_[o + u8(t)] = v
-                col[u8(d * _T) + u8(t)] = v
+                col[u8(d * tw) + u8(t)] = v
         # A[j+d2, j+d1] -= L[j+d2, j] L[j+d1, j] for 1 <= d1 <= d2, stored at column j+d1, offset d2-d1
         for d1 in range(1, m + 1):
             row = u8((j + d1) * sw)
-            c1 = u8(d1 * _T)
+            c1 = u8(d1 * tw)
             for d2 in range(d1, m + 1):
-                dst = row + u8((d2 - d1) * _T)
-                c2 = u8(d2 * _T)
-                for t in range(_T):
+                dst = row + u8((d2 - d1) * tw)
+                c2 = u8(d2 * tw)
+                for t in range(tw):
                     a_[dst + u8(t)] -= col[c1 + u8(t)] * col[c2 + u8(t)]
     for j in range(n):  # L y = r
         m = min(b, n - 1 - j)
         diag = u8(j * sw)
         for c in range(k):
-            rb = u8(j * sk + c * _T)
-            for t in range(_T):
+            rb = u8(j * sk + c * tw)
+            for t in range(tw):
                 r_[rb + u8(t)] /= a_[diag + u8(t)]
             for d in range(1, m + 1):
-                ro = u8((j + d) * sk + c * _T)
-                ao = u8(j * sw + d * _T)
-                for t in range(_T):
+                ro = u8((j + d) * sk + c * tw)
+                ao = u8(j * sw + d * tw)
+                for t in range(tw):
                     r_[ro + u8(t)] -= a_[ao + u8(t)] * r_[rb + u8(t)]
     for j in range(n - 1, -1, -1):  # L^T x = y
         m = min(b, n - 1 - j)
         diag = u8(j * sw)
         for c in range(k):
-            rb = u8(j * sk + c * _T)
+            rb = u8(j * sk + c * tw)
             for d in range(1, m + 1):
-                ro = u8((j + d) * sk + c * _T)
-                ao = u8(j * sw + d * _T)
-                for t in range(_T):
+                ro = u8((j + d) * sk + c * tw)
+                ao = u8(j * sw + d * tw)
+                for t in range(tw):
                     r_[rb + u8(t)] -= a_[ao + u8(t)] * r_[ro + u8(t)]
-            for t in range(_T):
+            for t in range(tw):
                 r_[rb + u8(t)] /= a_[diag + u8(t)]
 
 

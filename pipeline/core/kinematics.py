@@ -243,6 +243,10 @@ def ik_path(
     rot = arm._rot()
     lam2 = options.damping**2
     eye = np.eye(arm.model.nv)
+    model, data, ee = arm.model, arm.data, arm.ee_frame
+    # revolute and prismatic joints integrate by addition (pin.integrate costs a call per step)
+    additive = all(j.shortname().startswith(("JointModelR", "JointModelP")) for j in model.joints[1:])
+    lwa = pin.LOCAL_WORLD_ALIGNED
     for k in range(len(p)):
         # The first sample starts from afar (the rest posture) and must also settle in the null
         # space, or the redundant joints would drift during the first samples of the movement.
@@ -250,24 +254,39 @@ def ik_path(
         settling = first  # the first sample pulls in the null space until its steps vanish
         it = 0
         for it in range(options.max_iterations * (50 if first else 1)):
-            pin.computeJointJacobians(arm.model, arm.data, q)
-            pin.updateFramePlacements(arm.model, arm.data)
-            err = p[k] - (rot @ arm.data.oMf[arm.ee_frame].translation + arm.base)
+            if it == 0 or settling:
+                jac6 = pin.computeFrameJacobian(model, data, q, ee, lwa)  # also places the frame
+            else:  # a check after a step: the hand position only, the Jacobian if another step is needed
+                pin.forwardKinematics(model, data, q)
+                pin.updateFramePlacement(model, data, ee)
+                jac6 = None
+            err = p[k] - (rot @ data.oMf[ee].translation + arm.base)
             close = np.dot(err, err) < options.tolerance**2
             if close and not settling and it > 0:
                 break
-            jac = rot @ pin.getFrameJacobian(arm.model, arm.data, arm.ee_frame, pin.LOCAL_WORLD_ALIGNED)[:3]
-            jjt = jac @ jac.T + lam2 * np.eye(3)
-            pinv = jac.T @ np.linalg.inv(jjt)
+            if jac6 is None:
+                jac6 = pin.computeFrameJacobian(model, data, q, ee, lwa)
+            jac = rot @ jac6[:3]
+            pinv = jac.T @ _inv3(jac @ jac.T, lam2)
             dq = pinv @ err
             if settling or it == 0:  # one null-space step per sample: the same pull whatever the iterations
                 dq += (eye - pinv @ jac) @ (options.null_gain * (q_rest - q))
-            q = np.clip(pin.integrate(arm.model, q, dq), lo, hi)
+            q = np.clip(q + dq if additive else pin.integrate(model, q, dq), lo, hi)
             # Settled: the damped task step and the pull balance; the last task steps close the residual
             # the pull leaves (with the pull in every step it would stay above the tolerance).
             settling = settling and bool(np.linalg.norm(dq) >= 1e-9)
         out[k], res[k], its[k] = q, float(np.linalg.norm(err)), it
     return out, res, its
+
+
+def _inv3(a: NDArray[np.float64], damping2: float) -> NDArray[np.float64]:
+    """``(a + damping2 I)^-1`` of a symmetric 3 x 3 matrix by cofactors (LAPACK's call costs more here)."""
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = a.tolist()
+    a00, a11, a22 = a00 + damping2, a11 + damping2, a22 + damping2
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]], dtype=np.float64) / float(det)
 
 
 def joint_velocities(

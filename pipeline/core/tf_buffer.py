@@ -33,6 +33,10 @@ class _Edge:
     t: list[tuple[float, ...]] = field(default_factory=list)
     q: list[tuple[float, ...]] = field(default_factory=list)
     msg_index: list[int] = field(default_factory=list)
+    blocks: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]] = field(
+        default_factory=list
+    )
+    """Samples added in bulk (:meth:`TfBuffer.add_many`): stamps, translations, quaternions, message indices."""
     arrays: tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]] | None = None
     invalid: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """Message indices of the samples refused: translation not finite, or rotation not a unit quaternion."""
@@ -43,10 +47,10 @@ class _Edge:
         ``(k, 4)``, message indices; built once, after reading (several roles share edges). Samples whose
         translation is not finite or whose rotation is not a unit quaternion are refused (``invalid``)."""
         if self.arrays is None:
-            times = np.asarray(self.times, dtype=np.int64)
-            t = np.asarray(self.t, dtype=np.float64).reshape(-1, 3)
-            q = np.asarray(self.q, dtype=np.float64).reshape(-1, 4)
-            idx = np.asarray(self.msg_index, dtype=np.int64)
+            times = np.concatenate([np.asarray(self.times, dtype=np.int64), *(b[0] for b in self.blocks)])
+            t = np.concatenate([np.asarray(self.t, dtype=np.float64).reshape(-1, 3), *(b[1] for b in self.blocks)])
+            q = np.concatenate([np.asarray(self.q, dtype=np.float64).reshape(-1, 4), *(b[2] for b in self.blocks)])
+            idx = np.concatenate([np.asarray(self.msg_index, dtype=np.int64), *(b[3] for b in self.blocks)])
             with np.errstate(invalid="ignore"):
                 good = np.all(np.isfinite(t), axis=1) & tf.valid_rotation(q)
             if not good.all():
@@ -58,7 +62,7 @@ class _Edge:
                     else f"its rotation has norm {norm:.3g}, not 1"
                 )
                 self.invalid = idx[~good]
-            order = np.argsort(times[good], kind="stable")
+            order = np.lexsort((idx[good], times[good]))  # ties in message order, however they were added
             self.arrays = (times[good][order], t[good][order], tf.normalize(q[good][order]), idx[good][order])
         return self.arrays
 
@@ -101,6 +105,28 @@ class TfBuffer:
         edge.t.append(xyz)
         edge.q.append(q)
         edge.msg_index.append(msg_index)
+
+    def add_many(
+        self,
+        parent: str,
+        child: str,
+        stamp_ns: NDArray[np.int64],
+        xyz: NDArray[np.float64],
+        xyzw: NDArray[np.float64],
+        static: bool,
+        msg_index: NDArray[np.int64],
+    ) -> None:
+        """Transforms ``parent -> child`` of many messages at once: stamps ``(k,)``, translations ``(k, 3)``,
+        quaternions ``(k, 4)``, message indices ``(k,)`` (as :meth:`add`, checked when first queried)."""
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        edge = self.edges.get(child)
+        if edge is None:
+            edge = self.edges[child] = _Edge(parent, static)
+        elif edge.parent != parent:
+            raise TfError(f"TF frame '{child}' has two parents, '{edge.parent}' and '{parent}'")
+        edge.arrays = None
+        edge.blocks.append((np.asarray(stamp_ns, np.int64), np.asarray(xyz, np.float64).reshape(-1, 3),
+                            np.asarray(xyzw, np.float64).reshape(-1, 4), np.asarray(msg_index, np.int64)))  # fmt: skip
 
     def _usable(self, frame: str) -> _Edge:
         """The edge of ``frame`` with at least one usable sample (else a :class:`TfError` saying why)."""
@@ -147,7 +173,7 @@ class TfBuffer:
             else:
                 pt, pq, ok = tf.interpolate(times, et, eq, at)
                 near = np.clip(np.searchsorted(times, at), 0, len(idx) - 1)
-                self.used.update(int(v) for v in np.unique(idx[near]))
+                self.used.update(np.unique(idx[near]).tolist())
             t, q = tf.compose(pt, pq, t, q)
             valid &= ok
             frame = e.parent
@@ -168,7 +194,7 @@ class TfBuffer:
         edge = self._usable(child)
         stamps, et, eq, msg_idx = edge.sorted()
         if edge.static:
-            self.used.update(int(v) for v in msg_idx)
+            self.used.update(msg_idx.tolist())
             anc = edge.parent
             while anc in self.edges and self.edges[anc].static:
                 anc = self.edges[anc].parent
@@ -177,5 +203,5 @@ class TfBuffer:
                 et, eq = np.repeat(et[-1:], len(stamps), 0), np.repeat(eq[-1:], len(stamps), 0)
         pt, pq, ok = self.chain(edge.parent, stamps, child)
         wt, wq = tf.compose(pt, pq, et, eq)
-        self.used.update(int(v) for v in msg_idx[ok])
+        self.used.update(msg_idx[ok].tolist())
         return stamps, wt, wq, msg_idx, ok

@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 from pipeline.core import transforms as tf
 from pipeline.core.tf_buffer import TfBuffer, TfError
 from pipeline.errors import PipelineError
-from pipeline.io import fastmsg
+from pipeline.io import bulk, fastmsg
+from pipeline.io.bulk import RawBlock
 from pipeline.io.messages import (
     JOINT_TYPES,
     POSITION_TYPES,
@@ -87,19 +88,18 @@ class Accounting:
 
     def rows(self, tf_used: set[int]) -> list[tuple[str, str, str, str, int]]:
         """``(topic, type, used|skipped, reason, count)``, sorted."""
-        counts: Counter[tuple[str, str, str, str]] = Counter()
-        for i, out in enumerate(self.outcome):
-            topic, msgtype = self.topics[i]
-            if i in self.dropped:
-                counts[(topic, msgtype, "skipped", self.dropped[i])] += 1
-            elif out == "tf":
-                key = ("used", "tf") if i in tf_used else ("skipped", "TF transforms of frames no role needs")
-                counts[(topic, msgtype, *key)] += 1
-            elif out.startswith("used:"):
-                counts[(topic, msgtype, "used", out[5:])] += 1
-            else:
-                counts[(topic, msgtype, "skipped", out[5:])] += 1
-        return [(t, mt, o, r, n) for (t, mt, o, r), n in sorted(counts.items())]
+        out = np.asarray(self.outcome, dtype=object)
+        is_tf = out == "tf"
+        used = np.zeros(len(out), dtype=bool)
+        used[np.fromiter(tf_used, dtype=np.int64, count=len(tf_used))] = True
+        out[is_tf & used] = "used:tf"
+        out[is_tf & ~used] = "skip:TF transforms of frames no role needs"
+        for i, reason in self.dropped.items():
+            out[i] = "skip:" + reason
+        counts = Counter(zip(self.topics, out.tolist(), strict=True))
+        return sorted(
+            (t, mt, "used" if o.startswith("used:") else "skipped", o[5:], n) for ((t, mt), o), n in counts.items()
+        )
 
 
 def choose_time(
@@ -136,6 +136,8 @@ class _Pass:
         self.log_ns: list[int] = []
         self.tf = TfBuffer(topic_map.world_frame)
         self.raw: dict[str, list[tuple[int, int, int, str, tuple[float, ...], tuple[float, ...] | None]]] = {}
+        self.raw_bulk: dict[str, list[tuple[Any, Any, str, Any, Any]]] = {}
+        """Samples of position roles decoded in bulk: message indices, stamps, frame, positions, quaternions."""
         self.joints: list[tuple[int, int, int, list[str], list[float], list[float] | None]] = []
         self.events: list[tuple[int, int, int, str, str]] = []
         self.seen: dict[str, str] = {}
@@ -146,24 +148,77 @@ class _Pass:
             self.acc.add(m.topic, m.msgtype, "skip:log time out of range")
             return
         self.log_ns.append(m.log_ns)
+        self.acc.add(m.topic, m.msgtype, self._use(i, m))
+
+    def _use(self, i: int, m: RawMessage) -> str:
+        """Take message ``i`` into the pass; what became of it (``used:<role>``, ``tf`` or ``skip:<reason>``)."""
         self.seen.setdefault(m.topic, m.msgtype)
         specs = self.by_topic.get(m.topic, [])
         is_tf = m.msgtype in TF_TYPES
         if not is_tf and not specs:
-            self.acc.add(m.topic, m.msgtype, "skip:topic not in the topic map")
-            return
+            return "skip:topic not in the topic map"
         fast = fastmsg.decode(m.encoding, m.msgtype, m.data) if m.data is not None else None
         if fast is None and m.msg is None:
-            self.acc.add(m.topic, m.msgtype, f"skip:undecodable ({m.skip_reason})")
-            return
+            return f"skip:undecodable ({m.skip_reason})"
         if is_tf:
             static = m.topic.endswith("tf_static")
             for parent, child, st, xyz, quat in fast if fast is not None else tf_records(m.msg):
                 self.tf.add(parent, child, st, xyz, quat, static, i)
-            self.acc.add(m.topic, m.msgtype, "tf")
-            return
+            return "tf"
         outcome = self._role_sample(i, m, specs[0], fast)
-        self.acc.add(m.topic, m.msgtype, outcome if outcome.startswith("skip:") else f"used:{outcome}")
+        return outcome if outcome.startswith("skip:") else f"used:{outcome}"
+
+    def take_block(self, block: RawBlock) -> None:
+        """Take every message of a bulk read: the fixed layouts of TF and position topics decoded at once
+        (:func:`~pipeline.io.bulk.decode_group`), every other message as :meth:`take` would."""
+        n = len(block.channel)
+        self.log_ns = block.log_ns.tolist()
+        outcome = np.empty(n, dtype=object)
+        first = np.full(len(block.channels), n)
+        np.minimum.at(first, block.channel, np.arange(n))
+        leftover: list[NDArray[np.int64]] = []
+        for c in np.argsort(first, kind="stable"):
+            if first[c] == n:
+                continue
+            topic, msgtype, encoding = block.channels[c]
+            idx = np.nonzero(block.channel == c)[0]
+            self.seen.setdefault(topic, msgtype)
+            specs = self.by_topic.get(topic, [])
+            is_tf = msgtype in TF_TYPES
+            if not is_tf and not specs:
+                outcome[idx] = "skip:topic not in the topic map"
+                continue
+            role = None if is_tf else specs[0].role
+            if role in ("release", "joints") or (role is not None and msgtype not in POSITION_TYPES):
+                leftover.append(idx)
+                continue
+            groups, rest = bulk.decode_group(encoding, msgtype, block.buf, block.start[idx], block.length[idx])
+            for d in groups:
+                rows = idx[d.rows]
+                if role is None:
+                    for j, (parent, child) in enumerate(d.layout.names):
+                        v = d.values[j]
+                        self.tf.add_many(
+                            parent, child, d.stamp_ns[j], v[:, :3], v[:, 3:], topic.endswith("tf_static"), rows
+                        )
+                    outcome[rows] = "tf"
+                else:
+                    v = d.values[0]
+                    quat = v[:, 3:] if v.shape[1] == 7 else None
+                    self.raw_bulk.setdefault(role, []).append(
+                        (rows, d.stamp_ns[0], d.layout.names[0][0].lstrip("/"), v[:, :3], quat)
+                    )
+                    outcome[rows] = f"used:{role}"
+            leftover.append(idx[rest])
+        pairs = [(t, mt) for t, mt, _ in block.channels]
+        self.acc.topics = [pairs[c] for c in block.channel.tolist()]
+        self.acc.outcome = outcome.tolist()
+        for i in np.sort(np.concatenate(leftover)) if leftover else []:
+            c = int(block.channel[i])
+            topic, msgtype, encoding = block.channels[c]
+            fn, why = block.decoders[c]
+            m = RawMessage(topic, msgtype, encoding, int(block.log_ns[i]), block.payload(int(i)), fn, why)
+            self.acc.outcome[int(i)] = self._use(int(i), m)
 
     def _role_sample(self, i: int, m: RawMessage, spec: RoleSpec, fast: list[fastmsg.Record] | None) -> str:
         if spec.role == "release":
@@ -224,19 +279,13 @@ class _Pass:
             stamps, tt, tq, idx, ok = self.tf.track(spec.child_frame)
             self.acc.drop(idx[~ok], CHAIN_GAP)
             return idx, stamps, tt, tq, ok
-        rows = self.raw.get(spec.role, [])
-        idx = np.asarray([r[0] for r in rows], dtype=np.int64)
-        stamps = np.asarray([r[1] for r in rows], dtype=np.int64)
-        pxyz = np.asarray([r[4] for r in rows], dtype=np.float64).reshape(-1, 3)
-        has_q = bool(rows) and rows[0][5] is not None
-        raw_q = np.asarray([r[5] for r in rows], dtype=np.float64).reshape(-1, 4) if has_q else None
+        idx, stamps, frame_of, pxyz, raw_q = self._role_samples(spec.role)
         wq = tf.normalize(raw_q) if raw_q is not None else None
         wt = pxyz.copy()
         good = np.all(np.isfinite(pxyz), axis=1) & (tf.valid_rotation(raw_q) if raw_q is not None else True)
         self.acc.drop(idx[~good], "position not finite, or orientation not a unit quaternion")
         ok = good.copy()
-        frame_of = np.asarray([r[3] for r in rows], dtype=object)
-        for pframe in sorted({r[3] for r in rows}):
+        for pframe in sorted(set(frame_of.tolist())):
             if pframe in ("", self.tf.world):
                 continue
             sel = (frame_of == pframe) & good
@@ -249,6 +298,28 @@ class _Pass:
             ok[sel] &= cok
         self.acc.drop(idx[good & ~ok], CHAIN_GAP)
         return idx, stamps, wt, wq, ok
+
+    def _role_samples(
+        self, role: str
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[Any], NDArray[np.float64], NDArray[np.float64] | None]:
+        """The raw samples of a position role, read one by one or in bulk, in message order: indices,
+        stamps, frame names, positions ``(k, 3)`` and quaternions ``(k, 4)`` (None: the type has none)."""
+        rows = self.raw.get(role, [])
+        blocks = self.raw_bulk.get(role, [])
+        idx = np.concatenate([np.asarray([r[0] for r in rows], dtype=np.int64), *(b[0] for b in blocks)])
+        stamps = np.concatenate([np.asarray([r[1] for r in rows], dtype=np.int64), *(b[1] for b in blocks)])
+        frames = np.concatenate([np.asarray([r[3] for r in rows], dtype=object),
+                                 *(np.full(len(b[0]), b[2], dtype=object) for b in blocks)])  # fmt: skip
+        pxyz = np.concatenate(
+            [np.asarray([r[4] for r in rows], dtype=np.float64).reshape(-1, 3), *(b[3] for b in blocks)]
+        )
+        has_q = (bool(rows) and rows[0][5] is not None) or (bool(blocks) and blocks[0][4] is not None)
+        raw_q = None
+        if has_q:  # one topic per role, so one message type: all samples have a quaternion, or none has
+            raw_q = np.concatenate([np.asarray([r[5] for r in rows], dtype=np.float64).reshape(-1, 4),
+                                    *(b[4] for b in blocks)])  # fmt: skip
+        order = np.argsort(idx, kind="stable")
+        return idx[order], stamps[order], frames[order], pxyz[order], None if raw_q is None else raw_q[order]
 
     def positions(self, spec: RoleSpec) -> tuple[dict[str, Any], dict[str, str]]:
         """The samples of a position role in world, sorted by time, duplicates dropped; and its time source."""
@@ -317,9 +388,12 @@ class _Pass:
 
 
 def read_recording(
-    path: Path, topic_map: TopicMap, recording_id: str | None = None, keep_partial: bool = False
+    path: Path, topic_map: TopicMap, recording_id: str | None = None, keep_partial: bool = False, bulk_read: bool = True
 ) -> IngestedRecording:
-    """Read one recording in a single streaming pass and resolve its roles into ``world_frame``.
+    """Read one recording in a single pass and resolve its roles into ``world_frame``.
+
+    An intact, indexed MCAP file or ROS 1 bag is read in bulk (:mod:`pipeline.io.bulk`; ``bulk_read=False``
+    reads it message by message, as any other file, with the same result).
 
     A file cut short or damaged is refused, or with ``keep_partial`` read up to the damage (``cut``).
     Motion-capture exports (by suffix: ``.c3d``, ``.bvh``, ``.amc``, ``.csv``) go to :func:`read_take`."""
@@ -334,8 +408,12 @@ def read_recording(
     try:
         rec = Recording(path)
         state = _Pass(path, topic_map)
-        for i, m in enumerate(rec.messages()):
-            state.take(i, m)
+        block = bulk.read_raw(path, rec.format) if bulk_read else None
+        if block is not None:
+            state.take_block(block)
+        else:
+            for i, m in enumerate(rec.messages()):
+                state.take(i, m)
     except (RecordingError, TfError) as exc:
         raise TrackError(str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}") from exc
     if rec.truncated and not keep_partial:
