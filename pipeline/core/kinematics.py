@@ -12,8 +12,10 @@ same way every time) and joint limits enforced by clipping.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
+import numba
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
@@ -35,6 +37,88 @@ DEFAULT_REST = np.array([0.0, 0.3, 0.0, -0.8, 0.0, 0.4, 0.0])
 
 class KinematicsError(PipelineError, ValueError):
     """A robot model, frame or target that inverse kinematics cannot serve."""
+
+
+_AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+
+
+@dataclass(frozen=True, eq=False)
+class _Chain:
+    """The revolute joints of a Pinocchio model as arrays, for forward kinematics and the hand's
+    Jacobian of many configurations at once (numpy over the batch, not a Pinocchio call per
+    configuration). Built only for models whose every joint is revolute with one coordinate."""
+
+    parents: tuple[int, ...]
+    rotations: NDArray[np.float64]  # (nj, 3, 3) joint placements in their parents
+    translations: NDArray[np.float64]  # (nj, 3)
+    axes: NDArray[np.float64]  # (nj, 3) unit axes in the joint frames
+    ee_joint: int
+    ee_translation: NDArray[np.float64]  # (3,) hand in its joint's frame
+
+    @cached_property
+    def parent_array(self) -> NDArray[np.int64]:
+        return np.asarray(self.parents, dtype=np.int64)
+
+    @cached_property
+    def on_path(self) -> NDArray[np.bool_]:
+        """Joints between the root and the hand (the others do not move it)."""
+        mask = np.zeros(len(self.parents), dtype=bool)
+        j = self.ee_joint
+        while j >= 0:
+            mask[j] = True
+            j = self.parents[j]
+        return mask
+
+    @staticmethod
+    def of(model: pin.Model, ee_frame: int) -> _Chain | None:
+        axes = []
+        for j in model.joints[1:]:
+            name = j.shortname()
+            if name in _AXES:
+                axes.append(_AXES[name])
+            elif name == "JointModelRevoluteUnaligned":
+                axis = np.asarray(j.extract().axis, dtype=np.float64)
+                axes.append(tuple(axis / np.linalg.norm(axis)))
+            else:
+                return None
+        placements = list(model.jointPlacements)[1:]
+        frame = model.frames[ee_frame]
+        return _Chain(
+            tuple(int(model.parents[i]) - 1 for i in range(1, model.njoints)),
+            np.array([pl.rotation for pl in placements], dtype=np.float64).reshape(-1, 3, 3),
+            np.array([pl.translation for pl in placements], dtype=np.float64).reshape(-1, 3),
+            np.array(axes, dtype=np.float64).reshape(-1, 3),
+            int(frame.parentJoint) - 1,
+            np.asarray(frame.placement.translation, dtype=np.float64).copy(),
+        )
+
+    def hand(self, q: NDArray[np.float64], jacobian: bool) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """Hand positions ``(n, 3)`` in the model's root frame for ``q (n, nq)``, and (``jacobian``) the
+        linear Jacobians ``(n, 3, nv)`` (Pinocchio's LOCAL_WORLD_ALIGNED rows)."""
+        n = len(q)
+        rots: list[NDArray[np.float64]] = []
+        origins: list[NDArray[np.float64]] = []
+        z: list[NDArray[np.float64]] = []
+        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+        zero = np.zeros((n, 3))
+        for i, parent in enumerate(self.parents):
+            r_par, p_par = (eye, zero) if parent < 0 else (rots[parent], origins[parent])
+            r_fixed = r_par @ self.rotations[i]
+            origin = p_par + r_par @ self.translations[i]
+            a = self.axes[i]
+            k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+            c, sn = np.cos(q[:, i]), np.sin(q[:, i])
+            rot_q = np.eye(3) + sn[:, None, None] * k + (1.0 - c)[:, None, None] * (k @ k)  # Rodrigues
+            rots.append(r_fixed @ rot_q)
+            origins.append(origin)
+            z.append(r_fixed @ a)  # the axis turns with the parent, not with its own angle
+        hand = origins[self.ee_joint] + rots[self.ee_joint] @ self.ee_translation
+        if not jacobian:
+            return hand, None
+        jac = np.zeros((n, 3, len(self.parents)))
+        for i in np.nonzero(self.on_path)[0].tolist():
+            jac[:, :, i] = np.cross(z[i], hand - origins[i])
+        return hand, jac
 
 
 @dataclass
@@ -115,15 +199,30 @@ class Arm:
         rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return rz @ np.diag([1.0, -1.0, -1.0]) if self.inverted else rz
 
+    @cached_property
+    def _chain(self) -> _Chain | None:
+        return _Chain.of(self.model, self.ee_frame)
+
     def fk(self, q: ArrayLike) -> NDArray[np.float64]:
         """Hand positions in world ``(n, 3)`` for joint angles ``(n, nq)``."""
         qq = np.atleast_2d(np.asarray(q, dtype=np.float64))
-        out = np.empty((len(qq), 3))
         rot = self._rot()
+        if self._chain is not None:
+            return np.asarray(self._chain.hand(qq, False)[0] @ rot.T + self.base)
+        out = np.empty((len(qq), 3))
         for k, qk in enumerate(qq):
             pin.framesForwardKinematics(self.model, self.data, qk)
             out[k] = rot @ self.data.oMf[self.ee_frame].translation + self.base
         return out
+
+    def jacobians(self, q: ArrayLike) -> NDArray[np.float64]:
+        """Linear velocity Jacobians of the hand in world ``(n, 3, nv)`` for joint angles ``(n, nq)``."""
+        qq = np.atleast_2d(np.asarray(q, dtype=np.float64))
+        if self._chain is not None:
+            jac = self._chain.hand(qq, True)[1]
+            assert jac is not None
+            return np.asarray(self._rot() @ jac)
+        return np.array([self.jacobian(qk) for qk in qq]).reshape(len(qq), 3, self.model.nv)
 
     def chain_points(self, q: ArrayLike) -> NDArray[np.float64]:
         """World positions ``(n, njoints + 1, 3)`` of the base, every joint origin and the hand, for
@@ -199,8 +298,8 @@ class Arm:
 
     def hand_velocity(self, q: ArrayLike, qdot: ArrayLike) -> NDArray[np.float64]:
         """Hand velocities in world ``(n, 3)`` from joint angles and velocities ``(n, nq)``."""
-        qq, dd = np.atleast_2d(q), np.atleast_2d(qdot)
-        return np.array([self.jacobian(qk) @ dk for qk, dk in zip(qq, dd, strict=True)])
+        dd = np.atleast_2d(np.asarray(qdot, dtype=np.float64))
+        return np.asarray(np.einsum("nij,nj->ni", self.jacobians(q), dd))
 
     def reach(self) -> tuple[NDArray[np.float64], float]:
         """Shoulder (the second joint) in world and the largest hand distance from it, m."""
@@ -232,10 +331,25 @@ def ik_path(
 
     Each sample starts from the previous solution (the first from ``q0`` or the rest posture).
     ``rest`` (default ``arm.rest``) is the posture the null space is pulled towards.
+
+    At the first sample, damped steps with a null-space pull towards the rest posture until the steps
+    vanish (up to 50x the iteration cap), then task steps until the residual is below the tolerance; at
+    every later sample one step with the pull, then task steps. Arms of revolute joints run a compiled
+    kernel on the kinematic chain taken from the Pinocchio model (the same steps, to rounding); other
+    models call Pinocchio per step.
     """
     p = np.atleast_2d(np.asarray(targets, dtype=np.float64))
     q_rest = np.asarray(arm.rest if rest is None else rest, dtype=np.float64)
     q = np.array(q_rest if q0 is None else q0, dtype=np.float64)
+    chain = arm._chain
+    if chain is not None:
+        p_root = np.ascontiguousarray((p - arm.base) @ arm._rot())  # the damped step is the same in any rotated frame
+        out, res, its = np.empty((len(p), arm.model.nq)), np.empty(len(p)), np.empty(len(p), dtype=np.int64)
+        _ik_chain(chain.parent_array, chain.rotations, chain.translations, chain.axes, chain.ee_joint,
+                  chain.ee_translation, chain.on_path, p_root, q, q_rest, arm.lower, arm.upper,
+                  options.damping**2, options.tolerance**2, options.null_gain, options.max_iterations,
+                  out, res, its)  # fmt: skip
+        return out, res, its
     lo, hi = arm.lower, arm.upper
     out = np.empty((len(p), arm.model.nq))
     res = np.empty(len(p))
@@ -289,6 +403,158 @@ def _inv3(a: NDArray[np.float64], damping2: float) -> NDArray[np.float64]:
     return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]], dtype=np.float64) / float(det)
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _chain_hand(  # pragma: no cover - compiled
+    parents: NDArray[np.int64],
+    rotations: NDArray[np.float64],
+    translations: NDArray[np.float64],
+    axes: NDArray[np.float64],
+    ee_joint: int,
+    ee_translation: NDArray[np.float64],
+    on_path: NDArray[np.bool_],
+    q: NDArray[np.float64],
+    rots: NDArray[np.float64],
+    origins: NDArray[np.float64],
+    z: NDArray[np.float64],
+    hand: NDArray[np.float64],
+    jac: NDArray[np.float64],
+) -> None:
+    """Forward kinematics of one configuration: the hand (root frame) into ``hand`` and its linear
+    Jacobian into ``jac (3, nv)``; ``rots``, ``origins``, ``z`` are work arrays ``(nj, 3, 3)``, ``(nj, 3)``."""
+    nj = parents.size
+    for i in range(nj):
+        par = parents[i]
+        rf = np.empty((3, 3))
+        for r in range(3):
+            for c in range(3):
+                acc = 0.0
+                for m in range(3):
+                    acc += (rots[par, r, m] if par >= 0 else (1.0 if r == m else 0.0)) * rotations[i, m, c]
+                rf[r, c] = acc
+        for r in range(3):
+            acc = origins[par, r] if par >= 0 else 0.0
+            for m in range(3):
+                acc += (rots[par, r, m] if par >= 0 else (1.0 if r == m else 0.0)) * translations[i, m]
+            origins[i, r] = acc
+        ax, ay, az = axes[i, 0], axes[i, 1], axes[i, 2]
+        for r in range(3):
+            z[i, r] = rf[r, 0] * ax + rf[r, 1] * ay + rf[r, 2] * az
+        c, s_ = np.cos(q[i]), np.sin(q[i])
+        t = 1.0 - c
+        # Rodrigues: rotation by q about the unit axis
+        rq = np.empty((3, 3))
+        rq[0, 0], rq[0, 1], rq[0, 2] = c + t * ax * ax, t * ax * ay - s_ * az, t * ax * az + s_ * ay
+        rq[1, 0], rq[1, 1], rq[1, 2] = t * ax * ay + s_ * az, c + t * ay * ay, t * ay * az - s_ * ax
+        rq[2, 0], rq[2, 1], rq[2, 2] = t * ax * az - s_ * ay, t * ay * az + s_ * ax, c + t * az * az
+        for r in range(3):
+            for cc in range(3):
+                rots[i, r, cc] = rf[r, 0] * rq[0, cc] + rf[r, 1] * rq[1, cc] + rf[r, 2] * rq[2, cc]
+    for r in range(3):
+        acc = origins[ee_joint, r]
+        for m in range(3):
+            acc += rots[ee_joint, r, m] * ee_translation[m]
+        hand[r] = acc
+    for i in range(nj):
+        if on_path[i]:
+            dx, dy, dz = hand[0] - origins[i, 0], hand[1] - origins[i, 1], hand[2] - origins[i, 2]
+            jac[0, i] = z[i, 1] * dz - z[i, 2] * dy
+            jac[1, i] = z[i, 2] * dx - z[i, 0] * dz
+            jac[2, i] = z[i, 0] * dy - z[i, 1] * dx
+        else:
+            jac[0, i] = jac[1, i] = jac[2, i] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _ik_chain(  # pragma: no cover - compiled
+    parents: NDArray[np.int64],
+    rotations: NDArray[np.float64],
+    translations: NDArray[np.float64],
+    axes: NDArray[np.float64],
+    ee_joint: int,
+    ee_translation: NDArray[np.float64],
+    on_path: NDArray[np.bool_],
+    targets: NDArray[np.float64],
+    q0: NDArray[np.float64],
+    rest: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    lam2: float,
+    tol2: float,
+    null_gain: float,
+    max_iterations: int,
+    out: NDArray[np.float64],
+    res: NDArray[np.float64],
+    its: NDArray[np.int64],
+) -> None:
+    """:func:`ik_path` on a chain of revolute joints: targets ``(n, 3)`` in the root frame."""
+    nj = parents.size
+    rots = np.empty((nj, 3, 3))
+    origins = np.empty((nj, 3))
+    z = np.empty((nj, 3))
+    hand = np.empty(3)
+    jac = np.empty((3, nj))
+    pinv = np.empty((nj, 3))
+    dq = np.empty(nj)
+    q = q0.copy()
+    err = np.empty(3)
+    for k in range(targets.shape[0]):
+        first = k == 0
+        settling = first
+        it = 0
+        e2 = 0.0
+        for it in range(max_iterations * (50 if first else 1)):
+            _chain_hand(parents, rotations, translations, axes, ee_joint, ee_translation, on_path, q,
+                        rots, origins, z, hand, jac)  # fmt: skip
+            e2 = 0.0
+            for r in range(3):
+                err[r] = targets[k, r] - hand[r]
+                e2 += err[r] * err[r]
+            if e2 < tol2 and not settling and it > 0:
+                break
+            # (J J^T + lam2 I)^-1 by cofactors, then J^+ = J^T (J J^T + lam2 I)^-1
+            a00 = lam2
+            a01 = a02 = a11 = a12 = a22 = 0.0
+            a11 += lam2
+            a22 += lam2
+            for j in range(nj):
+                a00 += jac[0, j] * jac[0, j]
+                a01 += jac[0, j] * jac[1, j]
+                a02 += jac[0, j] * jac[2, j]
+                a11 += jac[1, j] * jac[1, j]
+                a12 += jac[1, j] * jac[2, j]
+                a22 += jac[2, j] * jac[2, j]
+            c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+            c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+            det = a00 * c00 + a01 * c01 + a02 * c02
+            for j in range(nj):
+                j0, j1, j2 = jac[0, j], jac[1, j], jac[2, j]
+                pinv[j, 0] = (j0 * c00 + j1 * c01 + j2 * c02) / det
+                pinv[j, 1] = (j0 * c01 + j1 * c11 + j2 * c12) / det
+                pinv[j, 2] = (j0 * c02 + j1 * c12 + j2 * c22) / det
+                dq[j] = pinv[j, 0] * err[0] + pinv[j, 1] * err[1] + pinv[j, 2] * err[2]
+            if settling or it == 0:  # one null-space step per sample: the same pull whatever the iterations
+                jv0 = jv1 = jv2 = 0.0
+                for j in range(nj):
+                    v = null_gain * (rest[j] - q[j])
+                    jv0 += jac[0, j] * v
+                    jv1 += jac[1, j] * v
+                    jv2 += jac[2, j] * v
+                for j in range(nj):
+                    v = null_gain * (rest[j] - q[j])
+                    dq[j] += v - (pinv[j, 0] * jv0 + pinv[j, 1] * jv1 + pinv[j, 2] * jv2)
+            step2 = 0.0
+            for j in range(nj):
+                q[j] = min(max(q[j] + dq[j], lo[j]), hi[j])
+                step2 += dq[j] * dq[j]
+            # Settled: the damped task step and the pull balance; the last task steps close the residual
+            # the pull leaves (with the pull in every step it would stay above the tolerance).
+            settling = settling and step2 >= 1e-18
+        for j in range(nj):
+            out[k, j] = q[j]
+        res[k] = np.sqrt(e2)
+        its[k] = it
+
+
 def joint_velocities(
     arm: Arm,
     q: NDArray[np.float64],
@@ -299,15 +565,14 @@ def joint_velocities(
     """Joint velocities ``(n, nv)`` that move the hand with world velocities ``v (n, 3)``: the damped
     pseudo-inverse ``J^+ v``, plus the null-space part of ``null_rate (n, nv)`` (e.g. the finite
     difference of an IK path, whose redundant joints drift towards the rest posture)."""
-    out = np.empty((len(q), arm.model.nv))
-    eye = np.eye(arm.model.nv)
-    for k in range(len(q)):
-        jac = arm.jacobian(q[k])
-        pinv = jac.T @ np.linalg.inv(jac @ jac.T + damping**2 * np.eye(3))
-        out[k] = pinv @ v[k]
-        if null_rate is not None:
-            out[k] += (eye - pinv @ jac) @ null_rate[k]
-    return out
+    jac = arm.jacobians(q)  # (n, 3, nv)
+    jt = jac.transpose(0, 2, 1)
+    pinv = jt @ np.linalg.inv(jac @ jt + damping**2 * np.eye(3))
+    out = np.einsum("nij,nj->ni", pinv, np.asarray(v, dtype=np.float64))
+    if null_rate is not None:
+        r = np.asarray(null_rate, dtype=np.float64)
+        out += r - np.einsum("nij,nj->ni", pinv, np.einsum("nij,nj->ni", jac, r))
+    return np.asarray(out)
 
 
 @dataclass(frozen=True)
