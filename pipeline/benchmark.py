@@ -11,8 +11,11 @@ side along each edge.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -84,55 +87,48 @@ def ude2007(
     progress: Progress = no_progress,
     test_spacing: float = TEST_SPACING_M,
     joint_space: bool = True,
+    workers: int | None = None,
+    bench_json: Path | None = None,
+    profile_txt: Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the protocol, write ``tables.json``, ``tables.md`` and figures into ``out``; return the rows."""
+    """Run the protocol, write ``tables.json``, ``tables.md`` and figures into ``out``; return the rows.
+
+    The conditions run in ``workers`` processes (default: 2, or fewer cores), each on one core.
+    ``bench_json`` gets the protocol's wall time beside the same conditions' own times one after another;
+    ``profile_txt`` where the time of the heaviest condition goes (run again, in this process)."""
     check_output(out, "benchmark")
+    if profile_txt is not None:
+        check_output(
+            profile_txt, "profile", (), False, lambda p: p.read_text(errors="replace").startswith(PROFILE_HEAD)
+        )
+    t_start = time.perf_counter()
     test = scenario.area_grid(test_spacing)
-    rows: list[dict[str, Any]] = []
-    heat: dict[str, NDArray[np.float64]] = {}
     spaces = (False, True) if joint_space else (False,)
     conditions = [Condition(g, f, fr, sp) for sp in spaces for g in grids for f in FITS for fr in FRAMES]
-    demos_by_grid: dict[float, Demonstrations] = {}
-    joint_by_grid: dict[float, Demonstrations] = {}
-    for cond in progress(conditions, "ude2007", len(conditions)):
-        if cond.grid_m not in demos_by_grid:
-            demos_by_grid[cond.grid_m] = simulate_grid(cond.grid_m, scenario)
-        demos = demos_by_grid[cond.grid_m]
-        if cond.joint:
-            if cond.grid_m not in joint_by_grid:
-                joint_by_grid[cond.grid_m] = retarget(demos)[0]
-            demos = joint_by_grid[cond.grid_m]
-        library = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame, aim=PAPER_AIM))
-        reduced = scenario.reduced_mask(test, cond.grid_m)
-        if cond.fit == DEFAULT_BUILD.fit and cond.frame == DEFAULT_BUILD.frame:  # and as `build` makes it
-            aimed = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame))
-            err = evaluate_library(aimed, test, DEFAULT_METHOD, scenario.basket_height)
-            rows.append({"method": DEFAULT_METHOD, "space": cond.space, "fit": cond.fit, "frame": cond.frame,
-                         "grid_m": cond.grid_m, "n_examples": len(demos), "n_test": len(test),
-                         **summarize(err, reduced), "n_knots": len(aimed.knots) - 12, "default": False,
-                         "aim": aimed.manifest.timing.aim})  # fmt: skip
-        for method in METHODS:
-            err = evaluate_library(library, test, method, scenario.basket_height)
-            is_default = (
-                method == DEFAULT_METHOD and cond.fit == DEFAULT_BUILD.fit and cond.frame == DEFAULT_BUILD.frame
-            )
-            rows.append(
-                {
-                    "method": method,
-                    "space": cond.space,
-                    "fit": cond.fit,
-                    "frame": cond.frame,
-                    "grid_m": cond.grid_m,
-                    "n_examples": len(demos),
-                    "n_test": len(test),
-                    **summarize(err, reduced),
-                    "n_knots": len(library.knots) - 12,
-                    "default": bool(is_default),
-                    "aim": PAPER_AIM,
-                }
-            )
-            if cond.grid_m == (0.5 if 0.5 in grids else grids[0]) and cond.fit == "pos+vel" and not cond.joint:
-                heat[f"{method}/{cond.frame}"] = err
+    # simulate once and retarget once per grid; the conditions then run in parallel, one core each
+    demos_by_grid = {g: simulate_grid(g, scenario) for g in grids}
+    joint_by_grid = {g: retarget(demos_by_grid[g])[0] for g in grids} if joint_space else {}
+    heat_grid = 0.5 if 0.5 in grids else grids[0]
+    jobs = [
+        (c, joint_by_grid[c.grid_m] if c.joint else demos_by_grid[c.grid_m], scenario, test, heat_grid)
+        for c in conditions
+    ]
+    workers = min(len(jobs), os.cpu_count() or 1, 2 if workers is None else workers)
+    # the largest libraries first, so that no worker is left with one at the end
+    heavy_first = sorted(range(len(jobs)), key=lambda k: (-len(jobs[k][1]), k))
+    t_pool_start = time.perf_counter()
+    if workers > 1:
+        ctx = multiprocessing.get_context("spawn")  # numba's OpenMP threads do not survive a fork
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_condition_worker) as pool:
+            results = list(progress(pool.map(_condition, [jobs[k] for k in heavy_first]), "ude2007", len(jobs)))
+    else:
+        results = [_condition(jobs[k]) for k in progress(heavy_first, "ude2007", len(jobs))]
+    t_pool_end = time.perf_counter()
+    done = [results[heavy_first.index(k)] for k in range(len(jobs))]
+    rows = [r for cond_rows, _, _ in done for r in cond_rows]
+    heat = {k: v for _, h, _ in done for k, v in h.items()}
+    t_conditions = sum(dt for _, _, dt in done)
+    t_pre = t_pool_start - t_start
 
     robot = robot_protocol(scenario) if joint_space else []
 
@@ -157,7 +153,64 @@ def ude2007(
                                 tmp / "fig2_velocity_profiles.png", fig2_lib.knots)  # fmt: skip
 
     write_atomic_dir(out, fill, "benchmark")
+    wall = time.perf_counter() - t_start
+    if bench_json is not None:
+        t_after = wall - (t_pool_end - t_start)  # the robot protocol and the figures
+        serial = t_pre + t_conditions + t_after
+        merge_bench(bench_json, [{
+            "name": "ude2007_protocol_s", "value": wall, "unit": "s",
+            "baseline": "the same work one condition after another (the conditions' own times in the workers, "
+                        "plus simulation, retargeting and figures)",
+            "baseline_value": serial, "ratio": serial / wall,
+            "detail": {"conditions": len(jobs), "workers": workers, "test_goals": len(test),
+                       "simulate_and_retarget_s": t_pre, "conditions_sum_s": t_conditions,
+                       "conditions_wall_s": t_pool_end - t_pool_start, "robot_and_figures_s": t_after,
+                       "target_s": 60.0},
+        }])  # fmt: skip
+    if profile_txt is not None:
+        heaviest = jobs[heavy_first[0]]
+        c = heaviest[0]
+        profiled(f"pipeline benchmark ude2007: its heaviest condition ({c.space}, grid {c.grid_m:g} m, {c.fit}, "
+                 f"{c.frame}), the work of one worker, run again in one process", profile_txt,
+                 lambda: _condition(heaviest))  # fmt: skip
     return rows
+
+
+def _condition_worker() -> None:
+    import numba
+
+    from pipeline.io.processes import die_with_parent
+
+    die_with_parent()
+    numba.set_num_threads(1)  # a process per core: the compiled solvers run on their own core only
+
+
+def _condition(
+    job: tuple[Condition, Demonstrations, ThrowScenario, NDArray[np.float64], float],
+) -> tuple[list[dict[str, Any]], dict[str, NDArray[np.float64]], float]:
+    """The table rows of one condition (every method; and the default build with its flight aim), and
+    its landing errors for the heat maps, and the seconds it took."""
+    t0 = time.perf_counter()
+    cond, demos, scenario, test, heat_grid = job
+    rows: list[dict[str, Any]] = []
+    heat: dict[str, NDArray[np.float64]] = {}
+    library = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame, aim=PAPER_AIM))
+    reduced = scenario.reduced_mask(test, cond.grid_m)
+    base = {"space": cond.space, "fit": cond.fit, "frame": cond.frame, "grid_m": cond.grid_m,
+            "n_examples": len(demos), "n_test": len(test)}  # fmt: skip
+    if cond.fit == DEFAULT_BUILD.fit and cond.frame == DEFAULT_BUILD.frame:  # and as `build` makes it
+        aimed = Library.build(demos, BuildOptions(fit=cond.fit, frame=cond.frame))
+        err = evaluate_library(aimed, test, DEFAULT_METHOD, scenario.basket_height)
+        rows.append({"method": DEFAULT_METHOD, **base, **summarize(err, reduced), "n_knots": len(aimed.knots) - 12,
+                     "default": False, "aim": aimed.manifest.timing.aim})  # fmt: skip
+    for method in METHODS:
+        err = evaluate_library(library, test, method, scenario.basket_height)
+        is_default = method == DEFAULT_METHOD and cond.fit == DEFAULT_BUILD.fit and cond.frame == DEFAULT_BUILD.frame
+        rows.append({"method": method, **base, **summarize(err, reduced), "n_knots": len(library.knots) - 12,
+                     "default": bool(is_default), "aim": PAPER_AIM})  # fmt: skip
+        if cond.grid_m == heat_grid and cond.fit == "pos+vel" and not cond.joint:
+            heat[f"{method}/{cond.frame}"] = err
+    return rows, heat, time.perf_counter() - t0
 
 
 PAPER_ROBOT_CM = 3.36
@@ -432,6 +485,61 @@ def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
     if path.is_file():
         current = [e for e in json.loads(path.read_text()) if e["name"] not in {x["name"] for x in entries}]
     write_text_atomic(path, json.dumps(current + entries, indent=2))
+
+
+def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_single: int = 3) -> list[dict[str, Any]]:
+    """``pipeline synthesize`` as a user runs it (separate processes, the designed 0.5 m library): ``--goals``
+    of ``n_files`` goals into MCAP files, against one ``--goal`` process per goal; ``--table`` of
+    ``n_table`` goals; and one ``--goal`` process against the start of a process that solves nothing
+    (``pipeline --version``)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    exe = [sys.executable, "-m", "pipeline.cli"]
+    scenario = ThrowScenario()
+    rng = np.random.default_rng(1)
+    lo, size = np.asarray(scenario.area_origin), np.asarray(scenario.area_size)
+
+    def timed(args: list[str]) -> float:
+        t0 = time.perf_counter()
+        subprocess.run([*exe, *args], check=True, capture_output=True)
+        return time.perf_counter() - t0
+
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        lib = Library.build(simulate_grid(0.5, scenario), DEFAULT_BUILD).save(tmp / "library")
+        goals = lo + 0.1 * size + rng.random((max(n_files, n_table), 2)) * 0.8 * size
+        np.savetxt(tmp / "files.csv", goals[:n_files], delimiter=",", fmt="%.4f")
+        np.savetxt(tmp / "table.csv", goals[:n_table], delimiter=",", fmt="%.4f")
+        start = min(timed(["--version"]) for _ in range(n_single))
+        single = min(
+            timed(["synthesize", str(lib), "--goal", f"{g[0]:.4f},{g[1]:.4f}", "--out", str(tmp / f"one_{k}.mcap")])
+            for k, g in enumerate(goals[:n_single])
+        )
+        t_files = timed(
+            ["synthesize", str(lib), "--goals", str(tmp / "files.csv"), "--out", str(tmp / "files"), "--quiet"]
+        )
+        written = len(list((tmp / "files").glob("*.mcap")))
+        t_table = timed(
+            ["synthesize", str(lib), "--goals", str(tmp / "table.csv"), "--table", str(tmp / "t.parquet"), "--quiet"]
+        )
+    entries = [
+        {"name": "synthesize_goals_mcap_files_per_s", "value": written / t_files, "unit": "files/s",
+         "baseline": "one `pipeline synthesize --goal` process per goal (same library, same run)",
+         "baseline_value": 1.0 / single, "ratio": (written / t_files) * single,
+         "detail": {"goals": n_files, "files_written": written, "wall_s": t_files, "target_files_per_s": 50}},
+        {"name": "synthesize_table_goals_s", "value": t_table, "unit": "s",
+         "baseline": f"the same {n_table} goals at the rate of `--goals` into MCAP files (measured above, scaled)",
+         "baseline_value": n_table * t_files / max(written, 1), "ratio": n_table * t_files / max(written, 1) / t_table,
+         "detail": {"goals": n_table}},
+        {"name": "synthesize_single_goal_cli_s", "value": single, "unit": "s",
+         "baseline": "the start of a `pipeline` process that solves nothing (`pipeline --version`)",
+         "baseline_value": start, "ratio": start / single,
+         "detail": {"solve_and_write_s": single - start, "process_start_share": start / single}},
+    ]  # fmt: skip
+    merge_bench(out_json, entries)
+    return entries
 
 
 def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeats: int = 3) -> list[dict[str, Any]]:

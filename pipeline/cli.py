@@ -857,9 +857,15 @@ def benchmark() -> None:
     "--profile",
     "profile_out",
     type=click.Path(path_type=Path),
-    help="Also write where the time goes (cProfile: cumulative and own time per function) to this text file.",
+    help="Also write where the time goes (cProfile of the heaviest condition, run again in one process) here.",
 )
-def bench_ude2007(out: Path, grids: str, quiet: bool, profile_out: Path | None) -> None:
+@click.option(
+    "--bench",
+    "bench_out",
+    type=click.Path(path_type=Path),
+    help="Also add the protocol's wall time (beside the conditions' serial time) to this benchmark results file.",
+)
+def bench_ude2007(out: Path, grids: str, quiet: bool, profile_out: Path | None, bench_out: Path | None) -> None:
     """Tables I-II of the paper: landing errors of 13041 synthesized test throws per condition.
 
     Every method x fit (pos, pos+vel) x frame (world, goal_facing) x training grid; writes
@@ -872,12 +878,10 @@ def bench_ude2007(out: Path, grids: str, quiet: bool, profile_out: Path | None) 
     except ValueError:
         raise click.BadParameter(f"'{grids}' is not a comma-separated list of spacings") from None
 
-    def run() -> list[dict[str, Any]]:
-        return stage.ude2007(out, grids=spacings, progress=_progress(quiet))
-
-    rows = run() if profile_out is None else stage.profiled("pipeline benchmark ude2007", profile_out, run)
-    if profile_out is not None:
-        click.echo(f"wrote {profile_out}")
+    rows = stage.ude2007(out, grids=spacings, progress=_progress(quiet), bench_json=bench_out, profile_txt=profile_out)
+    for written in (profile_out, bench_out):
+        if written is not None:
+            click.echo(f"wrote {written}")
     for r in rows:
         if r["default"]:
             click.echo(
@@ -895,6 +899,17 @@ def bench_speed(out: Path) -> None:
     from pipeline import benchmark as stage
 
     for e in stage.speed(out):
+        click.echo(stage.describe_entry(e))
+    click.echo(f"wrote {out}")
+
+
+@benchmark.command("output")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+def bench_output(out: Path) -> None:
+    """`pipeline synthesize` for many goals (MCAP files, a table) against one process per goal (same run)."""
+    from pipeline import benchmark as stage
+
+    for e in stage.batch_output(out):
         click.echo(stage.describe_entry(e))
     click.echo(f"wrote {out}")
 

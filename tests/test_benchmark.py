@@ -10,7 +10,15 @@ pytestmark = pytest.mark.slow
 
 
 def test_small_protocol_run_writes_tables_and_figures(tmp_path):
-    rows = ude2007(tmp_path / "u", grids=(1.0,), test_spacing=0.25)
+    rows = ude2007(tmp_path / "u", grids=(1.0,), test_spacing=0.25, bench_json=tmp_path / "b.json",
+                   profile_txt=tmp_path / "p.txt")  # fmt: skip
+    (entry,) = json.loads((tmp_path / "b.json").read_text())
+    assert entry["name"] == "ude2007_protocol_s" and entry["detail"]["conditions"] == 8  # spaces x fits x frames
+    assert entry["value"] > 0 and entry["baseline_value"] > entry["detail"]["conditions_sum_s"] > 0
+    assert (tmp_path / "p.txt").read_text().startswith("# Profile of pipeline benchmark ude2007: its heaviest")
+    # the conditions run in worker processes; one process gives the same rows
+    serial = ude2007(tmp_path / "s", grids=(1.0,), test_spacing=0.25, joint_space=False, workers=1)
+    assert [r for r in rows if r["space"] == "cartesian"] == serial
     assert len(rows) == 2 * 2 * 2 * 4 + 2  # spaces x fits x frames x methods, and the flight-aimed default per space
     aimed = [r for r in rows if r["aim"] == "flight"]
     rows = [r for r in rows if r["aim"] == "none"]

@@ -13,11 +13,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from pipeline.core.bspline import DEGREE, SplineError, design_matrix, n_basis
+from pipeline.core.banded import cholesky_solve_banded
+from pipeline.core.bspline import DEGREE, SplineError, n_basis
 
 
 @dataclass(frozen=True)
@@ -77,13 +78,117 @@ class SampleSet:
         return SampleSet(example, np.clip(s, 0.0, 1.0), p, v, len(times))
 
 
-def _block_design(samples: SampleSet, knots: NDArray[np.float64], nu: int, degree: int) -> sp.csr_array:
-    """``(n, n_examples * N)`` matrix whose row j holds the basis row of sample j in its example's block."""
-    a = design_matrix(samples.s, knots, degree, nu).tocsr()
-    n = n_basis(knots, degree)
-    rows_of = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
-    cols = a.indices + samples.example[rows_of] * n
-    return sp.csr_array((a.data, cols, a.indptr), shape=(a.shape[0], samples.n_examples * n))
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def _basis_rows(  # pragma: no cover - compiled
+    s: NDArray[np.float64], knots: NDArray[np.float64], p: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """For every site: the first of its ``p + 1`` non-zero basis functions, their values and their first
+    derivatives (de Boor's triangle, The NURBS Book A2.3), ``(n,)``, ``(n, p + 1)``, ``(n, p + 1)``."""
+    n = s.size
+    nb = knots.size - p - 1
+    first = np.empty(n, np.int64)
+    val = np.empty((n, p + 1))
+    der = np.empty((n, p + 1))
+    block = 1024
+    for blk in numba.prange((n + block - 1) // block):
+        ndu = np.empty((p + 1, p + 1))
+        left = np.empty(p + 1)
+        right = np.empty(p + 1)
+        for k in range(blk * block, min(n, (blk + 1) * block)):
+            u = s[k]
+            span = np.searchsorted(knots, u, side="right") - 1
+            span = min(max(span, p), nb - 1)
+            ndu[0, 0] = 1.0
+            for j in range(1, p + 1):
+                left[j] = u - knots[span + 1 - j]
+                right[j] = knots[span + j] - u
+                saved = 0.0
+                for r in range(j):
+                    ndu[j, r] = right[r + 1] + left[j - r]
+                    temp = ndu[r, j - 1] / ndu[j, r]
+                    ndu[r, j] = saved + right[r + 1] * temp
+                    saved = left[j - r] * temp
+                ndu[j, j] = saved
+            for r in range(p + 1):
+                val[k, r] = ndu[r, p]
+                d = 0.0
+                if r >= 1:
+                    d += ndu[r - 1, p - 1] / ndu[p, r - 1]
+                if r <= p - 1:
+                    d -= ndu[r, p - 1] / ndu[p, r]
+                der[k, r] = p * d
+            first[k] = span - p
+    return first, val, der
+
+
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def _gram_rhs(  # pragma: no cover - compiled
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    pos: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    w: float,
+    nb: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Lower bands ``[e, j, d] = G_e[j + d, j]`` ``(n_examples, N, degree + 1)`` and right-hand sides, for
+    samples sorted by example (example ``e`` holds samples ``starts[e]:starts[e + 1]``)."""
+    dim = pos.shape[1]
+    p1 = val.shape[1]
+    n_examples = starts.size - 1
+    band = np.zeros((n_examples, nb, p1))
+    rhs = np.zeros((n_examples, nb, dim))
+    for e in numba.prange(n_examples):
+        for k in range(starts[e], starts[e + 1]):
+            f = first[k]
+            for b in range(p1):
+                vb, db = val[k, b], der[k, b]
+                for a in range(b, p1):
+                    band[e, f + b, a - b] += val[k, a] * vb + w * der[k, a] * db
+                for d in range(dim):
+                    rhs[e, f + b, d] += vb * pos[k, d] + w * db * vel[k, d]
+    return band, rhs
+
+
+BasisRows = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
+"""Per sample: first non-zero basis function ``(n,)``, basis values and first derivatives ``(n, degree + 1)``."""
+
+
+def basis_rows(samples: SampleSet, knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:
+    """The non-zero basis values and derivatives of every sample on ``knots`` (share them between
+    :func:`normal_equations` and :func:`sample_errors` on the same knots)."""
+    if samples.s.size and (np.min(samples.s) < knots[0] or np.max(samples.s) > knots[-1]):
+        raise SplineError(f"parameters must lie in [{knots[0]}, {knots[-1]}]")
+    s = np.ascontiguousarray(samples.s, dtype=np.float64)
+    first, val, der = _basis_rows(s, np.ascontiguousarray(knots, dtype=np.float64), degree)
+    return first, val, der
+
+
+def normal_bands(
+    samples: SampleSet,
+    knots: NDArray[np.float64],
+    velocity_weight: float = 0.0,
+    degree: int = DEGREE,
+    rows: BasisRows | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`normal_equations` with the Gram matrices as lower bands ``(n_examples, N, degree + 1)``,
+    ``[i, j, d] = G_i[j + d, j]`` (a B-spline Gram matrix has half-bandwidth ``degree``). Assembled
+    sample by sample from the ``degree + 1`` non-zero basis values of each (a compiled kernel)."""
+    if velocity_weight > 0 and samples.velocity is None:
+        raise SplineError("a velocity weight was given but the samples carry no velocities")
+    first, val, der = basis_rows(samples, knots, degree) if rows is None else rows
+    pos = np.ascontiguousarray(samples.position, dtype=np.float64)
+    w = float(velocity_weight) if samples.velocity is not None else 0.0
+    vel = pos if samples.velocity is None else np.ascontiguousarray(samples.velocity, dtype=np.float64)
+    order = None if np.all(np.diff(samples.example) >= 0) else np.argsort(samples.example, kind="stable")
+    if order is not None:  # the kernel takes each example's samples as one run
+        first, val, der, pos, vel = first[order], val[order], der[order], pos[order], vel[order]
+    starts = np.searchsorted(
+        samples.example if order is None else samples.example[order], np.arange(samples.n_examples + 1)
+    )
+    band, rhs = _gram_rhs(first, val, der, starts.astype(np.int64), pos, vel, w, n_basis(knots, degree))
+    return band, rhs
 
 
 def normal_equations(
@@ -98,24 +203,24 @@ def normal_equations(
     collocation matrix of example i, ``A'_i`` its derivative and ``w = velocity_weight`` (the
     velocity rows are used only when the samples carry velocities and ``w > 0``).
     """
-    n = n_basis(knots, degree)
-    x = _block_design(samples, knots, 0, degree)
-    gram = (x.T @ x).tocoo()
-    rhs = x.T @ samples.position
-    if velocity_weight > 0:
-        if samples.velocity is None:
-            raise SplineError("a velocity weight was given but the samples carry no velocities")
-        xd = _block_design(samples, knots, 1, degree)
-        gram = (gram + velocity_weight * (xd.T @ xd)).tocoo()
-        rhs = rhs + velocity_weight * (xd.T @ samples.velocity)
-    g = np.zeros((samples.n_examples, n, n))
-    g[gram.row // n, gram.row % n, gram.col % n] = gram.data
-    return g, np.asarray(rhs).reshape(samples.n_examples, n, samples.dim)
+    band, rhs = normal_bands(samples, knots, velocity_weight, degree)
+    n_ex, nb, p1 = band.shape
+    gram = np.zeros((n_ex, nb, nb))
+    idx = np.arange(nb)
+    for d in range(p1):
+        gram[:, idx[d:], idx[: nb - d]] = band[:, : nb - d, d]
+        gram[:, idx[: nb - d], idx[d:]] = band[:, : nb - d, d]
+    return gram, rhs
 
 
 def solve_examples(gram: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Each example's own least-squares coefficients ``(n_examples, N, D)``."""
+    """Each example's own least-squares coefficients ``(n_examples, N, D)`` from dense Gram matrices."""
     return np.asarray(np.linalg.solve(gram, rhs), dtype=np.float64)
+
+
+def solve_bands(band: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`solve_examples` from the lower bands of :func:`normal_bands` (banded Cholesky)."""
+    return cholesky_solve_banded(band, rhs)
 
 
 def evaluate_samples(
@@ -125,9 +230,14 @@ def evaluate_samples(
     nu: int = 0,
     degree: int = DEGREE,
 ) -> NDArray[np.float64]:
-    """Value (``nu = 0``) or normalized-time derivative of every sample's own example spline, ``(n, D)``."""
-    x = _block_design(samples, knots, nu, degree)
-    return np.asarray(x @ coefficients.reshape(-1, coefficients.shape[-1]))
+    """Value (``nu = 0``) or normalized-time derivative (``nu = 1``) of every sample's own example spline,
+    ``(n, D)``."""
+    if nu not in (0, 1):
+        raise SplineError(f"samples are evaluated with their value or first derivative, not derivative {nu}")
+    first, val, der = basis_rows(samples, knots, degree)
+    cols = first[:, None] + np.arange(degree + 1)
+    rows = coefficients[samples.example[:, None], cols]  # (n, degree + 1, D)
+    return np.asarray(np.einsum("na,nad->nd", val if nu == 0 else der, rows))
 
 
 def sample_errors(
@@ -136,13 +246,48 @@ def sample_errors(
     coefficients: NDArray[np.float64],
     velocity_weight: float = 0.0,
     degree: int = DEGREE,
+    rows: BasisRows | None = None,
 ) -> NDArray[np.float64]:
     """Squared error of every sample, ``||dp||^2 + w ||d(dp/ds)||^2`` (eq. 2, squared), shape ``(n,)``."""
-    err = np.sum((evaluate_samples(samples, knots, coefficients, 0, degree) - samples.position) ** 2, axis=1)
-    if velocity_weight > 0 and samples.velocity is not None:
-        dv = evaluate_samples(samples, knots, coefficients, 1, degree) - samples.velocity
-        err = err + velocity_weight * np.sum(dv**2, axis=1)
-    return np.asarray(err, dtype=np.float64)
+    first, val, der = basis_rows(samples, knots, degree) if rows is None else rows
+    pos = np.ascontiguousarray(samples.position, dtype=np.float64)
+    w = float(velocity_weight) if samples.velocity is not None else 0.0
+    vel = pos if samples.velocity is None else np.ascontiguousarray(samples.velocity, dtype=np.float64)
+    example = np.ascontiguousarray(samples.example, dtype=np.int64)
+    return np.asarray(
+        _errors(first, val, der, example, np.ascontiguousarray(coefficients, dtype=np.float64), pos, vel, w)
+    )
+
+
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def _errors(  # pragma: no cover - compiled
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+    example: NDArray[np.int64],
+    coef: NDArray[np.float64],
+    pos: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    w: float,
+) -> NDArray[np.float64]:
+    n, p1 = val.shape
+    dim = pos.shape[1]
+    out = np.empty(n)
+    for k in numba.prange(n):
+        e, f = example[k], first[k]
+        acc = 0.0
+        for d in range(dim):
+            x = -pos[k, d]
+            for a in range(p1):
+                x += val[k, a] * coef[e, f + a, d]
+            acc += x * x
+            if w > 0:
+                y = -vel[k, d]
+                for a in range(p1):
+                    y += der[k, a] * coef[e, f + a, d]
+                acc += w * y * y
+        out[k] = acc
+    return out
 
 
 def state_at(

@@ -95,30 +95,12 @@ class _Chain:
     def hand(self, q: NDArray[np.float64], jacobian: bool) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """Hand positions ``(n, 3)`` in the model's root frame for ``q (n, nq)``, and (``jacobian``) the
         linear Jacobians ``(n, 3, nv)`` (Pinocchio's LOCAL_WORLD_ALIGNED rows)."""
-        n = len(q)
-        rots: list[NDArray[np.float64]] = []
-        origins: list[NDArray[np.float64]] = []
-        z: list[NDArray[np.float64]] = []
-        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-        zero = np.zeros((n, 3))
-        for i, parent in enumerate(self.parents):
-            r_par, p_par = (eye, zero) if parent < 0 else (rots[parent], origins[parent])
-            r_fixed = r_par @ self.rotations[i]
-            origin = p_par + r_par @ self.translations[i]
-            a = self.axes[i]
-            k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-            c, sn = np.cos(q[:, i]), np.sin(q[:, i])
-            rot_q = np.eye(3) + sn[:, None, None] * k + (1.0 - c)[:, None, None] * (k @ k)  # Rodrigues
-            rots.append(r_fixed @ rot_q)
-            origins.append(origin)
-            z.append(r_fixed @ a)  # the axis turns with the parent, not with its own angle
-        hand = origins[self.ee_joint] + rots[self.ee_joint] @ self.ee_translation
-        if not jacobian:
-            return hand, None
-        jac = np.zeros((n, 3, len(self.parents)))
-        for i in np.nonzero(self.on_path)[0].tolist():
-            jac[:, :, i] = np.cross(z[i], hand - origins[i])
-        return hand, jac
+        qq = np.ascontiguousarray(q, dtype=np.float64)
+        hands = np.empty((len(qq), 3))
+        jacs = np.empty((len(qq), 3, len(self.parents)))
+        _chain_many(self.parent_array, self.rotations, self.translations, self.axes, self.ee_joint,
+                    self.ee_translation, self.on_path, qq, hands, jacs)  # fmt: skip
+        return hands, jacs if jacobian else None
 
 
 @dataclass
@@ -462,6 +444,28 @@ def _chain_hand(  # pragma: no cover - compiled
             jac[2, i] = z[i, 0] * dy - z[i, 1] * dx
         else:
             jac[0, i] = jac[1, i] = jac[2, i] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _chain_many(  # pragma: no cover - compiled
+    parents: NDArray[np.int64],
+    rotations: NDArray[np.float64],
+    translations: NDArray[np.float64],
+    axes: NDArray[np.float64],
+    ee_joint: int,
+    ee_translation: NDArray[np.float64],
+    on_path: NDArray[np.bool_],
+    q: NDArray[np.float64],
+    hands: NDArray[np.float64],
+    jacs: NDArray[np.float64],
+) -> None:
+    nj = parents.size
+    rots = np.empty((nj, 3, 3))
+    origins = np.empty((nj, 3))
+    z = np.empty((nj, 3))
+    for k in range(q.shape[0]):
+        _chain_hand(parents, rotations, translations, axes, ee_joint, ee_translation, on_path, q[k],
+                    rots, origins, z, hands[k], jacs[k])  # fmt: skip
 
 
 @numba.njit(cache=True, error_model="numpy")

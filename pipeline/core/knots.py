@@ -19,8 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.core.banded import NotPositiveDefinite
 from pipeline.core.bspline import DEGREE, SplineError, clamped_knots
-from pipeline.core.fit import SampleSet, normal_equations, sample_errors, solve_examples
+from pipeline.core.fit import SampleSet, basis_rows, normal_bands, sample_errors, solve_bands
 
 
 @dataclass(frozen=True)
@@ -82,9 +83,13 @@ def extract_common_knots(
     history: list[float] = []
     knots = clamped_knots(interior, degree)
     while True:
-        gram, rhs = normal_equations(samples, knots, velocity_weight, degree)
-        coeffs = solve_examples(gram, rhs)
-        err2 = sample_errors(samples, knots, coeffs, velocity_weight, degree)
+        rows = basis_rows(samples, knots, degree)
+        band, rhs = normal_bands(samples, knots, velocity_weight, degree, rows)
+        try:
+            coeffs = solve_bands(band, rhs)
+        except NotPositiveDefinite:
+            raise SplineError("a knot span holds too few samples of some example: its fit is not unique") from None
+        err2 = sample_errors(samples, knots, coeffs, velocity_weight, degree, rows)
         worst = float(np.sqrt(err2.max()))
         history.append(worst)
         if worst <= tolerance:
@@ -105,7 +110,7 @@ def extract_common_knots(
         need_left = np.where(pos == 1, end_gap, gap)
         need_right = np.where(pos == distinct.size - 1, end_gap, gap)
         inside = (left >= need_left) & (right >= need_right)
-        order = np.argsort(-np.where(inside, err2, -1.0), kind="stable")[:max_candidates]
+        order = _worst_first(np.where(inside, err2, -1.0), max_candidates)
         for j in order[inside[order]]:
             trial = clamped_knots([*interior, float(samples.s[j])], degree)
             if spans_well_sampled(samples, trial, min_samples_per_span, degree):
@@ -116,6 +121,16 @@ def extract_common_knots(
             )
         interior.append(float(samples.s[j]))
         knots = trial
+
+
+def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:
+    """Indices of the ``k`` largest values, largest first, ties in index order: the first ``k`` of a
+    stable descending sort, without sorting all of them."""
+    n = values.size
+    k = min(k, n)
+    kth = np.partition(values, n - k)[n - k]
+    cand = np.nonzero(values >= kth)[0]
+    return np.asarray(cand[np.lexsort((cand, -values[cand]))][:k], dtype=np.int64)
 
 
 def spans_well_sampled(

@@ -167,8 +167,9 @@ class GoalRegressor:
         """Per goal ``(g, m)``: why this regression cannot serve it (``""`` where it can): a non-finite goal,
         no example's support, or (``linear``) supporting examples that do not span the goal space."""
         q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
-        reasons = ["" if np.all(np.isfinite(row)) else "goal coordinates must be finite numbers" for row in q]
-        fin = np.nonzero([not r for r in reasons])[0]
+        finite = np.all(np.isfinite(q), axis=1)
+        reasons = np.where(finite, "", "goal coordinates must be finite numbers").astype(object).tolist()
+        fin = np.nonzero(finite)[0]
         if method == "nearest" or not fin.size:
             return reasons
         w = tricube(self._distances(q[fin]) / self.scales)
@@ -202,7 +203,8 @@ class GoalRegressor:
             return self.coefficients[near], w
         w = self.weights(q)
         if method == "blend":
-            return np.einsum("gi,ikd->gkd", w / w.sum(axis=1, keepdims=True), self.coefficients), w
+            blend = (w / w.sum(axis=1, keepdims=True)) @ self.coefficients.reshape(len(self.goals), -1)
+            return blend.reshape(len(q), *self.coefficients.shape[1:]), w
         out = np.empty((len(q), *self.rhs.shape[1:]))
         for lo in range(0, len(q), _CHUNK):
             sl = slice(lo, lo + _CHUNK)

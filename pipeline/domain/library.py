@@ -7,6 +7,7 @@ radii and the timing function: all that synthesis needs, in the folder layout of
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,7 +20,7 @@ from pipeline.core.bspline import DEGREE, design_matrix, evaluate, retime
 from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
-from pipeline.core.knots import extract_common_knots
+from pipeline.core.knots import KnotResult, extract_common_knots
 from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales
 from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
@@ -295,7 +296,7 @@ class Library:
         vw_knots = options.velocity_weight if options.criterion == "pos+vel" else 0.0
         tolerance = options.tolerance if options.tolerance is not None else DEFAULT_TOLERANCE[options.criterion]
         vw_fit = options.velocity_weight if options.fit == "pos+vel" else 0.0
-        result = extract_common_knots(samples, tolerance, vw_knots, options.max_interior_knots)
+        result = _common_knots(samples, tolerance, vw_knots, options.max_interior_knots)
         gram, rhs = normal_equations(samples, result.knots, vw_fit)
         coefficients = solve_examples(gram, rhs)
         residual = np.linalg.norm(evaluate_samples(samples, result.knots, coefficients) - samples.position, axis=1)
@@ -502,6 +503,24 @@ def _aimed(
             "(median; 1 = the ball leaves with the hand's velocity)"
         )
     return replace(manifest, timing=replace(manifest.timing, aim=aim), choices=choices)
+
+
+_KNOTS_SEEN: dict[str, KnotResult] = {}
+
+
+def _common_knots(samples: SampleSet, tolerance: float, velocity_weight: float, max_knots: int) -> KnotResult:
+    """:func:`extract_common_knots`, remembered for the last few sample sets of this process: libraries
+    that differ only in their timing options (the flight aim, the kernel) share their knots."""
+    h = hashlib.sha1()
+    for a in (samples.example, samples.s, samples.position, samples.velocity):
+        if a is not None:
+            h.update(np.ascontiguousarray(a).tobytes())
+    key = f"{h.hexdigest()}:{samples.n_examples}:{tolerance!r}:{velocity_weight!r}:{max_knots}"
+    if key not in _KNOTS_SEEN:
+        if len(_KNOTS_SEEN) >= 4:
+            _KNOTS_SEEN.pop(next(iter(_KNOTS_SEEN)))
+        _KNOTS_SEEN[key] = extract_common_knots(samples, tolerance, velocity_weight, max_knots)
+    return _KNOTS_SEEN[key]
 
 
 def hand_release_states(
