@@ -78,7 +78,8 @@ bench: $(STAMP)
 	$(BIN)/pipeline benchmark speed --out reports/bench.json
 	$(BIN)/pipeline benchmark ingest --out reports/bench.json
 	$(BIN)/pipeline benchmark ik --out reports/bench.json
-	$(BIN)/pipeline benchmark ude2007 --out reports/ude2007 --profile reports/profile_ude2007.txt
+	$(BIN)/pipeline benchmark output --out reports/bench.json
+	$(BIN)/pipeline benchmark ude2007 --out reports/ude2007 --profile reports/profile_ude2007.txt --bench reports/bench.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check pipeline tests

@@ -586,7 +586,7 @@ def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeat
 def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 0) -> list[dict[str, Any]]:
     """Retargeting throughput (IK warm-started along every trajectory of the grid's designed throws)
     against cold-started per-sample solves from the rest posture, in the same run."""
-    from pipeline.core.kinematics import ik_path
+    from pipeline.core.kinematics import Arm, ik_path
     from pipeline.domain.retargeting import RetargetOptions, make_robot
 
     demos = simulate_grid(grid)
@@ -607,6 +607,13 @@ def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 
         _, res, _ = ik_path(arm, p[None])
         cold_worst = max(cold_worst, float(res.max()))
     cold = (time.perf_counter() - t0) / len(pick)
+    # the same warm-started steps with a Pinocchio call per step (how arms that are not revolute chains run)
+    stepwise = Arm.from_text(arm.urdf, arm.ee_name, arm.base, arm.yaw, arm.rest, arm.inverted)
+    stepwise.__dict__["_chain"] = None
+    few = demos.positions[: max(1, len(demos.positions) // 20)]
+    t0 = time.perf_counter()
+    worst_step = max(float(ik_path(stepwise, p)[1].max()) for p in few)
+    per_step = (time.perf_counter() - t0) / sum(len(p) for p in few)
     entry = {
         "name": "retarget_ik_per_sample",
         "value": warm,
@@ -621,6 +628,8 @@ def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 
             "worst_residual_m": worst,
             "cold_worst_residual_m": cold_worst,
             "cold_samples": len(pick),
+            "pinocchio_per_step_samples_per_s": 1 / per_step,
+            "pinocchio_per_step_worst_residual_m": worst_step,
         },
     }
     merge_bench(out_json, [entry])

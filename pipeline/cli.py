@@ -946,7 +946,7 @@ def bench_ik(out: Path, grid: float) -> None:
         click.echo(
             f"{e['name']}: {d['samples_per_s']:.0f} samples/s ({d['samples']} samples, worst residual "
             f"{d['worst_residual_m'] * 1000:.4f} mm) vs cold start {1 / e['baseline_value']:.0f} samples/s "
-            f"-> {e['ratio']:.1f}x"
+            f"-> {e['ratio']:.1f}x; Pinocchio per step {d['pinocchio_per_step_samples_per_s']:.0f} samples/s"
         )
     click.echo(f"wrote {out}")
 

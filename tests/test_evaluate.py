@@ -8,6 +8,7 @@ import pytest
 from pipeline.benchmark import evaluate_library
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.evaluation import coverage, leave_one_out, loo_summary
+from pipeline.domain.library import BuildOptions, Library
 from pipeline.domain.synthesis import synthesize
 
 pytestmark = pytest.mark.slow
@@ -23,7 +24,9 @@ def test_library_without_an_example_never_uses_it(library_05m):
     assert np.all(fold.regressor.scales >= np.delete(library_05m.regressor.scales, i) - 1e-12)
 
 
-def test_leave_one_out_agrees_with_the_benchmark_in_order_of_magnitude(library_05m):
+def test_leave_one_out_agrees_with_the_benchmark_in_order_of_magnitude(demos_05m):
+    # the paper's timing (no flight aim): with the aim both errors are at rounding level, and their ratio noise
+    library_05m = Library.build(demos_05m, BuildOptions(aim="none"))
     rows = leave_one_out(library_05m)  # shared knots: the library alone
     assert len(rows) == 4 * 45 and not any(r.refused for r in rows)
     summary = {s["method"]: s for s in loo_summary(rows)}

@@ -5,7 +5,7 @@ byte offsets for its stamps and numbers. :func:`decode_group` learns that layout
 reads the stamps and poses of every message of that length with numpy views over a ``(k, L)`` byte
 matrix; the bytes outside those fields (counts, string lengths, names, padding) must equal the first
 message's, or that message goes to the per-message decoder. Layouts are known for TFMessage,
-PointStamped, PoseStamped in ROS 2 CDR (either byte order) and ROS 1.
+PointStamped, PoseStamped and JointState (a fixed set of joints) in ROS 2 CDR (either byte order) and ROS 1.
 
 :func:`read_raw` gets the payloads of an MCAP file (chunks listed in its summary, decompressed with
 the compressors ``mcap`` uses) or of a ROS 1 bag (chunks and message index from ``rosbags``), in the
@@ -26,7 +26,17 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Decoded", "Layout", "RawBlock", "decode_group", "layout_of", "read_raw"]
+__all__ = [
+    "Decoded",
+    "DecodedJoints",
+    "JointLayout",
+    "Layout",
+    "RawBlock",
+    "decode_group",
+    "decode_joint_group",
+    "layout_of",
+    "read_raw",
+]
 
 TF = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 POINT = "geometry_msgs/msg/PointStamped"
@@ -188,6 +198,114 @@ def decode_group(
             stamps.append(sec * 1_000_000_000 + nsec)
             values.append(np.ascontiguousarray(rows[:, v : v + 8 * lay.n_values]).view(f8).astype(np.float64))
         out.append(Decoded(lay, take, tuple(stamps), tuple(values)))
+        pending = np.setdiff1d(pending, take, assume_unique=True)
+    return out, pending
+
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+
+
+@dataclass(frozen=True)
+class JointLayout:
+    """Where the fields of one JointState layout sit: the stamp, the joint names, and the offset and
+    length of the position and velocity arrays (``(0, 0)``: empty); other bytes fixed, as :class:`Layout`."""
+
+    byte_order: str
+    stamp: int
+    names: tuple[str, ...]
+    position: tuple[int, int]
+    velocity: tuple[int, int]
+    varying: tuple[tuple[int, int], ...]
+    length: int
+
+
+def _joint_layout(encoding: str, data: bytes) -> JointLayout | None:
+    cdr = encoding == "cdr"
+    if cdr and (len(data) < 8 or data[0] != 0 or data[1] not in (0, 1)):
+        return None
+    bo = ("<" if data[1] == 1 else ">") if cdr else "<"
+    u32 = struct.Struct(bo + "I")
+    varying: list[tuple[int, int]] = [] if cdr else [(0, 4)]
+    stamp = 4
+    if cdr:
+        _, off = _cdr_string(data, 12, bo)
+        off = _align(off, 4)
+    else:
+        _, off = _ros1_string(data, 12)
+    count = u32.unpack_from(data, off)[0]
+    off += 4
+    names = []
+    for _ in range(count):
+        if cdr:
+            name, off = _cdr_string(data, _align(off, 4), bo)
+        else:
+            name, off = _ros1_string(data, off)
+        names.append(name)
+    arrays = []
+    for _ in range(3):  # position, velocity, effort
+        if cdr:
+            off = _align(off, 4)
+        n = u32.unpack_from(data, off)[0]
+        off += 4
+        if cdr and n:
+            off = _align(off, 8)
+        arrays.append((off, n))
+        varying.append((off, off + 8 * n))
+        off += 8 * n
+    if (cdr and not 0 <= len(data) - off < 8) or (not cdr and off != len(data)) or arrays[0][1] != count:
+        return None  # names and positions of different lengths: the per-message decoder says so
+    varying.append((stamp, stamp + 8))
+    return JointLayout(bo, stamp, tuple(names), arrays[0], arrays[1], tuple(varying), len(data))
+
+
+@dataclass(frozen=True)
+class DecodedJoints:
+    """JointState messages of one layout: ``rows`` (positions in the group), ``stamp_ns (k,)``,
+    ``position (k, J)`` and ``velocity (k, J)`` (None unless there is one per position)."""
+
+    layout: JointLayout
+    rows: NDArray[np.int64]
+    stamp_ns: NDArray[np.int64]
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64] | None
+
+
+def _doubles(rows: NDArray[np.uint8], at: tuple[int, int], f8: np.dtype[np.float64]) -> NDArray[np.float64]:
+    """``(k, n)`` float64 at byte offset ``at[0]`` of every row of ``rows (k, L)``, ``n = at[1]``."""
+    o, n = at
+    return np.ascontiguousarray(rows[:, o : o + 8 * n]).view(f8).astype(np.float64).reshape(len(rows), n)
+
+
+def decode_joint_group(
+    encoding: str, buf: NDArray[np.uint8], start: NDArray[np.int64], length: NDArray[np.int64]
+) -> tuple[list[DecodedJoints], NDArray[np.int64]]:
+    """:func:`decode_group` for ``sensor_msgs/msg/JointState`` with a fixed set of joints."""
+    out: list[DecodedJoints] = []
+    pending = np.arange(len(start))
+    for _ in range(4):
+        if not pending.size:
+            break
+        first = int(pending[0])
+        try:
+            lay = _joint_layout(encoding, bytes(buf[start[first] : start[first] + length[first]]))
+        except (struct.error, UnicodeDecodeError, ValueError, IndexError, OverflowError, MemoryError):
+            lay = None
+        if lay is None:
+            break
+        same_len = pending[length[pending] == lay.length]
+        rows = buf[start[same_len, None] + np.arange(lay.length)]
+        fixed = np.ones(lay.length, dtype=bool)
+        for a, b in lay.varying:
+            fixed[a:b] = False
+        ok = np.all(rows[:, fixed] == rows[0, fixed], axis=1)
+        rows, take = rows[ok], same_len[ok]
+        i4, u4, f8 = np.dtype(lay.byte_order + "i4"), np.dtype(lay.byte_order + "u4"), np.dtype(lay.byte_order + "f8")
+        s = lay.stamp
+        sec = np.ascontiguousarray(rows[:, s : s + 4]).view(i4)[:, 0].astype(np.int64)
+        nsec = np.ascontiguousarray(rows[:, s + 4 : s + 8]).view(u4)[:, 0].astype(np.int64)
+
+        vel = _doubles(rows, lay.velocity, f8) if lay.velocity[1] == lay.position[1] else None
+        out.append(DecodedJoints(lay, take, sec * 1_000_000_000 + nsec, _doubles(rows, lay.position, f8), vel))
         pending = np.setdiff1d(pending, take, assume_unique=True)
     return out, pending
 

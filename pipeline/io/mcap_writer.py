@@ -12,6 +12,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 from rosbags.typesys import Stores, get_typestore
@@ -159,6 +160,12 @@ def scene_markers(
     return _T["visualization_msgs/msg/MarkerArray"](markers=ms)
 
 
+_MESSAGE_HEAD = np.dtype(
+    [("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log", "<u8"), ("publish", "<u8")]
+)
+"""An MCAP Message record up to its data: opcode, record length, channel, sequence, log and publish times."""
+
+
 class Ros2McapWriter:
     """Context manager writing one MCAP file (profile ``ros2``, zstd chunks) atomically.
 
@@ -200,13 +207,57 @@ class Ros2McapWriter:
         self._sequence[channel_id] = seq + 1
         self._writer.add_message(channel_id, log_time=int(t_ns), data=bytes(data), publish_time=int(t_ns), sequence=seq)
 
-    def write_many(self, channel_id: int, payloads: list[bytes], t_ns: NDArray[np.int64]) -> None:
-        """Write serialized messages (e.g. from :mod:`pipeline.io.cdr`) with log times ``t_ns``."""
+    def write_many(self, channel_id: int, payloads: list[bytes], t_ns: NDArray[np.int64], bulk: bool = True) -> None:
+        """Write serialized messages (e.g. from :mod:`pipeline.io.cdr`) with log times ``t_ns``.
+
+        The message records go into the writer's chunk as one block per chunk (``mcap``'s
+        ``add_message`` costs about 30 us a message in Python); chunk boundaries, message indexes and
+        statistics are kept as ``add_message`` keeps them, so the file is byte for byte the same
+        (``bulk=False`` writes message by message; the tests compare the two)."""
+        t = np.asarray(t_ns, dtype=np.int64)
         seq = self._sequence.get(channel_id, 0)
-        add = self._writer.add_message
-        for k, (data, t) in enumerate(zip(payloads, np.asarray(t_ns, dtype=np.int64).tolist(), strict=True)):
-            add(channel_id, log_time=t, data=data, publish_time=t, sequence=seq + k)
         self._sequence[channel_id] = seq + len(payloads)
+        w = self._writer
+        builder = getattr(w, "_Writer__chunk_builder", None)
+        stats = getattr(w, "_Writer__statistics", None)
+        limit = getattr(w, "_Writer__chunk_size", None)
+        finalize = getattr(w, "_Writer__finalize_chunk", None)
+        if not bulk or builder is None or stats is None or limit is None or finalize is None:
+            for k, (data, tk) in enumerate(zip(payloads, t.tolist(), strict=True)):
+                w.add_message(channel_id, log_time=tk, data=data, publish_time=tk, sequence=seq + k)
+            return
+        n = len(payloads)
+        head = np.zeros(n, dtype=_MESSAGE_HEAD)
+        size = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
+        head["op"], head["length"], head["channel"] = 0x05, size + 22, channel_id
+        head["sequence"], head["log"], head["publish"] = (seq + np.arange(n)) & 0xFFFFFFFF, t, t
+        raw = head.tobytes()
+        record = size + 31
+        k = 0
+        while k < n:
+            # as add_message: a message joins the chunk, then the chunk closes once it exceeds the size
+            ends = builder.count + np.cumsum(record[k:])
+            m = int(np.searchsorted(ends, limit, side="right")) + 1
+            m = min(m, n - k)
+            offsets = (ends[:m] - record[k : k + m]).tolist()
+            times = t[k : k + m]
+            lo, hi = int(times.min()), int(times.max())
+            builder.message_start_time = lo if builder.num_messages == 0 else min(builder.message_start_time, lo)
+            builder.message_end_time = max(builder.message_end_time, hi)
+            if not builder.message_indices.get(channel_id):
+                builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            builder.message_indices[channel_id].records.extend(zip(times.tolist(), offsets, strict=True))
+            builder.num_messages += m
+            builder.record_writer.write(
+                b"".join(x for j in range(k, k + m) for x in (raw[31 * j : 31 * j + 31], payloads[j]))
+            )
+            stats.message_start_time = lo if stats.message_count == 0 else min(stats.message_start_time, lo)
+            stats.message_end_time = max(stats.message_end_time, hi)
+            stats.channel_message_counts[channel_id] += m
+            stats.message_count += m
+            if builder.count > limit:
+                finalize()
+            k += m
 
     def metadata(self, name: str, values: dict[str, str]) -> None:
         self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})

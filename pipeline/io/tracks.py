@@ -189,6 +189,17 @@ class _Pass:
                 outcome[idx] = "skip:topic not in the topic map"
                 continue
             role = None if is_tf else specs[0].role
+            if role == "joints" and msgtype == bulk.JOINT_STATE:
+                joint_groups, rest = bulk.decode_joint_group(encoding, block.buf, block.start[idx], block.length[idx])
+                for dj in joint_groups:
+                    rows = idx[dj.rows]
+                    names = list(dj.layout.names)
+                    vel = dj.velocity.tolist() if dj.velocity is not None else [None] * len(rows)
+                    self.joints.extend(zip(rows.tolist(), dj.stamp_ns.tolist(), block.log_ns[rows].tolist(),
+                                           [names] * len(rows), dj.position.tolist(), vel, strict=True))  # fmt: skip
+                    outcome[rows] = "used:joints"
+                leftover.append(idx[rest])
+                continue
             if role in ("release", "joints") or (role is not None and msgtype not in POSITION_TYPES):
                 leftover.append(idx)
                 continue
@@ -363,6 +374,7 @@ class _Pass:
     def joint_table(self) -> tuple[dict[str, Any], dict[str, str]] | None:
         if not self.joints:
             return None
+        self.joints.sort(key=lambda j: j[0])  # message order, however they were decoded
         st = np.asarray([j[1] for j in self.joints], dtype=np.int64)
         lg = np.asarray([j[2] for j in self.joints], dtype=np.int64)
         t_ns, source, reason = choose_time(st, lg, self.topic_map.roles["joints"])

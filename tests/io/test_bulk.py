@@ -259,3 +259,29 @@ def test_damaged_or_unindexed_files_are_left_to_the_per_message_reader(tmp_path)
     raw = bag.read_bytes()
     (tmp_path / "cut.bag").write_bytes(raw[: len(raw) - 200])
     assert bulk.read_raw(tmp_path / "cut.bag", "ros1") is None
+
+
+@pytest.mark.parametrize("store", [ROS2, ROS1], ids=["cdr", "ros1"])
+def test_joint_states_decode_in_bulk_as_rosbags_reads_them(store):
+    from pipeline.io.messages import joint_state
+
+    msgs = [m for t, _, m in _messages(store) if t == "/joint_states"]
+    T = store.types
+    odd = T["sensor_msgs/msg/JointState"](  # velocities missing: positions only, as the per-message reader says
+        header=msgs[0].header, name=list(msgs[0].name), position=np.arange(7.0), velocity=np.zeros(0),
+        effort=np.zeros(0),
+    )  # fmt: skip
+    msgs.append(odd)
+    enc = "cdr" if store is ROS2 else "ros1"
+    ser = store.serialize_cdr if store is ROS2 else store.serialize_ros1
+    payloads = [bytes(ser(m, TYPES["/joint_states"])) for m in msgs]
+    buf = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+    length = np.asarray([len(p) for p in payloads])
+    start = np.concatenate([[0], np.cumsum(length)[:-1]])
+    groups, rest = bulk.decode_joint_group(enc, buf, start, length)
+    assert rest.size == 0 and len(groups) == 2
+    for g in groups:
+        for k, row in enumerate(g.rows):
+            stamp, names, pos, vel = joint_state(msgs[row])
+            assert (int(g.stamp_ns[k]), list(g.layout.names), g.position[k].tolist()) == (stamp, names, pos)
+            assert (None if g.velocity is None else g.velocity[k].tolist()) == vel

@@ -51,3 +51,31 @@ def test_atomic_helpers(tmp_path):
         (tmp / "f").write_text("x")
         raise ValueError
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+
+
+@pytest.mark.parametrize("sizes", [[100, 100, 100], [37, 5000, 1], [2000]])
+def test_bulk_message_records_are_byte_identical_to_add_message(tmp_path, sizes):
+    """write_many fills mcap's chunks in blocks: the same chunks, indexes and statistics as one
+    add_message per message, across chunk boundaries (1 MiB chunks; payloads of several sizes)."""
+    from pipeline.io import cdr
+
+    files = []
+    for bulk in (True, False):
+        rng = np.random.default_rng(len(sizes))
+        path = tmp_path / f"{bulk}.mcap"
+        with mw.Ros2McapWriter(path) as w:
+            a = w.channel("/a", "geometry_msgs/msg/PoseStamped")
+            b = w.channel("/b", "geometry_msgs/msg/PointStamped")
+            t0 = 0
+            for n in sizes:
+                ns = t0 + np.arange(n, dtype=np.int64) * 2_000_000
+                p = rng.normal(size=(n, 3))
+                w.write_many(a, cdr.pose_stamped(ns, "world" * (1 + n % 3), p), ns, bulk=bulk)
+                w.write_many(b, cdr.point_stamped(ns[::-1], "w", p), ns[::-1], bulk=bulk)
+                t0 = int(ns[-1]) + 1
+        files.append(path.read_bytes())
+    assert files[0] == files[1]
+    with open(tmp_path / "True.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == 2 * sum(sizes)
+        assert sum(1 for _ in reader.iter_messages()) == 2 * sum(sizes)
