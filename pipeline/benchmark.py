@@ -10,6 +10,7 @@ side along each edge.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import os
@@ -105,32 +106,45 @@ def ude2007(
     test = scenario.area_grid(test_spacing)
     spaces = (False, True) if joint_space else (False,)
     conditions = [Condition(g, f, fr, sp) for sp in spaces for g in grids for f in FITS for fr in FRAMES]
-    # simulate once and retarget once per grid; the conditions then run in parallel, one core each
-    demos_by_grid = {g: simulate_grid(g, scenario) for g in grids}
-    joint_by_grid = {g: retarget(demos_by_grid[g])[0] for g in grids} if joint_space else {}
-    heat_grid = 0.5 if 0.5 in grids else grids[0]
-    jobs = [
-        (c, joint_by_grid[c.grid_m] if c.joint else demos_by_grid[c.grid_m], scenario, test, heat_grid)
-        for c in conditions
-    ]
-    workers = min(len(jobs), os.cpu_count() or 1, 2 if workers is None else workers)
-    # the largest libraries first, so that no worker is left with one at the end
-    heavy_first = sorted(range(len(jobs)), key=lambda k: (-len(jobs[k][1]), k))
-    t_pool_start = time.perf_counter()
-    if workers > 1:
-        ctx = multiprocessing.get_context("spawn")  # numba's OpenMP threads do not survive a fork
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_condition_worker) as pool:
-            results = list(progress(pool.map(_condition, [jobs[k] for k in heavy_first]), "ude2007", len(jobs)))
-    else:
-        results = [_condition(jobs[k]) for k in progress(heavy_first, "ude2007", len(jobs))]
+    workers = min(len(conditions), os.cpu_count() or 1, 2 if workers is None else workers)
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if workers > 1:
+            ctx = multiprocessing.get_context("spawn")  # numba's OpenMP threads do not survive a fork
+            pool = stack.enter_context(
+                ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_condition_worker)
+            )
+            for _ in range(workers):
+                pool.submit(int)  # the workers start (imports, compiled kernels) while this process simulates
+        # simulate once and retarget once per grid; the conditions then run in parallel, one core each
+        demos_by_grid = {g: simulate_grid(g, scenario) for g in grids}
+        joint_by_grid = {g: retarget(demos_by_grid[g])[0] for g in grids} if joint_space else {}
+        heat_grid = 0.5 if 0.5 in grids else grids[0]
+        fig2 = demos_by_grid.get(0.5) or simulate_grid(0.5, scenario)
+        jobs = [
+            (c, joint_by_grid[c.grid_m] if c.joint else demos_by_grid[c.grid_m], scenario, test, heat_grid)
+            for c in conditions
+        ]
+        # the largest libraries first, so that no worker is left with one at the end
+        heavy_first = sorted(range(len(jobs)), key=lambda k: (-len(jobs[k][1]), k))
+        t_pool_start = time.perf_counter()
+        if pool is not None:
+            running = pool.map(_condition, [jobs[k] for k in heavy_first])
+            robot_job = pool.submit(robot_protocol, scenario) if joint_space else None  # after the heavy ones
+            knots_job = pool.submit(_fig2_knots, fig2)
+            results = list(progress(running, "ude2007", len(jobs)))
+            robot = robot_job.result() if robot_job is not None else []
+            fig2_knots = knots_job.result()
+        else:
+            results = [_condition(jobs[k]) for k in progress(heavy_first, "ude2007", len(jobs))]
+            robot = robot_protocol(scenario) if joint_space else []
+            fig2_knots = _fig2_knots(fig2)
     t_pool_end = time.perf_counter()
     done = [results[heavy_first.index(k)] for k in range(len(jobs))]
     rows = [r for cond_rows, _, _ in done for r in cond_rows]
     heat = {k: v for _, h, _ in done for k, v in h.items()}
     t_conditions = sum(dt for _, _, dt in done)
     t_pre = t_pool_start - t_start
-
-    robot = robot_protocol(scenario) if joint_space else []
 
     def fill(tmp: Path) -> None:
         (tmp / "tables.json").write_text(json.dumps(rows, indent=2))
@@ -147,15 +161,13 @@ def ude2007(
             tmp / "fig3_error_heatmap.png",
             title=f"Landing error, {0.5 if 0.5 in grids else grids[0]:g} m training grid, positions + velocities",
         )
-        fig2 = demos_by_grid.get(0.5) or simulate_grid(0.5, scenario)
-        fig2_lib = Library.build(fig2, DEFAULT_BUILD)
         plots.velocity_profiles(fig2.times, fig2.velocities or [], fig2.durations, fig2.goals[:, :2], fig2.base_xy,
-                                tmp / "fig2_velocity_profiles.png", fig2_lib.knots)  # fmt: skip
+                                tmp / "fig2_velocity_profiles.png", fig2_knots)  # fmt: skip
 
     write_atomic_dir(out, fill, "benchmark")
     wall = time.perf_counter() - t_start
     if bench_json is not None:
-        t_after = wall - (t_pool_end - t_start)  # the robot protocol and the figures
+        t_after = wall - (t_pool_end - t_start)  # the figures (and the robot protocol, without workers)
         serial = t_pre + t_conditions + t_after
         merge_bench(bench_json, [{
             "name": "ude2007_protocol_s", "value": wall, "unit": "s",
@@ -164,7 +176,7 @@ def ude2007(
             "baseline_value": serial, "ratio": serial / wall,
             "detail": {"conditions": len(jobs), "workers": workers, "test_goals": len(test),
                        "simulate_and_retarget_s": t_pre, "conditions_sum_s": t_conditions,
-                       "conditions_wall_s": t_pool_end - t_pool_start, "robot_and_figures_s": t_after,
+                       "conditions_wall_s": t_pool_end - t_pool_start, "after_s": t_after,
                        "target_s": 60.0},
         }])  # fmt: skip
     if profile_txt is not None:
@@ -174,6 +186,11 @@ def ude2007(
                  f"{c.frame}), the work of one worker, run again in one process", profile_txt,
                  lambda: _condition(heaviest))  # fmt: skip
     return rows
+
+
+def _fig2_knots(demos: Demonstrations) -> NDArray[np.float64]:
+    """The common knots of Fig. 2 (the default build of the 0.5 m grid)."""
+    return Library.build(demos, DEFAULT_BUILD).knots
 
 
 def _condition_worker() -> None:

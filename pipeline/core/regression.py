@@ -166,13 +166,20 @@ class GoalRegressor:
     def refusals(self, queries: NDArray[np.float64], method: str) -> list[str]:
         """Per goal ``(g, m)``: why this regression cannot serve it (``""`` where it can): a non-finite goal,
         no example's support, or (``linear``) supporting examples that do not span the goal space."""
+        return self.screen(queries, method)[0]
+
+    def screen(self, queries: NDArray[np.float64], method: str) -> tuple[list[str], NDArray[np.float64]]:
+        """:meth:`refusals`, and the kernel weights ``(g, n)`` of the goals (0 for non-finite goals; all 0
+        for ``nearest``), to give to :meth:`solve` for the goals not refused."""
         q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
         finite = np.all(np.isfinite(q), axis=1)
         reasons = np.where(finite, "", "goal coordinates must be finite numbers").astype(object).tolist()
         fin = np.nonzero(finite)[0]
+        weights = np.zeros((len(q), len(self.goals)))
         if method == "nearest" or not fin.size:
-            return reasons
+            return reasons, weights
         w = tricube(self._distances(q[fin]) / self.scales)
+        weights[fin] = w
         empty = ~np.any(w > 0, axis=1)
         for k in np.nonzero(empty)[0]:
             reasons[int(fin[k])] = self._unsupported(q[fin[k]])
@@ -180,7 +187,7 @@ class GoalRegressor:
             sup = np.nonzero(~empty)[0]
             for k in sup[self.undetermined(q[fin][sup], w[sup])] if sup.size else sup:
                 reasons[int(fin[k])] = self._unspanned(q[fin[k]], w[k])
-        return reasons
+        return reasons, weights
 
     def _queries(self, queries: ArrayLike) -> NDArray[np.float64]:
         q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
@@ -190,8 +197,13 @@ class GoalRegressor:
             raise SynthesisError("goal coordinates must be finite numbers")
         return q
 
-    def solve(self, queries: ArrayLike, method: str = "linear") -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Coefficients ``(g, N, D)`` of the synthesized movements and the weights ``(g, n)`` used."""
+    def solve(
+        self, queries: ArrayLike, method: str = "linear", screened: NDArray[np.float64] | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Coefficients ``(g, N, D)`` of the synthesized movements and the weights ``(g, n)`` used.
+
+        ``screened``: the weights :meth:`screen` gave for these goals, none of which it refused (then
+        they are not computed again, nor the spread of the supporting examples checked again)."""
         if method not in METHODS:
             raise SynthesisError(f"unknown method '{method}'; choose one of {', '.join(METHODS)}")
         q = self._queries(queries)
@@ -201,14 +213,14 @@ class GoalRegressor:
             w = np.zeros_like(dist)
             w[np.arange(len(q)), near] = 1.0
             return self.coefficients[near], w
-        w = self.weights(q)
+        w = self.weights(q) if screened is None else np.asarray(screened, dtype=np.float64)
         if method == "blend":
             blend = (w / w.sum(axis=1, keepdims=True)) @ self.coefficients.reshape(len(self.goals), -1)
             return blend.reshape(len(q), *self.coefficients.shape[1:]), w
         out = np.empty((len(q), *self.rhs.shape[1:]))
         for lo in range(0, len(q), _CHUNK):
             sl = slice(lo, lo + _CHUNK)
-            out[sl] = self._solve_local(q[sl], w[sl], linear=method == "linear")
+            out[sl] = self._solve_local(q[sl], w[sl], method == "linear", check=screened is None)
         return out, w
 
     def local_values(
@@ -265,14 +277,16 @@ class GoalRegressor:
         support = self._support(weights)
         return _ill_conditioned(weights[np.arange(len(q))[:, None], support], self._design_offsets(q, support))
 
-    def _solve_local(self, q: NDArray[np.float64], w: NDArray[np.float64], linear: bool) -> NDArray[np.float64]:
+    def _solve_local(
+        self, q: NDArray[np.float64], w: NDArray[np.float64], linear: bool, check: bool = True
+    ) -> NDArray[np.float64]:
         """Weighted normal equations of eq. (6) (``linear=False``) or of the local linear model, from the
         Gram bands of the examples inside the kernel only (:func:`local_normal_solve`)."""
         g = len(q)
         support = self._support(w)
         ws = w[np.arange(g)[:, None], support]
         z = self._design_offsets(q, support) if linear else np.ones((*support.shape, 1))
-        if linear:
+        if linear and check:
             bad = np.nonzero(_ill_conditioned(ws, z))[0]
             if bad.size:
                 raise SynthesisError(self._unspanned(q[bad[0]], w[bad[0]]))

@@ -331,7 +331,7 @@ def synthesize_many(
     method = _method(library, method)
     q = _queries(library, goals)
     g = len(q)
-    reasons = library.regressor.refusals(q, method)
+    reasons, screened = library.regressor.screen(q, method)
     ok = _open(reasons)
     reg = library.regressor
     weights = np.zeros((g, len(library.ids)))
@@ -340,7 +340,7 @@ def synthesize_many(
     release = np.full(g, np.nan)
     idx = np.nonzero(ok)[0]
     if idx.size:
-        c, w = _solve(library, q[idx], method, reasons, idx)
+        c, w = _solve(library, q[idx], method, reasons, idx, screened[idx])
         coefficients[idx], weights[idx] = c, w
         idx = np.nonzero(_open(reasons))[0]
     if idx.size:
@@ -477,13 +477,18 @@ def _fmt(q: NDArray[np.float64]) -> str:
 
 
 def _solve(
-    library: Library, q: NDArray[np.float64], method: str, reasons: list[str], idx: NDArray[np.intp]
+    library: Library,
+    q: NDArray[np.float64],
+    method: str,
+    reasons: list[str],
+    idx: NDArray[np.intp],
+    screened: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Coefficients and weights for goals that passed :func:`refusals`; a goal whose system turns out
     singular is refused alone (the rest of its chunk is solved goal by goal)."""
     reg = library.regressor
     try:
-        return reg.solve(q, method)
+        return reg.solve(q, method, None if method == "nearest" else screened)
     except SynthesisError:
         pass
     c = np.full((len(q), *reg.rhs.shape[1:]), np.nan)
