@@ -504,11 +504,18 @@ def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
     write_text_atomic(path, json.dumps(current + entries, indent=2))
 
 
+_WARM_START = (
+    "import numpy as np; import pipeline.cli, pipeline.synthesize; from pipeline.core.banded import local_normal_solve;"
+    " b = np.zeros((2, 6, 2)); b[:, :, 0] = 1.0;"
+    " local_normal_solve(b, np.ones((2, 6, 1)), np.array([[0, 1]]), np.ones((1, 2)), np.ones((1, 2, 1)))"
+)
+
+
 def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_single: int = 3) -> list[dict[str, Any]]:
     """``pipeline synthesize`` as a user runs it (separate processes, the designed 0.5 m library): ``--goals``
     of ``n_files`` goals into MCAP files, against one ``--goal`` process per goal; ``--table`` of
     ``n_table`` goals; and one ``--goal`` process against the start of a process that solves nothing
-    (``pipeline --version``)."""
+    (imports and the compiled solver loaded, nothing solved)."""
     import subprocess
     import sys
     import tempfile
@@ -518,9 +525,9 @@ def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_s
     rng = np.random.default_rng(1)
     lo, size = np.asarray(scenario.area_origin), np.asarray(scenario.area_size)
 
-    def timed(args: list[str]) -> float:
+    def timed(args: list[str], command: list[str] = exe) -> float:
         t0 = time.perf_counter()
-        subprocess.run([*exe, *args], check=True, capture_output=True)
+        subprocess.run([*command, *args], check=True, capture_output=True)
         return time.perf_counter() - t0
 
     with tempfile.TemporaryDirectory() as tmp_s:
@@ -529,7 +536,8 @@ def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_s
         goals = lo + 0.1 * size + rng.random((max(n_files, n_table), 2)) * 0.8 * size
         np.savetxt(tmp / "files.csv", goals[:n_files], delimiter=",", fmt="%.4f")
         np.savetxt(tmp / "table.csv", goals[:n_table], delimiter=",", fmt="%.4f")
-        start = min(timed(["--version"]) for _ in range(n_single))
+        # the start of a process that imports what `synthesize` imports, and loads the compiled solver
+        start = min(timed(["-c", _WARM_START], [sys.executable]) for _ in range(n_single))
         single = min(
             timed(["synthesize", str(lib), "--goal", f"{g[0]:.4f},{g[1]:.4f}", "--out", str(tmp / f"one_{k}.mcap")])
             for k, g in enumerate(goals[:n_single])
@@ -545,13 +553,14 @@ def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_s
         {"name": "synthesize_goals_mcap_files_per_s", "value": written / t_files, "unit": "files/s",
          "baseline": "one `pipeline synthesize --goal` process per goal (same library, same run)",
          "baseline_value": 1.0 / single, "ratio": (written / t_files) * single,
-         "detail": {"goals": n_files, "files_written": written, "wall_s": t_files, "target_files_per_s": 50}},
+         "detail": {"goals": n_files, "files_written": written, "wall_s": t_files, "process_start_s": start,
+                    "files_per_s_after_start": written / max(t_files - start, 1e-9), "target_files_per_s": 50}},
         {"name": "synthesize_table_goals_s", "value": t_table, "unit": "s",
          "baseline": f"the same {n_table} goals at the rate of `--goals` into MCAP files (measured above, scaled)",
          "baseline_value": n_table * t_files / max(written, 1), "ratio": n_table * t_files / max(written, 1) / t_table,
          "detail": {"goals": n_table}},
         {"name": "synthesize_single_goal_cli_s", "value": single, "unit": "s",
-         "baseline": "the start of a `pipeline` process that solves nothing (`pipeline --version`)",
+         "baseline": "the start of a process that imports what `synthesize` imports and loads the compiled solver",
          "baseline_value": start, "ratio": start / single,
          "detail": {"solve_and_write_s": single - start, "process_start_share": start / single}},
     ]  # fmt: skip

@@ -7,11 +7,14 @@ generates. The file is written under a temporary name and renamed when it is com
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
@@ -39,6 +42,9 @@ def header(t_ns: int, frame_id: str) -> Any:
 
 def point(p: NDArray[np.float64]) -> Any:
     return _T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+_P = _T["geometry_msgs/msg/Point"]
 
 
 def vector3(v: NDArray[np.float64]) -> Any:
@@ -126,7 +132,7 @@ def marker(
         color=_color(*color),
         lifetime=duration(0),
         frame_locked=False,
-        points=[point(p) for p in points] if strip else [],
+        points=[_P(x=x, y=y, z=z) for x, y, z in np.asarray(points, dtype=np.float64).tolist()] if strip else [],
         colors=[],
         texture_resource="",
         texture=_T["sensor_msgs/msg/CompressedImage"](header=header(0, ""), format="", data=np.zeros(0, np.uint8)),
@@ -166,6 +172,37 @@ _MESSAGE_HEAD = np.dtype(
 """An MCAP Message record up to its data: opcode, record length, channel, sequence, log and publish times."""
 
 
+@functools.cache
+def _definition(msgtype: str) -> bytes:
+    """The ``ros2msg`` schema text of a type (generated once per process: it costs milliseconds)."""
+    return TYPESTORE.generate_msgdef(msgtype, ros_version=2)[0].encode()
+
+
+class _BulkMessageIndex(MessageIndex):
+    """A MessageIndex record written in one piece (``mcap`` writes two integers per message in Python);
+    the same bytes."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.records) * 16)
+        stream.write(np.asarray(self.records, dtype="<u8").reshape(-1, 2).tobytes())
+        stream.finish_record()
+
+
+def _records(raw: bytes, payloads: list[bytes], size: NDArray[np.int64], k: int, m: int) -> bytes:
+    """Message records ``k .. k + m``: 31 header bytes from ``raw`` then each payload."""
+    if m and np.all(size[k : k + m] == size[k]):  # one layout: one byte matrix
+        rec = np.empty((m, 31 + int(size[k])), dtype=np.uint8)
+        rec[:, :31] = np.frombuffer(raw, dtype=np.uint8, count=31 * m, offset=31 * k).reshape(m, 31)
+        rec[:, 31:] = np.frombuffer(b"".join(payloads[k : k + m]), dtype=np.uint8).reshape(m, -1)
+        return rec.tobytes()
+    parts: list[bytes] = [b""] * (2 * m)
+    parts[0::2] = [raw[31 * j : 31 * j + 31] for j in range(k, k + m)]
+    parts[1::2] = payloads[k : k + m]
+    return b"".join(parts)
+
+
 class Ros2McapWriter:
     """Context manager writing one MCAP file (profile ``ros2``, zstd chunks) atomically.
 
@@ -193,8 +230,7 @@ class Ros2McapWriter:
                 raise McapOutputError(f"{self.path}: topic {topic} already carries {known}, not {msgtype}")
             return cid
         if msgtype not in self._schemas:
-            text, _ = TYPESTORE.generate_msgdef(msgtype, ros_version=2)
-            self._schemas[msgtype] = self._writer.register_schema(msgtype, "ros2msg", text.encode())
+            self._schemas[msgtype] = self._writer.register_schema(msgtype, "ros2msg", _definition(msgtype))
         cid = self._writer.register_channel(topic, "cdr", self._schemas[msgtype])
         self._channels[topic] = (cid, msgtype)
         return cid
@@ -245,12 +281,10 @@ class Ros2McapWriter:
             builder.message_start_time = lo if builder.num_messages == 0 else min(builder.message_start_time, lo)
             builder.message_end_time = max(builder.message_end_time, hi)
             if not builder.message_indices.get(channel_id):
-                builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+                builder.message_indices[channel_id] = _BulkMessageIndex(channel_id=channel_id, records=[])
             builder.message_indices[channel_id].records.extend(zip(times.tolist(), offsets, strict=True))
             builder.num_messages += m
-            builder.record_writer.write(
-                b"".join(x for j in range(k, k + m) for x in (raw[31 * j : 31 * j + 31], payloads[j]))
-            )
+            builder.record_writer.write(_records(raw, payloads, size, k, m))
             stats.message_start_time = lo if stats.message_count == 0 else min(stats.message_start_time, lo)
             stats.message_end_time = max(stats.message_end_time, hi)
             stats.channel_message_counts[channel_id] += m
