@@ -93,14 +93,8 @@ class TfBuffer:
     ) -> None:
         """One transform of message ``msg_index`` (frame names without a leading '/'). Values are checked
         in bulk when the edge is first queried (:meth:`_Edge.sorted`)."""
-        parent, child = parent.lstrip("/"), child.lstrip("/")
         q = IDENTITY if xyzw is None else xyzw
-        edge = self.edges.get(child)
-        if edge is None:
-            edge = self.edges[child] = _Edge(parent, static)
-        elif edge.parent != parent:
-            raise TfError(f"TF frame '{child}' has two parents, '{edge.parent}' and '{parent}'")
-        edge.arrays = None
+        edge = self._edge(parent, child, static)
         edge.times.append(stamp_ns)
         edge.t.append(xyz)
         edge.q.append(q)
@@ -118,6 +112,12 @@ class TfBuffer:
     ) -> None:
         """Transforms ``parent -> child`` of many messages at once: stamps ``(k,)``, translations ``(k, 3)``,
         quaternions ``(k, 4)``, message indices ``(k,)`` (as :meth:`add`, checked when first queried)."""
+        edge = self._edge(parent, child, static)
+        edge.blocks.append((np.asarray(stamp_ns, np.int64), np.asarray(xyz, np.float64).reshape(-1, 3),
+                            np.asarray(xyzw, np.float64).reshape(-1, 4), np.asarray(msg_index, np.int64)))  # fmt: skip
+
+    def _edge(self, parent: str, child: str, static: bool) -> _Edge:
+        """The edge of ``child`` (frame names without a leading '/'), created on first use, to add samples to."""
         parent, child = parent.lstrip("/"), child.lstrip("/")
         edge = self.edges.get(child)
         if edge is None:
@@ -125,8 +125,7 @@ class TfBuffer:
         elif edge.parent != parent:
             raise TfError(f"TF frame '{child}' has two parents, '{edge.parent}' and '{parent}'")
         edge.arrays = None
-        edge.blocks.append((np.asarray(stamp_ns, np.int64), np.asarray(xyz, np.float64).reshape(-1, 3),
-                            np.asarray(xyzw, np.float64).reshape(-1, 4), np.asarray(msg_index, np.int64)))  # fmt: skip
+        return edge
 
     def _usable(self, frame: str) -> _Edge:
         """The edge of ``frame`` with at least one usable sample (else a :class:`TfError` saying why)."""

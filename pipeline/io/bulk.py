@@ -20,7 +20,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numba
 import numpy as np
@@ -166,6 +166,54 @@ class Decoded:
     values: tuple[NDArray[np.float64], ...]
 
 
+L = TypeVar("L", Layout, "JointLayout")
+
+
+def _layout_groups(
+    learn: Callable[[bytes], L | None], buf: NDArray[np.uint8], start: NDArray[np.int64], length: NDArray[np.int64]
+) -> tuple[list[tuple[L, NDArray[np.int64], NDArray[np.uint8]]], NDArray[np.int64]]:
+    """The messages of one topic split by layout: ``(layout, positions, (k, L) bytes)`` for up to four
+    layouts learnt by ``learn`` from the first message left, and the positions of the rest.
+
+    A message belongs to a layout when it has its length and the same bytes outside its ``varying``
+    ranges as the message the layout was learnt from."""
+    out = []
+    pending = np.arange(len(start))
+    for _ in range(4):
+        if not pending.size:
+            break
+        first = int(pending[0])
+        try:
+            lay = learn(bytes(buf[start[first] : start[first] + length[first]]))
+        except (struct.error, UnicodeDecodeError, ValueError, IndexError, OverflowError, MemoryError):
+            lay = None
+        if lay is None:
+            break
+        same_len = pending[length[pending] == lay.length]
+        rows = buf[start[same_len, None] + np.arange(lay.length)]  # (k, L)
+        fixed = np.ones(lay.length, dtype=bool)
+        for lo, hi in lay.varying:
+            fixed[lo:hi] = False
+        ok = np.all(rows[:, fixed] == rows[0, fixed], axis=1)
+        out.append((lay, same_len[ok], rows[ok]))
+        pending = np.setdiff1d(pending, same_len[ok], assume_unique=True)
+    return out, pending
+
+
+def _stamps(rows: NDArray[np.uint8], at: int, byte_order: str) -> NDArray[np.int64]:
+    """``(k,)`` ns of the ``(sec int32, nsec uint32)`` at byte offset ``at`` of every row."""
+    sec = np.ascontiguousarray(rows[:, at : at + 4]).view(np.dtype(byte_order + "i4"))[:, 0].astype(np.int64)
+    nsec = np.ascontiguousarray(rows[:, at + 4 : at + 8]).view(np.dtype(byte_order + "u4"))[:, 0].astype(np.int64)
+    return np.asarray(sec * 1_000_000_000 + nsec, dtype=np.int64)
+
+
+def _doubles(rows: NDArray[np.uint8], at: tuple[int, int], byte_order: str) -> NDArray[np.float64]:
+    """``(k, n)`` float64 at byte offset ``at[0]`` of every row of ``rows (k, L)``, ``n = at[1]``."""
+    o, n = at
+    f8 = np.dtype(byte_order + "f8")
+    return np.ascontiguousarray(rows[:, o : o + 8 * n]).view(f8).astype(np.float64).reshape(len(rows), n)
+
+
 def decode_group(
     encoding: str, msgtype: str, buf: NDArray[np.uint8], start: NDArray[np.int64], length: NDArray[np.int64]
 ) -> tuple[list[Decoded], NDArray[np.int64]]:
@@ -174,32 +222,13 @@ def decode_group(
     Returns the decoded layouts (a few at most: a topic rarely changes layout) and the positions of
     the messages that fit none of them (for the per-message decoder).
     """
-    out: list[Decoded] = []
-    pending = np.arange(len(start))
-    for _ in range(4):
-        if not pending.size:
-            break
-        first = int(pending[0])
-        lay = layout_of(encoding, msgtype, bytes(buf[start[first] : start[first] + length[first]]))
-        if lay is None:
-            break
-        same_len = pending[length[pending] == lay.length]
-        rows = buf[start[same_len, None] + np.arange(lay.length)]  # (k, L)
-        fixed = np.ones(lay.length, dtype=bool)
-        for a, b in lay.varying:
-            fixed[a:b] = False
-        ok = np.all(rows[:, fixed] == rows[0, fixed], axis=1)
-        rows, take = rows[ok], same_len[ok]
-        i4, u4, f8 = np.dtype(lay.byte_order + "i4"), np.dtype(lay.byte_order + "u4"), np.dtype(lay.byte_order + "f8")
-        stamps, values = [], []
-        for s, v in zip(lay.stamps, lay.values, strict=True):
-            sec = np.ascontiguousarray(rows[:, s : s + 4]).view(i4)[:, 0].astype(np.int64)
-            nsec = np.ascontiguousarray(rows[:, s + 4 : s + 8]).view(u4)[:, 0].astype(np.int64)
-            stamps.append(sec * 1_000_000_000 + nsec)
-            values.append(np.ascontiguousarray(rows[:, v : v + 8 * lay.n_values]).view(f8).astype(np.float64))
-        out.append(Decoded(lay, take, tuple(stamps), tuple(values)))
-        pending = np.setdiff1d(pending, take, assume_unique=True)
-    return out, pending
+    groups, rest = _layout_groups(lambda data: layout_of(encoding, msgtype, data), buf, start, length)
+    out = [
+        Decoded(lay, take, tuple(_stamps(rows, s, lay.byte_order) for s in lay.stamps),
+                tuple(_doubles(rows, (v, lay.n_values), lay.byte_order) for v in lay.values))
+        for lay, take, rows in groups
+    ]  # fmt: skip
+    return out, rest
 
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -270,44 +299,17 @@ class DecodedJoints:
     velocity: NDArray[np.float64] | None
 
 
-def _doubles(rows: NDArray[np.uint8], at: tuple[int, int], f8: np.dtype[np.float64]) -> NDArray[np.float64]:
-    """``(k, n)`` float64 at byte offset ``at[0]`` of every row of ``rows (k, L)``, ``n = at[1]``."""
-    o, n = at
-    return np.ascontiguousarray(rows[:, o : o + 8 * n]).view(f8).astype(np.float64).reshape(len(rows), n)
-
-
 def decode_joint_group(
     encoding: str, buf: NDArray[np.uint8], start: NDArray[np.int64], length: NDArray[np.int64]
 ) -> tuple[list[DecodedJoints], NDArray[np.int64]]:
     """:func:`decode_group` for ``sensor_msgs/msg/JointState`` with a fixed set of joints."""
-    out: list[DecodedJoints] = []
-    pending = np.arange(len(start))
-    for _ in range(4):
-        if not pending.size:
-            break
-        first = int(pending[0])
-        try:
-            lay = _joint_layout(encoding, bytes(buf[start[first] : start[first] + length[first]]))
-        except (struct.error, UnicodeDecodeError, ValueError, IndexError, OverflowError, MemoryError):
-            lay = None
-        if lay is None:
-            break
-        same_len = pending[length[pending] == lay.length]
-        rows = buf[start[same_len, None] + np.arange(lay.length)]
-        fixed = np.ones(lay.length, dtype=bool)
-        for a, b in lay.varying:
-            fixed[a:b] = False
-        ok = np.all(rows[:, fixed] == rows[0, fixed], axis=1)
-        rows, take = rows[ok], same_len[ok]
-        i4, u4, f8 = np.dtype(lay.byte_order + "i4"), np.dtype(lay.byte_order + "u4"), np.dtype(lay.byte_order + "f8")
-        s = lay.stamp
-        sec = np.ascontiguousarray(rows[:, s : s + 4]).view(i4)[:, 0].astype(np.int64)
-        nsec = np.ascontiguousarray(rows[:, s + 4 : s + 8]).view(u4)[:, 0].astype(np.int64)
-
-        vel = _doubles(rows, lay.velocity, f8) if lay.velocity[1] == lay.position[1] else None
-        out.append(DecodedJoints(lay, take, sec * 1_000_000_000 + nsec, _doubles(rows, lay.position, f8), vel))
-        pending = np.setdiff1d(pending, take, assume_unique=True)
-    return out, pending
+    groups, rest = _layout_groups(lambda data: _joint_layout(encoding, data), buf, start, length)
+    out = []
+    for lay, take, rows in groups:
+        vel = _doubles(rows, lay.velocity, lay.byte_order) if lay.velocity[1] == lay.position[1] else None
+        out.append(DecodedJoints(lay, take, _stamps(rows, lay.stamp, lay.byte_order),
+                                 _doubles(rows, lay.position, lay.byte_order), vel))  # fmt: skip
+    return out, rest
 
 
 @dataclass
