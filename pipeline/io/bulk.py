@@ -337,9 +337,17 @@ class RawBlock:
         return bytes(self.buf[self.start[i] : self.start[i] + self.length[i]])
 
 
+BULK_MAX_BYTES = 1 << 30
+"""Largest recording read in bulk (its payloads are held in memory at once, uncompressed); a larger one
+is read message by message, as a stream."""
+
+
 def read_raw(path: Path, fmt: str) -> RawBlock | None:
-    """The raw messages of an intact, indexed MCAP file or ROS 1 bag; ``None`` for anything else."""
+    """The raw messages of an intact, indexed MCAP file or ROS 1 bag of at most :data:`BULK_MAX_BYTES`
+    (uncompressed, as far as the file tells); ``None`` for anything else."""
     try:
+        if Path(path).stat().st_size > BULK_MAX_BYTES:
+            return None
         if fmt == "mcap":
             return _read_mcap(path)
         if fmt == "ros1":
@@ -369,6 +377,8 @@ def _read_mcap(path: Path) -> RawBlock | None:
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
         if summary is None or summary.statistics is None or not summary.chunk_indexes:
+            return None
+        if sum(ci.uncompressed_size for ci in summary.chunk_indexes) > BULK_MAX_BYTES:
             return None
         ids = sorted(summary.channels)
         pos = {cid: k for k, cid in enumerate(ids)}
@@ -489,6 +499,8 @@ def _read_ros1(path: Path) -> RawBlock | None:
                 coff.append(offs)
                 parts.append(data)
                 base += data.size
+                if base > BULK_MAX_BYTES:  # compressed chunks larger than memory should hold: stream instead
+                    return None
         finally:
             reader.bio = None
     log_ns = np.concatenate(logs)

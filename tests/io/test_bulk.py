@@ -285,3 +285,13 @@ def test_joint_states_decode_in_bulk_as_rosbags_reads_them(store):
             stamp, names, pos, vel = joint_state(msgs[row])
             assert (int(g.stamp_ns[k]), list(g.layout.names), g.position[k].tolist()) == (stamp, names, pos)
             assert (None if g.velocity is None else g.velocity[k].tolist()) == vel
+
+
+def test_recordings_too_large_for_memory_are_streamed(tmp_path, monkeypatch):
+    path = tmp_path / "take.mcap"
+    _write_mcap(path, "ZSTD")
+    assert bulk.read_raw(path, "mcap") is not None
+    monkeypatch.setattr(bulk, "BULK_MAX_BYTES", path.stat().st_size + 1)  # the file fits, its payloads do not
+    assert bulk.read_raw(path, "mcap") is None
+    rec = read_recording(path, MAP)  # read message by message instead
+    assert rec.messages_read == len(_messages(ROS2))
