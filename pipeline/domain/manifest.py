@@ -203,6 +203,16 @@ class Manifest:
         return _parse(doc, Path(folder), str(where))
 
 
+def _source_path(folder: Path, source: object, where: str) -> Path | None:
+    """The demonstrations folder a library was built from, resolved against the library's folder."""
+    if not source:
+        return None
+    try:
+        return (folder / str(source)).resolve()
+    except (ValueError, OSError) as exc:  # a NUL byte, a name the file system refuses
+        raise SchemaError(f"{where}: source {str(source)[:60]!r} is not a path ({exc})") from None
+
+
 def _parse(d: dict[str, JsonValue], folder: Path, where: str) -> Manifest:
     """The typed manifest of a document that passed the schema."""
     knots = np.asarray(d["knots"], dtype=np.float64)
@@ -257,7 +267,7 @@ def _parse(d: dict[str, JsonValue], folder: Path, where: str) -> Manifest:
         timing=TimingInfo(str(timing["mode"]), function, str(timing["aim"])),
         default_method=str(d["default_method"]),
         sample_rate_hz=float(d["sample_rate_hz"]),  # type: ignore[arg-type]
-        provenance=Provenance((folder / source).resolve() if source else None, int(d["n_examples"])),  # type: ignore[arg-type]
+        provenance=Provenance(_source_path(folder, source, where), int(d["n_examples"])),  # type: ignore[arg-type]
         max_miss=float(d["max_miss_m"]),  # type: ignore[arg-type]
         choices={str(k): str(v) for k, v in d["choices"].items()},  # type: ignore[union-attr]
     )
