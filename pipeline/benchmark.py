@@ -140,7 +140,9 @@ def ude2007(
             robot = robot_protocol(scenario) if joint_space else []
             fig2_knots = _fig2_knots(fig2)
     t_pool_end = time.perf_counter()
-    done = [results[heavy_first.index(k)] for k in range(len(jobs))]
+    done = [results[0]] * len(jobs)  # back in the order of the conditions
+    for k, result in zip(heavy_first, results, strict=True):
+        done[k] = result
     rows = [r for cond_rows, _, _ in done for r in cond_rows]
     heat = {k: v for _, h, _ in done for k, v in h.items()}
     t_conditions = sum(dt for _, _, dt in done)
@@ -612,7 +614,7 @@ def ingest_speed(out_json: Path, files: list[Path], topic_map_path: Path, repeat
 def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 0) -> list[dict[str, Any]]:
     """Retargeting throughput (IK warm-started along every trajectory of the grid's designed throws)
     against cold-started per-sample solves from the rest posture, in the same run."""
-    from pipeline.core.kinematics import Arm, ik_path
+    from pipeline.core.kinematics import ik_path
     from pipeline.domain.retargeting import RetargetOptions, make_robot
 
     demos = simulate_grid(grid)
@@ -634,8 +636,7 @@ def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 
         cold_worst = max(cold_worst, float(res.max()))
     cold = (time.perf_counter() - t0) / len(pick)
     # the same warm-started steps with a Pinocchio call per step (how arms that are not revolute chains run)
-    stepwise = Arm.from_text(arm.urdf, arm.ee_name, arm.base, arm.yaw, arm.rest, arm.inverted)
-    stepwise.__dict__["_chain"] = None
+    stepwise = arm.stepwise()
     few = demos.positions[: max(1, len(demos.positions) // 20)]
     t0 = time.perf_counter()
     worst_step = max(float(ik_path(stepwise, p)[1].max()) for p in few)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numba
 import numpy as np
@@ -56,18 +57,16 @@ class _Chain:
     ee_translation: NDArray[np.float64]  # (3,) hand in its joint's frame
 
     @cached_property
-    def parent_array(self) -> NDArray[np.int64]:
-        return np.asarray(self.parents, dtype=np.int64)
-
-    @cached_property
-    def on_path(self) -> NDArray[np.bool_]:
-        """Joints between the root and the hand (the others do not move it)."""
-        mask = np.zeros(len(self.parents), dtype=bool)
+    def kernel_args(self) -> tuple[Any, ...]:
+        """The chain as the compiled kernels take it: parents, placements, axes, hand joint and offset, and
+        which joints lie between the root and the hand (the others do not move it)."""
+        on_path = np.zeros(len(self.parents), dtype=bool)
         j = self.ee_joint
         while j >= 0:
-            mask[j] = True
+            on_path[j] = True
             j = self.parents[j]
-        return mask
+        parents = np.asarray(self.parents, dtype=np.int64)
+        return (parents, self.rotations, self.translations, self.axes, self.ee_joint, self.ee_translation, on_path)
 
     @staticmethod
     def of(model: pin.Model, ee_frame: int) -> _Chain | None:
@@ -98,8 +97,7 @@ class _Chain:
         qq = np.ascontiguousarray(q, dtype=np.float64)
         hands = np.empty((len(qq), 3))
         jacs = np.empty((len(qq), 3, len(self.parents)))
-        _chain_many(self.parent_array, self.rotations, self.translations, self.axes, self.ee_joint,
-                    self.ee_translation, self.on_path, qq, hands, jacs)  # fmt: skip
+        _chain_many(*self.kernel_args, qq, hands, jacs)  # type: ignore[call-arg]  # numba types the call at run time
         return hands, jacs if jacobian else None
 
 
@@ -184,6 +182,13 @@ class Arm:
     @cached_property
     def _chain(self) -> _Chain | None:
         return _Chain.of(self.model, self.ee_frame)
+
+    def stepwise(self) -> Arm:
+        """The same arm computing every step with Pinocchio calls, as arms that are not revolute chains
+        do (the reference the compiled chain is compared with)."""
+        other = Arm.from_text(self.urdf, self.ee_name, self.base, self.yaw, self.rest, self.inverted)
+        other.__dict__["_chain"] = None  # the cached property, decided: no compiled chain
+        return other
 
     def fk(self, q: ArrayLike) -> NDArray[np.float64]:
         """Hand positions in world ``(n, 3)`` for joint angles ``(n, nq)``."""
@@ -327,10 +332,8 @@ def ik_path(
     if chain is not None:
         p_root = np.ascontiguousarray((p - arm.base) @ arm._rot())  # the damped step is the same in any rotated frame
         out, res, its = np.empty((len(p), arm.model.nq)), np.empty(len(p)), np.empty(len(p), dtype=np.int64)
-        _ik_chain(chain.parent_array, chain.rotations, chain.translations, chain.axes, chain.ee_joint,
-                  chain.ee_translation, chain.on_path, p_root, q, q_rest, arm.lower, arm.upper,
-                  options.damping**2, options.tolerance**2, options.null_gain, options.max_iterations,
-                  out, res, its)  # fmt: skip
+        _ik_chain(*chain.kernel_args, p_root, q, q_rest, arm.lower, arm.upper, options.damping**2,  # type: ignore[call-arg]
+                  options.tolerance**2, options.null_gain, options.max_iterations, out, res, its)  # fmt: skip
         return out, res, its
     lo, hi = arm.lower, arm.upper
     out = np.empty((len(p), arm.model.nq))

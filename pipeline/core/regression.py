@@ -238,8 +238,7 @@ class GoalRegressor:
             return np.asarray(y[np.argmax(weights, axis=1)], dtype=np.float64)
         if method != "linear":
             return np.asarray((weights @ y) / weights.sum(axis=1, keepdims=True), dtype=np.float64)
-        support = self._support(weights)
-        ws = weights[np.arange(len(q))[:, None], support]
+        support, ws = self._supported(weights)
         z = self._design_offsets(q, support)
         moment = np.einsum("gi,gia,gib->gab", ws, z, z)
         rhs = np.einsum("gi,gia,gik->gak", ws, z, y[support])
@@ -256,35 +255,33 @@ class GoalRegressor:
             band[:, : nb - e, e] = np.diagonal(self.gram, offset=-e, axis1=1, axis2=2)
         return band, h
 
-    def _design_offsets(self, q: NDArray[np.float64], examples: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
-        """``z_gi = [1, (q_i - q_g) / a]`` of shape ``(g, n, 1 + m)``, over all examples or over
-        ``examples (g, s)`` per goal; ``a`` only conditions the system."""
-        ref = float(np.median(self.scales))
-        goals = self.goals[None, :, :] if examples is None else self.goals[examples]
-        diff = (goals - q[:, None, :]) / ref
+    def _design_offsets(self, q: NDArray[np.float64], examples: NDArray[np.int64]) -> NDArray[np.float64]:
+        """``z_gi = [1, (q_i - q_g) / a]`` of shape ``(g, s, 1 + m)`` over ``examples (g, s)`` per goal;
+        ``a`` only conditions the system."""
+        diff = (self.goals[examples] - q[:, None, :]) / float(np.median(self.scales))
         return np.concatenate([np.ones((*diff.shape[:2], 1)), diff], axis=2)
 
-    def _support(self, w: NDArray[np.float64]) -> NDArray[np.int64]:
-        """``(g, s)`` the examples with non-zero weight for each goal first (padded with zero-weight ones)."""
+    def _supported(self, w: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """``(g, s)`` the examples with non-zero weight for each goal first (padded with zero-weight ones),
+        and their weights."""
         inside = w > 0
         width = max(int(inside.sum(axis=1).max()), 1)
-        return np.asarray(np.argsort(~inside, axis=1, kind="stable")[:, :width])
+        support = np.asarray(np.argsort(~inside, axis=1, kind="stable")[:, :width])
+        return support, w[np.arange(len(w))[:, None], support]
 
     def undetermined(self, queries: ArrayLike, weights: NDArray[np.float64]) -> NDArray[np.bool_]:
         """``(g,)`` True where the supporting examples do not span the goal space, so that the local
         linear model (method ``linear``) is undetermined and synthesis refuses the goal."""
         q = self._queries(queries)
-        support = self._support(weights)
-        return _ill_conditioned(weights[np.arange(len(q))[:, None], support], self._design_offsets(q, support))
+        support, ws = self._supported(weights)
+        return _ill_conditioned(ws, self._design_offsets(q, support))
 
     def _solve_local(
         self, q: NDArray[np.float64], w: NDArray[np.float64], linear: bool, check: bool = True
     ) -> NDArray[np.float64]:
         """Weighted normal equations of eq. (6) (``linear=False``) or of the local linear model, from the
         Gram bands of the examples inside the kernel only (:func:`local_normal_solve`)."""
-        g = len(q)
-        support = self._support(w)
-        ws = w[np.arange(g)[:, None], support]
+        support, ws = self._supported(w)
         z = self._design_offsets(q, support) if linear else np.ones((*support.shape, 1))
         if linear and check:
             bad = np.nonzero(_ill_conditioned(ws, z))[0]

@@ -26,6 +26,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.io.fastmsg import cdr_align, cdr_byte_order
+
 __all__ = [
     "Decoded",
     "DecodedJoints",
@@ -66,10 +68,6 @@ class Layout:
     length: int
 
 
-def _align(off: int, k: int) -> int:
-    return 4 + ((off - 4 + k - 1) & ~(k - 1))  # CDR aligns relative to the payload after its 4-byte header
-
-
 def _cdr_string(data: bytes, off: int, bo: str) -> tuple[str, int]:
     n = struct.unpack_from(bo + "I", data, off)[0]
     if n < 1 or off + 4 + n > len(data) or data[off + 4 + n - 1] != 0:
@@ -78,9 +76,9 @@ def _cdr_string(data: bytes, off: int, bo: str) -> tuple[str, int]:
 
 
 def _cdr_layout(msgtype: str, data: bytes) -> Layout | None:
-    if len(data) < 8 or data[0] != 0 or data[1] not in (0, 1):
+    bo = cdr_byte_order(data)
+    if bo is None or len(data) < 8:
         return None
-    bo = "<" if data[1] == 1 else ">"
     stamps, values, names, varying = [], [], [], []
     if msgtype in TF:
         count = struct.unpack_from(bo + "I", data, 4)[0]
@@ -89,8 +87,8 @@ def _cdr_layout(msgtype: str, data: bytes) -> Layout | None:
         for _ in range(count):
             stamps.append(off)
             frame, off = _cdr_string(data, off + 8, bo)
-            child, off = _cdr_string(data, _align(off, 4), bo)
-            off = _align(off, 8)
+            child, off = _cdr_string(data, cdr_align(off, 4), bo)
+            off = cdr_align(off, 8)
             values.append(off)
             names.append((frame, child))
             off += 56
@@ -98,7 +96,7 @@ def _cdr_layout(msgtype: str, data: bytes) -> Layout | None:
         nv = 3 if msgtype == POINT else 7
         stamps.append(4)
         frame, off = _cdr_string(data, 12, bo)
-        off = _align(off, 8)
+        off = cdr_align(off, 8)
         values.append(off)
         names.append((frame, ""))
         off += 8 * nv
@@ -250,15 +248,15 @@ class JointLayout:
 
 def _joint_layout(encoding: str, data: bytes) -> JointLayout | None:
     cdr = encoding == "cdr"
-    if cdr and (len(data) < 8 or data[0] != 0 or data[1] not in (0, 1)):
+    bo = cdr_byte_order(data) if cdr else "<"
+    if bo is None or (cdr and len(data) < 8):
         return None
-    bo = ("<" if data[1] == 1 else ">") if cdr else "<"
     u32 = struct.Struct(bo + "I")
     varying: list[tuple[int, int]] = [] if cdr else [(0, 4)]
     stamp = 4
     if cdr:
         _, off = _cdr_string(data, 12, bo)
-        off = _align(off, 4)
+        off = cdr_align(off, 4)
     else:
         _, off = _ros1_string(data, 12)
     count = u32.unpack_from(data, off)[0]
@@ -266,18 +264,18 @@ def _joint_layout(encoding: str, data: bytes) -> JointLayout | None:
     names = []
     for _ in range(count):
         if cdr:
-            name, off = _cdr_string(data, _align(off, 4), bo)
+            name, off = _cdr_string(data, cdr_align(off, 4), bo)
         else:
             name, off = _ros1_string(data, off)
         names.append(name)
     arrays = []
     for _ in range(3):  # position, velocity, effort
         if cdr:
-            off = _align(off, 4)
+            off = cdr_align(off, 4)
         n = u32.unpack_from(data, off)[0]
         off += 4
         if cdr and n:
-            off = _align(off, 8)
+            off = cdr_align(off, 8)
         arrays.append((off, n))
         varying.append((off, off + 8 * n))
         off += 8 * n
@@ -357,6 +355,21 @@ def read_raw(path: Path, fmt: str) -> RawBlock | None:
     return None
 
 
+def _index_of(ids: list[int]) -> Callable[[NDArray[np.int64]], NDArray[np.int64]]:
+    """Positions in ``ids`` of an array of ids (a lookup table, not a dict per message); an id not in
+    ``ids`` raises, and the bulk read gives the file to the per-message reader."""
+    lut = np.full(max(ids) + 1, -1, dtype=np.int64)
+    lut[ids] = np.arange(len(ids))
+
+    def index(found: NDArray[np.int64]) -> NDArray[np.int64]:
+        k = lut[found]  # an id above every known one raises IndexError
+        if np.any(k < 0) or np.any(found < 0):
+            raise KeyError("a message on a channel the file does not describe")
+        return k
+
+    return index
+
+
 def _order(block: RawBlock) -> RawBlock:
     order = np.argsort(block.log_ns, kind="stable")
     block.channel, block.log_ns = block.channel[order], block.log_ns[order]
@@ -372,7 +385,7 @@ def _read_mcap(path: Path) -> RawBlock | None:
     from mcap.records import Chunk
     from mcap.stream_reader import get_chunk_data_stream
 
-    from pipeline.io.recordings import _mcap_decoder, _ros2_name
+    from pipeline.io.recordings import _mcap_decoder, _ros2_name, all_ros2
 
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
@@ -381,14 +394,13 @@ def _read_mcap(path: Path) -> RawBlock | None:
         if sum(ci.uncompressed_size for ci in summary.chunk_indexes) > BULK_MAX_BYTES:
             return None
         ids = sorted(summary.channels)
-        pos = {cid: k for k, cid in enumerate(ids)}
-        channels, decoders, schemas = [], [], []
+        index_of = _index_of(ids)
+        channels, decoders = [], []
         for cid in ids:
             ch = summary.channels[cid]
             if ch.schema_id and ch.schema_id not in summary.schemas:
                 return None  # a summary without the schemas: the stream has them
             schema = summary.schemas.get(ch.schema_id)
-            schemas.append(schema)
             channels.append((ch.topic, _ros2_name(schema.name) if schema is not None else "", ch.message_encoding))
             decoders.append(_mcap_decoder(ch, schema))
         parts, chans, logs, starts, lens = [], [], [], [], []
@@ -404,7 +416,7 @@ def _read_mcap(path: Path) -> RawBlock | None:
             offs, lens_k, cids, logs_k, end = _scan_mcap_records(data)
             if end != size:
                 return None
-            chans.append(np.asarray([pos[c] for c in cids.tolist()], dtype=np.int64))
+            chans.append(index_of(cids))
             logs.append(logs_k)
             starts.append(base + offs)
             lens.append(lens_k)
@@ -419,11 +431,7 @@ def _read_mcap(path: Path) -> RawBlock | None:
     block = RawBlock(channels, chan, log_ns.astype(np.int64), np.concatenate(parts), np.concatenate(starts),
                      np.concatenate(lens), decoders)  # fmt: skip
     # in the order the per-message readers yield: rosbags (ROS 2 channels only) by log time, else file order
-    ros2 = all(
-        enc == "cdr" and s is not None and s.encoding == "ros2msg"
-        for (_, _, enc), s in zip(channels, schemas, strict=True)
-    )
-    return _order(block) if ros2 else block
+    return _order(block) if all_ros2(summary) else block
 
 
 @numba.njit(cache=True)
@@ -481,7 +489,7 @@ def _read_ros1(path: Path) -> RawBlock | None:
             conns = [reader.read_connection() for _ in range(n_conn)]
             infos = [reader.read_chunk_info() for _ in range(n_chunk)]
             parts, chans, logs, starts, lens, cpos, coff = [], [], [], [], [], [], []
-            pos = {c.id: k for k, c in enumerate(conns)}
+            index_of = _index_of([c.id for c in conns])
             base = 0
             for info in infos:
                 bio.seek(info.pos)
@@ -491,7 +499,7 @@ def _read_ros1(path: Path) -> RawBlock | None:
                 offs, lens_k, cids, times, end = _scan_ros1_records(data)
                 if end != data.size or sum(info.connection_counts.values()) != len(offs):
                     return None
-                chans.append(np.asarray([pos[c] for c in cids.tolist()], dtype=np.int64))
+                chans.append(index_of(cids))
                 logs.append(times)
                 starts.append(base + offs)
                 lens.append(lens_k)

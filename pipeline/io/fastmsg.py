@@ -32,12 +32,14 @@ def _cdr_header(data: bytes, off: int, bo: str) -> tuple[int, str, int]:
     return sec * 1_000_000_000 + nsec, frame, off + 12 + n
 
 
-def _align(off: int, k: int) -> int:
+def cdr_align(off: int, k: int) -> int:
+    """``off`` rounded up to a multiple of ``k`` in CDR (the payload's own offsets)."""
     rel = off - 4  # CDR alignment is relative to the payload after the 4-byte encapsulation header
     return 4 + ((rel + k - 1) & ~(k - 1))
 
 
-def _byte_order(data: bytes) -> str | None:
+def cdr_byte_order(data: bytes) -> str | None:
+    """``<`` or ``>`` from a CDR payload's encapsulation header, or ``None`` for anything else."""
     if len(data) < 4 or data[0] != 0:
         return None
     return "<" if data[1] == 1 else ">" if data[1] == 0 else None
@@ -84,9 +86,9 @@ def _remember_tf(data: bytes, records: list[Record]) -> None:
         fmt += "iI"
         pos = off + 8
         checks.append((off + 12, off + 12 + len(fb), fb))
-        off = _align(off + 12 + len(fb) + 1, 4)
+        off = cdr_align(off + 12 + len(fb) + 1, 4)
         checks.append((off + 4, off + 4 + len(cb), cb))
-        off = _align(off + 4 + len(cb) + 1, 8)
+        off = cdr_align(off + 4 + len(cb) + 1, 8)
         fmt += f"{off - pos}x7d" if off > pos else "7d"
         pos = off + 56
         off = pos
@@ -97,7 +99,7 @@ def _remember_tf(data: bytes, records: list[Record]) -> None:
 
 
 def _cdr_tf_parse(data: bytes) -> list[Record] | None:
-    bo = _byte_order(data)
+    bo = cdr_byte_order(data)
     if bo is None:
         return None
     n = _U[bo].unpack_from(data, 4)[0]
@@ -105,10 +107,10 @@ def _cdr_tf_parse(data: bytes) -> list[Record] | None:
     out: list[Record] = []
     for _ in range(n):
         stamp, frame, off = _cdr_header(data, off, bo)
-        off = _align(off, 4)
+        off = cdr_align(off, 4)
         k = _U[bo].unpack_from(data, off)[0]
         child = data[off + 4 : off + 4 + k - 1].decode()
-        off = _align(off + 4 + k, 8)
+        off = cdr_align(off + 4 + k, 8)
         v = _D7[bo].unpack_from(data, off)
         off += 56
         out.append((frame, child, stamp, (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6])))
@@ -116,21 +118,21 @@ def _cdr_tf_parse(data: bytes) -> list[Record] | None:
 
 
 def cdr_point(data: bytes) -> list[Record] | None:
-    bo = _byte_order(data)
+    bo = cdr_byte_order(data)
     if bo is None:
         return None
     stamp, frame, off = _cdr_header(data, 4, bo)
-    off = _align(off, 8)
+    off = cdr_align(off, 8)
     x = _D3[bo].unpack_from(data, off)
     return [(frame, "", stamp, (x[0], x[1], x[2]), None)] if 0 <= len(data) - off - 24 < 8 else None
 
 
 def cdr_pose(data: bytes) -> list[Record] | None:
-    bo = _byte_order(data)
+    bo = cdr_byte_order(data)
     if bo is None:
         return None
     stamp, frame, off = _cdr_header(data, 4, bo)
-    off = _align(off, 8)
+    off = cdr_align(off, 8)
     v = _D7[bo].unpack_from(data, off)
     return [(frame, "", stamp, (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6]))] if 0 <= len(data) - off - 56 < 8 else None
 

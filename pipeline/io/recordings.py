@@ -134,11 +134,7 @@ class Recording:
             return False
         if summary is None or not summary.channels or summary.statistics is None:
             return False
-        schemas = summary.schemas
-        return all(
-            ch.message_encoding == "cdr" and ch.schema_id in schemas and schemas[ch.schema_id].encoding == "ros2msg"
-            for ch in summary.channels.values()
-        )
+        return all_ros2(summary)
 
     def _mcap(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
         if self._ros2_indexed():
@@ -240,6 +236,16 @@ class Recording:
                 yield RawMessage(conn.topic, conn.msgtype, "ros1", log_ns, raw, fn)
         finally:
             reader.close()
+
+
+def all_ros2(summary: Any) -> bool:
+    """Whether every channel of an MCAP summary carries ROS 2 CDR with a ``ros2msg`` schema (then the
+    file is read with ``rosbags``, in log-time order)."""
+    schemas = summary.schemas
+    return all(
+        ch.message_encoding == "cdr" and ch.schema_id in schemas and schemas[ch.schema_id].encoding == "ros2msg"
+        for ch in summary.channels.values()
+    )
 
 
 def _cause(exc: BaseException) -> str:

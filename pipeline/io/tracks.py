@@ -174,14 +174,13 @@ class _Pass:
         n = len(block.channel)
         self.log_ns = block.log_ns.tolist()
         outcome = np.empty(n, dtype=object)
-        first = np.full(len(block.channels), n)
-        np.minimum.at(first, block.channel, np.arange(n))
+        by_channel = np.argsort(block.channel, kind="stable")  # each channel's messages, in message order
+        bounds = np.searchsorted(block.channel[by_channel], np.arange(len(block.channels) + 1))
+        present = [c for c in range(len(block.channels)) if bounds[c + 1] > bounds[c]]
         leftover: list[NDArray[np.int64]] = []
-        for c in np.argsort(first, kind="stable"):
-            if first[c] == n:
-                continue
+        for c in sorted(present, key=lambda c: by_channel[bounds[c]]):  # topics in the order they first appear
             topic, msgtype, encoding = block.channels[c]
-            idx = np.nonzero(block.channel == c)[0]
+            idx = by_channel[bounds[c] : bounds[c + 1]]
             self.seen.setdefault(topic, msgtype)
             specs = self.by_topic.get(topic, [])
             is_tf = msgtype in TF_TYPES

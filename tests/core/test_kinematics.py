@@ -88,17 +88,10 @@ def test_limit_use_reports_every_exceeded_limit():
     assert limit_use(t, qd, ["a", "b"], np.array([3.0, 3.0])).exceeded == ()
 
 
-def _pinocchio_only(arm):
-    """The same arm without its compiled chain: every step calls Pinocchio."""
-    other = Arm.from_text(arm.urdf, arm.ee_name, arm.base, arm.yaw, arm.rest, arm.inverted)
-    other.__dict__["_chain"] = None
-    return other
-
-
 @pytest.mark.parametrize(("yaw", "inverted"), [(0.0, True), (0.8, False)])
 def test_chain_kinematics_match_pinocchio(yaw, inverted):
     arm = Arm.load(base=(0.3, -0.2, 1.5), yaw=yaw, inverted=inverted)
-    ref = _pinocchio_only(arm)
+    ref = arm.stepwise()
     rng = np.random.default_rng(3)
     q = rng.uniform(arm.lower, arm.upper, (50, 7))
     qd = rng.normal(size=(50, 7))
@@ -112,6 +105,6 @@ def test_chain_kinematics_match_pinocchio(yaw, inverted):
 def test_compiled_ik_takes_the_same_steps_as_pinocchio(arm):
     th = design_throw([2.6, 0.7], SC)
     q, res, its = ik_path(arm, th.position[::5])
-    q_ref, res_ref, its_ref = ik_path(_pinocchio_only(arm), th.position[::5])
+    q_ref, res_ref, its_ref = ik_path(arm.stepwise(), th.position[::5])
     assert np.array_equal(its, its_ref)
     assert np.abs(q - q_ref).max() < 1e-9 and res.max() < 1e-6 and res_ref.max() < 1e-6
