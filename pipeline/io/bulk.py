@@ -496,8 +496,10 @@ def _read_ros1(path: Path) -> RawBlock | None:
                 chunk = reader.read_chunk()
                 bio.seek(chunk.datapos)
                 data = np.frombuffer(chunk.decompressor(bio.read(chunk.datasize)), dtype=np.uint8)
-                offs, lens_k, cids, times, end = _scan_ros1_records(data)
+                offs, lens_k, cids, times, recs, leads, end = _scan_ros1_records(data)
                 if end != data.size or sum(info.connection_counts.values()) != len(offs):
+                    return None
+                if not _index_agrees(bio, len(info.connection_counts), cids, times, recs, leads):
                     return None
                 chans.append(index_of(cids))
                 logs.append(times)
@@ -536,17 +538,22 @@ def _u32(data: NDArray[np.uint8], at: int) -> int:  # pragma: no cover - compile
 
 
 @numba.njit(cache=True)
-def _scan_ros1_records(data: NDArray[np.uint8]) -> tuple[Any, Any, Any, Any, int]:  # pragma: no cover - compiled
+def _scan_ros1_records(data: NDArray[np.uint8]) -> tuple[Any, Any, Any, Any, Any, Any, int]:  # pragma: no cover
     """The message-data records of a decompressed ROS 1 chunk (connection records skipped): payload
-    offsets and lengths, connection ids, times (ns); and where the scan ended (-1: another record type)."""
+    offsets and lengths, connection ids, times (ns), record starts, and where the run of connection
+    records right before each record starts (its own start if none); and where the scan ended (-1:
+    another record type)."""
     size = data.size
     cap = size // 16 + 1
     offs = np.empty(cap, np.int64)
     lens = np.empty(cap, np.int64)
     cids = np.empty(cap, np.int64)
     times = np.empty(cap, np.int64)
+    recs = np.empty(cap, np.int64)
+    leads = np.empty(cap, np.int64)
     k = 0
     off = 0
+    lead = 0
     while off + 4 <= size:
         hl = _u32(data, off)
         h = off + 4
@@ -558,7 +565,7 @@ def _scan_ros1_records(data: NDArray[np.uint8]) -> tuple[Any, Any, Any, Any, int
             fl = _u32(data, h + j)
             f = h + j + 4
             if f + fl > h + hl:
-                return offs[:k], lens[:k], cids[:k], times[:k], -1
+                return offs[:k], lens[:k], cids[:k], times[:k], recs[:k], leads[:k], -1
             if fl == 4 and data[f] == 111 and data[f + 1] == 112 and data[f + 2] == 61:  # op=
                 op = int(data[f + 3])
             elif fl == 9 and data[f] == 99 and data[f + 4] == 61:  # conn=
@@ -575,11 +582,45 @@ def _scan_ros1_records(data: NDArray[np.uint8]) -> tuple[Any, Any, Any, Any, int
             lens[k] = dl
             cids[k] = conn
             times[k] = t
+            recs[k] = off
+            leads[k] = lead
             k += 1
+            lead = d + dl
         elif op != 7:
-            return offs[:k], lens[:k], cids[:k], times[:k], -1
+            return offs[:k], lens[:k], cids[:k], times[:k], recs[:k], leads[:k], -1
         off = d + dl
-    return offs[:k], lens[:k], cids[:k], times[:k], off
+    return offs[:k], lens[:k], cids[:k], times[:k], recs[:k], leads[:k], off
+
+
+def _index_agrees(
+    bio: Any, n_records: int, cids: NDArray[np.int64], times: NDArray[np.int64], recs: NDArray[np.int64],
+    leads: NDArray[np.int64],
+) -> bool:  # fmt: skip
+    """Whether the chunk's index records (read from ``bio``, right after the chunk) list exactly the
+    scanned messages: per connection, the same times and offsets in order (an offset may point at the
+    connection records before a message, as ``rosbags`` allows). ``rosbags`` reads by the index and
+    refuses a bag where the two disagree, so the bulk read must too."""
+    from rosbags.rosbag1.reader import Header, RecordType, read_uint32
+
+    entry = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("offset", "<u4")])
+    for _ in range(n_records):
+        head = Header.read(bio, RecordType.IDXDATA)
+        if head.get_uint32("ver") != 1:
+            return False
+        conn, count = head.get_uint32("conn"), head.get_uint32("count")
+        size = read_uint32(bio)
+        raw = bio.read(size)
+        if size != 12 * count or len(raw) != size:
+            return False
+        ent = np.frombuffer(raw, dtype=entry)
+        mine = np.nonzero(cids == conn)[0]
+        t = ent["sec"].astype(np.int64) * 1_000_000_000 + ent["nsec"]
+        at = ent["offset"].astype(np.int64)
+        if len(mine) != count or not np.array_equal(t, times[mine]):
+            return False
+        if not np.all((at == recs[mine]) | ((at >= leads[mine]) & (at < recs[mine]))):
+            return False
+    return True
 
 
 def _ros1_store(conns: list[Any]) -> Any:

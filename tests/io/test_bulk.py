@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from pipeline.errors import PipelineError
 from pipeline.io import bulk, fastmsg
 from pipeline.io.recordings import Recording, detect_format
 from pipeline.io.topic_map import TopicMap
@@ -295,3 +296,30 @@ def test_recordings_too_large_for_memory_are_streamed(tmp_path, monkeypatch):
     assert bulk.read_raw(path, "mcap") is None
     rec = read_recording(path, MAP)  # read message by message instead
     assert rec.messages_read == len(_messages(ROS2))
+
+
+def test_a_bag_whose_index_disagrees_with_its_chunks_reads_as_rosbags_reads_it(tmp_path):
+    """rosbags reads by the index and stops where it disagrees with the chunk; the bulk read must not
+    accept what it would refuse."""
+    from rosbags.rosbag1 import Reader
+
+    path = tmp_path / "take.bag"
+    _write_bag(path, None)
+    with Reader(path) as r:
+        chunk = r.chunks[r.chunk_infos[0].pos]
+        index_at = chunk.datapos + chunk.datasize
+    raw = bytearray(path.read_bytes())
+    header_len = int.from_bytes(raw[index_at : index_at + 4], "little")
+    first_entry = index_at + 4 + header_len + 4
+    raw[first_entry + 4] ^= 0x01  # the first indexed message's time, 1 ns off
+    bad = tmp_path / "bad.bag"
+    bad.write_bytes(bytes(raw))
+    assert bulk.read_raw(bad, "ros1") is None
+    outcomes = []
+    for bulk_read in (True, False):
+        try:
+            rec = read_recording(bad, MAP, keep_partial=True, bulk_read=bulk_read)
+            outcomes.append((rec.messages_read, rec.cut))
+        except PipelineError as exc:
+            outcomes.append(str(exc))
+    assert outcomes[0] == outcomes[1]
