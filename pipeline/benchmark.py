@@ -360,9 +360,10 @@ def tables_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def speed(
-    out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0, grid: float = 0.25
+    out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0, grid: float = 0.25, repeats: int = 5
 ) -> list[dict[str, Any]]:
-    """Batched synthesis per goal against the naive per-goal sparse solve, on the 153-example library.
+    """Batched synthesis per goal against the naive per-goal sparse solve, on the 153-example library:
+    the best of ``repeats`` batched runs against the best of the naive goals (medians in the detail).
 
     Appends/replaces entries in ``out_json`` (a list of ``{name, value, unit, baseline,
     baseline_value, ratio}``; ratio = baseline_value / value, > 1 means faster).
@@ -378,15 +379,18 @@ def speed(
     entries = []
     for method in ("constant", "linear"):
         library.regressor.solve(goals[:16], method)  # warm-up
-        t0 = time.perf_counter()
-        batched, _ = library.regressor.solve(goals, method)
-        per_goal = (time.perf_counter() - t0) / n_goals
-        t0 = time.perf_counter()
-        naive = [
-            naive_solve(samples, library.knots, library.goals, library.regressor.scales, g, method, vw)
-            for g in goals[:n_naive]
-        ]
-        naive_per_goal = (time.perf_counter() - t0) / n_naive
+        times = []
+        for _ in range(repeats):  # the best of a few runs, as timeit reports: this VM's speed varies by 2x
+            t0 = time.perf_counter()
+            batched, _ = library.regressor.solve(goals, method)
+            times.append((time.perf_counter() - t0) / n_goals)
+        per_goal = min(times)
+        naive, naive_times = [], []
+        for g in goals[:n_naive]:
+            t0 = time.perf_counter()
+            naive.append(naive_solve(samples, library.knots, library.goals, library.regressor.scales, g, method, vw))
+            naive_times.append(time.perf_counter() - t0)
+        naive_per_goal = min(naive_times)  # the baseline's best goal, too
         diff = float(np.max(np.abs(np.stack(naive) - batched[:n_naive])))
         entries.append(
             {
@@ -402,6 +406,9 @@ def speed(
                     "n_basis": library.manifest.n_basis,
                     "batched_goals": n_goals,
                     "naive_goals": n_naive,
+                    "repeats": repeats,
+                    "median_s_per_goal": float(np.median(times)),
+                    "naive_median_s_per_goal": float(np.median(naive_times)),
                     "max_abs_difference": diff,
                 },
             }

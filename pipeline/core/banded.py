@@ -177,17 +177,20 @@ def _local_many(  # pragma: no cover - compiled
             # A[(k + e) p + b, k p + a] is at column k p + a, offset e p + b - a
             pa = per_ab[t]
             pr = per_r[t]
-            for k in range(nb):
-                for a in range(p):
-                    row = k * p + a
-                    for c in range(dim):
-                        pr[u8(row * dim + c)] = rm[u8(a * nr + k * dim + c)]
-                    for e in range(min(h1, nb - k)):
-                        for bb in range(p):
-                            off = e * p + bb - a
-                            if off >= 0:
-                                pair = a * p + bb if a <= bb else bb * p + a
-                                pa[u8(row * wb + off)] = mom[u8(pair * ne + k * h1 + e)]
+            for a in range(p):
+                for c in range(dim):
+                    for k in range(nb):
+                        pr[u8((k * p + a) * dim + c)] = rm[u8(a * nr + k * dim + c)]
+                for bb in range(p):
+                    pair = a * p + bb if a <= bb else bb * p + a
+                    for e in range(h1):
+                        off = e * p + bb - a
+                        if off < 0:
+                            continue
+                        src = u8(pair * ne + e)
+                        dst = u8(a * wb + off)
+                        for k in range(nb - e):  # strided copy along the basis functions
+                            pa[dst + u8(k * p * wb)] = mom[src + u8(k * h1)]
         ab = np.ascontiguousarray(per_ab.T).reshape(nu, wb, _T)
         r = np.ascontiguousarray(per_r.T).reshape(nu, dim, _T)
         good = np.ones(_T, dtype=np.bool_)

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -135,18 +136,19 @@ class GoalRegressor:
     def weights(self, queries: ArrayLike) -> NDArray[np.float64]:
         """Kernel weights ``(g, n)``; raises :class:`SynthesisError` for a goal no example supports."""
         q = self._queries(queries)
-        w = tricube(self._distances(q) / self.scales)
-        empty = np.nonzero(~np.any(w > 0, axis=1))[0]
+        w, count = self._kernel(q)
+        empty = np.nonzero(count == 0)[0]
         if empty.size:
             raise SynthesisError(self._unsupported(q[int(empty[0])]))
         return w
 
-    def _distances(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``(g, n)`` Euclidean distances from the queries to the example goals."""
-        d2 = np.zeros((len(q), len(self.goals)))
-        for k in range(q.shape[1]):  # a loop over the few goal coordinates: a reduction over a short last axis is slow
-            d2 += (q[:, k, None] - self.goals[None, :, k]) ** 2
-        return np.sqrt(d2)
+    def _kernel(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Weights ``(g, n)`` of finite queries ``(g, m)``, :func:`tricube` of distance over radius (the
+        same numbers, compiled), and the count of non-zero ones per goal ``(g,)``."""
+        w = np.empty((len(q), len(self.goals)))
+        count = np.empty(len(q), dtype=np.int64)
+        _tricube_weights(np.ascontiguousarray(q), self.goals, self.scales, w, count)
+        return w, count
 
     def _unsupported(self, q: NDArray[np.float64]) -> str:
         dist = np.linalg.norm(self.goals - q, axis=1)
@@ -178,9 +180,9 @@ class GoalRegressor:
         weights = np.zeros((len(q), len(self.goals)))
         if method == "nearest" or not fin.size:
             return reasons, weights
-        w = tricube(self._distances(q[fin]) / self.scales)
+        w, count = self._kernel(q[fin])
         weights[fin] = w
-        empty = ~np.any(w > 0, axis=1)
+        empty = count == 0
         for k in np.nonzero(empty)[0]:
             reasons[int(fin[k])] = self._unsupported(q[fin[k]])
         if method == "linear":
@@ -258,16 +260,19 @@ class GoalRegressor:
     def _design_offsets(self, q: NDArray[np.float64], examples: NDArray[np.int64]) -> NDArray[np.float64]:
         """``z_gi = [1, (q_i - q_g) / a]`` of shape ``(g, s, 1 + m)`` over ``examples (g, s)`` per goal;
         ``a`` only conditions the system."""
-        diff = (self.goals[examples] - q[:, None, :]) / float(np.median(self.scales))
-        return np.concatenate([np.ones((*diff.shape[:2], 1)), diff], axis=2)
+        z = np.empty((*examples.shape, 1 + self.goal_dim))
+        _offsets(np.ascontiguousarray(q), self.goals, examples, float(np.median(self.scales)), z)
+        return z
 
     def _supported(self, w: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-        """``(g, s)`` the examples with non-zero weight for each goal first (padded with zero-weight ones),
-        and their weights."""
-        inside = w > 0
-        width = max(int(inside.sum(axis=1).max()), 1)
-        support = np.asarray(np.argsort(~inside, axis=1, kind="stable")[:, :width])
-        return support, w[np.arange(len(w))[:, None], support]
+        """``(g, s)`` the examples with non-zero weight for each goal first, in index order (padded with the
+        first zero-weight ones), and their weights."""
+        w = np.ascontiguousarray(w, dtype=np.float64)
+        width = max(int(np.count_nonzero(w > 0, axis=1).max(initial=0)), 1)
+        support = np.empty((len(w), min(width, w.shape[1])), dtype=np.int64)
+        ws = np.empty(support.shape)
+        _compact(w, support, ws)
+        return support, ws
 
     def undetermined(self, queries: ArrayLike, weights: NDArray[np.float64]) -> NDArray[np.bool_]:
         """``(g,)`` True where the supporting examples do not span the goal space, so that the local
@@ -300,8 +305,80 @@ class GoalRegressor:
 def _ill_conditioned(w: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.bool_]:
     """``(g,)`` True where the weighted moment ``sum_i w_i z_i z_i^T`` of ``w (g, s)``, ``z (g, s, P)``
     has a condition number of 1e10 or more (its eigenvalue ratio: the matrix is symmetric)."""
-    lam = np.linalg.eigvalsh(np.einsum("gi,gia,gib->gab", w, z, z))
+    moment = np.empty((len(w), z.shape[2], z.shape[2]))
+    _moments(np.ascontiguousarray(w), np.ascontiguousarray(z), moment)
+    lam = np.linalg.eigvalsh(moment)
     return np.asarray(~(lam[:, -1] < 1e10 * lam[:, 0]))
+
+
+# Compiled per-goal loops (numba, cached on disk): numpy pays a (goals x examples) temporary per step,
+# and an argsort per goal to gather the few examples inside the kernel. Same arithmetic as numpy's,
+# in the same order (no fast-math), so the same numbers.
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _tricube_weights(  # pragma: no cover - compiled
+    q: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    scales: NDArray[np.float64],
+    w: NDArray[np.float64],
+    count: NDArray[np.int64],
+) -> None:
+    n, m = goals.shape
+    for g in numba.prange(q.shape[0]):
+        c = 0
+        for i in range(n):
+            d2 = 0.0
+            for k in range(m):
+                d = q[g, k] - goals[i, k]
+                d2 += d * d
+            x = np.sqrt(d2) / scales[i]
+            if x < 1.0:
+                t = 1.0 - x * x * x
+                w[g, i] = t * t * t
+                if w[g, i] > 0.0:
+                    c += 1
+            else:
+                w[g, i] = 0.0
+        count[g] = c
+
+
+@numba.njit(cache=True, parallel=True)
+def _compact(w: NDArray[np.float64], support: NDArray[np.int64], ws: NDArray[np.float64]) -> None:  # pragma: no cover
+    width = support.shape[1]
+    for g in numba.prange(w.shape[0]):
+        s = 0
+        for inside in (True, False):
+            for i in range(w.shape[1]):
+                if s < width and (w[g, i] > 0.0) == inside:
+                    support[g, s] = i
+                    ws[g, s] = w[g, i]
+                    s += 1
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _offsets(  # pragma: no cover - compiled
+    q: NDArray[np.float64], goals: NDArray[np.float64], idx: NDArray[np.int64], a: float, z: NDArray[np.float64]
+) -> None:
+    m = goals.shape[1]
+    for g in numba.prange(idx.shape[0]):
+        for s in range(idx.shape[1]):
+            z[g, s, 0] = 1.0
+            for k in range(m):
+                z[g, s, 1 + k] = (goals[idx[g, s], k] - q[g, k]) / a
+
+
+@numba.njit(cache=True, parallel=True)
+def _moments(w: NDArray[np.float64], z: NDArray[np.float64], out: NDArray[np.float64]) -> None:  # pragma: no cover
+    p = z.shape[2]
+    for g in numba.prange(w.shape[0]):
+        for a in range(p):
+            for b in range(a, p):
+                acc = 0.0
+                for s in range(w.shape[1]):
+                    acc += w[g, s] * z[g, s, a] * z[g, s, b]
+                out[g, a, b] = acc
+                out[g, b, a] = acc
 
 
 def naive_solve(

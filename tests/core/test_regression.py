@@ -95,3 +95,29 @@ def test_collinear_support_is_an_error_for_linear():
     ):
         reg.solve([[1.5, 0.0]], "linear")
     reg.solve([[1.5, 0.0]], "constant")  # eq. (6) needs no spread
+
+
+def test_compiled_kernel_helpers_equal_their_numpy_definitions():
+    """Weights, support gathering, model offsets and the spread check, compiled, against the numpy
+    expressions they replace: the same numbers, bit for bit (goals in 3-D, some outside every support)."""
+    rng = np.random.default_rng(11)
+    goals = rng.random((40, 3))
+    reg = GoalRegressor(goals, kernel_scales(goals), np.zeros((40, 1, 1)), np.zeros((40, 1, 1)),
+                        np.zeros((40, 1, 1)), tuple(map(str, range(40))))  # fmt: skip
+    q = rng.random((300, 3)) * 1.6 - 0.3
+    dense = tricube(np.linalg.norm(q[:, None, :] - goals[None], axis=2) / reg.scales)
+    inside = dense > 0
+    w, count = reg._kernel(q)
+    assert (count == 0).any() and count.max() > count[count > 0].min()  # unsupported goals, uneven supports
+    assert np.array_equal(w, dense) and np.array_equal(count, inside.sum(axis=1))
+    support, ws = reg._supported(w)
+    width = inside.sum(axis=1).max()
+    ref = np.argsort(~inside, axis=1, kind="stable")[:, :width]
+    assert np.array_equal(support, ref) and np.array_equal(ws, np.take_along_axis(dense, ref, axis=1))
+    z = reg._design_offsets(q, support)
+    diff = (goals[support] - q[:, None, :]) / np.median(reg.scales)
+    assert np.array_equal(z, np.concatenate([np.ones((*support.shape, 1)), diff], axis=2))
+    lam = np.linalg.eigvalsh(np.einsum("gi,gia,gib->gab", ws, z, z))
+    expected = ~(lam[:, -1] < 1e10 * lam[:, 0])
+    assert expected.any() and not expected.all()  # goals with 0-3 supporting examples are undetermined
+    assert np.array_equal(reg.undetermined(q, w), expected)
