@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numba import uint64 as u8
 from numpy.typing import NDArray
 
 from pipeline.core.banded import cholesky_solve_banded
@@ -139,15 +140,21 @@ def _gram_rhs(  # pragma: no cover - compiled
     n_examples = starts.size - 1
     band = np.zeros((n_examples, nb, p1))
     rhs = np.zeros((n_examples, nb, dim))
+    # flat arrays and unsigned indices: no negative-index checks in the loops (1.6x)
+    bflat, rflat = band.reshape(n_examples, nb * p1), rhs.reshape(n_examples, nb * dim)
+    vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
     for e in numba.prange(n_examples):
+        be, re = bflat[e], rflat[e]
         for k in range(starts[e], starts[e + 1]):
-            f = first[k]
+            f, vo, po = u8(first[k]), u8(k * p1), u8(k * dim)
             for b in range(p1):
-                vb, db = val[k, b], der[k, b]
+                vb, db = vflat[vo + u8(b)], dflat[vo + u8(b)]
+                dst = (f + u8(b)) * u8(p1)
                 for a in range(b, p1):
-                    band[e, f + b, a - b] += val[k, a] * vb + w * der[k, a] * db
+                    be[dst + u8(a - b)] += vflat[vo + u8(a)] * vb + w * dflat[vo + u8(a)] * db
+                ro = (f + u8(b)) * u8(dim)
                 for d in range(dim):
-                    rhs[e, f + b, d] += vb * pos[k, d] + w * db * vel[k, d]
+                    re[ro + u8(d)] += vb * pflat[po + u8(d)] + w * db * qflat[po + u8(d)]
     return band, rhs
 
 
@@ -158,10 +165,15 @@ BasisRows = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
 def basis_rows(samples: SampleSet, knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:
     """The non-zero basis values and derivatives of every sample on ``knots`` (share them between
     :func:`normal_equations` and :func:`sample_errors` on the same knots)."""
-    if samples.s.size and (np.min(samples.s) < knots[0] or np.max(samples.s) > knots[-1]):
+    return rows_at(samples.s, knots, degree)
+
+
+def rows_at(s: NDArray[np.float64], knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:
+    """:func:`basis_rows` of parameters ``s (n,)`` in the knots' range."""
+    if s.size and (np.min(s) < knots[0] or np.max(s) > knots[-1]):
         raise SplineError(f"parameters must lie in [{knots[0]}, {knots[-1]}]")
-    s = np.ascontiguousarray(samples.s, dtype=np.float64)
-    first, val, der = _basis_rows(s, np.ascontiguousarray(knots, dtype=np.float64), degree)
+    x = np.ascontiguousarray(s, dtype=np.float64)
+    first, val, der = _basis_rows(x, np.ascontiguousarray(knots, dtype=np.float64), degree)
     return first, val, der
 
 
@@ -272,19 +284,22 @@ def _errors(  # pragma: no cover - compiled
 ) -> NDArray[np.float64]:
     n, p1 = val.shape
     dim = pos.shape[1]
+    nb = coef.shape[1]
+    cflat, vflat, dflat = coef.reshape(-1), val.reshape(-1), der.reshape(-1)
     out = np.empty(n)
     for k in numba.prange(n):
-        e, f = example[k], first[k]
+        base = (u8(example[k]) * u8(nb) + u8(first[k])) * u8(dim)  # coef[e, f, 0]
+        vo = u8(k * p1)
         acc = 0.0
         for d in range(dim):
             x = -pos[k, d]
             for a in range(p1):
-                x += val[k, a] * coef[e, f + a, d]
+                x += vflat[vo + u8(a)] * cflat[base + u8(a * dim + d)]
             acc += x * x
             if w > 0:
                 y = -vel[k, d]
                 for a in range(p1):
-                    y += der[k, a] * coef[e, f + a, d]
+                    y += dflat[vo + u8(a)] * cflat[base + u8(a * dim + d)]
                 acc += w * y * y
         out[k] = acc
     return out

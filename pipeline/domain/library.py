@@ -16,8 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core import ballistics
-from pipeline.core.bspline import DEGREE, design_matrix, evaluate, retime
-from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
+from pipeline.core.bspline import DEGREE, evaluate, retime
+from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, rows_at, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import KnotResult, extract_common_knots
@@ -533,10 +533,10 @@ def hand_release_states(
     """Hand position and velocity ``(g, 3)`` in world at the release of movements with spline
     coefficients ``coeffs (g, N, D)`` (library frame), durations and release times ``(g,)`` s."""
     s = np.clip(release / durations, 0.0, 1.0)
-    b0 = design_matrix(s, manifest.knots).toarray()
-    b1 = design_matrix(s, manifest.knots, nu=1).toarray()
-    p = np.einsum("gk,gkd->gd", b0, coeffs)
-    v = np.einsum("gk,gkd->gd", b1, coeffs) / durations[:, None]
+    first, b0, b1 = rows_at(s, manifest.knots)  # the degree + 1 non-zero basis values and derivatives
+    near = np.take_along_axis(coeffs, (first[:, None] + np.arange(b0.shape[1]))[:, :, None], axis=1)
+    p = np.einsum("ga,gad->gd", b0, near)
+    v = np.einsum("ga,gad->gd", b1, near) / durations[:, None]
     wp, wv = manifest.frame.to_world(p, v, manifest.frame.yaw(goals))
     assert wv is not None
     return manifest.space.hand(wp, wv)

@@ -10,9 +10,9 @@ examples do not determine, or a predicted duration far outside the examples'), n
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core import ballistics
@@ -21,6 +21,9 @@ from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.limits import peak_rates
 from pipeline.core.regression import METHODS, SynthesisError
 from pipeline.domain.library import Library, hand_release_states
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "DURATION_FACTOR",
@@ -292,6 +295,8 @@ class Batch:
             cols[f"release_v{axis}_m_s"] = v[:, k]
         cols["landing_x_m"], cols["landing_y_m"] = self.landing[:, 0], self.landing[:, 1]
         cols["landing_error_m"] = self.landing_error
+        import pandas as pd  # here: pandas costs a third of a second to import, and only tables need it
+
         return pd.DataFrame(cols)
 
 
@@ -334,17 +339,19 @@ def synthesize_many(
     reasons, screened = library.regressor.screen(q, method)
     ok = _open(reasons)
     reg = library.regressor
-    weights = np.zeros((g, len(library.ids)))
-    coefficients = np.full((g, *reg.rhs.shape[1:]), np.nan)
     durations = np.full(g, np.nan)
     release = np.full(g, np.nan)
     idx = np.nonzero(ok)[0]
+    if idx.size == g:  # every goal open: the solve's arrays as they are (no copies of (g, N, D) arrays)
+        coefficients, weights = _solve(library, q, method, reasons, idx, screened)
+    else:
+        weights = np.zeros((g, len(library.ids)))
+        coefficients = np.full((g, *reg.rhs.shape[1:]), np.nan)
+        if idx.size:
+            coefficients[idx], weights[idx] = _solve(library, q[idx], method, reasons, idx, screened[idx])
+    idx = np.nonzero(_open(reasons))[0]
     if idx.size:
-        c, w = _solve(library, q[idx], method, reasons, idx, screened[idx])
-        coefficients[idx], weights[idx] = c, w
-        idx = np.nonzero(_open(reasons))[0]
-    if idx.size:
-        d, r = timing_values(library, q[idx], method, weights[idx])
+        d, r = timing_values(library, _rows(q, idx), method, _rows(weights, idx))
         good = plausible_durations(library, d)
         lo, hi = float(library.durations.min()), float(library.durations.max())
         for k in np.nonzero(~good)[0]:
@@ -438,8 +445,15 @@ def _release_states(
     p, v = np.full((g, 3), np.nan), np.full((g, 3), np.nan)
     sel = np.nonzero(_open(reasons) & np.isfinite(release))[0]
     if sel.size:
-        p[sel], v[sel] = hand_release_states(library.manifest, q[sel], coefficients[sel], durations[sel], release[sel])
+        p[sel], v[sel] = hand_release_states(
+            library.manifest, *(_rows(a, sel) for a in (q, coefficients, durations, release))
+        )
     return p, v
+
+
+def _rows(a: NDArray[Any], idx: NDArray[np.intp]) -> NDArray[Any]:
+    """``a[idx]``, or ``a`` itself where ``idx`` is every row in order (no copy)."""
+    return a if idx.size == len(a) else a[idx]
 
 
 AIM_RANGE = (0.8, 1.25)
