@@ -108,7 +108,7 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str, sta
             meta["predicted_landing"] = json.dumps(landing.tolist())
             meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
         ch_mk = w.channel("/markers", "visualization_msgs/msg/MarkerArray")
-        w.write(ch_mk, mw.scene_markers(int(ns[0]), FRAME_ID, goal3, pos, p_r, flight), int(ns[0]))
+        w.write_many(ch_mk, [mw.scene_markers(int(ns[0]), FRAME_ID, goal3, pos, p_r, flight)], ns[:1])
         w.metadata("synthesis", meta)
     return path
 

@@ -9,14 +9,49 @@ start of the payload); the tests hold the bytes equal to ``rosbags``' own serial
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import overload
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["point_stamped", "pose_stamped", "tf_message", "twist_stamped"]
+__all__ = [
+    "CYLINDER",
+    "LINE_STRIP",
+    "SPHERE",
+    "Encoded",
+    "Marker",
+    "marker_array",
+    "point_stamped",
+    "pose_stamped",
+    "tf_message",
+    "twist_stamped",
+]
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE
+
+
+class Encoded(Sequence[bytes]):
+    """Serialized messages of one byte layout: message ``k`` is row ``k`` of ``rows (n, size)`` (uint8), so
+    that a writer can copy them in one block; indexing gives each message's bytes."""
+
+    def __init__(self, rows: NDArray[np.uint8]) -> None:
+        self.rows = rows
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @overload
+    def __getitem__(self, k: int) -> bytes: ...
+    @overload
+    def __getitem__(self, k: slice) -> Encoded: ...
+    def __getitem__(self, k: int | slice) -> bytes | Encoded:
+        return Encoded(self.rows[k]) if isinstance(k, slice) else self.rows[k].tobytes()
+
+    def __iter__(self) -> Iterator[bytes]:
+        return (row.tobytes() for row in self.rows)
 
 
 @dataclass
@@ -49,7 +84,7 @@ class _Layout:
         self.number("nanosec", "<u4")
         self.string(frame_id)
 
-    def encode(self, n: int, values: dict[str, NDArray[np.generic]]) -> list[bytes]:
+    def encode(self, n: int, values: dict[str, NDArray[np.generic]]) -> Encoded:
         buf = np.empty((n, len(_ENCAPSULATION) + len(self.const)), dtype=np.uint8)
         buf[:, : len(_ENCAPSULATION)] = np.frombuffer(_ENCAPSULATION, dtype=np.uint8)
         buf[:, len(_ENCAPSULATION) :] = np.frombuffer(bytes(self.const), dtype=np.uint8)
@@ -58,7 +93,7 @@ class _Layout:
             size = np.dtype(dtype).itemsize * count
             col = np.ascontiguousarray(np.asarray(values[name], dtype=dtype).reshape(n, count))
             buf[:, start : start + size] = col.view(np.uint8).reshape(n, size)
-        return [row.tobytes() for row in buf]
+        return Encoded(buf)
 
 
 def _stamps(stamps_ns: NDArray[np.int64]) -> dict[str, NDArray[np.generic]]:
@@ -66,7 +101,7 @@ def _stamps(stamps_ns: NDArray[np.int64]) -> dict[str, NDArray[np.generic]]:
     return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
 
 
-def point_stamped(stamps_ns: NDArray[np.int64], frame_id: str, points: NDArray[np.float64]) -> list[bytes]:
+def point_stamped(stamps_ns: NDArray[np.int64], frame_id: str, points: NDArray[np.float64]) -> Encoded:
     """``geometry_msgs/PointStamped`` of ``points (n, 3)`` at ``stamps_ns (n,)``."""
     lay = _Layout()
     lay.header(frame_id)
@@ -74,7 +109,7 @@ def point_stamped(stamps_ns: NDArray[np.int64], frame_id: str, points: NDArray[n
     return lay.encode(len(points), {**_stamps(stamps_ns), "point": points})
 
 
-def pose_stamped(stamps_ns: NDArray[np.int64], frame_id: str, positions: NDArray[np.float64]) -> list[bytes]:
+def pose_stamped(stamps_ns: NDArray[np.int64], frame_id: str, positions: NDArray[np.float64]) -> Encoded:
     """``geometry_msgs/PoseStamped`` of ``positions (n, 3)`` with identity orientation."""
     lay = _Layout()
     lay.header(frame_id)
@@ -84,7 +119,7 @@ def pose_stamped(stamps_ns: NDArray[np.int64], frame_id: str, positions: NDArray
     return lay.encode(n, {**_stamps(stamps_ns), "pose": pose})
 
 
-def twist_stamped(stamps_ns: NDArray[np.int64], frame_id: str, linear: NDArray[np.float64]) -> list[bytes]:
+def twist_stamped(stamps_ns: NDArray[np.int64], frame_id: str, linear: NDArray[np.float64]) -> Encoded:
     """``geometry_msgs/TwistStamped`` of ``linear (n, 3)`` velocities, angular zero."""
     lay = _Layout()
     lay.header(frame_id)
@@ -93,7 +128,7 @@ def twist_stamped(stamps_ns: NDArray[np.int64], frame_id: str, linear: NDArray[n
     return lay.encode(n, {**_stamps(stamps_ns), "twist": np.column_stack([linear, np.zeros((n, 3))])})
 
 
-def tf_message(stamps_ns: NDArray[np.int64], parent: str, child: str, translations: NDArray[np.float64]) -> list[bytes]:
+def tf_message(stamps_ns: NDArray[np.int64], parent: str, child: str, translations: NDArray[np.float64]) -> Encoded:
     """``tf2_msgs/TFMessage`` with one transform ``parent -> child`` per sample: ``translations (n, 3)``,
     identity rotation."""
     lay = _Layout()
@@ -104,3 +139,77 @@ def tf_message(stamps_ns: NDArray[np.int64], parent: str, child: str, translatio
     n = len(translations)
     tr = np.column_stack([translations, np.zeros((n, 3)), np.ones(n)])
     return lay.encode(n, {**_stamps(stamps_ns), "transform": tr})
+
+
+SPHERE, CYLINDER, LINE_STRIP = 2, 3, 4
+"""``visualization_msgs/Marker`` types (its constants); ADD is 0."""
+
+
+@dataclass(frozen=True)
+class Marker:
+    """One ``visualization_msgs/Marker`` (ADD, id 0, lasting for ever, no texture, mesh or text): a shape
+    of ``kind`` at ``points[0]``, or a line strip through ``points (n, 3)``; ``scale`` m, ``color`` RGBA
+    in [0, 1]."""
+
+    ns: str
+    kind: int
+    points: NDArray[np.float64]
+    scale: tuple[float, float, float]
+    color: tuple[float, float, float, float]
+
+
+class _Payload:
+    """A CDR payload written field by field: each primitive aligned to its size from the payload's start."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+
+    def pack(self, fmt: str, *values: float | int | bool, align: int = 4) -> None:
+        self.buf += b"\x00" * ((-len(self.buf)) % align)
+        self.buf += struct.pack("<" + fmt, *values)
+
+    def f64(self, values: NDArray[np.float64]) -> None:
+        self.buf += b"\x00" * ((-len(self.buf)) % 8)
+        self.buf += np.ascontiguousarray(values, dtype="<f8").tobytes()
+
+    def string(self, text: str) -> None:
+        data = text.encode("utf-8") + b"\x00"
+        self.pack("I", len(data))
+        self.buf += data
+
+
+def marker_array(t_ns: int, frame_id: str, markers: Sequence[Marker]) -> bytes:
+    """``visualization_msgs/MarkerArray`` of ``markers``, all stamped ``t_ns`` in ``frame_id``: the bytes
+    ``rosbags`` serializes for the same message objects (the tests hold them equal), without building
+    one Python object per point of a line strip."""
+    sec, nanosec = divmod(int(t_ns), 1_000_000_000)
+    out = _Payload()
+    out.pack("I", len(markers))
+    for m in markers:
+        pts = np.asarray(m.points, dtype=np.float64).reshape(-1, 3)
+        strip = m.kind == LINE_STRIP
+        out.pack("iI", sec, nanosec)
+        out.string(frame_id)
+        out.string(m.ns)
+        out.pack("iii", 0, m.kind, 0)  # id, type, action ADD
+        out.f64(np.concatenate([np.zeros(3) if strip else pts[0], [0.0, 0.0, 0.0, 1.0]]))  # pose
+        out.f64(np.asarray(m.scale))
+        out.pack("4f", *m.color)
+        out.pack("iI", 0, 0)  # lifetime 0: for ever
+        out.pack("?", False, align=1)  # frame_locked
+        out.pack("I", len(pts) if strip else 0)
+        if strip and len(pts):
+            out.f64(pts.ravel())
+        out.pack("I", 0)  # colors
+        out.string("")  # texture_resource
+        out.pack("iI", 0, 0)  # texture: sensor_msgs/CompressedImage, empty
+        out.string("")
+        out.string("")
+        out.pack("I", 0)
+        out.pack("I", 0)  # uv_coordinates
+        out.string("")  # text
+        out.string("")  # mesh_resource
+        out.string("")  # mesh_file: visualization_msgs/MeshFile, empty
+        out.pack("I", 0)
+        out.pack("?", False, align=1)  # mesh_use_embedded_materials
+    return _ENCAPSULATION + bytes(out.buf)

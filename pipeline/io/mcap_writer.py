@@ -8,6 +8,7 @@ generates. The file is written under a temporary name and renamed when it is com
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -21,6 +22,7 @@ from numpy.typing import NDArray
 from rosbags.typesys import Stores, get_typestore
 
 from pipeline.errors import PipelineError
+from pipeline.io import cdr
 from pipeline.io.atomic import atomic_file
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -42,9 +44,6 @@ def header(t_ns: int, frame_id: str) -> Any:
 
 def point(p: NDArray[np.float64]) -> Any:
     return _T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2]))
-
-
-_P = _T["geometry_msgs/msg/Point"]
 
 
 def vector3(v: NDArray[np.float64]) -> Any:
@@ -96,54 +95,6 @@ def joint_trajectory(
     return _T["trajectory_msgs/msg/JointTrajectory"](header=header(t_ns, ""), joint_names=list(names), points=points)
 
 
-SPHERE, CYLINDER, LINE_STRIP = 2, 3, 4
-"""``visualization_msgs/Marker`` types (its constants); ADD is 0."""
-
-
-def _color(r: float, g: float, b: float, a: float = 1.0) -> Any:
-    return _T["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a)
-
-
-def marker(
-    t_ns: int,
-    frame_id: str,
-    ns: str,
-    kind: int,
-    points: NDArray[np.float64],
-    scale: tuple[float, float, float],
-    color: tuple[float, float, float, float],
-) -> Any:
-    """One ``visualization_msgs/Marker`` (ADD, lasting for ever): a shape at ``points[0]``, or a line
-    strip through ``points (n, 3)``."""
-    M = _T["visualization_msgs/msg/Marker"]
-    strip = kind == LINE_STRIP
-    centre = np.zeros(3) if strip else points[0]
-    pose = _T["geometry_msgs/msg/Pose"](
-        position=point(centre), orientation=_T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
-    )
-    return M(
-        header=header(t_ns, frame_id),
-        ns=ns,
-        id=0,
-        type=kind,
-        action=0,  # ADD
-        pose=pose,
-        scale=vector3(np.asarray(scale)),
-        color=_color(*color),
-        lifetime=duration(0),
-        frame_locked=False,
-        points=[_P(x=x, y=y, z=z) for x, y, z in np.asarray(points, dtype=np.float64).tolist()] if strip else [],
-        colors=[],
-        texture_resource="",
-        texture=_T["sensor_msgs/msg/CompressedImage"](header=header(0, ""), format="", data=np.zeros(0, np.uint8)),
-        uv_coordinates=[],
-        text="",
-        mesh_resource="",
-        mesh_file=_T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
-        mesh_use_embedded_materials=False,
-    )
-
-
 def scene_markers(
     t_ns: int,
     frame_id: str,
@@ -151,19 +102,19 @@ def scene_markers(
     hand_path: NDArray[np.float64],
     release: NDArray[np.float64] | None,
     flight: NDArray[np.float64] | None,
-) -> Any:
-    """``visualization_msgs/MarkerArray`` of a synthesized throw, which Foxglove's and RViz's 3-D panels
-    draw: the basket opening (a flat cylinder at ``basket (3,)``), the hand path, the release point and
-    the predicted flight."""
+) -> bytes:
+    """``visualization_msgs/MarkerArray`` of a synthesized throw, serialized, which Foxglove's and RViz's
+    3-D panels draw: the basket opening (a flat cylinder at ``basket (3,)``), the hand path, the release
+    point and the predicted flight."""
     ms = [
-        marker(t_ns, frame_id, "basket", CYLINDER, basket[None], (0.3, 0.3, 0.02), (0.2, 0.6, 1.0, 0.8)),
-        marker(t_ns, frame_id, "hand_path", LINE_STRIP, hand_path, (0.01, 0.0, 0.0), (1.0, 0.5, 0.1, 1.0)),
+        cdr.Marker("basket", cdr.CYLINDER, basket[None], (0.3, 0.3, 0.02), (0.2, 0.6, 1.0, 0.8)),
+        cdr.Marker("hand_path", cdr.LINE_STRIP, hand_path, (0.01, 0.0, 0.0), (1.0, 0.5, 0.1, 1.0)),
     ]
     if release is not None:
-        ms.append(marker(t_ns, frame_id, "release", SPHERE, release[None], (0.06, 0.06, 0.06), (1.0, 0.1, 0.1, 1.0)))
+        ms.append(cdr.Marker("release", cdr.SPHERE, release[None], (0.06, 0.06, 0.06), (1.0, 0.1, 0.1, 1.0)))
     if flight is not None and len(flight) > 1:
-        ms.append(marker(t_ns, frame_id, "flight", LINE_STRIP, flight, (0.01, 0.0, 0.0), (0.95, 0.95, 0.2, 1.0)))
-    return _T["visualization_msgs/msg/MarkerArray"](markers=ms)
+        ms.append(cdr.Marker("flight", cdr.LINE_STRIP, flight, (0.01, 0.0, 0.0), (0.95, 0.95, 0.2, 1.0)))
+    return cdr.marker_array(t_ns, frame_id, ms)
 
 
 _MESSAGE_HEAD = np.dtype(
@@ -179,23 +130,39 @@ def _definition(msgtype: str) -> bytes:
 
 
 class _BulkMessageIndex(MessageIndex):
-    """A MessageIndex record written in one piece (``mcap`` writes two integers per message in Python);
-    the same bytes."""
+    """A MessageIndex record kept as blocks of ``(log time, offset)`` arrays and written in one piece
+    (``mcap`` keeps a tuple and writes two integers per message in Python); the same bytes. Entries that
+    ``mcap``'s ``add_message`` appends to ``records`` keep their place."""
+
+    def __init__(self, channel_id: int) -> None:
+        super().__init__(channel_id=channel_id, records=[])
+        self.blocks: list[NDArray[np.uint64]] = []
+
+    def add(self, times: NDArray[np.int64], offsets: NDArray[np.int64]) -> None:
+        if self.records:
+            self.blocks.append(np.asarray(self.records, dtype=np.uint64).reshape(-1, 2))
+            self.records.clear()
+        self.blocks.append(np.column_stack([times, offsets]).astype(np.uint64))
 
     def write(self, stream: RecordBuilder) -> None:
+        parts = [*self.blocks, np.asarray(self.records, dtype=np.uint64).reshape(-1, 2)]
+        rows = np.concatenate(parts).astype("<u8")
         stream.start_record(Opcode.MESSAGE_INDEX)
         stream.write2(self.channel_id)
-        stream.write4(len(self.records) * 16)
-        stream.write(np.asarray(self.records, dtype="<u8").reshape(-1, 2).tobytes())
+        stream.write4(len(rows) * 16)
+        stream.write(rows.tobytes())
         stream.finish_record()
 
 
-def _records(raw: bytes, payloads: list[bytes], size: NDArray[np.int64], k: int, m: int) -> bytes:
+def _records(raw: bytes, payloads: Sequence[bytes], size: NDArray[np.int64], k: int, m: int) -> bytes:
     """Message records ``k .. k + m``: 31 header bytes from ``raw`` then each payload."""
     if m and np.all(size[k : k + m] == size[k]):  # one layout: one byte matrix
         rec = np.empty((m, 31 + int(size[k])), dtype=np.uint8)
         rec[:, :31] = np.frombuffer(raw, dtype=np.uint8, count=31 * m, offset=31 * k).reshape(m, 31)
-        rec[:, 31:] = np.frombuffer(b"".join(payloads[k : k + m]), dtype=np.uint8).reshape(m, -1)
+        if isinstance(payloads, cdr.Encoded):
+            rec[:, 31:] = payloads.rows[k : k + m]
+        else:
+            rec[:, 31:] = np.frombuffer(b"".join(payloads[k : k + m]), dtype=np.uint8).reshape(m, -1)
         return rec.tobytes()
     parts: list[bytes] = [b""] * (2 * m)
     parts[0::2] = [raw[31 * j : 31 * j + 31] for j in range(k, k + m)]
@@ -243,8 +210,10 @@ class Ros2McapWriter:
         self._sequence[channel_id] = seq + 1
         self._writer.add_message(channel_id, log_time=int(t_ns), data=bytes(data), publish_time=int(t_ns), sequence=seq)
 
-    def write_many(self, channel_id: int, payloads: list[bytes], t_ns: NDArray[np.int64], bulk: bool = True) -> None:
-        """Write serialized messages (e.g. from :mod:`pipeline.io.cdr`) with log times ``t_ns``.
+    def write_many(
+        self, channel_id: int, payloads: Sequence[bytes], t_ns: NDArray[np.int64], bulk: bool = True
+    ) -> None:
+        """Write serialized messages (e.g. :class:`pipeline.io.cdr.Encoded`) with log times ``t_ns``.
 
         The message records go into the writer's chunk as one block per chunk (``mcap``'s
         ``add_message`` costs about 30 us a message in Python); chunk boundaries, message indexes and
@@ -264,7 +233,10 @@ class Ros2McapWriter:
             return
         n = len(payloads)
         head = np.zeros(n, dtype=_MESSAGE_HEAD)
-        size = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
+        if isinstance(payloads, cdr.Encoded):
+            size = np.full(n, payloads.rows.shape[1], dtype=np.int64)
+        else:
+            size = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
         head["op"], head["length"], head["channel"] = 0x05, size + 22, channel_id
         head["sequence"], head["log"], head["publish"] = (seq + np.arange(n)) & 0xFFFFFFFF, t, t
         raw = head.tobytes()
@@ -275,14 +247,17 @@ class Ros2McapWriter:
             ends = builder.count + np.cumsum(record[k:])
             m = int(np.searchsorted(ends, limit, side="right")) + 1
             m = min(m, n - k)
-            offsets = (ends[:m] - record[k : k + m]).tolist()
+            offsets = ends[:m] - record[k : k + m]
             times = t[k : k + m]
             lo, hi = int(times.min()), int(times.max())
             builder.message_start_time = lo if builder.num_messages == 0 else min(builder.message_start_time, lo)
             builder.message_end_time = max(builder.message_end_time, hi)
-            if not builder.message_indices.get(channel_id):
-                builder.message_indices[channel_id] = _BulkMessageIndex(channel_id=channel_id, records=[])
-            builder.message_indices[channel_id].records.extend(zip(times.tolist(), offsets, strict=True))
+            index = builder.message_indices.get(channel_id)
+            if not isinstance(index, _BulkMessageIndex):  # mcap's own, if add_message came first: taken over
+                index, earlier = _BulkMessageIndex(channel_id), (index.records if index else [])
+                index.records.extend(earlier)
+                builder.message_indices[channel_id] = index
+            index.add(times, offsets)
             builder.num_messages += m
             builder.record_writer.write(_records(raw, payloads, size, k, m))
             stats.message_start_time = lo if stats.message_count == 0 else min(stats.message_start_time, lo)

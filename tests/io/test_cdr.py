@@ -39,3 +39,45 @@ def test_bulk_encoding_equals_rosbags(frame):
         }
         for typename, msg in want.items():
             assert got[typename][k] == bytes(mw.TYPESTORE.serialize_cdr(msg, typename)), (typename, k)
+
+
+def _rosbags_marker(t_ns, frame_id, m):
+    """The same Marker as rosbags message objects, field by field."""
+    T = mw.TYPESTORE.types
+    strip = m.kind == cdr.LINE_STRIP
+    centre = np.zeros(3) if strip else m.points[0]
+    pose = T["geometry_msgs/msg/Pose"](
+        position=mw.point(centre), orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+    )
+    point = T["geometry_msgs/msg/Point"]
+    return T["visualization_msgs/msg/Marker"](
+        header=mw.header(t_ns, frame_id), ns=m.ns, id=0, type=m.kind, action=0, pose=pose,
+        scale=mw.vector3(np.asarray(m.scale)), color=T["std_msgs/msg/ColorRGBA"](*m.color),
+        lifetime=mw.duration(0), frame_locked=False,
+        points=[point(x=x, y=y, z=z) for x, y, z in m.points.tolist()] if strip else [], colors=[],
+        texture_resource="",
+        texture=T["sensor_msgs/msg/CompressedImage"](header=mw.header(0, ""), format="", data=np.zeros(0, np.uint8)),
+        uv_coordinates=[], text="", mesh_resource="",
+        mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+        mesh_use_embedded_materials=False,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("frame", ["world", "w", "ümlaut_frame", ""])
+@pytest.mark.parametrize("n_path", [0, 1, 2, 57])
+def test_marker_array_equals_rosbags(frame, n_path):
+    rng = np.random.default_rng(n_path)
+    markers = [
+        cdr.Marker("basket", cdr.CYLINDER, rng.normal(size=(1, 3)), (0.3, 0.3, 0.02), (0.2, 0.6, 1.0, 0.8)),
+        cdr.Marker("hand_path", cdr.LINE_STRIP, rng.normal(size=(n_path, 3)), (0.01, 0.0, 0.0), (1.0, 0.5, 0.1, 1.0)),
+        cdr.Marker("r", cdr.SPHERE, rng.normal(size=(1, 3)), (0.06, 0.06, 0.06), (1.0, 0.1, 0.1, 0.33)),
+    ]
+    t = 1_700_000_000_123_456_789
+    want = mw.TYPESTORE.types["visualization_msgs/msg/MarkerArray"](
+        markers=[_rosbags_marker(t, frame, m) for m in markers]
+    )
+    got = cdr.marker_array(t, frame, markers)
+    assert got == bytes(mw.TYPESTORE.serialize_cdr(want, "visualization_msgs/msg/MarkerArray"))
+    assert cdr.marker_array(t, frame, []) == bytes(
+        mw.TYPESTORE.serialize_cdr(want.__class__(markers=[]), "visualization_msgs/msg/MarkerArray")
+    )
