@@ -14,14 +14,27 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
-import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.errors import PipelineError
+
+if TYPE_CHECKING:
+    import pinocchio as pin
+else:
+
+    class _Pinocchio:
+        """``pinocchio``, imported on first use: a fifth of a second that Cartesian work never needs."""
+
+        def __getattr__(self, name: str) -> Any:
+            import pinocchio
+
+            return getattr(pinocchio, name)
+
+    pin = _Pinocchio()
 
 DEFAULT_URDF = Path(__file__).resolve().parents[1] / "robots" / "arm7.urdf"
 DEFAULT_LIMITS = DEFAULT_URDF.with_name("arm7_limits.yaml")
