@@ -520,9 +520,12 @@ _WARM_START = (
 )
 
 
-def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_single: int = 3) -> list[dict[str, Any]]:
+def batch_output(
+    out_json: Path, n_files: int = 200, n_table: int = 100_000, n_single: int = 3, n_large: int = 1000
+) -> list[dict[str, Any]]:
     """``pipeline synthesize`` as a user runs it (separate processes, the designed 0.5 m library): ``--goals``
-    of ``n_files`` goals into MCAP files, against one ``--goal`` process per goal; ``--table`` of
+    of ``n_files`` goals into MCAP files (the best of ``n_single`` runs), and of ``n_large`` goals (the rate
+    once the start is spread over more files), against one ``--goal`` process per goal; ``--table`` of
     ``n_table`` goals; and one ``--goal`` process against the start of a process that solves nothing
     (imports and the compiled solver loaded, nothing solved)."""
     import subprocess
@@ -542,8 +545,9 @@ def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_s
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         lib = Library.build(simulate_grid(0.5, scenario), DEFAULT_BUILD).save(tmp / "library")
-        goals = lo + 0.1 * size + rng.random((max(n_files, n_table), 2)) * 0.8 * size
+        goals = lo + 0.1 * size + rng.random((max(n_files, n_table, n_large), 2)) * 0.8 * size
         np.savetxt(tmp / "files.csv", goals[:n_files], delimiter=",", fmt="%.4f")
+        np.savetxt(tmp / "large.csv", goals[:n_large], delimiter=",", fmt="%.4f")
         np.savetxt(tmp / "table.csv", goals[:n_table], delimiter=",", fmt="%.4f")
         # the start of a process that imports what `synthesize` imports, and loads the compiled solver
         start = min(timed(["-c", _WARM_START], [sys.executable]) for _ in range(n_single))
@@ -551,10 +555,13 @@ def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_s
             timed(["synthesize", str(lib), "--goal", f"{g[0]:.4f},{g[1]:.4f}", "--out", str(tmp / f"one_{k}.mcap")])
             for k, g in enumerate(goals[:n_single])
         )
-        t_files = timed(
-            ["synthesize", str(lib), "--goals", str(tmp / "files.csv"), "--out", str(tmp / "files"), "--quiet"]
+        many = ["synthesize", str(lib), "--goals"]
+        t_files = min(
+            timed([*many, str(tmp / "files.csv"), "--out", str(tmp / f"files{k}"), "--quiet"]) for k in range(n_single)
         )
-        written = len(list((tmp / "files").glob("*.mcap")))
+        written = len(list((tmp / "files0").glob("*.mcap")))
+        t_large = timed([*many, str(tmp / "large.csv"), "--out", str(tmp / "large"), "--quiet"])
+        written_large = len(list((tmp / "large").glob("*.mcap")))
         t_table = timed(
             ["synthesize", str(lib), "--goals", str(tmp / "table.csv"), "--table", str(tmp / "t.parquet"), "--quiet"]
         )
@@ -564,6 +571,12 @@ def batch_output(out_json: Path, n_files: int = 200, n_table: int = 100_000, n_s
          "baseline_value": 1.0 / single, "ratio": (written / t_files) * single,
          "detail": {"goals": n_files, "files_written": written, "wall_s": t_files, "process_start_s": start,
                     "files_per_s_after_start": written / max(t_files - start, 1e-9), "target_files_per_s": 50}},
+        {"name": "synthesize_goals_mcap_files_per_s_large", "value": written_large / t_large, "unit": "files/s",
+         "baseline": "one `pipeline synthesize --goal` process per goal (same library, same run)",
+         "baseline_value": 1.0 / single, "ratio": (written_large / t_large) * single,
+         "detail": {"goals": n_large, "files_written": written_large, "wall_s": t_large, "process_start_s": start,
+                    "files_per_s_after_start": written_large / max(t_large - start, 1e-9),
+                    "target_files_per_s": 50}},
         {"name": "synthesize_table_goals_s", "value": t_table, "unit": "s",
          "baseline": f"the same {n_table} goals at the rate of `--goals` into MCAP files (measured above, scaled)",
          "baseline_value": n_table * t_files / max(written, 1), "ratio": n_table * t_files / max(written, 1) / t_table,

@@ -42,9 +42,12 @@ def _goal_height(library: Library) -> float:
     return float(m.goal_height) if m.goal_height is not None else 0.0
 
 
-def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str, start_ns: int = 0) -> Path:
+def write_mcap(
+    movement: SynthesizedMovement, path: Path, library_name: str, start_ns: int = 0, atomic: bool = True
+) -> Path:
     """Write one synthesized movement as an MCAP file (topics in ``schemas/synthesized.json``), its
-    stamps (= log times) from ``start_ns`` (ns since the epoch).
+    stamps (= log times) from ``start_ns`` (ns since the epoch); ``atomic=False`` inside a temporary
+    folder that is swapped in whole (:class:`~pipeline.io.mcap_writer.Ros2McapWriter`).
 
     For a joint-space library the hand topics are forward kinematics of the synthesized joints, which
     are written too: ``/synthesized/joint_states`` and the same points as one
@@ -75,7 +78,7 @@ def write_mcap(movement: SynthesizedMovement, path: Path, library_name: str, sta
         "contributors": json.dumps([{"example_id": i, "weight": w} for i, w in movement.contributors]),
     }
     flight = None
-    with mw.Ros2McapWriter(path) as w:
+    with mw.Ros2McapWriter(path, atomic) as w:
         ch_goal = w.channel("/goal", "geometry_msgs/msg/PointStamped")
         w.write(ch_goal, mw.point_stamped(int(ns[0]), FRAME_ID, goal3), int(ns[0]))
         ch_hand = w.channel("/synthesized/hand", "geometry_msgs/msg/PoseStamped")
@@ -417,7 +420,7 @@ def run_many(
                 if tmp is None or not batch.ok[k]:
                     continue
                 name = f"throw_{lo + k:05d}.mcap"
-                write_mcap(batch.movement(k), tmp / name, str(library_path), start_ns)
+                write_mcap(batch.movement(k), tmp / name, str(library_path), start_ns, atomic=False)
                 files[k] = name
                 written += 1
             table, bad = index_table(batch, sub, files, library_path)

@@ -89,11 +89,23 @@ def evaluate(
     degree: int = DEGREE,
 ) -> NDArray[np.float64]:
     """Evaluate a spline (coefficients ``(N, D)``) or its ``nu``-th derivative at ``s``: shape ``(len(s), D)``."""
+    return evaluate_orders(coefficients, knots, s, (nu,), degree)[0]
+
+
+def evaluate_orders(
+    coefficients: NDArray[np.float64],
+    knots: NDArray[np.float64],
+    s: ArrayLike,
+    orders: tuple[int, ...],
+    degree: int = DEGREE,
+) -> list[NDArray[np.float64]]:
+    """:func:`evaluate` for each derivative order in ``orders``, from one spline object."""
     c = np.asarray(coefficients, dtype=np.float64)
     if c.shape[0] != n_basis(knots, degree):
         raise SplineError(f"expected {n_basis(knots, degree)} coefficients for these knots, got {c.shape[0]}")
     x = np.asarray(s, dtype=np.float64)
-    return np.asarray(BSpline(knots, c, degree, extrapolate=False)(x, nu))
+    spline = BSpline(knots, c, degree, extrapolate=False)
+    return [np.asarray(spline(x, nu)) for nu in orders]
 
 
 def retime(knots: NDArray[np.float64], duration: float) -> NDArray[np.float64]:

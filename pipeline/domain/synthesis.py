@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core import ballistics
-from pipeline.core.bspline import evaluate, retime
+from pipeline.core.bspline import evaluate, evaluate_orders, retime
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.limits import peak_rates
 from pipeline.core.regression import METHODS, SynthesisError
@@ -83,9 +83,8 @@ class SynthesizedMovement:
         """Position ``(n, D)`` and velocity ``(n, D)`` (per second) in ``world`` at times ``t`` in [0, T] s."""
         tt = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
         k = retime(self.knots, self.duration)
-        wp, wv = self.library.frame.to_world(
-            evaluate(self.coefficients, k, tt), evaluate(self.coefficients, k, tt, nu=1), self.yaw
-        )
+        p, v = evaluate_orders(self.coefficients, k, tt, (0, 1))
+        wp, wv = self.library.frame.to_world(p, v, self.yaw)
         assert wv is not None
         return wp, wv
 

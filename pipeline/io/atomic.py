@@ -160,6 +160,18 @@ def atomic_file(path: Path) -> Iterator[Path]:
 
 
 @contextmanager
+def new_file(path: Path) -> Iterator[Path]:
+    """Yield ``path`` itself, removed again if the block fails: for files inside a folder that
+    :func:`atomic_dir` swaps in whole, where a temporary name per file would be a second safety net."""
+    path = Path(path)
+    try:
+        yield path
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+
+
+@contextmanager
 def atomic_dir(path: Path, kind: str | None = None) -> Iterator[Path]:
     """Yield a temporary folder beside ``path``; on success it replaces ``path``, marked as a ``kind`` output."""
     out = Path(path)

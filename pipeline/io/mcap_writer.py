@@ -23,7 +23,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from pipeline.errors import PipelineError
 from pipeline.io import cdr
-from pipeline.io.atomic import atomic_file
+from pipeline.io.atomic import atomic_file, new_file
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 _T = TYPESTORE.types
@@ -178,9 +178,11 @@ class Ros2McapWriter:
     ...     w.write(ch, msg, t_ns)
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, atomic: bool = True) -> None:
+        """``atomic=False``: ``path`` lies in a temporary folder that is swapped in whole, so the file is
+        written at its own name (and removed if writing fails)."""
         self.path = Path(path)
-        self._atomic = atomic_file(self.path)
+        self._atomic = atomic_file(self.path) if atomic else new_file(self.path)
         self._tmp = self._atomic.__enter__()
         self._file = open(self._tmp, "wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)

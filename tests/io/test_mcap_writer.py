@@ -44,6 +44,19 @@ def test_a_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path):
     assert path.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["x.mcap"]
 
 
+def test_inside_a_temporary_folder_a_file_is_written_at_its_name_and_removed_on_failure(tmp_path):
+    """``atomic=False`` (files of a folder swapped in whole): no temporary name, nothing left on failure."""
+    with pytest.raises(RuntimeError), mw.Ros2McapWriter(tmp_path / "y.mcap", atomic=False) as w:
+        w.write(w.channel("/p", "geometry_msgs/msg/PointStamped"), mw.point_stamped(0, "w", np.zeros(3)), 0)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["y.mcap"]
+        raise RuntimeError("boom")
+    assert not any(tmp_path.iterdir())
+    with mw.Ros2McapWriter(tmp_path / "z.mcap", atomic=False) as w:
+        w.write(w.channel("/p", "geometry_msgs/msg/PointStamped"), mw.point_stamped(0, "w", np.zeros(3)), 0)
+    with open(tmp_path / "z.mcap", "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages()) == 1
+
+
 def test_atomic_helpers(tmp_path):
     write_text_atomic(tmp_path / "a.txt", "one")
     assert (tmp_path / "a.txt").read_text() == "one"
