@@ -640,6 +640,7 @@ def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 
     demos = simulate_grid(grid)
     arm = make_robot(demos, RetargetOptions()).arm()
     n = sum(len(p) for p in demos.positions)
+    ik_path(arm, demos.positions[0][:2])  # compiles the kernel on a new install (or loads it): not timed
     t0 = time.perf_counter()
     worst = 0.0
     for p in demos.positions:
