@@ -116,37 +116,45 @@ def ude2007(
             )
             for _ in range(workers):
                 pool.submit(int)  # the workers start (imports, compiled kernels) while this process simulates
-        # simulate once and retarget once per grid; the conditions then run in parallel, one core each
+        # simulate once and retarget once per grid; the conditions run in parallel, one core each: the
+        # Cartesian ones while this process retargets, then the joint-space ones (each set largest first,
+        # so that no worker is left with a large one at the end)
         demos_by_grid = {g: simulate_grid(g, scenario) for g in grids}
-        joint_by_grid = {g: retarget(demos_by_grid[g])[0] for g in grids} if joint_space else {}
         heat_grid = 0.5 if 0.5 in grids else grids[0]
         fig2 = demos_by_grid.get(0.5) or simulate_grid(0.5, scenario)
-        jobs = [
-            (c, joint_by_grid[c.grid_m] if c.joint else demos_by_grid[c.grid_m], scenario, test, heat_grid)
-            for c in conditions
-        ]
-        # the largest libraries first, so that no worker is left with one at the end
-        heavy_first = sorted(range(len(jobs)), key=lambda k: (-len(jobs[k][1]), k))
         t_pool_start = time.perf_counter()
+        order: list[int] = []
+        jobs: dict[int, tuple[Condition, Demonstrations, ThrowScenario, NDArray[np.float64], float]] = {}
+        running: list[Any] = []
+
+        def run(joint: bool, by_grid: dict[float, Demonstrations]) -> None:
+            ks = [k for k, c in enumerate(conditions) if c.joint == joint]
+            for k in sorted(ks, key=lambda k: (-len(by_grid[conditions[k].grid_m]), k)):
+                jobs[k] = (conditions[k], by_grid[conditions[k].grid_m], scenario, test, heat_grid)
+                order.append(k)
+                running.append(pool.submit(_condition, jobs[k]) if pool is not None else None)
+
+        run(False, demos_by_grid)
+        if joint_space:
+            run(True, {g: retarget(demos_by_grid[g])[0] for g in grids})
+        t_pre = time.perf_counter() - t_start  # simulation and retargeting, in this process
         if pool is not None:
-            running = pool.map(_condition, [jobs[k] for k in heavy_first])
-            robot_job = pool.submit(robot_protocol, scenario) if joint_space else None  # after the heavy ones
+            robot_job = pool.submit(robot_protocol, scenario) if joint_space else None  # after the conditions
             knots_job = pool.submit(_fig2_knots, fig2)
-            results = list(progress(running, "ude2007", len(jobs)))
+            results = [f.result() for f in progress(running, "ude2007", len(running))]
             robot = robot_job.result() if robot_job is not None else []
             fig2_knots = knots_job.result()
         else:
-            results = [_condition(jobs[k]) for k in progress(heavy_first, "ude2007", len(jobs))]
+            results = [_condition(jobs[k]) for k in progress(order, "ude2007", len(order))]
             robot = robot_protocol(scenario) if joint_space else []
             fig2_knots = _fig2_knots(fig2)
     t_pool_end = time.perf_counter()
-    done = [results[0]] * len(jobs)  # back in the order of the conditions
-    for k, result in zip(heavy_first, results, strict=True):
+    done = [results[0]] * len(conditions)  # back in the order of the conditions
+    for k, result in zip(order, results, strict=True):
         done[k] = result
     rows = [r for cond_rows, _, _ in done for r in cond_rows]
     heat = {k: v for _, h, _ in done for k, v in h.items()}
     t_conditions = sum(dt for _, _, dt in done)
-    t_pre = t_pool_start - t_start
 
     def fill(tmp: Path) -> None:
         (tmp / "tables.json").write_text(json.dumps(rows, indent=2))
@@ -182,7 +190,7 @@ def ude2007(
                        "target_s": 60.0},
         }])  # fmt: skip
     if profile_txt is not None:
-        heaviest = jobs[heavy_first[0]]
+        heaviest = jobs[order[0]]  # the first of the largest libraries
         c = heaviest[0]
         profiled(f"pipeline benchmark ude2007: its heaviest condition ({c.space}, grid {c.grid_m:g} m, {c.fit}, "
                  f"{c.frame}), the work of one worker, run again in one process", profile_txt,
