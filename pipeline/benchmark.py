@@ -570,21 +570,29 @@ def batch_output(
         written = len(list((tmp / "files0").glob("*.mcap")))
         t_large = timed([*many, str(tmp / "large.csv"), "--out", str(tmp / "large"), "--quiet"])
         written_large = len(list((tmp / "large").glob("*.mcap")))
-        t_table = timed(
-            ["synthesize", str(lib), "--goals", str(tmp / "table.csv"), "--table", str(tmp / "t.parquet"), "--quiet"]
-        )
+        t_table = timed([*many, str(tmp / "table.csv"), "--table", str(tmp / "t.parquet"), "--quiet"])
+
+    def files_entry(name: str, goals: int, files: int, wall: float) -> dict[str, Any]:
+        return {
+            "name": name,
+            "value": files / wall,
+            "unit": "files/s",
+            "baseline": "one `pipeline synthesize --goal` process per goal (same library, same run)",
+            "baseline_value": 1.0 / single,
+            "ratio": (files / wall) * single,
+            "detail": {
+                "goals": goals,
+                "files_written": files,
+                "wall_s": wall,
+                "process_start_s": start,
+                "files_per_s_after_start": files / max(wall - start, 1e-9),
+                "target_files_per_s": 50,
+            },
+        }
+
     entries = [
-        {"name": "synthesize_goals_mcap_files_per_s", "value": written / t_files, "unit": "files/s",
-         "baseline": "one `pipeline synthesize --goal` process per goal (same library, same run)",
-         "baseline_value": 1.0 / single, "ratio": (written / t_files) * single,
-         "detail": {"goals": n_files, "files_written": written, "wall_s": t_files, "process_start_s": start,
-                    "files_per_s_after_start": written / max(t_files - start, 1e-9), "target_files_per_s": 50}},
-        {"name": "synthesize_goals_mcap_files_per_s_large", "value": written_large / t_large, "unit": "files/s",
-         "baseline": "one `pipeline synthesize --goal` process per goal (same library, same run)",
-         "baseline_value": 1.0 / single, "ratio": (written_large / t_large) * single,
-         "detail": {"goals": n_large, "files_written": written_large, "wall_s": t_large, "process_start_s": start,
-                    "files_per_s_after_start": written_large / max(t_large - start, 1e-9),
-                    "target_files_per_s": 50}},
+        files_entry("synthesize_goals_mcap_files_per_s", n_files, written, t_files),
+        files_entry("synthesize_goals_mcap_files_per_s_large", n_large, written_large, t_large),
         {"name": "synthesize_table_goals_s", "value": t_table, "unit": "s",
          "baseline": f"the same {n_table} goals at the rate of `--goals` into MCAP files (measured above, scaled)",
          "baseline_value": n_table * t_files / max(written, 1), "ratio": n_table * t_files / max(written, 1) / t_table,

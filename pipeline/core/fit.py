@@ -177,6 +177,15 @@ def rows_at(s: NDArray[np.float64], knots: NDArray[np.float64], degree: int = DE
     return first, val, der
 
 
+def _targets(samples: SampleSet, velocity_weight: float) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """Positions and velocities ``(n, D)`` for the kernels, and the velocity weight that applies (0 without
+    velocities, whose place the positions then fill)."""
+    pos = np.ascontiguousarray(samples.position, dtype=np.float64)
+    if samples.velocity is None:
+        return pos, pos, 0.0
+    return pos, np.ascontiguousarray(samples.velocity, dtype=np.float64), float(velocity_weight)
+
+
 def normal_bands(
     samples: SampleSet,
     knots: NDArray[np.float64],
@@ -190,9 +199,7 @@ def normal_bands(
     if velocity_weight > 0 and samples.velocity is None:
         raise SplineError("a velocity weight was given but the samples carry no velocities")
     first, val, der = basis_rows(samples, knots, degree) if rows is None else rows
-    pos = np.ascontiguousarray(samples.position, dtype=np.float64)
-    w = float(velocity_weight) if samples.velocity is not None else 0.0
-    vel = pos if samples.velocity is None else np.ascontiguousarray(samples.velocity, dtype=np.float64)
+    pos, vel, w = _targets(samples, velocity_weight)
     order = None if np.all(np.diff(samples.example) >= 0) else np.argsort(samples.example, kind="stable")
     if order is not None:  # the kernel takes each example's samples as one run
         first, val, der, pos, vel = first[order], val[order], der[order], pos[order], vel[order]
@@ -247,9 +254,18 @@ def evaluate_samples(
     if nu not in (0, 1):
         raise SplineError(f"samples are evaluated with their value or first derivative, not derivative {nu}")
     first, val, der = basis_rows(samples, knots, degree)
-    cols = first[:, None] + np.arange(degree + 1)
-    rows = coefficients[samples.example[:, None], cols]  # (n, degree + 1, D)
-    return np.asarray(np.einsum("na,nad->nd", val if nu == 0 else der, rows))
+    return evaluate_rows(first, val if nu == 0 else der, coefficients, samples.example)
+
+
+def evaluate_rows(
+    first: NDArray[np.int64], basis: NDArray[np.float64], coefficients: NDArray[np.float64], owner: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """``(n, D)``: row ``k`` of the spline ``coefficients[owner[k]]`` (``(m, N, D)``) from its non-zero basis
+    values (or derivatives) ``basis (n, degree + 1)`` starting at basis function ``first[k]``
+    (:func:`rows_at`)."""
+    cols = first[:, None] + np.arange(basis.shape[1])
+    near = coefficients[np.asarray(owner)[:, None], cols]  # (n, degree + 1, D)
+    return np.asarray(np.einsum("na,nad->nd", basis, near), dtype=np.float64)
 
 
 def sample_errors(
@@ -262,9 +278,7 @@ def sample_errors(
 ) -> NDArray[np.float64]:
     """Squared error of every sample, ``||dp||^2 + w ||d(dp/ds)||^2`` (eq. 2, squared), shape ``(n,)``."""
     first, val, der = basis_rows(samples, knots, degree) if rows is None else rows
-    pos = np.ascontiguousarray(samples.position, dtype=np.float64)
-    w = float(velocity_weight) if samples.velocity is not None else 0.0
-    vel = pos if samples.velocity is None else np.ascontiguousarray(samples.velocity, dtype=np.float64)
+    pos, vel, w = _targets(samples, velocity_weight)
     example = np.ascontiguousarray(samples.example, dtype=np.int64)
     return np.asarray(
         _errors(first, val, der, example, np.ascontiguousarray(coefficients, dtype=np.float64), pos, vel, w)

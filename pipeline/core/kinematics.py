@@ -420,9 +420,10 @@ def _chain_hand(  # pragma: no cover - compiled
     """Forward kinematics of one configuration: the hand (root frame) into ``hand`` and its linear
     Jacobian into ``jac (3, nv)``; ``rots``, ``origins``, ``z`` are work arrays ``(nj, 3, 3)``, ``(nj, 3)``."""
     nj = parents.size
+    rf = np.empty((3, 3))  # each joint's frame, and its rotation by q
+    rq = np.empty((3, 3))
     for i in range(nj):
         par = parents[i]
-        rf = np.empty((3, 3))
         for r in range(3):
             for c in range(3):
                 acc = 0.0
@@ -440,7 +441,6 @@ def _chain_hand(  # pragma: no cover - compiled
         c, s_ = np.cos(q[i]), np.sin(q[i])
         t = 1.0 - c
         # Rodrigues: rotation by q about the unit axis
-        rq = np.empty((3, 3))
         rq[0, 0], rq[0, 1], rq[0, 2] = c + t * ax * ax, t * ax * ay - s_ * az, t * ax * az + s_ * ay
         rq[1, 0], rq[1, 1], rq[1, 2] = t * ax * ay + s_ * az, c + t * ay * ay, t * ay * az - s_ * ax
         rq[2, 0], rq[2, 1], rq[2, 2] = t * ax * az - s_ * ay, t * ay * az + s_ * ax, c + t * az * az

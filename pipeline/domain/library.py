@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from pipeline.core import ballistics
 from pipeline.core.bspline import DEGREE, evaluate, retime
-from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, rows_at, solve_examples
+from pipeline.core.fit import SampleSet, evaluate_rows, evaluate_samples, normal_equations, rows_at, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import KnotResult, extract_common_knots
@@ -534,9 +534,9 @@ def hand_release_states(
     coefficients ``coeffs (g, N, D)`` (library frame), durations and release times ``(g,)`` s."""
     s = np.clip(release / durations, 0.0, 1.0)
     first, b0, b1 = rows_at(s, manifest.knots)  # the degree + 1 non-zero basis values and derivatives
-    near = np.take_along_axis(coeffs, (first[:, None] + np.arange(b0.shape[1]))[:, :, None], axis=1)
-    p = np.einsum("ga,gad->gd", b0, near)
-    v = np.einsum("ga,gad->gd", b1, near) / durations[:, None]
+    goal = np.arange(len(s))
+    p = evaluate_rows(first, b0, coeffs, goal)
+    v = evaluate_rows(first, b1, coeffs, goal) / durations[:, None]
     wp, wv = manifest.frame.to_world(p, v, manifest.frame.yaw(goals))
     assert wv is not None
     return manifest.space.hand(wp, wv)

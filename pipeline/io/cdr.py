@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import overload
 
 import numpy as np
@@ -54,30 +54,41 @@ class Encoded(Sequence[bytes]):
         return (row.tobytes() for row in self.rows)
 
 
-@dataclass
-class _Layout:
-    """Byte layout of one message: constant bytes, and where each numeric field goes."""
+class _Payload:
+    """A CDR payload written field by field: each primitive aligned to its size from the payload's start."""
 
-    const: bytearray = field(default_factory=bytearray)
-    fields: dict[str, tuple[int, str, int]] = field(default_factory=dict)  # name -> (offset, dtype, count)
+    def __init__(self) -> None:
+        self.buf = bytearray()
 
-    def _align(self, size: int) -> None:
-        self.const += b"\x00" * ((-len(self.const)) % size)
+    def align(self, size: int) -> None:
+        self.buf += b"\x00" * ((-len(self.buf)) % size)
 
-    def number(self, name: str, dtype: str, count: int = 1) -> None:
-        size = np.dtype(dtype).itemsize
-        self._align(size)
-        self.fields[name] = (len(self.const), dtype, count)
-        self.const += b"\x00" * (size * count)
+    def pack(self, fmt: str, *values: float | int | bool, align: int = 4) -> None:
+        self.align(align)
+        self.buf += struct.pack("<" + fmt, *values)
 
-    def u32(self, value: int) -> None:
-        self._align(4)
-        self.const += np.uint32(value).tobytes()
+    def f64(self, values: NDArray[np.float64]) -> None:
+        self.align(8)
+        self.buf += np.ascontiguousarray(values, dtype="<f8").tobytes()
 
     def string(self, text: str) -> None:
         data = text.encode("utf-8") + b"\x00"
-        self.u32(len(data))
-        self.const += data
+        self.pack("I", len(data))
+        self.buf += data
+
+
+class _Layout(_Payload):
+    """Byte layout of one message: its constant bytes, and where each numeric field goes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.fields: dict[str, tuple[int, str, int]] = {}  # name -> (offset, dtype, count)
+
+    def number(self, name: str, dtype: str, count: int = 1) -> None:
+        size = np.dtype(dtype).itemsize
+        self.align(size)
+        self.fields[name] = (len(self.buf), dtype, count)
+        self.buf += b"\x00" * (size * count)
 
     def header(self, frame_id: str) -> None:
         self.number("sec", "<i4")
@@ -85,9 +96,9 @@ class _Layout:
         self.string(frame_id)
 
     def encode(self, n: int, values: dict[str, NDArray[np.generic]]) -> Encoded:
-        buf = np.empty((n, len(_ENCAPSULATION) + len(self.const)), dtype=np.uint8)
+        buf = np.empty((n, len(_ENCAPSULATION) + len(self.buf)), dtype=np.uint8)
         buf[:, : len(_ENCAPSULATION)] = np.frombuffer(_ENCAPSULATION, dtype=np.uint8)
-        buf[:, len(_ENCAPSULATION) :] = np.frombuffer(bytes(self.const), dtype=np.uint8)
+        buf[:, len(_ENCAPSULATION) :] = np.frombuffer(bytes(self.buf), dtype=np.uint8)
         for name, (off, dtype, count) in self.fields.items():
             start = len(_ENCAPSULATION) + off
             size = np.dtype(dtype).itemsize * count
@@ -132,7 +143,7 @@ def tf_message(stamps_ns: NDArray[np.int64], parent: str, child: str, translatio
     """``tf2_msgs/TFMessage`` with one transform ``parent -> child`` per sample: ``translations (n, 3)``,
     identity rotation."""
     lay = _Layout()
-    lay.u32(1)
+    lay.pack("I", 1)
     lay.header(parent)
     lay.string(child)
     lay.number("transform", "<f8", 7)
@@ -156,26 +167,6 @@ class Marker:
     points: NDArray[np.float64]
     scale: tuple[float, float, float]
     color: tuple[float, float, float, float]
-
-
-class _Payload:
-    """A CDR payload written field by field: each primitive aligned to its size from the payload's start."""
-
-    def __init__(self) -> None:
-        self.buf = bytearray()
-
-    def pack(self, fmt: str, *values: float | int | bool, align: int = 4) -> None:
-        self.buf += b"\x00" * ((-len(self.buf)) % align)
-        self.buf += struct.pack("<" + fmt, *values)
-
-    def f64(self, values: NDArray[np.float64]) -> None:
-        self.buf += b"\x00" * ((-len(self.buf)) % 8)
-        self.buf += np.ascontiguousarray(values, dtype="<f8").tobytes()
-
-    def string(self, text: str) -> None:
-        data = text.encode("utf-8") + b"\x00"
-        self.pack("I", len(data))
-        self.buf += data
 
 
 def marker_array(t_ns: int, frame_id: str, markers: Sequence[Marker]) -> bytes:

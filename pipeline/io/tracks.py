@@ -316,18 +316,18 @@ class _Pass:
         stamps, frame names, positions ``(k, 3)`` and quaternions ``(k, 4)`` (None: the type has none)."""
         rows = self.raw.get(role, [])
         blocks = self.raw_bulk.get(role, [])
-        idx = np.concatenate([np.asarray([r[0] for r in rows], dtype=np.int64), *(b[0] for b in blocks)])
-        stamps = np.concatenate([np.asarray([r[1] for r in rows], dtype=np.int64), *(b[1] for b in blocks)])
+
+        def column(r: int, b: int, dtype: Any, width: int = 0) -> Any:
+            """Field ``r`` of the one-by-one samples, then field ``b`` of the bulk blocks."""
+            one = np.asarray([row[r] for row in rows], dtype=dtype)
+            return np.concatenate([one.reshape(-1, width) if width else one, *(blk[b] for blk in blocks)])
+
+        idx, stamps, pxyz = column(0, 0, np.int64), column(1, 1, np.int64), column(4, 3, np.float64, 3)
         frames = np.concatenate([np.asarray([r[3] for r in rows], dtype=object),
                                  *(np.full(len(b[0]), b[2], dtype=object) for b in blocks)])  # fmt: skip
-        pxyz = np.concatenate(
-            [np.asarray([r[4] for r in rows], dtype=np.float64).reshape(-1, 3), *(b[3] for b in blocks)]
-        )
         has_q = (bool(rows) and rows[0][5] is not None) or (bool(blocks) and blocks[0][4] is not None)
-        raw_q = None
-        if has_q:  # one topic per role, so one message type: all samples have a quaternion, or none has
-            raw_q = np.concatenate([np.asarray([r[5] for r in rows], dtype=np.float64).reshape(-1, 4),
-                                    *(b[4] for b in blocks)])  # fmt: skip
+        # one topic per role, so one message type: all samples have a quaternion, or none has
+        raw_q = column(5, 4, np.float64, 4) if has_q else None
         order = np.argsort(idx, kind="stable")
         return idx[order], stamps[order], frames[order], pxyz[order], None if raw_q is None else raw_q[order]
 
