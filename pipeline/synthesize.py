@@ -325,19 +325,29 @@ def index_table(
 
 
 def index_csv(table: pa.Table, goal_names: tuple[str, ...]) -> str:
-    """``index.parquet`` as CSV, with every vector column split into one column per component."""
-    df = table.to_pandas()
+    """``index.parquet`` as CSV, with every vector column split into one column per component (nulls empty)."""
+    import csv
+    import io
+
     split = {"goal": [f"goal_{n}" for n in goal_names], "release_position": ["release_x_m", "release_y_m",
              "release_z_m"], "release_velocity": ["release_vx_m_s", "release_vy_m_s", "release_vz_m_s"],
              "predicted_landing": ["landing_x_m", "landing_y_m"]}  # fmt: skip
-    out = df[["file", "line"]].copy()
-    for col in df.columns[2:]:
-        if col in split:
-            for k, name in enumerate(split[col]):
-                out[name] = [None if v is None else v[k] for v in df[col]]
+    header: list[str] = []
+    columns: list[list[Any]] = []
+    for name in table.column_names:
+        values = table.column(name).to_pylist()
+        if name in split:
+            for k, part in enumerate(split[name]):
+                header.append(part)
+                columns.append([None if v is None else v[k] for v in values])
         else:
-            out[col] = df[col]
-    return str(out.to_csv(index=False))
+            header.append(name)
+            columns.append(values)
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(zip(*columns, strict=True))
+    return text.getvalue()
 
 
 def parse_start_time(text: str) -> int:

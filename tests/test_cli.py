@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -79,6 +80,16 @@ def test_synthesize_goals_file_refuses_goal_by_goal(tmp_path, library_dir):
     assert sorted(p.name for p in out.glob("*.mcap")) == index.file.dropna().tolist()
     csv = pd.read_csv(out / "index.csv")
     assert list(csv.columns[:4]) == ["file", "line", "goal_basket_x", "goal_basket_y"]
+    assert len(csv.columns) == 17 and csv.line.tolist() == index.line.tolist()
+    assert csv.status.tolist() == index.status.tolist() and csv.reason.fillna("").tolist() == index.reason.tolist()
+    for name, col, k in (
+        ("goal_basket_y", "goal", 1),
+        ("release_vz_m_s", "release_velocity", 2),
+        ("landing_x_m", "predicted_landing", 0),
+    ):
+        expected = [np.nan if v is None else v[k] for v in index[col]]
+        assert np.array_equal(csv[name].to_numpy(), np.array(expected, dtype=float), equal_nan=True)  # the exact repr
+    assert np.array_equal(csv.duration_s.to_numpy(), index.duration_s.to_numpy(), equal_nan=True)
     assert pd.read_parquet(table).status.tolist() == index.status.tolist()
     res = _run("synthesize", library_dir, "--goals", goals, "--table", tmp_path / "only.parquet")
     assert res.exit_code == 1 and (tmp_path / "only.parquet").is_file() and not (tmp_path / "only").exists()

@@ -5,19 +5,25 @@ basis on a clamped knot vector: ``degree + 1`` copies of 0, the interior knots, 
 copies of 1. Coefficients ``b`` have shape ``(N, D)`` for ``N`` basis functions and a
 ``D``-dimensional trajectory (3 for a Cartesian hand path, 7 for a 7-DoF arm).
 
-The basis is evaluated with :func:`scipy.interpolate.BSpline.design_matrix`; derivative bases use
-the standard identity that the derivative of a degree-p spline is a degree-(p-1) spline on the
-knot vector with its first and last knot removed.
+Splines are evaluated from the non-zero basis values of each site (de Boor's triangle, compiled);
+sparse collocation matrices come from :func:`scipy.interpolate.BSpline.design_matrix`, imported when
+first needed (synthesis does not, and saves the import at start). Higher derivatives use the standard
+identity that the derivative of a degree-p spline is a degree-(p-1) spline on the knot vector with
+its first and last knot removed.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+import numba
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import BSpline
 
 from pipeline.errors import PipelineError
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 DEGREE = 5
 """Polynomial degree of the movement splines (the paper's "fifth order")."""
@@ -55,6 +61,9 @@ def design_matrix(s: ArrayLike, knots: NDArray[np.float64], degree: int = DEGREE
 
     Every row has exactly ``degree + 1`` stored entries in consecutive columns (for ``nu = 0``).
     """
+    import scipy.sparse as sp
+    from scipy.interpolate import BSpline
+
     x = np.asarray(s, dtype=np.float64)
     _check_params(x, knots)
     if nu == 0:
@@ -73,12 +82,32 @@ def design_matrix(s: ArrayLike, knots: NDArray[np.float64], degree: int = DEGREE
     return sp.csr_array(lower @ diff)
 
 
-def basis_rows(
-    s: NDArray[np.float64], knots: NDArray[np.float64], degree: int = DEGREE
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Dense per-row view of the basis: values ``(n, degree+1)`` and their column indices ``(n, degree+1)``."""
-    a = design_matrix(s, knots, degree)
-    return a.data.reshape(-1, degree + 1), a.indices.reshape(-1, degree + 1).astype(np.int64)
+BasisRows = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
+"""Per site: first non-zero basis function ``(n,)``, basis values and first derivatives ``(n, degree + 1)``."""
+
+
+def rows_at(s: ArrayLike, knots: NDArray[np.float64], degree: int = DEGREE, extrapolate: bool = False) -> BasisRows:
+    """The ``degree + 1`` non-zero basis values and first derivatives at each site ``s (n,)``.
+
+    With ``extrapolate`` sites outside the knots' range take the polynomial piece of the nearest end
+    span (as :class:`scipy.interpolate.BSpline` with ``extrapolate=True``); otherwise they are an error.
+    """
+    x = np.ascontiguousarray(s, dtype=np.float64)
+    if x.ndim != 1:
+        raise SplineError(f"parameters must be a 1-D array, got shape {x.shape}")
+    if not extrapolate and x.size and not (np.min(x) >= knots[0] and np.max(x) <= knots[-1]):
+        raise SplineError(f"parameters must lie in [{knots[0]}, {knots[-1]}]")
+    if n_basis(knots, degree) < 1:
+        raise SplineError(f"{len(knots)} knots define no basis function of degree {degree}")
+    t = np.ascontiguousarray(knots, dtype=np.float64)
+    first = np.empty(x.size, np.int64)
+    val = np.empty((x.size, degree + 1))
+    der = np.empty((x.size, degree + 1))
+    if x.size <= _SERIAL:
+        _rows_block(x, t, degree, 0, x.size, first, val, der)
+    else:
+        _rows_parallel(x, t, degree, first, val, der)
+    return first, val, der
 
 
 def evaluate(
@@ -104,8 +133,35 @@ def evaluate_orders(
     if c.shape[0] != n_basis(knots, degree):
         raise SplineError(f"expected {n_basis(knots, degree)} coefficients for these knots, got {c.shape[0]}")
     x = np.asarray(s, dtype=np.float64)
-    spline = BSpline(knots, c, degree, extrapolate=False)
-    return [np.asarray(spline(x, nu)) for nu in orders]
+    flat = x.ravel()
+    inside = (flat >= knots[0]) & (flat <= knots[-1])  # outside (and NaN): NaN, as BSpline(extrapolate=False)
+    sites = np.where(inside, flat, knots[0])
+    levels: dict[int, tuple[BasisRows, NDArray[np.float64], int]] = {}
+    out = []
+    for nu in orders:
+        if nu < 0:
+            raise SplineError(f"derivative order must be 0 or more, got {nu}")
+        level = max(nu - 1, 0)  # order nu is the value (nu = 0) or first derivative of the (nu-1)-th derivative
+        if level not in levels:
+            cc, kk, pp = c, np.asarray(knots, dtype=np.float64), degree
+            for _ in range(min(level, degree)):
+                cc, kk, pp = _derivative(cc, kk, pp)
+            levels[level] = (rows_at(sites, kk, pp), cc, pp)
+        (first, val, der), cc, _ = levels[level]
+        v = _combine(first, val if nu == 0 else der, np.ascontiguousarray(cc.reshape(len(cc), -1)))
+        v[~inside] = np.nan
+        out.append(v.reshape(x.shape + c.shape[1:]))
+    return out
+
+
+def _derivative(
+    c: NDArray[np.float64], knots: NDArray[np.float64], degree: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """Coefficients, knots and degree of the derivative of a spline (degree - 1 on the inner knots)."""
+    n = c.shape[0]
+    span = knots[degree + 1 : degree + n] - knots[1:n]
+    scale = np.where(span > 0, degree / np.where(span > 0, span, 1.0), 0.0)
+    return scale.reshape(-1, *([1] * (c.ndim - 1))) * (c[1:] - c[:-1]), knots[1:-1], degree - 1
 
 
 def retime(knots: NDArray[np.float64], duration: float) -> NDArray[np.float64]:
@@ -128,7 +184,8 @@ def schoenberg_whitney(s: ArrayLike, knots: NDArray[np.float64], degree: int = D
     n = n_basis(knots, degree)
     if x.size < n:
         return False
-    values, cols = basis_rows(x, knots, degree)
+    first, values, _ = rows_at(x, knots, degree)
+    cols = first[:, None] + np.arange(degree + 1)
     used = -1
     for k in range(n):
         hits = np.nonzero(((cols == k) & (values > 0)).any(axis=1))[0]
@@ -137,3 +194,86 @@ def schoenberg_whitney(s: ArrayLike, knots: NDArray[np.float64], degree: int = D
             return False
         used = int(hits[0])
     return True
+
+
+# de Boor's triangle per site, compiled (numba, cached on disk): scipy's collocation matrices cost a
+# sparse matrix per call, and importing scipy.interpolate half a second at the start of every process.
+
+
+_SERIAL = 4096
+"""Sites evaluated in the calling thread: below this, starting the parallel loop costs more than it saves
+(70 µs against 60 µs of work for 400 sites)."""
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rows_block(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    knots: NDArray[np.float64],
+    p: int,
+    lo: int,
+    hi: int,
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+) -> None:
+    """Sites ``lo .. hi - 1``: the first of their ``p + 1`` non-zero basis functions, their values and their
+    first derivatives (de Boor's triangle, The NURBS Book A2.3), into ``first (n,)``, ``val`` and ``der``
+    ``(n, p + 1)``. A site outside the knots takes the polynomial of the nearest end span."""
+    nb = knots.size - p - 1
+    ndu = np.empty((p + 1, p + 1))
+    left = np.empty(p + 1)
+    right = np.empty(p + 1)
+    for k in range(lo, hi):
+        u = s[k]
+        span = np.searchsorted(knots, u, side="right") - 1
+        span = min(max(span, p), nb - 1)
+        ndu[0, 0] = 1.0
+        for j in range(1, p + 1):
+            left[j] = u - knots[span + 1 - j]
+            right[j] = knots[span + j] - u
+            saved = 0.0
+            for r in range(j):
+                ndu[j, r] = right[r + 1] + left[j - r]
+                temp = ndu[r, j - 1] / ndu[j, r]
+                ndu[r, j] = saved + right[r + 1] * temp
+                saved = left[j - r] * temp
+            ndu[j, j] = saved
+        for r in range(p + 1):
+            val[k, r] = ndu[r, p]
+            d = 0.0
+            if r >= 1:
+                d += ndu[r - 1, p - 1] / ndu[p, r - 1]
+            if r <= p - 1:
+                d -= ndu[r, p - 1] / ndu[p, r]
+            der[k, r] = p * d
+        first[k] = span - p
+
+
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def _rows_parallel(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    knots: NDArray[np.float64],
+    p: int,
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+) -> None:
+    block = 1024
+    for blk in numba.prange((s.size + block - 1) // block):
+        _rows_block(s, knots, p, blk * block, min(s.size, (blk + 1) * block), first, val, der)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _combine(  # pragma: no cover - compiled
+    first: NDArray[np.int64], basis: NDArray[np.float64], c: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``(n, D)``: ``sum_a basis[k, a] c[first[k] + a]`` for coefficients ``c (N, D)``."""
+    n, w = basis.shape
+    out = np.zeros((n, c.shape[1]))
+    for k in range(n):
+        f = first[k]
+        for a in range(w):
+            b = basis[k, a]
+            for j in range(c.shape[1]):
+                out[k, j] += b * c[f + a, j]
+    return out

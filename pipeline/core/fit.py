@@ -19,7 +19,7 @@ from numba import uint64 as u8
 from numpy.typing import NDArray
 
 from pipeline.core.banded import cholesky_solve_banded
-from pipeline.core.bspline import DEGREE, SplineError, n_basis
+from pipeline.core.bspline import DEGREE, BasisRows, SplineError, n_basis, rows_at
 
 
 @dataclass(frozen=True)
@@ -80,49 +80,6 @@ class SampleSet:
 
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)
-def _basis_rows(  # pragma: no cover - compiled
-    s: NDArray[np.float64], knots: NDArray[np.float64], p: int
-) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
-    """For every site: the first of its ``p + 1`` non-zero basis functions, their values and their first
-    derivatives (de Boor's triangle, The NURBS Book A2.3), ``(n,)``, ``(n, p + 1)``, ``(n, p + 1)``."""
-    n = s.size
-    nb = knots.size - p - 1
-    first = np.empty(n, np.int64)
-    val = np.empty((n, p + 1))
-    der = np.empty((n, p + 1))
-    block = 1024
-    for blk in numba.prange((n + block - 1) // block):
-        ndu = np.empty((p + 1, p + 1))
-        left = np.empty(p + 1)
-        right = np.empty(p + 1)
-        for k in range(blk * block, min(n, (blk + 1) * block)):
-            u = s[k]
-            span = np.searchsorted(knots, u, side="right") - 1
-            span = min(max(span, p), nb - 1)
-            ndu[0, 0] = 1.0
-            for j in range(1, p + 1):
-                left[j] = u - knots[span + 1 - j]
-                right[j] = knots[span + j] - u
-                saved = 0.0
-                for r in range(j):
-                    ndu[j, r] = right[r + 1] + left[j - r]
-                    temp = ndu[r, j - 1] / ndu[j, r]
-                    ndu[r, j] = saved + right[r + 1] * temp
-                    saved = left[j - r] * temp
-                ndu[j, j] = saved
-            for r in range(p + 1):
-                val[k, r] = ndu[r, p]
-                d = 0.0
-                if r >= 1:
-                    d += ndu[r - 1, p - 1] / ndu[p, r - 1]
-                if r <= p - 1:
-                    d -= ndu[r, p - 1] / ndu[p, r]
-                der[k, r] = p * d
-            first[k] = span - p
-    return first, val, der
-
-
-@numba.njit(cache=True, error_model="numpy", parallel=True)
 def _gram_rhs(  # pragma: no cover - compiled
     first: NDArray[np.int64],
     val: NDArray[np.float64],
@@ -158,23 +115,10 @@ def _gram_rhs(  # pragma: no cover - compiled
     return band, rhs
 
 
-BasisRows = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]
-"""Per sample: first non-zero basis function ``(n,)``, basis values and first derivatives ``(n, degree + 1)``."""
-
-
 def basis_rows(samples: SampleSet, knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:
     """The non-zero basis values and derivatives of every sample on ``knots`` (share them between
     :func:`normal_equations` and :func:`sample_errors` on the same knots)."""
     return rows_at(samples.s, knots, degree)
-
-
-def rows_at(s: NDArray[np.float64], knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:
-    """:func:`basis_rows` of parameters ``s (n,)`` in the knots' range."""
-    if s.size and (np.min(s) < knots[0] or np.max(s) > knots[-1]):
-        raise SplineError(f"parameters must lie in [{knots[0]}, {knots[-1]}]")
-    x = np.ascontiguousarray(s, dtype=np.float64)
-    first, val, der = _basis_rows(x, np.ascontiguousarray(knots, dtype=np.float64), degree)
-    return first, val, der
 
 
 def _targets(samples: SampleSet, velocity_weight: float) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.core.bspline import design_matrix
+from pipeline.core.bspline import evaluate_orders, n_basis
 
 CHECK_POINTS = 1001
 """Grid of normalized time the peaks are taken on (1 ms apart for a 1 s movement, finer than the 500 Hz
@@ -30,8 +30,8 @@ def peak_rates(
     s = np.linspace(0.0, 1.0, points)
     g, _, d = coefficients.shape
     out = {r: (np.zeros((g, d)), np.zeros((g, d))) for r in orders}
-    for r in orders:
-        basis = design_matrix(s, knots, nu=r).toarray()  # (S, N)
+    bases = evaluate_orders(np.eye(n_basis(knots)), knots, s, tuple(orders))  # (S, N) each
+    for r, basis in zip(orders, bases, strict=True):
         for lo in range(0, g, CHUNK):
             c = coefficients[lo : lo + CHUNK]
             rate = np.abs(np.einsum("sn,gnd->gsd", basis, c)) / durations[lo : lo + CHUNK, None, None] ** r

@@ -27,8 +27,6 @@ from functools import cached_property
 
 import numba
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core.banded import NotPositiveDefinite, local_normal_solve
@@ -66,6 +64,7 @@ only by the tracking noise of the basket."""
 def goal_groups(goals: ArrayLike, tolerance: float = SAME_GOAL) -> NDArray[np.int64]:
     """``(n,)`` group index of each goal ``(n, m)``: goals within ``tolerance`` of each other (transitively)
     share one (repeated throws at one target), numbered in order of first appearance."""
+    import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
     q = np.asarray(goals, dtype=np.float64)
@@ -396,6 +395,9 @@ def naive_solve(
 
     For ``linear`` the unknowns are ``[b, B]`` and each sample row is ``z_i^T kron A_ij``.
     """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
     q = np.asarray(query, dtype=np.float64).ravel()
     gq = np.asarray(goals, dtype=np.float64)
     w_ex = tricube(np.linalg.norm(gq - q, axis=1) / np.asarray(scales))

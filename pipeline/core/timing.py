@@ -2,7 +2,8 @@
 
 Duration ``T`` and release time ``t_r`` of the examples are approximated by a multivariate
 (tensor-product) B-spline ``f_t: R^m -> R^k`` on a uniform subdivision of the goals' bounding box,
-fitted by least squares (eq. 10) and evaluated with :class:`scipy.interpolate.NdBSpline` (eq. 11).
+fitted by least squares (eq. 10) and evaluated as :class:`scipy.interpolate.NdBSpline` would (eq. 11),
+from the compiled basis rows of each dimension.
 On a full grid of goals the basis has one function per grid line along each dimension (at most
 ``max_basis``), so the grid is interpolated; scattered goals get about ``n**(1/m)`` functions per
 dimension and are smoothed. The minimum-norm least-squares solution keeps rank-deficient layouts
@@ -15,10 +16,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import NdBSpline
 
+from pipeline.core.bspline import rows_at
 from pipeline.errors import PipelineError
 
 
@@ -49,8 +49,8 @@ class TimingFunction:
             raise TimingError(f"goal has {q.shape[1]} dimensions, the timing function has {len(self.knots)}")
         if len(q) == 0:
             return np.zeros((0, len(self.names)))
-        spline = NdBSpline(self.knots, self.coefficients, self.degrees, extrapolate=True)
-        return np.asarray(spline(q)).reshape(len(q), -1)
+        design = tensor_design(q, self.knots, self.degrees)
+        return np.asarray(design @ self.coefficients.reshape(design.shape[1], -1), dtype=np.float64)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -114,8 +114,20 @@ def fit_timing(
     knots = tuple(a[0] for a in axes)
     degrees = tuple(a[1] for a in axes)
     shape = tuple(len(t) - k - 1 for t, k in zip(knots, degrees, strict=True))
-    raw = NdBSpline.design_matrix(q, knots, degrees, extrapolate=True).tocsr()
-    # scipy sizes the matrix by the largest column used; give it every basis function.
-    design = sp.csr_array((raw.data, raw.indices, raw.indptr), shape=(n, int(np.prod(shape)))).toarray()
+    design = tensor_design(q, knots, degrees)
     coef, *_ = np.linalg.lstsq(design, y, rcond=None)
     return TimingFunction(knots, degrees, coef.reshape(*shape, y.shape[1]), names)
+
+
+def tensor_design(
+    goals: NDArray[np.float64], knots: tuple[NDArray[np.float64], ...], degrees: tuple[int, ...]
+) -> NDArray[np.float64]:
+    """Dense design matrix ``(g, n_1 * ... * n_m)`` of the tensor-product basis at ``goals (g, m)``,
+    extrapolated beyond the knots (C order over the dimensions, as ``coefficients.reshape``)."""
+    design = np.ones((len(goals), 1))
+    for d, (t, k) in enumerate(zip(knots, degrees, strict=True)):
+        first, val, _ = rows_at(goals[:, d], t, k, extrapolate=True)
+        axis = np.zeros((len(goals), len(t) - k - 1))
+        np.put_along_axis(axis, first[:, None] + np.arange(k + 1), val, axis=1)
+        design = (design[:, :, None] * axis[:, None, :]).reshape(len(goals), -1)
+    return design

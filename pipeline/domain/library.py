@@ -16,8 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core import ballistics
-from pipeline.core.bspline import DEGREE, evaluate, retime
-from pipeline.core.fit import SampleSet, evaluate_rows, evaluate_samples, normal_equations, rows_at, solve_examples
+from pipeline.core.bspline import DEGREE, evaluate, retime, rows_at
+from pipeline.core.fit import SampleSet, evaluate_rows, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import KnotResult, extract_common_knots
@@ -26,7 +26,7 @@ from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
 from pipeline.errors import PipelineError
-from pipeline.io.tables import DatasetError, make_table, read_dataset, write_dataset
+from pipeline.io.tables import DatasetError, make_table, numbers, read_dataset, write_dataset
 
 __all__ = ["BuildError", "BuildOptions", "Library"]
 
@@ -388,7 +388,7 @@ class Library:
         nb, dim, n = manifest.n_basis, len(manifest.position_names), len(ids)
 
         def arr(table: str, col: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
-            flat = tabs[table].column(col).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+            flat = numbers(tabs[table].column(col))
             if flat.size != int(np.prod(shape)):
                 raise DatasetError(f"{path / (table + '.parquet')}: '{col}' does not hold {shape} values")
             out = np.asarray(flat, dtype=np.float64).reshape(shape)
@@ -396,7 +396,7 @@ class Library:
                 raise DatasetError(f"{path / (table + '.parquet')}: '{col}' holds non-finite values")
             return out
 
-        scales = ex.column("kernel_radius").to_numpy().astype(np.float64)
+        scales = numbers(ex.column("kernel_radius")).astype(np.float64)
         if not np.all(np.isfinite(scales) & (scales > 0)):
             raise DatasetError(f"{path / 'examples.parquet'}: kernel radii must be positive numbers")
         reg = GoalRegressor(
@@ -407,7 +407,7 @@ class Library:
             coefficients=arr("coefficients", "coefficients", (n, nb, dim)),
             ids=ids,
         )
-        durations = ex.column("duration_s").to_numpy().astype(np.float64)
+        durations = numbers(ex.column("duration_s")).astype(np.float64)
         if not np.all(np.isfinite(durations) & (durations > 0)):
             raise DatasetError(f"{path / 'examples.parquet'}: durations must be positive numbers")
         if durations.max() * manifest.sample_rate_hz > MAX_SAMPLES:
@@ -419,11 +419,11 @@ class Library:
             manifest=manifest,
             regressor=reg,
             durations=durations,
-            release_times=ex.column("release_time_s").to_numpy(zero_copy_only=False).astype(np.float64),
+            release_times=numbers(ex.column("release_time_s")).astype(np.float64),
             sources=tuple(str(s) for s in ex.column("source").to_pylist()),
-            fit_rms=ex.column("fit_rms").to_numpy().astype(np.float64),
-            fit_max=ex.column("fit_max").to_numpy().astype(np.float64),
-            n_samples=ex.column("n_samples").to_numpy().astype(np.int64),
+            fit_rms=numbers(ex.column("fit_rms")).astype(np.float64),
+            fit_max=numbers(ex.column("fit_max")).astype(np.float64),
+            n_samples=numbers(ex.column("n_samples")).astype(np.int64),
         )
 
 

@@ -6,11 +6,13 @@ failed run leaves nothing half-written (and an existing dataset stays as it was 
 
 from __future__ import annotations
 
+import itertools
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -40,12 +42,141 @@ def decode_metadata(tab: pa.Table) -> dict[str, Any]:
 
 
 def make_table(name: str, table: str, columns: dict[str, Any], metadata: dict[str, Any] | None = None) -> pa.Table:
-    """A table with the schema of ``schemas/<name>.json``; raises :class:`SchemaError` on a mismatch."""
+    """A table with the schema of ``schemas/<name>.json``; raises :class:`SchemaError` on a mismatch.
+
+    ``columns`` maps every column of the schema to a sequence or numpy array (``None``: null) or an Arrow
+    array of its type."""
     schema = arrow_schema(name, table, encode_metadata(metadata) if metadata else None)
-    try:
-        return pa.Table.from_pydict(columns, schema=schema)
-    except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError) as exc:
-        raise SchemaError(f"cannot build table '{table}' of schemas/{name}.json: {exc}") from exc
+    where = f"cannot build table '{table}' of schemas/{name}.json"
+    missing = [f.name for f in schema if f.name not in columns]
+    extra = [c for c in columns if c not in schema.names]
+    if missing or extra:
+        what = [f"no column(s) {', '.join(missing)}"] * bool(missing) + [
+            f"column(s) {', '.join(extra)} not in it"
+        ] * bool(extra)
+        raise SchemaError(f"{where}: {'; '.join(what)}")
+    arrays = []
+    for field in schema:
+        try:
+            arrays.append(arrow_array(columns[field.name], field.type))
+        except (TypeError, ValueError, OverflowError, pa.ArrowException) as exc:
+            raise SchemaError(f"{where}: column '{field.name}': {exc}") from exc
+    lengths = {len(a) for a in arrays}
+    if len(lengths) > 1:
+        raise SchemaError(f"{where}: columns of different lengths {sorted(lengths)}")
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+# Arrays are built from and read into numpy buffers, not with ``pa.array``/``to_numpy``: those import
+# pandas on first use (0.4 s at the start of every command), to check whether the data are pandas objects.
+
+
+def _validity(values: Sequence[Any]) -> tuple[np.ndarray, pa.Buffer | None, int]:
+    valid = np.fromiter((v is not None for v in values), dtype=np.bool_, count=len(values))
+    nulls = int(len(valid) - np.count_nonzero(valid))
+    return valid, (pa.py_buffer(np.packbits(valid, bitorder="little")) if nulls else None), nulls
+
+
+def _numbers(values: Any, dtype: pa.DataType) -> pa.Array:
+    if isinstance(values, np.ndarray) and values.dtype != object:
+        if values.ndim != 1:
+            raise ValueError(f"expected one value per row, got an array of shape {values.shape}")
+        raw, bitmap, nulls = values, None, 0
+    else:
+        seq = list(values)
+        valid, bitmap, nulls = _validity(seq)
+        fill = next((v for v in seq if v is not None), 0)  # a null slot holds a value of the others' kind
+        raw = np.asarray([v if ok else fill for v, ok in zip(seq, valid, strict=True)])
+        if raw.dtype == object:
+            raise TypeError("values are not all numbers")
+    kind = raw.dtype.kind
+    if pa.types.is_boolean(dtype):
+        if kind != "b" and raw.size:
+            raise TypeError(f"expected booleans, got {raw.dtype}")
+        data = pa.py_buffer(np.packbits(raw.astype(np.bool_), bitorder="little"))
+    else:
+        target = np.float64 if pa.types.is_floating(dtype) else np.int64
+        if raw.size and kind not in "biuf":
+            raise TypeError(f"expected numbers, got {raw.dtype}")
+        if target is np.int64 and kind == "f" and not np.all(np.isfinite(raw) & (raw == np.round(raw))):
+            raise ValueError("integer column holds fractional or non-finite values")
+        data = pa.py_buffer(np.ascontiguousarray(raw, dtype=target))
+    return pa.Array.from_buffers(dtype, len(raw), [bitmap, data], null_count=nulls)
+
+
+def _offsets(lengths: np.ndarray) -> pa.Buffer:
+    ends = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
+    if ends[-1] >= 2**31:
+        raise OverflowError("more than 2**31 values in one column")
+    return pa.py_buffer(ends.astype(np.int32))
+
+
+def _strings(values: Sequence[Any]) -> pa.Array:
+    seq = list(values)
+    valid, bitmap, nulls = _validity(seq)
+    bad = next((v for v, ok in zip(seq, valid, strict=True) if ok and not isinstance(v, str)), None)
+    if bad is not None:
+        raise TypeError(f"expected strings, got {type(bad).__name__} {bad!r}")
+    encoded = [v.encode("utf-8") if ok else b"" for v, ok in zip(seq, valid, strict=True)]
+    lengths = np.fromiter((len(e) for e in encoded), dtype=np.int64, count=len(encoded))
+    return pa.Array.from_buffers(
+        pa.string(), len(seq), [bitmap, _offsets(lengths), pa.py_buffer(b"".join(encoded))], null_count=nulls
+    )
+
+
+def _lists(values: Any, dtype: pa.ListType) -> pa.Array:
+    if isinstance(values, np.ndarray) and values.dtype != object and values.ndim == 2:
+        rows: Sequence[Any] = values
+        lengths = np.full(len(values), values.shape[1], dtype=np.int64)
+        bitmap, nulls = None, 0
+        flat: Any = values.ravel()
+    else:
+        rows = list(values)
+        valid, bitmap, nulls = _validity(rows)
+        lengths = np.fromiter((len(r) if ok else 0 for r, ok in zip(rows, valid, strict=True)), np.int64, len(rows))
+        flat = list(itertools.chain.from_iterable(r for r, ok in zip(rows, valid, strict=True) if ok))
+        if pa.types.is_floating(dtype.value_type):
+            flat = np.asarray(flat, dtype=np.float64) if flat else np.zeros(0)
+    child = arrow_array(flat, dtype.value_type)
+    return pa.Array.from_buffers(dtype, len(rows), [bitmap, _offsets(lengths)], null_count=nulls, children=[child])
+
+
+def arrow_array(values: Any, dtype: pa.DataType) -> pa.Array:
+    """An Arrow array of type ``dtype`` (a type of ``schemas/``: string, float64, int64, bool or a list of
+    float64 or string) from a sequence or numpy array, ``None`` for null; Arrow arrays are cast."""
+    if isinstance(values, pa.ChunkedArray):
+        values = values.combine_chunks()
+    if isinstance(values, pa.Array):
+        return values if values.type == dtype else values.cast(dtype)
+    if pa.types.is_string(dtype):
+        return _strings(values)
+    if pa.types.is_list(dtype):
+        return _lists(values, dtype)
+    if pa.types.is_floating(dtype) or pa.types.is_integer(dtype) or pa.types.is_boolean(dtype):
+        return _numbers(values, dtype)
+    raise TypeError(f"no builder for Arrow type {dtype}")
+
+
+def numbers(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """A numeric or boolean column (or the flattened values of a list column) as a numpy array; nulls of a
+    float column are NaN (other columns with nulls are an error)."""
+    arr = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
+    if pa.types.is_list(arr.type):
+        arr = arr.flatten()
+    n, off = len(arr), arr.offset
+    bitmap, data = arr.buffers()[:2]
+    if pa.types.is_boolean(arr.type):
+        out = np.unpackbits(np.frombuffer(data, np.uint8), bitorder="little")[off : off + n].astype(np.bool_)
+    elif pa.types.is_floating(arr.type) or pa.types.is_integer(arr.type):
+        out = np.frombuffer(data, dtype=arr.type.to_pandas_dtype())[off : off + n].copy()
+    else:
+        raise TypeError(f"column of type {arr.type} is not numeric")
+    if arr.null_count:
+        if not pa.types.is_floating(arr.type):
+            raise ValueError(f"column of type {arr.type} holds nulls")
+        valid = np.unpackbits(np.frombuffer(bitmap, np.uint8), bitorder="little")[off : off + n].astype(np.bool_)
+        out[~valid] = np.nan
+    return out
 
 
 def write_atomic_dir(out: Path, fill: Callable[[Path], None], kind: str) -> Path:
@@ -96,7 +227,8 @@ def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:
         if not file.is_file():
             raise DatasetError(f"{file}: missing; {path} is not a complete {name} folder")
         try:
-            tab = pq.read_table(file)
+            with pq.ParquetFile(file) as parquet:  # not pq.read_table: that imports pyarrow.dataset, and pandas
+                tab = parquet.read()
         except (pa.ArrowInvalid, OSError) as exc:
             raise DatasetError(f"{file}: not a readable Parquet file ({exc})") from exc
         validate_table(tab, name, table, file)

@@ -71,3 +71,51 @@ def test_bad_inputs():
         bspline.retime(bspline.clamped_knots(), 0)
     with pytest.raises(SplineError, match="expected 6 coefficients for these knots, got 5"):
         bspline.evaluate(np.zeros((5, 3)), bspline.clamped_knots(), [0.5])
+
+
+def test_rows_at_are_the_non_zero_columns_of_the_design_matrices():
+    """The compiled de Boor rows (values and first derivatives) against scipy's collocation matrices, on
+    uneven knots, at both ends and exactly on interior knots."""
+    knots = bspline.clamped_knots([0.1, 0.15, 0.5, 0.52, 0.9])
+    s = np.concatenate([[0.0, 1.0, 0.1, 0.5, 0.9], np.random.default_rng(2).random(200)])
+    first, val, der = bspline.rows_at(s, knots)
+    for nu, rows in ((0, val), (1, der)):
+        dense = bspline.design_matrix(s, knots, nu=nu).toarray()
+        ours = np.zeros_like(dense)
+        np.put_along_axis(ours, first[:, None] + np.arange(bspline.DEGREE + 1), rows, axis=1)
+        assert np.max(np.abs(ours - dense)) < 1e-12 * max(1.0, np.abs(dense).max())
+    with pytest.raises(bspline.SplineError, match=r"parameters must lie in \[0.0, 1.0\]"):
+        bspline.rows_at(np.array([1.5]), knots)
+
+
+def test_extrapolated_rows_follow_the_end_polynomials_as_scipy_does():
+    knots = bspline.clamped_knots([0.2, 0.7], degree=3)
+    c = np.random.default_rng(3).normal(size=bspline.n_basis(knots, 3))
+    s = np.array([-0.5, -0.01, 0.0, 0.5, 1.0, 1.02, 2.0])
+    first, val, der = bspline.rows_at(s, knots, 3, extrapolate=True)
+    cols = first[:, None] + np.arange(4)
+    ref = BSpline(knots, c, 3, extrapolate=True)
+    assert np.allclose(np.sum(val * c[cols], axis=1), ref(s), rtol=0, atol=1e-12)
+    assert np.allclose(np.sum(der * c[cols], axis=1), ref(s, 1), rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("shape", [(), (3,), (2, 4)])
+def test_evaluate_orders_against_scipy_every_derivative_and_nan_outside(shape):
+    """The compiled evaluation against scipy's BSpline (a dense reference), for every derivative order up
+    to the degree (beyond it: zero), on uneven knots with a repeated interior knot, at the ends, on the knots and
+    outside the range (NaN, as ``extrapolate=False``)."""
+    rng = np.random.default_rng(4)
+    knots = bspline.clamped_knots([0.1, 0.35, 0.35, 0.36, 0.8])
+    c = rng.normal(size=(bspline.n_basis(knots), *shape))
+    s = np.concatenate([[0.0, 1.0, 0.1, 0.35, 0.8, -0.2, 1.3, np.nan], rng.random(300)])
+    orders = (0, 1, 2, 3, 4, 5)
+    ours = bspline.evaluate_orders(c, knots, s, (*orders, 6, 7))
+    for nu, got in zip(orders, ours[: len(orders)], strict=True):
+        ref = BSpline(knots, c, bspline.DEGREE, extrapolate=False)(s, nu)
+        assert got.shape == ref.shape == (len(s), *shape)
+        assert np.array_equal(np.isnan(got), np.isnan(ref))
+        ok = ~np.isnan(ref)
+        assert np.max(np.abs(got[ok] - ref[ok])) <= 1e-9 * max(1.0, np.abs(ref[ok]).max())
+    assert np.all(np.isnan(ours[0][5:8]))
+    for beyond in ours[-2:]:
+        assert np.all(beyond[np.isfinite(ours[0])] == 0.0) and np.all(np.isnan(beyond[5:8]))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from pipeline.core import bspline
-from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, rows_at, solve_examples
+from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
 
 
 def test_normal_equations_match_dense_least_squares():
@@ -33,18 +33,3 @@ def test_shape_errors():
     smp = SampleSet(np.zeros(3, int), np.array([0, 0.5, 1.0]), np.zeros((3, 2)), None, 1)
     with pytest.raises(ValueError, match="a velocity weight was given but the samples carry no velocities"):
         normal_equations(smp, bspline.clamped_knots(), velocity_weight=1.0)
-
-
-def test_rows_at_are_the_non_zero_columns_of_the_design_matrices():
-    """The compiled de Boor rows (values and first derivatives) against scipy's collocation matrices, on
-    uneven knots, at both ends and exactly on interior knots."""
-    knots = bspline.clamped_knots([0.1, 0.15, 0.5, 0.52, 0.9])
-    s = np.concatenate([[0.0, 1.0, 0.1, 0.5, 0.9], np.random.default_rng(2).random(200)])
-    first, val, der = rows_at(s, knots)
-    for nu, rows in ((0, val), (1, der)):
-        dense = bspline.design_matrix(s, knots, nu=nu).toarray()
-        ours = np.zeros_like(dense)
-        np.put_along_axis(ours, first[:, None] + np.arange(bspline.DEGREE + 1), rows, axis=1)
-        assert np.max(np.abs(ours - dense)) < 1e-12 * max(1.0, np.abs(dense).max())
-    with pytest.raises(bspline.SplineError, match=r"parameters must lie in \[0.0, 1.0\]"):
-        rows_at(np.array([1.5]), knots)

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
+from scipy.interpolate import NdBSpline
 
-from pipeline.core.timing import TimingError, TimingFunction, fit_timing
+from pipeline.core.timing import TimingError, TimingFunction, fit_timing, tensor_design
 
 
 def _f(q):
@@ -41,3 +42,27 @@ def test_bad_inputs():
     tf = fit_timing([[0.0, 0.0], [1.0, 1.0]], [[1.0, 0.5], [2.0, 1.0]])
     with pytest.raises(TimingError, match="goal has 3 dimensions, the timing function has 2"):
         tf([[0.0, 0.0, 0.0]])
+
+
+def test_tensor_design_and_evaluation_match_scipy_inside_and_beyond_the_box():
+    """The tensor-product basis against scipy's NdBSpline (a dense reference): 1, 2 and 3 goal dimensions,
+    degrees 0 to 3, goals inside the box and far outside it (extrapolated)."""
+    rng = np.random.default_rng(5)
+    for degrees, counts in (((3,), (7,)), ((3, 1), (6, 2)), ((2, 0, 3), (4, 1, 5))):
+        knots = []
+        for k, nb in zip(degrees, counts, strict=True):
+            if k == 0:
+                knots.append(np.array([0.5, 2.5]))
+            else:
+                knots.append(
+                    np.concatenate([np.zeros(k + 1), np.linspace(0, 2, nb - k + 1)[1:-1], np.full(k + 1, 2.0)])
+                )
+        q = rng.uniform(-1.0, 3.0, (50, len(degrees)))
+        dense = NdBSpline.design_matrix(q, tuple(knots), degrees, extrapolate=True).toarray()
+        ours = tensor_design(q, tuple(knots), degrees)
+        assert ours.shape == (50, int(np.prod(counts)))
+        assert np.max(np.abs(ours - dense[:, : ours.shape[1]])) < 1e-12
+        coef = rng.normal(size=(*counts, 2))
+        tf = TimingFunction(tuple(knots), degrees, coef, ("a", "b"))
+        ref = NdBSpline(tuple(knots), coef, degrees, extrapolate=True)(q)
+        assert np.max(np.abs(tf(q) - ref)) < 1e-11

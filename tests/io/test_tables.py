@@ -1,8 +1,9 @@
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
+from pipeline.io.tables import DatasetError, arrow_array, make_table, numbers, read_dataset, write_atomic_dir
 from pipeline.schema import SchemaError
 
 
@@ -43,3 +44,74 @@ def test_schema_mismatches_are_named(tmp_path):
         read_dataset(folder, "demonstrations")
     with pytest.raises(DatasetError, match="not a demonstrations folder"):
         read_dataset(tmp_path / "nope", "demonstrations")
+
+
+_CASES = [
+    ([1.0, None, 2.5], pa.float64()),
+    (np.arange(4.0), pa.float64()),
+    ([1, 2.5], pa.float64()),
+    ([np.float64(1.0), None], pa.float64()),
+    ([None, None], pa.float64()),
+    ([1, 2, None], pa.int64()),
+    (np.arange(3), pa.int64()),
+    ([True, None, False], pa.bool_()),
+    (np.array([True, False, True, True, False, False, True, True, False]), pa.bool_()),
+    (["a", None, "é", "", "with, comma"], pa.string()),
+    ([[1.0, 2.0], None, [], [3.0]], pa.list_(pa.float64())),
+    (np.arange(6.0).reshape(3, 2), pa.list_(pa.float64())),
+    ([np.array([1.0, 2.0]), None], pa.list_(pa.float64())),
+    ([["a", "b"], None, []], pa.list_(pa.string())),
+    ([], pa.float64()),
+    ([], pa.string()),
+    ([], pa.list_(pa.float64())),
+]
+
+
+@pytest.mark.parametrize(("values", "dtype"), _CASES)
+def test_arrays_from_buffers_equal_pyarrows_own(values, dtype):
+    """Columns are built from numpy buffers (``pa.array`` imports pandas); they must be the arrays
+    ``pa.array`` builds, nulls included, and read back through :func:`numbers` where numeric."""
+    ours = arrow_array(values, dtype)
+    ours.validate(full=True)
+    ref = pa.array(values.tolist() if isinstance(values, np.ndarray) else values, type=dtype)
+    assert ours.equals(ref)
+    flat = ref.flatten() if pa.types.is_list(dtype) else ref
+    if not pa.types.is_string(flat.type) and (flat.null_count == 0 or pa.types.is_floating(flat.type)):
+        expected = np.array([np.nan if v is None else v for v in flat.to_pylist()])
+        got = numbers(ours)
+        assert got.shape == expected.shape and np.array_equal(got, expected.astype(got.dtype), equal_nan=True)
+
+
+def test_numbers_reads_slices_and_chunks():
+    assert np.array_equal(numbers(pa.array([1.0, None, 3.0]).slice(1)), [np.nan, 3.0], equal_nan=True)
+    assert numbers(pa.chunked_array([[1, 2], [3]])).tolist() == [1, 2, 3]
+    assert numbers(pa.array([[1.0], [2.0, 3.0]]).slice(1)).tolist() == [2.0, 3.0]
+    assert numbers(pa.array([True, False, True]).slice(1)).tolist() == [False, True]
+    with pytest.raises(ValueError, match="holds nulls"):
+        numbers(pa.array([1, None]))
+    with pytest.raises(TypeError, match="not numeric"):
+        numbers(pa.array(["a"]))
+
+
+@pytest.mark.parametrize(
+    ("values", "dtype", "message"),
+    [
+        (["x"], pa.float64(), "expected numbers"),
+        ([1.5], pa.int64(), "fractional"),
+        ([1], pa.string(), "expected strings, got int 1"),
+        ([[1.0], "ab"], pa.list_(pa.float64()), "could not convert"),
+        ([1], pa.bool_(), "expected booleans"),
+        (np.zeros((2, 2)), pa.float64(), r"one value per row, got an array of shape \(2, 2\)"),
+    ],
+)
+def test_wrong_values_are_schema_errors_naming_the_column(values, dtype, message):
+    with pytest.raises((TypeError, ValueError), match=message):
+        arrow_array(values, dtype)
+    cols = {"example_id": ["a"], "t_s": [0.0], "position": [[0.0, 0.0, 0.0]], "velocity": [None]}
+    key = {pa.float64(): "t_s", pa.string(): "example_id"}.get(dtype, "position")
+    with pytest.raises(SchemaError, match=f"column '{key}'"):
+        make_table("demonstrations", "samples", {**cols, key: values})
+    with pytest.raises(SchemaError, match="column.s. extra not in it"):
+        make_table("demonstrations", "samples", {**cols, "extra": [1]})
+    with pytest.raises(SchemaError, match="columns of different lengths"):
+        make_table("demonstrations", "samples", {**cols, "t_s": [0.0, 1.0]})
