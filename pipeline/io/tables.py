@@ -71,10 +71,14 @@ def make_table(name: str, table: str, columns: dict[str, Any], metadata: dict[st
 # pandas on first use (0.4 s at the start of every command), to check whether the data are pandas objects.
 
 
-def _validity(values: Sequence[Any]) -> tuple[np.ndarray, pa.Buffer | None, int]:
-    valid = np.fromiter((v is not None for v in values), dtype=np.bool_, count=len(values))
-    nulls = int(len(valid) - np.count_nonzero(valid))
-    return valid, (pa.py_buffer(np.packbits(valid, bitorder="little")) if nulls else None), nulls
+def _validity(values: list[Any]) -> tuple[list[Any], pa.Buffer | None, int]:
+    """The values with every null replaced by ``fill``'s kind of value, the validity bitmap and the null count."""
+    if not any(v is None for v in values):
+        return values, None, 0
+    valid = np.array([v is not None for v in values], dtype=np.bool_)
+    fill = next((v for v in values if v is not None), 0)  # a null slot holds a value of the others' kind
+    filled = [fill if v is None else v for v in values]
+    return filled, pa.py_buffer(np.packbits(valid, bitorder="little")), int(len(valid) - np.count_nonzero(valid))
 
 
 def _numbers(values: Any, dtype: pa.DataType) -> pa.Array:
@@ -83,11 +87,9 @@ def _numbers(values: Any, dtype: pa.DataType) -> pa.Array:
             raise ValueError(f"expected one value per row, got an array of shape {values.shape}")
         raw, bitmap, nulls = values, None, 0
     else:
-        seq = list(values)
-        valid, bitmap, nulls = _validity(seq)
-        fill = next((v for v in seq if v is not None), 0)  # a null slot holds a value of the others' kind
-        raw = np.asarray([v if ok else fill for v, ok in zip(seq, valid, strict=True)])
-        if raw.dtype == object:
+        filled, bitmap, nulls = _validity(list(values))
+        raw = np.asarray(filled)
+        if raw.dtype == object or raw.ndim != 1:
             raise TypeError("values are not all numbers")
     kind = raw.dtype.kind
     if pa.types.is_boolean(dtype):
@@ -112,15 +114,20 @@ def _offsets(lengths: np.ndarray) -> pa.Buffer:
 
 
 def _strings(values: Sequence[Any]) -> pa.Array:
-    seq = list(values)
-    valid, bitmap, nulls = _validity(seq)
-    bad = next((v for v, ok in zip(seq, valid, strict=True) if ok and not isinstance(v, str)), None)
+    filled, bitmap, nulls = _validity(list(values))
+    if nulls == len(filled):
+        filled = [""] * len(filled)
+    bad = next((v for v in filled if not isinstance(v, str)), None)
     if bad is not None:
         raise TypeError(f"expected strings, got {type(bad).__name__} {bad!r}")
-    encoded = [v.encode("utf-8") if ok else b"" for v, ok in zip(seq, valid, strict=True)]
-    lengths = np.fromiter((len(e) for e in encoded), dtype=np.int64, count=len(encoded))
+    if nulls:
+        filled = ["" if v is None else v for v in values]
+    data = "".join(filled).encode("utf-8")
+    lengths = np.fromiter(map(len, filled), dtype=np.int64, count=len(filled))
+    if len(data) != int(lengths.sum()):  # not all ASCII: lengths in bytes
+        lengths = np.fromiter((len(v.encode("utf-8")) for v in filled), dtype=np.int64, count=len(filled))
     return pa.Array.from_buffers(
-        pa.string(), len(seq), [bitmap, _offsets(lengths), pa.py_buffer(b"".join(encoded))], null_count=nulls
+        pa.string(), len(filled), [bitmap, _offsets(lengths), pa.py_buffer(data)], null_count=nulls
     )
 
 
@@ -132,9 +139,11 @@ def _lists(values: Any, dtype: pa.ListType) -> pa.Array:
         flat: Any = values.ravel()
     else:
         rows = list(values)
-        valid, bitmap, nulls = _validity(rows)
-        lengths = np.fromiter((len(r) if ok else 0 for r, ok in zip(rows, valid, strict=True)), np.int64, len(rows))
-        flat = list(itertools.chain.from_iterable(r for r, ok in zip(rows, valid, strict=True) if ok))
+        filled, bitmap, nulls = _validity(rows)
+        if nulls:
+            filled = [() if r is None else r for r in rows]
+        lengths = np.fromiter(map(len, filled), np.int64, len(filled))
+        flat = list(itertools.chain.from_iterable(filled))
         if pa.types.is_floating(dtype.value_type):
             flat = np.asarray(flat, dtype=np.float64) if flat else np.zeros(0)
     child = arrow_array(flat, dtype.value_type)
