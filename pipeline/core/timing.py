@@ -71,12 +71,16 @@ class TimingFunction:
         )
 
 
+SAME_LEVEL = 1e-9
+"""Goal coordinates closer than this (relative to their size) are one level of the timing function's grid."""
+
+
 def _levels(values: NDArray[np.float64], rel_tol: float = 0.01) -> int:
     """Distinct coordinate levels, counting values within ``rel_tol`` of the range as one (a grid of
     goals that were achieved rather than designed is still a grid)."""
     v = np.sort(values)
     span = float(v[-1] - v[0])
-    if span <= 0:
+    if span <= SAME_LEVEL * max(1.0, abs(float(v[0])), abs(float(v[-1]))):
         return 1
     return int(1 + np.sum(np.diff(v) > rel_tol * span))
 
@@ -84,7 +88,8 @@ def _levels(values: NDArray[np.float64], rel_tol: float = 0.01) -> int:
 def _axis_basis(values: NDArray[np.float64], nb: int, degree: int) -> tuple[NDArray[np.float64], int]:
     """Clamped uniform knots with ``nb`` basis functions over the range of ``values``."""
     lo, hi = float(values.min()), float(values.max())
-    if nb <= 1 or hi - lo <= 0:
+    # a dimension that varies by rounding only is constant: a basis over it extrapolates rounding errors
+    if nb <= 1 or hi - lo <= SAME_LEVEL * max(1.0, abs(lo), abs(hi)):
         return np.array([lo - 1.0, lo + 1.0]), 0
     k = min(degree, nb - 1)
     inner = np.linspace(lo, hi, nb - k + 1)[1:-1]

@@ -66,3 +66,17 @@ def test_tensor_design_and_evaluation_match_scipy_inside_and_beyond_the_box():
         tf = TimingFunction(tuple(knots), degrees, coef, ("a", "b"))
         ref = NdBSpline(tuple(knots), coef, degrees, extrapolate=True)(q)
         assert np.max(np.abs(tf(q) - ref)) < 1e-11
+
+
+def test_a_goal_dimension_that_varies_by_rounding_only_is_constant():
+    """Goals on a line whose other coordinate differs by rounding (achieved, not designed goals): that
+    dimension gets one constant basis function, so the line is interpolated as a 1-D grid and a goal
+    beside it is not extrapolated over a 1e-16 m interval (which multiplied rounding errors by 1e12)."""
+    x = np.linspace(1.37, 2.18, 5)
+    y = 0.1 + np.array([1.3e-16, 0.0, 2.7e-17, 1.3e-16, 0.0])
+    q = np.column_stack([x, y])
+    tf = fit_timing(q, _f(q))
+    assert tf.degrees[1] == 0 and tf.coefficients.shape[:2] == (5, 1)
+    assert np.allclose(tf(q), _f(q), atol=1e-12)  # interpolated, one basis function per goal
+    beside = np.column_stack([x, np.full(5, 0.1 - 5e-5)])
+    assert np.array_equal(tf(beside), tf(np.column_stack([x, np.full(5, 0.1)])))
