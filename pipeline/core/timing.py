@@ -121,7 +121,7 @@ def fit_timing(
     shape = tuple(len(t) - k - 1 for t, k in zip(knots, degrees, strict=True))
     design = tensor_design(q, knots, degrees)
     coef, *_ = np.linalg.lstsq(design, y, rcond=None)
-    return TimingFunction(knots, degrees, coef.reshape(*shape, y.shape[1]), names)
+    return TimingFunction(knots, degrees, np.asarray(coef, dtype=np.float64).reshape(*shape, y.shape[1]), names)
 
 
 def tensor_design(

@@ -133,7 +133,7 @@ def _strings(values: Sequence[Any]) -> pa.Array:
 
 def _lists(values: Any, dtype: pa.ListType) -> pa.Array:
     if isinstance(values, np.ndarray) and values.dtype != object and values.ndim == 2:
-        rows: Sequence[Any] = values
+        rows: Any = values
         lengths = np.full(len(values), values.shape[1], dtype=np.int64)
         bitmap, nulls = None, 0
         flat: Any = values.ravel()
