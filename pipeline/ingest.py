@@ -35,12 +35,11 @@ class IngestError(PipelineError, ValueError):
     """Recordings that cannot be ingested."""
 
 
-def _lists(a: NDArray[np.float64] | None, n: int, width: int) -> pa.Array:
+def _lists(a: NDArray[np.float64] | None, n: int, width: int) -> pa.Array | NDArray[np.float64]:
+    """A ``list<float64>`` column of ``n`` rows of ``width`` values (all null without values)."""
     if a is None:
         return pa.nulls(n, pa.list_(pa.float64()))
-    return pa.FixedSizeListArray.from_arrays(np.ascontiguousarray(a, dtype=np.float64).ravel(), width).cast(
-        pa.list_(pa.float64())
-    )
+    return np.asarray(a, dtype=np.float64).reshape(n, width)
 
 
 def write_ingested(out: Path, recs: list[IngestedRecording], robot: RobotSpec | None = None) -> Path:

@@ -70,10 +70,8 @@ def design_matrix(s: ArrayLike, knots: NDArray[np.float64], degree: int = DEGREE
         return BSpline.design_matrix(x, knots, degree)
     if nu > degree:
         raise SplineError(f"derivative order {nu} exceeds degree {degree}")
-    # d/ds sum_k b_k B_{k,p} = sum_k p (b_k - b_{k-1}) / (t_{k+p} - t_k) B_{k,p-1} on t[1:-1].
     n = n_basis(knots, degree)
-    span = knots[degree + 1 : degree + n] - knots[1:n]
-    scale = np.where(span > 0, degree / np.where(span > 0, span, 1.0), 0.0)
+    scale = _derivative_scale(knots, degree)
     rows = np.repeat(np.arange(n - 1), 2)
     cols = np.stack([np.arange(n - 1), np.arange(1, n)], axis=1).ravel()
     vals = np.stack([-scale, scale], axis=1).ravel()
@@ -158,10 +156,15 @@ def _derivative(
     c: NDArray[np.float64], knots: NDArray[np.float64], degree: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
     """Coefficients, knots and degree of the derivative of a spline (degree - 1 on the inner knots)."""
-    n = c.shape[0]
-    span = knots[degree + 1 : degree + n] - knots[1:n]
-    scale = np.where(span > 0, degree / np.where(span > 0, span, 1.0), 0.0)
+    scale = _derivative_scale(knots, degree)
     return scale.reshape(-1, *([1] * (c.ndim - 1))) * (c[1:] - c[:-1]), knots[1:-1], degree - 1
+
+
+def _derivative_scale(knots: NDArray[np.float64], degree: int) -> NDArray[np.float64]:
+    """``(N - 1,)``: d/ds sum_k b_k B_{k,p} = sum_k p (b_k - b_{k-1}) / (t_{k+p} - t_k) B_{k,p-1} on t[1:-1]."""
+    n = n_basis(knots, degree)
+    span = knots[degree + 1 : degree + n] - knots[1:n]
+    return np.asarray(np.where(span > 0, degree / np.where(span > 0, span, 1.0), 0.0), dtype=np.float64)
 
 
 def retime(knots: NDArray[np.float64], duration: float) -> NDArray[np.float64]:

@@ -241,7 +241,7 @@ class GoalRegressor:
             return np.asarray((weights @ y) / weights.sum(axis=1, keepdims=True), dtype=np.float64)
         support, ws = self._supported(weights)
         z = self._design_offsets(q, support)
-        moment = np.einsum("gi,gia,gib->gab", ws, z, z)
+        moment = _moment(ws, z)
         rhs = np.einsum("gi,gia,gik->gak", ws, z, y[support])
         return np.asarray(np.linalg.solve(moment, rhs)[:, 0, :], dtype=np.float64)
 
@@ -301,12 +301,17 @@ class GoalRegressor:
             ) from None
 
 
+def _moment(w: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(g, P, P)``: the weighted moment ``sum_i w_i z_i z_i^T`` of ``w (g, s)``, ``z (g, s, P)``."""
+    moment = np.empty((len(w), z.shape[2], z.shape[2]))
+    _moments(np.ascontiguousarray(w), np.ascontiguousarray(z), moment)
+    return moment
+
+
 def _ill_conditioned(w: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.bool_]:
     """``(g,)`` True where the weighted moment ``sum_i w_i z_i z_i^T`` of ``w (g, s)``, ``z (g, s, P)``
     has a condition number of 1e10 or more (its eigenvalue ratio: the matrix is symmetric)."""
-    moment = np.empty((len(w), z.shape[2], z.shape[2]))
-    _moments(np.ascontiguousarray(w), np.ascontiguousarray(z), moment)
-    lam = np.linalg.eigvalsh(moment)
+    lam = np.linalg.eigvalsh(_moment(w, z))
     return np.asarray(~(lam[:, -1] < 1e10 * lam[:, 0]))
 
 

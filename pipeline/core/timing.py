@@ -77,7 +77,8 @@ SAME_LEVEL = 1e-9
 
 def _levels(values: NDArray[np.float64], rel_tol: float = 0.01) -> int:
     """Distinct coordinate levels, counting values within ``rel_tol`` of the range as one (a grid of
-    goals that were achieved rather than designed is still a grid)."""
+    goals that were achieved rather than designed is still a grid). A dimension that varies by rounding
+    only is one level: a basis over it would extrapolate the rounding errors."""
     v = np.sort(values)
     span = float(v[-1] - v[0])
     if span <= SAME_LEVEL * max(1.0, abs(float(v[0])), abs(float(v[-1]))):
@@ -88,8 +89,7 @@ def _levels(values: NDArray[np.float64], rel_tol: float = 0.01) -> int:
 def _axis_basis(values: NDArray[np.float64], nb: int, degree: int) -> tuple[NDArray[np.float64], int]:
     """Clamped uniform knots with ``nb`` basis functions over the range of ``values``."""
     lo, hi = float(values.min()), float(values.max())
-    # a dimension that varies by rounding only is constant: a basis over it extrapolates rounding errors
-    if nb <= 1 or hi - lo <= SAME_LEVEL * max(1.0, abs(lo), abs(hi)):
+    if nb <= 1:  # one level (:func:`_levels`): a constant
         return np.array([lo - 1.0, lo + 1.0]), 0
     k = min(degree, nb - 1)
     inner = np.linspace(lo, hi, nb - k + 1)[1:-1]

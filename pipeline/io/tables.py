@@ -50,11 +50,11 @@ def make_table(name: str, table: str, columns: dict[str, Any], metadata: dict[st
     where = f"cannot build table '{table}' of schemas/{name}.json"
     missing = [f.name for f in schema if f.name not in columns]
     extra = [c for c in columns if c not in schema.names]
-    if missing or extra:
-        what = [f"no column(s) {', '.join(missing)}"] * bool(missing) + [
-            f"column(s) {', '.join(extra)} not in it"
-        ] * bool(extra)
-        raise SchemaError(f"{where}: {'; '.join(what)}")
+    problems = ([f"no column(s) {', '.join(missing)}"] if missing else []) + (
+        [f"column(s) {', '.join(extra)} not in it"] if extra else []
+    )
+    if problems:
+        raise SchemaError(f"{where}: {'; '.join(problems)}")
     arrays = []
     for field in schema:
         try:
@@ -71,12 +71,14 @@ def make_table(name: str, table: str, columns: dict[str, Any], metadata: dict[st
 # pandas on first use (0.4 s at the start of every command), to check whether the data are pandas objects.
 
 
-def _validity(values: list[Any]) -> tuple[list[Any], pa.Buffer | None, int]:
-    """The values with every null replaced by ``fill``'s kind of value, the validity bitmap and the null count."""
+def _validity(values: list[Any], fill: Any = None) -> tuple[list[Any], pa.Buffer | None, int]:
+    """The values with every null replaced by ``fill`` (by default the first value that is not null, so
+    that the slots hold one kind of value), the validity bitmap and the null count."""
     if not any(v is None for v in values):
         return values, None, 0
     valid = np.array([v is not None for v in values], dtype=np.bool_)
-    fill = next((v for v in values if v is not None), 0)  # a null slot holds a value of the others' kind
+    if fill is None:
+        fill = next((v for v in values if v is not None), 0)
     filled = [fill if v is None else v for v in values]
     return filled, pa.py_buffer(np.packbits(valid, bitorder="little")), int(len(valid) - np.count_nonzero(valid))
 
@@ -114,14 +116,10 @@ def _offsets(lengths: np.ndarray) -> pa.Buffer:
 
 
 def _strings(values: Sequence[Any]) -> pa.Array:
-    filled, bitmap, nulls = _validity(list(values))
-    if nulls == len(filled):
-        filled = [""] * len(filled)
+    filled, bitmap, nulls = _validity(list(values), "")
     bad = next((v for v in filled if not isinstance(v, str)), None)
     if bad is not None:
         raise TypeError(f"expected strings, got {type(bad).__name__} {bad!r}")
-    if nulls:
-        filled = ["" if v is None else v for v in values]
     data = "".join(filled).encode("utf-8")
     lengths = np.fromiter(map(len, filled), dtype=np.int64, count=len(filled))
     if len(data) != int(lengths.sum()):  # not all ASCII: lengths in bytes
@@ -139,9 +137,7 @@ def _lists(values: Any, dtype: pa.ListType) -> pa.Array:
         flat: Any = values.ravel()
     else:
         rows = list(values)
-        filled, bitmap, nulls = _validity(rows)
-        if nulls:
-            filled = [() if r is None else r for r in rows]
+        filled, bitmap, nulls = _validity(rows, ())
         lengths = np.fromiter(map(len, filled), np.int64, len(filled))
         flat = list(itertools.chain.from_iterable(filled))
         if pa.types.is_floating(dtype.value_type):
