@@ -3,7 +3,7 @@
 LAPACK's banded Cholesky (``dpbsv``) is unblocked for narrow bands and costs a BLAS call per column
 (about 200 µs for 255 unknowns with a half-bandwidth of 17 here); vectorizing over goals with numpy
 pays a temporary array per column. These kernels (numba, compiled once and cached on disk) run the
-textbook column Cholesky on tiles of a few goals, the goal innermost (SIMD), tiles split over the cores.
+textbook column Cholesky on tiles of 8 goals, the goals in SIMD lanes, tiles split over the cores.
 
 Storage is lower band, column-wise: ``ab[j, d] = A[j + d, j]`` for ``d = 0 .. b``.
 """
@@ -14,6 +14,8 @@ import numba
 import numpy as np
 from numba import uint64 as u8
 from numpy.typing import NDArray
+
+from pipeline.core.simd import vdiv, vload, vmad, vnms, vsplat, vstore, vzero
 
 __all__ = ["NotPositiveDefinite", "band_from_dense", "cholesky_solve_banded", "local_normal_solve"]
 
@@ -35,32 +37,33 @@ def band_from_dense(a: NDArray[np.float64], bandwidth: int) -> NDArray[np.float6
     return ab
 
 
-_T = 32
-"""Goals per tile. The innermost loops run over a tile's goals, contiguous in memory, so that they
-compile to SIMD; 8 goals leave the loop set-up dominant, 128 spill the tile out of the cache (measured
-for 255 unknowns: 32 is the fastest). The width is read from the arrays, not compiled in: a constant
-width makes LLVM unroll every goal loop, which doubles the compile time and runs slower."""
+_T = 8
+"""Goals per tile: two 4-lane vectors (:mod:`pipeline.core.simd`), so that a factor column stays in
+registers while the trailing band is updated. The tile's update window (18 columns of 18 offsets for
+255 unknowns) then fits the L1 cache; 16 goals per tile measured no faster, 32 with loops over the
+goals (LLVM's own vectorization) 1.6x slower."""
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _solve_tile(ab: NDArray[np.float64], r: NDArray[np.float64], ok: NDArray[np.bool_]) -> None:  # pragma: no cover
-    """Factor the tile ``ab (n, b + 1, T)`` in place (``L``) and overwrite ``r (n, k, T)`` with the
+    """Factor the tile ``ab (n, b + 1, 8)`` in place (``L``) and overwrite ``r (n, k, 8)`` with the
     solutions; ``ok[t]`` turns False where a pivot is not positive (that goal then goes on with 1).
 
-    Indices are unsigned and the arrays flat so that the goal loops carry no negative-index checks.
+    Indices are unsigned and the arrays flat so that the address arithmetic carries no negative-index checks.
     """
-    n, w, tw = ab.shape
+    n, w, _ = ab.shape
     b = w - 1
     k = r.shape[1]
     a_ = ab.reshape(-1)
     r_ = r.reshape(-1)
-    col = np.empty(w * tw)
-    sw = w * tw
-    sk = k * tw
+    col = np.empty(w * _T)
+    sw = u8(w * _T)
+    sk = u8(k * _T)
+    h = u8(4)
     for j in range(n):
         m = min(b, n - 1 - j)
-        base = u8(j * sw)
-        for t in range(tw):
+        base = u8(j) * sw
+        for t in range(_T):
             piv = a_[base + u8(t)]
             if not piv > 0.0:
                 ok[t] = False
@@ -68,45 +71,58 @@ def _solve_tile(ab: NDArray[np.float64], r: NDArray[np.float64], ok: NDArray[np.
             root = np.sqrt(piv)
             col[t] = root
             a_[base + u8(t)] = root
+        p0 = vload(col, u8(0))
+        p1 = vload(col, h)
         for d in range(1, m + 1):
-            o = base + u8(d * tw)
-            for t in range(tw):
-                v = a_[o + u8(t)] / col[t]
-                a_[o + u8(t)] = v
-                col[u8(d * tw) + u8(t)] = v
+            o = base + u8(d * _T)
+            x0 = vdiv(vload(a_, o), p0)
+            x1 = vdiv(vload(a_, o + h), p1)
+            vstore(a_, o, x0)
+            vstore(a_, o + h, x1)
+            vstore(col, u8(d * _T), x0)
+            vstore(col, u8(d * _T) + h, x1)
         # A[j+d2, j+d1] -= L[j+d2, j] L[j+d1, j] for 1 <= d1 <= d2, stored at column j+d1, offset d2-d1
         for d1 in range(1, m + 1):
-            row = u8((j + d1) * sw)
-            c1 = u8(d1 * tw)
+            row = u8(j + d1) * sw
+            y0 = vload(col, u8(d1 * _T))
+            y1 = vload(col, u8(d1 * _T) + h)
             for d2 in range(d1, m + 1):
-                dst = row + u8((d2 - d1) * tw)
-                c2 = u8(d2 * tw)
-                for t in range(tw):
-                    a_[dst + u8(t)] -= col[c1 + u8(t)] * col[c2 + u8(t)]
+                dst = row + u8((d2 - d1) * _T)
+                c2 = u8(d2 * _T)
+                vstore(a_, dst, vnms(vload(a_, dst), y0, vload(col, c2)))
+                vstore(a_, dst + h, vnms(vload(a_, dst + h), y1, vload(col, c2 + h)))
     for j in range(n):  # L y = r
         m = min(b, n - 1 - j)
-        diag = u8(j * sw)
+        diag = u8(j) * sw
+        p0 = vload(a_, diag)
+        p1 = vload(a_, diag + h)
         for c in range(k):
-            rb = u8(j * sk + c * tw)
-            for t in range(tw):
-                r_[rb + u8(t)] /= a_[diag + u8(t)]
+            rb = u8(j) * sk + u8(c * _T)
+            y0 = vdiv(vload(r_, rb), p0)
+            y1 = vdiv(vload(r_, rb + h), p1)
+            vstore(r_, rb, y0)
+            vstore(r_, rb + h, y1)
             for d in range(1, m + 1):
-                ro = u8((j + d) * sk + c * tw)
-                ao = u8(j * sw + d * tw)
-                for t in range(tw):
-                    r_[ro + u8(t)] -= a_[ao + u8(t)] * r_[rb + u8(t)]
+                ro = u8(j + d) * sk + u8(c * _T)
+                ao = diag + u8(d * _T)
+                vstore(r_, ro, vnms(vload(r_, ro), vload(a_, ao), y0))
+                vstore(r_, ro + h, vnms(vload(r_, ro + h), vload(a_, ao + h), y1))
     for j in range(n - 1, -1, -1):  # L^T x = y
         m = min(b, n - 1 - j)
-        diag = u8(j * sw)
+        diag = u8(j) * sw
+        p0 = vload(a_, diag)
+        p1 = vload(a_, diag + h)
         for c in range(k):
-            rb = u8(j * sk + c * tw)
+            rb = u8(j) * sk + u8(c * _T)
+            y0 = vload(r_, rb)
+            y1 = vload(r_, rb + h)
             for d in range(1, m + 1):
-                ro = u8((j + d) * sk + c * tw)
-                ao = u8(j * sw + d * tw)
-                for t in range(tw):
-                    r_[rb + u8(t)] -= a_[ao + u8(t)] * r_[ro + u8(t)]
-            for t in range(tw):
-                r_[rb + u8(t)] /= a_[diag + u8(t)]
+                ro = u8(j + d) * sk + u8(c * _T)
+                ao = diag + u8(d * _T)
+                y0 = vnms(y0, vload(a_, ao), vload(r_, ro))
+                y1 = vnms(y1, vload(a_, ao + h), vload(r_, ro + h))
+            vstore(r_, rb, vdiv(y0, p0))
+            vstore(r_, rb + h, vdiv(y1, p1))
 
 
 @numba.njit(cache=True, parallel=True)
@@ -128,6 +144,48 @@ def _solve_many(ab: NDArray[np.float64], rhs: NDArray[np.float64], ok: NDArray[n
             rhs[g] = r[:, :, t]
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _weighted_sums(  # pragma: no cover - compiled
+    rows: NDArray[np.float64],
+    act: NDArray[np.int64],
+    coef: NDArray[np.float64],
+    ns: int,
+    width: int,
+    w16: int,
+    out: NDArray[np.float64],
+) -> None:
+    """``out[m width : (m + 1) width] = sum_j coef[m, j] rows[act[j]]`` for every row ``m`` of ``coef``,
+    summed in the order of ``j`` (as a loop adding one example at a time would). Sixteen columns are
+    accumulated in registers across the examples; ``w16`` is ``width`` rounded down to a multiple of 16."""
+    flat = rows.reshape(-1)
+    n_row = rows.shape[1]
+    for q in range(0, w16, 16):  # columns outermost: the examples' 16 columns stay in L1 across the rows m
+        for m in range(coef.shape[0]):
+            a0 = vzero()
+            a1 = vzero()
+            a2 = vzero()
+            a3 = vzero()
+            for j in range(ns):
+                cv = vsplat(coef[m, j])
+                o = u8(act[j] * n_row + q)
+                a0 = vmad(a0, cv, vload(flat, o))
+                a1 = vmad(a1, cv, vload(flat, o + u8(4)))
+                a2 = vmad(a2, cv, vload(flat, o + u8(8)))
+                a3 = vmad(a3, cv, vload(flat, o + u8(12)))
+            o = u8(m * width + q)
+            vstore(out, o, a0)
+            vstore(out, o + u8(4), a1)
+            vstore(out, o + u8(8), a2)
+            vstore(out, o + u8(12), a3)
+    for m in range(coef.shape[0]):
+        mo = u8(m * width)
+        for q in range(w16, width):
+            acc = 0.0
+            for j in range(ns):
+                acc += coef[m, j] * rows[act[j], q]
+            out[mo + u8(q)] = acc
+
+
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def _local_many(  # pragma: no cover - compiled
     gband: NDArray[np.float64],
@@ -141,66 +199,72 @@ def _local_many(  # pragma: no cover - compiled
     n_ex, nb, h1 = gband.shape
     dim = rhs_ex.shape[2]
     g_count, width, p = z.shape
-    half = p * h1 - 1
     ne = nb * h1
     nr = nb * dim
     gflat = gband.reshape(n_ex, ne)
     rflat = rhs_ex.reshape(n_ex, nr)
     nu = nb * p
-    wb = half + 1
+    wb = p * h1
+    # moments M_ab = sum_i w_i z_ia z_ib G_i, one per pair a <= b, each stored like gband: [pair ne + k h1 + e]
+    pair = np.empty((p, p), dtype=np.int64)
+    c = 0
+    for a in range(p):
+        for bb in range(a, p):
+            pair[a, bb] = c
+            pair[bb, a] = c
+            c += 1
+    # where each band entry of the system comes from: A[(k + e) p + b, k p + a] = M_ab[k + e, k] sits
+    # at column k p + a, offset e p + b - a; -1 marks entries outside the matrix (zero)
+    src = np.full((nu, wb), -1, dtype=np.int64)
+    for k in range(nb):
+        for a in range(p):
+            for e in range(min(h1, nb - k)):
+                for bb in range(p):
+                    off = e * p + bb - a
+                    if off >= 0:
+                        src[k * p + a, off] = pair[a, bb] * ne + k * h1 + e
+    q16 = ne - ne % 16
+    r16 = nr - nr % 16
     for tile in numba.prange((g_count + _T - 1) // _T):
-        # each goal's band is assembled contiguously, then the tile is transposed goal-last in one copy
-        per_ab = np.zeros((_T, nu * wb))
-        per_r = np.empty((_T, nu * dim))
-        mom = np.empty(p * p * ne)  # [(a p + b) ne + k h1 + e]: sum_i w_i z_ia z_ib G_i[k + e, k], a <= b
-        rm = np.empty(p * nr)  # [a nr + k dim + c]: sum_i w_i z_ia r_i[k, c]
+        mom = np.empty((_T, c * ne))
+        rm = np.empty((_T, p * nr))  # [a nr + k dim + c]: sum_i w_i z_ia r_i[k, c]
+        act = np.empty(width, dtype=np.int64)
+        cw = np.empty((c, width))
+        wa = np.empty((p, width))
         for t in range(_T):
             g = min(tile * _T + t, g_count - 1)
-            mom[:] = 0.0
-            rm[:] = 0.0
+            ns = 0
             for s in range(width):
-                wi = w[g, s]
-                if wi == 0.0:
-                    continue
-                gi = gflat[idx[g, s]]
-                ri = rflat[idx[g, s]]
-                for a in range(p):
-                    wa = wi * z[g, s, a]
-                    ro = u8(a * nr)
-                    for q in range(nr):
-                        rm[ro + u8(q)] += wa * ri[q]
-                    for bb in range(a, p):
-                        c = wa * z[g, s, bb]
-                        mo = u8((a * p + bb) * ne)
-                        for q in range(ne):
-                            mom[mo + u8(q)] += c * gi[q]
-            # A[(k + e) p + b, k p + a] is at column k p + a, offset e p + b - a
-            pa = per_ab[t]
-            pr = per_r[t]
-            for a in range(p):
-                for c in range(dim):
-                    for k in range(nb):
-                        pr[u8((k * p + a) * dim + c)] = rm[u8(a * nr + k * dim + c)]
-                for bb in range(p):
-                    pair = a * p + bb if a <= bb else bb * p + a
-                    for e in range(h1):
-                        off = e * p + bb - a
-                        if off < 0:
-                            continue
-                        src = u8(pair * ne + e)
-                        dst = u8(a * wb + off)
-                        for k in range(nb - e):  # strided copy along the basis functions
-                            pa[dst + u8(k * p * wb)] = mom[src + u8(k * h1)]
-        ab = np.ascontiguousarray(per_ab.T).reshape(nu, wb, _T)
-        r = np.ascontiguousarray(per_r.T).reshape(nu, dim, _T)
+                if w[g, s] != 0.0:
+                    act[ns] = idx[g, s]
+                    for a in range(p):
+                        wa[a, ns] = w[g, s] * z[g, s, a]
+                        for bb in range(a, p):
+                            cw[pair[a, bb], ns] = wa[a, ns] * z[g, s, bb]
+                    ns += 1
+            _weighted_sums(gflat, act, cw, ns, ne, q16, mom[t])
+            _weighted_sums(rflat, act, wa, ns, nr, r16, rm[t])
+        # the tile goal-last, each band entry gathered from the goals' moments
+        ab = np.empty((nu, wb, _T))
+        r = np.empty((nu, dim, _T))
+        for u in range(nu):
+            for off in range(wb):
+                at = src[u, off]
+                for t in range(_T):
+                    ab[u, off, t] = mom[t, at] if at >= 0 else 0.0
+            k, a = divmod(u, p)
+            for cd in range(dim):
+                at = a * nr + k * dim + cd
+                for t in range(_T):
+                    r[u, cd, t] = rm[t, at]
         good = np.ones(_T, dtype=np.bool_)
         _solve_tile(ab, r, good)
         for t in range(min(_T, g_count - tile * _T)):
             g = tile * _T + t
             ok[g] = good[t]
             for k in range(nb):
-                for c in range(dim):
-                    out[g, k, c] = r[k * p, c, t]
+                for cd in range(dim):
+                    out[g, k, cd] = r[k * p, cd, t]
 
 
 def cholesky_solve_banded(ab: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
