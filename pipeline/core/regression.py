@@ -311,8 +311,19 @@ def _moment(w: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.float6
 def _ill_conditioned(w: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.bool_]:
     """``(g,)`` True where the weighted moment ``sum_i w_i z_i z_i^T`` of ``w (g, s)``, ``z (g, s, P)``
     has a condition number of 1e10 or more (its eigenvalue ratio: the matrix is symmetric)."""
-    lam = np.linalg.eigvalsh(_moment(w, z))
-    return np.asarray(~(lam[:, -1] < 1e10 * lam[:, 0]))
+    lam = extreme_eigenvalues(_moment(w, z))
+    return np.asarray(~(lam[:, 1] < 1e10 * lam[:, 0]))
+
+
+def extreme_eigenvalues(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(g, 2)``: the smallest and the largest eigenvalue of each small symmetric matrix ``a (g, P, P)``,
+    by cyclic Jacobi rotations (compiled; LAPACK's ``eigvalsh`` costs 2 µs per 3 x 3 matrix in call
+    overhead). Jacobi keeps the small eigenvalues of a positive semi-definite matrix accurate relative
+    to the large one, which is what a condition test needs."""
+    a = np.array(a, dtype=np.float64, order="C", copy=True)
+    out = np.empty((a.shape[0], 2))
+    _jacobi_extremes(a, out)
+    return out
 
 
 # Compiled per-goal loops (numba, cached on disk): numpy pays a (goals x examples) temporary per step,
@@ -383,6 +394,58 @@ def _moments(w: NDArray[np.float64], z: NDArray[np.float64], out: NDArray[np.flo
                     acc += w[g, s] * z[g, s, a] * z[g, s, b]
                 out[g, a, b] = acc
                 out[g, b, a] = acc
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _jacobi_extremes(a: NDArray[np.float64], out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
+    p = a.shape[1]
+    for g in numba.prange(a.shape[0]):
+        m = a[g]
+        for _ in range(50):  # quadratic convergence: 3 x 3 matrices take 3-5 sweeps
+            off = 0.0
+            for i in range(p):
+                for j in range(i + 1, p):
+                    off += abs(m[i, j])
+            if off == 0.0:
+                break
+            for i in range(p):
+                for j in range(i + 1, p):
+                    apq = m[i, j]
+                    if apq == 0.0:
+                        continue
+                    # an off-diagonal entry below the rounding of both diagonal entries is zero
+                    if abs(m[i, i]) + 100.0 * abs(apq) == abs(m[i, i]) and abs(m[j, j]) + 100.0 * abs(apq) == abs(
+                        m[j, j]
+                    ):
+                        m[i, j] = 0.0
+                        m[j, i] = 0.0
+                        continue
+                    theta = (m[j, j] - m[i, i]) / (2.0 * apq)
+                    t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                    if theta < 0.0:
+                        t = -t
+                    c = 1.0 / np.sqrt(t * t + 1.0)
+                    sn = t * c
+                    tau = sn / (1.0 + c)
+                    m[i, i] -= t * apq
+                    m[j, j] += t * apq
+                    m[i, j] = 0.0
+                    m[j, i] = 0.0
+                    for r in range(p):
+                        if r != i and r != j:
+                            gi = m[r, i]
+                            hj = m[r, j]
+                            m[r, i] = gi - sn * (hj + gi * tau)
+                            m[r, j] = hj + sn * (gi - hj * tau)
+                            m[i, r] = m[r, i]
+                            m[j, r] = m[r, j]
+        lo = m[0, 0]
+        hi = m[0, 0]
+        for i in range(1, p):
+            lo = min(lo, m[i, i])
+            hi = max(hi, m[i, i])
+        out[g, 0] = lo
+        out[g, 1] = hi
 
 
 def naive_solve(

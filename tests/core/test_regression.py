@@ -3,7 +3,14 @@ import pytest
 
 from pipeline.core import bspline
 from pipeline.core.fit import SampleSet, normal_equations, solve_examples
-from pipeline.core.regression import GoalRegressor, SynthesisError, kernel_scales, naive_solve, tricube
+from pipeline.core.regression import (
+    GoalRegressor,
+    SynthesisError,
+    extreme_eigenvalues,
+    kernel_scales,
+    naive_solve,
+    tricube,
+)
 from pipeline.domain.library import library_samples
 
 
@@ -121,3 +128,25 @@ def test_compiled_kernel_helpers_equal_their_numpy_definitions():
     expected = ~(lam[:, -1] < 1e10 * lam[:, 0])
     assert expected.any() and not expected.all()  # goals with 0-3 supporting examples are undetermined
     assert np.array_equal(reg.undetermined(q, w), expected)
+
+
+@pytest.mark.parametrize("p", [1, 2, 3, 4])
+def test_extreme_eigenvalues_match_lapack(p):
+    """The compiled Jacobi extremes against ``eigvalsh``: random moments, exactly diagonal and zero
+    matrices, and graded spectra down to 1e-12 (the spread check's threshold is 1e-10)."""
+    rng = np.random.default_rng(p)
+    m = rng.normal(size=(300, 6, p))
+    a = np.einsum("gsi,gsj->gij", m, m)
+    lam = np.linalg.eigvalsh(a)
+    got = extreme_eigenvalues(a)
+    scale = lam[:, -1:]
+    assert np.allclose(got / scale, lam[:, [0, -1]] / scale, rtol=0, atol=1e-14)
+    diag = np.stack([np.diag(rng.random(p)) for _ in range(5)] + [np.zeros((p, p))])
+    d = np.diagonal(diag, axis1=1, axis2=2)
+    assert np.array_equal(extreme_eigenvalues(diag), np.stack([d.min(axis=1), d.max(axis=1)], axis=1))
+    if p > 1:
+        q, _ = np.linalg.qr(rng.normal(size=(50, p, p)))
+        spectrum = np.logspace(0, -12, p)
+        graded = np.einsum("gij,j,gkj->gik", q, spectrum, q)
+        got = extreme_eigenvalues(graded)
+        assert np.allclose(got[:, 1], 1.0, rtol=1e-14) and np.allclose(got[:, 0], 1e-12, rtol=1e-3)
