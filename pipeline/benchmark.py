@@ -368,7 +368,7 @@ def tables_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def speed(
-    out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0, grid: float = 0.25, repeats: int = 5
+    out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0, grid: float = 0.25, repeats: int = 15
 ) -> list[dict[str, Any]]:
     """Batched synthesis per goal against the naive per-goal sparse solve, on the 153-example library:
     the best of ``repeats`` batched runs against the best of the naive goals (medians in the detail).
@@ -388,7 +388,8 @@ def speed(
     for method in ("constant", "linear"):
         library.regressor.solve(goals[:16], method)  # warm-up
         times = []
-        for _ in range(repeats):  # the best of a few runs, as timeit reports: this VM's speed varies by 2x
+        # the best of several runs, as timeit reports: a shared machine's speed varies by 2x within minutes
+        for _ in range(repeats):
             t0 = time.perf_counter()
             batched, _ = library.regressor.solve(goals, method)
             times.append((time.perf_counter() - t0) / n_goals)
