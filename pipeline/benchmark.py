@@ -434,7 +434,7 @@ def per_sample_encoding(library: Library, goals: NDArray[np.float64]) -> dict[st
     from pipeline.io import cdr
     from pipeline.io import mcap_writer as mw
 
-    T = mw.TYPESTORE.types
+    T = mw.typestore().types
     batch = synthesize_many(library, goals)
     moves = [batch.movement(i) for i in range(len(goals)) if batch.ok[i]]
     states = []
@@ -450,7 +450,7 @@ def per_sample_encoding(library: Library, goals: NDArray[np.float64]) -> dict[st
     ]  # fmt: skip
     bulk_s = time.perf_counter() - t0
     ident, zero = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)
-    ser = mw.TYPESTORE.serialize_cdr
+    ser = mw.typestore().serialize_cdr
     t0 = time.perf_counter()
     naive = []
     for ns, p, v in states:
@@ -537,10 +537,14 @@ def batch_output(
     once the start is spread over more files), against one ``--goal`` process per goal; ``--table`` of
     ``n_table`` goals; and one ``--goal`` process against the start of a process that solves nothing
     (imports and the compiled solver loaded, nothing solved)."""
+    import compileall
     import subprocess
     import sys
     import tempfile
 
+    # the package's bytecode, as `pip install` leaves it and a first run writes it (an editable install
+    # under PYTHONDONTWRITEBYTECODE would otherwise compile every module at every start: 0.4-0.5 s)
+    compileall.compile_dir(str(Path(__file__).parent), quiet=1)
     exe = [sys.executable, "-m", "pipeline.cli"]
     scenario = ThrowScenario()
     rng = np.random.default_rng(1)

@@ -80,7 +80,7 @@ def write_mcap(
     flight = None
     with mw.Ros2McapWriter(path, atomic) as w:
         ch_goal = w.channel("/goal", "geometry_msgs/msg/PointStamped")
-        w.write(ch_goal, mw.point_stamped(int(ns[0]), FRAME_ID, goal3), int(ns[0]))
+        w.write_many(ch_goal, cdr.point_stamped(ns[:1], FRAME_ID, goal3[None]), ns[:1])
         ch_hand = w.channel("/synthesized/hand", "geometry_msgs/msg/PoseStamped")
         ch_vel = w.channel("/synthesized/hand_velocity", "geometry_msgs/msg/TwistStamped")
         w.write_many(ch_hand, cdr.pose_stamped(ns, FRAME_ID, pos), ns)  # one encoding pass per topic
@@ -95,10 +95,11 @@ def write_mcap(
         if movement.release_time is not None:
             p_r, v_r = movement.hand_release()
             t_r_ns = start_ns + int(np.round(movement.release_time * 1e9))
+            t_r = np.array([t_r_ns], dtype=np.int64)
             ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
-            w.write(ch_rel, mw.point_stamped(t_r_ns, FRAME_ID, p_r), t_r_ns)
+            w.write_many(ch_rel, cdr.point_stamped(t_r, FRAME_ID, p_r[None]), t_r)
             ch_rt = w.channel("/synthesized/release_time", "builtin_interfaces/msg/Time")
-            w.write(ch_rt, mw.stamp(t_r_ns), t_r_ns)
+            w.write_many(ch_rt, cdr.time(t_r), t_r)
             landing = lib.landing(p_r[None], v_r[None])[0]
             sampled = ballistics.sampled_flight(p_r, v_r, height, rate)
             if sampled is not None:
@@ -173,7 +174,7 @@ def _write_arm(
     w: mw.Ros2McapWriter, arm: Arm, q: NDArray[np.float64], qd: NDArray[np.float64], ns: NDArray[np.int64]
 ) -> None:
     """Joint states, the arm's TF tree (``world -> base_link`` static, links from forward kinematics) and its URDF."""
-    T = mw.TYPESTORE.types
+    T = mw.typestore().types
     w.attachment("robot_description.urdf", "application/xml", arm.urdf.encode(), int(ns[0]))
     ch_desc = w.channel("/robot_description", "std_msgs/msg/String")
     w.write(ch_desc, T["std_msgs/msg/String"](data=arm.urdf), int(ns[0]))
@@ -197,7 +198,7 @@ def _write_arm(
 
 
 def _transform(stamp: int, parent: str, child: str, t: NDArray[np.float64], q: NDArray[np.float64]) -> Any:
-    T = mw.TYPESTORE.types
+    T = mw.typestore().types
     rot = T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
     tr = T["geometry_msgs/msg/Transform"](translation=mw.vector3(t), rotation=rot)
     return T["geometry_msgs/msg/TransformStamped"](header=mw.header(stamp, parent), child_frame_id=child, transform=tr)

@@ -73,12 +73,12 @@ def test_run_writes_tables_accounting_and_report(tmp_path, session):
 def test_pose_stamped_mcap_from_mcap_ros2_writer_with_zero_stamps(tmp_path):
     from mcap_ros2.writer import Writer
 
-    from pipeline.io.mcap_writer import TYPESTORE
+    from pipeline.io.mcap_writer import typestore
 
     path = tmp_path / "pose.mcap"
     with open(path, "wb") as f:
         w = Writer(f)
-        text, _ = TYPESTORE.generate_msgdef("geometry_msgs/msg/PoseStamped", ros_version=2)
+        text, _ = typestore().generate_msgdef("geometry_msgs/msg/PoseStamped", ros_version=2)
         schema = w.register_msgdef("geometry_msgs/msg/PoseStamped", text)
         for k in range(50):
             msg = {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "world"},

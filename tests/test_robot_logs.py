@@ -135,8 +135,8 @@ trajectory_msgs/JointTrajectoryPoint error
 def test_controller_state_desired_joints_and_map_errors(robot_set, tmp_path):
     from rosbags.typesys import get_types_from_msg
 
-    mw.TYPESTORE.register(get_types_from_msg(CONTROLLER_STATE, "control_msgs/msg/JointTrajectoryControllerState"))
-    T = mw.TYPESTORE.types
+    mw.typestore().register(get_types_from_msg(CONTROLLER_STATE, "control_msgs/msg/JointTrajectoryControllerState"))
+    T = mw.typestore().types
     names = [f"joint_{k}" for k in range(1, 8)]
     path = tmp_path / "ctrl.mcap"
 

@@ -27,6 +27,7 @@ __all__ = [
     "point_stamped",
     "pose_stamped",
     "tf_message",
+    "time",
     "twist_stamped",
 ]
 
@@ -110,6 +111,14 @@ class _Layout(_Payload):
 def _stamps(stamps_ns: NDArray[np.int64]) -> dict[str, NDArray[np.generic]]:
     ns = np.asarray(stamps_ns, dtype=np.int64)
     return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
+
+
+def time(stamps_ns: NDArray[np.int64]) -> Encoded:
+    """``builtin_interfaces/Time`` of each of ``stamps_ns (n,)``."""
+    lay = _Layout()
+    lay.number("sec", "<i4")
+    lay.number("nanosec", "<u4")
+    return lay.encode(len(stamps_ns), _stamps(stamps_ns))
 
 
 def point_stamped(stamps_ns: NDArray[np.int64], frame_id: str, points: NDArray[np.float64]) -> Encoded:

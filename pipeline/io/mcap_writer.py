@@ -11,7 +11,7 @@ import functools
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from mcap.data_stream import RecordBuilder
@@ -19,14 +19,27 @@ from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
-from rosbags.typesys import Stores, get_typestore
 
 from pipeline.errors import PipelineError
 from pipeline.io import cdr
 from pipeline.io.atomic import atomic_file, new_file
+from pipeline.schema import load_schema
 
-TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
-_T = TYPESTORE.types
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+
+@functools.cache
+def typestore() -> Typestore:
+    """rosbags' ROS 2 Humble type store, loaded on first use (its import costs 0.15 s of every start; the
+    bulk encoders of :mod:`pipeline.io.cdr` and the schema texts of ``schemas/ros2msg.json`` need none)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def _type(name: str) -> Any:
+    return typestore().types[name]
 
 
 class McapOutputError(PipelineError, OSError):
@@ -35,40 +48,40 @@ class McapOutputError(PipelineError, OSError):
 
 def stamp(t_ns: int) -> Any:
     """``builtin_interfaces/msg/Time`` for nanoseconds since the epoch of the recording."""
-    return _T["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+    return _type("builtin_interfaces/msg/Time")(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
 
 
 def header(t_ns: int, frame_id: str) -> Any:
-    return _T["std_msgs/msg/Header"](stamp=stamp(t_ns), frame_id=frame_id)
+    return _type("std_msgs/msg/Header")(stamp=stamp(t_ns), frame_id=frame_id)
 
 
 def point(p: NDArray[np.float64]) -> Any:
-    return _T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2]))
+    return _type("geometry_msgs/msg/Point")(x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
 
 def vector3(v: NDArray[np.float64]) -> Any:
-    return _T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+    return _type("geometry_msgs/msg/Vector3")(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
 def point_stamped(t_ns: int, frame_id: str, p: NDArray[np.float64]) -> Any:
-    return _T["geometry_msgs/msg/PointStamped"](header=header(t_ns, frame_id), point=point(p))
+    return _type("geometry_msgs/msg/PointStamped")(header=header(t_ns, frame_id), point=point(p))
 
 
 def pose_stamped(t_ns: int, frame_id: str, p: NDArray[np.float64], quat_xyzw: NDArray[np.float64] | None = None) -> Any:
     q = np.array([0.0, 0.0, 0.0, 1.0]) if quat_xyzw is None else quat_xyzw
-    orientation = _T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
-    pose = _T["geometry_msgs/msg/Pose"](position=point(p), orientation=orientation)
-    return _T["geometry_msgs/msg/PoseStamped"](header=header(t_ns, frame_id), pose=pose)
+    orientation = _type("geometry_msgs/msg/Quaternion")(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+    pose = _type("geometry_msgs/msg/Pose")(position=point(p), orientation=orientation)
+    return _type("geometry_msgs/msg/PoseStamped")(header=header(t_ns, frame_id), pose=pose)
 
 
 def twist_stamped(t_ns: int, frame_id: str, linear: NDArray[np.float64], angular: NDArray[np.float64]) -> Any:
-    twist = _T["geometry_msgs/msg/Twist"](linear=vector3(linear), angular=vector3(angular))
-    return _T["geometry_msgs/msg/TwistStamped"](header=header(t_ns, frame_id), twist=twist)
+    twist = _type("geometry_msgs/msg/Twist")(linear=vector3(linear), angular=vector3(angular))
+    return _type("geometry_msgs/msg/TwistStamped")(header=header(t_ns, frame_id), twist=twist)
 
 
 def duration(ns: int) -> Any:
     """``builtin_interfaces/msg/Duration`` of ``ns`` nanoseconds (>= 0)."""
-    return _T["builtin_interfaces/msg/Duration"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return _type("builtin_interfaces/msg/Duration")(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def joint_trajectory(
@@ -83,7 +96,7 @@ def joint_trajectory(
     accelerations ``(n, J)`` and ``time_from_start`` (ns); stamped ``t_ns`` (when it is to start)."""
     empty = np.zeros(0)
     points = [
-        _T["trajectory_msgs/msg/JointTrajectoryPoint"](
+        _type("trajectory_msgs/msg/JointTrajectoryPoint")(
             positions=q[k].astype(np.float64),
             velocities=qd[k].astype(np.float64),
             accelerations=qdd[k].astype(np.float64),
@@ -92,7 +105,7 @@ def joint_trajectory(
         )
         for k in range(len(q))
     ]
-    return _T["trajectory_msgs/msg/JointTrajectory"](header=header(t_ns, ""), joint_names=list(names), points=points)
+    return _type("trajectory_msgs/msg/JointTrajectory")(header=header(t_ns, ""), joint_names=list(names), points=points)
 
 
 def scene_markers(
@@ -125,8 +138,12 @@ _MESSAGE_HEAD = np.dtype(
 
 @functools.cache
 def _definition(msgtype: str) -> bytes:
-    """The ``ros2msg`` schema text of a type (generated once per process: it costs milliseconds)."""
-    return TYPESTORE.generate_msgdef(msgtype, ros_version=2)[0].encode()
+    """The ``ros2msg`` schema text of a type: from ``schemas/ros2msg.json``, else generated by rosbags
+    (once per process: it costs milliseconds)."""
+    known: dict[str, str] = load_schema("ros2msg")["definitions"]
+    if msgtype in known:
+        return known[msgtype].encode()
+    return typestore().generate_msgdef(msgtype, ros_version=2)[0].encode()
 
 
 class _BulkMessageIndex(MessageIndex):
@@ -207,7 +224,7 @@ class Ros2McapWriter:
     def write(self, channel_id: int, msg: Any, t_ns: int) -> None:
         """Serialize ``msg`` and write it with log time = publish time = ``t_ns``."""
         typename = msg.__msgtype__
-        data = TYPESTORE.serialize_cdr(msg, typename)
+        data = typestore().serialize_cdr(msg, typename)
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + 1
         self._writer.add_message(channel_id, log_time=int(t_ns), data=bytes(data), publish_time=int(t_ns), sequence=seq)

@@ -77,7 +77,7 @@ def _frames(session: Session, latency: tuple[float, float], seed: int) -> Iterat
 
 def write_mcap(session: Session, path: Path, latency_ms: tuple[float, float] = (1.0, 1.5), seed: int = 0) -> Path:
     """The session as an MCAP file with ROS 2 (CDR) messages."""
-    T = mw.TYPESTORE.types
+    T = mw.typestore().types
     ident = np.array([0.0, 0.0, 0.0, 1.0])
 
     def transform(stamp: int, parent: str, child: str, t: NDArray[np.float64], q: NDArray[np.float64]) -> Any:

@@ -57,7 +57,7 @@ def write_robot_mcap(
 ) -> Path:
     """One robot session: joints ``(n, J)`` and velocities at times ``t (n,)`` s, the ball ``(n, 3)``
     (NaN where not seen), the basket ``(k, 3)`` at ``basket_t``, and the release times, s."""
-    T = mw.TYPESTORE.types
+    T = mw.typestore().types
     ns = EPOCH_NS + np.round(t * 1e9).astype(np.int64)
     with mw.Ros2McapWriter(path) as w:
         ch_js = w.channel("/joint_states", "sensor_msgs/msg/JointState")

@@ -11,7 +11,7 @@ from pipeline.io import mcap_writer as mw
 
 @pytest.mark.parametrize("frame", ["world", "w", "map_frame_x", ""])
 def test_bulk_encoding_equals_rosbags(frame):
-    T = mw.TYPESTORE.types
+    T = mw.typestore().types
     rng = np.random.default_rng(2)
     n = 7
     stamps = 1_700_000_000_000_000_000 + np.arange(n) * 2_000_123 + rng.integers(0, 1000, n)
@@ -23,6 +23,7 @@ def test_bulk_encoding_equals_rosbags(frame):
         "geometry_msgs/msg/PoseStamped": cdr.pose_stamped(stamps, frame, p),
         "geometry_msgs/msg/TwistStamped": cdr.twist_stamped(stamps, frame, p),
         "tf2_msgs/msg/TFMessage": cdr.tf_message(stamps, frame, "hand_" + frame, p),
+        "builtin_interfaces/msg/Time": cdr.time(stamps),
     }
     for k in range(n):
         s = int(stamps[k])
@@ -36,14 +37,15 @@ def test_bulk_encoding_equals_rosbags(frame):
             "geometry_msgs/msg/PoseStamped": mw.pose_stamped(s, frame, p[k], ident),
             "geometry_msgs/msg/TwistStamped": mw.twist_stamped(s, frame, p[k], zero),
             "tf2_msgs/msg/TFMessage": T["tf2_msgs/msg/TFMessage"](transforms=[tr]),
+            "builtin_interfaces/msg/Time": mw.stamp(s),
         }
         for typename, msg in want.items():
-            assert got[typename][k] == bytes(mw.TYPESTORE.serialize_cdr(msg, typename)), (typename, k)
+            assert got[typename][k] == bytes(mw.typestore().serialize_cdr(msg, typename)), (typename, k)
 
 
 def _rosbags_marker(t_ns, frame_id, m):
     """The same Marker as rosbags message objects, field by field."""
-    T = mw.TYPESTORE.types
+    T = mw.typestore().types
     strip = m.kind == cdr.LINE_STRIP
     centre = np.zeros(3) if strip else m.points[0]
     pose = T["geometry_msgs/msg/Pose"](
@@ -73,11 +75,11 @@ def test_marker_array_equals_rosbags(frame, n_path):
         cdr.Marker("r", cdr.SPHERE, rng.normal(size=(1, 3)), (0.06, 0.06, 0.06), (1.0, 0.1, 0.1, 0.33)),
     ]
     t = 1_700_000_000_123_456_789
-    want = mw.TYPESTORE.types["visualization_msgs/msg/MarkerArray"](
+    want = mw.typestore().types["visualization_msgs/msg/MarkerArray"](
         markers=[_rosbags_marker(t, frame, m) for m in markers]
     )
     got = cdr.marker_array(t, frame, markers)
-    assert got == bytes(mw.TYPESTORE.serialize_cdr(want, "visualization_msgs/msg/MarkerArray"))
+    assert got == bytes(mw.typestore().serialize_cdr(want, "visualization_msgs/msg/MarkerArray"))
     assert cdr.marker_array(t, frame, []) == bytes(
-        mw.TYPESTORE.serialize_cdr(want.__class__(markers=[]), "visualization_msgs/msg/MarkerArray")
+        mw.typestore().serialize_cdr(want.__class__(markers=[]), "visualization_msgs/msg/MarkerArray")
     )

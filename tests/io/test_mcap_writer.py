@@ -95,3 +95,20 @@ def test_bulk_message_records_are_byte_identical_to_add_message(tmp_path, sizes)
         count = 2 * sum(sizes) + sum(1 + min(n, 2) for n in sizes)
         assert reader.get_summary().statistics.message_count == count
         assert sum(1 for _ in reader.iter_messages()) == count
+
+
+def test_bundled_schema_texts_are_rosbags_own():
+    """``schemas/ros2msg.json`` holds, for each type, the text rosbags generates for ROS 2 Humble (so that a
+    writer needs no type store); a type not listed there is generated, and both kinds land in the file."""
+    from pipeline.schema import load_schema
+
+    known = load_schema("ros2msg")["definitions"]
+    assert {"geometry_msgs/msg/PoseStamped", "visualization_msgs/msg/MarkerArray"} <= set(known)
+    for msgtype, text in known.items():
+        assert text == mw.typestore().generate_msgdef(msgtype, ros_version=2)[0], msgtype
+        assert mw._definition(msgtype) == text.encode()
+    assert "geometry_msgs/msg/Accel" not in known
+    assert (
+        mw._definition("geometry_msgs/msg/Accel")
+        == mw.typestore().generate_msgdef("geometry_msgs/msg/Accel", ros_version=2)[0].encode()
+    )
