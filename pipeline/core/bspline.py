@@ -108,6 +108,27 @@ def rows_at(s: ArrayLike, knots: NDArray[np.float64], degree: int = DEGREE, extr
     return first, val, der
 
 
+def insert_knot_rows(
+    s: NDArray[np.float64], rows: BasisRows, knots: NDArray[np.float64], knot: float, degree: int = DEGREE
+) -> BasisRows:
+    """``rows_at(s, knots)`` from ``rows = rows_at(s, knots without knot)``, updating ``rows`` in place.
+
+    A site's basis values depend on the ``2 degree`` knots around its span only, so inserting the simple
+    knot ``knot`` changes those of the sites within ``degree`` knots of it; they are evaluated again,
+    the others keep their values (the same bits) and, right of it, the index of their first function
+    moves up by one. A knot that is not simple in ``knots`` gets all rows evaluated again.
+    """
+    first, val, der = rows
+    x = np.ascontiguousarray(s, dtype=np.float64)
+    m = int(np.searchsorted(knots, knot, side="left"))
+    simple = degree < m < knots.size - degree - 1 and knots[m] == knot and knots[m - 1] < knot < knots[m + 1]
+    if not simple or first.shape != x.shape:
+        return rows_at(x, knots, degree)
+    t = np.ascontiguousarray(knots, dtype=np.float64)
+    _rows_insert(x, t, degree, float(knot), float(knots[m - degree]), float(knots[m + degree]), first, val, der)
+    return first, val, der
+
+
 def evaluate(
     coefficients: NDArray[np.float64],
     knots: NDArray[np.float64],
@@ -209,6 +230,48 @@ _SERIAL = 4096
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _site_rows(  # pragma: no cover - compiled
+    u: float,
+    knots: NDArray[np.float64],
+    p: int,
+    k: int,
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+    ndu: NDArray[np.float64],
+    left: NDArray[np.float64],
+    right: NDArray[np.float64],
+) -> None:
+    """Site ``u`` into row ``k``: the first of its ``p + 1`` non-zero basis functions, their values and
+    their first derivatives (de Boor's triangle, The NURBS Book A2.3), with the scratch arrays
+    ``ndu (p + 1, p + 1)``, ``left`` and ``right (p + 1,)``. A site outside the knots takes the polynomial
+    of the nearest end span."""
+    nb = knots.size - p - 1
+    span = int(np.searchsorted(knots, u, side="right")) - 1
+    span = min(max(span, p), nb - 1)
+    ndu[0, 0] = 1.0
+    for j in range(1, p + 1):
+        left[j] = u - knots[span + 1 - j]
+        right[j] = knots[span + j] - u
+        saved = 0.0
+        for r in range(j):
+            ndu[j, r] = right[r + 1] + left[j - r]
+            temp = ndu[r, j - 1] / ndu[j, r]
+            ndu[r, j] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        ndu[j, j] = saved
+    for r in range(p + 1):
+        val[k, r] = ndu[r, p]
+        d = 0.0
+        if r >= 1:
+            d += ndu[r - 1, p - 1] / ndu[p, r - 1]
+        if r <= p - 1:
+            d -= ndu[r, p - 1] / ndu[p, r]
+        der[k, r] = p * d
+    first[k] = span - p
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _rows_block(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     knots: NDArray[np.float64],
@@ -219,37 +282,39 @@ def _rows_block(  # pragma: no cover - compiled
     val: NDArray[np.float64],
     der: NDArray[np.float64],
 ) -> None:
-    """Sites ``lo .. hi - 1``: the first of their ``p + 1`` non-zero basis functions, their values and their
-    first derivatives (de Boor's triangle, The NURBS Book A2.3), into ``first (n,)``, ``val`` and ``der``
-    ``(n, p + 1)``. A site outside the knots takes the polynomial of the nearest end span."""
-    nb = knots.size - p - 1
+    """Sites ``lo .. hi - 1`` into ``first (n,)``, ``val`` and ``der`` ``(n, p + 1)`` (:func:`_site_rows`)."""
     ndu = np.empty((p + 1, p + 1))
     left = np.empty(p + 1)
     right = np.empty(p + 1)
     for k in range(lo, hi):
-        u = s[k]
-        span = np.searchsorted(knots, u, side="right") - 1
-        span = min(max(span, p), nb - 1)
-        ndu[0, 0] = 1.0
-        for j in range(1, p + 1):
-            left[j] = u - knots[span + 1 - j]
-            right[j] = knots[span + j] - u
-            saved = 0.0
-            for r in range(j):
-                ndu[j, r] = right[r + 1] + left[j - r]
-                temp = ndu[r, j - 1] / ndu[j, r]
-                ndu[r, j] = saved + right[r + 1] * temp
-                saved = left[j - r] * temp
-            ndu[j, j] = saved
-        for r in range(p + 1):
-            val[k, r] = ndu[r, p]
-            d = 0.0
-            if r >= 1:
-                d += ndu[r - 1, p - 1] / ndu[p, r - 1]
-            if r <= p - 1:
-                d -= ndu[r, p - 1] / ndu[p, r]
-            der[k, r] = p * d
-        first[k] = span - p
+        _site_rows(s[k], knots, p, k, first, val, der, ndu, left, right)
+
+
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def _rows_insert(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    knots: NDArray[np.float64],
+    p: int,
+    knot: float,
+    lo: float,
+    hi: float,
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+) -> None:
+    """Rows on ``knots`` from rows on them without ``knot``: the sites in ``[lo, hi]`` evaluated again, the
+    others right of ``knot`` with their first function moved up by one."""
+    block = 4096
+    for blk in numba.prange((s.size + block - 1) // block):
+        ndu = np.empty((p + 1, p + 1))
+        left = np.empty(p + 1)
+        right = np.empty(p + 1)
+        for k in range(blk * block, min(s.size, (blk + 1) * block)):
+            u = s[k]
+            if lo <= u <= hi:
+                _site_rows(u, knots, p, k, first, val, der, ndu, left, right)
+            elif u > knot:
+                first[k] += 1
 
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)

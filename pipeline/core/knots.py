@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.banded import NotPositiveDefinite
-from pipeline.core.bspline import DEGREE, SplineError, clamped_knots
+from pipeline.core.bspline import DEGREE, SplineError, clamped_knots, insert_knot_rows
 from pipeline.core.fit import SampleSet, basis_rows, normal_bands, sample_errors, solve_bands
 
 
@@ -82,8 +82,8 @@ def extract_common_knots(
     interior: list[float] = []
     history: list[float] = []
     knots = clamped_knots(interior, degree)
+    rows = basis_rows(samples, knots, degree)
     while True:
-        rows = basis_rows(samples, knots, degree)
         band, rhs = normal_bands(samples, knots, velocity_weight, degree, rows)
         try:
             coeffs = solve_bands(band, rhs)
@@ -121,6 +121,7 @@ def extract_common_knots(
             )
         interior.append(float(samples.s[j]))
         knots = trial
+        rows = insert_knot_rows(samples.s, rows, knots, float(samples.s[j]), degree)  # the sites near it only
 
 
 def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:
