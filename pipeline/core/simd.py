@@ -79,14 +79,21 @@ def _vstore(typingctx: Any, arr: Any, idx: Any, v: Any) -> Any:
     return types.none(arr, idx, f64x4), codegen
 
 
-@intrinsic
-def _vnms(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
-    """``a - b * c`` lane by lane, the product rounded before the subtraction."""
+def _product_then(combine: str, doc: str) -> Any:
+    """An intrinsic ``(a, b, c) -> a combine (b * c)``, lane by lane, the product rounded first."""
 
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        return builder.fsub(args[0], builder.fmul(args[1], args[2]))
+    def op(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return getattr(builder, combine)(args[0], builder.fmul(args[1], args[2]))
 
-    return f64x4(f64x4, f64x4, f64x4), codegen
+        return f64x4(f64x4, f64x4, f64x4), codegen
+
+    op.__doc__ = doc
+    return intrinsic(op)
+
+
+_vnms = _product_then("fsub", "``a - b * c`` lane by lane, the product rounded before the subtraction.")
+_vmad = _product_then("fadd", "``a + b * c`` lane by lane, the product rounded before the addition.")
 
 
 @intrinsic
@@ -97,16 +104,6 @@ def _vdiv(typingctx: Any, a: Any, b: Any) -> Any:
         return builder.fdiv(args[0], args[1])
 
     return f64x4(f64x4, f64x4), codegen
-
-
-@intrinsic
-def _vmad(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
-    """``a + b * c`` lane by lane, the product rounded before the addition."""
-
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        return builder.fadd(args[0], builder.fmul(args[1], args[2]))
-
-    return f64x4(f64x4, f64x4, f64x4), codegen
 
 
 @intrinsic
