@@ -115,6 +115,57 @@ def _gram_rhs(  # pragma: no cover - compiled
     return band, rhs
 
 
+@numba.njit(cache=True, error_model="numpy", parallel=True)
+def _gram_rhs_insert(  # pragma: no cover - compiled
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+    starts: NDArray[np.int64],
+    pos: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    w: float,
+    old_band: NDArray[np.float64],
+    old_rhs: NDArray[np.float64],
+    c0: int,
+    c1: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`_gram_rhs` on knots with one more than those of ``old_band``/``old_rhs`` (``N - 1`` functions):
+    columns ``c0 .. c1`` summed again from the samples that touch them (in sample order, as
+    :func:`_gram_rhs` sums them), the others copied, those right of ``c1`` from one column to the left."""
+    dim = pos.shape[1]
+    p1 = val.shape[1]
+    n_examples, nb_old, _ = old_band.shape
+    nb = nb_old + 1
+    band = np.empty((n_examples, nb, p1))
+    rhs = np.empty((n_examples, nb, dim))
+    vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
+    for e in numba.prange(n_examples):
+        band[e, :c0] = old_band[e, :c0]
+        rhs[e, :c0] = old_rhs[e, :c0]
+        band[e, c0 : c1 + 1] = 0.0
+        rhs[e, c0 : c1 + 1] = 0.0
+        band[e, c1 + 1 :] = old_band[e, c1:]
+        rhs[e, c1 + 1 :] = old_rhs[e, c1:]
+        be, re = band[e].reshape(-1), rhs[e].reshape(-1)
+        for k in range(starts[e], starts[e + 1]):
+            f = first[k]
+            if f + p1 <= c0 or f > c1:
+                continue
+            vo, po = u8(k * p1), u8(k * dim)
+            for b in range(p1):
+                j = f + b
+                if j < c0 or j > c1:
+                    continue
+                vb, db = vflat[vo + u8(b)], dflat[vo + u8(b)]
+                dst = u8(j) * u8(p1)
+                for a in range(b, p1):
+                    be[dst + u8(a - b)] += vflat[vo + u8(a)] * vb + w * dflat[vo + u8(a)] * db
+                ro = u8(j) * u8(dim)
+                for d in range(dim):
+                    re[ro + u8(d)] += vb * pflat[po + u8(d)] + w * db * qflat[po + u8(d)]
+    return band, rhs
+
+
 def basis_rows(samples: SampleSet, knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:
     """The non-zero basis values and derivatives of every sample on ``knots`` (share them between
     :func:`normal_equations` and :func:`sample_errors` on the same knots)."""
@@ -140,18 +191,53 @@ def normal_bands(
     """:func:`normal_equations` with the Gram matrices as lower bands ``(n_examples, N, degree + 1)``,
     ``[i, j, d] = G_i[j + d, j]`` (a B-spline Gram matrix has half-bandwidth ``degree``). Assembled
     sample by sample from the ``degree + 1`` non-zero basis values of each (a compiled kernel)."""
+    first, val, der, starts, pos, vel, w = _by_example(samples, knots, velocity_weight, degree, rows)
+    return _gram_rhs(first, val, der, starts, pos, vel, w, n_basis(knots, degree))
+
+
+def normal_bands_after_insertion(
+    samples: SampleSet,
+    knots: NDArray[np.float64],
+    knot: float,
+    bands: tuple[NDArray[np.float64], NDArray[np.float64]],
+    velocity_weight: float = 0.0,
+    degree: int = DEGREE,
+    rows: BasisRows | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`normal_bands` on ``knots`` from ``bands``, those on the same knots without the simple knot
+    ``knot``: only the ``3 degree`` basis columns that the new knot's functions and the samples near it
+    touch are summed again; the same numbers as :func:`normal_bands`, bit for bit (each entry adds the
+    same samples in the same order)."""
+    m = int(np.searchsorted(knots, knot, side="left"))
+    if not (degree < m < knots.size - degree - 1 and knots[m] == knot and knots[m - 1] < knot < knots[m + 1]):
+        return normal_bands(samples, knots, velocity_weight, degree, rows)
+    first, val, der, starts, pos, vel, w = _by_example(samples, knots, velocity_weight, degree, rows)
+    # sites in [t_{m-p}, t_{m+p}] get new rows (first functions m-2p .. m-1), which touch columns up to m+p-1;
+    # one more column on the left is margin
+    c0, c1 = max(m - 2 * degree - 1, 0), min(m + degree - 1, n_basis(knots, degree) - 1)
+    band, rhs = bands
+    return _gram_rhs_insert(first, val, der, starts, pos, vel, w, band, rhs, c0, c1)
+
+
+def _by_example(
+    samples: SampleSet, knots: NDArray[np.float64], velocity_weight: float, degree: int, rows: BasisRows | None
+) -> tuple[
+    NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
+    NDArray[np.float64], NDArray[np.float64], float,
+]:  # fmt: skip
+    """The kernels' inputs: rows, positions and velocities with each example's samples as one run, the
+    runs' starts, and the velocity weight that applies."""
     if velocity_weight > 0 and samples.velocity is None:
         raise SplineError("a velocity weight was given but the samples carry no velocities")
     first, val, der = basis_rows(samples, knots, degree) if rows is None else rows
     pos, vel, w = _targets(samples, velocity_weight)
     order = None if np.all(np.diff(samples.example) >= 0) else np.argsort(samples.example, kind="stable")
-    if order is not None:  # the kernel takes each example's samples as one run
+    if order is not None:  # the kernels take each example's samples as one run
         first, val, der, pos, vel = first[order], val[order], der[order], pos[order], vel[order]
     starts = np.searchsorted(
         samples.example if order is None else samples.example[order], np.arange(samples.n_examples + 1)
     )
-    band, rhs = _gram_rhs(first, val, der, starts.astype(np.int64), pos, vel, w, n_basis(knots, degree))
-    return band, rhs
+    return first, val, der, starts.astype(np.int64), pos, vel, w
 
 
 def normal_equations(

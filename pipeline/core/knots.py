@@ -21,7 +21,14 @@ from numpy.typing import NDArray
 
 from pipeline.core.banded import NotPositiveDefinite
 from pipeline.core.bspline import DEGREE, SplineError, clamped_knots, insert_knot_rows
-from pipeline.core.fit import SampleSet, basis_rows, normal_bands, sample_errors, solve_bands
+from pipeline.core.fit import (
+    SampleSet,
+    basis_rows,
+    normal_bands,
+    normal_bands_after_insertion,
+    sample_errors,
+    solve_bands,
+)
 
 
 @dataclass(frozen=True)
@@ -83,8 +90,8 @@ def extract_common_knots(
     history: list[float] = []
     knots = clamped_knots(interior, degree)
     rows = basis_rows(samples, knots, degree)
+    band, rhs = normal_bands(samples, knots, velocity_weight, degree, rows)
     while True:
-        band, rhs = normal_bands(samples, knots, velocity_weight, degree, rows)
         try:
             coeffs = solve_bands(band, rhs)
         except NotPositiveDefinite:
@@ -121,7 +128,11 @@ def extract_common_knots(
             )
         interior.append(float(samples.s[j]))
         knots = trial
-        rows = insert_knot_rows(samples.s, rows, knots, float(samples.s[j]), degree)  # the sites near it only
+        # only the sites near the new knot, and the basis columns they touch, are evaluated again
+        rows = insert_knot_rows(samples.s, rows, knots, float(samples.s[j]), degree)
+        band, rhs = normal_bands_after_insertion(
+            samples, knots, float(samples.s[j]), (band, rhs), velocity_weight, degree, rows
+        )
 
 
 def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:

@@ -2,7 +2,14 @@ import numpy as np
 import pytest
 
 from pipeline.core import bspline
-from pipeline.core.fit import SampleSet, evaluate_samples, normal_equations, solve_examples
+from pipeline.core.fit import (
+    SampleSet,
+    evaluate_samples,
+    normal_bands,
+    normal_bands_after_insertion,
+    normal_equations,
+    solve_examples,
+)
 
 
 def test_normal_equations_match_dense_least_squares():
@@ -33,3 +40,30 @@ def test_shape_errors():
     smp = SampleSet(np.zeros(3, int), np.array([0, 0.5, 1.0]), np.zeros((3, 2)), None, 1)
     with pytest.raises(ValueError, match="a velocity weight was given but the samples carry no velocities"):
         normal_equations(smp, bspline.clamped_knots(), velocity_weight=1.0)
+
+
+@pytest.mark.parametrize("velocity_weight", [0.0, 0.3])
+def test_normal_bands_after_a_knot_insertion_equal_a_fresh_assembly_bit_for_bit(velocity_weight):
+    """The knot search's incremental Gram bands: only the columns near the new knot summed again, the
+    others copied or shifted, equal to assembling every sample on the new knots (examples interleaved,
+    an insertion next to each end, a knot that is already there)."""
+    rng = np.random.default_rng(9)
+    n_ex = 5
+    times = [np.sort(rng.random(400 + 37 * i)) for i in range(n_ex)]
+    durations = np.ones(n_ex)
+    pos = [rng.normal(size=(t.size, 3)) for t in times]
+    samples = SampleSet.from_examples(times, durations, pos, [rng.normal(size=(t.size, 3)) for t in times])
+    shuffled = rng.permutation(samples.s.size)  # examples interleaved: the kernels' per-example runs
+    samples = SampleSet(samples.example[shuffled], samples.s[shuffled], samples.position[shuffled],
+                        samples.velocity[shuffled], n_ex)  # fmt: skip
+    interior = sorted(rng.random(15))
+    for new in [*rng.random(5), 2e-3, 0.998, interior[7]]:
+        old_knots = bspline.clamped_knots(interior)
+        new_knots = bspline.clamped_knots(sorted([*interior, new]))
+        old = normal_bands(samples, old_knots, velocity_weight)
+        rows = bspline.rows_at(samples.s, new_knots)
+        got = normal_bands_after_insertion(samples, new_knots, new, old, velocity_weight, rows=rows)
+        want = normal_bands(samples, new_knots, velocity_weight, rows=rows)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        interior = sorted({*interior, new})
