@@ -88,64 +88,20 @@ def _gram_rhs(  # pragma: no cover - compiled
     pos: NDArray[np.float64],
     vel: NDArray[np.float64],
     w: float,
-    nb: int,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Lower bands ``[e, j, d] = G_e[j + d, j]`` ``(n_examples, N, degree + 1)`` and right-hand sides, for
-    samples sorted by example (example ``e`` holds samples ``starts[e]:starts[e + 1]``)."""
+    band: NDArray[np.float64],
+    rhs: NDArray[np.float64],
+    c0: int,
+    c1: int,
+) -> None:
+    """Add every sample's terms to columns ``c0 .. c1`` of the lower bands ``[e, j, d] = G_e[j + d, j]``
+    ``(n_examples, N, degree + 1)`` and of the right-hand sides ``(n_examples, N, D)``, in sample order,
+    for samples sorted by example (example ``e`` holds samples ``starts[e]:starts[e + 1]``)."""
     dim = pos.shape[1]
     p1 = val.shape[1]
     n_examples = starts.size - 1
-    band = np.zeros((n_examples, nb, p1))
-    rhs = np.zeros((n_examples, nb, dim))
     # flat arrays and unsigned indices: no negative-index checks in the loops (1.6x)
-    bflat, rflat = band.reshape(n_examples, nb * p1), rhs.reshape(n_examples, nb * dim)
     vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
     for e in numba.prange(n_examples):
-        be, re = bflat[e], rflat[e]
-        for k in range(starts[e], starts[e + 1]):
-            f, vo, po = u8(first[k]), u8(k * p1), u8(k * dim)
-            for b in range(p1):
-                vb, db = vflat[vo + u8(b)], dflat[vo + u8(b)]
-                dst = (f + u8(b)) * u8(p1)
-                for a in range(b, p1):
-                    be[dst + u8(a - b)] += vflat[vo + u8(a)] * vb + w * dflat[vo + u8(a)] * db
-                ro = (f + u8(b)) * u8(dim)
-                for d in range(dim):
-                    re[ro + u8(d)] += vb * pflat[po + u8(d)] + w * db * qflat[po + u8(d)]
-    return band, rhs
-
-
-@numba.njit(cache=True, error_model="numpy", parallel=True)
-def _gram_rhs_insert(  # pragma: no cover - compiled
-    first: NDArray[np.int64],
-    val: NDArray[np.float64],
-    der: NDArray[np.float64],
-    starts: NDArray[np.int64],
-    pos: NDArray[np.float64],
-    vel: NDArray[np.float64],
-    w: float,
-    old_band: NDArray[np.float64],
-    old_rhs: NDArray[np.float64],
-    c0: int,
-    c1: int,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`_gram_rhs` on knots with one more than those of ``old_band``/``old_rhs`` (``N - 1`` functions):
-    columns ``c0 .. c1`` summed again from the samples that touch them (in sample order, as
-    :func:`_gram_rhs` sums them), the others copied, those right of ``c1`` from one column to the left."""
-    dim = pos.shape[1]
-    p1 = val.shape[1]
-    n_examples, nb_old, _ = old_band.shape
-    nb = nb_old + 1
-    band = np.empty((n_examples, nb, p1))
-    rhs = np.empty((n_examples, nb, dim))
-    vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
-    for e in numba.prange(n_examples):
-        band[e, :c0] = old_band[e, :c0]
-        rhs[e, :c0] = old_rhs[e, :c0]
-        band[e, c0 : c1 + 1] = 0.0
-        rhs[e, c0 : c1 + 1] = 0.0
-        band[e, c1 + 1 :] = old_band[e, c1:]
-        rhs[e, c1 + 1 :] = old_rhs[e, c1:]
         be, re = band[e].reshape(-1), rhs[e].reshape(-1)
         for k in range(starts[e], starts[e + 1]):
             f = first[k]
@@ -163,7 +119,6 @@ def _gram_rhs_insert(  # pragma: no cover - compiled
                 ro = u8(j) * u8(dim)
                 for d in range(dim):
                     re[ro + u8(d)] += vb * pflat[po + u8(d)] + w * db * qflat[po + u8(d)]
-    return band, rhs
 
 
 def basis_rows(samples: SampleSet, knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:
@@ -192,7 +147,11 @@ def normal_bands(
     ``[i, j, d] = G_i[j + d, j]`` (a B-spline Gram matrix has half-bandwidth ``degree``). Assembled
     sample by sample from the ``degree + 1`` non-zero basis values of each (a compiled kernel)."""
     first, val, der, starts, pos, vel, w = _by_example(samples, knots, velocity_weight, degree, rows)
-    return _gram_rhs(first, val, der, starts, pos, vel, w, n_basis(knots, degree))
+    nb = n_basis(knots, degree)
+    band = np.zeros((samples.n_examples, nb, degree + 1))
+    rhs = np.zeros((samples.n_examples, nb, pos.shape[1]))
+    _gram_rhs(first, val, der, starts, pos, vel, w, band, rhs, 0, nb - 1)
+    return band, rhs
 
 
 def normal_bands_after_insertion(
@@ -215,8 +174,13 @@ def normal_bands_after_insertion(
     # sites in [t_{m-p}, t_{m+p}] get new rows (first functions m-2p .. m-1), which touch columns up to m+p-1;
     # one more column on the left is margin
     c0, c1 = max(m - 2 * degree - 1, 0), min(m + degree - 1, n_basis(knots, degree) - 1)
-    band, rhs = bands
-    return _gram_rhs_insert(first, val, der, starts, pos, vel, w, band, rhs, c0, c1)
+    old_band, old_rhs = bands
+    band = np.empty((samples.n_examples, old_band.shape[1] + 1, degree + 1))
+    rhs = np.empty((samples.n_examples, old_rhs.shape[1] + 1, old_rhs.shape[2]))
+    for new, old in ((band, old_band), (rhs, old_rhs)):  # the columns left of c0 stay, right of c1 move up one
+        new[:, :c0], new[:, c0 : c1 + 1], new[:, c1 + 1 :] = old[:, :c0], 0.0, old[:, c1:]
+    _gram_rhs(first, val, der, starts, pos, vel, w, band, rhs, c0, c1)
+    return band, rhs
 
 
 def _by_example(
