@@ -108,6 +108,15 @@ def rows_at(s: ArrayLike, knots: NDArray[np.float64], degree: int = DEGREE, extr
     return first, val, der
 
 
+def simple_knot_index(knots: NDArray[np.float64], knot: float, degree: int = DEGREE) -> int | None:
+    """Index of ``knot`` in ``knots`` if it is a simple interior knot (with ``degree`` knots on either
+    side of it), else None."""
+    m = int(np.searchsorted(knots, knot, side="left"))
+    if degree < m < knots.size - degree - 1 and knots[m] == knot and knots[m - 1] < knot < knots[m + 1]:
+        return m
+    return None
+
+
 def insert_knot_rows(
     s: NDArray[np.float64], rows: BasisRows, knots: NDArray[np.float64], knot: float, degree: int = DEGREE
 ) -> BasisRows:
@@ -120,9 +129,8 @@ def insert_knot_rows(
     """
     first, val, der = rows
     x = np.ascontiguousarray(s, dtype=np.float64)
-    m = int(np.searchsorted(knots, knot, side="left"))
-    simple = degree < m < knots.size - degree - 1 and knots[m] == knot and knots[m - 1] < knot < knots[m + 1]
-    if not simple or first.shape != x.shape:
+    m = simple_knot_index(knots, knot, degree)
+    if m is None or first.shape != x.shape:
         return rows_at(x, knots, degree)
     t = np.ascontiguousarray(knots, dtype=np.float64)
     _rows_insert(x, t, degree, float(knot), float(knots[m - degree]), float(knots[m + degree]), first, val, der)

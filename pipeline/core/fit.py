@@ -19,7 +19,7 @@ from numba import uint64 as u8
 from numpy.typing import NDArray
 
 from pipeline.core.banded import cholesky_solve_banded
-from pipeline.core.bspline import DEGREE, BasisRows, SplineError, n_basis, rows_at
+from pipeline.core.bspline import DEGREE, BasisRows, SplineError, n_basis, rows_at, simple_knot_index
 
 
 @dataclass(frozen=True)
@@ -167,8 +167,8 @@ def normal_bands_after_insertion(
     ``knot``: only the ``3 degree`` basis columns that the new knot's functions and the samples near it
     touch are summed again; the same numbers as :func:`normal_bands`, bit for bit (each entry adds the
     same samples in the same order)."""
-    m = int(np.searchsorted(knots, knot, side="left"))
-    if not (degree < m < knots.size - degree - 1 and knots[m] == knot and knots[m - 1] < knot < knots[m + 1]):
+    m = simple_knot_index(knots, knot, degree)
+    if m is None:
         return normal_bands(samples, knots, velocity_weight, degree, rows)
     first, val, der, starts, pos, vel, w = _by_example(samples, knots, velocity_weight, degree, rows)
     # sites in [t_{m-p}, t_{m+p}] get new rows (first functions m-2p .. m-1), which touch columns up to m+p-1;

@@ -126,13 +126,12 @@ def extract_common_knots(
             return KnotResult(
                 knots, worst, history, False, f"none of the {max_candidates} worst samples is an admissible knot"
             )
-        interior.append(float(samples.s[j]))
+        new = float(samples.s[j])
+        interior.append(new)
         knots = trial
         # only the sites near the new knot, and the basis columns they touch, are evaluated again
-        rows = insert_knot_rows(samples.s, rows, knots, float(samples.s[j]), degree)
-        band, rhs = normal_bands_after_insertion(
-            samples, knots, float(samples.s[j]), (band, rhs), velocity_weight, degree, rows
-        )
+        rows = insert_knot_rows(samples.s, rows, knots, new, degree)
+        band, rhs = normal_bands_after_insertion(samples, knots, new, (band, rhs), velocity_weight, degree, rows)
 
 
 def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:
