@@ -36,6 +36,7 @@ from pipeline.domain.robot_design import area_goals, default_robot_design, line_
 from pipeline.domain.synthesis import synthesize_many
 from pipeline.io.artifacts import is_bench_json
 from pipeline.io.atomic import check_output, write_text_atomic
+from pipeline.io.processes import usable_cores
 from pipeline.io.tables import write_atomic_dir
 from pipeline.progress import Progress, no_progress
 
@@ -569,9 +570,12 @@ def batch_output(
             for k, g in enumerate(goals[:n_single])
         )
         many = ["synthesize", str(lib), "--goals"]
-        t_files = min(
-            timed([*many, str(tmp / "files.csv"), "--out", str(tmp / f"files{k}"), "--quiet"]) for k in range(n_single)
-        )
+        # the default (a process per core writing files) and this process alone, alternating
+        one, t_all = [], []
+        for k in range(n_single):
+            t_all.append(timed([*many, str(tmp / "files.csv"), "--out", str(tmp / f"files{k}"), "--quiet"]))
+            one.append(timed([*many, str(tmp / "files.csv"), "--out", str(tmp / f"one{k}"), "--quiet", "--workers", "1"]))
+        t_files, t_one = min(t_all), min(one)
         written = len(list((tmp / "files0").glob("*.mcap")))
         t_large = timed([*many, str(tmp / "large.csv"), "--out", str(tmp / "large"), "--quiet"])
         written_large = len(list((tmp / "large").glob("*.mcap")))
@@ -591,6 +595,7 @@ def batch_output(
                 "wall_s": wall,
                 "process_start_s": start,
                 "files_per_s_after_start": files / max(wall - start, 1e-9),
+                "cores": usable_cores(),
                 "target_files_per_s": 50,
             },
         }
@@ -607,6 +612,7 @@ def batch_output(
          "baseline_value": start, "ratio": start / single,
          "detail": {"solve_and_write_s": single - start, "process_start_share": start / single}},
     ]  # fmt: skip
+    entries[0]["detail"] |= {"one_process_wall_s": t_one, "one_process_files_per_s": written / t_one}
     merge_bench(out_json, entries)
     return entries
 

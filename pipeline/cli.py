@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import gc
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -601,6 +602,12 @@ def build(
     help="Joint-space libraries: write a movement that exceeds a joint's speed, acceleration or jerk limit "
     "(flagged in the metadata) instead of refusing it.",
 )
+@click.option(
+    "--workers",
+    type=_Number(1, 64, integer=True),
+    help="With --goals: processes writing the MCAP files, this one included [default: one per core, each "
+    "further one for at least 32 goals]. The files are the same bytes however many write them.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synthesize(
     library: Path,
@@ -613,6 +620,7 @@ def synthesize(
     trajectory_out: Path | None,
     start_time: str,
     allow_over_limits: bool,
+    workers: int | None,
     quiet: bool,
     force: bool,
 ) -> None:
@@ -652,8 +660,9 @@ def synthesize(
     if out is None and table_out is None:
         raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
     res = stage.run_many(
-        library, goals_file, out, method, table_out, _progress(quiet), force, max_miss, start_ns, allow_over_limits
-    )
+        library, goals_file, out, method, table_out, _progress(quiet), force, max_miss, start_ns, allow_over_limits,
+        workers,
+    )  # fmt: skip
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
     click.echo(f"wrote {where}: {res.n_goals} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
     for line in res.refused[:20]:
@@ -952,7 +961,12 @@ def bench_ik(out: Path, grid: float) -> None:
 
 
 def main() -> None:
-    cli(prog_name="pipeline")
+    try:
+        cli(prog_name="pipeline")
+    finally:
+        # everything the run made lives until the process ends: spare the final collection a walk over
+        # it (0.3-0.5 s after a synthesis, most of it numba's compiled-code objects; measured)
+        gc.freeze()
 
 
 if __name__ == "__main__":

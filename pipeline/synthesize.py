@@ -19,16 +19,15 @@ from numpy.typing import NDArray
 from pipeline.core import ballistics
 from pipeline.core.kinematics import Arm
 from pipeline.domain.library import Library
+from pipeline.domain.manifest import Manifest
 from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement, synthesize_many
-from pipeline.io import cdr
-from pipeline.io import mcap_writer as mw
 from pipeline.io.artifacts import TRAJECTORY_GOAL_HEAD, is_synthesized_mcap, is_table_of, is_trajectory_goal
 from pipeline.io.atomic import check_output, write_text_atomic
+from pipeline.io.processes import Helpers, usable_cores
+from pipeline.io.synthesized_mcap import ArmTrack, ThrowFile, write_throw, write_throws
 from pipeline.io.tables import make_table, write_atomic_dir, write_table_atomic
 from pipeline.progress import Progress, no_progress
 
-FRAME_ID = "world"
-HAND_FRAME = "synthesized_hand"
 INDEX = "synthesis_index"
 
 
@@ -55,6 +54,11 @@ def write_mcap(
     and its URDF as an attachment and on ``/robot_description``. Cartesian files carry the hand on
     ``/tf``. The basket, the release, the hand path and the predicted flight are ``/markers``.
     """
+    return write_throw(throw_file(movement, library_name, start_ns), path, atomic)
+
+
+def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int = 0) -> ThrowFile:
+    """What the MCAP file of ``movement`` holds (:func:`write_mcap`), as arrays."""
     lib = movement.library
     height = _goal_height(lib)
     rate = lib.manifest.sample_rate_hz
@@ -62,7 +66,6 @@ def write_mcap(
     ns = start_ns + np.round(t * 1e9).astype(np.int64)
     q, qd = movement.state(t)
     pos, vel = lib.manifest.space.hand(q, qd)
-    arm = lib.manifest.space.arm() if lib.manifest.space.is_joint else None
     goal3 = np.array([*movement.goal_xy(), height])
     meta: dict[str, str] = {
         "goal": json.dumps(movement.goal.tolist()),
@@ -77,65 +80,36 @@ def write_mcap(
         **({"over_limits": movement.over_limits or "none"} if lib.manifest.space.is_joint else {}),
         "contributors": json.dumps([{"example_id": i, "weight": w} for i, w in movement.contributors]),
     }
-    flight = None
-    with mw.Ros2McapWriter(path, atomic) as w:
-        ch_goal = w.channel("/goal", "geometry_msgs/msg/PointStamped")
-        w.write_many(ch_goal, cdr.point_stamped(ns[:1], FRAME_ID, goal3[None]), ns[:1])
-        ch_hand = w.channel("/synthesized/hand", "geometry_msgs/msg/PoseStamped")
-        ch_vel = w.channel("/synthesized/hand_velocity", "geometry_msgs/msg/TwistStamped")
-        w.write_many(ch_hand, cdr.pose_stamped(ns, FRAME_ID, pos), ns)  # one encoding pass per topic
-        w.write_many(ch_vel, cdr.twist_stamped(ns, FRAME_ID, vel), ns)
-        if arm is not None:
-            qdd = movement.acceleration(t)
-            _write_arm(w, arm, q, qd, ns)
-            _write_trajectory(w, arm.joint_names, ns, q, qd, qdd)
-        else:
-            _write_hand_tf(w, pos, ns)
-        p_r = None
-        if movement.release_time is not None:
-            p_r, v_r = movement.hand_release()
-            t_r_ns = start_ns + int(np.round(movement.release_time * 1e9))
-            t_r = np.array([t_r_ns], dtype=np.int64)
-            ch_rel = w.channel("/synthesized/release", "geometry_msgs/msg/PointStamped")
-            w.write_many(ch_rel, cdr.point_stamped(t_r, FRAME_ID, p_r[None]), t_r)
-            ch_rt = w.channel("/synthesized/release_time", "builtin_interfaces/msg/Time")
-            w.write_many(ch_rt, cdr.time(t_r), t_r)
-            landing = lib.landing(p_r[None], v_r[None])[0]
-            sampled = ballistics.sampled_flight(p_r, v_r, height, rate)
-            if sampled is not None:
-                ft, flight = sampled
-                ch_ball = w.channel("/synthesized/ball", "geometry_msgs/msg/PointStamped")
-                tk = t_r_ns + np.round(ft * 1e9).astype(np.int64)
-                w.write_many(ch_ball, cdr.point_stamped(tk, FRAME_ID, flight), tk)
-            meta["release_position"] = json.dumps(p_r.tolist())
-            meta["release_velocity"] = json.dumps(v_r.tolist())
-            meta["predicted_landing"] = json.dumps(landing.tolist())
-            meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
-        ch_mk = w.channel("/markers", "visualization_msgs/msg/MarkerArray")
-        w.write_many(ch_mk, [mw.scene_markers(int(ns[0]), FRAME_ID, goal3, pos, p_r, flight)], ns[:1])
-        w.metadata("synthesis", meta)
-    return path
+    arm = _arm_track(lib.manifest.space.arm(), q, qd, movement.acceleration(t)) if lib.manifest.space.is_joint else None
+    if movement.release_time is None:
+        return ThrowFile(ns, goal3, pos, vel, meta, arm=arm)
+    p_r, v_r = movement.hand_release()
+    t_r_ns = start_ns + int(np.round(movement.release_time * 1e9))
+    landing = lib.landing(p_r[None], v_r[None])[0]
+    sampled = ballistics.sampled_flight(p_r, v_r, height, rate)
+    flight_ns, flight = None, None
+    if sampled is not None:
+        ft, flight = sampled
+        flight_ns = t_r_ns + np.round(ft * 1e9).astype(np.int64)
+    meta["release_position"] = json.dumps(p_r.tolist())
+    meta["release_velocity"] = json.dumps(v_r.tolist())
+    meta["predicted_landing"] = json.dumps(landing.tolist())
+    meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
+    return ThrowFile(ns, goal3, pos, vel, meta, t_r_ns, p_r, flight_ns, flight, arm)
 
 
-def _write_trajectory(
-    w: mw.Ros2McapWriter,
-    names: list[str],
-    ns: NDArray[np.int64],
-    q: NDArray[np.float64],
-    qd: NDArray[np.float64],
-    qdd: NDArray[np.float64],
-) -> None:
-    """The joints as one ``trajectory_msgs/JointTrajectory`` (what ``joint_trajectory_controller`` takes):
-    the points of ``/synthesized/joint_states`` (stamps ``ns``), with accelerations and ``time_from_start``
-    from the first, stamped at the first."""
-    ch = w.channel("/synthesized/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
-    w.write(ch, mw.joint_trajectory(int(ns[0]), names, ns - ns[0], q, qd, qdd), int(ns[0]))
-
-
-def _write_hand_tf(w: mw.Ros2McapWriter, pos: NDArray[np.float64], ns: NDArray[np.int64]) -> None:
-    """The hand as a TF frame (``world -> synthesized_hand``), so that 3-D panels follow it."""
-    ch = w.channel("/tf", "tf2_msgs/msg/TFMessage")
-    w.write_many(ch, cdr.tf_message(ns, FRAME_ID, HAND_FRAME, pos), ns)
+def _arm_track(arm: Arm, q: NDArray[np.float64], qd: NDArray[np.float64], qdd: NDArray[np.float64]) -> ArmTrack:
+    """The arm's URDF, joints and links (forward kinematics per sample) for :class:`ArmTrack`."""
+    root = arm.model.frames[1].name if len(arm.model.frames) > 1 else "base_link"
+    poses = [arm.link_poses(qk) for qk in q]
+    links = tuple((parent, child) for parent, child, _, _ in poses[0]) if poses else ()
+    n, n_links = len(q), len(links)
+    link_t = np.array([[tr for _, _, tr, _ in pk] for pk in poses], dtype=np.float64).reshape(n, n_links, 3)
+    link_q = np.array([[qu for _, _, _, qu in pk] for pk in poses], dtype=np.float64).reshape(n, n_links, 4)
+    return ArmTrack(
+        arm.urdf, tuple(arm.joint_names), root, np.asarray(arm.base, dtype=np.float64), _quat_of(arm._rot()),
+        links, link_t, link_q, q, qd, qdd,
+    )  # fmt: skip
 
 
 def trajectory_yaml(movement: SynthesizedMovement) -> str:
@@ -170,40 +144,6 @@ def trajectory_yaml(movement: SynthesizedMovement) -> str:
     return head + yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
 
 
-def _write_arm(
-    w: mw.Ros2McapWriter, arm: Arm, q: NDArray[np.float64], qd: NDArray[np.float64], ns: NDArray[np.int64]
-) -> None:
-    """Joint states, the arm's TF tree (``world -> base_link`` static, links from forward kinematics) and its URDF."""
-    T = mw.typestore().types
-    w.attachment("robot_description.urdf", "application/xml", arm.urdf.encode(), int(ns[0]))
-    ch_desc = w.channel("/robot_description", "std_msgs/msg/String")
-    w.write(ch_desc, T["std_msgs/msg/String"](data=arm.urdf), int(ns[0]))
-    rot = arm._rot()
-    qw = _quat_of(rot)
-    root = arm.model.frames[1].name if len(arm.model.frames) > 1 else "base_link"
-    ch_static = w.channel("/tf_static", "tf2_msgs/msg/TFMessage")
-    w.write(ch_static, T["tf2_msgs/msg/TFMessage"](transforms=[_transform(int(ns[0]), FRAME_ID, root, arm.base, qw)]),
-            int(ns[0]))  # fmt: skip
-    ch_js = w.channel("/synthesized/joint_states", "sensor_msgs/msg/JointState")
-    ch_tf = w.channel("/tf", "tf2_msgs/msg/TFMessage")
-    names = arm.joint_names
-    for k in range(len(ns)):
-        js = T["sensor_msgs/msg/JointState"](
-            header=mw.header(int(ns[k]), ""), name=names, position=q[k].astype(np.float64),
-            velocity=qd[k].astype(np.float64), effort=np.zeros(0),
-        )  # fmt: skip
-        w.write(ch_js, js, int(ns[k]))
-        trs = [_transform(int(ns[k]), parent, child, tr, qu) for parent, child, tr, qu in arm.link_poses(q[k])]
-        w.write(ch_tf, T["tf2_msgs/msg/TFMessage"](transforms=trs), int(ns[k]))
-
-
-def _transform(stamp: int, parent: str, child: str, t: NDArray[np.float64], q: NDArray[np.float64]) -> Any:
-    T = mw.typestore().types
-    rot = T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
-    tr = T["geometry_msgs/msg/Transform"](translation=mw.vector3(t), rotation=rot)
-    return T["geometry_msgs/msg/TransformStamped"](header=mw.header(stamp, parent), child_frame_id=child, transform=tr)
-
-
 def _quat_of(rot: NDArray[np.float64]) -> NDArray[np.float64]:
     import pinocchio as pin
 
@@ -236,6 +176,12 @@ class GoalsFile:
 
 MAX_GOALS = 10_000_000
 CHUNK = 20_000
+MAX_WORKERS = 4
+"""Processes writing MCAP files for ``--goals`` at most (the writing is bound by ``mcap``'s Python)."""
+FILES_PER_HELPER = 32
+"""Each process beyond the first for at least this many goals (a helper's start is about 0.5 s of a core)."""
+HELPER_JOB = 4
+"""Files per job handed to a helper (each job is pickled to it: a few hundred kB)."""
 """Goals synthesized at a time by :func:`run_many` (bounds memory to some hundred MB)."""
 
 
@@ -405,35 +351,47 @@ def run_many(
     max_miss: float | None = None,
     start_ns: int = 0,
     allow_over_limits: bool = False,
+    workers: int | None = 1,
 ) -> BatchResult:
     """Synthesize every goal of a goals file: one MCAP per good goal plus ``index.parquet`` and ``index.csv``
-    in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``."""
+    in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``.
+
+    ``workers`` processes write the MCAP files, this one included; ``None``: one per core, each further
+    one for at least ``FILES_PER_HELPER`` goals (as the CLI does; the helpers are spawned, so a script
+    calling this needs the ``if __name__ == "__main__":`` guard). The files are the same bytes however
+    many processes write them."""
     if out is not None:
         check_output(out, "synthesized", [library_path, goals_path], force)
     if table_out is not None:
         check_output(table_out, "synthesis index", [library_path, goals_path], force, is_table_of(INDEX))
-    library = Library.load(library_path)
-    goals = read_goals(goals_path, len(library.manifest.goal_names))
+    goal_names = Manifest.read(Path(library_path) / "manifest.json").goal_names
+    goals = read_goals(goals_path, len(goal_names))
+    n = len(goals.goals)
+    if workers is None:
+        workers = min(usable_cores(), MAX_WORKERS, 1 + n // FILES_PER_HELPER)
     parts: list[pa.Table] = []
     refused: list[str] = []
     written = 0
 
-    def chunks(tmp: Path | None) -> None:
+    def chunks(tmp: Path | None, helpers: Helpers) -> None:
         nonlocal written
-        n = len(goals.goals)
+        library = Library.load(library_path)
         ticks = iter(progress(range(n), "synthesize", n))
         for lo in range(0, n, CHUNK):  # bounded memory: the movements of one chunk at a time
             sub = GoalsFile(goals.goals[lo : lo + CHUNK], goals.lines[lo : lo + CHUNK], goals.errors[lo : lo + CHUNK])
             batch = synthesize_many(library, sub.goals, method, max_miss, allow_over_limits)
             files: list[str | None] = [None] * len(batch)
+            jobs: list[tuple[ThrowFile, Path]] = []
             for k in range(len(batch)):
+                if tmp is not None and batch.ok[k]:
+                    files[k] = name = f"throw_{lo + k:05d}.mcap"
+                    jobs.append((throw_file(batch.movement(k), str(library_path), start_ns), tmp / name))
+                    written += 1
+                if len(jobs) == HELPER_JOB or (k == len(batch) - 1 and jobs):
+                    if not helpers.offer(write_throws, jobs):
+                        write_throws(jobs)
+                    jobs = []
                 next(ticks, None)
-                if tmp is None or not batch.ok[k]:
-                    continue
-                name = f"throw_{lo + k:05d}.mcap"
-                write_mcap(batch.movement(k), tmp / name, str(library_path), start_ns, atomic=False)
-                files[k] = name
-                written += 1
             table, bad = index_table(batch, sub, files, library_path)
             parts.append(table)
             refused.extend(bad)
@@ -441,14 +399,17 @@ def run_many(
     if out is not None:
 
         def fill(tmp: Path) -> None:
-            chunks(tmp)
+            # the helpers start at once (they import the MCAP writer only) while this process loads the
+            # library; every file is written (or the helpers stopped) before the folder is swapped in
+            with Helpers(workers - 1, ("pipeline.io.synthesized_mcap",)) as helpers:
+                chunks(tmp, helpers)
             table = pa.concat_tables(parts)
             write_table_atomic(table, tmp / "index.parquet", INDEX, "index")
-            (tmp / "index.csv").write_text(index_csv(table, library.manifest.goal_names))
+            (tmp / "index.csv").write_text(index_csv(table, goal_names))
 
         write_atomic_dir(out, fill, "synthesized")
     else:
-        chunks(None)
+        chunks(None, Helpers(0))
     table = pa.concat_tables(parts)
     if table_out is not None:
         write_table_atomic(table, table_out, INDEX, "index")

@@ -196,3 +196,21 @@ def test_killed_ingest_leaves_no_workers_and_the_next_run_cleans_up(tmp_path):
     assert not alive, alive
     assert subprocess.run(cmd, capture_output=True).returncode == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ing"]
+
+
+def test_goals_written_by_helper_processes_are_the_same_bytes(tmp_path, library_dir):
+    rng = np.random.default_rng(3)
+    lines = [f"{x:.3f},{y:.3f}" for x, y in rng.uniform((1.5, 0.3), (5.0, 1.9), (41, 2))]
+    lines[5], lines[17] = "40,40", "4.0,x"  # a refused goal and an invalid line among them
+    goals = tmp_path / "goals.csv"
+    goals.write_text("\n".join(lines) + "\n")
+    trees = {}
+    for workers in ("1", "3", None):  # None: the default, one process per core here
+        out = tmp_path / f"w{workers}"
+        res = _run("synthesize", library_dir, "--goals", goals, "--out", out, "--start-time", "0", "--quiet",
+                   *(("--workers", workers) if workers else ()))  # fmt: skip
+        assert res.exit_code == 1 and "2 of 41 goal(s) refused" in res.output
+        trees[workers] = {p.name: p.read_bytes() for p in out.iterdir() if p.name != ".throwlib-output.json"}
+    assert len(trees["1"]) == 39 + 2 and trees["3"] == trees["1"] and trees[None] == trees["1"]
+    res = _run("synthesize", library_dir, "--goals", goals, "--out", tmp_path / "x", "--workers", "0")
+    assert res.exit_code == 2 and "--workers" in res.output
