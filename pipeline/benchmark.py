@@ -108,100 +108,140 @@ def ude2007(
     spaces = (False, True) if joint_space else (False,)
     conditions = [Condition(g, f, fr, sp) for sp in spaces for g in grids for f in FITS for fr in FRAMES]
     workers = min(len(conditions), os.cpu_count() or 1, 2 if workers is None else workers)
-    with contextlib.ExitStack() as stack:
-        pool = None
-        if workers > 1:
-            ctx = multiprocessing.get_context("spawn")  # numba's OpenMP threads do not survive a fork
-            pool = stack.enter_context(
-                ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_condition_worker)
-            )
-            for _ in range(workers):
-                pool.submit(int)  # the workers start (imports, compiled kernels) while this process simulates
-        # simulate once and retarget once per grid; the conditions run in parallel, one core each: the
-        # Cartesian ones while this process retargets, then the joint-space ones (each set largest first,
-        # so that no worker is left with a large one at the end)
-        demos_by_grid = {g: simulate_grid(g, scenario) for g in grids}
-        heat_grid = 0.5 if 0.5 in grids else grids[0]
-        fig2 = demos_by_grid.get(0.5) or simulate_grid(0.5, scenario)
-        t_pool_start = time.perf_counter()
-        order: list[int] = []
-        jobs: dict[int, tuple[Condition, Demonstrations, ThrowScenario, NDArray[np.float64], float]] = {}
-        running: list[Any] = []
-
-        def run(joint: bool, by_grid: dict[float, Demonstrations]) -> None:
-            ks = [k for k, c in enumerate(conditions) if c.joint == joint]
-            for k in sorted(ks, key=lambda k: (-len(by_grid[conditions[k].grid_m]), k)):
-                jobs[k] = (conditions[k], by_grid[conditions[k].grid_m], scenario, test, heat_grid)
-                order.append(k)
-                running.append(pool.submit(_condition, jobs[k]) if pool is not None else None)
-
-        run(False, demos_by_grid)
-        if joint_space:
-            run(True, {g: retarget(demos_by_grid[g])[0] for g in grids})
-        t_pre = time.perf_counter() - t_start  # simulation and retargeting, in this process
-        if pool is not None:
-            robot_job = pool.submit(robot_protocol, scenario) if joint_space else None  # after the conditions
-            knots_job = pool.submit(_fig2_knots, fig2)
-            results = [f.result() for f in progress(running, "ude2007", len(running))]
-            robot = robot_job.result() if robot_job is not None else []
-            fig2_knots = knots_job.result()
-        else:
-            results = [_condition(jobs[k]) for k in progress(order, "ude2007", len(order))]
-            robot = robot_protocol(scenario) if joint_space else []
-            fig2_knots = _fig2_knots(fig2)
-    t_pool_end = time.perf_counter()
-    done = [results[0]] * len(conditions)  # back in the order of the conditions
-    for k, result in zip(order, results, strict=True):
-        done[k] = result
-    rows = [r for cond_rows, _, _ in done for r in cond_rows]
-    heat = {k: v for _, h, _ in done for k, v in h.items()}
-    t_conditions = sum(dt for _, _, dt in done)
+    heat_grid = 0.5 if 0.5 in grids else grids[0]
+    heat_title = f"Landing error, {heat_grid:g} m training grid, positions + velocities"
+    timer: dict[str, float] = {}
 
     def fill(tmp: Path) -> None:
+        from pipeline.io import plots
+
+        with contextlib.ExitStack() as stack:
+            pool = None
+            if workers > 1:
+                ctx = multiprocessing.get_context("spawn")  # numba's OpenMP threads do not survive a fork
+                pool = stack.enter_context(
+                    ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_condition_worker)
+                )
+                for _ in range(workers):
+                    pool.submit(int)  # the workers start (imports, compiled kernels) while this process simulates
+            # simulate once and retarget once per grid; the conditions run in parallel, one core each: the
+            # Cartesian ones while this process retargets, then the joint-space ones (each set largest first,
+            # so that no worker is left with a large one at the end)
+            demos_by_grid = {g: simulate_grid(g, scenario) for g in grids}
+            fig2 = demos_by_grid.get(0.5) or simulate_grid(0.5, scenario)
+            order: list[int] = []
+            jobs: dict[int, tuple[Condition, Demonstrations, ThrowScenario, NDArray[np.float64], float]] = {}
+            running: list[Any] = []
+
+            def run(joint: bool, by_grid: dict[float, Demonstrations]) -> None:
+                ks = [k for k, c in enumerate(conditions) if c.joint == joint]
+                for k in sorted(ks, key=lambda k: (-len(by_grid[conditions[k].grid_m]), k)):
+                    jobs[k] = (conditions[k], by_grid[conditions[k].grid_m], scenario, test, heat_grid)
+                    order.append(k)
+                    running.append(pool.submit(_condition, jobs[k]) if pool is not None else None)
+
+            run(False, demos_by_grid)
+            if joint_space:
+                run(True, {g: retarget(demos_by_grid[g])[0] for g in grids})
+            timer["pre"] = time.perf_counter() - t_start  # simulation and retargeting, in this process
+            timer["pool_start"] = time.perf_counter()
+            if pool is not None:
+                robot_job = pool.submit(robot_protocol, scenario) if joint_space else None  # after the conditions
+                # Fig. 2 is drawn here while the workers run, and Fig. 3 as soon as its conditions are done
+                t0 = time.perf_counter()
+                _fig2(fig2, tmp, plots)
+                timer["figures"] = time.perf_counter() - t0
+                results: list[Any] = [None] * len(running)
+                for i in progress(range(len(running)), "ude2007", len(running)):
+                    results[i] = running[i].result()
+                    if "heat" not in timer and _heat_done(results, order, conditions, heat_grid):
+                        t0 = time.perf_counter()
+                        _fig3(test, _heat_of(results), tmp, heat_title, plots)
+                        timer["heat"] = time.perf_counter() - t0
+                        timer["figures"] += timer["heat"]
+                robot = robot_job.result() if robot_job is not None else []
+            else:
+                results = [_condition(jobs[k]) for k in progress(order, "ude2007", len(order))]
+                robot = robot_protocol(scenario) if joint_space else []
+                t0 = time.perf_counter()
+                _fig2(fig2, tmp, plots)
+                _fig3(test, _heat_of(results), tmp, heat_title, plots)
+                timer["figures"] = time.perf_counter() - t0
+        timer["pool_end"] = time.perf_counter()
+        done = [results[0]] * len(conditions)  # back in the order of the conditions
+        for k, result in zip(order, results, strict=True):
+            done[k] = result
+        rows = [r for cond_rows, _, _ in done for r in cond_rows]
+        timer["conditions"] = sum(dt for _, _, dt in done)
+        timer["n_jobs"] = len(jobs)
+        fill_rows.extend(rows)
         (tmp / "tables.json").write_text(json.dumps(rows, indent=2))
         (tmp / "robot.json").write_text(json.dumps(robot, indent=2))
         (tmp / "tables.md").write_text(tables_markdown(rows) + robot_markdown(robot))
-        from pipeline.io import plots
+        heaviest.append(jobs[order[0]])  # the first of the largest libraries
 
-        plots.error_heatmaps(
-            test,
-            {
-                "paper's method (constant, world frame)": heat.get("constant/world"),
-                "default (linear, goal-facing frame)": heat.get("linear/goal_facing"),
-            },
-            tmp / "fig3_error_heatmap.png",
-            title=f"Landing error, {0.5 if 0.5 in grids else grids[0]:g} m training grid, positions + velocities",
-        )
-        plots.velocity_profiles(fig2.times, fig2.velocities or [], fig2.durations, fig2.goals[:, :2], fig2.base_xy,
-                                tmp / "fig2_velocity_profiles.png", fig2_knots)  # fmt: skip
-
+    fill_rows: list[dict[str, Any]] = []
+    heaviest: list[tuple[Condition, Demonstrations, ThrowScenario, NDArray[np.float64], float]] = []
     write_atomic_dir(out, fill, "benchmark")
     wall = time.perf_counter() - t_start
+    rows = fill_rows
+    t_pre, t_conditions, t_pool_start, t_pool_end = (
+        timer["pre"],
+        timer["conditions"],
+        timer["pool_start"],
+        timer["pool_end"],
+    )
     if bench_json is not None:
-        t_after = wall - (t_pool_end - t_start)  # the figures (and the robot protocol, without workers)
-        serial = t_pre + t_conditions + t_after
+        t_after = wall - (t_pool_end - t_start)  # the tables (and the robot protocol and figures, without workers)
+        serial = t_pre + t_conditions + t_after + (timer["figures"] if workers > 1 else 0.0)
         merge_bench(bench_json, [{
             "name": "ude2007_protocol_s", "value": wall, "unit": "s",
             "baseline": "the same work one condition after another (the conditions' own times in the workers, "
                         "plus simulation, retargeting and figures)",
             "baseline_value": serial, "ratio": serial / wall,
-            "detail": {"conditions": len(jobs), "workers": workers, "test_goals": len(test),
+            "detail": {"conditions": int(timer["n_jobs"]), "workers": workers, "test_goals": len(test),
                        "simulate_and_retarget_s": t_pre, "conditions_sum_s": t_conditions,
-                       "conditions_wall_s": t_pool_end - t_pool_start, "after_s": t_after,
+                       "conditions_wall_s": t_pool_end - t_pool_start, "figures_s": timer["figures"],
+                       "after_s": t_after,
                        "target_s": 60.0},
         }])  # fmt: skip
     if profile_txt is not None:
-        heaviest = jobs[order[0]]  # the first of the largest libraries
-        c = heaviest[0]
+        c = heaviest[0][0]
         profiled(f"pipeline benchmark ude2007: its heaviest condition ({c.space}, grid {c.grid_m:g} m, {c.fit}, "
                  f"{c.frame}), the work of one worker, run again in one process", profile_txt,
-                 lambda: _condition(heaviest))  # fmt: skip
+                 lambda: _condition(heaviest[0]))  # fmt: skip
     return rows
 
 
-def _fig2_knots(demos: Demonstrations) -> NDArray[np.float64]:
-    """The common knots of Fig. 2 (the default build of the 0.5 m grid)."""
-    return Library.build(demos, DEFAULT_BUILD).knots
+def _fig2(demos: Demonstrations, folder: Path, plots: Any) -> None:
+    """Fig. 2: the examples' hand speeds, with the common knots of the default build of ``demos``."""
+    knots = Library.build(demos, DEFAULT_BUILD).knots
+    plots.velocity_profiles(demos.times, demos.velocities or [], demos.durations, demos.goals[:, :2], demos.base_xy,
+                            folder / "fig2_velocity_profiles.png", knots)  # fmt: skip
+
+
+def _heat_of(results: list[Any]) -> dict[str, NDArray[np.float64]]:
+    return {k: v for r in results if r is not None for k, v in r[1].items()}
+
+
+def _heat_done(results: list[Any], order: list[int], conditions: list[Condition], heat_grid: float) -> bool:
+    """Whether every condition that gives Fig. 3 its errors is done."""
+    return all(
+        results[i] is not None
+        for i, k in enumerate(order)
+        if conditions[k].grid_m == heat_grid and conditions[k].fit == "pos+vel" and not conditions[k].joint
+    )
+
+
+def _fig3(
+    test: NDArray[np.float64], heat: dict[str, NDArray[np.float64]], folder: Path, title: str, plots: Any
+) -> None:
+    """Fig. 3: the landing error over the test goals of the paper's method and of the default."""
+    panels = {
+        "paper's method (constant, world frame)": heat.get("constant/world"),
+        "default (linear, goal-facing frame)": heat.get("linear/goal_facing"),
+    }
+    plots.error_heatmaps(test, panels, folder / "fig3_error_heatmap.png", title=title)
 
 
 def _condition_worker() -> None:
@@ -574,7 +614,9 @@ def batch_output(
         one, t_all = [], []
         for k in range(n_single):
             t_all.append(timed([*many, str(tmp / "files.csv"), "--out", str(tmp / f"files{k}"), "--quiet"]))
-            one.append(timed([*many, str(tmp / "files.csv"), "--out", str(tmp / f"one{k}"), "--quiet", "--workers", "1"]))
+            one.append(
+                timed([*many, str(tmp / "files.csv"), "--out", str(tmp / f"one{k}"), "--quiet", "--workers", "1"])
+            )
         t_files, t_one = min(t_all), min(one)
         written = len(list((tmp / "files0").glob("*.mcap")))
         t_large = timed([*many, str(tmp / "large.csv"), "--out", str(tmp / "large"), "--quiet"])

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import math
 import gc
+import math
 import sys
 from collections.abc import Iterable
 from pathlib import Path

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 def test_mutated_recordings_never_end_in_a_traceback(tmp_path):
     sources = [SIM / "session_00.mcap", SIM / "session_00.bag"]
-    rows = list(campaign(sources, 120, seed=20261215, work=tmp_path))
+    rows = list(campaign(sources, 64, seed=20261215, work=tmp_path))  # `make fuzz`: thousands
     counts = Counter((cmd, got) for _, cmd, got, _ in rows)
     bad = [r for r in rows if r[2] in ("traceback", "hang")]
     assert not bad, bad[:5]

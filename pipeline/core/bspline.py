@@ -238,6 +238,22 @@ _SERIAL = 4096
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _count_at_most(knots: NDArray[np.float64], u: float) -> int:  # pragma: no cover - compiled
+    """``np.searchsorted(knots, u, side="right")`` (NaN after every knot), as a plain binary search: numba's
+    searchsorted cost a fifth of a site's evaluation."""
+    if u != u:
+        return knots.size
+    lo, hi = 0, knots.size
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if knots[mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _site_rows(  # pragma: no cover - compiled
     u: float,
     knots: NDArray[np.float64],
@@ -255,8 +271,7 @@ def _site_rows(  # pragma: no cover - compiled
     ``ndu (p + 1, p + 1)``, ``left`` and ``right (p + 1,)``. A site outside the knots takes the polynomial
     of the nearest end span."""
     nb = knots.size - p - 1
-    span = int(np.searchsorted(knots, u, side="right")) - 1
-    span = min(max(span, p), nb - 1)
+    span = min(max(_count_at_most(knots, u) - 1, p), nb - 1)
     ndu[0, 0] = 1.0
     for j in range(1, p + 1):
         left[j] = u - knots[span + 1 - j]

@@ -91,6 +91,7 @@ def extract_common_knots(
     knots = clamped_knots(interior, degree)
     rows = basis_rows(samples, knots, degree)
     band, rhs = normal_bands(samples, knots, velocity_weight, degree, rows)
+    spans = SpanCounts(samples, knots, min_samples_per_span, degree)
     while True:
         try:
             coeffs = solve_bands(band, rhs)
@@ -119,8 +120,7 @@ def extract_common_knots(
         inside = (left >= need_left) & (right >= need_right)
         order = _worst_first(np.where(inside, err2, -1.0), max_candidates)
         for j in order[inside[order]]:
-            trial = clamped_knots([*interior, float(samples.s[j])], degree)
-            if spans_well_sampled(samples, trial, min_samples_per_span, degree):
+            if spans.admits(float(samples.s[j])):
                 break
         else:
             return KnotResult(
@@ -128,7 +128,8 @@ def extract_common_knots(
             )
         new = float(samples.s[j])
         interior.append(new)
-        knots = trial
+        knots = clamped_knots(interior, degree)
+        spans.insert(new)
         # only the sites near the new knot, and the basis columns they touch, are evaluated again
         rows = insert_knot_rows(samples.s, rows, knots, new, degree)
         band, rhs = normal_bands_after_insertion(samples, knots, new, (band, rhs), velocity_weight, degree, rows)
@@ -161,3 +162,67 @@ def spans_well_sampled(
     need = np.full(m, max(min_samples_per_span, 1))
     need[0] = need[-1] = max(need[0], degree + 1)
     return bool(np.all(counts >= need))
+
+
+class SpanCounts:
+    """:func:`spans_well_sampled` for one more knot at a time: every example's sample count per span of
+    ``knots`` is kept, so that testing a new knot counts only the samples of the span it splits (the
+    same answer as :func:`spans_well_sampled` on the knots with it, by the same counting rule)."""
+
+    def __init__(
+        self, samples: SampleSet, knots: NDArray[np.float64], min_samples_per_span: int = 2, degree: int = DEGREE
+    ) -> None:
+        order = np.argsort(samples.s, kind="stable")
+        self._s = np.ascontiguousarray(samples.s[order])
+        self._example = np.ascontiguousarray(samples.example[order])
+        self._n_examples = samples.n_examples
+        self._inner, self._end = max(min_samples_per_span, 1), max(min_samples_per_span, 1, degree + 1)
+        self.distinct = np.unique(knots)
+        m = self.distinct.size - 1
+        span = np.clip(np.searchsorted(self.distinct, samples.s, side="right") - 1, 0, m - 1)
+        self.counts = np.bincount(samples.example * m + span, minlength=samples.n_examples * m).reshape(-1, m)
+        self._ok = self._span_ok(self.counts, np.arange(m), m)
+
+    def _need(self, spans: NDArray[np.int64], m: int) -> NDArray[np.int64]:
+        return np.where((spans == 0) | (spans == m - 1), self._end, self._inner)
+
+    def _span_ok(self, counts: NDArray[np.int64], spans: NDArray[np.int64], m: int) -> NDArray[np.bool_]:
+        """Whether every example has enough samples in each of ``spans`` (columns of ``counts``) of ``m``."""
+        ok: NDArray[np.bool_] = np.all(counts >= self._need(spans, m), axis=0)
+        return ok
+
+    def _split(self, knot: float) -> tuple[int, NDArray[np.int64], NDArray[np.int64]] | None:
+        """The span ``knot`` falls in and its counts left and right of it; None for a knot already there."""
+        d = self.distinct
+        m = d.size - 1
+        k = min(max(int(np.searchsorted(d, knot, side="right")) - 1, 0), m - 1)
+        if d[k] == knot or (k + 1 <= m and d[k + 1] == knot):
+            return None
+        lo = 0 if k == 0 else int(np.searchsorted(self._s, d[k], side="left"))
+        hi = self._s.size if k == m - 1 else int(np.searchsorted(self._s, d[k + 1], side="left"))
+        mid = int(np.searchsorted(self._s, knot, side="left"))
+        left = np.bincount(self._example[lo:mid], minlength=self._n_examples)
+        right = np.bincount(self._example[mid:hi], minlength=self._n_examples)
+        return k, left, right
+
+    def admits(self, knot: float) -> bool:
+        """:func:`spans_well_sampled` of the knots with ``knot`` added."""
+        split = self._split(knot)
+        if split is None:  # the distinct knots, and so the spans, stay as they are
+            return bool(self._ok.all())
+        k, left, right = split
+        # the other spans keep their counts and their place (end or inner); the two halves are spans k and
+        # k + 1 of the m + 1 spans with the new knot
+        pair = self._span_ok(np.column_stack([left, right]), np.array([k, k + 1]), self.distinct.size)
+        return bool(np.delete(self._ok, k).all() and pair.all())
+
+    def insert(self, knot: float) -> None:
+        """Add ``knot`` (as :meth:`admits` saw it)."""
+        split = self._split(knot)
+        if split is None:
+            return
+        k, left, right = split
+        self.distinct = np.insert(self.distinct, k + 1, knot)
+        self.counts = np.concatenate([self.counts[:, :k], left[:, None], right[:, None], self.counts[:, k + 1 :]], 1)
+        m = self.distinct.size - 1
+        self._ok = self._span_ok(self.counts, np.arange(m), m)

@@ -3,7 +3,7 @@ import pytest
 
 from pipeline.core import bspline
 from pipeline.core.fit import SampleSet, normal_equations, sample_errors, solve_examples
-from pipeline.core.knots import extract_common_knots, spans_well_sampled
+from pipeline.core.knots import SpanCounts, extract_common_knots, spans_well_sampled
 
 
 def _samples(demos, with_velocity=True):
@@ -67,6 +67,34 @@ def test_spans_guard_rejects_sparse_span():
     smp = SampleSet.from_examples([t], np.array([1.0]), [np.zeros((t.size, 1))])
     assert spans_well_sampled(smp, bspline.clamped_knots([0.5]))
     assert not spans_well_sampled(smp, bspline.clamped_knots([0.6, 0.8]))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_span_counts_answer_as_spans_well_sampled_knot_after_knot(seed):
+    """Irregular examples (uneven rates, a gap, repeated and end sites), candidates anywhere: inside spans,
+    on knots and on samples, next to 0 and 1; the incremental answer is the full count's."""
+    rng = np.random.default_rng(seed)
+    times = []
+    for n in rng.integers(30, 90, 5):
+        t = np.sort(np.r_[rng.uniform(0, 1, n), 0.0, 1.0, np.repeat(rng.uniform(0, 1), 3)])
+        times.append(t[(t < 0.45) | (t > 0.52)] if seed % 2 else t)  # a gap in every other case
+    smp = SampleSet.from_examples(times, np.ones(len(times)), [np.zeros((t.size, 1)) for t in times])
+    interior: list[float] = []
+    spans = SpanCounts(smp, bspline.clamped_knots(interior), min_samples_per_span=2)
+    tried = 0
+    while tried < 200 and len(interior) < 12:
+        cand = float(rng.choice([rng.uniform(0, 1), rng.choice(smp.s), 1e-9, 1 - 1e-9, *(interior or [0.5])]))
+        if not 0.0 < cand < 1.0:  # a sample at an end: no interior knot
+            continue
+        expect = spans_well_sampled(smp, bspline.clamped_knots([*interior, cand]), 2)
+        assert spans.admits(cand) == expect, (interior, cand)
+        tried += 1
+        if expect and cand not in interior:
+            interior.append(cand)
+            spans.insert(cand)
+            full = SpanCounts(smp, bspline.clamped_knots(interior), 2)
+            assert np.array_equal(spans.counts, full.counts) and np.array_equal(spans.distinct, full.distinct)
+    assert len(interior) >= 3
 
 
 def test_bad_tolerance_and_too_short_example():
