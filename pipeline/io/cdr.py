@@ -9,6 +9,7 @@ start of the payload); the tests hold the bytes equal to ``rosbags``' own serial
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -98,8 +99,7 @@ class _Layout(_Payload):
 
     def encode(self, n: int, values: dict[str, NDArray[np.generic]]) -> Encoded:
         buf = np.empty((n, len(_ENCAPSULATION) + len(self.buf)), dtype=np.uint8)
-        buf[:, : len(_ENCAPSULATION)] = np.frombuffer(_ENCAPSULATION, dtype=np.uint8)
-        buf[:, len(_ENCAPSULATION) :] = np.frombuffer(bytes(self.buf), dtype=np.uint8)
+        buf[:] = np.frombuffer(_ENCAPSULATION + bytes(self.buf), dtype=np.uint8)
         for name, (off, dtype, count) in self.fields.items():
             start = len(_ENCAPSULATION) + off
             size = np.dtype(dtype).itemsize * count
@@ -113,52 +113,54 @@ def _stamps(stamps_ns: NDArray[np.int64]) -> dict[str, NDArray[np.generic]]:
     return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
 
 
+@functools.cache
+def _layout(kind: str, frame_id: str = "", child: str = "") -> _Layout:
+    """The byte layout of one message kind (built once per process: it is the same for every call)."""
+    lay = _Layout()
+    if kind == "time":
+        lay.number("sec", "<i4")
+        lay.number("nanosec", "<u4")
+        return lay
+    if kind == "tf":
+        lay.pack("I", 1)
+    lay.header(frame_id)
+    if kind == "tf":
+        lay.string(child)
+    lay.number({"point": "point", "pose": "pose", "twist": "twist", "tf": "transform"}[kind], "<f8",
+               {"point": 3, "pose": 7, "twist": 6, "tf": 7}[kind])  # fmt: skip
+    return lay
+
+
 def time(stamps_ns: NDArray[np.int64]) -> Encoded:
     """``builtin_interfaces/Time`` of each of ``stamps_ns (n,)``."""
-    lay = _Layout()
-    lay.number("sec", "<i4")
-    lay.number("nanosec", "<u4")
-    return lay.encode(len(stamps_ns), _stamps(stamps_ns))
+    return _layout("time").encode(len(stamps_ns), _stamps(stamps_ns))
 
 
 def point_stamped(stamps_ns: NDArray[np.int64], frame_id: str, points: NDArray[np.float64]) -> Encoded:
     """``geometry_msgs/PointStamped`` of ``points (n, 3)`` at ``stamps_ns (n,)``."""
-    lay = _Layout()
-    lay.header(frame_id)
-    lay.number("point", "<f8", 3)
-    return lay.encode(len(points), {**_stamps(stamps_ns), "point": points})
+    return _layout("point", frame_id).encode(len(points), {**_stamps(stamps_ns), "point": points})
 
 
 def pose_stamped(stamps_ns: NDArray[np.int64], frame_id: str, positions: NDArray[np.float64]) -> Encoded:
     """``geometry_msgs/PoseStamped`` of ``positions (n, 3)`` with identity orientation."""
-    lay = _Layout()
-    lay.header(frame_id)
-    lay.number("pose", "<f8", 7)
     n = len(positions)
     pose = np.column_stack([positions, np.zeros((n, 3)), np.ones(n)])
-    return lay.encode(n, {**_stamps(stamps_ns), "pose": pose})
+    return _layout("pose", frame_id).encode(n, {**_stamps(stamps_ns), "pose": pose})
 
 
 def twist_stamped(stamps_ns: NDArray[np.int64], frame_id: str, linear: NDArray[np.float64]) -> Encoded:
     """``geometry_msgs/TwistStamped`` of ``linear (n, 3)`` velocities, angular zero."""
-    lay = _Layout()
-    lay.header(frame_id)
-    lay.number("twist", "<f8", 6)
     n = len(linear)
-    return lay.encode(n, {**_stamps(stamps_ns), "twist": np.column_stack([linear, np.zeros((n, 3))])})
+    twist = np.column_stack([linear, np.zeros((n, 3))])
+    return _layout("twist", frame_id).encode(n, {**_stamps(stamps_ns), "twist": twist})
 
 
 def tf_message(stamps_ns: NDArray[np.int64], parent: str, child: str, translations: NDArray[np.float64]) -> Encoded:
     """``tf2_msgs/TFMessage`` with one transform ``parent -> child`` per sample: ``translations (n, 3)``,
     identity rotation."""
-    lay = _Layout()
-    lay.pack("I", 1)
-    lay.header(parent)
-    lay.string(child)
-    lay.number("transform", "<f8", 7)
     n = len(translations)
     tr = np.column_stack([translations, np.zeros((n, 3)), np.ones(n)])
-    return lay.encode(n, {**_stamps(stamps_ns), "transform": tr})
+    return _layout("tf", parent, child).encode(n, {**_stamps(stamps_ns), "transform": tr})
 
 
 SPHERE, CYLINDER, LINE_STRIP = 2, 3, 4

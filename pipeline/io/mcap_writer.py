@@ -146,6 +146,11 @@ def _definition(msgtype: str) -> bytes:
     return typestore().generate_msgdef(msgtype, ros_version=2)[0].encode()
 
 
+_FEW = 4
+"""Messages that :meth:`Ros2McapWriter.write_many` hands to ``add_message`` one by one (measured: a single
+message cost about 0.2 ms as a block, 0.03 ms through ``add_message``)."""
+
+
 class _BulkMessageIndex(MessageIndex):
     """A MessageIndex record kept as blocks of ``(log time, offset)`` arrays and written in one piece
     (``mcap`` keeps a tuple and writes two integers per message in Python); the same bytes. Entries that
@@ -237,7 +242,8 @@ class Ros2McapWriter:
         The message records go into the writer's chunk as one block per chunk (``mcap``'s
         ``add_message`` costs about 30 us a message in Python); chunk boundaries, message indexes and
         statistics are kept as ``add_message`` keeps them, so the file is byte for byte the same
-        (``bulk=False`` writes message by message; the tests compare the two)."""
+        (``bulk=False`` writes message by message; the tests compare the two). A few messages go
+        through ``add_message``: for them the block costs more than it saves."""
         t = np.asarray(t_ns, dtype=np.int64)
         seq = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = seq + len(payloads)
@@ -246,7 +252,8 @@ class Ros2McapWriter:
         stats = getattr(w, "_Writer__statistics", None)
         limit = getattr(w, "_Writer__chunk_size", None)
         finalize = getattr(w, "_Writer__finalize_chunk", None)
-        if not bulk or builder is None or stats is None or limit is None or finalize is None:
+        few = len(payloads) <= _FEW
+        if few or not bulk or builder is None or stats is None or limit is None or finalize is None:
             for k, (data, tk) in enumerate(zip(payloads, t.tolist(), strict=True)):
                 w.add_message(channel_id, log_time=tk, data=data, publish_time=tk, sequence=seq + k)
             return

@@ -86,13 +86,14 @@ def test_bulk_message_records_are_byte_identical_to_add_message(tmp_path, sizes)
                 w.write_many(a, cdr.pose_stamped(ns, "world" * (1 + n % 3), p), ns, bulk=bulk)
                 w.write_many(b, cdr.point_stamped(ns[::-1], "w", p), ns[::-1], bulk=bulk)
                 w.write(b, mw.point_stamped(int(ns[0]), "w", p[0]), int(ns[0]))  # add_message on a bulk channel
-                w.write_many(b, cdr.point_stamped(ns[:2], "w", p[:2]), ns[:2], bulk=bulk)  # and bulk after it
+                w.write_many(b, cdr.point_stamped(ns[:8], "w", p[:8]), ns[:8], bulk=bulk)  # and bulk after it
+                w.write_many(a, cdr.pose_stamped(ns[:3], "w", p[:3]), ns[:3], bulk=bulk)  # a few: add_message
                 t0 = int(ns[-1]) + 1
         files.append(path.read_bytes())
     assert files[0] == files[1]
     with open(tmp_path / "True.mcap", "rb") as f:
         reader = make_reader(f)
-        count = 2 * sum(sizes) + sum(1 + min(n, 2) for n in sizes)
+        count = 2 * sum(sizes) + sum(1 + min(n, 8) + min(n, 3) for n in sizes)
         assert reader.get_summary().statistics.message_count == count
         assert sum(1 for _ in reader.iter_messages()) == count
 
