@@ -54,7 +54,7 @@ demo: $(STAMP)
 	@echo "  ingested/, demos/, library/, designed_joint/, robot_demos/ with their report.md"
 
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 # The numerical core, the formats and the domain layer without end-to-end runs (seconds).
 test-fast: $(STAMP)
