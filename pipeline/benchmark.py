@@ -566,7 +566,8 @@ def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
 _WARM_START = (
     "import numpy as np; import pipeline.cli, pipeline.synthesize; from pipeline.core.banded import local_normal_solve;"
     " b = np.zeros((2, 6, 2)); b[:, :, 0] = 1.0;"
-    " local_normal_solve(b, np.ones((2, 6, 1)), np.array([[0, 1]]), np.ones((1, 2)), np.ones((1, 2, 1)))"
+    " local_normal_solve(b, np.ones((2, 6, 1)), np.array([[0, 1]]), np.ones((1, 2)), np.ones((1, 2, 1)));"
+    " import gc; gc.freeze()"  # and it ends as the CLI ends (pipeline.cli.main)
 )
 
 
