@@ -267,7 +267,7 @@ class GoalRegressor:
         """``(g, s)`` the examples with non-zero weight for each goal first, in index order (padded with the
         first zero-weight ones), and their weights."""
         w = np.ascontiguousarray(w, dtype=np.float64)
-        width = max(int(np.count_nonzero(w > 0, axis=1).max(initial=0)), 1)
+        width = max(_most_positive(w), 1)
         support = np.empty((len(w), min(width, w.shape[1])), dtype=np.int64)
         ws = np.empty(support.shape)
         _compact(w, support, ws)
@@ -358,6 +358,18 @@ def _tricube_weights(  # pragma: no cover - compiled
         count[g] = c
 
 
+@numba.njit(cache=True)
+def _most_positive(w: NDArray[np.float64]) -> int:  # pragma: no cover - compiled
+    """The largest count of positive weights in a row of ``w (g, n)`` (0 for no rows)."""
+    most = 0
+    for g in range(w.shape[0]):
+        c = 0
+        for i in range(w.shape[1]):
+            c += w[g, i] > 0.0
+        most = max(most, c)
+    return most
+
+
 @numba.njit(cache=True, parallel=True)
 def _compact(w: NDArray[np.float64], support: NDArray[np.int64], ws: NDArray[np.float64]) -> None:  # pragma: no cover
     width = support.shape[1]
@@ -365,7 +377,9 @@ def _compact(w: NDArray[np.float64], support: NDArray[np.int64], ws: NDArray[np.
         s = 0
         for inside in (True, False):
             for i in range(w.shape[1]):
-                if s < width and (w[g, i] > 0.0) == inside:
+                if s == width:
+                    break
+                if (w[g, i] > 0.0) == inside:
                     support[g, s] = i
                     ws[g, s] = w[g, i]
                     s += 1
