@@ -369,6 +369,7 @@ def run_many(
     n = len(goals.goals)
     if workers is None:
         workers = min(usable_cores(), MAX_WORKERS, 1 + n // FILES_PER_HELPER)
+    workers = min(workers, 1 + -(-n // HELPER_JOB))  # no helper without a job to take
     parts: list[pa.Table] = []
     refused: list[str] = []
     written = 0
