@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -112,13 +113,9 @@ def extract_common_knots(
             )  # fmt: skip
         # Worst samples first (stable sort: ties in sample order); the first admissible one wins.
         # Sites too close to a knot (fewer samples than needed between them) are not candidates.
-        distinct = np.unique(knots)
-        pos = np.clip(np.searchsorted(distinct, samples.s), 1, distinct.size - 1)
-        left, right = samples.s - distinct[pos - 1], distinct[pos] - samples.s
-        need_left = np.where(pos == 1, end_gap, gap)
-        need_right = np.where(pos == distinct.size - 1, end_gap, gap)
-        inside = (left >= need_left) & (right >= need_right)
-        order = _worst_first(np.where(inside, err2, -1.0), max_candidates)
+        cand, inside = np.empty_like(err2), np.empty(err2.shape, dtype=np.bool_)
+        _candidates(np.ascontiguousarray(samples.s), np.unique(knots), err2, gap, end_gap, cand, inside)
+        order = _worst_first(cand, max_candidates)
         for j in order[inside[order]]:
             if spans.admits(float(samples.s[j])):
                 break
@@ -133,6 +130,37 @@ def extract_common_knots(
         # only the sites near the new knot, and the basis columns they touch, are evaluated again
         rows = insert_knot_rows(samples.s, rows, knots, new, degree)
         band, rhs = normal_bands_after_insertion(samples, knots, new, (band, rhs), velocity_weight, degree, rows)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _candidates(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    distinct: NDArray[np.float64],
+    err2: NDArray[np.float64],
+    gap: float,
+    end_gap: float,
+    out: NDArray[np.float64],
+    inside: NDArray[np.bool_],
+) -> None:
+    """``inside[k]``: site ``s[k]`` is far enough from the knots ``distinct`` to become one (``gap`` from
+    each neighbour, ``end_gap`` from 0 and 1); ``out[k] = err2[k]`` there, else -1. A site's span follows
+    the previous site's while the sites increase (within an example), so the search walks instead of
+    bisecting: one pass, where numpy took eight over all samples."""
+    last = distinct.size - 1
+    pos = 1
+    prev = np.inf
+    for k in range(s.size):
+        u = s[k]
+        if not u >= prev:  # a new example (or a NaN): search from the start
+            pos = 1
+        while pos < last and distinct[pos] < u:  # the first knot >= u, within [1, last]
+            pos += 1
+        prev = u
+        need_left = end_gap if pos == 1 else gap
+        need_right = end_gap if pos == last else gap
+        ok = (u - distinct[pos - 1] >= need_left) and (distinct[pos] - u >= need_right)
+        inside[k] = ok
+        out[k] = err2[k] if ok else -1.0
 
 
 def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:

@@ -104,3 +104,29 @@ def test_bad_tolerance_and_too_short_example():
         extract_common_knots(smp, 0)
     with pytest.raises(ValueError, match="example 0 has 4 samples; a degree-5 spline needs at least 6"):
         extract_common_knots(smp, 1e-3)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_candidate_filter_is_the_numpy_rule(seed):
+    """The compiled one-pass filter against the rule written with numpy: examples one after another (the
+    sites fall back at each new one), sites on knots, at 0 and 1, next to the end spans, and a NaN."""
+    from pipeline.core.knots import _candidates
+
+    rng = np.random.default_rng(seed)
+    s = np.concatenate([np.sort(np.r_[rng.uniform(0, 1, n), 0.0, 1.0]) for n in rng.integers(5, 80, 6)])
+    knots = bspline.clamped_knots(np.sort(rng.uniform(0.02, 0.98, int(rng.integers(0, 9)))))
+    distinct = np.unique(knots)
+    s[rng.integers(0, s.size, 5)] = rng.choice(distinct, 5)
+    s[7] = np.nan
+    err2 = rng.random(s.size)
+    gap, end_gap = 0.01, 0.03
+    pos = np.clip(np.searchsorted(distinct, s), 1, distinct.size - 1)
+    left, right = s - distinct[pos - 1], distinct[pos] - s
+    with np.errstate(invalid="ignore"):
+        inside = (left >= np.where(pos == 1, end_gap, gap)) & (
+            right >= np.where(pos == distinct.size - 1, end_gap, gap)
+        )
+    out, got = np.empty_like(err2), np.empty(s.size, dtype=np.bool_)
+    _candidates(s, distinct, err2, gap, end_gap, out, got)
+    assert np.array_equal(got, inside) and inside.any() and not inside.all()
+    assert np.array_equal(out, np.where(inside, err2, -1.0))
