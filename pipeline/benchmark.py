@@ -145,35 +145,29 @@ def ude2007(
                 run(True, {g: retarget(demos_by_grid[g])[0] for g in grids})
             timer["pre"] = time.perf_counter() - t_start  # simulation and retargeting, in this process
             timer["pool_start"] = time.perf_counter()
-            if pool is not None:
-                robot_job = pool.submit(robot_protocol, scenario) if joint_space else None  # after the conditions
-                # Fig. 2 is drawn here while the workers run, and Fig. 3 as soon as its conditions are done
-                t0 = time.perf_counter()
-                _fig2(fig2, tmp, plots)
-                timer["figures"] = time.perf_counter() - t0
-                results: list[Any] = [None] * len(running)
-                for i in progress(range(len(running)), "ude2007", len(running)):
-                    results[i] = running[i].result()
-                    if "heat" not in timer and _heat_done(results, order, conditions, heat_grid):
-                        t0 = time.perf_counter()
-                        _fig3(test, _heat_of(results), tmp, heat_title, plots)
-                        timer["heat"] = time.perf_counter() - t0
-                        timer["figures"] += timer["heat"]
-                robot = robot_job.result() if robot_job is not None else []
+            robot_job = pool.submit(robot_protocol, scenario) if pool is not None and joint_space else None
+            # the figures are drawn here while the workers run: Fig. 2 now, Fig. 3 once its conditions are done
+            t0 = time.perf_counter()
+            _fig2(fig2, tmp, plots)
+            timer["figures"] = time.perf_counter() - t0
+            heat_last = max((i for i, k in enumerate(order) if _gives_heat(conditions[k], heat_grid)), default=0)
+            results: list[Any] = []
+            for i in progress(range(len(order)), "ude2007", len(order)):
+                results.append(running[i].result() if pool is not None else _condition(jobs[order[i]]))
+                if i == heat_last:
+                    t0 = time.perf_counter()
+                    _fig3(test, {k: v for r in results for k, v in r[1].items()}, tmp, heat_title, plots)
+                    timer["figures"] += time.perf_counter() - t0
+            if robot_job is not None:
+                robot = robot_job.result()
             else:
-                results = [_condition(jobs[k]) for k in progress(order, "ude2007", len(order))]
                 robot = robot_protocol(scenario) if joint_space else []
-                t0 = time.perf_counter()
-                _fig2(fig2, tmp, plots)
-                _fig3(test, _heat_of(results), tmp, heat_title, plots)
-                timer["figures"] = time.perf_counter() - t0
         timer["pool_end"] = time.perf_counter()
         done = [results[0]] * len(conditions)  # back in the order of the conditions
         for k, result in zip(order, results, strict=True):
             done[k] = result
         rows = [r for cond_rows, _, _ in done for r in cond_rows]
         timer["conditions"] = sum(dt for _, _, dt in done)
-        timer["n_jobs"] = len(jobs)
         fill_rows.extend(rows)
         (tmp / "tables.json").write_text(json.dumps(rows, indent=2))
         (tmp / "robot.json").write_text(json.dumps(robot, indent=2))
@@ -192,14 +186,14 @@ def ude2007(
         timer["pool_end"],
     )
     if bench_json is not None:
-        t_after = wall - (t_pool_end - t_start)  # the tables (and the robot protocol and figures, without workers)
-        serial = t_pre + t_conditions + t_after + (timer["figures"] if workers > 1 else 0.0)
+        t_after = wall - (t_pool_end - t_start)  # writing the tables
+        serial = t_pre + t_conditions + timer["figures"] + t_after
         merge_bench(bench_json, [{
             "name": "ude2007_protocol_s", "value": wall, "unit": "s",
             "baseline": "the same work one condition after another (the conditions' own times in the workers, "
                         "plus simulation, retargeting and figures)",
             "baseline_value": serial, "ratio": serial / wall,
-            "detail": {"conditions": int(timer["n_jobs"]), "workers": workers, "test_goals": len(test),
+            "detail": {"conditions": len(conditions), "workers": workers, "test_goals": len(test),
                        "simulate_and_retarget_s": t_pre, "conditions_sum_s": t_conditions,
                        "conditions_wall_s": t_pool_end - t_pool_start, "figures_s": timer["figures"],
                        "after_s": t_after,
@@ -220,17 +214,9 @@ def _fig2(demos: Demonstrations, folder: Path, plots: Any) -> None:
                             folder / "fig2_velocity_profiles.png", knots)  # fmt: skip
 
 
-def _heat_of(results: list[Any]) -> dict[str, NDArray[np.float64]]:
-    return {k: v for r in results if r is not None for k, v in r[1].items()}
-
-
-def _heat_done(results: list[Any], order: list[int], conditions: list[Condition], heat_grid: float) -> bool:
-    """Whether every condition that gives Fig. 3 its errors is done."""
-    return all(
-        results[i] is not None
-        for i, k in enumerate(order)
-        if conditions[k].grid_m == heat_grid and conditions[k].fit == "pos+vel" and not conditions[k].joint
-    )
+def _gives_heat(cond: Condition, heat_grid: float) -> bool:
+    """Whether ``cond`` gives Fig. 3 its landing errors (see :func:`_condition`)."""
+    return cond.grid_m == heat_grid and cond.fit == "pos+vel" and not cond.joint
 
 
 def _fig3(
@@ -276,7 +262,7 @@ def _condition(
         is_default = method == DEFAULT_METHOD and cond.fit == DEFAULT_BUILD.fit and cond.frame == DEFAULT_BUILD.frame
         rows.append({"method": method, **base, **summarize(err, reduced), "n_knots": len(library.knots) - 12,
                      "default": bool(is_default), "aim": PAPER_AIM})  # fmt: skip
-        if cond.grid_m == heat_grid and cond.fit == "pos+vel" and not cond.joint:
+        if _gives_heat(cond, heat_grid):
             heat[f"{method}/{cond.frame}"] = err
     return rows, heat, time.perf_counter() - t0
 

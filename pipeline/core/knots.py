@@ -14,6 +14,7 @@ Two guards keep the result well defined:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numba
@@ -114,7 +115,7 @@ def extract_common_knots(
         # Worst samples first (stable sort: ties in sample order); the first admissible one wins.
         # Sites too close to a knot (fewer samples than needed between them) are not candidates.
         cand, inside = np.empty_like(err2), np.empty(err2.shape, dtype=np.bool_)
-        _candidates(np.ascontiguousarray(samples.s), np.unique(knots), err2, gap, end_gap, cand, inside)
+        _candidates(np.ascontiguousarray(samples.s), spans.distinct, err2, gap, end_gap, cand, inside)
         order = _worst_first(cand, max_candidates)
         for j in order[inside[order]]:
             if spans.admits(float(samples.s[j])):
@@ -183,13 +184,7 @@ def spans_well_sampled(
     from span ``max(0, k - degree)`` for basis ``k`` in increasing order, so every example's own
     least-squares fit on ``knots`` is unique.
     """
-    distinct = np.unique(knots)
-    m = distinct.size - 1
-    span = np.clip(np.searchsorted(distinct, samples.s, side="right") - 1, 0, m - 1)
-    counts = np.bincount(samples.example * m + span, minlength=samples.n_examples * m).reshape(-1, m)
-    need = np.full(m, max(min_samples_per_span, 1))
-    need[0] = need[-1] = max(need[0], degree + 1)
-    return bool(np.all(counts >= need))
+    return SpanCounts(samples, knots, min_samples_per_span, degree).well_sampled
 
 
 class SpanCounts:
@@ -200,16 +195,24 @@ class SpanCounts:
     def __init__(
         self, samples: SampleSet, knots: NDArray[np.float64], min_samples_per_span: int = 2, degree: int = DEGREE
     ) -> None:
-        order = np.argsort(samples.s, kind="stable")
-        self._s = np.ascontiguousarray(samples.s[order])
-        self._example = np.ascontiguousarray(samples.example[order])
-        self._n_examples = samples.n_examples
+        self._samples = samples
         self._inner, self._end = max(min_samples_per_span, 1), max(min_samples_per_span, 1, degree + 1)
         self.distinct = np.unique(knots)
         m = self.distinct.size - 1
         span = np.clip(np.searchsorted(self.distinct, samples.s, side="right") - 1, 0, m - 1)
         self.counts = np.bincount(samples.example * m + span, minlength=samples.n_examples * m).reshape(-1, m)
         self._ok = self._span_ok(self.counts, np.arange(m), m)
+
+    @property
+    def well_sampled(self) -> bool:
+        """Whether every span of the knots holds enough samples of every example."""
+        return bool(self._ok.all())
+
+    @functools.cached_property
+    def _by_site(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """The sites in increasing order and their examples: a span's samples are one run of them."""
+        order = np.argsort(self._samples.s, kind="stable")
+        return np.ascontiguousarray(self._samples.s[order]), np.ascontiguousarray(self._samples.example[order])
 
     def _need(self, spans: NDArray[np.int64], m: int) -> NDArray[np.int64]:
         return np.where((spans == 0) | (spans == m - 1), self._end, self._inner)
@@ -224,20 +227,21 @@ class SpanCounts:
         d = self.distinct
         m = d.size - 1
         k = min(max(int(np.searchsorted(d, knot, side="right")) - 1, 0), m - 1)
-        if d[k] == knot or (k + 1 <= m and d[k + 1] == knot):
+        if knot in (d[k], d[k + 1]):
             return None
-        lo = 0 if k == 0 else int(np.searchsorted(self._s, d[k], side="left"))
-        hi = self._s.size if k == m - 1 else int(np.searchsorted(self._s, d[k + 1], side="left"))
-        mid = int(np.searchsorted(self._s, knot, side="left"))
-        left = np.bincount(self._example[lo:mid], minlength=self._n_examples)
-        right = np.bincount(self._example[mid:hi], minlength=self._n_examples)
+        s, example = self._by_site
+        lo = 0 if k == 0 else int(np.searchsorted(s, d[k], side="left"))
+        hi = s.size if k == m - 1 else int(np.searchsorted(s, d[k + 1], side="left"))
+        mid = int(np.searchsorted(s, knot, side="left"))
+        left = np.bincount(example[lo:mid], minlength=self._samples.n_examples)
+        right = np.bincount(example[mid:hi], minlength=self._samples.n_examples)
         return k, left, right
 
     def admits(self, knot: float) -> bool:
         """:func:`spans_well_sampled` of the knots with ``knot`` added."""
         split = self._split(knot)
         if split is None:  # the distinct knots, and so the spans, stay as they are
-            return bool(self._ok.all())
+            return self.well_sampled
         k, left, right = split
         # the other spans keep their counts and their place (end or inner); the two halves are spans k and
         # k + 1 of the m + 1 spans with the new knot
