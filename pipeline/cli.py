@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 import math
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +93,40 @@ def _xy(text: str | None) -> tuple[float, float] | None:
     return (x, y)
 
 
+BALL_NAMES = ("none", "tennis", "baseball")
+
+
+def _ball_options(default_help: str) -> Callable[[Any], Any]:
+    """``--ball NAME`` and ``--drag K``: the ball's quadratic drag constant (1/m), by name or by value."""
+
+    def deco(f: Any) -> Any:
+        f = click.option(
+            "--drag",
+            type=_Number(0, 10),
+            help="The ball's quadratic drag constant k = rho Cd A / (2 m), 1/m (deceleration k v^2) "
+            f"[default: {default_help}].",
+        )(f)
+        return click.option(
+            "--ball",
+            type=click.Choice(BALL_NAMES),
+            help="The ball, for its drag: tennis (57 g, 67 mm, Cd 0.55: k = 0.0205 1/m), baseball (145 g, 74 mm, "
+            "Cd 0.35: k = 0.0062 1/m), none (drag-free).",
+        )(f)
+
+    return deco
+
+
+def _drag(ball: str | None, drag: float | None) -> float | None:
+    """The drag constant (1/m) given by ``--ball`` or ``--drag``, or None when neither is."""
+    if ball is not None and drag is not None:
+        raise click.UsageError("give --ball or --drag, not both")
+    if ball is not None:
+        from pipeline.core.ballistics import BALLS
+
+        return BALLS[ball]
+    return drag
+
+
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(package_name="throwlib-pipeline")
 def cli() -> None:
@@ -177,6 +211,7 @@ def cli() -> None:
     "--limits", type=click.Path(path_type=Path), help="With --robot: its joint_limits.yaml [default: the shipped one]."
 )
 @click.option("--seed", type=int, default=0, show_default=True)
+@_ball_options("none, drag-free as in the paper")
 def simulate(
     spacing: float,
     out: Path,
@@ -194,6 +229,8 @@ def simulate(
     limits: Path | None,
     seed: int,
     force: bool,
+    ball: str | None,
+    drag: float | None,
 ) -> None:
     """Designed throwing demonstrations of the paper's simulation (§IV-A), or with --robot of its robot
     experiment (§IV-B) within an arm's joint limits.
@@ -205,9 +242,16 @@ def simulate(
     With --as-recording the throws are written as a lab would record them: continuous sessions
     with rest between throws, hand and ball on /tf (mocap frame on /tf_static), the basket as a
     PointStamped, marker noise and occlusion gaps; plus topic_map.toml and truth.json.
+
+    --ball or --drag throw a real ball: it flies with air drag (the thrower aims for it, so it still
+    lands in the basket), in the recordings and in the designed demonstrations.
     """
     from pipeline import simulate as stage
+    from pipeline.core.throw_design import ThrowScenario
 
+    scenario = ThrowScenario(drag=_drag(ball, drag) or 0.0)
+    if robot_layout is not None and scenario.drag:
+        raise click.UsageError("--ball and --drag apply to the designed throws and recordings, not to --robot")
     if robot_layout is not None:
         demos, design, rejected = stage.run_robot(out, robot_layout, urdf, limits, force)
         click.echo(
@@ -218,7 +262,7 @@ def simulate(
         )
         return
     if not as_recording:
-        demos = stage.run(spacing, out, force)
+        demos = stage.run(spacing, out, force, scenario)
         click.echo(f"wrote {len(demos)} demonstrations to {out}")
         return
     from pipeline.core.session import SessionOptions
@@ -232,16 +276,18 @@ def simulate(
         ball_down=ball_down,
     )
     if robot:
-        paths = stage.simulate_robot_recordings(spacing, out, throws_per_file, options, seed, force=force)
+        paths = stage.simulate_robot_recordings(spacing, out, throws_per_file, options, seed, scenario, force)
         click.echo(f"wrote {len(paths)} robot recording(s), the arm's URDF, topic_map.toml and truth.json to {out}")
         return
     if formats in ("c3d", "csv"):
-        paths = stage.simulate_recordings(spacing, out, throws_per_file, options, (formats,), seed, force=force)
+        paths = stage.simulate_recordings(
+            spacing, out, throws_per_file, options, (formats,), seed, scenario, force=force
+        )
         click.echo(f"wrote {len(paths)} {formats.upper()} export(s), topic_map.toml and truth.json to {out}")
         return
     fmt = ("mcap", "bag") if formats == "both" else (formats,)
     paths = stage.simulate_recordings(
-        spacing, out, throws_per_file, options, fmt, seed, bag_files=bag_files, force=force
+        spacing, out, throws_per_file, options, fmt, seed, scenario, bag_files=bag_files, force=force
     )
     click.echo(f"wrote {len(paths)} recording(s), topic_map.toml and truth.json to {out}")
 
@@ -283,6 +329,7 @@ def simulate(
               help="Savitzky-Golay window for the examples' hand positions and velocities, s.")  # fmt: skip
 @click.option("--joint-smooth", type=POSITIVE, default=0.01, show_default=True,
               help="Savitzky-Golay window for a robot's own joint log (a map with [robot]), s.")  # fmt: skip
+@_ball_options("fitted to the tracked ball's flights, drag-free where none is tracked")
 def segment(
     ingested: Path,
     out: Path,
@@ -302,6 +349,8 @@ def segment(
     smooth: float,
     joint_smooth: float,
     force: bool,
+    ball: str | None,
+    drag: float | None,
 ) -> None:
     """Cut throws out of ingested continuous recordings -> demonstrations (Parquet) + report.md.
 
@@ -311,6 +360,11 @@ def segment(
     estimate). Goal: the tracked target during the throw, else where the ball flight descends
     through --basket-height. Outcome from the observed flight: hit, or a miss relabeled with where
     it landed (--relabel-misses) or dropped (--only-hits).
+
+    The ball's air drag is fitted to its tracked free flights (one quadratic drag constant for the
+    set, with its standard error; drag-free when it is statistically zero or no ball is tracked) and
+    used for the landings here and by build, synthesize and report; report.md lists each flight's
+    residual about the model. --ball or --drag give the drag instead.
     """
     from pipeline import segment as stage
 
@@ -330,6 +384,7 @@ def segment(
         goals_table=goals_table,
         smooth_s=smooth,
         joint_smooth_s=joint_smooth,
+        drag=_drag(ball, drag),
     )
     demos, report = stage.run(ingested, out, options, force)
     click.echo(

@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
-from pipeline.core import ballistics
+from pipeline.core.ballistics import DRAG_FREE, FlightModel
 from pipeline.core.fit import state_at
 from pipeline.core.kinematics import DEFAULT_EE, Arm
 from pipeline.domain.demonstrations import Demonstrations
@@ -46,14 +46,19 @@ class ReplayError(PipelineError, ValueError):
 
 
 def ball_flight(
-    t_r: float, p: NDArray[np.float64], v: NDArray[np.float64], height: float | None, max_s: float = 3.0
+    t_r: float,
+    p: NDArray[np.float64],
+    v: NDArray[np.float64],
+    height: float | None,
+    max_s: float = 3.0,
+    model: FlightModel = DRAG_FREE,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Ballistic flight ``(t (k,), p (k, 3))`` from release time ``t_r`` until it descends through
+    """The flight ``(t (k,), p (k, 3))`` under ``model`` from release time ``t_r`` until it descends through
     ``height`` (or for ``max_s`` s when there is no height or it never gets there)."""
-    sampled = ballistics.sampled_flight(p, v, height, FLIGHT_RATE_HZ) if height is not None else None
+    sampled = model.sampled(p, v, height, FLIGHT_RATE_HZ) if height is not None else None
     if sampled is None:
         dt = np.arange(0.0, max_s, 1.0 / FLIGHT_RATE_HZ)
-        return t_r + dt, ballistics.flight(p, v, dt)[0]
+        return t_r + dt, model.positions(p, v, dt)[0]
     return t_r + sampled[0], sampled[1]
 
 
@@ -68,13 +73,14 @@ def _throw(
     joint_names: list[str] | None = None,
     joints: NDArray[np.float64] | None = None,
     arm: NDArray[np.float64] | None = None,
+    model: FlightModel = DRAG_FREE,
 ) -> Throw:
     goal = None if goal_xy is None else np.array([goal_xy[0], goal_xy[1], height if height is not None else 0.0])
     th = Throw(name, t, hand, np.linalg.norm(vel, axis=1), goal, joint_names=joint_names, joints=joints, arm=arm)
     if t_r is not None and np.isfinite(t_r):
         p, v = state_at(t, hand, vel, t_r)
         th.release = (float(t_r), p, v)
-        th.flight = ball_flight(float(t_r), p, v, height)
+        th.flight = ball_flight(float(t_r), p, v, height, model=model)
     return th
 
 
@@ -92,6 +98,7 @@ def _examples(
     height: float | None,
     release: NDArray[np.float64],
     joint_names: list[str],
+    model: FlightModel = DRAG_FREE,
 ) -> list[Throw]:
     """One throw per example from its samples ``(t, p, v)`` in its own space."""
     arm = space.arm() if space.is_joint else None
@@ -99,10 +106,12 @@ def _examples(
     for i, (eid, (t, p, v)) in enumerate(zip(ids, fits, strict=True)):
         g = None if goals is None else goals[i]
         if arm is None:
-            throws.append(_throw(eid, t, p, v, g, height, float(release[i])))
+            throws.append(_throw(eid, t, p, v, g, height, float(release[i]), model=model))
             continue
         hand, hv = space.hand(p, v)
-        throws.append(_throw(eid, t, hand, hv, g, height, float(release[i]), joint_names, p, arm.chain_points(p)))
+        throws.append(
+            _throw(eid, t, hand, hv, g, height, float(release[i]), joint_names, p, arm.chain_points(p), model)
+        )
     return throws
 
 
@@ -115,7 +124,7 @@ def scene_from_demonstrations(path: Path) -> Scene:
         fits.append((t, p, v))
     goals = _goal_xy(demos.goal_names, demos.goals)
     throws = _examples(demos.space, demos.ids, fits, goals, demos.goal_height, demos.release_times,
-                       demos.position_names)  # fmt: skip
+                       demos.position_names, demos.flight.model)  # fmt: skip
     return Scene("demonstrations", str(path), {"examples": throws})
 
 
@@ -124,7 +133,8 @@ def scene_from_library(path: Path) -> Scene:
     m = lib.manifest
     fits = [lib.example_fit(i) for i in range(len(lib.ids))]
     goals = _goal_xy(list(m.goal_names), lib.goals)
-    throws = _examples(m.space, lib.ids, fits, goals, m.goal_height, lib.release_times, list(m.position_names))
+    throws = _examples(m.space, lib.ids, fits, goals, m.goal_height, lib.release_times, list(m.position_names),
+                       lib.flight)  # fmt: skip
     scene = Scene("library", str(path), {"examples": throws})
     scene.notes.append(f"{len(lib.knots) - 12} common interior knots; examples are the library's spline fits")
     return scene
@@ -250,7 +260,8 @@ def _segmented(throws_dir: Path) -> dict[str, list[Throw]]:
         v = demos.velocities[i] if demos.velocities is not None else np.gradient(p, t, axis=0)
         g = None if goals is None else goals[i]
         name = f"throw{len(out.get(rid, [])):02d}"
-        out.setdefault(rid, []).append(_throw(name, t, p, v, g, demos.goal_height, demos.release_times[i] + start))
+        th = _throw(name, t, p, v, g, demos.goal_height, demos.release_times[i] + start, model=demos.flight.model)
+        out.setdefault(rid, []).append(th)
     return out
 
 

@@ -24,7 +24,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from pipeline.core.ballistics import landing_point
 from pipeline.core.fit import state_at
 from pipeline.core.regression import METHODS, goal_groups, tricube
 from pipeline.domain import evaluation as evaluate
@@ -169,6 +168,7 @@ def _hand_view(rep: SetReport) -> Demonstrations:
         goal_names=list(lib.manifest.goal_names),
         goal_units=list(lib.manifest.goal_units),
         base_xy=base,
+        flight=lib.manifest.flight,
     )
 
 
@@ -424,7 +424,7 @@ window.addEventListener('load', function () {
 
 def repeat_spread(rep: SetReport) -> list[list[str]]:
     """Per target thrown at more than once: examples, and the spread (standard deviation) of their
-    durations, release times and landings (each example's release state flown ballistically). That
+    durations, release times and landings (each example's release state flown by the library's flight model). That
     spread is the demonstrator's own repeatability, the floor of any accuracy."""
     lib = rep.library
     group = goal_groups(lib.goals)
@@ -440,7 +440,7 @@ def repeat_spread(rep: SetReport) -> list[list[str]]:
             pts = []
             for i in idx:
                 p, v = state_at(hand.times[i], hand.positions[i], hand.velocities[i], lib.release_times[i])  # type: ignore[index]
-                pts.append(landing_point(p, v, height)[0])
+                pts.append(lib.flight.landing_point(p, v, height)[0])
             arr = np.array(pts)
             land = f"{np.sqrt(np.mean(np.sum((arr - arr.mean(axis=0)) ** 2, axis=1))) * 100:.1f}"
         q = lib.goals[idx].mean(axis=0)

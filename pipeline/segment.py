@@ -17,10 +17,12 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
-from pipeline.core import ballistics
 from pipeline.core import segmentation as seg
+from pipeline.core.ballistics import DRAG_FREE, FlightModel
 from pipeline.core.fit import state_at
+from pipeline.core.flight_fit import fit_drag
 from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import MovementSpace, RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output, fill_dir
@@ -120,6 +122,7 @@ class SegmentOptions:
     goals_table: CSV or Parquet of goals by recording and throw index (``recording_id``, ``throw``) or by
         time window (``recording_id``, ``start_s``, ``end_s``), with ``basket_x``, ``basket_y`` and
         optionally ``basket_height_m``: for recordings that track neither basket nor ball.
+    drag: the ball's quadratic drag constant, 1/m; None: fitted to the tracked ball flights.
     """
 
     v_on: float = 0.5
@@ -140,6 +143,7 @@ class SegmentOptions:
     only_hits: bool = False
     base_xy: tuple[float, float] | None = None
     goals_table: Path | None = None
+    drag: float | None = None
 
 
 @dataclass
@@ -161,6 +165,10 @@ class _Throw:
     notes: list[str] = field(default_factory=list)
     joints: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     """A robot's own log: the joints and their velocities at ``t`` (rad, rad/s)."""
+    flight: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    """The ball's free flight: times after the release ``(k,)`` s and positions ``(k, 3)`` m."""
+    flight_rms: tuple[float, float] = (np.nan, np.nan)
+    """Residual RMS of that flight about the set's flight model and about a drag-free one, m."""
 
 
 @dataclass
@@ -171,6 +179,7 @@ class SegmentReport:
     pivot: tuple[float, float] | None = None
     pivot_rms: float | None = None
     recordings: list[dict[str, Any]] = field(default_factory=list)
+    flight: BallFlight = field(default_factory=BallFlight)
 
     def tables(self, ids: list[str]) -> dict[str, pa.Table]:
         """The tables of ``schemas/segmentation.json``; ``ids`` are the example ids of ``throws``."""
@@ -196,7 +205,11 @@ class SegmentReport:
                     "release_method": [t.release_method for t in th],
                     "outcome": [t.outcome for t in th],
                     "notes": [list(t.notes) for t in th],
+                    "flight_samples": [0 if t.flight is None else len(t.flight[0]) for t in th],
+                    "flight_rms_m": [_num(t.flight_rms[0]) for t in th],
+                    "flight_rms_drag_free_m": [_num(t.flight_rms[1]) for t in th],
                 },
+                {"ball_flight": self.flight.to_dict()},
             ),
             "rejected": make_table(
                 "segmentation",
@@ -213,6 +226,9 @@ class SegmentReport:
             ),
         }
 
+    def _flight_lines(self) -> list[str]:
+        return _flight_table(self.throws, self.flight)
+
     def markdown(self, options: SegmentOptions) -> str:
         lines = ["# Segmentation report", ""]
         methods: dict[str, int] = {}
@@ -225,6 +241,7 @@ class SegmentReport:
         if self.pivot is not None:
             how = "given" if options.base_xy else f"estimated from throw directions, RMS {self.pivot_rms:.3f} m"
             lines.append(f"- thrower's vertical axis: ({self.pivot[0]:.3f}, {self.pivot[1]:.3f}) m ({how})")
+        lines.append(f"- ball flight: {self.flight.describe()}")
         lines += ["", "| recording | start (s) | end (s) | release (s) | method | goal (m) | outcome | miss (m) |"]
         lines.append("|---|---|---|---|---|---|---|---|")
         for th in self.throws:
@@ -234,6 +251,7 @@ class SegmentReport:
                 + (f"{th.miss:.3f}" if np.isfinite(th.miss) else "-")
                 + " |"
             )
+        lines += self._flight_lines()
         if self.rejected:
             lines += [
                 "",
@@ -253,6 +271,34 @@ class SegmentReport:
             ]
             lines += [f"| {r} | {a:.3f} | {b:.3f} |" for r, a, b in self.gaps]
         return "\n".join(lines) + "\n"
+
+
+def _flight_table(throws: list[_Throw], flight: BallFlight) -> list[str]:
+    """The check of the flight model: every tracked flight's residual about it and about a drag-free one."""
+    rows = [th for th in throws if th.flight is not None]
+    if not rows:
+        return []
+    lines = ["", "## Ball flight", "", f"Model: {flight.describe()}.", ""]
+    if flight.source in ("fitted", "not significant"):
+        lines.append(
+            "Each tracked free flight is fitted with its own release state and the one drag constant; a flight "
+            "far worse than the others (a rim, a bounce) does not inform the constant (`used` no)."
+        )
+        lines.append("")
+    lines += ["| recording | release (s) | samples | flight (s) | RMS, model (mm) | RMS, drag-free (mm) |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for th in rows:
+        t = th.flight[0]  # type: ignore[index]
+        rms, free = th.flight_rms
+        lines.append(
+            f"| {th.recording} | {th.release:.4f} | {len(t)} | {t[-1]:.3f} | "
+            + (f"{rms * 1000:.2f} | {free * 1000:.2f} |" if np.isfinite(rms) else "- | - |")
+        )
+    return lines
+
+
+def _num(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
 
 
 def read_robot(ingested: Path) -> RobotSpec | None:
@@ -303,8 +349,10 @@ def segment_recording(
     options: SegmentOptions,
     report: SegmentReport,
     goals: Any = None,
+    model: FlightModel = DRAG_FREE,
 ) -> list[_Throw]:
-    """Throws of one recording (``goals``: the goals table, a pandas DataFrame, or None)."""
+    """Throws of one recording (``goals``: the goals table, a pandas DataFrame, or None), the ball flying
+    by ``model``."""
     th_t, th_p = hand
     if len(th_t) < 10:
         span = (float(th_t[0]), float(th_t[-1])) if len(th_t) else (0.0, 0.0)
@@ -326,7 +374,7 @@ def segment_recording(
             report.rejected.append((rid, a, b, why))
             continue
         try:
-            release, method, state = _release(th_t, ps, th_p, speed, i0, i1, ball, events, options)
+            release, method, state = _release(th_t, ps, th_p, speed, i0, i1, ball, events, options, model)
         except SegmentError as exc:
             report.rejected.append((rid, a, b, str(exc)))
             continue
@@ -339,7 +387,9 @@ def segment_recording(
             given = table_goal(goals, rid, n_candidates, release) if goals is not None else None
             n_candidates += 1
             notes: list[str] = []
-            goal, height, outcome, miss = _goal(a, b, release, state, ball, target, options, given, notes)
+            goal, height, outcome, miss, flight = _goal(
+                a, b, release, state, ball, target, options, given, notes, model
+            )
         except SegmentError as exc:
             report.rejected.append((rid, a, b, str(exc)))
             continue
@@ -364,6 +414,7 @@ def segment_recording(
                 miss,
                 state,
                 notes,
+                flight=flight,
             )
         )
     return found
@@ -395,6 +446,7 @@ def _release(
     ball: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
     events: NDArray[np.float64],
     options: SegmentOptions,
+    model: FlightModel = DRAG_FREE,
 ) -> tuple[float, str, tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
     a, b = t[i0], t[i1]
     ev = events[(events >= a) & (events <= b)]
@@ -412,7 +464,7 @@ def _release(
             if stays.any():
                 t_cross = float(tb[sel][np.argmax(stays)])
                 try:
-                    rel = seg.fit_release(t, hand_raw, tb, pb, t_cross)
+                    rel = seg.fit_release(t, hand_raw, tb, pb, t_cross, model=model)
                 except ValueError as exc:
                     raise SegmentError(f"release: {exc}") from exc
                 return rel.time, "ball", (rel.position, rel.velocity)
@@ -436,7 +488,10 @@ def _goal(
     options: SegmentOptions,
     given: tuple[NDArray[np.float64], float | None] | None = None,
     notes: list[str] | None = None,
-) -> tuple[NDArray[np.float64], float, str, float]:
+    model: FlightModel = DRAG_FREE,
+) -> tuple[NDArray[np.float64], float, str, float, tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
+    """Goal, basket height, outcome, miss distance and the ball's free flight (times after the release and
+    positions) of the throw ``[a, b]`` released at ``release``."""
     notes = [] if notes is None else notes
     goal = None
     height = options.basket_height
@@ -455,6 +510,7 @@ def _goal(
         goal, height = med[:2], float(med[2]) if options.basket_height is None else options.basket_height
     landing = None
     observed = False
+    flight = None
     if state is not None and height is not None:
         idx = np.zeros(0, dtype=np.int64)
         if ball is not None:
@@ -463,41 +519,67 @@ def _goal(
             if idx.size >= 6:
                 cut = np.nonzero(np.diff(tb[idx]) > 0.05)[0]
                 idx = idx[: cut[0] + 1] if cut.size else idx
-                idx = idx[: seg.free_flight(tb[idx], pb[idx], release)]  # not the bounce or where it lies
+                free = seg.free_flight(tb[idx], pb[idx], release, model=model)  # not the bounce or where it lies
+                # the last samples before a contact are within the tolerance but no longer free (measured)
+                idx = idx[: free - CONTACT_GUARD if free < idx.size else free]
         if idx.size >= 6:
-            p0, v0, rms = seg.fit_flight(tb[idx], pb[idx], release)
-            landing = ballistics.landing_point(p0, v0, height)[0]
+            p0, v0, rms = seg.fit_flight(tb[idx], pb[idx], release, model)
+            landing = model.landing_point(p0, v0, height)[0]
             observed = True
+            flight = (tb[idx] - release, pb[idx])
             notes.append(f"ball flight: {idx.size} free-flight samples, fit RMS {rms * 1000:.1f} mm")
         else:  # no flight observed: the ball flies from the hand's release state
-            landing = ballistics.landing_point(state[0], state[1], height)[0]
+            landing = model.landing_point(state[0], state[1], height)[0]
     if goal is None:
         if landing is None or not np.all(np.isfinite(landing)):
             why = "gives no landing point" if height is not None else "needs a basket height"
             raise SegmentError(
                 f"no target is tracked and no goal given; the release state {why} (--basket-height, --goals-table)"
             )
-        return landing, float(height), "unobserved target", float("nan")  # type: ignore[arg-type]
+        return landing, float(height), "unobserved target", float("nan"), flight  # type: ignore[arg-type]
     if not observed or landing is None or not np.all(np.isfinite(landing)):  # hits and misses need the ball
-        return goal, float(height), "unobserved", float("nan")  # type: ignore[arg-type]
+        return goal, float(height), "unobserved", float("nan"), flight  # type: ignore[arg-type]
     miss = float(np.linalg.norm(landing - goal))
     if miss <= options.hit_radius:
-        return goal, float(height), "hit", miss  # type: ignore[arg-type]
+        return goal, float(height), "hit", miss, flight  # type: ignore[arg-type]
     if options.relabel_misses:
-        return landing, float(height), "relabeled", miss  # type: ignore[arg-type]
-    return goal, float(height), "miss", miss  # type: ignore[arg-type]
+        return landing, float(height), "relabeled", miss, flight  # type: ignore[arg-type]
+    return goal, float(height), "miss", miss, flight  # type: ignore[arg-type]
 
 
-def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple[Demonstrations, SegmentReport]:
-    """Throws of every recording of an ingested folder, as demonstrations."""
+CONTACT_GUARD = 2
+"""Samples dropped before the end of a ball flight that ends in contact (a basket, the floor): they may
+already be slowed by it while still within the free-flight tolerance, and would read as drag."""
+MAX_PASSES = 3
+"""Segmentation passes at most: drag-free first, then with the drag fitted to the previous pass's flights
+(the free flights are cut by the model, so a better model finds longer flights) until it settles."""
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """What segmentation reads from an ingested folder, once for every pass."""
+
+    recs: Any
+    pos: Any
+    events: Any
+    robot: RobotSpec | None
+    joints: Any
+    goals: Any
+
+
+def _read_inputs(ingested: Path, options: SegmentOptions) -> _Inputs:
     tabs = read_dataset(ingested, "ingested")
     goals = read_goals_table(options.goals_table) if options.goals_table is not None else None
-    recs = tabs["recordings"].to_pandas()
-    pos = tabs["positions"].to_pandas()
-    ev = tabs["events"].to_pandas()
     robot = read_robot(ingested)
-    arm = robot.arm() if robot is not None else None
     joints = tabs["joints"].to_pandas() if robot is not None else None
+    return _Inputs(tabs["recordings"].to_pandas(), tabs["positions"].to_pandas(), tabs["events"].to_pandas(), robot,
+                   joints, goals)  # fmt: skip
+
+
+def _segment_pass(data: _Inputs, options: SegmentOptions, model: FlightModel) -> tuple[list[_Throw], SegmentReport]:
+    """Every recording's throws, the ball flying by ``model``."""
+    recs, pos, ev = data.recs, data.pos, data.events
+    arm = data.robot.arm() if data.robot is not None else None
     report = SegmentReport()
     throws: list[_Throw] = []
     for rid, source, n_read, n_used in zip(
@@ -505,7 +587,7 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
     ):
         jt = None
         if arm is not None:  # a robot's own log: the hand is the forward kinematics of its joints
-            jt = _joint_track(joints, rid, arm.joint_names)
+            jt = _joint_track(data.joints, rid, arm.joint_names)
             hand = (jt[0], arm.fk(jt[1]) if len(jt[0]) else np.zeros((0, 3)))
         else:
             hand = _track(pos, rid, "hand")
@@ -533,7 +615,8 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
             events,
             options,
             report,
-            goals,
+            data.goals,
+            model,
         )
         if jt is not None and found:
             qs, qds = seg.smooth_track(jt[0], jt[1], options.joint_smooth_s)
@@ -542,8 +625,54 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
                 th.joints = (qs[inside], qds[inside])
         throws += found
     report.throws = throws
+    return throws, report
+
+
+def flight_model(throws: list[_Throw], drag: float | None = None) -> BallFlight:
+    """The flight model of ``throws``: ``drag`` if given, else one drag constant fitted to their tracked
+    free flights (drag-free where it is not significant, or where no flight is tracked). Sets each
+    throw's ``flight_rms``."""
+    if drag is not None:
+        return BallFlight(FlightModel(drag), "given")
+    have = [th for th in throws if th.flight is not None and len(th.flight[0]) >= 6]
+    if not have:
+        return BallFlight(DRAG_FREE, "no ball tracked")
+    fit = fit_drag([th.flight for th in have])  # type: ignore[misc]
+    for th, rms, free in zip(have, fit.rms, fit.rms_drag_free, strict=True):
+        th.flight_rms = (float(rms), float(free))
+    used = fit.used
+    model, source = (FlightModel(fit.drag), "fitted") if fit.significant else (DRAG_FREE, "not significant")
+    return BallFlight(
+        model,
+        source,
+        estimate=fit.drag,
+        sigma=fit.sigma,
+        flights=int(used.sum()),
+        samples=int(fit.samples[used].sum()),
+        rms_m=float(np.median(fit.rms[used])),
+        rms_drag_free_m=float(np.median(fit.rms_drag_free[used])),
+    )
+
+
+def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple[Demonstrations, SegmentReport]:
+    """Throws of every recording of an ingested folder, as demonstrations, with the ball's flight model."""
+    data = _read_inputs(ingested, options)
+    model = FlightModel(options.drag) if options.drag is not None else DRAG_FREE
+    throws, report = _segment_pass(data, options, model)
+    flight = flight_model(throws, options.drag)
+    for _ in range(MAX_PASSES - 1):
+        if flight.source != "fitted" or flight.model == model:
+            break
+        model = flight.model
+        throws, report = _segment_pass(data, options, model)
+        again = flight_model(throws)
+        settled = abs(again.model.drag - flight.model.drag) <= again.sigma
+        flight = again
+        if settled:
+            break
+    report.flight = flight
     if not throws:
-        raise NoThrowsError(report, len(recs))
+        raise NoThrowsError(report, len(data.recs))
     pivot = options.base_xy
     if pivot is None:
         pts = [th.release_state for th in throws if th.release_state is not None]
@@ -553,6 +682,7 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
     report.pivot = pivot
     heights = [th.height for th in throws]
     space = {}
+    robot, arm = data.robot, data.robot.arm() if data.robot is not None else None
     if robot is not None and arm is not None:
         space = {"space": MovementSpace(robot), "position_names": list(arm.joint_names),
                  "position_units": ["rad"] * len(arm.joint_names)}  # fmt: skip
@@ -571,6 +701,7 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
         goal_units=["m", "m"],
         goal_height=float(np.median(heights)),
         base_xy=pivot,
+        flight=flight,
         **space,  # type: ignore[arg-type]
     )
     return demos, report

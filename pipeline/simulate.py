@@ -39,10 +39,11 @@ class SimulateError(PipelineError, ValueError):
     """Options a simulated recording cannot be made with."""
 
 
-def run(spacing: float, out: Path, force: bool = False) -> Demonstrations:
-    """Write the designed demonstrations of a grid of ``spacing`` m to ``out``."""
+def run(spacing: float, out: Path, force: bool = False, scenario: ThrowScenario | None = None) -> Demonstrations:
+    """Write the designed demonstrations of a grid of ``spacing`` m to ``out`` (``scenario``: the
+    experiment's constants, the ball's drag among them)."""
     check_output(out, "demonstrations", (), force)
-    demos = simulate_grid(spacing)
+    demos = simulate_grid(spacing, scenario)
     demos.write(out)
     return demos
 
@@ -148,6 +149,8 @@ def _truth(
         "recording": name,
         "epoch_s": epoch,
         "rate_hz": options.rate_hz,
+        "drag_per_m": scenario.drag,
+        "gravity_m_s2": scenario.gravity,
         "throws": [
             {
                 "start_s": epoch + t.start_s,

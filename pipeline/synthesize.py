@@ -16,7 +16,6 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
-from pipeline.core import ballistics
 from pipeline.core.kinematics import Arm
 from pipeline.domain.library import Library
 from pipeline.domain.manifest import Manifest
@@ -86,7 +85,7 @@ def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int =
     p_r, v_r = movement.hand_release()
     t_r_ns = start_ns + int(np.round(movement.release_time * 1e9))
     landing = lib.landing(p_r[None], v_r[None])[0]
-    sampled = ballistics.sampled_flight(p_r, v_r, height, rate)
+    sampled = lib.flight.sampled(p_r, v_r, height, rate)
     flight_ns, flight = None, None
     if sampled is not None:
         ft, flight = sampled
@@ -95,6 +94,7 @@ def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int =
     meta["release_velocity"] = json.dumps(v_r.tolist())
     meta["predicted_landing"] = json.dumps(landing.tolist())
     meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
+    meta["flight_model"] = json.dumps(lib.manifest.flight.to_dict())
     return ThrowFile(ns, goal3, pos, vel, meta, t_r_ns, p_r, flight_ns, flight, arm)
 
 

@@ -11,7 +11,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 
-from pipeline.core.ballistics import GRAVITY
+from pipeline.core.ballistics import DRAG_FREE, FlightModel
+from pipeline.core.flight_fit import fit_states
 
 
 def nominal_period(t: NDArray[np.float64]) -> float:
@@ -110,12 +111,12 @@ def fit_release(
     window_s: float = 0.08,
     flight_s: float = 0.3,
     degree: int = 3,
-    gravity: float = GRAVITY,
+    model: FlightModel = DRAG_FREE,
 ) -> Release:
     """Release time from the hand track ``(th, hp)`` and the ball track ``(tb, pb)``, to a fraction of a sample.
 
-    The ball's flight after ``t_away`` (a time when it has surely left the hand) is fitted
-    ballistically (many samples, so the parabola is precise) and extrapolated back. At the release
+    The ball's flight after ``t_away`` (a time when it has surely left the hand) is fitted with the
+    flight ``model`` (many samples, so the fit is precise) and extrapolated back. At the release
     the ball moves with the hand, so the hand's velocity relative to the parabola vanishes there:
     the relative position ``h(t) - P(t)`` is fitted by a polynomial of ``degree`` over
     ``+- window_s`` around the current estimate, and the estimate moves to where its derivative is
@@ -124,13 +125,10 @@ def fit_release(
     sel = (tb >= t_away) & (tb <= t_away + flight_s)
     if sel.sum() < 6:
         raise ValueError("too few ball samples in flight after the release")
-    p0, v0, rms = fit_flight(tb[sel], pb[sel], t_away, gravity)
+    p0, v0, rms = fit_flight(tb[sel], pb[sel], t_away, model)
 
     def parabola(t: NDArray[np.float64]) -> NDArray[np.float64]:
-        d = t - t_away
-        out = p0 + np.outer(d, v0)
-        out[:, 2] -= 0.5 * gravity * d**2
-        return out
+        return model.positions(p0, v0, t - t_away)[0]
 
     tau = t_away - 0.04
     for _ in range(2):
@@ -143,14 +141,19 @@ def fit_release(
         grid = np.linspace(-window_s / 2, window_s / 2, 4001)
         deriv = np.column_stack([k * grid ** (k - 1) for k in range(1, degree + 1)]) @ coef[1:]
         tau += float(grid[np.argmin(np.sum(deriv**2, axis=1))])
-    vel = v0 - np.array([0.0, 0.0, gravity * (tau - t_away)])
-    return Release(tau, parabola(np.array([tau]))[0], vel, rms, int(sel.sum()))
+    pos, vel = model.states(p0, v0, [tau - t_away])
+    return Release(tau, pos[0, 0], vel[0, 0], rms, int(sel.sum()))
 
 
 def fit_flight(
-    tb: NDArray[np.float64], pb: NDArray[np.float64], t0: float, gravity: float = GRAVITY
+    tb: NDArray[np.float64], pb: NDArray[np.float64], t0: float, model: FlightModel = DRAG_FREE
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-    """Ballistic fit ``p(t) = p0 + v0 (t - t0) - g/2 (t - t0)^2 z`` to flight samples: ``p0, v0, rms``."""
+    """The ball's state ``p0, v0`` at ``t0`` whose flight under ``model`` best fits the samples, and the
+    residual RMS (m); drag-free: the linear fit ``p(t) = p0 + v0 (t - t0) - g/2 (t - t0)^2 z``."""
+    if not model.drag_free:
+        p0, v0, each = fit_states([(tb - t0, pb)], model.drag, model.gravity)
+        return p0[0], v0[0], float(each[0])
+    gravity = model.gravity
     d = tb - t0
     a = np.column_stack([np.ones_like(d), d])
     y = pb.copy()
@@ -166,14 +169,14 @@ def free_flight(
     t0: float,
     tolerance: float = 0.02,
     min_samples: int = 6,
-    gravity: float = GRAVITY,
+    model: FlightModel = DRAG_FREE,
 ) -> int:
     """How many leading samples ``(k,)`` of a ball track after release are its free flight.
 
     A real ball's flight ends: it hits the floor, a wall or the basket, bounces, rolls or lies where
     it landed, and samples after that bend a ballistic fit. The flight is grown from its first
-    ``min_samples`` samples: fit, predict forward, stop at the first sample the ballistic prediction
-    misses by more than ``tolerance`` (m: a bounce, a stop, an impact), refit on the samples before it,
+    ``min_samples`` samples: fit, predict forward, stop at the first sample the flight ``model``'s
+    prediction misses by more than ``tolerance`` (m: a bounce, a stop, an impact), refit on the samples before it,
     until the cut no longer moves.
     """
     n = len(tb)
@@ -181,10 +184,8 @@ def free_flight(
         return n
     k = min_samples
     for _ in range(20):
-        p0, v0, _ = fit_flight(tb[:k], pb[:k], t0, gravity)
-        d = tb - t0
-        pred = p0 + v0 * d[:, None]
-        pred[:, 2] -= 0.5 * gravity * d**2
+        p0, v0, _ = fit_flight(tb[:k], pb[:k], t0, model)
+        pred = model.positions(p0, v0, tb - t0)[0]
         off = np.linalg.norm(pred - pb, axis=1) > tolerance
         off[:min_samples] = False
         cut = int(np.argmax(off)) if off.any() else n

@@ -3,7 +3,7 @@
 Per throw: the hand rests at the throw's start with the ball in it, throws (the designed
 trajectory of :mod:`pipeline.core.throw_design`), rests at the end, then moves slowly to the next
 start while the ball is fetched and the basket is moved. After release the ball flies
-ballistically until it drops into the basket (or, for a miss, onto the floor) and is not seen
+(with the scenario's drag, if any) until it drops into the basket (or, for a miss, onto the floor) and is not seen
 again until it is back in the hand. Marker noise and occlusion gaps are added to what is
 "recorded"; the truth is kept beside it.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.core.ballistics import GRAVITY, descent_time, flight, landing_point
+from pipeline.core.ballistics import DRAG_FREE, FlightModel
 from pipeline.core.throw_design import DesignedThrow, ThrowScenario, design_throw
 
 
@@ -94,29 +94,29 @@ def _after_throw(
     dt: float,
     rest_s: float,
     down: str = "vanish",
+    model: FlightModel = DRAG_FREE,
 ) -> tuple[NDArray[np.float64], bool, NDArray[np.float64], NDArray[np.float64]]:
-    """After the throw the ball keeps flying until it is in the basket or on the floor: its landing
-    ``(2,)``, whether it hit, and the times and ball positions of the rest (see ``ball_down``)."""
+    """After the throw the ball keeps flying (by ``model``) until it is in the basket or on the floor: its
+    landing ``(2,)``, whether it hit, and the times and ball positions of the rest (see ``ball_down``)."""
     p0, v0 = th.release_position, th.release_velocity
-    land = landing_point(p0, v0, height)[0]
+    land = model.landing_point(p0, v0, height)[0]
     hit = bool(np.linalg.norm(land - goal) < 0.15)
     floor = height if hit else 0.0
-    tau = float(descent_time(p0, v0, floor)[0])
+    tau_a, down_a, v_hit_a = model.descent(p0, v0, floor)
+    tau, down_at, v_hit = float(tau_a[0]), down_a[0], v_hit_a[0]
     ta = clock + dt * np.arange(round(rest_s / dt))
     fly_t = ta - (t0 + th.release_time)
-    ball = flight(p0, v0, fly_t)[0]
-    down_at = flight(p0, v0, np.array([tau]))[0][0]
+    ball = model.positions(p0, v0, np.minimum(fly_t, tau))[0]
     after = fly_t > tau
     if down == "vanish":
         ball[after] = np.nan
     elif down == "lie" or hit:  # a ball in the basket lies in it
         ball[after] = down_at
     else:  # bounce off the floor (restitution 0.5), then lie
-        v_hit = v0 + np.array([0.0, 0.0, -GRAVITY * tau])
         v_up = np.array([0.5 * v_hit[0], 0.5 * v_hit[1], -0.5 * v_hit[2]])
-        t_up = 2 * v_up[2] / GRAVITY
+        t_up = float(model.descent_time(down_at, v_up, down_at[2])[0])  # back down to the floor
         s = fly_t[after] - tau
-        hop = flight(down_at, v_up, np.minimum(s, t_up))[0]
+        hop = model.positions(down_at, v_up, np.minimum(s, t_up))[0]
         ball[after] = hop
     return land, hit, np.asarray(ta, dtype=np.float64), np.asarray(ball, dtype=np.float64)
 
@@ -188,14 +188,14 @@ def simulate_session(
         held = tt <= th.release_time
         ball = np.where(held[:, None], pos, np.nan)
         after = ~held
-        fl = flight(th.release_position, release_v, tt[after] - th.release_time)[0]
+        fl = sc.flight.positions(th.release_position, release_v, tt[after] - th.release_time)[0]
         ball[after] = fl
         hand_parts.append(pos)
         ball_parts.append(ball)
         time_parts.append(t0 + tt)
         clock = t0 + tt[-1] + dt
         land, hit, ta, ball_after = _after_throw(
-            th, goal, sc.basket_height, clock, t0, dt, options.rest_after_s, options.ball_down
+            th, goal, sc.basket_height, clock, t0, dt, options.rest_after_s, options.ball_down, sc.flight
         )
         hand_parts.append(np.repeat(pos[-1:], len(ta), 0))
         ball_parts.append(ball_after)

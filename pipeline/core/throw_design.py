@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import cumulative_simpson
 from scipy.interpolate import CubicSpline
 
-from pipeline.core.ballistics import GRAVITY, BallisticsError, velocity_for_entry
+from pipeline.core.ballistics import GRAVITY, BallisticsError, FlightModel, velocity_for_entry
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,8 @@ class ThrowScenario:
     """Sampling rate of the designed demonstrations (the paper's 500 Hz)."""
     gravity: float = GRAVITY
     """m/s^2."""
+    drag: float = 0.0
+    """Quadratic drag constant of the ball, 1/m (0: drag-free, the paper's; a tennis ball about 0.02)."""
     area_origin: tuple[float, float] = (1.2, 0.1)
     """Lower-left corner (x, y) of the basket area, m (paper §IV-A)."""
     area_size: tuple[float, float] = (4.0, 2.0)
@@ -78,6 +80,11 @@ class ThrowScenario:
         lo = np.asarray(self.area_origin) + margin - 1e-9
         hi = np.asarray(self.area_origin) + np.asarray(self.area_size) - margin + 1e-9
         return np.asarray(np.all((q >= lo) & (q <= hi), axis=1))
+
+    @property
+    def flight(self) -> FlightModel:
+        """How the ball flies in this experiment."""
+        return FlightModel(self.drag, self.gravity)
 
     @property
     def shoulder(self) -> NDArray[np.float64]:
@@ -175,7 +182,9 @@ def design_release(
     """Release elevation ``alpha (n,)`` (rad), release point ``(n, 3)`` and velocity ``(n, 3)`` for goals ``(n, 2)``.
 
     The release point is where the back-swing circle of the path, rotated to leave at ``alpha``,
-    is centred on the shoulder; ``alpha`` is that of the entry velocity from there (fixed point).
+    is centred on the shoulder; ``alpha`` is that of the entry velocity from there (fixed point). A ball
+    with drag is thrown in the same direction, faster, so that it still reaches the basket (the thrower
+    aims for the real ball).
     """
     q = np.atleast_2d(np.asarray(goals, dtype=np.float64))
     if q.shape[1] != 2:
@@ -194,6 +203,11 @@ def design_release(
         alpha = new
     else:
         raise BallisticsError("release design did not converge")
+    if sc.drag > 0:
+        scale = sc.flight.speed_scale_to_reach(release, vel, q, sc.basket_height)
+        if not np.all(np.isfinite(scale)):
+            raise BallisticsError(f"no release speed reaches every basket with drag {sc.drag} 1/m")
+        vel = vel * scale[:, None]
     return alpha, release, vel
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
+from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import CARTESIAN, MovementSpace, SpaceError
 from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_dataset, write_dataset
 
@@ -39,6 +40,8 @@ class Demonstrations:
         space: :class:`~pipeline.domain.space.MovementSpace`: Cartesian, or the joints of its robot.
         goal_height: height of the basket opening, m, or ``None``.
         base_xy: the thrower's base (x, y), m, or ``None``.
+        flight: the ball's flight model (:class:`~pipeline.domain.flight.BallFlight`): fitted to the
+            tracked ball by segmentation, or the simulator's.
     """
 
     ids: list[str]
@@ -58,6 +61,7 @@ class Demonstrations:
     space: MovementSpace = CARTESIAN
     goal_height: float | None = None
     base_xy: tuple[float, float] | None = None
+    flight: BallFlight = field(default_factory=BallFlight)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -130,6 +134,7 @@ class Demonstrations:
             meta["base_xy"] = list(self.base_xy)
         if self.space.robot is not None:
             meta["robot"] = self.space.robot.to_dict()
+        meta["ball_flight"] = self.flight.to_dict()
 
         def nan_to_none(a: NDArray[np.float64]) -> list[float | None]:
             return [None if np.isnan(v) else float(v) for v in a]
@@ -226,6 +231,9 @@ class Demonstrations:
             space=_space(meta, Path(path) / "examples.parquet"),
             goal_height=meta.get("goal_height_m"),
             base_xy=(float(meta["base_xy"][0]), float(meta["base_xy"][1])) if "base_xy" in meta else None,
+            flight=BallFlight.from_dict(meta["ball_flight"], str(Path(path) / "examples.parquet"))
+            if "ball_flight" in meta
+            else BallFlight(),
         )
         demos.validate(path)
         return demos

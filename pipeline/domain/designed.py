@@ -6,6 +6,7 @@ import numpy as np
 
 from pipeline.core.throw_design import ThrowScenario, design_throw
 from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.flight import BallFlight
 
 __all__ = ["simulate_grid"]
 
@@ -33,4 +34,5 @@ def simulate_grid(spacing: float, scenario: ThrowScenario | None = None) -> Demo
         goal_units=["m", "m"],
         goal_height=scenario.basket_height,
         base_xy=scenario.base_xy,
+        flight=BallFlight(scenario.flight, "designed"),
     )

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.core import ballistics
+from pipeline.core.ballistics import FlightModel
 from pipeline.core.bspline import DEGREE, evaluate, retime, rows_at
 from pipeline.core.fit import SampleSet, evaluate_rows, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
@@ -204,14 +204,20 @@ class Library:
         """A throw: examples with release times and a basket height, so a landing can be predicted."""
         return self.manifest.goal_height is not None and self.has_release
 
+    @property
+    def flight(self) -> FlightModel:
+        """The ball's flight model (drag constant, gravity) of the library."""
+        return self.manifest.flight.model
+
     def landing(self, position: NDArray[np.float64], velocity: NDArray[np.float64]) -> NDArray[np.float64]:
         """Where balls released from the hand states ``(g, 3)`` (m, m/s, world) descend through the basket
-        height ``(g, 2)``, m: the ball leaves with the hand's velocity (as a gripper releases it; eq. 13);
-        NaN where it never does or the library has no basket height."""
+        height ``(g, 2)``, m: the ball leaves with the hand's velocity (as a gripper releases it) and flies
+        by the library's flight model (eq. 13 when drag-free); NaN where it never does or the library has
+        no basket height."""
         height = self.manifest.goal_height
         if height is None:
             return np.full((len(np.atleast_2d(position)), 2), np.nan)
-        return ballistics.landing_point(position, velocity, height)
+        return self.flight.landing_point(position, velocity, height)
 
     def example_fit(self, index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Example ``index`` as the library holds it (its own spline on the common knots), sampled at the
@@ -325,6 +331,7 @@ class Library:
             provenance=Provenance(None if source is None else Path(source).resolve(), len(demos)),
             max_miss=options.max_miss,
             choices=choices,
+            flight=demos.flight,
         )
         manifest = _aimed(manifest, options, choices, demos, coefficients)
         assert DEFAULT_METHOD in METHODS
@@ -500,7 +507,7 @@ def _aimed(
     if throw:
         choices["aim"] += (
             f"; the examples' goals are where their hand release states fly at {ratio:.4g}x the hand's speed "
-            "(median; 1 = the ball leaves with the hand's velocity)"
+            f"(median; 1 = the ball leaves with the hand's velocity) with the flight {manifest.flight.describe()}"
         )
     return replace(manifest, timing=replace(manifest.timing, aim=aim), choices=choices)
 
@@ -556,7 +563,7 @@ def ball_speed_ratio(
     if manifest.goal_height is None or not np.all(np.isfinite(release)) or goals.shape[1] <= max(gx, gy):
         return 1.0
     p, v = hand_release_states(manifest, goals, coeffs, durations, release)
-    a = ballistics.speed_scale_to_reach(p, v, goals[:, [gx, gy]], manifest.goal_height)
+    a = manifest.flight.model.speed_scale_to_reach(p, v, goals[:, [gx, gy]], manifest.goal_height)
     a = a[np.isfinite(a) & (a > 0)]
     return float(np.median(a)) if a.size >= 2 else 1.0
 

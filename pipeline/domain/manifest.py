@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from pipeline.core.bspline import n_basis
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.timing import TimingFunction
+from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import JsonValue, MovementSpace, SpaceError
 from pipeline.io.tables import DatasetError
 from pipeline.schema import SchemaError, validate_manifest
@@ -26,7 +27,7 @@ from pipeline.schema import SchemaError, validate_manifest
 __all__ = ["FORMAT", "FORMAT_VERSION", "FitInfo", "Manifest", "Provenance", "TimingInfo"]
 
 FORMAT = "throwlib-library"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 TIMING_MODES = ("spline", "local")
 AIMS = ("flight", "none")
 
@@ -122,6 +123,8 @@ class Manifest:
     provenance : Provenance
     max_miss : float
         A throw predicted to land farther than this from its goal is refused, m.
+    flight : BallFlight
+        The ball's flight model (drag), from the demonstrations.
     """
 
     degree: int
@@ -141,6 +144,7 @@ class Manifest:
     max_miss: float = 0.05
     choices: dict[str, str] | None = None
     """Options chosen from the data, with why (``kernel_neighbors``, ``timing``)."""
+    flight: BallFlight = field(default_factory=BallFlight)
 
     @property
     def n_basis(self) -> int:
@@ -173,6 +177,7 @@ class Manifest:
             "source": self.provenance.stored(folder),
             "n_examples": self.provenance.n_examples,
             "robot": None if self.space.robot is None else self.space.robot.to_dict(),
+            "flight": self.flight.to_dict(),
             "max_miss_m": self.max_miss,
             "choices": dict(self.choices or {}),
         }
@@ -270,4 +275,12 @@ def _parse(d: dict[str, JsonValue], folder: Path, where: str) -> Manifest:
         provenance=Provenance(_source_path(folder, source, where), int(d["n_examples"])),  # type: ignore[arg-type]
         max_miss=float(d["max_miss_m"]),  # type: ignore[arg-type]
         choices={str(k): str(v) for k, v in d["choices"].items()},  # type: ignore[union-attr]
+        flight=_flight(d["flight"], where),
     )
+
+
+def _flight(d: JsonValue, where: str) -> BallFlight:
+    try:
+        return BallFlight.from_dict(d, where)
+    except DatasetError as exc:
+        raise SchemaError(str(exc)) from None

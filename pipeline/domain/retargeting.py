@@ -18,7 +18,7 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
-from pipeline.core import ballistics
+from pipeline.core.ballistics import FlightModel
 from pipeline.core.fit import state_at
 from pipeline.core.kinematics import (
     DEFAULT_EE,
@@ -206,6 +206,7 @@ def _achieved_landing(
     tr: float,
     rest: NDArray[np.float64],
     height: float,
+    model: FlightModel,
 ) -> NDArray[np.float64] | None:
     """Where the robot's own movement ``q`` sends the ball released at ``tr`` s (FK and Jacobian of the
     IK of the hand's release state), or None without a release or a landing."""
@@ -216,7 +217,7 @@ def _achieved_landing(
     qr, _, _ = ik_path(arm, hand_p[None], q[k - 1], rest=rest)  # warm start: the sample before
     qdr = joint_velocities(arm, qr, hand_v[None])
     pr, vr = arm.fk(qr)[0], arm.hand_velocity(qr, qdr)[0]
-    land = ballistics.landing_point(pr, vr, height)[0]
+    land = model.landing_point(pr, vr, height)[0]
     return np.asarray(land, dtype=np.float64) if np.all(np.isfinite(land)) else None
 
 
@@ -268,7 +269,7 @@ def retarget(
         qd = joint_velocities(arm, q, v, np.gradient(q, demos.times[i], axis=0, edge_order=2))
         limits = limit_use(demos.times[i], qd, arm.joint_names, speed, accel)
         achieved = demos.goals[i]
-        land = _achieved_landing(arm, demos.times[i], p, v, q, demos.release_times[i], rest, height)
+        land = _achieved_landing(arm, demos.times[i], p, v, q, demos.release_times[i], rest, height, demos.flight.model)
         if land is not None and options.index_by_achieved:
             achieved = land
         report.rows.append(

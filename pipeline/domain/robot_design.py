@@ -23,6 +23,7 @@ from pipeline.core.kinematics import DEFAULT_EE, DEFAULT_LIMITS, DEFAULT_MOUNT_Y
 from pipeline.core.robot_throw import RobotThrowError, fastest_release, piece_duration, throw_profile
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import MovementSpace, RobotSpec
 
 __all__ = [
@@ -168,6 +169,7 @@ def robot_demonstrations(
         position_names=list(arm.joint_names),
         position_units=["rad"] * len(arm.joint_names),
         space=MovementSpace(design.spec),
+        flight=BallFlight(source="designed"),
         goal_height=height,
         base_xy=(float(arm.base[0]), float(arm.base[1])),
     ), rejected

@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.core import ballistics
 from pipeline.core.bspline import evaluate, evaluate_orders, retime
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.limits import peak_rates
@@ -468,16 +467,17 @@ def _aim(
     release: NDArray[np.float64],
 ) -> None:
     """Scale duration and release time (in place, release phase kept) of the goals with a release state
-    ``p, v (g, 3)`` so that the ball, leaving with the hand's velocity, reaches the goal's distance along
-    the throw; ``v`` scales with them (the position at the release phase does not move). A goal that no
-    scale within :data:`AIM_RANGE` reaches keeps its timing (``--max-miss`` then judges it)."""
+    ``p, v (g, 3)`` so that the ball, leaving with the hand's velocity and flying by the library's
+    flight model, reaches the goal's distance along the throw; ``v`` scales with them (the position at the
+    release phase does not move). A goal that no scale within :data:`AIM_RANGE` reaches keeps its timing
+    (``--max-miss`` then judges it)."""
     m = library.manifest
     sel = np.nonzero(np.all(np.isfinite(v), axis=1))[0]
     if not sel.size:
         return
     gx, gy = m.frame.goal_xy
     assert m.goal_height is not None
-    a = ballistics.speed_scale_to_reach(p[sel], v[sel], q[sel][:, [gx, gy]], m.goal_height)
+    a = m.flight.model.speed_scale_to_reach(p[sel], v[sel], q[sel][:, [gx, gy]], m.goal_height)
     ok = np.isfinite(a) & (a >= AIM_RANGE[0]) & (a <= AIM_RANGE[1])
     k = sel[ok]
     durations[k] /= a[ok]  # velocities scale as 1 / T

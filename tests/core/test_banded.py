@@ -49,7 +49,10 @@ def test_local_normal_solve_matches_dense_assembly(g, p, dim):
         a = sum(w[k, s] * np.kron(gram[support[k, s]], np.outer(z[k, s], z[k, s])) for s in range(6))
         r = sum(w[k, s] * np.kron(rhs[support[k, s]], z[k, s][:, None]) for s in range(6))
         ref = np.linalg.solve(a, r).reshape(nb, p, dim)[:, 0]
-        assert np.allclose(x[k], ref, rtol=1e-9, atol=1e-10)
+        # both solves are backward stable: each is within n eps cond(a) of the exact solution (norm-wise)
+        tol = 2 * a.shape[0] * np.finfo(float).eps * np.linalg.cond(a) * np.linalg.norm(ref)
+        assert tol < 1e-3 * np.linalg.norm(ref)  # the bound itself says something
+        assert np.linalg.norm(x[k] - ref) <= tol
 
 
 def test_local_normal_solve_names_the_singular_goal():
