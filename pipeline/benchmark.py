@@ -44,7 +44,7 @@ GRIDS_M = (1.0, 0.5, 0.25)
 TEST_SPACING_M = 0.025
 FITS = ("pos+vel", "pos")
 FRAMES = ("world", "goal_facing")
-DEFAULT_BUILD = BuildOptions(frame="goal_facing")
+DEFAULT_BUILD = BuildOptions(fit="pos+vel", frame="goal_facing")  # what `build` chooses for designed throws
 PAPER_AIM = "none"
 """Tables I-II are the paper's method: the timing function's duration as it is (no flight aim)."""
 

@@ -508,10 +508,11 @@ def retarget(
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option(
     "--fit",
-    type=click.Choice(["pos", "pos+vel"]),
-    default="pos+vel",
+    type=click.Choice(["auto", "pos", "pos+vel"]),
+    default="auto",
     show_default=True,
-    help="Data rows of the fits and of eq. (6): positions (Table II) or positions and velocities (Table I).",
+    help="Data rows of the fits and of eq. (6): positions (Table II) or positions and velocities (Table I); "
+    "auto: pos+vel for designed examples, pos for recorded ones (their velocities are smoothed estimates).",
 )
 @click.option(
     "--frame",
@@ -862,7 +863,7 @@ def replay(
     "(shared), refit when the demonstrations are at hand (auto), or skip it.",
 )
 @click.option("--benchmark", "bench", type=click.Path(path_type=Path), help="`benchmark ude2007` folder to include.")
-@click.option("--fit", type=click.Choice(["pos", "pos+vel"]), default="pos+vel", show_default=True,
+@click.option("--fit", type=click.Choice(["auto", "pos", "pos+vel"]), default="auto", show_default=True,
               help="For demonstrations inputs: as `build --fit`.")  # fmt: skip
 @click.option("--kernel-neighbors", type=COUNT, help="As `build --kernel-neighbors` [default: from the goals].")
 @click.option("--timing", type=click.Choice(["auto", "spline", "local"]), default="auto", show_default=True,

@@ -190,6 +190,12 @@ def test_wrist_only_recordings_segment_with_a_basket_height_or_a_goals_table(tmp
     demos, _ = segment(tmp_path / "ing", SegmentOptions(goals_table=table))
     assert demos.goals.tolist() == [[3.2, 0.1], [5.2, 1.1]] and demos.goal_height == 0.3
     assert demos.outcomes == ["unobserved", "unobserved"]  # no ball: hit or miss is not known
+    # and no drag can be fitted: drag-free is assumed, and said, or the ball is given
+    demos, report = segment(tmp_path / "ing", SegmentOptions(goals_table=table))
+    assert demos.flight.source == "no ball tracked" and demos.flight.model.drag == 0.0
+    assert "drag-free assumed: no ball flight is tracked" in report.markdown(SegmentOptions())
+    given, _ = segment(tmp_path / "ing", SegmentOptions(goals_table=table, drag=0.0205))
+    assert given.flight.source == "given" and given.flight.model.drag == 0.0205
 
 
 def test_a_long_gap_away_from_the_release_is_bridged(tmp_path):
@@ -243,3 +249,43 @@ def test_unseen_100hz_set_with_balls_that_land_default_options(tmp_path, down):
     plain = synthesize_many(Library.build(demos, BuildOptions(aim="none")), goals, max_miss=np.inf)
     before = landing_error(*plain.release, goals, demos.goal_height)
     assert np.mean(before) > 1.5 * np.mean(err), (np.mean(before), np.mean(err))
+
+
+def test_a_tennis_balls_drag_is_fitted_and_its_throws_reach_their_goals(tmp_path):
+    """Recordings of a ball with drag (written by the real writers): segmentation fits the drag, the library
+    aims with it, and the throws land where the real ball would (judged by the flight it was recorded with)."""
+    from pipeline.core.ballistics import BALLS, FlightModel
+    from pipeline.domain.library import Library
+    from pipeline.domain.synthesis import synthesize_many
+
+    k = BALLS["tennis"]
+    opts = SessionOptions(rate_hz=200.0, noise_m=0.001, misses=(1,), ball_down="lie")
+    recs = simulate_recordings(1.0, tmp_path / "rec", 8, opts, ("mcap",), 3, ThrowScenario(drag=k))
+    ingest_run(recs, MAP, tmp_path / "ing")
+    demos, report = segment(tmp_path / "ing")
+    c = compare_truth(demos, tmp_path / "rec" / "truth.json")
+    assert c["found"] == 15 and np.max(np.abs(c["release_error_s"])) < 1 / 200 and np.max(c["goal_error_m"]) < 0.005
+    fl = demos.flight
+    assert fl.source == "fitted" and abs(fl.model.drag - k) < 5 * fl.sigma and fl.sigma < 0.01 * k
+    assert fl.rms_m < 2.5e-3 < fl.rms_drag_free_m  # the model explains the flights, a drag-free one does not
+    text = report.markdown(SegmentOptions())
+    assert "## Ball flight" in text and f"k = {fl.model.drag:.5f}" in text
+    seg = report.tables(demos.ids)["throws"].to_pydict()
+    assert min(seg["flight_samples"]) > 50 and max(seg["flight_rms_m"]) < 4e-3
+    demos.write(tmp_path / "dem")
+    assert Demonstrations.read(tmp_path / "dem").flight == fl  # the model travels with the written folder
+
+    true = FlightModel(k)
+    goals = np.stack(np.meshgrid(np.linspace(1.5, 4.9, 6), np.linspace(0.3, 1.9, 4)), -1).reshape(-1, 2)
+    lib = Library.build(demos)
+    assert lib.flight == fl.model and "quadratic drag" in lib.manifest.choices["aim"]
+    batch = synthesize_many(lib, goals, max_miss=np.inf)
+    assert batch.ok.all()
+    err = true.landing_error(*batch.release, goals, lib.manifest.goal_height)
+    # the prediction written into every file is the real landing (the fitted k is the true one to 0.1 %)
+    assert np.max(np.abs(batch.landing_error - err)) < 2e-3
+    given, _ = segment(tmp_path / "ing", SegmentOptions(drag=0.0))  # told it is drag-free: the old behaviour
+    assert given.flight.source == "given" and given.flight.model.drag == 0.0
+    free = synthesize_many(Library.build(given), goals, max_miss=np.inf)
+    err_free = true.landing_error(*free.release, goals, lib.manifest.goal_height)
+    assert np.mean(err) < 0.02 and np.mean(err) < np.mean(err_free) / 3, (np.mean(err), np.mean(err_free))

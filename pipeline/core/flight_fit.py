@@ -181,18 +181,18 @@ def fit_drag(flights: list[tuple[NDArray[np.float64], NDArray[np.float64]]], gra
     ``(s_i, 3)`` m; at least 6 samples each), with each flight's state.
 
     A tracked flight ends in contact (the basket, the floor, a hand) and its last samples can be no free
-    flight while still near it: a flight is cut at its first sample farther than :data:`TRIM` times the
-    noise (the median flight's residual RMS) from the fit, and k fitted again. A flight whose residual is
-    :data:`OUTLIER_RMS` times the median's is no free flight (a rim, a bounce) and does not inform k; it
-    still gets a state and a residual. The states and ``rms`` are those of the drag the data support:
-    ``k`` if :attr:`FlightFit.significant`, else none."""
+    flight while still near it: a flight's trailing samples farther than :data:`TRIM` times the noise (the
+    median flight's residual RMS) from the fit are cut, and k fitted again, until nothing changes. A
+    flight whose residual is :data:`OUTLIER_RMS` times the median's is no free flight (a rim, a bounce)
+    and does not inform k; it still gets a state and a residual. The states and ``rms`` are those of the
+    drag the data support: ``k`` if :attr:`FlightFit.significant`, else none."""
     if not flights:
         raise ValueError("no flights to fit")
     t, p, mask = _pad(flights)
     p0, v0 = drag_free_states(t, p, mask, gravity)
     rms_free = _rms(_residual(t, p, mask, p0, v0, 0.0, gravity), mask)
     k, sigma, used = 0.0, np.nan, np.ones(len(flights), dtype=bool)
-    for _ in range(4):  # fit, then again without the samples and flights the fit does not explain
+    for _ in range(6):  # fit, then again without the samples and flights the fit does not explain
         samples = mask.sum(1)
         dof = 3 * int(samples[used].sum()) - 6 * int(used.sum()) - 1
         if dof <= 0:
@@ -203,12 +203,13 @@ def fit_drag(flights: list[tuple[NDArray[np.float64], NDArray[np.float64]]], gra
         sigma = float(np.sqrt(ssr / dof / info)) if info > 0 else np.nan
         pa, va, _, _ = _gauss_newton(t, p, mask, p0, v0, k, False, gravity)
         r = _residual(t, p, mask, pa, va, k, gravity)
-        rms = _rms(r, mask)
-        noise = float(np.median(rms[used]))
-        far = np.linalg.norm(r, axis=2) > TRIM * noise
-        cut = np.where(far.any(axis=1), np.argmax(far, axis=1), mask.shape[1])
-        trimmed = mask & (np.arange(mask.shape[1])[None, :] < cut[:, None])
-        keep = (rms <= OUTLIER_RMS * noise + 1e-12) & (trimmed.sum(1) >= MIN_SAMPLES)
+        noise = float(np.median(_rms(r, mask)[used]))
+        # the trailing run of samples off the fit: a contact that a fit bent towards it still leaves them off
+        near = (np.linalg.norm(r, axis=2) <= TRIM * noise) & mask
+        last = np.where(near.any(axis=1), mask.shape[1] - 1 - np.argmax(near[:, ::-1], axis=1), -1)
+        trimmed = mask & (np.arange(mask.shape[1])[None, :] <= last[:, None])
+        rest = _rms(np.where(trimmed[:, :, None], r, 0.0), trimmed)  # what the cut leaves must be a flight
+        keep = (rest <= OUTLIER_RMS * noise + 1e-12) & (trimmed.sum(1) >= MIN_SAMPLES)
         if np.array_equal(keep, used) and np.array_equal(trimmed | ~keep[:, None], mask | ~keep[:, None]):
             break
         used = keep
