@@ -80,6 +80,7 @@ bench: $(STAMP)
 	$(BIN)/pipeline benchmark ik --out reports/bench.json
 	$(BIN)/pipeline benchmark output --out reports/bench.json
 	$(BIN)/pipeline benchmark ude2007 --out reports/ude2007 --profile reports/profile_ude2007.txt --bench reports/bench.json
+	$(BIN)/pipeline benchmark flight --out reports/flight --quiet
 
 lint: $(STAMP)
 	$(BIN)/ruff check pipeline tests

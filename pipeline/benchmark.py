@@ -44,7 +44,7 @@ GRIDS_M = (1.0, 0.5, 0.25)
 TEST_SPACING_M = 0.025
 FITS = ("pos+vel", "pos")
 FRAMES = ("world", "goal_facing")
-DEFAULT_BUILD = BuildOptions(fit="pos+vel", frame="goal_facing")  # what `build` chooses for designed throws
+DEFAULT_BUILD = BuildOptions(frame="goal_facing")
 PAPER_AIM = "none"
 """Tables I-II are the paper's method: the timing function's duration as it is (no flight aim)."""
 
@@ -738,3 +738,122 @@ def ik_speed(out_json: Path, grid: float = 0.25, n_cold: int = 300, seed: int = 
     }
     merge_bench(out_json, [entry])
     return [entry]
+
+
+FLIGHT_RATES_HZ = (100.0, 120.0, 240.0)
+FLIGHT_BALLS = ("tennis", "none")
+
+
+def _flight_set(job: tuple[str, float, int, Path]) -> dict[str, Any]:
+    """One recorded set for :func:`flight_accuracy`, through the CLI as a user runs it: 45 throws in 4
+    sessions (1 mm marker noise, a miss per session, balls that lie where they land), ingested, segmented
+    and built with default options, with ``--aim none``, and segmented as drag-free (``--drag 0``, the
+    flight as it was computed before it was learned). Each library's throws over the area are judged by
+    the flight the ball was recorded with."""
+    import subprocess
+    import sys
+
+    from pipeline.core.ballistics import BALLS, FlightModel
+
+    ball, rate, seed, tmp = job
+    exe = [sys.executable, "-m", "pipeline.cli"]
+
+    def run(*args: str) -> None:
+        subprocess.run([*exe, *args], check=True, capture_output=True)
+
+    rec, ing = tmp / "rec", tmp / "ing"
+    run("simulate", "--grid", "0.5", "--as-recording", "--rate", f"{rate:g}", "--throws-per-file", "12",
+        "--misses", "1", "--noise-mm", "1", "--ball-down", "lie", "--ball", ball, "--format", "mcap", "--seed",
+        str(seed), "--out", str(rec))  # fmt: skip
+    run("ingest", *sorted(str(p) for p in rec.glob("*.mcap")), "--map", str(rec / "topic_map.toml"), "--out", str(ing))
+    run("segment", str(ing), "--out", str(tmp / "dem"))
+    run("segment", str(ing), "--out", str(tmp / "dem_drag_free"), "--drag", "0")
+    run("build", str(tmp / "dem"), "--out", str(tmp / "default"))
+    run("build", str(tmp / "dem"), "--out", str(tmp / "aim_none"), "--aim", "none")
+    run("build", str(tmp / "dem_drag_free"), "--out", str(tmp / "drag_free"))
+    true = FlightModel(BALLS[ball])
+    goals = ThrowScenario().area_grid(0.25)
+    out: dict[str, Any] = {"ball": ball, "rate_hz": rate, "seed": seed, "drag_true_per_m": true.drag}
+    for name in ("default", "aim_none", "drag_free"):
+        lib = Library.load(tmp / name)
+        every = synthesize_many(lib, goals, max_miss=np.inf)
+        kept = synthesize_many(lib, goals)  # the library's own --max-miss
+        height = lib.manifest.goal_height
+        assert height is not None
+        real = true.landing_error(*every.release, goals, height)
+        real[~every.ok] = np.inf
+        ok = every.ok
+        out[name] = {
+            "synthesized": int(ok.sum()),
+            "mean_cm": float(np.mean(real[ok]) * 100),
+            "max_cm": float(np.max(real[ok]) * 100),
+            "refused": int((~kept.ok).sum()),
+            "refused_landing_within_max_miss": int(np.sum(~kept.ok & (real <= lib.manifest.max_miss))),
+            "predicted_minus_real_cm": float(np.max(np.abs(every.landing_error[ok] - real[ok])) * 100),
+        }
+        if name == "default":
+            f = lib.manifest.flight
+            out["flight"] = {**f.to_dict(), "describe": f.describe()}
+    return out
+
+
+def flight_accuracy(
+    out: Path, rates: tuple[float, ...] = FLIGHT_RATES_HZ, balls: tuple[str, ...] = FLIGHT_BALLS, seed: int = 7,
+    progress: Progress = no_progress,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Recorded sets of real balls (``tennis``: drag; ``none``: drag-free) at each rate, end to end with
+    default options: where their synthesized throws land, against ``--aim none`` and against the flight
+    computed drag-free, in the same run; the fitted drag against the one the recordings were made with.
+    Writes ``flight.json`` and ``flight.md`` into ``out``."""
+    import tempfile
+    from concurrent.futures import ThreadPoolExecutor
+
+    check_output(out, "benchmark", (), False)
+    with tempfile.TemporaryDirectory() as tmp_s:
+        jobs = [(b, r, seed, Path(tmp_s) / f"{b}_{r:g}") for b in balls for r in rates]
+        with ThreadPoolExecutor(max(1, min(len(jobs), usable_cores()))) as pool:  # each a chain of processes
+            rows = list(progress(pool.map(_flight_set, jobs), "recorded sets", len(jobs)))
+
+    def fill(tmp: Path) -> None:
+        (tmp / "flight.json").write_text(json.dumps(rows, indent=2))
+        (tmp / "flight.md").write_text(flight_markdown(rows))
+
+    write_atomic_dir(out, fill, "benchmark")
+    return rows
+
+
+def flight_markdown(rows: list[dict[str, Any]]) -> str:
+    """The table of :func:`flight_accuracy` for people."""
+    lines = [
+        "# Real balls: landing error of synthesized throws, judged by the flight the ball was recorded with",
+        "",
+        "Recorded sets of 45 throws (the 0.5 m grid) in 4 sessions, 1 mm marker noise, a miss per session, "
+        "balls that lie where they land; `pipeline simulate --as-recording --ball BALL`, then `ingest`, "
+        "`segment` and `build` with default options. 153 goals on a 0.25 m grid over the 4 x 2 m area; each "
+        "synthesized release flown with the recording's own drag. Baselines in the same run: `build --aim none` "
+        "(the paper's timing) and `segment --drag 0` (every flight computed drag-free, as before the flight "
+        "model). Refused: by the library's own `--max-miss` (5 cm); 'within' counts refused throws that land "
+        "within it in reality.",
+        "",
+        "| ball | rate (Hz) | drag, true (1/m) | drag, fitted (1/m) | default: mean / max (cm) | refused (within) "
+        "| --aim none | drag-free flight | predicted - real, max (cm) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        f, d, a, z = r["flight"], r["default"], r["aim_none"], r["drag_free"]
+        fitted = (
+            f"{f['drag_per_m']:.5f} +- {f['drag_sigma_per_m']:.5f}"
+            if f["source"] == "fitted"
+            else f"0 ({f['source']}: {f['drag_estimate_per_m']:.5f} +- {f['drag_sigma_per_m']:.5f})"
+        )
+
+        def cell(x: dict[str, Any], refused: bool = True) -> str:
+            text = f"{x['mean_cm']:.2f} / {x['max_cm']:.2f}"
+            return text + (f", refused {x['refused']} ({x['refused_landing_within_max_miss']})" if refused else "")
+
+        lines.append(
+            f"| {r['ball']} | {r['rate_hz']:g} | {r['drag_true_per_m']:.5f} | {fitted} | {cell(d, False)} | "
+            f"{d['refused']} ({d['refused_landing_within_max_miss']}) | {cell(a)} | {cell(z)} | "
+            f"{d['predicted_minus_real_cm']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"

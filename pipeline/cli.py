@@ -144,6 +144,7 @@ def cli() -> None:
       replay INPUT        any stage's output       -> .rrd (Rerun) or a live viewer
       report INPUT...     demonstrations/libraries -> reports/NAME/ (HTML + Markdown)
       benchmark ude2007   the paper's Tables I-II  -> reports/ude2007/
+      benchmark flight    real balls (drag)        -> reports/flight/
       benchmark speed     batched vs naive solve   -> reports/bench.json
       benchmark ingest    ingest vs rosbags        -> reports/bench.json
       benchmark ik        warm vs cold-started IK  -> reports/bench.json
@@ -508,11 +509,10 @@ def retarget(
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option(
     "--fit",
-    type=click.Choice(["auto", "pos", "pos+vel"]),
-    default="auto",
+    type=click.Choice(["pos", "pos+vel"]),
+    default="pos+vel",
     show_default=True,
-    help="Data rows of the fits and of eq. (6): positions (Table II) or positions and velocities (Table I); "
-    "auto: pos+vel for designed examples, pos for recorded ones (their velocities are smoothed estimates).",
+    help="Data rows of the fits and of eq. (6): positions (Table II) or positions and velocities (Table I).",
 )
 @click.option(
     "--frame",
@@ -863,7 +863,7 @@ def replay(
     "(shared), refit when the demonstrations are at hand (auto), or skip it.",
 )
 @click.option("--benchmark", "bench", type=click.Path(path_type=Path), help="`benchmark ude2007` folder to include.")
-@click.option("--fit", type=click.Choice(["auto", "pos", "pos+vel"]), default="auto", show_default=True,
+@click.option("--fit", type=click.Choice(["pos", "pos+vel"]), default="pos+vel", show_default=True,
               help="For demonstrations inputs: as `build --fit`.")  # fmt: skip
 @click.option("--kernel-neighbors", type=COUNT, help="As `build --kernel-neighbors` [default: from the goals].")
 @click.option("--timing", type=click.Choice(["auto", "spline", "local"]), default="auto", show_default=True,
@@ -955,6 +955,31 @@ def bench_ude2007(out: Path, grids: str, quiet: bool, profile_out: Path | None, 
                 f"{r['max_full_cm']:.2f}/{r['max_reduced_cm']:.2f} cm (full/reduced)"
             )
     click.echo(f"wrote {out / 'tables.md'}")
+
+
+@benchmark.command("flight")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/flight"), show_default=True)
+@click.option("--rates", default="100,120,240", show_default=True, help="Recording rates, Hz.")
+@click.option("--seed", type=int, default=7, show_default=True)
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def bench_flight(out: Path, rates: str, seed: int, quiet: bool) -> None:
+    """Real balls: recorded sets of a tennis ball (drag) and of a drag-free ball at each rate, end to end
+    with default options, judged by the flight each ball was recorded with; beside them --aim none and
+    the flight computed drag-free (segment --drag 0). Writes flight.json and flight.md."""
+    from pipeline import benchmark as stage
+
+    try:
+        hz = tuple(float(r) for r in rates.split(","))
+    except ValueError:
+        raise click.BadParameter(f"'{rates}' is not a comma-separated list of rates in Hz") from None
+    for r in stage.flight_accuracy(out, hz, seed=seed, progress=_progress(quiet)):
+        d = r["default"]
+        click.echo(
+            f"{r['ball']}, {r['rate_hz']:g} Hz: drag {r['flight']['describe']}; lands {d['mean_cm']:.2f} cm from its "
+            f"goals on average (max {d['max_cm']:.2f}); --aim none {r['aim_none']['mean_cm']:.2f}, drag-free flight "
+            f"{r['drag_free']['mean_cm']:.2f}"
+        )
+    click.echo(f"wrote {out / 'flight.md'}")
 
 
 @benchmark.command("speed")

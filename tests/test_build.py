@@ -40,13 +40,11 @@ def test_bad_demonstrations(demos_1m):
     with pytest.raises(SynthesisError, match="share one goal"):
         Library.build(one)
     with pytest.raises(BuildError, match="no velocities in the samples; use --fit pos"):
-        Library.build(_subset(demos_1m, [0, 1, 2], velocities=None), BuildOptions(fit="pos+vel"))
-    no_vel = Library.build(_subset(demos_1m, [0, 1, 2], velocities=None))  # auto: positions only
-    assert no_vel.manifest.fit.rows == "pos" and no_vel.manifest.choices["fit"] == "pos: no velocities in the samples"
+        Library.build(_subset(demos_1m, [0, 1, 2], velocities=None))
     with pytest.raises(BuildError, match="no thrower base is known for the goal_facing frame"):
         Library.build(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="goal_facing"))
     assert Library.build(_subset(demos_1m, [0, 1, 2], base_xy=None)).frame.kind == "world"  # auto
-    with pytest.raises(BuildError, match="unknown fit 'acc'; choose one of auto, pos, pos\\+vel"):
+    with pytest.raises(BuildError, match="unknown fit 'acc'; choose one of pos, pos\\+vel"):
         Library.build(demos_1m, BuildOptions(fit="acc"))
     lib = Library.build(_subset(demos_1m, [0, 1, 2], base_xy=None), BuildOptions(frame="world", fit="pos"))
     assert lib.frame.kind == "world"

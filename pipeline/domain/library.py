@@ -32,7 +32,6 @@ __all__ = ["BuildError", "BuildOptions", "Library"]
 
 SCHEMA = "library"
 FITS = ("pos", "pos+vel")
-FIT_CHOICES = ("auto", *FITS)
 DEFAULT_VELOCITY_WEIGHT = 0.01
 """Weight of velocity rows (normalized time) against position rows in fits and the knot criterion."""
 DEFAULT_TOLERANCE = {"pos": 1e-4, "pos+vel": 2e-4}
@@ -56,12 +55,9 @@ class BuildOptions:
 
     Attributes
     ----------
-    fit : {"auto", "pos+vel", "pos"}
+    fit : {"pos+vel", "pos"}
         Rows of the fits and of eq. (6): positions and velocities (the paper's Table I) or positions
-        only (Table II); ``auto``: pos+vel for designed examples, whose velocities are exact, and pos
-        for recorded ones, whose velocities are smoothed derivatives of noisy positions (a
-        Savitzky-Golay window flattens the throw's peak, and the spline would follow it: measured, their
-        throws land 10-45 % closer with pos).
+        only (Table II).
     frame : {"auto", "goal_facing", "world"}
         ``goal_facing`` stores examples turned about the thrower's vertical axis to face their goal;
         ``auto``: goal_facing for Cartesian demonstrations with a known base, or for an arm whose first
@@ -91,7 +87,7 @@ class BuildOptions:
         as it is (the paper's method); ``auto``: flight for throws (release times and a basket height).
     """
 
-    fit: str = "auto"
+    fit: str = "pos+vel"
     frame: str = "auto"
     pivot: tuple[float, float] | None = None
     tolerance: float | None = None
@@ -110,9 +106,9 @@ class BuildOptions:
             raise BuildError(f"max miss must be a positive number of metres, got {self.max_miss}")
         if self.timing not in ("auto", "spline", "local"):
             raise BuildError(f"unknown timing '{self.timing}'; choose auto, spline or local")
-        if self.fit not in FIT_CHOICES:
-            raise BuildError(f"unknown fit '{self.fit}'; choose one of {', '.join(FIT_CHOICES)}")
-        if self.knot_criterion is not None and self.knot_criterion not in FITS:
+        if self.fit not in FITS:
+            raise BuildError(f"unknown fit '{self.fit}'; choose one of {', '.join(FITS)}")
+        if self.criterion not in FITS:
             raise BuildError(f"unknown knot criterion '{self.criterion}'; choose one of {', '.join(FITS)}")
         if self.frame not in FRAME_CHOICES:
             raise BuildError(f"unknown frame '{self.frame}'; choose world or goal_facing")
@@ -289,7 +285,6 @@ class Library:
         """
         options = options or BuildOptions()
         where = str(source) if source is not None else "demonstrations"
-        options, fit_why = _resolved_fit(demos, options)
         uses_vel = "pos+vel" in (options.fit, options.criterion)
         if uses_vel and demos.velocities is None:
             raise BuildError(f"{where}: no velocities in the samples; use --fit pos")
@@ -300,7 +295,6 @@ class Library:
         names = ("duration_s", "release_time_s") if has_release else ("duration_s",)
         timing_fn = fit_timing(demos.goals, values, names)
         options, choices = choose_defaults(demos.goals, values, timing_fn, options)
-        choices = {"fit": fit_why, **choices}
         assert options.kernel_neighbors is not None
         scales = kernel_scales(demos.goals, demos.ids, options.kernel_neighbors)
         frame = _frame(demos, options, where)
@@ -482,19 +476,6 @@ def choose_defaults(
     else:
         choices["timing"] = f"{mode}: given"
     return replace(options, kernel_neighbors=k, timing=mode), choices
-
-
-def _resolved_fit(demos: Demonstrations, options: BuildOptions) -> tuple[BuildOptions, str]:
-    """``fit="auto"`` resolved: pos+vel when every example is designed (exact velocities), else pos."""
-    if options.fit != "auto":
-        return options, f"{options.fit}: given"
-    if demos.velocities is None:
-        fit, why = "pos", "no velocities in the samples"
-    elif all(o == "designed" for o in demos.outcomes):
-        fit, why = "pos+vel", "designed examples (exact velocities)"
-    else:
-        fit, why = "pos", "recorded examples (their velocities are smoothed derivatives of noisy positions)"
-    return replace(options, fit=fit), f"{fit}: {why}"
 
 
 def _aimed(
