@@ -281,7 +281,11 @@ def read_amc(path: Path, data: bytes, rate_hz: float | None, scale: float | None
 
 
 def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
-    """A BVH skeleton and motion: every joint's origin and every end site (``<joint>_end``)."""
+    """A BVH skeleton and motion: every joint's origin and every end site (``<joint>_end``).
+
+    By the format (and bvhio, Blender, MotionBuilder): a joint's origin is its OFFSET from its parent in
+    the parent's rotated frame, except that position channels, where a joint has them, replace the
+    OFFSET's coordinates; rotation channels apply in the order they are listed."""
     text = _text(path, data)
     head, sep, motion = text.partition("MOTION")
     if not sep or "HIERARCHY" not in head:
@@ -347,7 +351,7 @@ def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
     for name, parent, offset, channels in joints:
         v = values[:, col : col + len(channels)]
         col += len(channels)
-        trans = np.zeros((n, 3))
+        trans = np.repeat(offset[None], n, axis=0)  # a joint's position channels replace its OFFSET
         angles, order = [], ""
         for k, ch in enumerate(channels):
             if ch.endswith("position"):
@@ -357,11 +361,11 @@ def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
                 order += ch[0].upper()
         local = Rotation.from_euler(order, np.column_stack(angles), degrees=True) if order else Rotation.identity(n)
         if parent < 0:
-            pos[name] = (offset + trans) * m
+            pos[name] = trans * m
             rot.append(local)
         else:
             pname = joints[parent][0]
-            pos[name] = pos[pname] + rot[parent].apply(offset * m) + trans * m
+            pos[name] = pos[pname] + rot[parent].apply(trans * m)
             rot.append(rot[parent] * local)
     if not np.all(np.isfinite(values)):
         raise MocapError(f"{path}: a frame holds values that are not finite")

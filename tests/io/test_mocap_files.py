@@ -96,9 +96,10 @@ def test_bvh_forward_kinematics_in_metres(tmp_path):
     assert set(take.points) == {"Hips", "RightArm", "RightHand", "RightHand_end"}
     assert take.rate_hz == pytest.approx(120.0, rel=1e-3)
     hand = take.points["RightHand"]
-    assert np.allclose(hand[0], [0.5, 1.5, 0.0])  # cm offsets: (0,100,0) + (20,50,0) + (30,0,0)
-    assert np.allclose(hand[1], [0.25, 1.8, 0.0])  # root moved 5 cm, the arm turned 90 deg about z
-    assert np.allclose(take.points["RightHand_end"][2], [0.5, 1.5, -0.1])  # the hand turned 90 deg about y
+    # cm offsets (20,50,0) + (30,0,0); the root's position channels (0,0,0) replace its OFFSET (0,100,0)
+    assert np.allclose(hand[0], [0.5, 0.5, 0.0])
+    assert np.allclose(hand[1], [0.25, 0.8, 0.0])  # root moved 5 cm, the arm turned 90 deg about z
+    assert np.allclose(take.points["RightHand_end"][2], [0.5, 0.5, -0.1])  # the hand turned 90 deg about y
     cut = tmp_path / "cut.bvh"
     cut.write_text(BVH[: BVH.index("5 0 0")])
     with pytest.raises(MocapError, match=r"cut\.bvh: 1 frames of the 3 declared"):
@@ -232,7 +233,7 @@ def test_maps_for_mocap_exports(tmp_path):
     with pytest.raises(TrackError, match=r"arm\.bvh: role hand names segment 'RightWrist', which the file lacks"):
         read_recording(path, TopicMap.from_dict({"hand": {"segment": "RightWrist"}}))
     rec = read_recording(path, TopicMap.from_dict({"up": "y", "hand": {"segment": "RightHand"}}))
-    assert np.allclose(rec.positions["hand"]["position"][0], [0.0, 0.5, 1.5])  # y up turned into z up
+    assert np.allclose(rec.positions["hand"]["position"][0], [0.0, 0.5, 0.5])  # y up turned into z up
     with pytest.raises(TopicMapError, match="names its source twice"):
         TopicMap.from_dict({"hand": {"segment": "a", "marker": "b"}})
     with pytest.raises(TopicMapError, match='up must be "x", "y" or "z"'):
@@ -366,3 +367,58 @@ def test_damaged_exports_give_one_line_errors_naming_the_file(tmp_path):
                 assert str(exc).startswith(str(bad)) and "\n" not in str(exc), str(exc)
                 outcomes["refused"] += 1
     assert outcomes["refused"] > 20 and outcomes["read"] > 5, outcomes
+
+
+EXPORTS = REPO.parent / "shared" / "data" / "external" / "mocap-exports"
+needs_exports = pytest.mark.skipif(not EXPORTS.is_dir(), reason="../shared/data/external/mocap-exports absent")
+
+
+def _bvhio_positions(path: Path, frames: list[int]) -> dict[tuple[str, int], np.ndarray]:
+    """Every joint's world position at ``frames`` by bvhio (an independent reader), in the file's units."""
+    bvhio = pytest.importorskip("bvhio")
+    root = bvhio.readAsHierarchy(str(path))
+    out = {}
+    for f in frames:
+        root.loadPose(f)
+        for joint, _, _ in root.layout():
+            out[(joint.Name, f)] = np.array(joint.PositionWorld, dtype=np.float64)
+    return out
+
+
+def _against_bvhio(path: Path) -> float:
+    take = read_mocap(path, scale=1.0)  # the file's own units, as bvhio gives them
+    n = len(take.t_s)
+    ref = _bvhio_positions(path, sorted({0, n // 2, n - 1}))
+    assert ref and all(name in take.points for name, _ in ref)
+    return max(float(np.linalg.norm(take.points[name][f] - p)) for (name, f), p in ref.items())
+
+
+@needs_exports
+@pytest.mark.parametrize(
+    "name", ["bandai_punch_normal_001", "20tab_test_mocapbank", "20tab_test_freebvh", "bvhio_example"]
+)
+def test_real_bvh_files_match_bvhio(name):
+    """Position channels replace a joint's OFFSET (every Bandai joint has six channels: 1.4 m off before)."""
+    assert _against_bvhio(EXPORTS / "bvh" / f"{name}.bvh") < 1e-3  # file units (cm): bvhio is float32
+
+
+def test_position_channels_on_every_joint_replace_the_offsets(tmp_path):
+    text = BVH.replace(
+        "CHANNELS 3 Zrotation Xrotation Yrotation",
+        "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+    )
+    frames = text.split("Frame Time: 0.008333\n")[1].strip().splitlines()
+    n_joints = text.count("CHANNELS 6")
+    rng = np.random.default_rng(0)
+    rows = []
+    for row in frames:  # the root keeps its 6 values; each other joint gets a position and its 3 angles
+        v = row.split()
+        rest = [f"{x:.4f}" for x in rng.uniform(-40, 40, 3 * (n_joints - 1))]
+        rows.append(
+            " ".join(
+                v[:6] + [w for k in range(n_joints - 1) for w in rest[3 * k : 3 * k + 3] + v[6 + 3 * k : 9 + 3 * k]]
+            )
+        )
+    path = tmp_path / "six.bvh"
+    path.write_text(text.split("Frame Time: 0.008333\n")[0] + "Frame Time: 0.008333\n" + "\n".join(rows) + "\n")
+    assert _against_bvhio(path) < 1e-3
