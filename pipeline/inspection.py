@@ -146,6 +146,7 @@ def inspect_take(path: Path) -> dict[str, Any]:
         "up": take.up,
         "points": points,
         "skipped": [{"name": r[0], "kind": r[1], "reason": r[3], "count": r[4]} for r in take.skipped],
+        "notes": list(take.notes),
     }
 
 
@@ -275,6 +276,7 @@ def format_text(summary: dict[str, Any]) -> str:
             lines.append(f"  {p['kind']} {p['name']:32s} {p['valid']:8d} valid" + (f"  invalid {bad}" if bad else ""))
         for k in summary["skipped"]:
             lines.append(f"  {k['kind']} {k['name']:32s} {k['count']:8d} samples skipped: {k['reason']}")
+        lines += [f"  note: {note}" for note in summary.get("notes", [])]
         return "\n".join(lines)
     if "topics" not in summary:
         return f"ERROR {summary.get('error')}"

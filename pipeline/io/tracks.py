@@ -514,7 +514,8 @@ def read_take(path: Path, topic_map: TopicMap, recording_id: str | None = None) 
             "position": to_rep103(xyz[ok], up),
             "orientation": None,
         }
-        time_sources[role] = {"source": "frames", "reason": f"{take.rate_hz:g} Hz ({take.rate_note}); {take.units}"}
+        reason = "; ".join([f"{take.rate_hz:g} Hz ({take.rate_note})", take.units, *take.notes])
+        time_sources[role] = {"source": "frames", "reason": reason}
     rows = _take_accounting(take, used)
     return IngestedRecording(
         recording_id=recording_id or path.stem,

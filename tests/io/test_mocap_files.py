@@ -422,3 +422,77 @@ def test_position_channels_on_every_joint_replace_the_offsets(tmp_path):
     path = tmp_path / "six.bvh"
     path.write_text(text.split("Frame Time: 0.008333\n")[0] + "Frame Time: 0.008333\n" + "\n".join(rows) + "\n")
     assert _against_bvhio(path) < 1e-3
+
+
+def _c3d_package_points(path: Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Labels, positions ``(frames, points, 3)`` in the file's units and residuals by the ``c3d`` package."""
+    c3d = pytest.importorskip("c3d")
+    import warnings
+
+    with open(path, "rb") as f, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = c3d.Reader(f)
+        labels = [s.replace("\x00", "").strip() for s in r.point_labels][: r.point_used]
+        rows = np.array([p for _, p, _ in r.read_frames(copy=True)])
+    return labels, rows[:, :, :3], rows[:, :, 3]
+
+
+@needs_exports
+@pytest.mark.parametrize("name", ["ezc3d_Vicon", "ezc3d_Qualisys", "ezc3d_Optotrak"])
+def test_real_c3d_files_match_the_c3d_package(name):
+    """Each file's positions (m) against the pure-Python reader: the Optotrak file, whose header declares 1149
+    frames while its data holds 29 whole ones, is read with a note instead of refused as cut."""
+    path = EXPORTS / "c3d" / f"{name}.c3d"
+    take = read_mocap(path)
+    labels, xyz, res = _c3d_package_points(path)
+    assert list(take.points) == labels and len(take.t_s) == len(xyz)
+    for k, label in enumerate(labels):
+        ours = take.points[label]
+        valid = res[:, k] >= 0
+        assert np.array_equal(np.all(np.isfinite(ours), axis=1), valid)
+        # the c3d package gives float32: its own rounding (0.0002 mm at 2 m) is far under the 0.01 mm asked
+        assert np.max(np.abs(ours[valid] - xyz[valid, k] * 1e-3), initial=0.0) < 1e-5
+    if name == "ezc3d_Optotrak":
+        assert take.notes == ["the header declares 1149 frames; the data holds 29 whole frames, which are read"]
+
+
+@needs_exports
+def test_the_fallback_reader_gives_what_ezc3d_gives():
+    from pipeline.io.mocap_files import _c3d_ezc3d, _c3d_package
+
+    for path in sorted((EXPORTS / "c3d").glob("*.c3d")):
+        a, b = _c3d_ezc3d(path), _c3d_package(path)
+        valid = a.residual >= 0
+        assert np.array_equal(valid, b.residual >= 0)
+        assert np.allclose(a.xyz[:, valid], b.xyz[:, valid], rtol=2 * np.finfo(np.float32).eps, atol=0)
+        assert [s.strip() for s in a.labels] == [s.replace("\x00", "").strip() for s in b.labels]
+        assert a.rate == b.rate and a.analog_samples == b.analog_samples
+
+
+def test_c3d_labels_beyond_used_and_duplicate_labels(tmp_path):
+    ezc3d = pytest.importorskip("ezc3d")
+    path = tmp_path / "relabelled.c3d"
+    _c3d(path)
+    c = ezc3d.c3d(str(path))
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("T8", "RWRA", "T8", "BALL")  # relabelled: T8 twice
+    c.write(str(path))
+    take = read_mocap(path)
+    assert list(take.points) == ["T8", "RWRA", "T8#2", "BALL"]
+    assert np.isnan(take.points["RWRA"][50:60]).all() and np.isfinite(take.points["T8"]).all()
+    assert take.notes == ["duplicate labels kept as distinct markers: T8 (2 columns)"]
+    # more names than POINT:USED (allowed: the first USED are the labels), written by the c3d package
+    c3dpkg = pytest.importorskip("c3d")
+    import warnings
+
+    writer = c3dpkg.Writer(point_rate=100.0)
+    pts = np.zeros((4, 5), dtype=np.float32)
+    pts[:, :3] = 1000.0
+    writer.add_frames([(pts, np.array([[]]))] * 10)
+    writer.set_point_labels(["A", "B", "C", "D", "E", "F"])
+    longer = tmp_path / "longer.c3d"
+    with open(longer, "wb") as f, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        writer.write(f)
+    take = read_mocap(longer)
+    assert list(take.points) == ["A", "B", "C", "D"] and np.allclose(take.points["A"], 1.0)
+    assert take.notes == ["POINT:LABELS lists 6 names for 4 points (POINT:USED): the first are labels"]
