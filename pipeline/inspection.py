@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -150,10 +151,73 @@ def inspect_take(path: Path) -> dict[str, Any]:
     }
 
 
-def _name_rank(name: str, words: tuple[str, ...]) -> tuple[bool, int, str]:
-    """Right side first, then the earliest of ``words`` the name holds."""
-    low = name.lower()
-    return (not (low.startswith("r") or "right" in low), next(k for k, w in enumerate(words) if w in low), name)
+_SPLIT = re.compile(r"[^0-9A-Za-z]+|(?<=[a-z0-9])(?=[A-Z])|(?<=[A-Z])(?=[A-Z][a-z])")
+PIG_HAND = {"WRA": "wrist marker A", "WRB": "wrist marker B", "HND": "hand marker", "FIN": "finger marker",
+            "WRI": "wrist", "WRT": "wrist", "WR": "wrist"}  # fmt: skip
+"""Plug-in Gait (Vicon) and similar marker codes of the hand, after the side letter."""
+HAND_WORDS = {"hand": 0, "wrist": 1, "palm": 0, "fist": 0, "ee": 0, "eef": 0, "tool": 0, "tool0": 0, "tcp": 0,
+              "gripper": 0, "effector": 0, "flange": 1}  # fmt: skip
+"""Whole words that name a hand (or a robot's end effector), with a rank: the hand before the wrist."""
+NOT_HAND = {"foot", "feet", "heel", "toe", "toes", "ankle", "knee", "leg", "hip", "hips", "thigh", "shin",
+            "tibia", "femur", "pelvis", "head", "neck", "spine", "chest", "shoulder", "elbow", "wheel",
+            "wheelchair"}  # fmt: skip
+FINGER_WORDS = {"index", "thumb", "middle", "ring", "pinky", "little", "finger", "fingers"}
+ROLE_WORDS_TOKENS = {"ball": {"ball"}, "target": {"basket", "target", "goal", "hoop", "bin"}}
+
+
+def tokens(name: str) -> list[str]:
+    """Lower-case words of a name: split at separators and case changes, a subject prefix (``Subject:``)
+    included (``mixamorig:RightHandIndex2`` -> mixamorig, right, hand, index, 2)."""
+    return [t.lower() for t in _SPLIT.split(name) if t]
+
+
+def hand_pick(name: str) -> tuple[tuple[int, int, int, str], str] | None:
+    """Whether ``name`` names a hand or wrist of the thrower, as a sort key (right side first, then the hand
+    before the wrist before a finger) and the reason in words; None for anything else (a foot never)."""
+    words = tokens(name.split(":")[-1]) or tokens(name)
+    if not words or any(w in NOT_HAND for w in words):
+        return None
+    side = 1
+    if {"right", "r", "rt"} & set(words) or any(w.startswith("right") for w in words):
+        side = 0
+    elif {"left", "l", "lt"} & set(words) or any(w.startswith("left") for w in words):
+        side = 2
+    for w in words:  # Plug-in Gait codes: RWRA, LFIN, ...; CMU's rwrist, rhand
+        if len(w) >= 3 and w[0] in "rl" and w[1:].upper() in PIG_HAND:
+            what = PIG_HAND[w[1:].upper()]
+            kind = 2 if w.endswith("fin") else (0 if w.endswith("hnd") else 1)
+            return ((0 if w[0] == "r" else 2), kind, 0, name), f"{'right' if w[0] == 'r' else 'left'} {what}"
+        if w[0] in "rl" and w[1:] in HAND_WORDS and w[1:] in ("hand", "wrist"):
+            return (
+                (0 if w[0] == "r" else 2),
+                HAND_WORDS[w[1:]],
+                0,
+                name,
+            ), f"{'right' if w[0] == 'r' else 'left'} {w[1:]}"
+    found = [w for w in words if w in HAND_WORDS]
+    if not found:
+        return None
+    finger = int(any(w.rstrip("0123456789") in FINGER_WORDS for w in words))
+    side_word = ("right", "", "left")[side]
+    what = " ".join(x for x in (side_word, found[0], "(a finger of it)" if finger else "") if x)
+    return (side, HAND_WORDS[found[0]] + 3 * finger, finger, name), what
+
+
+def _role_pick(role: str, name: str) -> tuple[tuple[int, int, int, str], str] | None:
+    if role == "hand":
+        return hand_pick(name)
+    words = set(tokens(name))
+    hit = words & ROLE_WORDS_TOKENS[role]
+    return ((0, 0, 0, name), f"named {sorted(hit)[0]}") if hit else None
+
+
+def _best(role: str, names: list[str], taken: set[str]) -> tuple[str, str] | None:
+    """The name ``role`` should map to among ``names`` (none taken yet), with why; None if none fits."""
+    picks = [(p[0], n, p[1]) for n in names if n not in taken and (p := _role_pick(role, n)) is not None]
+    if not picks:
+        return None
+    _, name, why = min(picks)
+    return name, why
 
 
 def _suggest_take_map(summary: dict[str, Any]) -> str:
@@ -170,13 +234,12 @@ def _suggest_take_map(summary: dict[str, Any]) -> str:
         lines.append("# rate = 120   # frames per second: AMC files store none, 120 (CMU's) is assumed")
     lines.append("")
     taken: set[str] = set()
-    for role, words in ROLE_WORDS.items():
-        hits = [n for n in names if n not in taken and any(w in n.lower() for w in words)]
-        hits.sort(key=lambda n: _name_rank(n, words))
-        if hits:
-            taken.add(hits[0])
-            lines += [f"[{role}]", f'{kind} = "{hits[0]}"', ""]
-    if not taken or "[hand]" not in lines:
+    for role in ROLES:
+        best = _best(role, names, taken)
+        if best is not None:
+            taken.add(best[0])
+            lines += [f"[{role}]   # {best[1]}", f'{kind} = "{best[0]}"', ""]
+    if not any(ln.startswith("[hand]") for ln in lines):
         lines.append(f"# [hand] is required: name the {kind} on the throwing hand (or markers = [...], their mean)")
     rest = [p for p in summary["points"] if p["name"] not in taken]
     if rest:
@@ -188,8 +251,7 @@ def _suggest_take_map(summary: dict[str, Any]) -> str:
 
 POSITION_TYPES = ("PoseStamped", "PointStamped", "TransformStamped", "Vector3Stamped", "PoseWithCovarianceStamped",
                   "Odometry")  # fmt: skip
-ROLE_WORDS = {"hand": ("hand", "wrist", "ee", "tool", "rwr", "rfin"), "ball": ("ball",),
-              "target": ("basket", "target", "goal")}  # fmt: skip
+ROLES = ("hand", "ball", "target")
 
 
 def _sources(summary: dict[str, Any]) -> list[dict[str, Any]]:
@@ -231,12 +293,13 @@ def suggest_map(summary: dict[str, Any]) -> str:
     ]
     sources = _sources(summary)
     taken: set[int] = set()
-    for role, words in ROLE_WORDS.items():
-        name = lambda s: (s["child"] or s["topic"]).lower()  # noqa: E731
-        k = next((i for i, s in enumerate(sources) if i not in taken and any(w in name(s) for w in words)), None)
-        if k is not None:
+    names = [str(s["child"] or s["topic"]) for s in sources]
+    for role in ROLES:
+        best = _best(role, names, {names[i] for i in taken})
+        if best is not None:
+            k = names.index(best[0])
             taken.add(k)
-            lines += [*_role_lines(role, sources[k], True), ""]
+            lines += [f"# {role}: {best[1]}", *_role_lines(role, sources[k], True), ""]
     if not any(ln == "[hand]" for ln in lines):
         lines.append("# [hand] is required: uncomment the source that tracks the throwing hand")
     rest = [s for i, s in enumerate(sources) if i not in taken]

@@ -135,3 +135,28 @@ def test_write_map_proposes_every_usable_source_and_top_level_time(tmp_path: Pat
     assert TopicMap.from_dict(tomllib.loads(uncommented)).roles["hand"].topic == "/vrpn/obj7/pose"
     tm = TopicMap.from_dict({"time": "log", "hand": {"topic": "/h"}, "ball": {"topic": "/b", "time": "header"}})
     assert tm.roles["hand"].time == "log" and tm.roles["ball"].time == "header"
+
+
+@pytest.mark.parametrize(
+    ("names", "picked"),
+    [
+        (["LHEE", "RHEE", "LTOE", "LWRA", "RWRA", "RWRB", "RFIN", "LFIN"], "RWRA"),  # Plug-in Gait: never a heel
+        (["Subject:LHEE", "Subject:RFIN", "Subject:RHND"], "Subject:RHND"),
+        (["r heel", "r foot", "WheelchairFront", "WheelchairBack"], None),  # no hand at all: none proposed
+        (
+            ["mixamorig:RightHandIndex2", "mixamorig:LeftHand", "mixamorig:RightHand", "mixamorig:RightFoot"],
+            "mixamorig:RightHand",
+        ),
+        (["Hand_L", "Hand_R", "Toes_R"], "Hand_R"),
+        (["lwrist", "rwrist", "rfemur"], "rwrist"),  # CMU
+        (["mocap/ball", "mocap/right_hand", "mocap/left_hand"], "mocap/right_hand"),
+        (["base_link", "link7", "tool0"], "tool0"),  # a robot's end effector
+    ],
+)
+def test_write_map_proposes_the_throwing_hand_never_a_foot(names, picked):
+    from pipeline.inspection import _best
+
+    best = _best("hand", names, set())
+    assert (best[0] if best else None) == picked
+    if best:
+        assert best[1]  # the reason, written as a comment beside the role

@@ -253,7 +253,7 @@ def test_cli_inspect_proposes_a_map_that_ingests_and_segments(tmp_path):
     assert res.exit_code == 0, res.output
     assert "format asf/amc, 643 frames at 120 Hz" in res.output and "segment rwrist" in res.output
     text = (tmp_path / "map.toml").read_text()
-    assert 'up = "y"' in text and '[hand]\nsegment = "rhand"' in text
+    assert 'up = "y"' in text and '[hand]   # right hand\nsegment = "rhand"' in text
     res = run(cli, ["ingest", str(CMU), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "ing")])
     assert res.exit_code == 0 and "2 recording(s)" in res.output, res.output
     res = run(cli, ["segment", str(tmp_path / "ing"), "--out", str(tmp_path / "d"), "--basket-height", "1.0"])
