@@ -644,13 +644,42 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     if scale is None and factor is None:
         raise MocapError(f"{path}: Length Units {units!r}; give scale (metres per unit) in the map")
     m = scale if scale is not None else float(factor)  # type: ignore[arg-type]
-    t = values[:, 1]
-    rate = float(info.get("Export Frame Rate", "nan") or "nan")
-    if not np.isfinite(rate) or rate <= 0:
+    frame, t_col = values[:, 0], values[:, 1]
+    try:
+        rate = float(info.get("Export Frame Rate", "nan") or "nan")
+    except ValueError:
+        rate = float("nan")
+    notes = []
+    if np.isfinite(rate) and rate > 0 and np.all(np.isfinite(frame)):
+        # Motive rounds its Time column to the millisecond: the frame number over the export rate is exact
+        t = (frame - frame[0]) / rate
+        off = float(np.max(np.abs((t_col - t_col[0]) - t))) if np.all(np.isfinite(t_col)) else 0.0
+        if off > 1.5e-3:  # more than the column's rounding: the file disagrees with itself
+            raise MocapError(
+                f"{path}: the Time column is {off * 1000:.1f} ms away from Frame / Export Frame Rate ({rate:g} Hz)"
+            )
+        rate_note = (
+            f"Export Frame Rate; times are Frame / {rate:g} Hz (the Time column, rounded, agrees to "
+            f"{off * 1000:.2f} ms)"
+        )
+    else:
+        t = t_col - t_col[0]
         rate = 1.0 / float(np.median(np.diff(t)))
+        rate_note = "no Export Frame Rate: from the Time column (Motive rounds it to the millisecond)"
+        notes.append(rate_note)
+    _check_times(path, t, "Frame / Time")
     points = {name: values[:, c] * m for name, c in cols.items()}
     how = f"Length Units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
-    return MocapTake(str(path), "csv", rate, t - t[0], points, "marker", how, "y")
+    return MocapTake(str(path), "csv", rate, t, points, "marker", how, "y", rate_note, notes=notes)
+
+
+def _check_times(path: Path, t: NDArray[np.float64], what: str) -> None:
+    """Frame times must be finite and strictly increasing."""
+    if not np.all(np.isfinite(t)):
+        raise MocapError(f"{path}: the {what} column holds values that are not numbers")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        k = int(np.argmax(np.diff(t) <= 0))
+        raise MocapError(f"{path}: times do not increase at row {k + 2} ({t[k]:.6g} then {t[k + 1]:.6g} s; {what})")
 
 
 def _nexus(
@@ -676,6 +705,7 @@ def _nexus(
         raise MocapError(f"{path}: units {units!r}; give scale (metres per unit) in the map")
     m = scale if scale is not None else float(factor)  # type: ignore[arg-type]
     frames = values[:, 0]
+    _check_times(path, frames, "Frame")
     points = {name: values[:, c] * m for name, c in cols.items()}
     how = f"units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
     skipped = [("Devices", "csv section", "skipped", "analog device rows carry no positions", skipped_rows)]

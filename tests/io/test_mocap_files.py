@@ -496,3 +496,29 @@ def test_c3d_labels_beyond_used_and_duplicate_labels(tmp_path):
     take = read_mocap(longer)
     assert list(take.points) == ["A", "B", "C", "D"] and np.allclose(take.points["A"], 1.0)
     assert take.notes == ["POINT:LABELS lists 6 names for 4 points (POINT:USED): the first are labels"]
+
+
+def test_motive_times_are_frame_over_the_export_rate(tmp_path):
+    """Motive rounds Time (Seconds) to the millisecond; at 360 Hz that is up to 0.44 ms off, 35 % of a step."""
+    head = MOTIVE.replace("120.000000", "360.000000").split("Frame,Time (Seconds),X,Y,Z,X,Y,Z\n")[0]
+    rows = [f"{k},{round(k / 360, 3):.6f},{100 + k},1200,-50,110,1250,-50" for k in range(50)]
+    path = tmp_path / "m360.csv"
+    path.write_text(head + "Frame,Time (Seconds),X,Y,Z,X,Y,Z\n" + "\n".join(rows) + "\n")
+    take = read_mocap(path)
+    assert take.rate_hz == 360.0 and np.array_equal(take.t_s, np.arange(50) / 360.0)
+    assert "times are Frame / 360 Hz" in take.rate_note and "agrees to 0.44 ms" in take.rate_note
+    bad = tmp_path / "bad.csv"
+    bad.write_text(head + "Frame,Time (Seconds),X,Y,Z,X,Y,Z\n" + "\n".join([*rows[:10], "10,0.5,1,2,3,4,5,6"]) + "\n")
+    with pytest.raises(MocapError, match=r"bad\.csv: the Time column is 472\.2 ms away from Frame / Export Frame Rate"):
+        read_mocap(bad)
+    back = tmp_path / "back.csv"
+    back.write_text(head + "Frame,Time (Seconds),X,Y,Z,X,Y,Z\n" + "\n".join([rows[1], rows[0], *rows[2:]]) + "\n")
+    with pytest.raises(MocapError, match=r"back\.csv: times do not increase at row 2"):
+        read_mocap(back)
+
+
+@needs_exports
+def test_the_real_motive_export_is_timed_by_its_frames():
+    take = read_mocap(EXPORTS / "csv" / "motive_test_markers_enabled.csv")
+    assert take.rate_hz == 360.0 and len(take.t_s) == 1353
+    assert np.allclose(np.diff(take.t_s), 1 / 360.0, rtol=0, atol=1e-12)
