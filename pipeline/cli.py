@@ -749,7 +749,14 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
 
     from pipeline import inspection as stage
 
-    files = stage.collect(list(paths))
+    files, skipped = stage.collect(list(paths))
+    for q, why in skipped:
+        click.echo(f"skipped {q}: {why}", err=True)
+    if not files:
+        raise click.ClickException(
+            f"{', '.join(map(str, paths))}: nothing readable ({len(skipped)} file(s) skipped: no recording or "
+            "motion-capture export)"
+        )
     summaries = [stage.inspect_file(p) for p in files]
     if as_json:
         click.echo(_json.dumps({"files": summaries}, indent=2))

@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 from pipeline.domain.space import RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
-from pipeline.io.mocap_files import RECORDING_SUFFIXES
 from pipeline.io.processes import die_with_parent
+from pipeline.io.recordings import scan
 from pipeline.io.tables import make_table, write_dataset
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import IngestedRecording, read_recording
@@ -165,17 +165,18 @@ def ingest_report(recs: list[IngestedRecording]) -> str:
 
 
 def collect_inputs(inputs: list[Path]) -> list[Path]:
-    """Recordings among the inputs: files, ROS 2 bag folders, and the recordings inside other folders."""
+    """Recordings among the inputs: files, ROS 2 bag folders, and what a reader here reads inside other
+    folders (:func:`pipeline.io.recordings.scan`); a folder with none is an error that says what it holds."""
     out: list[Path] = []
     for p in inputs:
-        if p.is_dir() and not (p / "metadata.yaml").is_file():
-            found = sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in RECORDING_SUFFIXES)
-            found += sorted(q.parent for q in p.rglob("metadata.yaml"))
-            if not found:
-                raise IngestError(f"{p}: no recordings (.mcap, .bag, ROS 2 bag folders, .c3d, .bvh, .amc) inside")
-            out += found
-        else:
-            out.append(p)
+        found, skipped = scan([p])
+        if not found:
+            seen = f"; skipped {len(skipped)} file(s): " + ", ".join(f"{q.name} ({why})" for q, why in skipped[:3])
+            raise IngestError(
+                f"{p}: no recordings (.mcap, .bag, ROS 2 bag folders, .c3d, .bvh, .amc, .trc, Motive or Nexus CSV) "
+                f"inside{seen if skipped else ''}"
+            )
+        out += found
     return out
 
 

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.io.mocap_files import MOCAP_SUFFIXES, RECORDING_SUFFIXES, MocapError, read_mocap
-from pipeline.io.recordings import Recording, RecordingError, stamp_ns
+from pipeline.io.mocap_files import MOCAP_SUFFIXES, MocapError, detect_mocap, read_mocap
+from pipeline.io.recordings import Recording, RecordingError, scan, stamp_ns
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 
@@ -60,7 +60,7 @@ def _stamp_problems(stamps: dict[str, list[int]]) -> dict[str, int]:
 
 def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
     """Summary of one recording; a file that cannot be opened gives ``{"path", "error"}``."""
-    if Path(path).suffix.lower() in MOCAP_SUFFIXES and Path(path).is_file():
+    if Path(path).is_file() and (detect_mocap(Path(path)) or Path(path).suffix.lower() in MOCAP_SUFFIXES):
         return inspect_take(Path(path))
     try:
         rec = Recording(path)
@@ -362,13 +362,7 @@ def format_text(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def collect(paths: list[Path]) -> list[Path]:
-    """Files to inspect: the given files, bag folders, and recordings found inside other folders."""
-    out: list[Path] = []
-    for p in paths:
-        if p.is_dir() and not (p / "metadata.yaml").is_file():
-            out += sorted(q for q in p.rglob("*") if q.suffix.lower() in RECORDING_SUFFIXES and q.is_file())
-            out += sorted(q.parent for q in p.rglob("metadata.yaml"))
-        else:
-            out.append(p)
-    return out
+def collect(paths: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """Files to inspect: the given files, bag folders, and what a reader here reads inside other folders;
+    and the files of those folders it skipped, with why (:func:`pipeline.io.recordings.scan`)."""
+    return scan(paths)

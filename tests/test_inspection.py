@@ -160,3 +160,38 @@ def test_write_map_proposes_the_throwing_hand_never_a_foot(names, picked):
     assert (best[0] if best else None) == picked
     if best:
         assert best[1]  # the reason, written as a comment beside the role
+
+
+@needs_shared
+def test_a_folder_scan_reads_every_format_and_says_what_it_skipped(tmp_path):
+    import shutil
+
+    exports = EXTERNAL / "mocap-exports"
+    for f in ("csv/motive_test_markers_enabled.csv", "csv/pyomeca_markers_nexus.csv", "trc/pyomeca_markers.trc",
+              "asf-amc/zump_skeleton.asf"):  # fmt: skip
+        shutil.copy(exports / f, tmp_path)
+    (tmp_path / "goals.csv").write_text("recording_id,throw,basket_x,basket_y\nx,0,1,2\n")
+    (tmp_path / "notes.txt").write_text("lab notes")
+    res = CliRunner().invoke(cli, ["inspect", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    for name in ("motive_test_markers_enabled.csv", "pyomeca_markers_nexus.csv", "pyomeca_markers.trc"):
+        assert f"{tmp_path / name}\n  format" in res.output
+    assert f"skipped {tmp_path / 'goals.csv'}: a CSV that is no Motive or Nexus marker export" in res.output
+    assert f"skipped {tmp_path / 'notes.txt'}: not a recording or motion-capture export" in res.output
+    assert "an ASF skeleton: it is read with the AMC motion beside it" in res.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("lab notes")
+    res = CliRunner().invoke(cli, ["inspect", str(empty)])
+    assert res.exit_code == 1 and "nothing readable (1 file(s) skipped" in res.output
+
+
+@needs_shared
+def test_a_ros1_bag_under_another_name_is_read_by_what_it_holds(tmp_path):
+    import shutil
+
+    named = tmp_path / "session.mcap"
+    shutil.copy(EXTERNAL / "bags" / "rosbag.js" / "example.bag", named)
+    s = inspect_file(named)
+    ref = inspect_file(EXTERNAL / "bags" / "rosbag.js" / "example.bag")
+    assert "error" not in s and s["format"] == "ros1" and s["messages"] == ref["messages"] > 0

@@ -20,9 +20,9 @@ from pipeline.errors import PipelineError
 
 __all__ = ["MOCAP_SUFFIXES", "RECORDING_SUFFIXES", "MocapError", "MocapTake", "read_mocap", "to_rep103"]
 
-MOCAP_SUFFIXES = {".amc": "asf/amc", ".bvh": "bvh", ".c3d": "c3d", ".csv": "csv"}
-RECORDING_SUFFIXES = (".mcap", ".bag", ".c3d", ".bvh", ".amc")
-"""What a folder is searched for (CSV files only when named: a folder holds other CSVs too)."""
+MOCAP_SUFFIXES = {".amc": "asf/amc", ".bvh": "bvh", ".c3d": "c3d", ".csv": "csv", ".trc": "trc"}
+RECORDING_SUFFIXES = (".mcap", ".bag", ".c3d", ".bvh", ".amc", ".csv", ".trc")
+"""What a folder is searched for; each file found is then read by what it holds (:func:`detect_mocap`)."""
 INCH = 0.0254
 BVH_CHANNELS = {f"{a}{kind}" for a in "XYZ" for kind in ("position", "rotation")}
 UP_AXES = ("x", "y", "z")
@@ -76,28 +76,69 @@ def to_rep103(xyz: NDArray[np.float64], up: str) -> NDArray[np.float64]:
     return np.asarray(xyz, dtype=np.float64)[..., order]
 
 
+def detect_mocap(path: Path) -> str | None:
+    """The motion-capture format a file holds, by its content (the suffix is only a hint): ``c3d`` (the
+    parameter-section key 0x50 in the header), ``bvh`` (``HIERARCHY``), ``asf/amc`` (an AMC motion:
+    ``:FULLY-SPECIFIED``/``:DEGREES``), ``asf`` (a skeleton alone), ``trc`` (``PathFileType``), ``csv``
+    (a Motive or Nexus export); None for anything else (an MCAP file, a bag, other data)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return None
+    if len(head) >= 512 and head[1] == 0x50 and head[0] >= 2:
+        return "c3d"
+    text = head.lstrip(b"\xef\xbb\xbf \t\r\n").decode("latin-1")
+    first = text.split("\n", 1)[0].strip()
+    if text.startswith("HIERARCHY"):
+        return "bvh"
+    if text.startswith(("PathFileType", "PathFileType\t")):
+        return "trc"
+    if first.startswith("Format Version") or "Take Name" in first:
+        return "csv"
+    if first.strip(",").lower() in ("trajectories", "devices"):
+        return "csv"
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if lines and lines[0].upper() in (":FULLY-SPECIFIED", ":DEGREES", ":RADIANS"):
+        return "asf/amc"
+    if any(ln.startswith((":version", ":bonedata", ":root")) for ln in lines[:20]):
+        return "asf"
+    return None
+
+
 def read_mocap(
     path: Path, rate_hz: float | None = None, scale: float | None = None, max_residual: float | None = None
 ) -> MocapTake:
-    """Read ``path`` by its suffix; ``rate_hz`` (AMC files store none) and ``scale`` (file units to
-    metres) override what the file says; C3D samples whose residual exceeds ``max_residual`` (the
-    file's units) are gaps, like those it flags invalid."""
+    """Read ``path`` by its content (:func:`detect_mocap`); ``rate_hz`` (AMC files store none) and ``scale``
+    (file units to metres) override what the file says; C3D samples whose residual exceeds
+    ``max_residual`` (the file's units) are gaps, like those it flags invalid."""
     path = Path(path)
-    kind = MOCAP_SUFFIXES.get(path.suffix.lower())
+    kind = detect_mocap(path)
+    hinted = MOCAP_SUFFIXES.get(path.suffix.lower())
+    if kind == "asf":
+        raise MocapError(f"{path}: an ASF skeleton holds no motion; read the AMC file beside it")
     if kind is None:
-        raise MocapError(f"{path}: not a motion-capture export ({', '.join(sorted(MOCAP_SUFFIXES))})")
+        what = f"a {hinted} file" if hinted else "a motion-capture export"
+        raise MocapError(f"{path}: not {what}: its content is none of C3D, BVH, ASF/AMC, TRC, Motive or Nexus CSV")
     try:
         text_or_bytes = path.read_bytes()
     except OSError as exc:
         raise MocapError(f"{path}: cannot be read ({exc.strerror})") from None
     try:
         if kind == "asf/amc":
-            return read_amc(path, text_or_bytes, rate_hz, scale)
-        if kind == "bvh":
-            return read_bvh(path, text_or_bytes, scale)
-        if kind == "c3d":
-            return read_c3d(path, scale, max_residual)
-        return read_csv(path, text_or_bytes, scale)
+            take = read_amc(path, text_or_bytes, rate_hz, scale)
+        elif kind == "bvh":
+            take = read_bvh(path, text_or_bytes, scale)
+        elif kind == "c3d":
+            take = read_c3d(path, scale, max_residual)
+        elif kind == "trc":
+            take = read_trc(path, text_or_bytes, scale)
+        else:
+            take = read_csv(path, text_or_bytes, scale)
+        if hinted is not None and hinted != kind:
+            take.notes.append(f"named {path.suffix} but holds a {kind} file: read as {kind}")
+        _check_rate(path, take.rate_hz)
+        return take
     except MocapError:
         raise
     except (ValueError, IndexError, KeyError, TypeError, OverflowError, ZeroDivisionError) as exc:
@@ -580,6 +621,70 @@ def _c3d_declared_frames(path: Path) -> int | None:
     return int(last) - int(first) + 1
 
 
+# ------------------------------------------------------------------------------------------ TRC
+
+
+def read_trc(path: Path, data: bytes, scale: float | None) -> MocapTake:
+    """An OpenSim TRC marker file (tab- or comma-separated): ``PathFileType``; the keys ``DataRate ...
+    Units`` and their values; ``Frame# Time name...``; ``X1 Y1 Z1 ...``; then one row per frame (an empty
+    cell: the marker is missing). Y up, as OpenSim's; Units (mm, cm, m) to metres."""
+    lines = _text(path, data).splitlines()
+    sep = "\t" if "\t" in lines[0] else ","
+    rows = [ln.split(sep) for ln in lines]
+    if len(rows) < 5:
+        raise MocapError(f"{path}: a TRC file needs its 5 header lines")
+    keys, vals = [k.strip() for k in rows[1]], [v.strip() for v in rows[2]]
+    info = {k: v for k, v in zip(keys, vals, strict=False) if k}
+    try:
+        rate = float(info["DataRate"])
+        declared = int(float(info.get("NumFrames", "nan"))) if info.get("NumFrames") else None
+    except (KeyError, ValueError):
+        raise MocapError(f"{path}: the TRC header lacks a DataRate (or its value is no number)") from None
+    names = [n.strip() for n in rows[3]]
+    cols: dict[str, list[int]] = {}
+    for k in range(2, len(names), 3):
+        if names[k]:
+            cols[names[k]] = [k, k + 1, k + 2]
+    if not cols:
+        raise MocapError(f"{path}: the TRC header names no markers")
+    numbered = [(i, r) for i, r in enumerate(rows[5:], 6) if any(c.strip() for c in r)]  # line numbers
+    if numbered and not numbered[0][1][0].strip().lstrip("-").replace(".", "").isdigit():
+        numbered = numbered[1:]  # an extra header line some writers add
+    body = [r for _, r in numbered]
+    width = 2 + 3 * len(cols)
+    values = np.full((len(body), width), np.nan)
+    for i, r in enumerate(body):
+        cells = [c.strip() for c in r[:width]]
+        try:
+            values[i, : len(cells)] = [float(c) if c else np.nan for c in cells]
+        except ValueError:
+            raise MocapError(f"{path}: line {numbered[i][0]} holds something that is not a number") from None
+    if not len(values):
+        raise MocapError(f"{path}: no frames")
+    short = [i for i, r in enumerate(body) if len(r) < width]
+    if short:
+        raise MocapError(f"{path}: line {numbered[short[0]][0]} is cut ({len(body[short[0]])} of {width} values)")
+    units = info.get("Units", "mm").lower()
+    factor = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(units)
+    if scale is None and factor is None:
+        raise MocapError(f"{path}: Units {units!r}; give scale (metres per unit) in the map")
+    m = scale if scale is not None else float(factor)  # type: ignore[arg-type]
+    t = values[:, 1] - values[0, 1]
+    _check_times(path, t, "Time")
+    notes = []
+    if declared is not None and declared != len(values):
+        notes.append(f"the header's NumFrames says {declared}; the file holds {len(values)} whole rows, which are read")
+    points = {name: values[:, c] * m for name, c in cols.items()}
+    how = f"Units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
+    return MocapTake(str(path), "trc", rate, t, points, "marker", how, "y", "DataRate", notes=notes)
+
+
+def _check_rate(path: Path, rate: float) -> None:
+    """A frame rate a motion-capture system records at: from 0.1 Hz to 100 kHz."""
+    if not (np.isfinite(rate) and 0.1 <= rate <= 1e5):
+        raise MocapError(f"{path}: a frame rate of {rate:g} Hz is no motion-capture rate (0.1 Hz to 100 kHz)")
+
+
 # ------------------------------------------------------------------------------------------ CSV
 
 
@@ -692,7 +797,7 @@ def _nexus(
         raise MocapError(f"{path}: a Nexus export needs the rate, marker, axis and units rows") from None
     if not (np.isfinite(rate) and rate > 0):
         raise MocapError(f"{path}: the frame rate must be positive")
-    cols = _xyz_columns(path, [n.split(":")[-1] for n in names], axes)
+    cols = _xyz_columns(path, names, axes)  # subject prefixes kept, as in the C3D (maps may leave them out)
     body = []
     for ln in lines[5:]:
         if not ln.strip():

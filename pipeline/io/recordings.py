@@ -194,6 +194,9 @@ class Recording:
 
         encoding = "ros1" if self.format == "ros1" else "cdr"
         target = self.path if self.format in ("ros1", "mcap") or self.path.is_dir() else self.path.parent
+        if self.format == "ros1" and target.suffix != ".bag":  # rosbags tells a ROS 1 bag by its name
+            yield from self._renamed(topics, decode)
+            return
         try:
             reader = AnyReader([target])
             reader.open()
@@ -211,6 +214,20 @@ class Recording:
                 yield RawMessage(conn.topic, conn.msgtype, encoding, log_ns, raw, fn, None if decode else "not decoded")
         finally:
             reader.close()
+
+    def _renamed(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
+        """A ROS 1 bag under another name (``.mcap``, none): read through a ``.bag`` link to it, so that
+        rosbags reads it as what its magic bytes say it is."""
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            link = Path(tmp) / (self.path.stem + ".bag")
+            link.symlink_to(self.path.resolve())
+            inner = Recording(link)
+            try:
+                yield from inner._bag(topics, decode)
+            except RecordingError as exc:  # named by the user's file, not the link
+                raise RecordingError(str(exc).replace(str(link), str(self.path))) from None
 
     def _ros1_noetic(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
         """Old ROS 1 bags whose definitions say ``roslib/Header``: decode with the Noetic type store."""
@@ -298,3 +315,37 @@ def stamp_ns(stamp: Any) -> int:
         frac = stamp.get("nanosec", stamp.get("nsec", 0))
         return int(stamp.get("sec", 0)) * 1_000_000_000 + int(frac or 0)
     raise RecordingError(f"unrecognized time stamp {stamp!r}")
+
+
+ROS_SUFFIXES = (".mcap", ".bag")
+MOCAP_NAMED = (".c3d", ".bvh", ".amc", ".trc")
+
+
+def scan(paths: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """Recordings among ``paths``: files as given, ROS 2 bag folders, and inside other folders every file
+    a reader here reads (by name: MCAP, ROS 1 bags, C3D, BVH, AMC, TRC; by content: a Motive or Nexus CSV,
+    or any of these under another name), with every other file skipped and why."""
+    from pipeline.io.mocap_files import detect_mocap
+
+    found: list[Path] = []
+    skipped: list[tuple[Path, str]] = []
+    for p in paths:
+        if not (p.is_dir() and not (p / "metadata.yaml").is_file()):
+            found.append(p)
+            continue
+        bags = sorted(q.parent for q in p.rglob("metadata.yaml"))
+        for q in sorted(q for q in p.rglob("*") if q.is_file()):
+            if any(b in q.parents for b in bags) or q.name.startswith("."):
+                continue
+            suffix = q.suffix.lower()
+            kind = detect_mocap(q)
+            if suffix in ROS_SUFFIXES or suffix in MOCAP_NAMED or kind in ("c3d", "bvh", "asf/amc", "trc", "csv"):
+                found.append(q)
+            elif kind == "asf":
+                skipped.append((q, "an ASF skeleton: it is read with the AMC motion beside it"))
+            elif suffix == ".csv":
+                skipped.append((q, "a CSV that is no Motive or Nexus marker export"))
+            else:
+                skipped.append((q, "not a recording or motion-capture export"))
+        found += bags
+    return found, skipped

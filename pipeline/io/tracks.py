@@ -32,7 +32,7 @@ from pipeline.io.messages import (
     position_of,
     tf_records,
 )
-from pipeline.io.mocap_files import MOCAP_SUFFIXES, MocapError, MocapTake, read_mocap, to_rep103
+from pipeline.io.mocap_files import MOCAP_SUFFIXES, MocapError, MocapTake, detect_mocap, read_mocap, to_rep103
 from pipeline.io.recordings import RawMessage, Recording, RecordingError
 from pipeline.io.topic_map import POSITION_ROLES, RoleSpec, TopicMap
 
@@ -407,9 +407,10 @@ def read_recording(
     reads it message by message, as any other file, with the same result).
 
     A file cut short or damaged is refused, or with ``keep_partial`` read up to the damage (``cut``).
-    Motion-capture exports (by suffix: ``.c3d``, ``.bvh``, ``.amc``, ``.csv``) go to :func:`read_take`."""
+    Motion-capture exports (by content, or a mocap suffix: ``.c3d``, ``.bvh``, ``.amc``, ``.csv``, ``.trc``) go to
+    :func:`read_take`."""
     path = Path(path)
-    if path.suffix.lower() in MOCAP_SUFFIXES and path.is_file():
+    if path.is_file() and (detect_mocap(path) is not None or path.suffix.lower() in MOCAP_SUFFIXES):
         return read_take(path, topic_map, recording_id)
     if topic_map.is_mocap:
         raise TrackError(

@@ -213,11 +213,12 @@ def test_motive_and_nexus_csv(tmp_path):
     n = tmp_path / "nexus.csv"
     n.write_text(NEXUS)
     take = read_mocap(n)
-    assert sorted(take.points) == ["RWRA", "RWRB"] and take.rate_hz == 250.0 and take.up == "z"
-    assert np.allclose(take.t_s, [0, 0.004, 0.008]) and np.allclose(take.points["RWRA"][2], [0.108, 0.2, 1.3])
+    # subject prefixes kept, as the same trial's C3D has them (a map may leave them out)
+    assert sorted(take.points) == ["Subject:RWRA", "Subject:RWRB"] and take.rate_hz == 250.0 and take.up == "z"
+    assert np.allclose(take.t_s, [0, 0.004, 0.008]) and np.allclose(take.points["Subject:RWRA"][2], [0.108, 0.2, 1.3])
     bad = tmp_path / "bad.csv"
     bad.write_text("a,b,c\n1,2,3\n")
-    with pytest.raises(MocapError, match=r"bad\.csv: not a Motive or Nexus trajectory CSV"):
+    with pytest.raises(MocapError, match=r"bad\.csv: not a csv file: its content is none of C3D, BVH"):
         read_mocap(bad)
     cut = tmp_path / "cut.csv"
     cut.write_text(NEXUS.splitlines()[0] + "\n")
@@ -318,7 +319,8 @@ def test_real_export_layouts_rigid_bodies_devices_and_subject_prefixes(tmp_path)
     n = tmp_path / "nexus_devices.csv"
     n.write_text(NEXUS_DEVICES)
     take = read_mocap(n)  # the Devices section before the Trajectories is counted, not read as markers
-    assert sorted(take.points) == ["RWRA", "RWRB"] and take.rate_hz == 250.0 and take.skipped[0][0] == "Devices"
+    assert sorted(take.points) == ["Subject:RWRA", "Subject:RWRB"] and take.skipped[0][0] == "Devices"
+    assert take.rate_hz == 250.0
     # a map may name a marker without its subject prefix when that is unambiguous
     mm = tmp_path / "motive.csv"
     mm.write_text(MOTIVE)
@@ -522,3 +524,67 @@ def test_the_real_motive_export_is_timed_by_its_frames():
     take = read_mocap(EXPORTS / "csv" / "motive_test_markers_enabled.csv")
     assert take.rate_hz == 360.0 and len(take.t_s) == 1353
     assert np.allclose(np.diff(take.t_s), 1 / 360.0, rtol=0, atol=1e-12)
+
+
+TRC = (
+    "PathFileType\t4\t(X/Y/Z)\tthrow.trc\n"
+    "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames\n"
+    "200\t200\t3\t2\tmm\t200\t1\t3\n"
+    "Frame#\tTime\tRWRA\t\t\tBALL\t\t\n"
+    "\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n"
+    "\n"
+    "1\t0.000\t100\t1200\t50\t110\t1250\t50\n"
+    "2\t0.005\t110\t1200\t50\t\t\t\n"
+    "3\t0.010\t120\t1200\t50\t130\t1250\t50\n"
+)
+
+
+def test_trc_files_of_opensim(tmp_path):
+    path = tmp_path / "throw.trc"
+    path.write_text(TRC)
+    take = read_mocap(path)
+    assert take.format == "trc" and take.rate_hz == 200.0 and take.up == "y" and take.units == "Units mm"
+    assert np.allclose(take.t_s, [0, 0.005, 0.01]) and np.allclose(take.points["RWRA"][2], [0.12, 1.2, 0.05])
+    assert np.isnan(take.points["BALL"][1]).all()  # empty cells: the marker is missing
+    comma = tmp_path / "comma.trc"
+    comma.write_text(TRC.replace("\t", ","))
+    assert np.array_equal(read_mocap(comma).points["RWRA"], take.points["RWRA"], equal_nan=True)
+    cut = tmp_path / "cut.trc"
+    cut.write_text(TRC[: TRC.rindex("130")])
+    with pytest.raises(MocapError, match=r"cut\.trc: line 9 is cut \(6 of 8 values\)"):
+        read_mocap(cut)
+
+
+@needs_exports
+def test_the_same_trial_as_nexus_csv_and_c3d():
+    """pyomeca's Nexus CSV export and ezc3d's Vicon C3D hold the same trial: the two readers agree."""
+    csv = read_mocap(EXPORTS / "csv" / "pyomeca_markers_nexus.csv")
+    c3d = read_mocap(EXPORTS / "c3d" / "ezc3d_Vicon.c3d")
+    common = sorted(set(csv.points) & set(c3d.points))
+    assert len(common) >= 40 and csv.rate_hz == c3d.rate_hz == 100.0
+    for name in common:
+        a, b = csv.points[name], c3d.points[name]
+        ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+        assert np.max(np.abs(a[ok] - b[ok]), initial=0.0) < 1e-5  # the CSV's rounding, under 0.01 mm
+    trc = read_mocap(EXPORTS / "trc" / "pyomeca_markers.trc")
+    assert trc.rate_hz == 100.0 and len(trc.points) == 51 and len(trc.t_s) == 93
+    assert trc.notes == ["the header's NumFrames says 652; the file holds 93 whole rows, which are read"]
+
+
+def test_formats_by_content_not_by_name(tmp_path):
+    from pipeline.io.mocap_files import detect_mocap
+
+    c3d = tmp_path / "trial.c3d"
+    _c3d(c3d)
+    named = tmp_path / "trial.bvh"  # a C3D named .bvh
+    named.write_bytes(c3d.read_bytes())
+    take = read_mocap(named)
+    assert take.format == "c3d" and take.notes[-1] == "named .bvh but holds a c3d file: read as c3d"
+    bvh = tmp_path / "arm.dat"
+    bvh.write_text(BVH)
+    assert detect_mocap(bvh) == "bvh" and read_mocap(bvh).format == "bvh"
+    other = tmp_path / "notes.csv"
+    other.write_text("a,b\n1,2\n")
+    assert detect_mocap(other) is None
+    with pytest.raises(MocapError, match=r"notes\.csv: not a csv file: its content is none of"):
+        read_mocap(other)
