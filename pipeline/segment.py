@@ -33,25 +33,33 @@ class SegmentError(PipelineError, ValueError):
     """Ingested data that cannot be segmented."""
 
 
-HINTS = (
-    ("--min-peak-speed", "--min-peak-speed"),
-    ("--min-duration", "--min-duration"),
-    ("--max-gap", "--max-gap"),
-    ("--basket-height", "--basket-height or --goals-table"),
-    ("--only-hits", "without --only-hits"),
-)
+NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e-?\d+)?")
+
+
+def summarize_reasons(reasons: list[str], most: int = 3) -> str:
+    """The commonest reasons of a list, each with its count and, where its numbers vary, their range:
+    ``12 x peak hand speed 0.21-1.32 m/s < 1.5 (not a throw; --min-peak-speed)``."""
+    groups: dict[str, list[list[str]]] = {}
+    for r in reasons:
+        groups.setdefault(NUMBER.sub("#", r), []).append(NUMBER.findall(r))
+    out = []
+    for key, numbers in sorted(groups.items(), key=lambda kv: -len(kv[1]))[:most]:
+        parts = key.split("#")
+        text = parts[0]
+        for k, part in enumerate(parts[1:]):
+            column = [float(ns[k]) for ns in numbers if k < len(ns)]
+            lo, hi = min(column), max(column)
+            shown = [ns[k] for ns in numbers if k < len(ns)]
+            text += (shown[0] if lo == hi else f"{lo:g}-{hi:g}") + part
+        out.append(f"{len(numbers)} x {text}")
+    return "; ".join(out)
 
 
 class NoThrowsError(SegmentError):
     """No throw found: the report (every candidate with its reason) is kept for ``report.md``."""
 
     def __init__(self, report: SegmentReport, n_recordings: int) -> None:
-        reasons: dict[str, int] = {}
-        for r in report.rejected:
-            key = re.sub(r"-?\d+(\.\d+)?", "#", r[3])
-            reasons[key] = reasons.get(key, 0) + 1
-        top = sorted(reasons.items(), key=lambda kv: -kv[1])[:3]
-        text = "; ".join(f"{n} x {k}" for k, n in top) or "no movement of the hand"
+        text = summarize_reasons([r[3] for r in report.rejected]) or "no movement of the hand"
         super().__init__(
             f"no throw found in {n_recordings} recording(s): {len(report.rejected)} candidate(s) rejected ({text})"
         )
@@ -532,10 +540,12 @@ def _goal(
             landing = model.landing_point(state[0], state[1], height)[0]
     if goal is None:
         if landing is None or not np.all(np.isfinite(landing)):
-            why = "gives no landing point" if height is not None else "needs a basket height"
-            raise SegmentError(
-                f"no target is tracked and no goal given; the release state {why} (--basket-height, --goals-table)"
-            )
+            if height is None:
+                why = "the release state needs a basket height (--basket-height, or --goals-table)"
+            else:
+                why = (f"the ball released from the hand's state never descends through the basket height "
+                       f"{height:g} m (check --basket-height, or give --goals-table)")  # fmt: skip
+            raise SegmentError(f"no target is tracked and no goal given; {why}")
         return landing, float(height), "unobserved target", float("nan"), flight  # type: ignore[arg-type]
     if not observed or landing is None or not np.all(np.isfinite(landing)):  # hits and misses need the ball
         return goal, float(height), "unobserved", float("nan"), flight  # type: ignore[arg-type]

@@ -179,8 +179,12 @@ def _wrist_only(tmp_path, rate=120.0, gap=None):
 
 def test_wrist_only_recordings_segment_with_a_basket_height_or_a_goals_table(tmp_path):
     session = _wrist_only(tmp_path)
-    with pytest.raises(SegmentError, match=r"--basket-height, --goals-table"):
+    with pytest.raises(
+        SegmentError, match=r"the release state needs a basket height \(--basket-height, or --goals-table\)"
+    ):
         segment(tmp_path / "ing")
+    with pytest.raises(SegmentError, match=r"never descends through the basket height 10 m \(check --basket-height"):
+        segment(tmp_path / "ing", SegmentOptions(basket_height=10.0))  # given, but out of reach: not "give it"
     demos, _ = segment(tmp_path / "ing", SegmentOptions(basket_height=0.3))
     truth = np.array([t.landing for t in session.throws])
     # from the wrist's state at the peak-speed release estimate: within the basket radius of the true landing
@@ -289,3 +293,20 @@ def test_a_tennis_balls_drag_is_fitted_and_its_throws_reach_their_goals(tmp_path
     free = synthesize_many(Library.build(given), goals, max_miss=np.inf)
     err_free = true.landing_error(*free.release, goals, lib.manifest.goal_height)
     assert np.mean(err) < 0.02 and np.mean(err) < np.mean(err_free) / 3, (np.mean(err), np.mean(err_free))
+
+
+def test_reasons_are_summarized_with_their_numbers():
+    from pipeline.segment import summarize_reasons
+
+    text = summarize_reasons(
+        [
+            "peak hand speed 0.31 m/s < 1.5 (not a throw; --min-peak-speed)",
+            "peak hand speed 1.22 m/s < 1.5 (not a throw; --min-peak-speed)",
+            "lasts 0.244 s < 0.25 s (--min-duration)",
+        ]
+    )
+    assert text == (
+        "2 x peak hand speed 0.31-1.22 m/s < 1.5 (not a throw; --min-peak-speed); "
+        "1 x lasts 0.244 s < 0.25 s (--min-duration)"
+    )
+    assert "#" not in text
