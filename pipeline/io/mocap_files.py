@@ -66,7 +66,9 @@ class MocapTake:
     skipped: list[tuple[str, str, str, str, int]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     """What the reader noticed and how it decided (a header that disagrees with the parameters, renamed
-    duplicate labels, ...): one line each, shown by inspect and in ingest's report."""
+    duplicate labels, units that look wrong, ...): one line each, shown by inspect and in ingest's report."""
+    metres_per_unit: float = 1.0
+    """The scale the reader applied to the file's lengths (m per file unit)."""
 
 
 def to_rep103(xyz: NDArray[np.float64], up: str) -> NDArray[np.float64]:
@@ -138,6 +140,7 @@ def read_mocap(
         if hinted is not None and hinted != kind:
             take.notes.append(f"named {path.suffix} but holds a {kind} file: read as {kind}")
         _check_rate(path, take.rate_hz)
+        take.notes += plausibility(take)
         return take
     except MocapError:
         raise
@@ -318,7 +321,8 @@ def read_amc(path: Path, data: bytes, rate_hz: float | None, scale: float | None
     how = f"ASF length unit {unit:g} = 1/{unit:g} inch" if scale is None else f"scale {scale:g} m per unit (the map's)"
     rate = rate_hz or 120.0
     note = "the map's rate" if rate_hz else "AMC files store no frame rate: 120 Hz assumed (CMU's); set rate in the map"
-    return MocapTake(str(path), "asf/amc", rate, np.arange(n) / rate, pos, "segment", how, "y", note)
+    return MocapTake(str(path), "asf/amc", rate, np.arange(n) / rate, pos, "segment", how, "y", note,
+                     metres_per_unit=m)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------ BVH
@@ -414,7 +418,8 @@ def read_bvh(path: Path, data: bytes, scale: float | None) -> MocapTake:
     if not np.all(np.isfinite(values)):
         raise MocapError(f"{path}: a frame holds values that are not finite")
     how = "BVH offsets in cm" if scale is None else f"scale {scale:g} m per unit (the map's)"
-    return MocapTake(str(path), "bvh", 1.0 / dt, np.arange(n, dtype=np.float64) * dt, pos, "segment", how, "y")
+    return MocapTake(str(path), "bvh", 1.0 / dt, np.arange(n, dtype=np.float64) * dt, pos, "segment", how, "y",
+                     metres_per_unit=m)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------ C3D
@@ -568,7 +573,7 @@ def read_c3d(path: Path, scale: float | None, max_residual: float | None = None)
     if proc == 86:
         notes.append("SGI/MIPS number format, read with the c3d package")
     return MocapTake(str(path), "c3d", data.rate, np.arange(n) / data.rate, points, "marker", how, "z",
-                     skipped=skipped, notes=notes)  # fmt: skip
+                     skipped=skipped, notes=notes, metres_per_unit=m)  # fmt: skip
 
 
 def _distinct(labels: list[str]) -> tuple[list[str], list[str]]:
@@ -676,7 +681,59 @@ def read_trc(path: Path, data: bytes, scale: float | None) -> MocapTake:
         notes.append(f"the header's NumFrames says {declared}; the file holds {len(values)} whole rows, which are read")
     points = {name: values[:, c] * m for name, c in cols.items()}
     how = f"Units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
-    return MocapTake(str(path), "trc", rate, t, points, "marker", how, "y", "DataRate", notes=notes)
+    return MocapTake(str(path), "trc", rate, t, points, "marker", how, "y", "DataRate", notes=notes, metres_per_unit=m)
+
+
+PERSON_M = (1.0, 2.3)
+"""How tall a recorded person's skeleton stands (or its markers reach), m."""
+MAX_SPEED_M_S = 50.0
+"""Faster than any hand, ball or marker a throw moves (a baseball pitch is about 45 m/s)."""
+
+
+def plausibility(take: MocapTake) -> list[str]:
+    """Warnings, with the likely fix, where the metres a reader made look wrong: a skeleton or a marker set
+    that stands far outside a person's height, or points that move faster than anything in a throw."""
+    pts = [to_rep103(v, take.up) for v in take.points.values()]
+    if not pts or not len(take.t_s):
+        return []
+    xyz = np.stack(pts, axis=1)  # (frames, points, 3)
+    out = []
+    with np.errstate(all="ignore"):
+        z = xyz[:, :, 2]
+        finite = np.isfinite(z)
+        ok = finite.sum(axis=1) >= 3
+        if ok.any() and len(pts) >= 5:
+            zz = np.where(finite, z, np.nan)[ok]
+            extent = float(np.median(np.nanmax(zz, axis=1) - np.nanmin(zz, axis=1)))
+            if extent > 0 and not PERSON_M[0] / 2 <= extent <= PERSON_M[1] * 1.5:
+                out.append(_units_warning(take, extent))
+        if len(take.t_s) > 2:
+            dt = np.diff(take.t_s)[:, None]
+            speed = np.linalg.norm(np.diff(xyz, axis=0), axis=2) / dt
+            fast = speed[np.isfinite(speed)]
+            if fast.size and float(np.percentile(fast, 99)) > MAX_SPEED_M_S:
+                out.append(
+                    f"warning: points move at {np.percentile(fast, 99):.3g} m/s (99th percentile), faster than "
+                    f"anything in a throw ({MAX_SPEED_M_S:g} m/s): the units ({take.units}) or the rate "
+                    f"({take.rate_hz:g} Hz) may be wrong"
+                )
+    return out
+
+
+def _units_warning(take: MocapTake, extent: float) -> str:
+    """A person-sized figure is 1.7 m: the common unit whose scale gives the nearest, as the likely fix."""
+    ratios = (
+        [10.0**k for k in range(-4, 5)]
+        + [INCH * 10.0**k for k in range(-2, 3)]
+        + [10.0**k / INCH for k in range(-2, 3)]
+    )
+    best = min(ratios, key=lambda r: abs(np.log(extent * r / 1.7)))
+    fix = take.metres_per_unit * best
+    return (
+        f"warning: the {'skeleton stands' if take.kind == 'segment' else 'markers stand'} {extent:.3g} m tall, not a "
+        f"person's {PERSON_M[0]:g}-{PERSON_M[1]:g} m: the file's units may not be what was assumed ({take.units}); "
+        f"scale = {fix:.6g} in the map (m per file unit) would make it {extent * best:.3g} m"
+    )
 
 
 def _check_rate(path: Path, rate: float) -> None:
@@ -775,7 +832,7 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     _check_times(path, t, "Frame / Time")
     points = {name: values[:, c] * m for name, c in cols.items()}
     how = f"Length Units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
-    return MocapTake(str(path), "csv", rate, t, points, "marker", how, "y", rate_note, notes=notes)
+    return MocapTake(str(path), "csv", rate, t, points, "marker", how, "y", rate_note, notes=notes, metres_per_unit=m)
 
 
 def _check_times(path: Path, t: NDArray[np.float64], what: str) -> None:
@@ -815,4 +872,4 @@ def _nexus(
     how = f"units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
     skipped = [("Devices", "csv section", "skipped", "analog device rows carry no positions", skipped_rows)]
     return MocapTake(str(path), "csv", rate, (frames - frames[0]) / rate, points, "marker", how, "z",
-                     skipped=skipped if skipped_rows else [])  # fmt: skip
+                     skipped=skipped if skipped_rows else [], metres_per_unit=m)  # fmt: skip

@@ -588,3 +588,70 @@ def test_formats_by_content_not_by_name(tmp_path):
     assert detect_mocap(other) is None
     with pytest.raises(MocapError, match=r"notes\.csv: not a csv file: its content is none of"):
         read_mocap(other)
+
+
+def _person_bvh(unit_per_cm: float) -> str:
+    """A standing figure 170 cm tall (a root, a head, two hands, two feet) in the file's units."""
+    u = unit_per_cm
+    return f"""HIERARCHY
+ROOT Hips
+{{
+  OFFSET 0 {95 * u} 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Head
+  {{
+    OFFSET 0 {75 * u} 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {{
+      OFFSET 0 {10 * u} 0
+    }}
+  }}
+  JOINT RightHand
+  {{
+    OFFSET {-60 * u} {40 * u} 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {{
+      OFFSET {-5 * u} 0 0
+    }}
+  }}
+  JOINT RightFoot
+  {{
+    OFFSET {-10 * u} {-95 * u} 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {{
+      OFFSET 0 0 {10 * u}
+    }}
+  }}
+}}
+MOTION
+Frames: 3
+Frame Time: 0.01
+0 {95 * u} 0 0 0 0 0 0 0 0 0 0 0 0 0
+0 {95 * u} 0 0 0 0 0 0 0 0 0 0 0 0 0
+0 {95 * u} 0 0 0 0 0 0 0 0 0 0 0 0 0
+"""
+
+
+def test_units_that_look_wrong_are_warned_with_the_fix(tmp_path):
+    """BVH offsets are read as cm (the exporters' usual unit): a file in mm stands 17 m tall and says so."""
+    cm = tmp_path / "cm.bvh"
+    cm.write_text(_person_bvh(1.0))
+    assert not [n for n in read_mocap(cm).notes if n.startswith("warning")]
+    mm = tmp_path / "mm.bvh"
+    mm.write_text(_person_bvh(10.0))
+    (warning,) = [n for n in read_mocap(mm).notes if n.startswith("warning")]
+    assert "the skeleton stands 18 m tall" in warning and "scale = 0.001 in the map" in warning
+    assert not [n for n in read_mocap(mm, scale=0.001).notes if n.startswith("warning")]  # the fix works
+
+
+@needs_exports
+def test_an_asf_whose_length_unit_means_metres_is_warned():
+    """zump_skeleton.asf (endorphin) says :units length 0.01; read as CMU's inverse inches the walker's
+    pelvis is 2.3 m up: the warning proposes the scale that makes it a person."""
+    take = read_mocap(EXPORTS / "asf-amc" / "zump_walking.amc")
+    (warning,) = [n for n in take.notes if n.startswith("warning")]
+    assert "scale = 1 in the map" in warning
+    assert not [n for n in read_mocap(EXPORTS / "asf-amc" / "zump_walking.amc", scale=1.0).notes if "warning" in n]
