@@ -371,13 +371,16 @@ def segment_recording(
     dt = seg.nominal_period(th_t)
     found: list[_Throw] = []
     n_candidates = 0  # throws that reach the goal stage, in time order: the goals table's index
+    floor = seg.rest_floor(speed, options.v_off)
     for i0, i1 in seg.movements(th_t, speed, options.v_on, options.v_off, options.min_rest_s):
         a, b = float(th_t[i0]), float(th_t[i1])
         start, end = a - options.margin_s, b + options.margin_s
         inside = (th_t >= start) & (th_t <= end)
         tt = th_t[inside]
         gaps = np.nonzero(np.diff(tt) > 1.5 * dt)[0]
-        why = _not_a_throw(float(speed[i0 : i1 + 1].max()), a, b, tt, gaps, options)
+        j0, j1 = seg.extent_above(speed, i0, i1, floor)  # rest to rest at this track's own noise floor
+        lasts = (float(th_t[j1] - th_t[j0]), floor)
+        why = _not_a_throw(float(speed[i0 : i1 + 1].max()), a, b, tt, gaps, options, lasts)
         if why:
             report.rejected.append((rid, a, b, why))
             continue
@@ -429,14 +432,26 @@ def segment_recording(
 
 
 def _not_a_throw(
-    peak: float, a: float, b: float, tt: NDArray[np.float64], gaps: NDArray[np.intp], options: SegmentOptions
+    peak: float,
+    a: float,
+    b: float,
+    tt: NDArray[np.float64],
+    gaps: NDArray[np.intp],
+    options: SegmentOptions,
+    lasts: tuple[float, float] | None = None,
 ) -> str:
     """Why the movement ``[a, b]`` s with peak speed ``peak`` m/s and gaps after samples ``gaps`` of ``tt``
-    is no throw to keep ("" when it may be one)."""
+    is no throw to keep ("" when it may be one). ``lasts``: how long the hand moves above the track's own
+    noise floor, and that floor (m/s): the duration a throw is judged by (the ``v_off`` hysteresis starts a
+    slow, precise start late)."""
     if peak < options.min_peak_speed:
         return f"peak hand speed {peak:.2f} m/s < {options.min_peak_speed} (not a throw; --min-peak-speed)"
-    if b - a < options.min_duration_s:
-        return f"lasts {b - a:.3f} s < {options.min_duration_s} s (--min-duration)"
+    duration, floor = lasts if lasts is not None else (b - a, options.v_off)
+    if duration < options.min_duration_s:
+        return (
+            f"lasts {duration:.3f} s above the track's rest speed {floor:.3g} m/s < {options.min_duration_s} s "
+            "(--min-duration)"
+        )
     long_gap = next((g for g in gaps if tt[g + 1] - tt[g] > options.max_gap_s), None)
     if long_gap is not None:
         gl = tt[long_gap + 1] - tt[long_gap]

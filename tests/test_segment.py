@@ -310,3 +310,26 @@ def test_reasons_are_summarized_with_their_numbers():
         "1 x lasts 0.244 s < 0.25 s (--min-duration)"
     )
     assert "#" not in text
+
+
+def test_a_short_precise_throw_is_timed_from_rest_at_its_own_noise_floor():
+    """An arm's encoders give a hand path without noise: a 0.26 s throw reaches the 0.1 m/s rest threshold
+    late on both sides (0.24 s between them), but it moves for 0.26 s above the track's own floor."""
+    from pipeline.core import segmentation as seg
+
+    rate = 500.0
+    t = np.arange(0.0, 3.0, 1 / rate)
+    tau = np.clip((t - 1.0) / 0.26, 0, 1)
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    hand = np.column_stack([0.45 * s, np.zeros_like(t), np.full_like(t, 1.0)])
+    speed = np.linalg.norm(seg.smooth_track(t, hand, SegmentOptions().detect_smooth_s)[1], axis=1)
+    ((i0, i1),) = seg.movements(t, speed, 0.5, 0.1, 0.15)
+    assert t[i1] - t[i0] < 0.25  # what the hysteresis alone would have judged: rejected
+    rep = SegmentReport()
+    found = segment_recording("arm", "arm.mcap", (t, hand), None, None, np.array([]),
+                              SegmentOptions(basket_height=0.3), rep)  # fmt: skip
+    assert len(found) == 1 and not rep.rejected
+    short = np.column_stack([0.45 * np.clip((t - 1.0) / 0.1, 0, 1) ** 3, np.zeros_like(t), np.ones_like(t)])
+    rep = SegmentReport()
+    segment_recording("arm", "arm.mcap", (t, short), None, None, np.array([]), SegmentOptions(basket_height=0.3), rep)
+    assert any("above the track's rest speed 0.002 m/s < 0.25 s (--min-duration)" in r[3] for r in rep.rejected)

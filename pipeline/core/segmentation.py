@@ -86,6 +86,26 @@ def movements(
     return out
 
 
+REST_FLOOR_MIN = 0.002
+"""Slowest speed counted as moving, m/s: an encoder-precise arm at rest reads zero."""
+
+
+def rest_floor(speed: NDArray[np.float64], v_off: float) -> float:
+    """A track's own noise floor (m/s): three times the 90th percentile of its speeds at rest (at or below
+    ``v_off``), at least :data:`REST_FLOOR_MIN`; marker noise lifts it, an arm's encoders leave it low."""
+    rest = speed[speed <= v_off]
+    return max(REST_FLOOR_MIN, 3.0 * float(np.percentile(rest, 90))) if rest.size else v_off
+
+
+def extent_above(speed: NDArray[np.float64], i0: int, i1: int, floor: float) -> tuple[int, int]:
+    """The movement ``[i0, i1]`` widened to the samples where the speed falls to ``floor``."""
+    below = np.nonzero(speed[: i0 + 1] <= floor)[0]
+    j0 = int(below[-1]) if below.size else 0
+    after = np.nonzero(speed[i1:] <= floor)[0]
+    j1 = i1 + int(after[0]) if after.size else len(speed) - 1
+    return min(j0, i0), max(j1, i1)
+
+
 @dataclass(frozen=True)
 class Release:
     """Attributes:
