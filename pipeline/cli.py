@@ -759,14 +759,25 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
         )
     summaries = [stage.inspect_file(p) for p in files]
     if as_json:
-        click.echo(_json.dumps({"files": summaries}, indent=2))
+        shown = [{**s, "robot_description": {k: v for k, v in s["robot_description"].items() if k != "text"}}
+                 if "robot_description" in s else s for s in summaries]  # fmt: skip
+        click.echo(_json.dumps({"files": shown}, indent=2))
     else:
         for s in summaries:
             click.echo(stage.format_text(s))
     if write_map is not None and summaries and ("topics" in summaries[0] or "points" in summaries[0]):
         from pipeline.io.atomic import write_text_atomic
 
-        write_text_atomic(write_map, stage.suggest_map(summaries[0]))
+        urdf_name = None
+        desc = summaries[0].get("robot_description")
+        if desc is not None:  # a robot's log carries its URDF: written beside the map, which names it
+            urdf = write_map.parent / (write_map.stem + ".urdf")
+            if urdf.exists() and urdf.read_text(errors="replace") != desc["text"]:
+                raise click.ClickException(f"{urdf}: exists and is another file; not overwritten (choose another map)")
+            write_text_atomic(urdf, desc["text"])
+            urdf_name = urdf.name
+            click.echo(f"wrote {urdf} (the URDF on {desc['topic']})", err=True)
+        write_text_atomic(write_map, stage.suggest_map(summaries[0], urdf_name))
         click.echo(f"wrote {write_map}", err=True)
     failed = [s for s in summaries if "error" in s]
     if failed:

@@ -25,10 +25,32 @@ class _TopicStats:
     last_ns: int | None = None
     stamps: dict[str, list[int]] = field(default_factory=dict)  # per TF child frame ("" otherwise)
     skipped: Counter[str] = field(default_factory=Counter)
+    joints: dict[str, list[float]] = field(default_factory=dict)  # JointState: name -> [min, max] position
 
     def add_time(self, t: int) -> None:
         self.first_ns = t if self.first_ns is None else min(self.first_ns, t)
         self.last_ns = t if self.last_ns is None else max(self.last_ns, t)
+
+
+def _is_urdf(text: object) -> bool:
+    return isinstance(text, str) and "<robot" in text[:2000]
+
+
+def _transform_of(tr: Any) -> dict[str, list[float]]:
+    t, r = tr.transform.translation, tr.transform.rotation
+    return {"translation": [float(t.x), float(t.y), float(t.z)], "rotation": [float(r.x), float(r.y), float(r.z),
+                                                                                float(r.w)]}  # fmt: skip
+
+
+def _joint_ranges(out: dict[str, list[float]], msg: Any) -> None:
+    """Widen each joint's [min, max] position by one JointState message."""
+    names, pos = list(getattr(msg, "name", [])), list(getattr(msg, "position", []))
+    for name, v in zip(names, pos, strict=False):
+        v = float(v)
+        if not np.isfinite(v):
+            continue
+        lo_hi = out.setdefault(str(name), [v, v])
+        lo_hi[0], lo_hi[1] = min(lo_hi[0], v), max(lo_hi[1], v)
 
 
 def _header_stamp(msg: Any) -> int | None:
@@ -68,6 +90,8 @@ def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
         return {"path": str(path), "error": str(exc)}
     stats: dict[str, _TopicStats] = {}
     frames: Counter[tuple[str, str, str]] = Counter()
+    static: dict[tuple[str, str, str], dict[str, list[float]]] = {}
+    urdf: tuple[str, str] | None = None
     total = 0
     try:
         for m in rec.messages(decode=decode):
@@ -80,10 +104,20 @@ def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
                 continue
             if m.msgtype in TF_TYPES:
                 for tr in m.msg.transforms:
-                    frames[(m.topic, tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] += 1
+                    key = (m.topic, tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))
+                    frames[key] += 1
+                    if m.topic.endswith("tf_static") and key not in static:
+                        static[key] = _transform_of(tr)
                     stamp = _header_stamp(tr)
                     if stamp is not None:
                         st.stamps.setdefault(tr.child_frame_id.lstrip("/"), []).append(stamp)
+            elif m.msgtype.endswith("JointState"):
+                _joint_ranges(st.joints, m.msg)
+                stamp = _header_stamp(m.msg)
+                if stamp is not None:
+                    st.stamps.setdefault("", []).append(stamp)
+            elif m.msgtype == "std_msgs/msg/String" and urdf is None and _is_urdf(getattr(m.msg, "data", "")):
+                urdf = (m.topic, str(m.msg.data))
             else:
                 stamp = _header_stamp(m.msg)
                 if stamp is not None:
@@ -109,6 +143,8 @@ def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
             entry["undecodable"] = dict(st.skipped)
         if st.stamps:
             entry["stamp_problems"] = _stamp_problems(st.stamps)
+        if st.joints:
+            entry["joint_ranges"] = {k: v for k, v in st.joints.items()}
         topics.append(entry)
     out: dict[str, Any] = {
         "path": str(path),
@@ -118,7 +154,10 @@ def inspect_file(path: Path, decode: bool = True) -> dict[str, Any]:
         "end_s": max(ends) / 1e9 if ends else None,
         "topics": topics,
         "tf_frames": [{"topic": t, "parent": p, "child": c, "count": n} for (t, p, c), n in sorted(frames.items())],
+        "tf_static": [{"parent": p, "child": c, **v} for (_, p, c), v in sorted(static.items())],
     }
+    if urdf is not None:
+        out["robot_description"] = {"topic": urdf[0], "bytes": len(urdf[1].encode()), "text": urdf[1]}
     if rec.truncated:
         out["truncated"] = rec.truncated
     return out
@@ -254,6 +293,89 @@ POSITION_TYPES = ("PoseStamped", "PointStamped", "TransformStamped", "Vector3Sta
 ROLES = ("hand", "ball", "target")
 
 
+def urdf_links(text: str) -> tuple[list[str], dict[str, str], str | None]:
+    """A URDF's links, each child link's parent (through its joint) and the root link; ([], {}, None) if
+    the text is no URDF. Expat refuses entity definitions that expand past its limits."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(text)
+    except (ET.ParseError, ValueError):
+        return [], {}, None
+    links = [str(e.get("name")) for e in root.findall("link") if e.get("name")]
+    parent = {}
+    for j in root.findall("joint"):
+        c, p = j.find("child"), j.find("parent")
+        if c is not None and p is not None and c.get("link") and p.get("link"):
+            parent[str(c.get("link"))] = str(p.get("link"))
+    roots = [n for n in links if n not in parent]
+    return links, parent, roots[0] if len(roots) == 1 else None
+
+
+def _ee_link(links: list[str], parent: dict[str, str]) -> tuple[str, str]:
+    """The link that holds the ball: the hand, tool or gripper link by its name (not a finger), else the
+    deepest leaf of the tree; with why."""
+    best = _best("hand", links, set())
+    if best is not None and "finger" not in best[1]:
+        return best[0], f"the URDF's {best[1]} link"
+
+    def depth(n: str) -> int:
+        d = 0
+        while n in parent and d < len(links):
+            n, d = parent[n], d + 1
+        return d
+
+    leaves = [n for n in links if n not in set(parent.values())]
+    deepest = max(leaves or links, key=lambda n: (depth(n), n))
+    return deepest, "the deepest leaf link of the URDF"
+
+
+def _robot_lines(summary: dict[str, Any], urdf_name: str, world: str) -> list[str]:
+    """``[robot]`` from the URDF on a topic and the base's static transform in ``world``."""
+    desc = summary["robot_description"]
+    links, parent, root = urdf_links(desc["text"])
+    if not links or root is None:
+        return [f"# {desc['topic']} holds no URDF with one root link: give [robot] urdf and ee_frame by hand", ""]
+    ee, why = _ee_link(links, parent)
+    lines = [
+        "# A robot's own log: the hand is the forward kinematics of the joints ([hand] not needed)",
+        f"[robot]   # its URDF from {desc['topic']} ({desc['bytes']} bytes), written beside this map",
+        f'urdf = "{urdf_name}"',
+        f'ee_frame = "{ee}"   # {why}; check it holds the ball',
+    ]
+    tf = next((t for t in summary.get("tf_static", []) if t["child"] == root and t["parent"] == world), None)
+    if tf is None:
+        lines += [f"# base = [0.0, 0.0, 0.0]   # no /tf_static {world} -> {root}: where the base sits, m", ""]
+        return lines
+    x, y, z, w = tf["rotation"]
+    yaw = float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    down = 1 - 2 * (x * x + y * y) < 0  # the base's z axis points down: a ceiling mount
+    lines += [
+        "base = [" + ", ".join(f"{v:.6g}" for v in tf["translation"]) + f"]   # /tf_static {world} -> {root}, m",
+        f"yaw = {yaw:.9g}   # rad, about z",
+        f"inverted = {str(down).lower()}",
+        "",
+    ]
+    return lines
+
+
+GRIPPER_WORDS = ("finger", "gripper", "jaw", "claw")
+
+
+def _gripper_lines(summary: dict[str, Any]) -> list[str]:
+    """Gripper or finger joints that open during the recording: where the release is (as a comment: a
+    release is read from an event topic)."""
+    out = []
+    for t in summary.get("topics", []):
+        for name, (lo, hi) in t.get("joint_ranges", {}).items():
+            if any(w in name.lower() for w in GRIPPER_WORDS) and hi - lo > 1e-3:
+                out.append(
+                    f"# {t['topic']}: {name} moves over {hi - lo:.4g} (from {lo:.4g} to {hi:.4g}) during the "
+                    "recording: the gripper opening is the release; map [release] to the topic that logs it"
+                )
+    return [*out, ""] if out else []
+
+
 def _sources(summary: dict[str, Any]) -> list[dict[str, Any]]:
     """Every usable position source of a file: TF child frames and position topics, with type, rate, count."""
     out = []
@@ -277,10 +399,12 @@ def _role_lines(role: str, src: dict[str, Any], active: bool) -> list[str]:
     return lines
 
 
-def suggest_map(summary: dict[str, Any]) -> str:
+def suggest_map(summary: dict[str, Any], urdf_name: str | None = None) -> str:
     """A starting topic map (TOML) from one file's summary: a role for every source whose topic or frame
     name says what it is, and every other usable topic and TF child frame (type, rate, count) as
-    commented alternatives for the user to uncomment."""
+    commented alternatives for the user to uncomment. For a robot's own log with its URDF on a topic
+    (``/robot_description``), written beside the map as ``urdf_name``: its ``[robot]``, the base from
+    ``/tf_static``, the hand frame from the URDF's links."""
     if "points" in summary:
         return _suggest_take_map(summary)
     frames = summary.get("tf_frames", [])
@@ -313,7 +437,9 @@ def suggest_map(summary: dict[str, Any]) -> str:
             head = "[joints]" if "[joints]" not in lines else "# [joints]"
             info = f"JointState, {t['rate_hz']:.0f} Hz, {t['count']} messages"
             lines += [f"# -- {t['topic']} ({info})", head, f'topic = "{t["topic"]}"', ""]
-    if "[joints]" in lines:
+    if "[joints]" in lines and urdf_name is not None and "robot_description" in summary:
+        lines += _robot_lines(summary, urdf_name, roots[0] if roots else "world")
+    elif "[joints]" in lines:
         lines += [
             "# A robot's own log: with its [robot] the hand is the joints' forward kinematics ([hand] not needed)",
             "# [robot]",
@@ -323,6 +449,7 @@ def suggest_map(summary: dict[str, Any]) -> str:
             "# yaw = 0.0                  # its heading about z, rad",
             "",
         ]
+    lines += _gripper_lines(summary)
     return "\n".join(lines) + "\n"
 
 

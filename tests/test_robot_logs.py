@@ -209,3 +209,58 @@ def test_exports_and_ros_logs_are_not_mixed(tmp_path):
     with pytest.raises(SimulateError, match="choose mcap and/or bag, or one of c3d, csv"):
         simulate_recordings(1.0, tmp_path / "rec", 8, SessionOptions(), ("mcap", "c3d"))
     assert not (tmp_path / "rec").exists()
+
+
+def test_write_map_proposes_the_robot_from_its_own_log(tmp_path):
+    """A ROS 2 arm's log as it logs itself: /joint_states with two finger joints, /robot_description (the
+    URDF text) and /tf_static world -> base_link (a ceiling mount turned 90 deg): --write-map proposes the
+    [robot] from them, writes the URDF beside the map, and the map ingests."""
+    from click.testing import CliRunner
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.cli import cli
+    from pipeline.core.kinematics import DEFAULT_URDF
+    from pipeline.io import mcap_writer as mw
+
+    T = mw.typestore().types
+    urdf = DEFAULT_URDF.read_text()
+    names = [f"joint_{k}" for k in range(1, 8)]
+    base, yaw = np.array([-0.5, 0.1, 1.56]), 1.2
+    quat = (Rotation.from_euler("z", yaw) * Rotation.from_euler("x", np.pi)).as_quat()  # x y z w
+    path = tmp_path / "arm.mcap"
+    t0 = 1_700_000_000_000_000_000
+    with mw.Ros2McapWriter(path) as w:
+        ch_desc = w.channel("/robot_description", "std_msgs/msg/String")
+        ch_static = w.channel("/tf_static", "tf2_msgs/msg/TFMessage")
+        ch_js = w.channel("/joint_states", "sensor_msgs/msg/JointState")
+        w.write(ch_desc, T["std_msgs/msg/String"](data=urdf), t0)
+        tr = T["geometry_msgs/msg/TransformStamped"](
+            header=mw.header(t0, "world"), child_frame_id="base_link",
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=mw.vector3(base),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=quat[0], y=quat[1], z=quat[2], w=quat[3]),
+            ),
+        )  # fmt: skip
+        w.write(ch_static, T["tf2_msgs/msg/TFMessage"](transforms=[tr]), t0)
+        for k in range(200):  # 0.4 s at 500 Hz; the fingers open half-way through
+            t = t0 + k * 2_000_000
+            q = np.r_[0.3 * np.sin(np.linspace(0, 1, 7) + k / 100), [0.04 * (k > 100)] * 2]
+            msg = T["sensor_msgs/msg/JointState"](
+                header=mw.header(t, ""), name=[*names, "finger_joint_left", "finger_joint_right"], position=q,
+                velocity=np.zeros(9), effort=np.zeros(0),
+            )  # fmt: skip
+            w.write(ch_js, msg, t)
+    res = CliRunner().invoke(cli, ["inspect", str(path), "--write-map", str(tmp_path / "map.toml")])
+    assert res.exit_code == 0, res.output
+    text = (tmp_path / "map.toml").read_text()
+    assert (tmp_path / "map.urdf").read_text() == urdf and 'urdf = "map.urdf"' in text
+    assert 'ee_frame = "hand"' in text  # by its name, among the URDF's links
+    assert "base = [-0.5, 0.1, 1.56]" in text and "inverted = true" in text
+    assert f"yaw = {yaw:.9g}" in text or f"yaw = {yaw:.8g}" in text
+    assert "finger_joint_left moves over 0.04" in text and "the gripper opening is the release" in text
+    res = CliRunner().invoke(
+        cli, ["ingest", str(path), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "i")]
+    )
+    assert res.exit_code == 0, res.output
+    js = CliRunner().invoke(cli, ["inspect", str(path), "--json"])
+    assert '"bytes"' in js.output and "<robot" not in js.output  # the URDF's size, not its text
