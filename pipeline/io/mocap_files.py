@@ -547,6 +547,8 @@ def read_c3d(path: Path, scale: float | None, max_residual: float | None = None)
         notes.append(f"{n_points - len(labels)} points without a label are named POINT{len(labels) + 1}...")
         labels += [f"POINT{k + 1}" for k in range(len(labels), n_points)]
     labels, dup = _distinct(labels)
+    if n_points == 0:
+        notes.append("an analog-only C3D: no marker positions (its analog channels are counted as skipped)")
     if dup:
         notes.append("duplicate labels kept as distinct markers: " + ", ".join(dup))
     declared = _c3d_declared_frames(path)
@@ -794,12 +796,14 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     first = lines[0].split(",")
     info = {first[k].strip(): first[k + 1].strip() for k in range(0, len(first) - 1, 2)}
     header = next((k for k, ln in enumerate(lines) if ln.startswith("Frame,")), None)
-    name_row = next((k for k, ln in enumerate(lines[:header]) if ln.startswith(",Name,")), None)
+    name_row = next((k for k, ln in enumerate(lines[:header]) if ln.rstrip(",") == ",Name" or ln.startswith(",Name,")),
+                    None)  # fmt: skip
     if header is None or name_row is None:
         raise MocapError(f"{path}: a Motive export needs a Name row and a Frame,Time header row")
     names, axes = lines[name_row].split(","), lines[header].split(",")
     kinds = lines[header - 1].split(",") if header > 0 and lines[header - 1].startswith(",,") else None
-    cols = _xyz_columns(path, names, axes, kinds)
+    empty = not any(a.strip() for a in axes[2:])
+    cols = {} if empty else _xyz_columns(path, names, axes, kinds)
     values = _table(path, lines[header + 1 :], pd, io)
     units = info.get("Length Units", "Meters").lower()
     factor = {"meters": 1.0, "centimeters": 1e-2, "millimeters": 1e-3}.get(units)
@@ -830,6 +834,8 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
         rate_note = "no Export Frame Rate: from the Time column (Motive rounds it to the millisecond)"
         notes.append(rate_note)
     _check_times(path, t, "Frame / Time")
+    if empty:
+        notes.append("the export holds frames but no marker or rigid-body columns (export them from Motive)")
     points = {name: values[:, c] * m for name, c in cols.items()}
     how = f"Length Units {units}" if scale is None else f"scale {scale:g} m per unit (the map's)"
     return MocapTake(str(path), "csv", rate, t, points, "marker", how, "y", rate_note, notes=notes, metres_per_unit=m)

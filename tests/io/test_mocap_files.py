@@ -655,3 +655,10 @@ def test_an_asf_whose_length_unit_means_metres_is_warned():
     (warning,) = [n for n in take.notes if n.startswith("warning")]
     assert "scale = 1 in the map" in warning
     assert not [n for n in read_mocap(EXPORTS / "asf-amc" / "zump_walking.amc", scale=1.0).notes if "warning" in n]
+
+
+@needs_exports
+def test_a_motive_export_without_markers_is_read_and_says_so():
+    take = read_mocap(EXPORTS / "csv" / "motive_test_default.csv")
+    assert not take.points and len(take.t_s) == 1353 and take.rate_hz == 360.0
+    assert take.notes == ["the export holds frames but no marker or rigid-body columns (export them from Motive)"]
