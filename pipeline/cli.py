@@ -766,14 +766,18 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
         for s in summaries:
             click.echo(stage.format_text(s))
     if write_map is not None and summaries and ("topics" in summaries[0] or "points" in summaries[0]):
-        from pipeline.io.atomic import write_text_atomic
+        from pipeline.io.atomic import OutputError, check_output, write_text_atomic
 
         urdf_name = None
         desc = summaries[0].get("robot_description")
+        urdf = write_map.parent / (write_map.stem + ".urdf")
+        try:  # never over an input or a user's file: only over a map (and URDF) this command wrote before
+            check_output(write_map, "topic map", files, False, stage.is_proposed_map)
+            if desc is not None:
+                check_output(urdf, "URDF", files, False, lambda q: q.read_text(errors="replace") == desc["text"])
+        except OutputError as exc:
+            raise click.ClickException(str(exc).replace("--out", "--write-map")) from None
         if desc is not None:  # a robot's log carries its URDF: written beside the map, which names it
-            urdf = write_map.parent / (write_map.stem + ".urdf")
-            if urdf.exists() and urdf.read_text(errors="replace") != desc["text"]:
-                raise click.ClickException(f"{urdf}: exists and is another file; not overwritten (choose another map)")
             write_text_atomic(urdf, desc["text"])
             urdf_name = urdf.name
             click.echo(f"wrote {urdf} (the URDF on {desc['topic']})", err=True)

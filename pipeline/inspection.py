@@ -399,6 +399,22 @@ def _role_lines(role: str, src: dict[str, Any], active: bool) -> list[str]:
     return lines
 
 
+PROPOSED = (
+    "# Map proposed by `pipeline inspect --write-map`",
+    "# Topic map proposed by `pipeline inspect --write-map`",
+)
+
+
+def is_proposed_map(path: Path) -> bool:
+    """Whether ``path`` is a map that ``--write-map`` wrote (its first line says so), so may be replaced."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(200).decode("utf-8", errors="replace")
+    except OSError:
+        return False
+    return head.startswith(PROPOSED)
+
+
 def suggest_map(summary: dict[str, Any], urdf_name: str | None = None) -> str:
     """A starting topic map (TOML) from one file's summary: a role for every source whose topic or frame
     name says what it is, and every other usable topic and TF child frame (type, rate, count) as

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from pipeline.cli import cli
 from pipeline.inspection import inspect_file, suggest_map
 
-from .conftest import SHARED
+from .conftest import REPO, SHARED
 
 EXTERNAL = SHARED / "data" / "external"
 needs_shared = pytest.mark.skipif(not EXTERNAL.is_dir(), reason="../shared/data/external is not present")
@@ -195,3 +195,20 @@ def test_a_ros1_bag_under_another_name_is_read_by_what_it_holds(tmp_path):
     s = inspect_file(named)
     ref = inspect_file(EXTERNAL / "bags" / "rosbag.js" / "example.bag")
     assert "error" not in s and s["format"] == "ros1" and s["messages"] == ref["messages"] > 0
+
+
+def test_write_map_never_replaces_an_input_or_a_users_file(tmp_path):
+    import shutil
+
+    rec = tmp_path / "rec.mcap"
+    shutil.copy(REPO / "recordings" / "sim" / "session_00.mcap", rec)
+    before = rec.read_bytes()
+    res = CliRunner().invoke(cli, ["inspect", str(rec), "--write-map", str(rec)])
+    assert res.exit_code == 1 and "is an input of this run" in res.output and rec.read_bytes() == before
+    mine = tmp_path / "mine.toml"
+    mine.write_text("# my own map\n")
+    res = CliRunner().invoke(cli, ["inspect", str(rec), "--write-map", str(mine)])
+    assert res.exit_code == 1 and "choose another --write-map" in res.output and mine.read_text() == "# my own map\n"
+    ours = tmp_path / "map.toml"
+    for _ in range(2):  # a map it proposed before may be proposed again
+        assert CliRunner().invoke(cli, ["inspect", str(rec), "--write-map", str(ours)]).exit_code == 0
