@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.io.mocap_files import MOCAP_SUFFIXES, MocapError, detect_mocap, read_mocap
+from pipeline.io.mocap import MOCAP_SUFFIXES, MocapError, detect_mocap, read_mocap
 from pipeline.io.recordings import Recording, RecordingError, scan, stamp_ns
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")

@@ -325,7 +325,7 @@ def scan(paths: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
     """Recordings among ``paths``: files as given, ROS 2 bag folders, and inside other folders every file
     a reader here reads (by name: MCAP, ROS 1 bags, C3D, BVH, AMC, TRC; by content: a Motive or Nexus CSV,
     or any of these under another name), with every other file skipped and why."""
-    from pipeline.io.mocap_files import detect_mocap
+    from pipeline.io.mocap import detect_mocap
 
     found: list[Path] = []
     skipped: list[tuple[Path, str]] = []

@@ -32,7 +32,7 @@ from pipeline.io.messages import (
     position_of,
     tf_records,
 )
-from pipeline.io.mocap_files import MOCAP_SUFFIXES, MocapError, MocapTake, detect_mocap, read_mocap, to_rep103
+from pipeline.io.mocap import MOCAP_SUFFIXES, MocapError, MocapTake, detect_mocap, read_mocap, to_rep103
 from pipeline.io.recordings import RawMessage, Recording, RecordingError
 from pipeline.io.topic_map import POSITION_ROLES, RoleSpec, TopicMap
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.io.mocap_files import MocapError, read_mocap, to_rep103
+from pipeline.io.mocap import MocapError, read_mocap, to_rep103
 from pipeline.io.topic_map import TopicMap, TopicMapError
 from pipeline.io.tracks import TrackError, read_recording
 
@@ -460,7 +460,7 @@ def test_real_c3d_files_match_the_c3d_package(name):
 
 @needs_exports
 def test_the_fallback_reader_gives_what_ezc3d_gives():
-    from pipeline.io.mocap_files import _c3d_ezc3d, _c3d_package
+    from pipeline.io.mocap.c3d import _c3d_ezc3d, _c3d_package
 
     for path in sorted((EXPORTS / "c3d").glob("*.c3d")):
         a, b = _c3d_ezc3d(path), _c3d_package(path)
@@ -572,7 +572,7 @@ def test_the_same_trial_as_nexus_csv_and_c3d():
 
 
 def test_formats_by_content_not_by_name(tmp_path):
-    from pipeline.io.mocap_files import detect_mocap
+    from pipeline.io.mocap import detect_mocap
 
     c3d = tmp_path / "trial.c3d"
     _c3d(c3d)
