@@ -363,16 +363,20 @@ GRIPPER_WORDS = ("finger", "gripper", "jaw", "claw")
 
 
 def _gripper_lines(summary: dict[str, Any]) -> list[str]:
-    """Gripper or finger joints that open during the recording: where the release is (as a comment: a
-    release is read from an event topic)."""
-    out = []
+    """A ``[release]`` at the opening of the first gripper or finger joint that opens during the recording
+    (the others as comments)."""
+    out: list[str] = []
     for t in summary.get("topics", []):
         for name, (lo, hi) in t.get("joint_ranges", {}).items():
             if any(w in name.lower() for w in GRIPPER_WORDS) and hi - lo > 1e-3:
-                out.append(
-                    f"# {t['topic']}: {name} moves over {hi - lo:.4g} (from {lo:.4g} to {hi:.4g}) during the "
-                    "recording: the gripper opening is the release; map [release] to the topic that logs it"
-                )
+                why = f"moves over {hi - lo:.4g} (from {lo:.4g} to {hi:.4g}) during the recording"
+                if not out:
+                    out += [
+                        f"[release]   # {t['topic']}: {name} {why}: its opening is the release",
+                        f'joint = "{name}"',
+                    ]
+                else:
+                    out.append(f'# or joint = "{name}"   # {why}')
     return [*out, ""] if out else []
 
 

@@ -257,10 +257,30 @@ def test_write_map_proposes_the_robot_from_its_own_log(tmp_path):
     assert 'ee_frame = "hand"' in text  # by its name, among the URDF's links
     assert "base = [-0.5, 0.1, 1.56]" in text and "inverted = true" in text
     assert f"yaw = {yaw:.9g}" in text or f"yaw = {yaw:.8g}" in text
-    assert "finger_joint_left moves over 0.04" in text and "the gripper opening is the release" in text
+    assert "[release]   # /joint_states: finger_joint_left moves over 0.04" in text
+    assert 'joint = "finger_joint_left"' in text and '# or joint = "finger_joint_right"' in text
     res = CliRunner().invoke(
         cli, ["ingest", str(path), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "i")]
     )
     assert res.exit_code == 0, res.output
+    import pyarrow.parquet as pq
+
+    events = pq.read_table(tmp_path / "i" / "events.parquet").to_pydict()
+    # the fingers open between samples 100 and 101 (2 ms apart): the release is at the first open sample
+    assert events["t_s"] == [pytest.approx(t0 / 1e9 + 101 * 0.002, abs=1e-6)]
+    assert events["msgtype"] == ["sensor_msgs/msg/JointState: finger_joint_left opening"]
     js = CliRunner().invoke(cli, ["inspect", str(path), "--json"])
     assert '"bytes"' in js.output and "<robot" not in js.output  # the URDF's size, not its text
+
+
+def test_a_release_joint_needs_the_joint_log():
+    from pipeline.io.topic_map import TopicMap, TopicMapError
+
+    m = TopicMap.from_dict({"hand": {"topic": "/tf"}, "joints": {"topic": "/js"}, "release": {"joint": "finger"}})
+    assert m.roles["release"].joint == "finger" and TopicMap.from_dict(m.to_dict()).roles["release"].joint == "finger"
+    with pytest.raises(TopicMapError, match=r"\[release\] joint needs the \[joints\] topic that logs it"):
+        TopicMap.from_dict({"hand": {"topic": "/tf"}, "release": {"joint": "finger"}})
+    with pytest.raises(TopicMapError, match=r'\[release\] joint = "finger_joint" names one joint of \[joints\], alone'):
+        TopicMap.from_dict(
+            {"hand": {"topic": "/tf"}, "joints": {"topic": "/js"}, "release": {"joint": "f", "topic": "/x"}}
+        )

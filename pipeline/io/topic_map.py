@@ -37,6 +37,9 @@ class RoleSpec:
     time: str | None = None
     points: tuple[str, ...] = ()
     """Motion-capture exports: the marker(s) or the segment whose position (mean) the role is."""
+    joint: str | None = None
+    """``[release]`` of a robot's own log: the gripper or finger joint (of ``[joints]``) whose opening is
+    the release, instead of an event topic."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,8 @@ class TopicMap:
             raise TopicMapError(f'{where}: time must be "header" or "log", got {default_time!r}')
         roles = {role: _role(role, doc[role], where, default_time) for role in ROLES if role in doc}
         robot = _robot(doc["robot"], where, folder) if "robot" in doc else None
+        if "release" in roles and roles["release"].joint is not None and "joints" not in roles:
+            raise TopicMapError(f"{where}: [release] joint needs the [joints] topic that logs it")
         if robot is not None and "joints" not in roles:
             raise TopicMapError(f"{where}: a [robot] needs the [joints] whose forward kinematics is its hand")
         if "hand" not in roles and robot is None:
@@ -145,6 +150,9 @@ class TopicMap:
         if self.robot is not None:
             out["robot"] = self.robot.to_dict()
         for r in self.roles.values():
+            if r.joint is not None:
+                out[r.role] = {"joint": r.joint}
+                continue
             if r.points:
                 out[r.role] = {"markers": list(r.points)} if len(r.points) > 1 else {"segment": r.points[0]}
                 continue
@@ -213,6 +221,11 @@ def _role(role: str, spec: object, where: str, default_time: object = None) -> R
             if extra:
                 raise TopicMapError(f"{where}: [{role}] has unknown key(s) {', '.join(sorted(extra))}")
             return RoleSpec(role, "", points=points)
+    if role == "release" and isinstance(spec, dict) and "joint" in spec:
+        joint = spec["joint"]
+        if set(spec) != {"joint"} or not isinstance(joint, str) or not joint:
+            raise TopicMapError(f'{where}: [release] joint = "finger_joint" names one joint of [joints], alone')
+        return RoleSpec(role, "", joint=joint)
     if not isinstance(spec, dict) or not isinstance(spec.get("topic"), str) or not spec["topic"]:
         raise TopicMapError(f'{where}: [{role}] needs topic = "/some/topic" (or, in a mocap export, segment = ...)')
     extra = set(spec) - {"topic", "child_frame", "time"}

@@ -131,7 +131,8 @@ class _Pass:
         self.topic_map = topic_map
         self.by_topic: dict[str, list[RoleSpec]] = {}
         for spec in topic_map.roles.values():
-            self.by_topic.setdefault(spec.topic, []).append(spec)
+            if spec.joint is None:  # a release by a joint's opening comes from the [joints] log
+                self.by_topic.setdefault(spec.topic, []).append(spec)
         self.acc = Accounting()
         self.log_ns: list[int] = []
         self.tf = TfBuffer(topic_map.world_frame)
@@ -398,6 +399,24 @@ class _Pass:
         return rows, {"source": source, "reason": reason}
 
 
+def joint_openings(joints: dict[str, Any], name: str, topic: str, path: Path) -> list[tuple[str, float, str, str]]:
+    """Release events where the gripper joint ``name`` opens: where it crosses half-way from the value it
+    holds the ball at (its first) to the farthest it gets, going away from it."""
+    t = np.asarray(joints["t_s"], dtype=np.float64)
+    rows = [list(n) for n in joints["names"]]
+    if not rows or not all(name in r for r in rows):
+        known = ", ".join(rows[0][:12]) if rows else "none"
+        raise TrackError(f"{path}: [release] joint {name!r} is not in every message of {topic} ({known})")
+    q = np.array([float(p[r.index(name)]) for r, p in zip(rows, joints["position"], strict=True)])
+    if q.size < 2 or not np.all(np.isfinite(q)):
+        return []
+    far = q[np.argmax(np.abs(q - q[0]))]
+    mid = 0.5 * (q[0] + far)
+    side = np.sign((q - mid) * (far - q[0]))  # +1 opened, -1 closed (holding)
+    opens = np.nonzero((side[:-1] < 0) & (side[1:] >= 0))[0] + 1
+    return [("release", float(t[k]), topic, f"sensor_msgs/msg/JointState: {name} opening") for k in opens]
+
+
 def read_recording(
     path: Path, topic_map: TopicMap, recording_id: str | None = None, keep_partial: bool = False, bulk_read: bool = True
 ) -> IngestedRecording:
@@ -443,6 +462,9 @@ def read_recording(
     if joints is not None:
         time_sources["joints"] = joints[1]
     events, ev_time = state.event_rows()
+    release = topic_map.roles.get("release")
+    if release is not None and release.joint is not None and joints is not None:
+        events, ev_time = joint_openings(joints[0], release.joint, topic_map.roles["joints"].topic, path), joints[1]
     if ev_time is not None:
         time_sources["release"] = ev_time
     state.acc.drop(state.tf.refused(), "transforms not finite or not rotations (unit quaternions)")

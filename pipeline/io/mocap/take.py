@@ -13,7 +13,6 @@ from numpy.typing import NDArray
 from pipeline.errors import PipelineError
 
 INCH = 0.0254
-UP_AXES = ("x", "y", "z")
 
 
 class MocapError(PipelineError, ValueError):
