@@ -33,5 +33,5 @@ def run(demos_path: Path, out: Path, options: BuildOptions, force: bool = False)
     check_output(out, "library", [demos_path], force)
     demos = Demonstrations.read(demos_path)
     library = Library.build(demos, options, source=Path(demos_path))
-    library.save(out)
+    library.save(out, overwrite=force)
     return library

@@ -25,5 +25,6 @@ def run(
         out,
         extra={"report.md": report.markdown(arm, options), "robot.urdf": arm.urdf},
         also={"retargeting": report.tables(options)},
+        overwrite=force,
     )
     return joint, report

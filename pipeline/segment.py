@@ -747,7 +747,8 @@ def run(
 
         fill_dir(out, fill, "demonstrations")
         raise SegmentError(f"{ingested}: {exc}; every candidate with its reason is in {out / 'report.md'}") from None
-    demos.write(out, extra={"report.md": report.markdown(options)}, also={"segmentation": report.tables(demos.ids)})
+    demos.write(out, extra={"report.md": report.markdown(options)}, also={"segmentation": report.tables(demos.ids)},
+                overwrite=force)  # fmt: skip
     return demos, report
 
 

@@ -44,7 +44,7 @@ def run(spacing: float, out: Path, force: bool = False, scenario: ThrowScenario 
     experiment's constants, the ball's drag among them)."""
     check_output(out, "demonstrations", (), force)
     demos = simulate_grid(spacing, scenario)
-    demos.write(out)
+    demos.write(out, overwrite=force)
     return demos
 
 
@@ -78,7 +78,7 @@ def run_robot(
     else:
         raise SimulateError(f"unknown robot layout {layout!r}; choose line or area")
     demos, rejected = robot_demonstrations(design, goals, height, f"simulate:robot:{layout}")
-    demos.write(out)
+    demos.write(out, overwrite=force)
     return demos, design, rejected
 
 

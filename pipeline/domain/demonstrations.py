@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import CARTESIAN, MovementSpace, SpaceError
+from pipeline.io.atomic import check_output
 from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_dataset, write_dataset
 
 __all__ = ["Demonstrations"]
@@ -116,10 +117,18 @@ class Demonstrations:
                 raise DatasetError(f"{where}: example '{eid}' has non-finite positions")
 
     def write(
-        self, out: Path, extra: dict[str, str] | None = None, also: dict[str, dict[str, pa.Table]] | None = None
+        self,
+        out: Path,
+        extra: dict[str, str] | None = None,
+        also: dict[str, dict[str, pa.Table]] | None = None,
+        overwrite: bool = False,
     ) -> Path:
         """Write the two Parquet tables (and ``extra`` text files, and tables of other schemas ``also``)
-        into folder ``out``, atomically."""
+        into folder ``out``, atomically. As ``--out`` does: ``out`` must be new, empty, or an earlier
+        demonstrations folder of this tool; anything else (a user's folder or file, a library) is refused
+        unless ``overwrite`` (``--force``)."""
+        out = Path(out).expanduser()
+        check_output(out, SCHEMA, (), overwrite)
         self.validate(out)
         meta: dict[str, object] = {
             "goal_names": self.goal_names,

@@ -26,6 +26,7 @@ from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
 from pipeline.errors import PipelineError
+from pipeline.io.atomic import check_output
 from pipeline.io.tables import DatasetError, make_table, numbers, read_dataset, write_dataset
 
 __all__ = ["BuildError", "BuildOptions", "Library"]
@@ -341,8 +342,12 @@ class Library:
 
     # ------------------------------------------------------------------------------------------ files
 
-    def save(self, out: Path) -> Path:
-        """Write the library folder atomically (the manifest's source relative to ``out``)."""
+    def save(self, out: Path, overwrite: bool = False) -> Path:
+        """Write the library folder atomically (the manifest's source relative to ``out``). As ``--out``
+        does: ``out`` must be new, empty, or an earlier library of this tool; anything else (a user's
+        folder or file, demonstrations) is refused unless ``overwrite`` (``--force``)."""
+        out = Path(out).expanduser()
+        check_output(out, SCHEMA, (), overwrite)
         reg = self.regressor
         n = reg.rhs.shape[0]
         ids = list(reg.ids)

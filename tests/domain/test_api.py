@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -81,3 +83,43 @@ def test_flight_aim_scales_the_timing_only(demos_1m, tmp_path):
     aimed.save(tmp_path / "lib")  # the aim travels with the library
     again = pl.synthesize_many(pl.Library.load(tmp_path / "lib"), goals, max_miss=np.inf)
     assert np.allclose(again.durations, a.durations, rtol=1e-12)
+
+
+def test_the_api_keeps_the_output_policy_of_the_cli(tmp_path, library_05m, demos_1m, monkeypatch):
+    """Library.save and Demonstrations.write never replace a user's folder or file, nor an output of
+    another kind; an earlier output of the same kind, an empty folder or overwrite=True may be replaced."""
+    from pipeline.io.atomic import OutputError
+
+    user = tmp_path / "userdir"
+    (user / "sub").mkdir(parents=True)
+    (user / "thesis.txt").write_text("years of work")
+    for write in (library_05m.save, demos_1m.write):
+        with pytest.raises(OutputError, match="exists and is not an output of this tool"):
+            write(user)
+    assert (user / "thesis.txt").read_text() == "years of work" and (user / "sub").is_dir()
+    paper = tmp_path / "paper.pdf"
+    paper.write_text("pdf")
+    with pytest.raises(OutputError):
+        library_05m.save(paper)
+    assert paper.read_text() == "pdf"
+    lib_dir, demos_dir = library_05m.save(tmp_path / "lib"), demos_1m.write(tmp_path / "demos")
+    library_05m.save(lib_dir)  # its own earlier output: replaced
+    with pytest.raises(OutputError, match="holds a demonstrations output, not library"):
+        library_05m.save(demos_dir)
+    with pytest.raises(OutputError, match="holds a library output, not demonstrations"):
+        demos_1m.write(lib_dir)
+    (tmp_path / "empty").mkdir()
+    demos_1m.write(tmp_path / "empty")
+    link = tmp_path / "link"
+    link.symlink_to(user, target_is_directory=True)
+    with pytest.raises(OutputError):
+        demos_1m.write(link)
+    assert (user / "thesis.txt").is_file()
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    (tmp_path / "home").mkdir()
+    (tmp_path / "home" / ".bashrc").write_text("x")
+    with pytest.raises(OutputError):
+        library_05m.save("~")  # the home folder, not a folder named ~
+    assert not (Path.cwd() / "~").exists() and (tmp_path / "home" / ".bashrc").read_text() == "x"
+    library_05m.save(user, overwrite=True)  # as --force
+    assert not (user / "thesis.txt").exists()
