@@ -174,7 +174,7 @@ class GoalsFile:
     errors: tuple[str, ...]
 
 
-MAX_GOALS = 10_000_000
+MAX_GOALS = 2_000_000
 CHUNK = 20_000
 MAX_WORKERS = 4
 """Processes writing MCAP files for ``--goals`` at most (the writing is bound by ``mcap``'s Python)."""
@@ -185,11 +185,19 @@ HELPER_JOB = 4
 """Goals synthesized at a time by :func:`run_many` (bounds memory to some hundred MB)."""
 
 
+GOAL_LINE_BYTES = 100
+"""The longest a goals file's line may be on average (a goal, a comment)."""
+
+
 def read_goals(path: Path, dims: int) -> GoalsFile:
     """Goals from a CSV/whitespace text file, one goal per line (``#`` comments and a header line allowed);
     a line that is not a goal is kept as an error, so that every other goal can still be synthesized."""
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        with open(path, "rb") as f:  # bounded: a goal is a short line, MAX_GOALS of them at most
+            data = f.read(MAX_GOALS * GOAL_LINE_BYTES + 1)
+        if len(data) > MAX_GOALS * GOAL_LINE_BYTES or data.count(b"\n") > 2 * MAX_GOALS:
+            raise SynthesisError(f"{path}: more than {MAX_GOALS} goals could fill it; split the file")
+        text = data.decode("utf-8-sig")  # a byte-order mark is no part of the first goal
     except OSError as exc:
         raise SynthesisError(f"{path}: cannot read goals ({exc.strerror})") from exc
     except UnicodeDecodeError:

@@ -208,3 +208,69 @@ def test_manifest_parser_takes_any_value(manifest_doc, key, value):
         Manifest.from_dict(doc, Path("."), "manifest.json")
     except PipelineError as exc:
         assert str(exc).startswith("manifest.json") and "\n" not in str(exc)
+
+
+C3D_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "external" / "mocap-exports" / "c3d"
+
+
+@pytest.mark.skipif(not C3D_DIR.is_dir(), reason="../shared/data/external/mocap-exports/c3d absent")
+def test_c3d_files_that_crash_ezc3d_are_refused_with_a_reason(tmp_path):
+    """One byte of a parameter section: POINT:LABELS with 0 dimensions, or ANALOG:LABELS turned into a group
+    record, ended the process (exit 139) inside ezc3d; now a one-line error, exit 1."""
+    import subprocess
+    import sys
+
+    vicon = bytearray((C3D_DIR / "ezc3d_Vicon.c3d").read_bytes())
+    at = vicon.find(b"LABELS") + 6 + 2 + 1  # name, link, type: the number of dimensions
+    vicon[at] = 0
+    qualisys = bytearray((C3D_DIR / "ezc3d_Qualisys.c3d").read_bytes())
+    analog = qualisys.find(b"\x06\x02LABELS")  # ANALOG:LABELS (group 2)
+    qualisys[analog + 1] = 179  # its id made negative: a group
+    for name, data, why in (
+        ("dims.c3d", vicon, "POINT:LABELS is no list of names (0 dimensions)"),
+        ("group.c3d", qualisys, "not a readable C3D file"),
+    ):
+        path = tmp_path / name
+        path.write_bytes(bytes(data))
+        res = subprocess.run([sys.executable, "-m", "pipeline.cli", "inspect", str(path)], capture_output=True,
+                             text=True, timeout=120, cwd=tmp_path)  # fmt: skip
+        assert res.returncode == 1 and why in res.stderr, (res.returncode, res.stderr[-300:])
+        assert "Traceback" not in res.stderr
+
+
+def test_inputs_that_asked_for_unbounded_time_or_memory(tmp_path):
+    """Each of these ran without end, grew past gigabytes or hit Python's recursion limit; now one line."""
+    from pipeline.io.joint_limits import JointLimitsError, read_joint_limits
+    from pipeline.io.topic_map import TopicMapError
+    from pipeline.synthesize import read_goals
+
+    with pytest.raises(TopicMapError, match=r"/dev/zero: larger than 1024 KiB: not a topic map"):
+        TopicMap.load(Path("/dev/zero"))
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 10_000 + "]" * 10_000 + "\n")
+    with pytest.raises(TopicMapError, match="nested too deeply to be a topic map"):
+        TopicMap.load(deep)
+    limits = tmp_path / "limits.yaml"
+    limits.write_text("joint_limits: " + "[" * 10_000 + "]" * 10_000 + "\n")
+    with pytest.raises(JointLimitsError, match="nested too deeply|not a YAML file"):
+        read_joint_limits(limits, ["j1"])
+    bom = tmp_path / "goals.csv"
+    bom.write_bytes("\ufeff3.1,1.25\n3.2,1.25\n".encode())
+    assert read_goals(bom, 2).goals.tolist() == [[3.1, 1.25], [3.2, 1.25]]  # the first goal is not lost
+    many = tmp_path / "many.csv"
+    many.write_bytes(b"1,2\n" * 4_000_001)
+    with pytest.raises(PipelineError, match="more than 2000000 goals could fill it"):
+        read_goals(many, 2)
+
+
+def test_an_asf_hierarchy_with_a_cycle_is_refused(tmp_path):
+    from pipeline.io.mocap import MocapError, read_mocap
+
+    bone = "begin\n id {i}\n name {n}\n direction 0 1 0\n length 1\n axis 0 0 0 XYZ\n dof rx ry rz\nend\n"
+    asf = (":version 1.10\n:name s\n:units\n  length 0.45\n  angle deg\n:root\n  order TX TY TZ RX RY RZ\n"
+           ":bonedata\n" + bone.format(i=1, n="a") + bone.format(i=2, n="b") +
+           ":hierarchy\n begin\n  root a\n  a b\n  b a\n end\n")  # fmt: skip
+    (tmp_path / "s.asf").write_text(asf)
+    (tmp_path / "s_01.amc").write_text(":FULLY-SPECIFIED\n:DEGREES\n1\nroot 0 0 0 0 0 0\na 0 0 0\nb 0 0 0\n")
+    with pytest.raises(MocapError, match=r"s\.asf: the hierarchy reaches bone a twice \(a cycle or two parents\)"):
+        read_mocap(tmp_path / "s_01.amc")

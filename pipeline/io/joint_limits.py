@@ -28,17 +28,25 @@ class JointLimits:
     jerk: NDArray[np.float64]
 
 
+MAX_LIMITS_BYTES = 1 << 20
+"""A joint_limits.yaml is a few KiB."""
+
+
 def read_joint_limits(path: Path, joint_names: list[str]) -> JointLimits:
     """The limits of ``joint_names`` in ``path``; a joint the file does not list has none (NaN)."""
     import yaml
 
     path = Path(path)
     try:
+        if path.is_file() and path.stat().st_size > MAX_LIMITS_BYTES:
+            raise JointLimitsError(f"{path}: larger than {MAX_LIMITS_BYTES // 1024} KiB: not a joint_limits.yaml")
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise JointLimitsError(f"{path}: cannot read the joint limits ({exc.strerror})") from None
     except (UnicodeDecodeError, yaml.YAMLError) as exc:
         raise JointLimitsError(f"{path}: not a YAML file ({str(exc).splitlines()[0][:80]})") from None
+    except RecursionError:
+        raise JointLimitsError(f"{path}: nested too deeply to be a joint_limits.yaml") from None
     table = _limits_table(doc)
     if table is None:
         raise JointLimitsError(f"{path}: no joint_limits table (ros2_control's joint_limits.yaml format)")

@@ -17,6 +17,8 @@ from pipeline.errors import PipelineError
 __all__ = ["ROLES", "RobotMap", "RoleSpec", "TopicMap", "TopicMapError"]
 
 ROLES = ("hand", "ball", "target", "joints", "release")
+MAX_MAP_BYTES = 1 << 20
+"""A topic map is a few hundred bytes; more than this is another file."""
 POSITION_ROLES = ("hand", "ball", "target")
 TIME_SOURCES = ("header", "log")
 POINT_KEYS = ("marker", "markers", "segment")
@@ -84,7 +86,11 @@ class TopicMap:
     def load(path: Path) -> TopicMap:
         """Read and check a TOML topic map; errors name the file."""
         try:
-            text = Path(path).read_bytes().decode("utf-8")
+            with open(path, "rb") as f:  # bounded: /dev/zero or a recording given as --map is no map
+                data = f.read(MAX_MAP_BYTES + 1)
+            if len(data) > MAX_MAP_BYTES:
+                raise TopicMapError(f"{path}: larger than {MAX_MAP_BYTES // 1024} KiB: not a topic map")
+            text = data.decode("utf-8")
         except FileNotFoundError:
             raise TopicMapError(f"{path}: topic map not found") from None
         except OSError as exc:
@@ -95,6 +101,8 @@ class TopicMap:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise TopicMapError(f"{path}: not valid TOML ({exc})") from exc
+        except RecursionError:
+            raise TopicMapError(f"{path}: nested too deeply to be a topic map") from None
         return TopicMap.from_dict(doc, str(path), Path(path).parent)
 
     @staticmethod

@@ -150,6 +150,8 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
         for child in children.get(parent, []):
             if child not in bones:
                 raise MocapError(f"{asf}: the hierarchy names bone {child}, which :bonedata lacks")
+            if child in rot:  # reached twice: a bone under two parents, or a cycle
+                raise MocapError(f"{asf}: the hierarchy reaches bone {child} twice (a cycle or two parents)")
             b = bones[child]
             if b.dof:
                 local = Rotation.from_euler("".join(d[1] for d in b.dof), motion[child], degrees=degrees)

@@ -51,6 +51,25 @@ def _c3d_ezc3d(path: Path) -> _C3dData:
     )
 
 
+class NativeCrash(Exception):
+    """ezc3d ended its process (a damaged file it trusts): said, instead of ending ours."""
+
+
+def _isolated(path: Path) -> _C3dData:
+    """:func:`_c3d_ezc3d` in a forked child, so that a file that crashes ezc3d (it trusts the sizes and
+    links of a parameter section that :func:`check_parameters` cannot all foresee) is refused with a
+    reason instead of ending this process."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+        try:
+            return pool.submit(_c3d_ezc3d, path).result()
+        except BrokenProcessPool:
+            raise NativeCrash("ezc3d crashed reading it: its parameter section or data is damaged") from None
+
+
 def _label_keys(params: dict[str, object]) -> list[str]:
     """``LABELS``, then ``LABELS2``, ``LABELS3``, ... as the C3D format continues a list of more than 255."""
     keys = ["LABELS"] if "LABELS" in params else []
@@ -99,6 +118,76 @@ def _processor(path: Path) -> int:
 
 
 PROCESSORS = {84: "Intel", 85: "DEC", 86: "SGI/MIPS"}
+TYPE_BYTES = {-1: 1, 1: 1, 2: 2, 4: 4}
+"""C3D parameter types: char, byte, 16-bit integer, float."""
+
+
+def check_parameters(path: Path, data: bytes, proc: int) -> None:
+    """Walk the parameter section record by record and refuse, naming the parameter, any record whose
+    name, dimensions, data or link to the next record reach past the section (or the file)."""
+    if len(data) < 512 or data[1] != 0x50:
+        raise MocapError(f"{path}: not a C3D file (no parameter-section key in its header)")
+    start = max(0, data[0] - 1) * 512
+    if start + 4 > len(data):
+        raise MocapError(f"{path}: its header points to a parameter section past the end of the file")
+    end = min(len(data), start + max(1, data[start + 2]) * 512)
+    order = ">" if proc == 86 else "<"
+    pos, group = start + 4, "?"
+    groups: dict[int, str] = {}
+    members: list[tuple[int, str]] = []
+
+    def finish() -> None:  # every parameter in a group the section declares, each group once
+        for gid, pname in members:
+            if gid not in groups:
+                raise MocapError(f"{path}: the parameter section is damaged: {pname} is in no group (id {gid})")
+
+    for _ in range(100_000):
+        if pos + 2 > end:
+            return finish()
+        nchars = int.from_bytes(data[pos : pos + 1], "little", signed=True)
+        ident = int.from_bytes(data[pos + 1 : pos + 2], "little", signed=True)
+        if nchars == 0 or ident == 0:
+            return finish()
+        name_end = pos + 2 + abs(nchars)
+        name = data[pos + 2 : name_end].decode("latin-1").strip()
+        if name_end + 2 > end or not name.isprintable():
+            raise MocapError(f"{path}: the parameter section is damaged: record {name!r} runs past its end")
+        link = int.from_bytes(data[name_end : name_end + 2], "big" if order == ">" else "little", signed=True)
+        if ident < 0:
+            group = name
+            if -ident in groups or name in groups.values():
+                raise MocapError(f"{path}: the parameter section is damaged: group {name!r} (id {-ident}) twice")
+            groups[-ident] = name
+            desc = name_end + 2
+            if desc + 1 > end or desc + 1 + data[desc] > end:
+                raise MocapError(f"{path}: the parameter section is damaged: group {name!r} runs past its end")
+        else:
+            members.append((ident, name))
+            head = name_end + 2
+            if head + 2 > end:
+                raise MocapError(f"{path}: the parameter section is damaged at {group}:{name}")
+            kind = int.from_bytes(data[head : head + 1], "little", signed=True)
+            ndims = data[head + 1]
+            if kind not in TYPE_BYTES or ndims > 7 or head + 2 + ndims > end:
+                raise MocapError(f"{path}: the parameter section is damaged: {group}:{name} has type {kind}, "
+                                 f"{ndims} dimensions")  # fmt: skip
+            dims = list(data[head + 2 : head + 2 + ndims])
+            listed = name.upper().startswith(("LABELS", "DESCRIPTIONS", "UNITS"))
+            if group.upper() in ("POINT", "ANALOG") and listed and kind == -1 and ndims not in (1, 2):
+                raise MocapError(f"{path}: the parameter section is damaged: {group}:{name} is no list of names "
+                                 f"({ndims} dimensions)")  # fmt: skip
+            size = TYPE_BYTES[kind] * int(np.prod(dims, dtype=np.int64))
+            if head + 2 + ndims + size > end:
+                raise MocapError(
+                    f"{path}: the parameter section is damaged: {group}:{name}'s dimensions {dims} ask for "
+                    f"{size} bytes past the section's end"
+                )
+        if link == 0:
+            return finish()
+        nxt = name_end + link
+        if nxt <= pos or nxt > end:
+            raise MocapError(f"{path}: the parameter section is damaged: the record after {group}:{name} is not in it")
+        pos = nxt
 
 
 def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
@@ -108,8 +197,11 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     counted. Rules in ``pipeline/io/FORMATS.md``."""
     scale, max_residual = options.scale, options.max_residual
     proc = _processor(path)
+    check_parameters(path, data, proc)  # ezc3d trusts the section's sizes: a damaged one crashes it
     try:
-        c = _c3d_package(path) if proc == 86 else _c3d_ezc3d(path)
+        c = _c3d_package(path) if proc == 86 else _isolated(path)
+    except NativeCrash as exc:
+        raise MocapError(f"{path}: not a readable C3D file ({exc})") from None
     except Exception as exc:  # either backend raises plain RuntimeError/IOError/struct.error for damaged files
         kind = PROCESSORS.get(proc, f"unknown processor type {proc}")
         raise MocapError(
