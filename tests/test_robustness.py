@@ -274,3 +274,14 @@ def test_an_asf_hierarchy_with_a_cycle_is_refused(tmp_path):
     (tmp_path / "s_01.amc").write_text(":FULLY-SPECIFIED\n:DEGREES\n1\nroot 0 0 0 0 0 0\na 0 0 0\nb 0 0 0\n")
     with pytest.raises(MocapError, match=r"s\.asf: the hierarchy reaches bone a twice \(a cycle or two parents\)"):
         read_mocap(tmp_path / "s_01.amc")
+
+
+def test_the_working_directory_is_never_an_output_even_with_force(tmp_path, monkeypatch):
+    (tmp_path / "thesis.txt").write_text("mine")
+    monkeypatch.chdir(tmp_path)
+    for out in (".", str(tmp_path), str(tmp_path.parent)):
+        res = CliRunner().invoke(cli, ["simulate", "--grid", "1.0", "--out", out, "--force"])
+        assert res.exit_code == 1 and "working directory" in res.output, res.output
+    assert (tmp_path / "thesis.txt").read_text() == "mine"
+    res = CliRunner().invoke(cli, ["simulate", "--grid", "1.0", "--out", "sub"])  # below it: fine
+    assert res.exit_code == 0, res.output

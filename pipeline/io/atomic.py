@@ -115,6 +115,10 @@ def check_output(
     file), or ``force`` is given; never when it is an input of the run or a parent of one."""
     out = Path(out)
     target = out.resolve()
+    for held, what in ((Path.cwd().resolve(), "the working directory"), (Path.home().resolve(), "the home folder")):
+        if _is_relative(held, target):  # replacing it would pull the ground from under the user, --force or not
+            where = what if held == target else f"a parent of {what}"
+            raise OutputError(f"{out}: is {where}; choose another --out (nothing was changed)")
     for inp in inputs:
         src = Path(inp).resolve()
         if _is_relative(src, target):
