@@ -11,6 +11,10 @@ same way every time) and joint limits enforced by clipping.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -54,6 +58,61 @@ class KinematicsError(PipelineError, ValueError):
 
 
 _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+
+
+MAX_URDF_BYTES = 16 << 20
+"""A robot's URDF is kilobytes (a few MB with inline meshes); more is no URDF."""
+MAX_LINKS = 1000
+"""Links a URDF may have: an arm has a dozen, a humanoid about a hundred."""
+
+
+def check_urdf(text: str, where: str = "URDF") -> None:
+    """What Pinocchio would choke on, refused first: too large, not XML, more than :data:`MAX_LINKS`
+    links, a joint whose parent or child is no link, a link with two parents, or a cycle."""
+    import xml.etree.ElementTree as ET
+
+    if len(text) > MAX_URDF_BYTES:
+        raise KinematicsError(f"{where}: {len(text) >> 20} MB, larger than a URDF ({MAX_URDF_BYTES >> 20} MB)")
+    try:
+        root = ET.fromstring(text)
+    except (ET.ParseError, ValueError) as exc:
+        raise KinematicsError(f"{where}: not XML ({str(exc)[:80]})") from None
+    links = {str(e.get("name")) for e in root.iter("link")}
+    if len(links) > MAX_LINKS:
+        raise KinematicsError(f"{where}: {len(links)} links, more than a robot has ({MAX_LINKS})")
+    parent: dict[str, str] = {}
+    for j in root.iter("joint"):
+        p, c = j.find("parent"), j.find("child")
+        pl, cl = (p.get("link") if p is not None else None), (c.get("link") if c is not None else None)
+        if pl not in links or cl not in links:
+            raise KinematicsError(f"{where}: joint {j.get('name')!r} joins {pl!r} to {cl!r}, not two links of it")
+        if cl in parent:
+            raise KinematicsError(f"{where}: link {cl!r} has two parents")
+        parent[str(cl)] = str(pl)
+    for link in parent:
+        seen, n = set(), link
+        while n in parent:
+            if n in seen:
+                raise KinematicsError(f"{where}: its joints make a cycle through link {n!r}")
+            seen.add(n)
+            n = parent[n]
+
+
+@contextlib.contextmanager
+def _native_stderr_captured() -> Iterator[None]:
+    """The process's own stderr (file descriptor 2) sent to a temporary file while native code runs, so
+    that a library's log lines (urdfdom's, which echo the URDF) do not reach the user's terminal."""
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,10 +213,12 @@ class Arm:
     ) -> Arm:
         """An arm from URDF text (``where`` names it in errors)."""
         path = where
+        check_urdf(text, where)
         try:
-            model = pin.buildModelFromXML(text)
+            with _native_stderr_captured():  # urdfdom logs to the process's stderr, URDF text included
+                model = pin.buildModelFromXML(text)
         except (RuntimeError, ValueError) as exc:
-            raise KinematicsError(f"{path}: not a URDF Pinocchio can read ({exc})") from exc
+            raise KinematicsError(f"{path}: not a URDF Pinocchio can read ({str(exc)[:120]})") from exc
         if not model.existFrame(ee_frame):
             names = ", ".join(f.name for f in model.frames if f.name != "universe")
             raise KinematicsError(f"{path}: no frame named '{ee_frame}' (frames: {names})")

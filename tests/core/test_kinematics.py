@@ -44,7 +44,7 @@ def test_bad_models(tmp_path):
         Arm.load(ee_frame="gripper")
     bad = tmp_path / "bad.urdf"
     bad.write_text("<robot>")
-    with pytest.raises(KinematicsError, match="bad.urdf: not a URDF Pinocchio can read"):
+    with pytest.raises(KinematicsError, match="bad.urdf: not (XML|a URDF Pinocchio can read)"):
         Arm.load(bad)
     with pytest.raises(KinematicsError, match="cannot read the URDF"):
         Arm.load(tmp_path / "missing.urdf")
@@ -108,3 +108,21 @@ def test_compiled_ik_takes_the_same_steps_as_pinocchio(arm):
     q_ref, res_ref, its_ref = ik_path(arm.stepwise(), th.position[::5])
     assert np.array_equal(its, its_ref)
     assert np.abs(q - q_ref).max() < 1e-9 and res.max() < 1e-6 and res_ref.max() < 1e-6
+
+
+def test_urdfs_pinocchio_would_choke_on_are_refused_first():
+    from pipeline.core.kinematics import Arm, KinematicsError
+
+    chain = "".join(f"<link name=\"l{i}\"/>" for i in range(100_001)) + "".join(
+        f'<joint name="j{i}" type="fixed"><parent link="l{i}"/><child link="l{i + 1}"/></joint>'
+        for i in range(100_000)
+    )
+    with pytest.raises(KinematicsError, match=r"arm\.urdf: 100001 links, more than a robot has \(1000\)"):
+        Arm.from_text(f'<robot name="r">{chain}</robot>', where="arm.urdf")  # a segfault in Pinocchio before
+    cycle = ('<robot name="r"><link name="a"/><link name="b"/>'
+             '<joint name="j1" type="fixed"><parent link="a"/><child link="b"/></joint>'
+             '<joint name="j2" type="fixed"><parent link="b"/><child link="a"/></joint></robot>')  # fmt: skip
+    with pytest.raises(KinematicsError, match="cycle|two parents"):
+        Arm.from_text(cycle, where="arm.urdf")
+    with pytest.raises(KinematicsError, match=r"arm\.urdf: not XML"):
+        Arm.from_text("<robot", where="arm.urdf")
