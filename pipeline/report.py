@@ -105,6 +105,13 @@ def _optional(path: Path, schema: str) -> dict[str, pa.Table] | None:
     return read_dataset(path, schema) if all(f.is_file() for f in files) else None
 
 
+def _is_beside(source: Path, library: Path) -> bool:
+    """Whether ``source`` lies inside the library folder's parent (where build wrote its relative source)."""
+    parent = Path(library).resolve().parent
+    target = Path(source).resolve()
+    return target != parent and parent in target.parents
+
+
 def load_set(path: Path, options: ReportOptions) -> SetReport:
     """A demonstrations or library folder, with the demonstrations and stage tables found beside it."""
     path = Path(path)
@@ -116,6 +123,9 @@ def load_set(path: Path, options: ReportOptions) -> SetReport:
         library = Library.load(path)
         demos_path = library.manifest.provenance.source
         demos = None
+        # only a source beside the library (in its parent folder): an edited manifest points nowhere else
+        if demos_path is not None and not _is_beside(demos_path, path):
+            demos_path = None
         if demos_path is not None and (demos_path / "samples.parquet").is_file():
             try:
                 demos = Demonstrations.read(demos_path)

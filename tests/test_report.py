@@ -173,3 +173,21 @@ def test_repeated_targets_show_their_spread(tmp_path, demos_1m):
     assert len(rows) == 15 and all(r[1] == "2" and r[3] == "2.0" for r in rows)  # std of (0, 4) ms
     assert all(float(r[4]) > 0 for r in rows)  # a later release lands elsewhere
     assert "Repeated targets in rep" in (tmp_path / "out" / "summary.md").read_text()
+
+
+def test_report_reads_a_librarys_demonstrations_only_beside_it(tmp_path, demos_1m):
+    import json
+    import shutil
+
+    from pipeline.domain.library import Library
+    from pipeline.report import ReportOptions, load_set
+
+    demos_1m.write(tmp_path / "a" / "demos")
+    Library.build(demos_1m, source=tmp_path / "a" / "demos").save(tmp_path / "a" / "lib")
+    assert load_set(tmp_path / "a" / "lib", ReportOptions()).demos is not None  # beside it: read
+    shutil.copytree(tmp_path / "a" / "demos", tmp_path / "elsewhere" / "demos")
+    manifest = tmp_path / "a" / "lib" / "manifest.json"
+    doc = json.loads(manifest.read_text())
+    doc["source"] = "../../elsewhere/demos"  # edited to point out of the library's parent
+    manifest.write_text(json.dumps(doc))
+    assert load_set(tmp_path / "a" / "lib", ReportOptions()).demos is None  # never opened
