@@ -113,9 +113,8 @@ def test_compiled_ik_takes_the_same_steps_as_pinocchio(arm):
 def test_urdfs_pinocchio_would_choke_on_are_refused_first():
     from pipeline.core.kinematics import Arm, KinematicsError
 
-    chain = "".join(f"<link name=\"l{i}\"/>" for i in range(100_001)) + "".join(
-        f'<joint name="j{i}" type="fixed"><parent link="l{i}"/><child link="l{i + 1}"/></joint>'
-        for i in range(100_000)
+    chain = "".join(f'<link name="l{i}"/>' for i in range(100_001)) + "".join(
+        f'<joint name="j{i}" type="fixed"><parent link="l{i}"/><child link="l{i + 1}"/></joint>' for i in range(100_000)
     )
     with pytest.raises(KinematicsError, match=r"arm\.urdf: 100001 links, more than a robot has \(1000\)"):
         Arm.from_text(f'<robot name="r">{chain}</robot>', where="arm.urdf")  # a segfault in Pinocchio before
