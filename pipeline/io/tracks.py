@@ -13,7 +13,7 @@ import hashlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +46,22 @@ class TrackError(PipelineError, ValueError):
     """A recording whose roles cannot be read."""
 
 
+class AccountRow(NamedTuple):
+    """One line of a recording's accounting: every message (or motion-capture sample) read is used by a
+    role or skipped with a reason, counted per source (a tuple, so that it unpacks and compares as one)."""
+
+    source: str
+    """The topic (a motion-capture export: the marker, segment or analog channel)."""
+    kind: str
+    """Its message type (or ``marker``, ``segment``, ``c3d analog``, ...)."""
+    outcome: str
+    """``used`` or ``skipped``."""
+    reason: str
+    """The role it was used for, or why it was skipped."""
+    n: int
+    """How many messages (samples)."""
+
+
 @dataclass
 class IngestedRecording:
     """What one recording contributed (arrays per role; see ``schemas/ingested.json``)."""
@@ -63,7 +79,7 @@ class IngestedRecording:
     positions: dict[str, dict[str, Any]]
     joints: dict[str, Any] | None
     events: list[tuple[str, float, str, str]]
-    accounting: list[tuple[str, str, str, str, int]]
+    accounting: list[AccountRow]
     gaps: list[tuple[str, float, float, int]]
     cut: str | None = None
     """Where the file is cut short or damaged (its messages before that were read), or None."""
@@ -86,8 +102,8 @@ class Accounting:
         for k in indices:
             self.dropped[int(k)] = reason
 
-    def rows(self, tf_used: set[int]) -> list[tuple[str, str, str, str, int]]:
-        """``(topic, type, used|skipped, reason, count)``, sorted."""
+    def rows(self, tf_used: set[int]) -> list[AccountRow]:
+        """Every topic and outcome with its count, sorted."""
         out = np.asarray(self.outcome, dtype=object)
         is_tf = out == "tf"
         used = np.zeros(len(out), dtype=bool)
@@ -97,8 +113,11 @@ class Accounting:
         for i, reason in self.dropped.items():
             out[i] = "skip:" + reason
         counts = Counter(zip(self.topics, out.tolist(), strict=True))
+        # outcomes are "used:<role>" or "skip:<reason>" strings inside this pass: numpy arrays of them are
+        # what the bulk decoders fill a block's worth of messages at once with
         return sorted(
-            (t, mt, "used" if o.startswith("used:") else "skipped", o[5:], n) for ((t, mt), o), n in counts.items()
+            AccountRow(t, mt, "used" if o.startswith("used:") else "skipped", o[5:], n)
+            for ((t, mt), o), n in counts.items()
         )
 
 
@@ -571,31 +590,25 @@ def _point_name(take: MocapTake, name: str, role: str, path: Path) -> str:
     raise TrackError(f"{path}: role {role} names {take.kind} {name!r}, {why} ({known})")
 
 
-def _take_accounting(
-    take: MocapTake, used: dict[str, tuple[str, NDArray[np.bool_]]]
-) -> list[tuple[str, str, str, str, int]]:
-    """``(point, kind, used|skipped, role or reason, samples)`` for every point of a take and what else it holds."""
-    rows: list[tuple[str, str, str, str, int]] = []
+def _take_accounting(take: MocapTake, used: dict[str, tuple[str, NDArray[np.bool_]]]) -> list[AccountRow]:
+    """Every point of a take (used by a role, or skipped: invalid samples, no role) and what else it holds."""
+    rows: list[AccountRow] = []
     for name, xyz in take.points.items():
         valid = np.all(np.isfinite(xyz), axis=1)
         if name not in used:
-            rows.append((name, take.kind, "skipped", f"no role maps to this {take.kind}", len(xyz)))
+            rows.append(AccountRow(name, take.kind, "skipped", f"no role maps to this {take.kind}", len(xyz)))
             continue
         role, ok = used[name]
-        rows.append((name, take.kind, "used", role, int(ok.sum())))
+        rows.append(AccountRow(name, take.kind, "used", role, int(ok.sum())))
         if np.any(~valid):
             rows.append(
-                (name, take.kind, "skipped", "invalid sample (occluded or flagged by the system)", int((~valid).sum()))
-            )
+                AccountRow(name, take.kind, "skipped", "invalid sample (occluded or flagged by the system)",
+                           int((~valid).sum()))
+            )  # fmt: skip
         if np.any(valid & ~ok):
             rows.append(
-                (
-                    name,
-                    take.kind,
-                    "skipped",
-                    f"another marker of role {role} is invalid there",
-                    int((valid & ~ok).sum()),
-                )
-            )
-    rows += take.skipped
+                AccountRow(name, take.kind, "skipped", f"another marker of role {role} is invalid there",
+                           int((valid & ~ok).sum()))
+            )  # fmt: skip
+    rows += [AccountRow(*r) for r in take.skipped]
     return sorted(rows)
