@@ -22,7 +22,7 @@ from pipeline.domain.space import RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
 from pipeline.io.processes import die_with_parent
-from pipeline.io.recordings import scan
+from pipeline.io.ros.recording import scan
 from pipeline.io.tables import make_table, write_dataset
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import IngestedRecording, read_recording
@@ -166,7 +166,7 @@ def ingest_report(recs: list[IngestedRecording]) -> str:
 
 def collect_inputs(inputs: list[Path]) -> list[Path]:
     """Recordings among the inputs: files, ROS 2 bag folders, and what a reader here reads inside other
-    folders (:func:`pipeline.io.recordings.scan`); a folder with none is an error that says what it holds."""
+    folders (:func:`pipeline.io.ros.recording.scan`); a folder with none is an error that says what it holds."""
     out: list[Path] = []
     for p in inputs:
         found, skipped = scan([p])

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.io.mocap import MOCAP_SUFFIXES, MocapError, detect_mocap, read_mocap
-from pipeline.io.recordings import Recording, RecordingError, scan, stamp_ns
+from pipeline.io.ros.recording import Recording, RecordingError, scan, stamp_ns
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 
@@ -511,5 +511,5 @@ def format_text(summary: dict[str, Any]) -> str:
 
 def collect(paths: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
     """Files to inspect: the given files, bag folders, and what a reader here reads inside other folders;
-    and the files of those folders it skipped, with why (:func:`pipeline.io.recordings.scan`)."""
+    and the files of those folders it skipped, with why (:func:`pipeline.io.ros.recording.scan`)."""
     return scan(paths)

@@ -157,7 +157,7 @@ def _reach(
     tau, st = _descent_one(s, h, k, g)
     if not math.isfinite(tau):
         return -math.inf
-    return (st[0] - p[0]) * ux + (st[1] - p[1]) * uy
+    return float((st[0] - p[0]) * ux + (st[1] - p[1]) * uy)
 
 
 @numba.njit(cache=True)

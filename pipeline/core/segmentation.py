@@ -148,7 +148,7 @@ def fit_release(
     p0, v0, rms = fit_flight(tb[sel], pb[sel], t_away, model)
 
     def parabola(t: NDArray[np.float64]) -> NDArray[np.float64]:
-        return model.positions(p0, v0, t - t_away)[0]
+        return np.asarray(model.positions(p0, v0, t - t_away)[0], dtype=np.float64)
 
     tau = t_away - 0.04
     for _ in range(2):

@@ -1,6 +1,6 @@
 """Reading one recording into tracks: the roles of a topic map resolved into the world frame.
 
-One streaming pass over the messages (:class:`~pipeline.io.recordings.Recording`) collects the TF
+One streaming pass over the messages (:class:`~pipeline.io.ros.recording.Recording`) collects the TF
 tree and the raw samples of every role; then each position role is resolved into ``world_frame``
 through the :class:`~pipeline.core.tf_buffer.TfBuffer`, its time taken by one time-source policy
 (:func:`choose_time`), and every message read is accounted for (:class:`Accounting`): used, or
@@ -21,9 +21,10 @@ from numpy.typing import NDArray
 from pipeline.core import transforms as tf
 from pipeline.core.tf_buffer import TfBuffer, TfError
 from pipeline.errors import PipelineError
-from pipeline.io import bulk, fastmsg
-from pipeline.io.bulk import RawBlock
-from pipeline.io.messages import (
+from pipeline.io.mocap import MOCAP_SUFFIXES, MocapError, MocapTake, detect_mocap, read_mocap, to_rep103
+from pipeline.io.ros import bulk, fastmsg
+from pipeline.io.ros.bulk import RawBlock
+from pipeline.io.ros.messages import (
     JOINT_TYPES,
     POSITION_TYPES,
     TF_TYPES,
@@ -32,8 +33,7 @@ from pipeline.io.messages import (
     position_of,
     tf_records,
 )
-from pipeline.io.mocap import MOCAP_SUFFIXES, MocapError, MocapTake, detect_mocap, read_mocap, to_rep103
-from pipeline.io.recordings import RawMessage, Recording, RecordingError
+from pipeline.io.ros.recording import RawMessage, Recording, RecordingError
 from pipeline.io.topic_map import POSITION_ROLES, RoleSpec, TopicMap
 
 __all__ = ["Accounting", "IngestedRecording", "TrackError", "choose_time", "find_gaps", "read_recording"]
@@ -190,7 +190,7 @@ class _Pass:
 
     def take_block(self, block: RawBlock) -> None:
         """Take every message of a bulk read: the fixed layouts of TF and position topics decoded at once
-        (:func:`~pipeline.io.bulk.decode_group`), every other message as :meth:`take` would."""
+        (:func:`~pipeline.io.ros.bulk.decode_group`), every other message as :meth:`take` would."""
         n = len(block.channel)
         self.log_ns = block.log_ns.tolist()
         outcome = np.empty(n, dtype=object)
@@ -441,7 +441,7 @@ def read_recording(
 ) -> IngestedRecording:
     """Read one recording in a single pass and resolve its roles into ``world_frame``.
 
-    An intact, indexed MCAP file or ROS 1 bag is read in bulk (:mod:`pipeline.io.bulk`; ``bulk_read=False``
+    An intact, indexed MCAP file or ROS 1 bag is read in bulk (:mod:`pipeline.io.ros.bulk`; ``bulk_read=False``
     reads it message by message, as any other file, with the same result).
 
     A file cut short or damaged is refused, or with ``keep_partial`` read up to the damage (``cut``).

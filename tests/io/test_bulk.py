@@ -12,8 +12,8 @@ import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from pipeline.errors import PipelineError
-from pipeline.io import bulk, fastmsg
-from pipeline.io.recordings import Recording, detect_format
+from pipeline.io.ros import bulk, fastmsg
+from pipeline.io.ros.recording import Recording, detect_format
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import _Pass, read_recording
 
@@ -264,7 +264,7 @@ def test_damaged_or_unindexed_files_are_left_to_the_per_message_reader(tmp_path)
 
 @pytest.mark.parametrize("store", [ROS2, ROS1], ids=["cdr", "ros1"])
 def test_joint_states_decode_in_bulk_as_rosbags_reads_them(store):
-    from pipeline.io.messages import joint_state
+    from pipeline.io.ros.messages import joint_state
 
     msgs = [m for t, _, m in _messages(store) if t == "/joint_states"]
     T = store.types

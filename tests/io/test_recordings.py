@@ -9,7 +9,7 @@ import pytest
 from mcap.writer import CompressionType, IndexType, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from pipeline.io.recordings import Recording, RecordingError, detect_format
+from pipeline.io.ros.recording import Recording, RecordingError, detect_format
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import read_recording
 

@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.io.fastmsg import cdr_align, cdr_byte_order
+from pipeline.io.ros.fastmsg import cdr_align, cdr_byte_order
 
 __all__ = [
     "Decoded",
@@ -385,7 +385,7 @@ def _read_mcap(path: Path) -> RawBlock | None:
     from mcap.records import Chunk
     from mcap.stream_reader import get_chunk_data_stream
 
-    from pipeline.io.recordings import _mcap_decoder, _ros2_name, all_ros2
+    from pipeline.io.ros.recording import _mcap_decoder, _ros2_name, all_ros2
 
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()

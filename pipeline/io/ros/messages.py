@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipeline.io import fastmsg
-from pipeline.io.recordings import stamp_ns
+import pipeline.io.ros.fastmsg as fastmsg
+from pipeline.io.ros.recording import stamp_ns
 
 __all__ = ["POSITION_TYPES", "TF_TYPES", "header_stamp", "joint_state", "position_of", "tf_records"]
 
