@@ -662,3 +662,17 @@ def test_a_motive_export_without_markers_is_read_and_says_so():
     take = read_mocap(EXPORTS / "csv" / "motive_test_default.csv")
     assert not take.points and len(take.t_s) == 1353 and take.rate_hz == 360.0
     assert take.notes == ["the export holds frames but no marker or rigid-body columns (export them from Motive)"]
+
+
+def test_a_c3d_whose_scale_is_not_a_number_is_refused(tmp_path):
+    """POINT:SCALE = NaN made every sample invalid: zero samples, silently; now the file is refused."""
+    path = tmp_path / "trial.c3d"
+    _c3d(path)
+    data = bytearray(path.read_bytes())
+    at = data.find(b"SCALE")  # POINT:SCALE: name, link (2), type (4: float), no dimensions, the value
+    assert data[at + 5 + 2] == 4 and data[at + 5 + 3] == 0
+    data[at + 5 + 4 : at + 5 + 8] = np.array([np.nan], dtype="<f4").tobytes()
+    nan = tmp_path / "nan.c3d"
+    nan.write_bytes(bytes(data))
+    with pytest.raises(MocapError, match=r"nan\.c3d: POINT:SCALE is nan, not a scale"):
+        read_mocap(nan)

@@ -25,6 +25,8 @@ class _C3dData:
     param_frames: int | None
     analog_labels: list[str]
     analog_samples: int
+    scale: float = -1.0
+    """POINT:SCALE: negative for float data, else the factor of 16-bit integers to the file's units."""
 
 
 def _c3d_ezc3d(path: Path) -> _C3dData:
@@ -48,6 +50,7 @@ def _c3d_ezc3d(path: Path) -> _C3dData:
         int(frames[0]) if frames.size and np.isfinite(frames[0]) else None,
         a_labels + [f"analog {k}" for k in range(len(a_labels), analogs.shape[1])],
         int(analogs.shape[2]) if analogs.size else 0,
+        float(np.asarray(params["SCALE"]["value"]).ravel()[0]) if "SCALE" in params else -1.0,
     )
 
 
@@ -103,7 +106,8 @@ def _c3d_package(path: Path) -> _C3dData:
         raw = frames_param.float_value if frames_param.bytes_per_element == 4 else frames_param.int16_value
         pf = int(raw) if np.isfinite(raw) else None
     return _C3dData(labels, rate, [units.string_value] if units is not None else [],
-                    np.transpose(data[:, :, :3], (2, 1, 0)), data[:, :, 3].T, pf, a_labels, a_samples)  # fmt: skip
+                    np.transpose(data[:, :, :3], (2, 1, 0)), data[:, :, 3].T, pf, a_labels, a_samples,
+                    float(reader.point_scale))  # fmt: skip
 
 
 def _processor(path: Path) -> int:
@@ -209,6 +213,8 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
             f"{str(exc).splitlines()[0][:80] if str(exc) else type(exc).__name__})"
         ) from None
     notes: list[str] = []
+    if not (np.isfinite(c.scale) and c.scale != 0):
+        raise MocapError(f"{path}: POINT:SCALE is {c.scale!r}, not a scale (its positions would all be invalid)")
     n_points, n = c.xyz.shape[1], c.xyz.shape[2]
     units = c.units[0].replace("\x00", "").strip().lower() if c.units else "mm"
     factor = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": INCH}.get(units)
