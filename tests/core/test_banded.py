@@ -13,7 +13,10 @@ def test_matches_dense_solve(n, b):
     a = np.einsum("gij,gkj->gik", m * mask, m * mask) * mask + n * np.eye(n)
     rhs = rng.normal(size=(g, n, 3))
     x = cholesky_solve_banded(band_from_dense(a, b), rhs)
-    assert np.allclose(x, np.linalg.solve(a, rhs), rtol=1e-10, atol=1e-12)
+    ref = np.linalg.solve(a, rhs)
+    for k in range(g):  # both backward stable: n eps cond(a) of the solution each (norm-wise)
+        tol = 2 * n * np.finfo(float).eps * np.linalg.cond(a[k]) * np.linalg.norm(ref[k])
+        assert tol < 1e-6 * np.linalg.norm(ref[k]) and np.linalg.norm(x[k] - ref[k]) <= tol
 
 
 def test_not_positive_definite_names_the_system():

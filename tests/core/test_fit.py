@@ -30,7 +30,9 @@ def test_normal_equations_match_dense_least_squares():
         )
         y = np.vstack([pos[i], np.sqrt(0.3) * vel[i] * T[i]])
         ref = np.linalg.lstsq(a, y, rcond=None)[0]
-        assert np.allclose(c[i], ref, atol=1e-10)
+        # normal equations square the condition number: their solve is within n eps cond(a)^2 of it
+        tol = 2 * a.shape[1] * np.finfo(float).eps * np.linalg.cond(a) ** 2 * np.linalg.norm(ref)
+        assert tol < 1e-6 * np.linalg.norm(ref) and np.linalg.norm(c[i] - ref) <= tol
     assert evaluate_samples(smp, knots, c).shape == (smp.s.size, 3)
 
 
