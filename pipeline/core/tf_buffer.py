@@ -21,6 +21,10 @@ __all__ = ["TfBuffer", "TfError"]
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 
+MAX_CHAIN = 10_000
+"""Deepest TF chain followed to the world frame (a robot has tens of frames)."""
+
+
 class TfError(PipelineError, ValueError):
     """A TF tree that cannot give the transform asked for."""
 
@@ -158,7 +162,10 @@ class TfBuffer:
         q = np.tile(np.array(IDENTITY), (len(at), 1))
         valid = np.ones(len(at), dtype=bool)
         seen = [child, frame] if child else [frame]
+        visited = set(seen)  # membership in O(1): a chain of 10^5 frames was quadratic with the list alone
         while frame != self.world:
+            if len(seen) > MAX_CHAIN:
+                raise TfError(f"TF chain from '{seen[0]}' is deeper than {MAX_CHAIN} frames: no robot or lab is")
             if frame not in self.edges:
                 raise TfError(
                     f"TF frame '{seen[0]}' never connects to world frame '{self.world}' "
@@ -176,9 +183,10 @@ class TfBuffer:
             t, q = tf.compose(pt, pq, t, q)
             valid &= ok
             frame = e.parent
-            if frame in seen:
+            if frame in visited:
                 raise TfError(f"TF tree has a cycle through '{frame}'")
             seen.append(frame)
+            visited.add(frame)
         return t, q, valid
 
     def track(
@@ -194,8 +202,11 @@ class TfBuffer:
         stamps, et, eq, msg_idx = edge.sorted()
         if edge.static:
             self.used.update(msg_idx.tolist())
-            anc = edge.parent
+            anc, passed = edge.parent, {child}
             while anc in self.edges and self.edges[anc].static:
+                if anc in passed:
+                    raise TfError(f"TF tree has a cycle through '{anc}'")
+                passed.add(anc)
                 anc = self.edges[anc].parent
             if anc in self.edges:
                 stamps, _, _, msg_idx = self.edges[anc].sorted()

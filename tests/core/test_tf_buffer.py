@@ -49,3 +49,28 @@ def test_errors_name_the_frames():
         c.chain("a", np.array([0]))
     with pytest.raises(TfError, match="TF child frame 'x' is not in the file"):
         c.track("x")
+
+
+def test_deep_chains_are_bounded_and_cycles_refused(monkeypatch):
+    """A chain deeper than MAX_CHAIN frames (10^5 frames took minutes: membership was checked in a list) or
+    a cycle of static frames is refused; within the bound the chain composes."""
+    from pipeline.core import tf_buffer
+
+    monkeypatch.setattr(tf_buffer, "MAX_CHAIN", 100)
+
+    def chain(depth: int) -> TfBuffer:
+        b = TfBuffer("world")
+        names = ["world"] + [f"f{i}" for i in range(depth)]
+        for i in range(depth):
+            b.add(names[i], names[i + 1], 0, (0.0, 0.0, 0.001), (0.0, 0.0, 0.0, 1.0), True, i)
+        return b
+
+    t, _, ok = chain(99).chain("f98", np.array([0]))
+    assert ok.all() and abs(t[0, 2] - 0.099) < 1e-12
+    with pytest.raises(TfError, match="deeper than 100 frames"):
+        chain(105).chain("f104", np.array([0]))
+    loop = TfBuffer("world")
+    loop.add("a", "b", 0, (0.0, 0.0, 0.0), None, True, 0)
+    loop.add("b", "a", 0, (0.0, 0.0, 0.0), None, True, 1)
+    with pytest.raises(TfError, match="cycle"):
+        loop.track("a")
