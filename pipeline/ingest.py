@@ -127,7 +127,11 @@ def robot_of(topic_map: TopicMap, recs: list[IngestedRecording]) -> RobotSpec | 
         raise IngestError(str(exc)) from exc
     for rec in recs:
         if not rec.joints or not rec.joints["names"]:
-            raise IngestError(f"{rec.source}: no joint states on the [joints] topic; the [robot] needs them")
+            topic = topic_map.roles["joints"].topic
+            skipped = [f"{a.n} skipped: {a.reason}" for a in rec.accounting
+                       if a.source == topic and a.outcome != "used"]  # fmt: skip
+            why = f" ({'; '.join(skipped)})" if skipped else ""
+            raise IngestError(f"{rec.source}: no joint states on the [joints] topic{why}; the [robot] needs them")
         have = set(rec.joints["names"][0])
         missing = [n for n in names if n not in have]
         if missing:

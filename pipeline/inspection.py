@@ -43,14 +43,19 @@ def _transform_of(tr: Any) -> dict[str, list[float]]:
 
 
 def _joint_ranges(out: dict[str, list[float]], msg: Any) -> None:
-    """Widen each joint's [min, max] position by one JointState message."""
-    names, pos = list(getattr(msg, "name", [])), list(getattr(msg, "position", []))
-    for name, v in zip(names, pos, strict=False):
-        v = float(v)
-        if not np.isfinite(v):
-            continue
-        lo_hi = out.setdefault(str(name), [v, v])
-        lo_hi[0], lo_hi[1] = min(lo_hi[0], v), max(lo_hi[1], v)
+    """Widen each joint's [min, max] position by one JointState message (of at most 1000 joints: a wider
+    one names no robot's)."""
+    names = getattr(msg, "name", [])
+    if len(names) > 1000:
+        return
+    pos = np.asarray(getattr(msg, "position", []), dtype=np.float64)
+    for name, v in zip(names, pos.tolist(), strict=False):
+        if v == v:  # not NaN
+            lo_hi = out.setdefault(str(name), [v, v])
+            if v < lo_hi[0]:
+                lo_hi[0] = v
+            elif v > lo_hi[1]:
+                lo_hi[1] = v
 
 
 def _header_stamp(msg: Any) -> int | None:

@@ -284,3 +284,28 @@ def test_a_release_joint_needs_the_joint_log():
         TopicMap.from_dict(
             {"hand": {"topic": "/tf"}, "joints": {"topic": "/js"}, "release": {"joint": "f", "topic": "/x"}}
         )
+
+
+def test_a_joint_log_wider_than_any_robot_is_skipped_with_the_reason(tmp_path):
+    """10^4 joints per JointState took gigabytes in the bulk decoder; such messages are now skipped and
+    counted with the reason, and the error says so."""
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+    from pipeline.core.kinematics import DEFAULT_URDF
+    from pipeline.io import mcap_writer as mw
+
+    T = mw.typestore().types
+    names = [f"j{k}" for k in range(10_000)]
+    path = tmp_path / "wide.mcap"
+    with mw.Ros2McapWriter(path) as w:
+        ch = w.channel("/joint_states", "sensor_msgs/msg/JointState")
+        for k in range(5):
+            t = 1_700_000_000_000_000_000 + k * 2_000_000
+            w.write(ch, T["sensor_msgs/msg/JointState"](header=mw.header(t, ""), name=names, position=np.zeros(10_000),
+                                                         velocity=np.zeros(0), effort=np.zeros(0)), t)  # fmt: skip
+    m = tmp_path / "map.toml"
+    m.write_text(f'[joints]\ntopic = "/joint_states"\n[robot]\nurdf = "{DEFAULT_URDF}"\nee_frame = "hand"\n')
+    res = CliRunner().invoke(cli, ["ingest", str(path), "--map", str(m), "--out", str(tmp_path / "i")])
+    assert res.exit_code == 1
+    assert "5 skipped: more than 1000 joints in one message (no robot has)" in res.output

@@ -40,6 +40,9 @@ __all__ = ["Accounting", "IngestedRecording", "TrackError", "choose_time", "find
 
 
 CHAIN_GAP = "TF chain to the world frame not available at the stamp"
+MAX_JOINTS = 1000
+"""Joints one JointState may name: a humanoid with hands has about a hundred."""
+TOO_MANY_JOINTS = f"more than {MAX_JOINTS} joints in one message (no robot has)"
 
 
 class TrackError(PipelineError, ValueError):
@@ -212,6 +215,9 @@ class _Pass:
                 joint_groups, rest = bulk.decode_joint_group(encoding, block.buf, block.start[idx], block.length[idx])
                 for dj in joint_groups:
                     rows = idx[dj.rows]
+                    if len(dj.layout.names) > MAX_JOINTS:
+                        outcome[rows] = f"skip:{TOO_MANY_JOINTS}"
+                        continue
                     names = list(dj.layout.names)
                     vel = dj.velocity.tolist() if dj.velocity is not None else [None] * len(rows)
                     self.joints.extend(zip(rows.tolist(), dj.stamp_ns.tolist(), block.log_ns[rows].tolist(),
@@ -265,6 +271,8 @@ class _Pass:
                 return f"skip:malformed joint message ({str(exc)[:60]})"
             if len(names) != len(pos):
                 return "skip:joint names and positions of different lengths"
+            if len(names) > MAX_JOINTS:
+                return f"skip:{TOO_MANY_JOINTS}"
             self.joints.append((i, st, m.log_ns, names, pos, vel))
         else:
             if m.msgtype not in POSITION_TYPES:

@@ -246,6 +246,10 @@ class JointLayout:
     length: int
 
 
+MAX_LAYOUT_JOINTS = 1000
+"""Joints of a JointState layout decoded in bulk (as ``tracks.MAX_JOINTS``)."""
+
+
 def _joint_layout(encoding: str, data: bytes) -> JointLayout | None:
     cdr = encoding == "cdr"
     bo = cdr_byte_order(data) if cdr else "<"
@@ -260,6 +264,8 @@ def _joint_layout(encoding: str, data: bytes) -> JointLayout | None:
     else:
         _, off = _ros1_string(data, 12)
     count = u32.unpack_from(data, off)[0]
+    if count > MAX_LAYOUT_JOINTS:  # no robot: left to the per-message path, which skips it with the reason
+        return None
     off += 4
     names = []
     for _ in range(count):
