@@ -110,15 +110,10 @@ def _c3d_package(path: Path) -> _C3dData:
                     float(reader.point_scale))  # fmt: skip
 
 
-def _processor(path: Path) -> int:
+def _processor(data: bytes) -> int:
     """The parameter section's processor type: 84 Intel, 85 DEC, 86 SGI/MIPS (0 if unreadable)."""
-    with open(path, "rb") as f:
-        head = f.read(2)
-        if len(head) < 2:
-            return 0
-        f.seek(max(0, head[0] - 1) * 512)
-        param = f.read(4)
-    return param[3] if len(param) == 4 else 0
+    at = max(0, data[0] - 1) * 512 + 3 if data else len(data)
+    return data[at] if at < len(data) else 0
 
 
 PROCESSORS = {84: "Intel", 85: "DEC", 86: "SGI/MIPS"}
@@ -200,7 +195,7 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     samples with a negative residual (the C3D mark of an invalid point) become NaN; analog channels are
     counted. Rules in ``pipeline/io/FORMATS.md``."""
     scale, max_residual = options.scale, options.max_residual
-    proc = _processor(path)
+    proc = _processor(data)  # the file's bytes, read once by the caller
     check_parameters(path, data, proc)  # ezc3d trusts the section's sizes: a damaged one crashes it
     try:
         c = _c3d_package(path) if proc == 86 else _isolated(path)
@@ -236,9 +231,9 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
         notes.append("an analog-only C3D: no marker positions (its analog channels are counted as skipped)")
     if dup:
         notes.append("duplicate labels kept as distinct markers: " + ", ".join(dup))
-    declared = _c3d_declared_frames(path)
+    declared = _c3d_declared_frames(data, proc)
     if declared is not None and declared != n:
-        if not _whole_frames(path, proc, n):
+        if not _whole_frames(data, proc, n):
             raise MocapError(f"{path}: {n} frames of the {declared} its header declares (the file is cut)")
         notes.append(f"the header declares {declared} frames; the data holds {n} whole frames, which are read")
     points = {}
@@ -274,40 +269,30 @@ def _distinct(labels: list[str]) -> tuple[list[str], list[str]]:
     return out, [f"{k} ({v} columns)" for k, v in seen.items() if v > 1]
 
 
-def _whole_frames(path: Path, proc: int, n: int) -> bool:
+def _whole_frames(data: bytes, proc: int, n: int) -> bool:
     """Whether the data section holds exactly ``n`` whole frames (to the end of the file or of its last
     512-byte block): a header that declares other frames is then wrong, not the file cut."""
     import struct
 
-    with open(path, "rb") as f:
-        head = f.read(20)
-        f.seek(0, 2)
-        size = f.tell()
-        f.seek(max(0, size - 512))
-        tail = f.read()
-    if len(head) < 20:
+    if len(data) < 20:
         return False
+    size = len(data)
     order = ">" if proc == 86 else "<"
-    points, analog = struct.unpack(order + "HH", head[2:6])
-    data_block = struct.unpack(order + "H", head[16:18])[0]
-    sign = (head[12] if proc == 86 else head[15 if proc == 84 else 13]) & 0x80  # the scale's sign bit
+    points, analog = struct.unpack(order + "HH", data[2:6])
+    data_block = struct.unpack(order + "H", data[16:18])[0]
+    sign = (data[12] if proc == 86 else data[15 if proc == 84 else 13]) & 0x80  # the scale's sign bit
     frame = (4 * points + analog) * (4 if sign else 2)  # a negative scale: floats, else 16-bit integers
     held = size - (data_block - 1) * 512
     pad = held - n * frame  # zeros up to the end of the last 512-byte block, if the writer padded it
-    return frame > 0 and (pad == 0 or (0 < pad < 512 and size % 512 == 0 and not any(tail[-pad:])))
+    return frame > 0 and (pad == 0 or (0 < pad < 512 and size % 512 == 0 and not any(data[size - pad :])))
 
 
-def _c3d_declared_frames(path: Path) -> int | None:
-    """Frames the C3D header declares (first and last frame, 16-bit words 4-5), in the byte order its
-    parameter section's processor type gives; None where they cannot say (more than 65535 frames)."""
-    with open(path, "rb") as f:
-        head = f.read(512)
-        if len(head) < 12:
-            return None
-        f.seek(max(0, head[0] - 1) * 512)
-        param = f.read(4)
-    order = ">" if len(param) == 4 and param[3] == 86 else "<"  # 86: MIPS (big-endian); 84 Intel, 85 DEC
-    first, last = np.frombuffer(head[6:10], dtype=f"{order}u2")
+def _c3d_declared_frames(data: bytes, proc: int) -> int | None:
+    """Frames the C3D header declares (first and last frame, 16-bit words 4-5), in the byte order of the
+    parameter section's processor type; None where they cannot say (more than 65535 frames)."""
+    if len(data) < 12:
+        return None
+    first, last = np.frombuffer(data[6:10], dtype=">u2" if proc == 86 else "<u2")
     if last >= 65535 or last < first:
         return None
     return int(last) - int(first) + 1

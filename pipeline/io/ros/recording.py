@@ -318,14 +318,15 @@ def stamp_ns(stamp: Any) -> int:
 
 
 ROS_SUFFIXES = (".mcap", ".bag")
-MOCAP_NAMED = (".c3d", ".bvh", ".amc", ".trc")
 
 
 def scan(paths: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
     """Recordings among ``paths``: files as given, ROS 2 bag folders, and inside other folders every file
     a reader here reads (by name: MCAP, ROS 1 bags, C3D, BVH, AMC, TRC; by content: a Motive or Nexus CSV,
     or any of these under another name), with every other file skipped and why."""
-    from pipeline.io.mocap import detect_mocap
+    from pipeline.io.mocap import MOCAP_SUFFIXES, detect_mocap
+
+    named = {suffix for suffix, kind in MOCAP_SUFFIXES.items() if kind != "csv"}  # a CSV only by its content
 
     found: list[Path] = []
     skipped: list[tuple[Path, str]] = []
@@ -339,7 +340,7 @@ def scan(paths: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
                 continue
             suffix = q.suffix.lower()
             kind = detect_mocap(q)
-            if suffix in ROS_SUFFIXES or suffix in MOCAP_NAMED or kind in ("c3d", "bvh", "asf/amc", "trc", "csv"):
+            if suffix in ROS_SUFFIXES or suffix in named or kind in ("c3d", "bvh", "asf/amc", "trc", "csv"):
                 found.append(q)
             elif kind == "asf":
                 skipped.append((q, "an ASF skeleton: it is read with the AMC motion beside it"))
