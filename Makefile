@@ -88,11 +88,13 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/mypy --strict pipeline/core pipeline/domain
 
-# A longer mutation campaign of the shipped recordings through inspect and ingest (FILES, SEED to change).
+# A longer mutation campaign of the shipped recordings, then of the third-party mocap exports, through inspect
+# and ingest (FILES, SEED to change).
 FILES ?= 3000
 SEED  ?= 424242
 fuzz: $(STAMP)
 	$(BIN)/python -m tests.fuzz --files $(FILES) --seed $(SEED)
+	$(BIN)/python -m tests.fuzz --mocap --files $(FILES) --seed $(SEED)
 
 recordings: $(STAMP)
 	$(BIN)/pipeline simulate --grid 0.5 --as-recording --rate 250 --throws-per-file 9 --misses 1 --bag-files 1 --out recordings/sim

@@ -55,14 +55,14 @@ class _Edge:
             t = np.concatenate([np.asarray(self.t, dtype=np.float64).reshape(-1, 3), *(b[1] for b in self.blocks)])
             q = np.concatenate([np.asarray(self.q, dtype=np.float64).reshape(-1, 4), *(b[2] for b in self.blocks)])
             idx = np.concatenate([np.asarray(self.msg_index, dtype=np.int64), *(b[3] for b in self.blocks)])
-            with np.errstate(invalid="ignore"):
-                good = np.all(np.isfinite(t), axis=1) & tf.valid_rotation(q)
+            good = tf.valid_position(t) & tf.valid_rotation(q)
             if not good.all():
                 bad = int(np.nonzero(~good)[0][0])
-                norm = float(np.linalg.norm(q[bad])) if np.all(np.isfinite(q[bad])) else float("nan")
+                with np.errstate(over="ignore", invalid="ignore"):
+                    norm = float(np.linalg.norm(q[bad]))
                 self.reason = (
-                    "its translation is not finite"
-                    if not np.all(np.isfinite(t[bad]))
+                    f"its translation is not finite or beyond {tf.MAX_DISTANCE_M:g} m"
+                    if not tf.valid_position(t[bad])
                     else f"its rotation has norm {norm:.3g}, not 1"
                 )
                 self.invalid = idx[~good]

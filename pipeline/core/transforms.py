@@ -20,6 +20,19 @@ UNIT_TOLERANCE = 0.01
 """A quaternion whose norm is within this of 1 is a rotation (and normalized); any other is refused."""
 
 
+MAX_DISTANCE_M = 1e7
+"""No coordinate of a position in a recording is larger: a point on the Earth is at most 6.4e6 m from its
+centre (ECEF), so a larger one is a damaged value, and squaring it could overflow what follows."""
+
+
+def valid_position(xyz: ArrayLike) -> NDArray[np.bool_]:
+    """``(...)`` True where positions ``(..., 3)`` (metres) are finite with every coordinate within
+    :data:`MAX_DISTANCE_M` of the origin."""
+    a = np.asarray(xyz, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.asarray(np.all(np.abs(a) <= MAX_DISTANCE_M, axis=-1))
+
+
 def valid_rotation(q: ArrayLike, tolerance: float = UNIT_TOLERANCE) -> NDArray[np.bool_]:
     """``(...)`` True where quaternions ``(..., 4)`` are finite with a norm within ``tolerance`` of 1."""
     a = np.asarray(q, dtype=np.float64)

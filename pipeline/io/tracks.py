@@ -40,6 +40,8 @@ __all__ = ["Accounting", "IngestedRecording", "TrackError", "choose_time", "find
 
 
 CHAIN_GAP = "TF chain to the world frame not available at the stamp"
+POSITION_REFUSED = f"position not finite or beyond {tf.MAX_DISTANCE_M:g} m, or orientation not a unit quaternion"
+TRANSFORM_REFUSED = f"transforms not finite or beyond {tf.MAX_DISTANCE_M:g} m, or not rotations (unit quaternions)"
 MAX_JOINTS = 1000
 """Joints one JointState may name: a humanoid with hands has about a hundred."""
 TOO_MANY_JOINTS = f"more than {MAX_JOINTS} joints in one message (no robot has)"
@@ -320,8 +322,8 @@ class _Pass:
         idx, stamps, frame_of, pxyz, raw_q = self._role_samples(spec.role)
         wq = tf.normalize(raw_q) if raw_q is not None else None
         wt = pxyz.copy()
-        good = np.all(np.isfinite(pxyz), axis=1) & (tf.valid_rotation(raw_q) if raw_q is not None else True)
-        self.acc.drop(idx[~good], "position not finite, or orientation not a unit quaternion")
+        good = tf.valid_position(pxyz) & (tf.valid_rotation(raw_q) if raw_q is not None else True)
+        self.acc.drop(idx[~good], POSITION_REFUSED)
         ok = good.copy()
         for pframe in sorted(set(frame_of.tolist())):
             if pframe in ("", self.tf.world):
@@ -494,7 +496,7 @@ def read_recording(
         events, ev_time = joint_openings(joints[0], release.joint, topic_map.roles["joints"].topic, path), joints[1]
     if ev_time is not None:
         time_sources["release"] = ev_time
-    state.acc.drop(state.tf.refused(), "transforms not finite or not rotations (unit quaternions)")
+    state.acc.drop(state.tf.refused(), TRANSFORM_REFUSED)
     accounting = state.acc.rows(state.tf.used)
     log = [t for t in state.log_ns if t > 0]
     return IngestedRecording(

@@ -74,3 +74,23 @@ def test_deep_chains_are_bounded_and_cycles_refused(monkeypatch):
     loop.add("b", "a", 0, (0.0, 0.0, 0.0), None, True, 1)
     with pytest.raises(TfError, match="cycle"):
         loop.track("a")
+
+
+def test_damaged_values_are_refused_with_the_reason_and_no_overflow():
+    """A corrupt translation of 1e306 m was a 'valid' sample, and a quaternion of 1e200 overflowed in
+    ``norm`` (a RuntimeWarning among the CLI's lines); both are refused samples with their reason."""
+    assert tf.valid_position(np.array([[6.4e6, 0.0, 0.0], [1e306, 0.0, 0.0], [np.nan, 0, 0]])).tolist() == [
+        True,
+        False,
+        False,
+    ]
+    b = _buffer()
+    b.add("mocap", "hand", 450_000_000, (1e306, 0.0, 0.0), None, False, 7)
+    b.add("mocap", "ball", 0, (0.0, 0.0, 0.0), (1e200, 0.0, 0.0, 1.0), False, 8)
+    b.add("mocap", "ball", 10_000_000, (0.0, 0.0, 0.0), None, False, 9)
+    stamps, _, _, idx, ok = b.track("hand")  # RuntimeWarnings are errors in the suite
+    assert 7 not in idx.tolist() and 7 in b.refused().tolist()
+    b.track("ball")
+    assert 8 in b.refused().tolist()
+    assert "not finite or beyond 1e+07 m" in b.edges["hand"].reason
+    assert "norm inf, not 1" in b.edges["ball"].reason

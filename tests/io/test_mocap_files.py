@@ -676,3 +676,41 @@ def test_a_c3d_whose_scale_is_not_a_number_is_refused(tmp_path):
     nan.write_bytes(bytes(data))
     with pytest.raises(MocapError, match=r"nan\.c3d: POINT:SCALE is nan, not a scale"):
         read_mocap(nan)
+
+
+def test_c3d_labels_that_are_not_utf8_are_read_as_latin1(tmp_path):
+    """ezc3d hands non-UTF-8 label bytes over as surrogate escapes, which no writer encodes: the map that
+    inspect writes ended in an internal error. Such labels are read as Latin-1, and said."""
+    from click.testing import CliRunner
+
+    from pipeline.cli import cli
+
+    path = tmp_path / "trial.c3d"
+    _c3d(path)
+    data = path.read_bytes()
+    assert data.count(b"RWRA") == 1
+    legacy = tmp_path / "legacy.c3d"
+    legacy.write_bytes(data.replace(b"RWRA", b"RW\xc9A"))  # 'RWÉA' in Latin-1, not valid UTF-8
+    take = read_mocap(legacy)
+    assert "RWÉA" in take.points and "some labels are not UTF-8: read as Latin-1" in take.notes
+    res = CliRunner().invoke(cli, ["inspect", str(legacy), "--write-map", str(tmp_path / "map.toml")])
+    assert res.exit_code == 0, res.output
+    assert "RWÉA" in (tmp_path / "map.toml").read_text(encoding="utf-8")
+    rec = read_recording(legacy, TopicMap.from_dict({"hand": {"marker": "RWÉA"}}))
+    assert len(rec.positions["hand"]["t_s"]) == 190
+
+
+def test_positions_beyond_any_lab_are_invalid_samples(tmp_path):
+    """A BVH whose offsets and channels are 1e308 read as 'valid' samples of 1e306 m; each such sample is
+    now invalid, counted, and said in a note, and nothing overflows into a RuntimeWarning."""
+    path = tmp_path / "far.bvh"
+    path.write_text(
+        "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation "
+        "Yrotation\n  JOINT RightHand\n  {\n    OFFSET 1e308 1e308 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n"
+        "    End Site\n    {\n      OFFSET 0 10 0\n    }\n  }\n}\nMOTION\nFrames: 3\nFrame Time: 0.01\n"
+        "1e308 0 0 0 0 0 0 0 0\n0 0 0 0 0 0 0 0 0\n0 0 0 0 0 0 0 0 0\n"
+    )
+    take = read_mocap(path)  # RuntimeWarnings are errors in the suite
+    assert np.isnan(take.points["RightHand"]).all() and np.isnan(take.points["Hips"][0]).all()
+    assert np.isfinite(take.points["Hips"][1:]).all()
+    assert any("beyond 1e+07 m of the origin made invalid" in n for n in take.notes), take.notes

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
+from pipeline.core.transforms import MAX_DISTANCE_M, valid_position
 from pipeline.io.mocap.asf_amc import read as read_amc
 from pipeline.io.mocap.bvh import read as read_bvh
 from pipeline.io.mocap.c3d import read as read_c3d
@@ -91,6 +94,13 @@ def read_mocap(
         if hinted is not None and hinted != kind:
             take.notes.append(f"named {path.suffix} but holds a {kind} file: read as {kind}")
         check_rate(path, take.rate_hz)
+        far = 0
+        for xyz in take.points.values():
+            bad = ~valid_position(xyz) & np.all(np.isfinite(xyz), axis=1)
+            xyz[bad] = np.nan
+            far += int(bad.sum())
+        if far:
+            take.notes.append(f"{far} samples beyond {MAX_DISTANCE_M:g} m of the origin made invalid (damaged values)")
         take.notes += plausibility(take)
         return take
     except MocapError:

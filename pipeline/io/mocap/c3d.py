@@ -110,6 +110,21 @@ def _c3d_package(path: Path) -> _C3dData:
                     float(reader.point_scale))  # fmt: skip
 
 
+def _text(values: list[str]) -> tuple[list[str], bool]:
+    """C3D strings as text: ezc3d hands bytes that are not UTF-8 over as surrogate escapes, which no writer
+    can encode; such bytes are read as Latin-1 (C3D predates UTF-8, and many systems wrote it). True if any
+    string needed it."""
+    out, legacy = [], False
+    for v in values:
+        raw = v.encode("utf-8", "surrogateescape") if isinstance(v, str) else bytes(v)
+        try:
+            out.append(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            out.append(raw.decode("latin-1"))
+            legacy = True
+    return out, legacy
+
+
 def _processor(data: bytes) -> int:
     """The parameter section's processor type: 84 Intel, 85 DEC, 86 SGI/MIPS (0 if unreadable)."""
     at = max(0, data[0] - 1) * 512 + 3 if data else len(data)
@@ -208,6 +223,11 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
             f"{str(exc).splitlines()[0][:80] if str(exc) else type(exc).__name__})"
         ) from None
     notes: list[str] = []
+    c.labels, legacy = _text(c.labels)
+    c.units, legacy_units = _text(c.units)
+    c.analog_labels, legacy_analog = _text(c.analog_labels)
+    if legacy or legacy_units or legacy_analog:
+        notes.append("some labels are not UTF-8: read as Latin-1")
     if not (np.isfinite(c.scale) and c.scale != 0):
         raise MocapError(f"{path}: POINT:SCALE is {c.scale!r}, not a scale (its positions would all be invalid)")
     n_points, n = c.xyz.shape[1], c.xyz.shape[2]
