@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.ballistics import landing_error
-from pipeline.core.regression import METHODS, naive_solve
+from pipeline.core.regression import METHODS, naive_solve, naive_system
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.designed import simulate_grid
@@ -427,7 +427,12 @@ def speed(
             naive.append(naive_solve(samples, library.knots, library.goals, library.regressor.scales, g, method, vw))
             naive_times.append(time.perf_counter() - t0)
         naive_per_goal = min(naive_times)  # the baseline's best goal, too
-        diff = float(np.max(np.abs(np.stack(naive) - batched[:n_naive])))
+        diff = float(max(np.linalg.norm(x - batched[k]) for k, x in enumerate(naive)))
+        bound = 0.0  # both are backward-stable solves: each within P eps cond of the exact solution
+        for k, g in enumerate(goals[:n_naive]):
+            a = naive_system(samples, library.knots, library.goals, library.regressor.scales, g, method, vw)[0]
+            a = a.toarray()
+            bound = max(bound, 2 * a.shape[0] * np.finfo(float).eps * np.linalg.cond(a) * np.linalg.norm(naive[k]))
         entries.append(
             {
                 "name": f"synthesis_{method}_per_goal",
@@ -445,7 +450,8 @@ def speed(
                     "repeats": repeats,
                     "median_s_per_goal": float(np.median(times)),
                     "naive_median_s_per_goal": float(np.median(naive_times)),
-                    "max_abs_difference": diff,
+                    "max_difference": diff,
+                    "difference_bound": bound,
                 },
             }
         )
@@ -534,7 +540,8 @@ def describe_entry(e: dict[str, Any]) -> str:
     """One line for people: an entry of ``bench.json`` against its baseline."""
     if e["unit"] == "s/goal":
         return (f"{e['name']}: {e['value'] * 1e3:.3f} ms/goal vs {e['baseline_value'] * 1e3:.1f} ms/goal naive "
-                f"-> {e['ratio']:.0f}x (max difference {e['detail']['max_abs_difference']:.1e})")  # fmt: skip
+                f"-> {e['ratio']:.0f}x (difference {e['detail']['max_difference']:.1e}, "
+                f"float64 bound {e['detail']['difference_bound']:.1e})")  # fmt: skip
     return (f"{e['name']}: {e['value']:.4g} {e['unit']} vs {e['baseline_value']:.4g} ({e['baseline']}) "
             f"-> {e['ratio']:.1f}x")  # fmt: skip
 

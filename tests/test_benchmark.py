@@ -93,7 +93,8 @@ def test_speed_entries_are_well_formed(tmp_path):
         assert set(e) >= {"name", "value", "unit", "baseline", "baseline_value", "ratio"}
         assert e["value"] > 0 and e["baseline_value"] > 0 and np.isfinite(e["ratio"])
     for e in entries[:2]:
-        assert e["detail"]["max_abs_difference"] < 1e-9  # batched and naive solve the same problem
+        d = e["detail"]  # batched and naive solve the same problem: within what float64 guarantees of it
+        assert d["max_difference"] <= d["difference_bound"] < 1e-6
     enc = entries[2]
     assert enc["name"] == "mcap_per_sample_encoding" and enc["detail"]["bytes_identical"] is True
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numba
 import numpy as np
@@ -462,7 +463,7 @@ def _jacobi_extremes(a: NDArray[np.float64], out: NDArray[np.float64]) -> None: 
         out[g, 1] = hi
 
 
-def naive_solve(
+def naive_system(
     samples: SampleSet,
     knots: NDArray[np.float64],
     goals: ArrayLike,
@@ -471,19 +472,15 @@ def naive_solve(
     method: str = "constant",
     velocity_weight: float = 0.0,
     degree: int = DEGREE,
-) -> NDArray[np.float64]:
-    """Reference solution for one goal: the sparse weighted least-squares problem of eq. (6), built
-    from every sample (not from Gram matrices) and solved with a sparse direct solver. ``(N, D)``.
-
-    For ``linear`` the unknowns are ``[b, B]`` and each sample row is ``z_i^T kron A_ij``.
-    """
+) -> tuple[Any, NDArray[np.float64]]:
+    """The normal equations of eq. (6) for one goal, built from every sample (not from Gram matrices):
+    a sparse ``(P, P)`` matrix and the right-hand sides ``(P, D)``, where ``P = N`` for ``constant`` and
+    ``N (1 + m)`` for ``linear``, whose unknowns are ``[b, B]`` (each sample row is ``z_i^T kron A_ij``)."""
     import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
 
     q = np.asarray(query, dtype=np.float64).ravel()
     gq = np.asarray(goals, dtype=np.float64)
     w_ex = tricube(np.linalg.norm(gq - q, axis=1) / np.asarray(scales))
-    nb = n_basis(knots, degree)
     rows = [design_matrix(samples.s, knots, degree)]
     targets = [samples.position]
     row_w = [w_ex[samples.example]]
@@ -501,7 +498,22 @@ def naive_solve(
         raise SynthesisError(f"the naive reference solves 'constant' and 'linear', not '{method}'")
     keep = wr > 0
     aw = sp.diags_array(np.sqrt(wr[keep])) @ a[keep]
-    normal = (aw.T @ aw).tocsc()
-    rhs = aw.T @ (np.sqrt(wr[keep])[:, None] * y[keep])
-    sol = np.column_stack([spla.spsolve(normal, rhs[:, d]) for d in range(y.shape[1])])
-    return sol[:nb]
+    return (aw.T @ aw).tocsc(), np.asarray(aw.T @ (np.sqrt(wr[keep])[:, None] * y[keep]))
+
+
+def naive_solve(
+    samples: SampleSet,
+    knots: NDArray[np.float64],
+    goals: ArrayLike,
+    scales: ArrayLike,
+    query: ArrayLike,
+    method: str = "constant",
+    velocity_weight: float = 0.0,
+    degree: int = DEGREE,
+) -> NDArray[np.float64]:
+    """Reference solution for one goal: :func:`naive_system` solved with a sparse direct solver. ``(N, D)``."""
+    import scipy.sparse.linalg as spla
+
+    normal, rhs = naive_system(samples, knots, goals, scales, query, method, velocity_weight, degree)
+    sol = np.column_stack([spla.spsolve(normal, rhs[:, d]) for d in range(rhs.shape[1])])
+    return sol[: n_basis(knots, degree)]

@@ -99,7 +99,12 @@ def test_chain_kinematics_match_pinocchio(yaw, inverted):
     assert np.allclose(arm.jacobians(q), ref.jacobians(q), atol=1e-13)
     assert np.allclose(arm.hand_velocity(q, qd), ref.hand_velocity(q, qd), atol=1e-12)
     v = rng.normal(size=(50, 3))
-    assert np.allclose(joint_velocities(arm, q, v, qd), joint_velocities(ref, q, v, qd), atol=1e-9)
+    ours, theirs = joint_velocities(arm, q, v, qd), joint_velocities(ref, q, v, qd)
+    # the same 3 x 3 solve on Jacobians equal to rounding: within 7 eps cond(J J^T) of the result (norm-wise)
+    jac = arm.jacobians(q)
+    cond = np.linalg.cond(jac @ jac.transpose(0, 2, 1))
+    tol = 2 * 7 * np.finfo(float).eps * cond * (np.linalg.norm(ours, axis=1) + np.linalg.norm(qd, axis=1))
+    assert np.all(np.linalg.norm(ours - theirs, axis=1) <= tol) and tol.max() < 1e-6
 
 
 def test_compiled_ik_takes_the_same_steps_as_pinocchio(arm):
@@ -107,7 +112,12 @@ def test_compiled_ik_takes_the_same_steps_as_pinocchio(arm):
     q, res, its = ik_path(arm, th.position[::5])
     q_ref, res_ref, its_ref = ik_path(arm.stepwise(), th.position[::5])
     assert np.array_equal(its, its_ref)
-    assert np.abs(q - q_ref).max() < 1e-9 and res.max() < 1e-6 and res_ref.max() < 1e-6
+    assert res.max() < 1e-6 and res_ref.max() < 1e-6
+    # the same steps: each adds at most 7 eps cond(J J^T) of the angles in rounding (norm-wise, per sample)
+    jac = arm.jacobians(q)
+    cond = np.linalg.cond(jac @ jac.transpose(0, 2, 1))
+    tol = 2 * 7 * np.finfo(float).eps * cond * np.linalg.norm(q, axis=1) * np.maximum(its, 1)
+    assert np.all(np.linalg.norm(q - q_ref, axis=1) <= tol) and tol.max() < 1e-9
 
 
 def test_urdfs_pinocchio_would_choke_on_are_refused_first():

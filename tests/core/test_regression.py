@@ -9,6 +9,7 @@ from pipeline.core.regression import (
     extreme_eigenvalues,
     kernel_scales,
     naive_solve,
+    naive_system,
     tricube,
 )
 from pipeline.domain.library import library_samples
@@ -29,9 +30,15 @@ def test_batched_solve_equals_naive_sparse_solve(demos_05m, library_05m, method)
     vw = library_05m.manifest.fit.velocity_weight
     goals = np.array([[3.1, 1.25], [1.2, 0.1], [5.05, 2.0], [2.33, 0.71]])
     batched, _ = library_05m.regressor.solve(goals, method)
+    lib = library_05m
     for g, goal in enumerate(goals):
-        ref = naive_solve(samples, library_05m.knots, library_05m.goals, library_05m.regressor.scales, goal, method, vw)
-        assert np.max(np.abs(ref - batched[g])) < 1e-9
+        ref = naive_solve(samples, lib.knots, lib.goals, lib.regressor.scales, goal, method, vw)
+        normal, _ = naive_system(samples, lib.knots, lib.goals, lib.regressor.scales, goal, method, vw)
+        a = normal.toarray()
+        # both solve the normal equations backward stably: each within P eps cond of the exact solution
+        tol = 2 * a.shape[0] * np.finfo(float).eps * np.linalg.cond(a) * np.linalg.norm(ref)
+        assert tol < 1e-6 * np.linalg.norm(ref)  # the bound says something: well short of the solution itself
+        assert np.linalg.norm(ref - batched[g]) <= tol
 
 
 def _linear_family(goals):
@@ -48,23 +55,34 @@ def _linear_family(goals):
     reg = GoalRegressor(
         goals, kernel_scales(goals), gram, rhs, solve_examples(gram, rhs), tuple(map(str, range(len(goals))))
     )
-    return reg, lambda q: a + np.einsum("m,mkd->kd", q, b)
+    system = lambda q, method: naive_system(smp, knots, goals, reg.scales, q, method)[0].toarray()  # noqa: E731
+    return reg, lambda q: a + np.einsum("m,mkd->kd", q, b), system
+
+
+def _tolerance(system, q, method, x):
+    """What float64 guarantees of a backward-stable solve of the goal's normal equations: P eps cond |x|."""
+    a = system(np.asarray(q, dtype=float), method)
+    tol = 2 * a.shape[0] * np.finfo(float).eps * np.linalg.cond(a) * np.linalg.norm(x)
+    assert tol < 1e-6 * np.linalg.norm(x)  # the bound says something
+    return tol
 
 
 def test_methods_on_a_goal_linear_family():
     gx, gy = np.meshgrid(np.arange(5.0), np.arange(3.0))
     goals = np.column_stack([gx.ravel(), gy.ravel()])
-    reg, truth = _linear_family(goals)
+    reg, truth, system = _linear_family(goals)
     corner, inside = np.array([0.0, 0.0]), np.array([2.0, 1.0])
     lin, _ = reg.solve([corner, inside, [1.3, 0.4]], "linear")
     for c, q in zip(lin, [corner, inside, [1.3, 0.4]], strict=True):
-        assert np.max(np.abs(c - truth(np.asarray(q)))) < 1e-9  # local linear model is exact
+        x = truth(np.asarray(q))
+        assert np.linalg.norm(c - x) <= _tolerance(system, q, "linear", x)  # local linear model is exact
     const, w = reg.solve([corner, inside], "constant")
-    assert np.max(np.abs(const[1] - truth(inside))) < 1e-9  # symmetric neighbours: no bias
+    x = truth(inside)
+    assert np.linalg.norm(const[1] - x) <= _tolerance(system, inside, "constant", x)  # symmetric: no bias
     assert np.max(np.abs(const[0] - truth(corner))) > 1e-2  # one-sided neighbours: eq. (6) is biased
     # eq. (6) with identical per-example Grams is the weighted mean of the examples' coefficients
-    mean_goal = w[0] @ goals / w[0].sum()
-    assert np.max(np.abs(const[0] - truth(mean_goal))) < 1e-9
+    x = truth(w[0] @ goals / w[0].sum())
+    assert np.linalg.norm(const[0] - x) <= _tolerance(system, corner, "constant", x)
     blend, wb = reg.solve([corner], "blend")
     assert np.allclose(blend[0], np.einsum("i,ikd->kd", wb[0] / wb[0].sum(), reg.coefficients))
     near, wn = reg.solve([[3.9, 1.2]], "nearest")
@@ -79,7 +97,7 @@ def test_bad_inputs_have_exact_messages():
     # repeated throws at one target count once: radii from the other targets
     assert kernel_scales([[0.0, 0.0], [1.0, 1.0], [1.0, 1.0]]).tolist() == pytest.approx([2 * 2**0.5] * 3)
     gx, gy = np.meshgrid(np.arange(3.0), np.arange(2.0))
-    reg, _ = _linear_family(np.column_stack([gx.ravel(), gy.ravel()]))
+    reg, _, _ = _linear_family(np.column_stack([gx.ravel(), gy.ravel()]))
     with pytest.raises(
         SynthesisError,
         match=r"goal \(9, 9\) is outside the support of every example: the nearest, '5' at \(2, 1\), "
@@ -96,7 +114,7 @@ def test_bad_inputs_have_exact_messages():
 
 def test_collinear_support_is_an_error_for_linear():
     goals = np.column_stack([np.arange(4.0), np.zeros(4)])
-    reg, _ = _linear_family(goals)
+    reg, _, _ = _linear_family(goals)
     with pytest.raises(
         SynthesisError, match=r"goal \(1.5, 0\): the examples that support it \(0, 1, 2, 3\) do not span"
     ):
