@@ -714,3 +714,43 @@ def test_positions_beyond_any_lab_are_invalid_samples(tmp_path):
     assert np.isnan(take.points["RightHand"]).all() and np.isnan(take.points["Hips"][0]).all()
     assert np.isfinite(take.points["Hips"][1:]).all()
     assert any("beyond 1e+07 m of the origin made invalid" in n for n in take.notes), take.notes
+
+
+def _skeleton_bvh(path: Path, joints: int, frames: int) -> None:
+    """A BVH whose joints have no channels: a small file whose skeleton asks for joints x frames points."""
+    body = "".join(f"JOINT j{k}\n{{\nOFFSET 0 1 0\nEnd Site\n{{\nOFFSET 0 1 0\n}}\n}}\n" for k in range(joints))
+    path.write_text(
+        "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation "
+        f"Yrotation\n{body}}}\nMOTION\nFrames: {frames}\nFrame Time: 0.01\n" + "0 0 0 0 0 0\n" * frames
+    )
+
+
+def test_skeletons_are_bounded_by_what_they_ask_for(tmp_path):
+    """A 1 MB BVH of 20,000 channel-less joints ran past 60 s and 3.5 GB; 1000 such joints x 20,000 frames
+    (267 kB) took 3.2 GB. Skeletons are capped in segments and in frames x segments, with the reason."""
+    from pipeline.io.mocap.take import MAX_POINT_SAMPLES, MAX_SEGMENTS
+
+    _skeleton_bvh(tmp_path / "many.bvh", 20_000, 10)
+    with pytest.raises(MocapError, match=rf"many\.bvh: the HIERARCHY has more than {MAX_SEGMENTS} joints"):
+        read_mocap(tmp_path / "many.bvh")
+    _skeleton_bvh(tmp_path / "long.bvh", 499, 20_000)  # 999 segments: allowed; 2e7 positions: not
+    assert (tmp_path / "long.bvh").stat().st_size < 300_000 and 999 * 20_000 > MAX_POINT_SAMPLES
+    with pytest.raises(MocapError, match=r"long\.bvh: 20000 frames x 999 segments is 2e\+07 positions"):
+        read_mocap(tmp_path / "long.bvh")
+    _skeleton_bvh(tmp_path / "fine.bvh", 40, 200)  # channel-less joints share their parent's rotation
+    take = read_mocap(tmp_path / "fine.bvh")
+    assert len(take.points) == 81 and np.allclose(take.points["j3_end"][0], [0.0, 0.02, 0.0])
+
+
+@needs_cmu
+def test_an_asf_of_too_many_bones_is_refused(tmp_path):
+    from pipeline.io.mocap.take import MAX_SEGMENTS
+
+    asf = (CMU / "124.asf").read_text()
+    head, _, rest = asf.partition(":bonedata")
+    bones = "".join(f"  begin\n     id {k}\n     name b{k}\n     direction 0 1 0\n     length 1\n  end\n"
+                    for k in range(MAX_SEGMENTS + 1))  # fmt: skip
+    (tmp_path / "124.asf").write_text(head + ":bonedata\n" + bones + ":hierarchy" + rest.partition(":hierarchy")[2])
+    (tmp_path / "124_01.amc").write_bytes((CMU / "124_01.amc").read_bytes())
+    with pytest.raises(MocapError, match=rf"124\.asf: :bonedata has {MAX_SEGMENTS + 1} bones, more than"):
+        read_mocap(tmp_path / "124_01.amc")

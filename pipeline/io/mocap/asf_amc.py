@@ -10,7 +10,16 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from pipeline.io.mocap.take import INCH, MocapError, MocapTake, ReadOptions, floats, text_of
+from pipeline.io.mocap.take import (
+    INCH,
+    MAX_SEGMENTS,
+    MocapError,
+    MocapTake,
+    ReadOptions,
+    check_point_samples,
+    floats,
+    text_of,
+)
 
 
 @dataclass
@@ -58,7 +67,10 @@ def _parse_asf(path: Path, text: str) -> tuple[dict[str, _Bone], dict[str, list[
                 if w and w[0] == "order":
                     root_order = [x.lower() for x in w[1:]]
         elif key == "bonedata":
-            for block in re.findall(r"begin(.*?)end", body, flags=re.S):
+            blocks = re.findall(r"begin(.*?)end", body, flags=re.S)
+            if len(blocks) > MAX_SEGMENTS:
+                raise MocapError(f"{path}: :bonedata has {len(blocks)} bones, more than {MAX_SEGMENTS}")
+            for block in blocks:
                 bones_b = _bone(path, block, degrees)
                 bones[bones_b.name] = bones_b
         elif key == "hierarchy":
@@ -138,6 +150,7 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     widths = {b.name: len(b.dof) for b in bones.values() if b.dof} | {"root": len(root_order)}
     motion = _parse_amc(path, text_of(path, data), widths)
     n = len(motion["root"])
+    check_point_samples(path, n, len(bones) + 1)
     m = scale if scale is not None else INCH / unit  # CMU: "length 0.45" = 1/0.45 inch
     root = motion["root"]
     tcols = [root_order.index(a) for a in ("tx", "ty", "tz")]
@@ -155,9 +168,9 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
             b = bones[child]
             if b.dof:
                 local = Rotation.from_euler("".join(d[1] for d in b.dof), motion[child], degrees=degrees)
-            else:
-                local = Rotation.identity(n)
-            rot[child] = rot[parent] * b.axis * local * b.axis.inv()
+                rot[child] = rot[parent] * b.axis * local * b.axis.inv()
+            else:  # no motion of its own: its axis turns and turns back
+                rot[child] = rot[parent]
             pos[child] = pos[parent] + b.length * m * rot[child].apply(b.direction)
             stack.append(child)
     how = f"ASF length unit {unit:g} = 1/{unit:g} inch" if scale is None else f"scale {scale:g} m per unit (the map's)"

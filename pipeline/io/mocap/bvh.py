@@ -9,7 +9,15 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from pipeline.io.mocap.take import MocapError, MocapTake, ReadOptions, floats, text_of
+from pipeline.io.mocap.take import (
+    MAX_SEGMENTS,
+    MocapError,
+    MocapTake,
+    ReadOptions,
+    check_point_samples,
+    floats,
+    text_of,
+)
 
 BVH_CHANNELS = {f"{a}{kind}" for a in "XYZ" for kind in ("position", "rotation")}
 
@@ -32,6 +40,8 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     try:
         while i < len(tokens):
             tok = tokens[i]
+            if tok in ("ROOT", "JOINT", "End") and len(joints) == MAX_SEGMENTS:
+                raise MocapError(f"{path}: the HIERARCHY has more than {MAX_SEGMENTS} joints and end sites")
             if tok in ("ROOT", "JOINT"):
                 joints.append((tokens[i + 1], stack[-1] if stack else -1, np.zeros(3), []))
                 i += 2
@@ -58,6 +68,8 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
                 i += 2 + k
             else:
                 raise MocapError(f"{path}: unexpected {tok!r} in the HIERARCHY")
+    except MocapError:
+        raise
     except (IndexError, ValueError):
         raise MocapError(f"{path}: the HIERARCHY is cut or malformed") from None
     lines = motion.strip().splitlines()
@@ -79,6 +91,7 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
         raise MocapError(f"{path}: frames must hold {width} values each (the channels of the HIERARCHY)")
     if len(values) < declared:
         raise MocapError(f"{path}: {len(values)} frames of the {declared} declared (the file is cut)")
+    check_point_samples(path, len(values), len(joints))
     m = scale if scale is not None else 0.01  # BVH exports (Motive, MotionBuilder, CMU conversions): cm
     n, col = len(values), 0
     rot: list[Rotation] = []
@@ -94,14 +107,14 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
             elif ch.endswith("rotation"):
                 angles.append(v[:, k])
                 order += ch[0].upper()
-        local = Rotation.from_euler(order, np.column_stack(angles), degrees=True) if order else Rotation.identity(n)
+        local = Rotation.from_euler(order, np.column_stack(angles), degrees=True) if order else None
         if parent < 0:
             pos[name] = trans * m
-            rot.append(local)
+            rot.append(local if local is not None else Rotation.identity(n))
         else:
             pname = joints[parent][0]
             pos[name] = pos[pname] + rot[parent].apply(trans * m)
-            rot.append(rot[parent] * local)
+            rot.append(rot[parent] * local if local is not None else rot[parent])  # no channels: its parent's
     if not np.all(np.isfinite(values)):
         raise MocapError(f"{path}: a frame holds values that are not finite")
     how = "BVH offsets in cm" if scale is None else f"scale {scale:g} m per unit (the map's)"

@@ -13,6 +13,9 @@ from numpy.typing import NDArray
 from pipeline.errors import PipelineError
 
 INCH = 0.0254
+MAX_SEGMENTS = 1000
+"""A skeleton (BVH joints and end sites, ASF bones) with more is refused: a full body with hands and face has
+a few hundred, and every segment costs frames x 3 numbers however few channels the file gives it."""
 
 
 class MocapError(PipelineError, ValueError):
@@ -116,26 +119,34 @@ MAX_SPEED_M_S = 50.0
 """Faster than any hand, ball or marker a throw moves (a baseball pitch is about 45 m/s)."""
 
 
+PLAUSIBILITY_PAIRS = 4096
+"""Pairs of consecutive frames the checks below look at, evenly spread over the take."""
+
+
 def plausibility(take: MocapTake) -> list[str]:
     """Warnings, with the likely fix, where the metres a reader made look wrong: a skeleton or a marker set
     that stands far outside a person's height, or points that move faster than anything in a throw."""
-    pts = [to_rep103(v, take.up) for v in take.points.values()]
-    if not pts or not len(take.t_s):
+    n = len(take.t_s)
+    if not take.points or not n:
         return []
-    xyz = np.stack(pts, axis=1)  # (frames, points, 3)
+    # statistics, so a sample of frame pairs does: memory stays that of the take, however long
+    at = np.unique(np.linspace(0, max(n - 2, 0), min(max(n - 1, 1), PLAUSIBILITY_PAIRS)).astype(np.int64))
+    pairs = np.stack([at, np.minimum(at + 1, n - 1)])
+    xyz = np.stack([to_rep103(v[pairs.ravel()], take.up) for v in take.points.values()], axis=1)
+    xyz = xyz.reshape(2, len(at), len(take.points), 3)  # (first or second of a pair, pairs, points, 3)
     out = []
     with np.errstate(all="ignore"):
-        z = xyz[:, :, 2]
+        z = xyz[0, :, :, 2]
         finite = np.isfinite(z)
         ok = finite.sum(axis=1) >= 3
-        if ok.any() and len(pts) >= 5:
+        if ok.any() and len(take.points) >= 5:
             zz = np.where(finite, z, np.nan)[ok]
             extent = float(np.median(np.nanmax(zz, axis=1) - np.nanmin(zz, axis=1)))
             if extent > 0 and not PERSON_M[0] / 2 <= extent <= PERSON_M[1] * 1.5:
                 out.append(_units_warning(take, extent))
-        if len(take.t_s) > 2:
-            dt = np.diff(take.t_s)[:, None]
-            speed = np.linalg.norm(np.diff(xyz, axis=0), axis=2) / dt
+        if n > 2:
+            dt = (take.t_s[pairs[1]] - take.t_s[pairs[0]])[:, None]
+            speed = np.linalg.norm(xyz[1] - xyz[0], axis=2) / dt
             fast = speed[np.isfinite(speed)]
             if fast.size and float(np.percentile(fast, 99)) > MAX_SPEED_M_S:
                 out.append(
@@ -160,6 +171,21 @@ def _units_warning(take: MocapTake, extent: float) -> str:
         f"person's {PERSON_M[0]:g}-{PERSON_M[1]:g} m: the file's units may not be what was assumed ({take.units}); "
         f"scale = {fix:.6g} in the map (m per file unit) would make it {extent * best:.3g} m"
     )
+
+
+MAX_POINT_SAMPLES = 10_000_000
+"""Frames x segments a skeleton reader computes at most (240 MB of positions): a skeleton's points are made
+from its channels, so a small file can ask for far more than it holds (1000 channel-less joints x 20,000
+frames is 2e7 points from 267 kB). A 10-minute take at 120 Hz of 100 segments is 7.2e6."""
+
+
+def check_point_samples(path: Path, frames: int, segments: int) -> None:
+    """Refuse a skeleton take whose forward kinematics would compute more than :data:`MAX_POINT_SAMPLES`."""
+    if frames * segments > MAX_POINT_SAMPLES:
+        raise MocapError(
+            f"{path}: {frames} frames x {segments} segments is {frames * segments:.3g} positions, more than "
+            f"{MAX_POINT_SAMPLES:.0e} (split the take)"
+        )
 
 
 def check_rate(path: Path, rate: float) -> None:
