@@ -754,3 +754,38 @@ def test_an_asf_of_too_many_bones_is_refused(tmp_path):
     (tmp_path / "124_01.amc").write_bytes((CMU / "124_01.amc").read_bytes())
     with pytest.raises(MocapError, match=rf"124\.asf: :bonedata has {MAX_SEGMENTS + 1} bones, more than"):
         read_mocap(tmp_path / "124_01.amc")
+
+
+def test_times_and_rates_are_checked_where_they_are_read(tmp_path):
+    """Backwards, constant or NaN CSV times, a C3D POINT:RATE of 1e-30 and a BVH Frame Time of 1e308 were
+    written with exit 0 (sample periods of 1e30 s); each is refused naming the file and the value."""
+    head, _, rows = MOTIVE.partition("Frame,Time (Seconds),X,Y,Z,X,Y,Z\n")
+    lines = rows.strip().splitlines()
+    cases = {
+        "same.csv": [lines[0], lines[0], lines[2]],  # a frame exported twice
+        "nan.csv": [lines[0], lines[1].replace("0.008333", "nan"), lines[2]],
+    }
+    for name, body in cases.items():
+        (tmp_path / name).write_text(head + "Frame,Time (Seconds),X,Y,Z,X,Y,Z\n" + "\n".join(body) + "\n")
+    with pytest.raises(MocapError, match=r"same\.csv: times do not increase at row \d"):
+        read_mocap(tmp_path / "same.csv")
+    take = read_mocap(tmp_path / "nan.csv")  # the frames time it; the Time column's blank is said
+    assert np.array_equal(take.t_s, np.arange(3) / 120.0) and "1 of its values are not numbers" in take.rate_note
+    (tmp_path / "nanframe.csv").write_text(
+        head + "Frame,Time (Seconds),X,Y,Z,X,Y,Z\n" + "\n".join([lines[0], "nan" + lines[1][1:], lines[2]]) + "\n"
+    )
+    take = read_mocap(tmp_path / "nanframe.csv")
+    assert take.rate_note.startswith("the Frame column holds values that are not numbers: from the Time column")
+    (tmp_path / "slow.bvh").write_text(BVH.replace("Frame Time: 0.008333", "Frame Time: 1e308"))
+    with pytest.raises(MocapError, match=r"slow\.bvh: a frame rate of 1e-308 Hz is no motion-capture rate"):
+        read_mocap(tmp_path / "slow.bvh")
+    _c3d(tmp_path / "ok.c3d")
+    data = bytearray((tmp_path / "ok.c3d").read_bytes())
+    at = [k for k in range(len(data) - 12) if data[k : k + 4] == b"RATE"
+          and np.frombuffer(bytes(data[k + 8 : k + 12]), "<f4")[0] == 100.0]  # fmt: skip
+    assert at  # POINT:RATE (and ezc3d's copy of it): name, link (2), type, no dimensions, the value
+    for k in at:
+        data[k + 8 : k + 12] = np.array([1e-30], dtype="<f4").tobytes()
+    (tmp_path / "slow.c3d").write_bytes(bytes(data))
+    with pytest.raises(MocapError, match=r"slow\.c3d: a frame rate of 1e-30 Hz is no motion-capture rate"):
+        read_mocap(tmp_path / "slow.c3d")

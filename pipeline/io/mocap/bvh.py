@@ -15,6 +15,7 @@ from pipeline.io.mocap.take import (
     MocapTake,
     ReadOptions,
     check_point_samples,
+    check_rate,
     floats,
     text_of,
 )
@@ -80,6 +81,7 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     dt = float(dt_m.group(1))
     if not (np.isfinite(dt) and dt > 0):
         raise MocapError(f"{path}: Frame Time must be a positive number of seconds")
+    check_rate(path, 1.0 / dt)
     rows = [ln for ln in lines if ln.strip() and not ln.startswith(("Frames", "Frame Time"))]
     width = sum(len(j[3]) for j in joints)
     declared = int(frames_m.group(1))

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.io.mocap.take import INCH, MocapError, MocapTake, ReadOptions
+from pipeline.io.mocap.take import INCH, MocapError, MocapTake, ReadOptions, check_rate
 
 
 @dataclass
@@ -238,6 +238,7 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     m = float(scale if scale is not None else factor)  # type: ignore[arg-type]
     if not (np.isfinite(c.rate) and c.rate > 0):
         raise MocapError(f"{path}: POINT:RATE is {c.rate!r}, not a positive number of frames per second")
+    check_rate(path, c.rate)
     labels = [s.replace("\x00", "").strip() for s in c.labels[:n_points]]
     if len(c.labels) > n_points:
         notes.append(

@@ -83,19 +83,23 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     if np.isfinite(rate) and rate > 0 and np.all(np.isfinite(frame)):
         # Motive rounds its Time column to the millisecond: the frame number over the export rate is exact
         t = (frame - frame[0]) / rate
-        off = float(np.max(np.abs((t_col - t_col[0]) - t))) if np.all(np.isfinite(t_col)) else 0.0
+        given = np.isfinite(t_col)
+        rel = t_col[given] - t_col[given][0] - t[given] if given.any() else np.zeros(0)
+        off = float(np.max(np.abs(rel))) if rel.size else 0.0
         if off > 1.5e-3:  # more than the column's rounding: the file disagrees with itself
             raise MocapError(
                 f"{path}: the Time column is {off * 1000:.1f} ms away from Frame / Export Frame Rate ({rate:g} Hz)"
             )
         rate_note = (
             f"Export Frame Rate; times are Frame / {rate:g} Hz (the Time column, rounded, agrees to "
-            f"{off * 1000:.2f} ms)"
-        )
+            f"{off * 1000:.2f} ms" + (f"; {int((~given).sum())} of its values are not numbers)" if not given.all()
+                                      else ")")
+        )  # fmt: skip
     else:
         t = t_col - t_col[0]
         rate = 1.0 / float(np.median(np.diff(t)))
-        rate_note = "no Export Frame Rate: from the Time column (Motive rounds it to the millisecond)"
+        why = "the Frame column holds values that are not numbers" if np.isfinite(rate) else "no Export Frame Rate"
+        rate_note = f"{why}: from the Time column (Motive rounds it to the millisecond)"
         notes.append(rate_note)
     check_times(path, t, "Frame / Time")
     if empty:
