@@ -135,3 +135,9 @@ def test_urdfs_pinocchio_would_choke_on_are_refused_first():
         Arm.from_text(cycle, where="arm.urdf")
     with pytest.raises(KinematicsError, match=r"arm\.urdf: not XML"):
         Arm.from_text("<robot", where="arm.urdf")
+    # a billion laughs: nine levels of ten entities, 1e10 characters from 1 kB, refused by expat's limit
+    laughs = '<?xml version="1.0"?><!DOCTYPE r [<!ENTITY a "aaaaaaaaaa">' + "".join(
+        f'<!ENTITY {chr(98 + i)} "{("&" + chr(97 + i) + ";") * 10}">' for i in range(9)
+    )
+    with pytest.raises(KinematicsError, match=r"arm\.urdf: not XML \(limit on input amplification"):
+        Arm.from_text(laughs + ']><robot name="&j;"><link name="x"/></robot>', where="arm.urdf")
