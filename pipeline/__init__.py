@@ -36,12 +36,20 @@ _API = {
     "SynthesizedMovement": "pipeline.domain.synthesis",
     "synthesize_many": "pipeline.domain.synthesis",
     "PipelineError": "pipeline.errors",
+    "Refusal": "pipeline.domain.synthesis",
 }
-__all__ = sorted(_API)
+__all__ = sorted([*_API, "__version__"])
 
 
 def __getattr__(name: str) -> Any:
     """The API is loaded on first use, so that ``pipeline --help`` and the CLI start fast."""
+    if name == "__version__":
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            return version("throwlib-pipeline")
+        except PackageNotFoundError:  # a source tree that was never installed
+            return "0+unknown"
     if name not in _API:
         raise AttributeError(f"module 'pipeline' has no attribute '{name}'")
     value = getattr(importlib.import_module(_API[name]), name)
@@ -50,4 +58,4 @@ def __getattr__(name: str) -> Any:
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_API))
+    return sorted(set(globals()) | set(_API) | {"__version__"})

@@ -128,7 +128,7 @@ def _drag(ball: str | None, drag: float | None) -> float | None:
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
-@click.version_option(package_name="throwlib-pipeline")
+@click.version_option(None, "-V", "--version", package_name="throwlib-pipeline")
 def cli() -> None:
     """Synthesize goal-directed movements from a library of recorded examples (Ude et al. 2010).
 
@@ -690,8 +690,10 @@ def synthesize(
     'synthesis' holds the method, timing and contributing examples.
 
     With --goals FILE every good goal gets its own MCAP in the --out folder, listed with every refused
-    or invalid line in index.parquet and index.csv (schemas/synthesis_index.json); the command exits 1
-    when any goal was refused, after writing the others.
+    or invalid line in index.parquet and index.csv (schemas/synthesis_index.json, one flat row per goal
+    with a refusal code); the command exits 1 when any goal was refused, after writing the others, since
+    the folder then lacks its file. --table alone maps an area: refused goals are rows (and counted by
+    code), and it exits 0.
     """
     from pipeline import synthesize as stage
 
@@ -720,13 +722,17 @@ def synthesize(
         workers,
     )  # fmt: skip
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
-    click.echo(f"wrote {where}: {res.n_goals} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused")
+    kinds = ", ".join(f"{n} {code}" for code, n in res.refusal_counts().items())
+    click.echo(
+        f"wrote {where}: {res.n_goals} goal(s), {res.written} MCAP file(s), {len(res.refused)} refused"
+        + (f" ({kinds})" if kinds else "")
+    )
     for line in res.refused[:20]:
         click.echo(f"refused: {line}", err=True)
     if len(res.refused) > 20:
         click.echo(f"refused: ... and {len(res.refused) - 20} more (see the index table)", err=True)
-    if res.refused:
-        raise click.ClickException(f"{goals_file}: {len(res.refused)} of {res.n_goals} goal(s) refused")
+    if res.refused and out is not None:  # a folder that lacks a goal's file is incomplete; a table is a map
+        raise click.ClickException(f"{goals_file}: {len(res.refused)} of {res.n_goals} goal(s) refused, no file")
 
 
 @cli.command("inspect")

@@ -91,9 +91,11 @@ class SetReport:
         if self.is_throw:
             return line + (
                 f", leave-one-out ({self.loo_mode}) {d['method']}: landing error mean "
-                f"{d['landing_mean_cm']:.2f} cm, max {d['landing_max_cm']:.2f} cm"
+                f"{d['landing_mean_m'] * 100:.2f} cm, max {d['landing_max_m'] * 100:.2f} cm"
             )
-        return line + f", leave-one-out ({self.loo_mode}) {d['method']}: hand path RMS {d['hand_rms_mean_cm']:.2f} cm"
+        return (
+            line + f", leave-one-out ({self.loo_mode}) {d['method']}: hand path RMS {d['hand_rms_mean_m'] * 100:.2f} cm"
+        )
 
     @property
     def is_throw(self) -> bool:
@@ -360,24 +362,25 @@ def overview(rep: SetReport) -> list[tuple[str, str]]:
         d = s.get(m.default_method) or next(iter(s.values()))
         key = "landing" if rep.is_throw else "hand RMS"
         val = (
-            f"mean {_fmt(d['landing_mean_cm'])}, max {_fmt(d['landing_max_cm'])} cm"
+            f"mean {_fmt(d['landing_mean_m'] * 100)}, max {_fmt(d['landing_max_m'] * 100)} cm"
             if rep.is_throw
-            else f"mean {_fmt(d['hand_rms_mean_cm'])} cm"
+            else f"mean {_fmt(d['hand_rms_mean_m'] * 100)} cm"
         )
         rows.append((f"leave-one-out {key}, {d['method']} ({rep.loo_mode})", val))
     return rows
 
 
 LOO_COLUMNS = (
-    ("method", "method"),
-    ("examples", "examples"),
-    ("refused", "refused"),
-    ("landing_mean_cm", "landing mean (cm)"),
-    ("landing_median_cm", "landing median (cm)"),
-    ("landing_max_cm", "landing max (cm)"),
-    ("hand_rms_mean_cm", "hand path RMS (cm)"),
-    ("duration_error_mean_ms", "mean abs. duration error (ms)"),
+    ("method", "method", None),
+    ("examples", "examples", None),
+    ("refused", "refused", None),
+    ("landing_mean_m", "landing mean (cm)", 100.0),
+    ("landing_median_m", "landing median (cm)", 100.0),
+    ("landing_max_m", "landing max (cm)", 100.0),
+    ("hand_rms_mean_m", "hand path RMS (cm)", 100.0),
+    ("duration_error_mean_s", "mean abs. duration error (ms)", 1000.0),
 )
+"""Key of :func:`loo_summary` (SI), header, and the factor to the header's unit."""
 
 
 def _benchmark_rows(bench: Path) -> list[dict[str, Any]]:
@@ -530,7 +533,7 @@ def _loo_sections(have: list[SetReport]) -> tuple[list[str], list[str]]:
     for s in have:
         summ = evaluate.loo_summary(s.loo)
         hdr = [c[1] for c in LOO_COLUMNS]
-        rows = [[_fmt(r[c[0]]) for c in LOO_COLUMNS] for r in summ]
+        rows = [[_fmt(r[k] * f if f is not None else r[k]) for k, _, f in LOO_COLUMNS] for r in summ]
         note = (
             "every fold rebuilt from the other examples (knots, fits, kernel radii, timing)"
             if s.loo_mode == "refit"

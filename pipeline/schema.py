@@ -57,10 +57,32 @@ def table_spec(name: str, table: str) -> dict[str, Any]:
     return dict(spec[table])
 
 
+def columns_of(
+    name: str, table: str, metadata: dict[str, str] | dict[bytes, bytes] | None = None
+) -> list[dict[str, Any]]:
+    """The columns of ``table``, a column named with ``{goal}`` once per goal dimension: the names in the
+    table's ``goal_names`` metadata (a JSON list), so that a table stays flat whatever its goals."""
+    out: list[dict[str, Any]] = []
+    meta = {(k.decode() if isinstance(k, bytes) else k): v for k, v in (metadata or {}).items()}
+    for c in table_spec(name, table)["columns"]:
+        if "{goal}" not in c["name"]:
+            out.append(c)
+            continue
+        raw = meta.get("goal_names")
+        try:
+            names = json.loads(raw.decode() if isinstance(raw, bytes) else raw) if raw is not None else None
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            names = None
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise SchemaError(f"table '{table}' of schemas/{name}.json needs goal_names metadata (a list of names)")
+        out += [{**c, "name": c["name"].replace("{goal}", n)} for n in names]
+    return out
+
+
 def arrow_schema(name: str, table: str, metadata: dict[str, str] | None = None) -> pa.Schema:
     """Arrow schema of ``table`` in schema ``name``, with optional key-value metadata."""
     fields = [
-        pa.field(c["name"], _TYPES[c["type"]], nullable=bool(c["nullable"])) for c in table_spec(name, table)["columns"]
+        pa.field(c["name"], _TYPES[c["type"]], nullable=bool(c["nullable"])) for c in columns_of(name, table, metadata)
     ]
     return pa.schema(fields, metadata=metadata)
 
@@ -68,7 +90,10 @@ def arrow_schema(name: str, table: str, metadata: dict[str, str] | None = None) 
 def validate_table(tab: pa.Table, name: str, table: str, where: str | Path) -> None:
     """Check columns, types and nulls of ``tab`` against the schema; ``where`` names the file in errors."""
     spec = table_spec(name, table)
-    columns = {c["name"]: c for c in spec["columns"]}
+    try:
+        columns = {c["name"]: c for c in columns_of(name, table, tab.schema.metadata)}
+    except SchemaError as exc:
+        raise SchemaError(f"{where}: {exc}") from None
     missing = [c for c in columns if c not in tab.column_names]
     if missing:
         raise SchemaError(f"{where}: missing column(s) {', '.join(missing)} required by schemas/{name}.json")

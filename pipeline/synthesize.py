@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -24,7 +23,7 @@ from pipeline.io.artifacts import TRAJECTORY_GOAL_HEAD, is_synthesized_mcap, is_
 from pipeline.io.atomic import check_output, write_text_atomic
 from pipeline.io.processes import Helpers, usable_cores
 from pipeline.io.synthesized_mcap import ArmTrack, ThrowFile, write_throw, write_throws
-from pipeline.io.tables import make_table, write_atomic_dir, write_table_atomic
+from pipeline.io.tables import write_atomic_dir, write_table_atomic
 from pipeline.progress import Progress, no_progress
 
 INDEX = "synthesis_index"
@@ -240,69 +239,31 @@ class BatchResult:
     refused: tuple[str, ...]
     written: int
 
+    def refusal_counts(self) -> dict[str, int]:
+        """Goals per refusal code (``schemas/synthesis_index.json`` column ``refusal``), most first."""
+        from collections import Counter
+
+        return dict(Counter(c for c in self.index.column("refusal").to_pylist() if c is not None).most_common())
+
 
 def index_table(
     batch: Batch, goals: GoalsFile, files: list[str | None], library_path: Path
 ) -> tuple[pa.Table, tuple[str, ...]]:
-    """The table of ``schemas/synthesis_index.json`` and a line per refused or invalid goal."""
-    status = np.where(batch.ok, "ok", "refused")
-    reasons = list(batch.reasons)
-    for k, err in enumerate(goals.errors):
-        if err:
-            status[k], reasons[k] = "invalid", err
-    p, v = batch.release
-    land, err_m = batch.landing, batch.landing_error
-
-    def vec(a: NDArray[np.float64]) -> list[list[float] | None]:
-        return [row.tolist() if np.all(np.isfinite(row)) else None for row in a]
-
-    def num(a: NDArray[np.float64]) -> list[float | None]:
-        return [float(x) if np.isfinite(x) else None for x in a]
-
-    cols = {
-        "file": files,
-        "line": list(goals.lines),
-        "goal": goals.goals.tolist(),
-        "status": status.tolist(),
-        "reason": reasons,
-        "duration_s": num(batch.durations),
-        "release_time_s": num(batch.release_times),
-        "release_position": vec(p),
-        "release_velocity": vec(v),
-        "predicted_landing": vec(land),
-        "landing_error_m": num(err_m),
-    }
-    meta = {"library": str(library_path), "method": batch.method}
-    table = make_table(INDEX, "index", cols, meta)
+    """The flat table of ``schemas/synthesis_index.json`` and a line per refused or invalid goal."""
+    table = batch.arrow(files, list(goals.lines), list(goals.errors), str(library_path))
+    status, reasons = table.column("status").to_pylist(), table.column("reason").to_pylist()
     refused = tuple(f"line {ln}: {r}" if st == "refused" else r
                     for ln, r, st in zip(goals.lines, reasons, status, strict=True) if st != "ok")  # fmt: skip
     return table, refused
 
 
-def index_csv(table: pa.Table, goal_names: tuple[str, ...]) -> str:
-    """``index.parquet`` as CSV, with every vector column split into one column per component (nulls empty)."""
-    import csv
-    import io
+def index_csv(table: pa.Table) -> str:
+    """``index.parquet`` as CSV: the same flat columns, nulls empty."""
+    import pyarrow.csv as pcsv
 
-    split = {"goal": [f"goal_{n}" for n in goal_names], "release_position": ["release_x_m", "release_y_m",
-             "release_z_m"], "release_velocity": ["release_vx_m_s", "release_vy_m_s", "release_vz_m_s"],
-             "predicted_landing": ["landing_x_m", "landing_y_m"]}  # fmt: skip
-    header: list[str] = []
-    columns: list[list[Any]] = []
-    for name in table.column_names:
-        values = table.column(name).to_pylist()
-        if name in split:
-            for k, part in enumerate(split[name]):
-                header.append(part)
-                columns.append([None if v is None else v[k] for v in values])
-        else:
-            header.append(name)
-            columns.append(values)
-    text = io.StringIO()
-    writer = csv.writer(text, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows(zip(*columns, strict=True))
-    return text.getvalue()
+    sink = pa.BufferOutputStream()
+    pcsv.write_csv(table, sink, pcsv.WriteOptions(quoting_style="needed"))
+    return sink.getvalue().to_pybytes().decode("utf-8")
 
 
 def parse_start_time(text: str) -> int:
@@ -414,7 +375,7 @@ def run_many(
                 chunks(tmp, helpers)
             table = pa.concat_tables(parts)
             write_table_atomic(table, tmp / "index.parquet", INDEX, "index")
-            (tmp / "index.csv").write_text(index_csv(table, goal_names))
+            (tmp / "index.csv").write_text(index_csv(table))
 
         write_atomic_dir(out, fill, "synthesized")
     else:

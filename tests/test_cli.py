@@ -80,19 +80,17 @@ def test_synthesize_goals_file_refuses_goal_by_goal(tmp_path, library_dir):
     assert sorted(p.name for p in out.glob("*.mcap")) == index.file.dropna().tolist()
     csv = pd.read_csv(out / "index.csv")
     assert list(csv.columns[:4]) == ["file", "line", "goal_basket_x", "goal_basket_y"]
-    assert len(csv.columns) == 17 and csv.line.tolist() == index.line.tolist()
+    assert list(csv.columns) == list(index.columns) and csv.line.tolist() == index.line.tolist()  # one flat schema
+    assert not any(pd.api.types.is_list_like(v) for v in index.iloc[0])  # no list columns
     assert csv.status.tolist() == index.status.tolist() and csv.reason.fillna("").tolist() == index.reason.tolist()
-    for name, col, k in (
-        ("goal_basket_y", "goal", 1),
-        ("release_vz_m_s", "release_velocity", 2),
-        ("landing_x_m", "predicted_landing", 0),
-    ):
-        expected = [np.nan if v is None else v[k] for v in index[col]]
-        assert np.array_equal(csv[name].to_numpy(), np.array(expected, dtype=float), equal_nan=True)  # the exact repr
-    assert np.array_equal(csv.duration_s.to_numpy(), index.duration_s.to_numpy(), equal_nan=True)
+    assert index.refusal.tolist()[1:3] == ["invalid_goal", "outside_support"] and index.refusal.isna()[[0, 3]].all()
+    for name in ("goal_basket_y", "release_vz_m_s", "landing_x_m", "duration_s"):  # the exact repr
+        assert np.array_equal(csv[name].to_numpy(), index[name].to_numpy(dtype=float), equal_nan=True)
     assert pd.read_parquet(table).status.tolist() == index.status.tolist()
+    # --table alone maps an area: the refused goals are rows and a count by code, and the command succeeds
     res = _run("synthesize", library_dir, "--goals", goals, "--table", tmp_path / "only.parquet")
-    assert res.exit_code == 1 and (tmp_path / "only.parquet").is_file() and not (tmp_path / "only").exists()
+    assert res.exit_code == 0 and (tmp_path / "only.parquet").is_file() and not (tmp_path / "only").exists()
+    assert "2 refused (1 invalid_goal, 1 outside_support)" in res.output, res.output
     assert pd.read_parquet(tmp_path / "only.parquet").file.isna().all()
 
 
@@ -214,3 +212,11 @@ def test_goals_written_by_helper_processes_are_the_same_bytes(tmp_path, library_
     assert len(trees["1"]) == 39 + 2 and trees["3"] == trees["1"] and trees[None] == trees["1"]
     res = _run("synthesize", library_dir, "--goals", goals, "--out", tmp_path / "x", "--workers", "0")
     assert res.exit_code == 2 and "--workers" in res.output
+
+
+def test_version():
+    from importlib.metadata import version
+
+    for flag in ("-V", "--version"):
+        res = _run(flag)
+        assert res.exit_code == 0 and version("throwlib-pipeline") in res.output, res.output

@@ -33,11 +33,11 @@ def test_leave_one_out_agrees_with_the_benchmark_in_order_of_magnitude(demos_05m
     sc = ThrowScenario()
     test = sc.area_grid(0.25)
     bench_cm = float(np.mean(evaluate_library(library_05m, test, "linear", sc.basket_height))) * 100
-    loo_cm = summary["linear"]["landing_mean_cm"]
+    loo_cm = summary["linear"]["landing_mean_m"] * 100
     assert 0.1 < loo_cm / bench_cm < 10, (loo_cm, bench_cm)
     # a held-out example is harder than a goal between examples, and nearest is worst
     assert loo_cm > bench_cm
-    assert summary["nearest"]["landing_mean_cm"] > summary["linear"]["landing_mean_cm"]
+    assert summary["nearest"]["landing_mean_m"] * 100 > summary["linear"]["landing_mean_m"] * 100
     assert all(np.isfinite(r.hand_rms_m) and r.hand_rms_m > 0 for r in rows)
 
 

@@ -155,9 +155,9 @@ def test_the_readme_figures_of_the_shipped_recordings(tmp_path):
     opts = ReportOptions(build=BuildOptions(kernel_neighbors=3, timing="local"), methods=("linear", "nearest"))
     (s,) = run([tmp_path / "demos"], tmp_path / "rep", opts)
     summary = {r["method"]: r for r in loo_summary(s.loo)}
-    assert 1.24 / 2 < summary["linear"]["landing_mean_cm"] < 1.24 * 2, summary["linear"]
-    assert 5.6 / 2 < summary["linear"]["landing_max_cm"] < 5.6 * 2, summary["linear"]
-    assert 1.97 / 2 < summary["nearest"]["landing_mean_cm"] < 1.97 * 2, summary["nearest"]
+    assert 1.24 / 2 < summary["linear"]["landing_mean_m"] * 100 < 1.24 * 2, summary["linear"]
+    assert 5.6 / 2 < summary["linear"]["landing_max_m"] * 100 < 5.6 * 2, summary["linear"]
+    assert 1.97 / 2 < summary["nearest"]["landing_mean_m"] * 100 < 1.97 * 2, summary["nearest"]
 
 
 def test_repeated_targets_show_their_spread(tmp_path, demos_1m):

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from functools import cached_property
 from typing import Any
 
@@ -43,7 +44,30 @@ _CHUNK = 2048
 
 
 class SynthesisError(PipelineError, ValueError):
-    """A library or query that synthesis cannot serve."""
+    """A library or query that synthesis cannot serve; ``code`` says which kind (a :class:`Refusal`)."""
+
+    def __init__(self, message: str, code: Refusal | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+class Refusal(StrEnum):
+    """Why a goal was refused: one code per kind of reason, to group by (the message says the rest)."""
+
+    INVALID_GOAL = "invalid_goal"
+    """The goal is no goal: coordinates not finite, or a line of a goals file that holds no goal."""
+    OUTSIDE_SUPPORT = "outside_support"
+    """No example's kernel reaches the goal."""
+    NOT_SPANNED = "not_spanned"
+    """``linear``: the supporting examples do not span the goal space."""
+    SINGULAR = "singular_system"
+    """The goal's weighted least-squares system is singular."""
+    IMPLAUSIBLE_DURATION = "implausible_duration"
+    """The timing function predicts a duration far outside the examples'."""
+    PREDICTED_MISS = "predicted_miss"
+    """The synthesized throw is predicted to land farther from the goal than allowed."""
+    OVER_JOINT_LIMITS = "over_joint_limits"
+    """The movement exceeds the arm's joint speed, acceleration or jerk limits."""
 
 
 def _fmt(q: NDArray[np.float64]) -> str:
@@ -139,7 +163,7 @@ class GoalRegressor:
         w, count = self._kernel(q)
         empty = np.nonzero(count == 0)[0]
         if empty.size:
-            raise SynthesisError(self._unsupported(q[int(empty[0])]))
+            raise SynthesisError(self._unsupported(q[int(empty[0])]), Refusal.OUTSIDE_SUPPORT)
         return w
 
     def _kernel(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
@@ -168,35 +192,41 @@ class GoalRegressor:
     def refusals(self, queries: NDArray[np.float64], method: str) -> list[str]:
         """Per goal ``(g, m)``: why this regression cannot serve it (``""`` where it can): a non-finite goal,
         no example's support, or (``linear``) supporting examples that do not span the goal space."""
-        return self.screen(queries, method)[0]
+        return self.screen(queries, method)[1]
 
-    def screen(self, queries: NDArray[np.float64], method: str) -> tuple[list[str], NDArray[np.float64]]:
-        """:meth:`refusals`, and the kernel weights ``(g, n)`` of the goals (0 for non-finite goals; all 0
-        for ``nearest``), to give to :meth:`solve` for the goals not refused."""
+    def screen(
+        self, queries: NDArray[np.float64], method: str
+    ) -> tuple[list[Refusal | None], list[str], NDArray[np.float64]]:
+        """The :class:`Refusal` code (None where served) and the message of :meth:`refusals` per goal, and
+        the kernel weights ``(g, n)`` of the goals (0 for non-finite goals; all 0 for ``nearest``), to give
+        to :meth:`solve` for the goals not refused."""
         q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
         finite = np.all(np.isfinite(q), axis=1)
         reasons = np.where(finite, "", "goal coordinates must be finite numbers").astype(object).tolist()
+        codes: list[Refusal | None] = [None if f else Refusal.INVALID_GOAL for f in finite.tolist()]
         fin = np.nonzero(finite)[0]
         weights = np.zeros((len(q), len(self.goals)))
         if method == "nearest" or not fin.size:
-            return reasons, weights
+            return codes, reasons, weights
         w, count = self._kernel(q[fin])
         weights[fin] = w
         empty = count == 0
         for k in np.nonzero(empty)[0]:
             reasons[int(fin[k])] = self._unsupported(q[fin[k]])
+            codes[int(fin[k])] = Refusal.OUTSIDE_SUPPORT
         if method == "linear":
             sup = np.nonzero(~empty)[0]
             for k in sup[self.undetermined(q[fin][sup], w[sup])] if sup.size else sup:
                 reasons[int(fin[k])] = self._unspanned(q[fin[k]], w[k])
-        return reasons, weights
+                codes[int(fin[k])] = Refusal.NOT_SPANNED
+        return codes, reasons, weights
 
     def _queries(self, queries: ArrayLike) -> NDArray[np.float64]:
         q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
         if q.ndim != 2 or q.shape[1] != self.goal_dim:
             raise SynthesisError(f"goal has {q.shape[-1]} dimensions, the library's goals have {self.goal_dim}")
         if not np.all(np.isfinite(q)):
-            raise SynthesisError("goal coordinates must be finite numbers")
+            raise SynthesisError("goal coordinates must be finite numbers", Refusal.INVALID_GOAL)
         return q
 
     def solve(
@@ -291,14 +321,15 @@ class GoalRegressor:
         if linear and check:
             bad = np.nonzero(_ill_conditioned(ws, z))[0]
             if bad.size:
-                raise SynthesisError(self._unspanned(q[bad[0]], w[bad[0]]))
+                raise SynthesisError(self._unspanned(q[bad[0]], w[bad[0]]), Refusal.NOT_SPANNED)
         try:
             return local_normal_solve(self._gram_band[0], self.rhs, support, ws, z)
         except NotPositiveDefinite as exc:
             k = int(exc.batch[0])
             raise SynthesisError(
                 f"goal {_fmt(q[k])}: the weighted least-squares problem is singular "
-                f"(supported by {int(np.sum(w[k] > 0))} example(s)); add examples near it"
+                f"(supported by {int(np.sum(w[k] > 0))} example(s)); add examples near it",
+                Refusal.SINGULAR,
             ) from None
 
 

@@ -5,9 +5,10 @@ Written by ``pipeline simulate`` (and by segmentation of recordings); read by ``
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -15,8 +16,12 @@ from numpy.typing import NDArray
 
 from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import CARTESIAN, MovementSpace, SpaceError
+from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.io.atomic import check_output
 from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_dataset, write_dataset
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["Demonstrations"]
 
@@ -66,6 +71,37 @@ class Demonstrations:
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def _summary(self) -> dict[str, str]:
+        n_samples = sum(len(t) for t in self.times)
+        goals = goal_spans(self.goal_names, self.goal_units, self.goals)
+        outcomes = ", ".join(f"{n} {o}" for o, n in Counter(self.outcomes).most_common(4))
+        return {
+            "samples": str(n_samples),
+            "space": ", ".join(self.position_names[:8]) + (", ..." if len(self.position_names) > 8 else ""),
+            "goals": goals,
+            "durations": span(self.durations, "s"),
+            "outcomes": outcomes,
+            "flight": self.flight.describe(),
+        }
+
+    def __repr__(self) -> str:
+        return line_summary("Demonstrations", f"of {len(self)} examples", self._summary())
+
+    def _repr_html_(self) -> str:
+        return html_summary("Demonstrations", f"of {len(self)} examples", self._summary())
+
+    def to_pandas(self) -> pd.DataFrame:
+        """One row per example: id, source, goal (one column per dimension), duration (s), release time
+        (s from the movement's start), outcome, miss distance (m) and samples."""
+        import pandas as pd
+
+        cols: dict[str, object] = {"example_id": self.ids, "source": self.sources}
+        for k, name in enumerate(self.goal_names):
+            cols[f"goal_{name}"] = self.goals[:, k]
+        cols |= {"duration_s": self.durations, "release_time_s": self.release_times, "outcome": self.outcomes,
+                 "miss_distance_m": self.miss_distances, "samples": [len(t) for t in self.times]}  # fmt: skip
+        return pd.DataFrame(cols)
 
     def subset(self, keep: list[int]) -> Demonstrations:
         """The examples at indices ``keep``, in that order (metadata unchanged)."""
@@ -184,6 +220,15 @@ class Demonstrations:
             },
         )
         return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples}, extra, also)
+
+    def save(self, out: Path, overwrite: bool = False) -> Path:
+        """:meth:`write`, named as :meth:`Library.save` is."""
+        return self.write(out, overwrite=overwrite)
+
+    @staticmethod
+    def load(path: Path) -> Demonstrations:
+        """:meth:`read`, named as :meth:`Library.load` is."""
+        return Demonstrations.read(path)
 
     @staticmethod
     def read(path: Path) -> Demonstrations:

@@ -7,15 +7,20 @@ import numpy as np
 from pipeline.core.throw_design import ThrowScenario, design_throw
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.flight import BallFlight
+from pipeline.errors import PipelineError
 
-__all__ = ["simulate_grid"]
+__all__ = ["DesignError", "simulate_grid"]
+
+
+class DesignError(PipelineError, ValueError):
+    """Options the designed demonstrations cannot be made with."""
 
 
 def simulate_grid(spacing: float, scenario: ThrowScenario | None = None) -> Demonstrations:
     """Designed throws for baskets on a regular grid of ``spacing`` m over the scenario's area."""
     scenario = scenario or ThrowScenario()
-    if not (np.isfinite(spacing) and spacing > 0):
-        raise ValueError(f"grid spacing must be a positive number of metres, got {spacing}")
+    if not isinstance(spacing, int | float | np.number) or not (np.isfinite(spacing) and spacing > 0):
+        raise DesignError(f"grid spacing must be a positive number of metres, got {spacing}")
     goals = scenario.area_grid(spacing)
     throws = [design_throw(g, scenario) for g in goals]
     n = len(throws)

@@ -118,7 +118,9 @@ def leave_one_out(
 
 
 def loo_summary(rows: list[LooRow]) -> list[dict[str, Any]]:
-    """Per method: examples, refused, mean/median/max landing error (cm), mean trajectory RMS."""
+    """Per method: examples, refused, mean/median/max landing error (m), mean trajectory RMS (the library's
+    units: m, or rad for joints), mean hand path RMS (m) and mean absolute duration error (s). SI units,
+    named in the keys, as in :class:`LooRow`."""
     out = []
     for method in dict.fromkeys(r.method for r in rows):
         rs = [r for r in rows if r.method == method]
@@ -133,12 +135,12 @@ def loo_summary(rows: list[LooRow]) -> list[dict[str, Any]]:
                 "method": method,
                 "examples": len(rs),
                 "refused": len(rs) - len(ok),
-                "landing_mean_cm": float(np.mean(land) * 100) if land.size else np.nan,
-                "landing_median_cm": float(np.median(land) * 100) if land.size else np.nan,
-                "landing_max_cm": float(np.max(land) * 100) if land.size else np.nan,
+                "landing_mean_m": float(np.mean(land)) if land.size else np.nan,
+                "landing_median_m": float(np.median(land)) if land.size else np.nan,
+                "landing_max_m": float(np.max(land)) if land.size else np.nan,
                 "trajectory_rms_mean": float(np.mean(traj)) if traj.size else np.nan,
-                "hand_rms_mean_cm": float(np.mean(hand) * 100) if hand.size else np.nan,
-                "duration_error_mean_ms": float(np.mean(dur) * 1000) if dur.size else np.nan,
+                "hand_rms_mean_m": float(np.mean(hand)) if hand.size else np.nan,
+                "duration_error_mean_s": float(np.mean(dur)) if dur.size else np.nan,
             }
         )
     return out

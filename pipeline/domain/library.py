@@ -11,6 +11,7 @@ import hashlib
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,9 +26,13 @@ from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel
 from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
+from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
 from pipeline.io.tables import DatasetError, make_table, numbers, read_dataset, write_dataset
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["BuildError", "BuildOptions", "Library"]
 
@@ -179,6 +184,41 @@ class Library:
     @property
     def ids(self) -> tuple[str, ...]:
         return self.regressor.ids
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def _summary(self) -> dict[str, str]:
+        m = self.manifest
+        goals = goal_spans(m.goal_names, m.goal_units, self.goals)
+        return {
+            "space": f"joints of {m.space.robot.urdf_name}" if m.space.robot is not None else "Cartesian hand path",
+            "common knots": f"{m.n_basis} basis functions, {len(m.knots) - 12} interior knots",
+            "method": m.default_method,
+            "goals": goals,
+            "durations": span(self.durations, "s"),
+            "fit rms": span(self.fit_rms * 1000, "mm" if not m.space.is_joint else "mrad"),
+            "timing": f"{m.timing.aim} aim",
+            "flight": m.flight.describe(),
+        }
+
+    def __repr__(self) -> str:
+        return line_summary("Library", f"of {len(self)} examples", self._summary())
+
+    def _repr_html_(self) -> str:
+        return html_summary("Library", f"of {len(self)} examples", self._summary())
+
+    def to_pandas(self) -> pd.DataFrame:
+        """One row per example: id, source, goal (one column per dimension), duration and release time
+        (s), samples and the residual of its own spline on the common knots (rms and max, m or rad)."""
+        import pandas as pd
+
+        cols: dict[str, object] = {"example_id": list(self.ids), "source": list(self.sources)}
+        for k, name in enumerate(self.manifest.goal_names):
+            cols[f"goal_{name}"] = self.goals[:, k]
+        cols |= {"duration_s": self.durations, "release_time_s": self.release_times, "samples": self.n_samples,
+                 "fit_rms": self.fit_rms, "fit_max": self.fit_max}  # fmt: skip
+        return pd.DataFrame(cols)
 
     @property
     def goals(self) -> NDArray[np.float64]:

@@ -18,15 +18,18 @@ from numpy.typing import ArrayLike, NDArray
 from pipeline.core.bspline import evaluate, evaluate_orders, retime
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.limits import peak_rates
-from pipeline.core.regression import METHODS, SynthesisError
+from pipeline.core.regression import METHODS, Refusal, SynthesisError
 from pipeline.domain.library import Library, hand_release_states
+from pipeline.domain.summary import html_summary, line_summary
 
 if TYPE_CHECKING:
     import pandas as pd
+    import pyarrow as pa
 
 __all__ = [
     "DURATION_FACTOR",
     "Batch",
+    "Refusal",
     "SynthesisError",
     "SynthesizedMovement",
     "plausible_durations",
@@ -144,6 +147,28 @@ class SynthesizedMovement:
         assert space.robot is not None
         return limit_use(t, qd, arm.joint_names, space.robot.speed_limits(), space.robot.acceleration_array())
 
+    def __repr__(self) -> str:
+        goal = ", ".join(f"{v:.4g}" for v in self.goal)
+        return line_summary("SynthesizedMovement", f"for goal ({goal})", {"": self.describe()}).replace(":  ", ": ")
+
+    def _repr_html_(self) -> str:
+        goal = ", ".join(f"{v:.4g}" for v in self.goal)
+        return html_summary("SynthesizedMovement", f"for goal ({goal})", {"movement": self.describe(),
+                            "contributors": ", ".join(f"{i} ({w:.2f})" for i, w in self.contributors[:8])})  # fmt: skip
+
+    def to_pandas(self, rate_hz: float = 500.0) -> pd.DataFrame:
+        """The movement sampled at ``rate_hz``: time (s) and each position and velocity (the library's
+        units: m and m/s, or rad and rad/s)."""
+        import pandas as pd
+
+        t = self.sample_times(rate_hz)
+        p, v = self.state(t)
+        names = self.library.manifest.position_names
+        cols: dict[str, object] = {"t_s": t}
+        cols |= {n: p[:, k] for k, n in enumerate(names)}
+        cols |= {f"d{n}": v[:, k] for k, n in enumerate(names)}
+        return pd.DataFrame(cols)
+
     def describe(self) -> str:
         """One line for people: timing and, for a throw, where the ball is predicted to land."""
         text = f"{self.method}, T = {self.duration:.3f} s"
@@ -193,7 +218,7 @@ def synthesize(
     batch = synthesize_many(library, goals, method, max_miss, allow_over_limits)
     bad = np.nonzero(~batch.ok)[0]
     if bad.size:
-        raise SynthesisError(batch.reasons[int(bad[0])])
+        raise SynthesisError(batch.reasons[int(bad[0])], batch.refusals[int(bad[0])])
     return [batch.movement(i) for i in range(len(batch.goals))]
 
 
@@ -207,9 +232,11 @@ class Batch:
     method : str
     goals : ndarray, shape (g, m)
     ok : ndarray of bool, shape (g,)
-        False where the goal was refused; ``reasons[i]`` says why.
+        False where the goal was refused; ``refusals[i]`` says which kind, ``reasons[i]`` in words.
     reasons : tuple of str
         ``""`` for synthesized goals.
+    refusals : tuple of Refusal or None
+        The code of each refusal (None for synthesized goals): at most a handful of kinds, to group by.
     coefficients : ndarray, shape (g, N, D)
         In the library frame (NaN where refused).
     weights : ndarray, shape (g, n)
@@ -238,14 +265,36 @@ class Batch:
     landing: NDArray[np.float64]
     over_limits: tuple[str, ...] = ()
     """Joint-space libraries: per goal, the limits its movement exceeds (``""``: none)."""
+    refusals: tuple[Refusal | None, ...] = ()
 
     def __len__(self) -> int:
         return len(self.goals)
 
+    def __repr__(self) -> str:
+        counts = self.refusal_counts()
+        refused = ", ".join(f"{n} {c}" for c, n in counts.items())
+        return (
+            f"<Batch of {len(self)} goals, method {self.method}: {int(self.ok.sum())} ok"
+            + (f", {len(self) - int(self.ok.sum())} refused ({refused})" if counts else "")
+            + ">"
+        )
+
+    def _repr_html_(self) -> str:
+        rows = "".join(f"<tr><td>{c}</td><td>{n}</td></tr>" for c, n in self.refusal_counts().items())
+        return f"<b>Batch</b> of {len(self)} goals (method {self.method}): {int(self.ok.sum())} ok" + (
+            f"<table><tr><th>refusal</th><th>goals</th></tr>{rows}</table>" if rows else ""
+        )
+
+    def refusal_counts(self) -> dict[str, int]:
+        """How many goals each kind of refusal took, most first."""
+        from collections import Counter
+
+        return dict(Counter(str(c) for c in self.refusals if c is not None).most_common())
+
     def movement(self, i: int) -> SynthesizedMovement:
         """The movement for goal ``i`` (a :class:`SynthesisError` if it was refused)."""
         if not self.ok[i]:
-            raise SynthesisError(self.reasons[i])
+            raise SynthesisError(self.reasons[i], self.refusals[i] if self.refusals else None)
         lib, w = self.library, self.weights[i]
         order = np.argsort(-w, kind="stable")
         lo, hi = lib.goals.min(axis=0), lib.goals.max(axis=0)
@@ -276,26 +325,69 @@ class Batch:
         gx, gy = self.library.frame.goal_xy
         return np.asarray(np.linalg.norm(self.landing - self.goals[:, [gx, gy]], axis=1), dtype=np.float64)
 
-    def table(self) -> pd.DataFrame:
-        """One row per goal: goal, status, reason, duration_s, release_time_s, release position and
-        velocity (world, m and m/s), predicted landing (m) and its distance from the goal (m)."""
-        p, v = self.release
-        cols: dict[str, object] = {}
-        for k, name in enumerate(self.library.manifest.goal_names):
-            cols[f"goal_{name}"] = self.goals[:, k]
-        cols["status"] = np.where(self.ok, "ok", "refused")
-        cols["reason"] = list(self.reasons)
-        cols["duration_s"] = self.durations
-        cols["release_time_s"] = self.release_times
-        for k, axis in enumerate("xyz"):
-            cols[f"release_{axis}_m"] = p[:, k]
-        for k, axis in enumerate("xyz"):
-            cols[f"release_v{axis}_m_s"] = v[:, k]
-        cols["landing_x_m"], cols["landing_y_m"] = self.landing[:, 0], self.landing[:, 1]
-        cols["landing_error_m"] = self.landing_error
-        import pandas as pd  # here: pandas costs a third of a second to import, and only tables need it
+    def arrow(
+        self,
+        files: list[str | None] | None = None,
+        lines: list[int] | None = None,
+        invalid: list[str] | None = None,
+        library_path: str | None = None,
+    ) -> pa.Table:
+        """The flat table of ``schemas/synthesis_index.json``, one row per goal: ``files`` and ``lines``
+        (a goals file's MCAP files and line numbers) and ``invalid`` (a message where a line held no goal)
+        fill the columns the API leaves null."""
+        from pipeline.io.tables import make_table, nan_as_null
 
-        return pd.DataFrame(cols)
+        g, names = len(self), list(self.library.manifest.goal_names)
+        status = np.where(self.ok, "ok", "refused").astype(object)
+        codes: list[str | None] = [None if c is None else str(c) for c in (self.refusals or (None,) * g)]
+        reasons = list(self.reasons)
+        for k, err in enumerate(invalid or ()):
+            if err:
+                status[k], codes[k], reasons[k] = "invalid", str(Refusal.INVALID_GOAL), err
+        p, v = self.release
+        cols: dict[str, object] = {"file": files or [None] * g, "line": lines or [None] * g}
+        goals = self.goals.copy()
+        if invalid:
+            goals[[bool(e) for e in invalid]] = np.nan
+        for k, name in enumerate(names):
+            cols[f"goal_{name}"] = nan_as_null(goals[:, k])
+        cols |= {"status": status.tolist(), "refusal": codes, "reason": reasons}
+        cols |= {"duration_s": nan_as_null(self.durations), "release_time_s": nan_as_null(self.release_times)}
+        for k, axis in enumerate("xyz"):
+            cols[f"release_{axis}_m"] = nan_as_null(p[:, k])
+        for k, axis in enumerate("xyz"):
+            cols[f"release_v{axis}_m_s"] = nan_as_null(v[:, k])
+        cols["release_speed_m_s"] = nan_as_null(np.linalg.norm(v, axis=1))
+        cols["landing_x_m"], cols["landing_y_m"] = nan_as_null(self.landing[:, 0]), nan_as_null(self.landing[:, 1])
+        cols["landing_error_m"] = nan_as_null(self.landing_error)
+        meta: dict[str, object] = {"method": self.method, "goal_names": names,
+                                   "goal_units": list(self.library.manifest.goal_units)}  # fmt: skip
+        if library_path is not None:
+            meta["library"] = library_path
+        return make_table("synthesis_index", "index", cols, meta)
+
+    def table(self) -> pd.DataFrame:
+        """One row per goal (``schemas/synthesis_index.json``): goal, status, refusal code and reason,
+        duration and release time (s), release position, velocity and speed (world, m and m/s), predicted
+        landing (m) and its distance from the goal (m); NaN where refused."""
+        return self.arrow().to_pandas()
+
+    to_pandas = table
+
+
+@dataclass
+class _Refusals:
+    """The goals refused so far while a batch is synthesized: a code and a message per goal."""
+
+    codes: list[Refusal | None]
+    messages: list[str]
+
+    def open(self) -> NDArray[np.bool_]:
+        """``(g,)`` True for the goals not refused so far."""
+        return np.array([c is None for c in self.codes], dtype=bool)
+
+    def refuse(self, k: int, code: Refusal, message: str) -> None:
+        self.codes[k], self.messages[k] = code, message
 
 
 def synthesize_many(
@@ -334,34 +426,37 @@ def synthesize_many(
     method = _method(library, method)
     q = _queries(library, goals)
     g = len(q)
-    reasons, screened = library.regressor.screen(q, method)
-    ok = _open(reasons)
+    codes, messages, screened = library.regressor.screen(q, method)
+    refusals = _Refusals(codes, messages)
+    ok = refusals.open()
     reg = library.regressor
     durations = np.full(g, np.nan)
     release = np.full(g, np.nan)
     idx = np.nonzero(ok)[0]
     if idx.size == g:  # every goal open: the solve's arrays as they are (no copies of (g, N, D) arrays)
-        coefficients, weights = _solve(library, q, method, reasons, idx, screened)
+        coefficients, weights = _solve(library, q, method, refusals, idx, screened)
     else:
         weights = np.zeros((g, len(library.ids)))
         coefficients = np.full((g, *reg.rhs.shape[1:]), np.nan)
         if idx.size:
-            coefficients[idx], weights[idx] = _solve(library, q[idx], method, reasons, idx, screened[idx])
-    idx = np.nonzero(_open(reasons))[0]
+            coefficients[idx], weights[idx] = _solve(library, q[idx], method, refusals, idx, screened[idx])
+    idx = np.nonzero(refusals.open())[0]
     if idx.size:
         d, r = timing_values(library, _rows(q, idx), method, _rows(weights, idx))
         good = plausible_durations(library, d)
         lo, hi = float(library.durations.min()), float(library.durations.max())
         for k in np.nonzero(~good)[0]:
-            reasons[int(idx[k])] = (
+            refusals.refuse(
+                int(idx[k]),
+                Refusal.IMPLAUSIBLE_DURATION,
                 f"goal {_fmt(q[idx[k]])}: the timing function predicts a duration of {d[k]:.4g} s, more than "
                 f"{DURATION_FACTOR:g}x outside the examples' {lo:.3f}..{hi:.3f} s; the goal is too far outside "
-                "the examples"
+                "the examples",
             )
         durations[idx[good]] = d[good]
         if r is not None:
             release[idx[good]] = np.clip(r[good], 0.0, d[good])
-    p, v = _release_states(library, q, coefficients, durations, release, reasons)
+    p, v = _release_states(library, q, coefficients, durations, release, refusals)
     if library.manifest.timing.aim == "flight" and library.is_throw:
         _aim(library, q, p, v, durations, release)
     landing = library.landing(p, v)
@@ -369,18 +464,20 @@ def synthesize_many(
     gx, gy = library.frame.goal_xy
     err = np.linalg.norm(landing - q[:, [gx, gy]], axis=1)
     for k in np.nonzero(np.isfinite(err) & ~(err <= limit))[0]:  # a throw that misses by its own prediction
-        reasons[int(k)] = (
+        refusals.refuse(
+            int(k),
+            Refusal.PREDICTED_MISS,
             f"goal {_fmt(q[k])}: the synthesized throw is predicted to land {err[k] * 100:.1f} cm from it, "
-            f"more than the {limit * 100:g} cm allowed (--max-miss)"
+            f"more than the {limit * 100:g} cm allowed (--max-miss)",
         )
     over = [""] * g
     if check_limits or not allow_over_limits:
-        over = _over_limits(library, q, coefficients, durations, reasons, allow_over_limits)
-    ok = _open(reasons)
+        over = _over_limits(library, q, coefficients, durations, refusals, allow_over_limits)
+    ok = refusals.open()
     for a in (coefficients, durations, release, p, v, landing):
         a[~ok] = np.nan
-    return Batch(library, method, q, ok, tuple(reasons), coefficients, weights, durations, release, p, v, landing,
-                 tuple(over))  # fmt: skip
+    return Batch(library, method, q, ok, tuple(refusals.messages), coefficients, weights, durations, release, p, v,
+                 landing, tuple(over), tuple(refusals.codes))  # fmt: skip
 
 
 def _over_limits(
@@ -388,14 +485,14 @@ def _over_limits(
     q: NDArray[np.float64],
     coefficients: NDArray[np.float64],
     durations: NDArray[np.float64],
-    reasons: list[str],
+    refusals: _Refusals,
     allow: bool,
 ) -> list[str]:
     """Per goal, the joint limits its movement exceeds (``""`` within them): each line names the joint,
-    the rate, the ratio to the limit and when. Without ``allow`` such a goal is refused (in ``reasons``)."""
+    the rate, the ratio to the limit and when. Without ``allow`` such a goal is refused."""
     over = [""] * len(q)
     robot = library.manifest.space.robot
-    sel = np.nonzero(_open(reasons))[0]
+    sel = np.nonzero(refusals.open())[0]
     if robot is None or not sel.size:
         return over
     kinds = [(1, "speed", "rad/s", robot.speed_limits()), (2, "acceleration", "rad/s^2", robot.acceleration_array()),
@@ -417,16 +514,13 @@ def _over_limits(
     if not allow:
         for k in sel:
             if over[int(k)]:
-                reasons[int(k)] = (
+                refusals.refuse(
+                    int(k),
+                    Refusal.OVER_JOINT_LIMITS,
                     f"goal {_fmt(q[k])}: the movement exceeds the arm's limits: {over[int(k)]} "
-                    "(--allow-over-limits writes it anyway)"
+                    "(--allow-over-limits writes it anyway)",
                 )
     return over
-
-
-def _open(reasons: list[str]) -> NDArray[np.bool_]:
-    """``(g,)`` True for the goals not refused so far."""
-    return np.array([not r for r in reasons], dtype=bool)
 
 
 def _release_states(
@@ -435,13 +529,13 @@ def _release_states(
     coefficients: NDArray[np.float64],
     durations: NDArray[np.float64],
     release: NDArray[np.float64],
-    reasons: list[str],
+    refusals: _Refusals,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Hand position and velocity ``(g, 3)`` at the release of the goals not refused so far (NaN
     elsewhere and where there is no release)."""
     g = len(q)
     p, v = np.full((g, 3), np.nan), np.full((g, 3), np.nan)
-    sel = np.nonzero(_open(reasons) & np.isfinite(release))[0]
+    sel = np.nonzero(refusals.open() & np.isfinite(release))[0]
     if sel.size:
         p[sel], v[sel] = hand_release_states(
             library.manifest, *(_rows(a, sel) for a in (q, coefficients, durations, release))
@@ -493,7 +587,7 @@ def _solve(
     library: Library,
     q: NDArray[np.float64],
     method: str,
-    reasons: list[str],
+    refusals: _Refusals,
     idx: NDArray[np.intp],
     screened: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -511,7 +605,7 @@ def _solve(
             ck, wk = reg.solve(q[k : k + 1], method)
             c[k], w[k] = ck[0], wk[0]
         except SynthesisError as exc:
-            reasons[int(idx[k])] = str(exc)
+            refusals.refuse(int(idx[k]), exc.code or Refusal.SINGULAR, str(exc))
     return c, w
 
 

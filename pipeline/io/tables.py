@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from numpy.typing import NDArray
 
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import atomic_file, fill_dir
@@ -81,6 +82,16 @@ def _validity(values: list[Any], fill: Any = None) -> tuple[list[Any], pa.Buffer
         fill = next((v for v in values if v is not None), 0)
     filled = [fill if v is None else v for v in values]
     return filled, pa.py_buffer(np.packbits(valid, bitorder="little")), int(len(valid) - np.count_nonzero(valid))
+
+
+def nan_as_null(values: NDArray[np.float64]) -> pa.Array:
+    """A float64 column whose NaN (and infinite) values are nulls: what SQL and pandas treat as missing."""
+    a = np.ascontiguousarray(values, dtype=np.float64)
+    valid = np.isfinite(a)
+    if valid.all():
+        return pa.Array.from_buffers(pa.float64(), len(a), [None, pa.py_buffer(a)], null_count=0)
+    bitmap = pa.py_buffer(np.packbits(valid, bitorder="little"))
+    return pa.Array.from_buffers(pa.float64(), len(a), [bitmap, pa.py_buffer(a)], null_count=int(len(a) - valid.sum()))
 
 
 def _numbers(values: Any, dtype: pa.DataType) -> pa.Array:

@@ -34,8 +34,12 @@ def test_ten_thousand_goals_some_outside_the_support(tmp_path):
     assert batch.ok[inside].all()  # every goal inside the examples' area is synthesized
     far = (goals[:, 0] < -1.0) | (goals[:, 0] > 8.0) | (goals[:, 1] < -2.0) | (goals[:, 1] > 4.0)
     assert not batch.ok[far].any() and far.sum() > 1000
-    assert "finite" in batch.reasons[17]
+    assert "finite" in batch.reasons[17] and batch.refusals[17] is pl.Refusal.INVALID_GOAL
     refused = table[table.status == "refused"]
+    # refusals group by code: a handful of kinds, not one message per goal
+    assert table.refusal.nunique() <= 12 and refused.reason.nunique() > 1000
+    assert set(refused.refusal) <= {str(r) for r in pl.Refusal} and table.refusal[table.status == "ok"].isna().all()
+    assert batch.refusal_counts() == refused.refusal.value_counts().to_dict()
     assert (refused.reason.str.len() > 0).all() and refused.duration_s.isna().all()
     ok = table[table.status == "ok"]
     assert ok[["duration_s", "release_time_s", "release_x_m", "landing_error_m"]].notna().all().all()
@@ -45,8 +49,30 @@ def test_ten_thousand_goals_some_outside_the_support(tmp_path):
     k = int(np.nonzero(inside)[0][0])
     alone = pl.synthesize_many(lib, goals[k]).movement(0)
     assert alone.duration == pytest.approx(batch.durations[k], rel=1e-12)
-    with pytest.raises(pl.SynthesisError):
+    with pytest.raises(pl.SynthesisError) as err:
         batch.movement(17)
+    assert err.value.code is pl.Refusal.INVALID_GOAL
+    assert len(repr(batch)) < 2000 and "refused" in repr(batch) and "<table>" in batch._repr_html_()
+
+
+def test_objects_for_notebooks(tmp_path, demos_1m, library_05m):
+    """Short reprs (570,740 characters before), HTML summaries, pandas views, one naming, the version."""
+    movement = pl.synthesize_many(library_05m, [3.1, 1.25]).movement(0)
+    for obj in (demos_1m, library_05m, movement, pl.synthesize_many(library_05m, [[3.1, 1.25], [40.0, 40.0]])):
+        assert len(repr(obj)) < 2000 and repr(obj).startswith("<") and "\n" not in repr(obj), repr(obj)[:200]
+        assert obj._repr_html_().startswith("<b>") and len(obj._repr_html_()) < 4000
+    assert "of 45 examples" in repr(library_05m) and "goals basket_x 1.2..5.2 m" in repr(library_05m)
+    ex, lib = demos_1m.to_pandas(), library_05m.to_pandas()
+    assert len(ex) == len(demos_1m) and {"example_id", "goal_basket_x", "duration_s"} <= set(ex.columns)
+    assert len(lib) == len(library_05m) and np.allclose(lib.fit_rms, library_05m.fit_rms)
+    path = movement.to_pandas(100.0)
+    assert list(path.columns) == ["t_s", "x", "y", "z", "dx", "dy", "dz"]
+    assert movement.duration - 0.01 <= path.t_s.iloc[-1] <= movement.duration
+    demos_1m.save(tmp_path / "d")  # load/save on both objects (read/write kept)
+    assert pl.Demonstrations.load(tmp_path / "d").ids == demos_1m.ids
+    assert pl.__version__ and pl.__version__[0].isdigit() and "__version__" in pl.__all__
+    with pytest.raises(pl.PipelineError, match="grid spacing must be a positive number of metres, got 0"):
+        pl.simulate_grid(0)
 
 
 def test_batch_agrees_with_single_goals(library_05m):
