@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from pipeline.domain.space import RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
+from pipeline.io.card import source_entry
 from pipeline.io.processes import die_with_parent
 from pipeline.io.ros.recording import scan
 from pipeline.io.tables import make_table, write_dataset
@@ -111,7 +112,8 @@ def write_ingested(out: Path, recs: list[IngestedRecording], robot: RobotSpec | 
     extra = {"report.md": ingest_report(recs)}
     if robot is not None:
         extra["robot.json"] = json.dumps(robot.to_dict(), indent=2)
-    return write_dataset(out, SCHEMA, tables, extra)
+    sources = [source_entry(Path(r.source), r.sha256) for r in recs]
+    return write_dataset(out, SCHEMA, tables, extra, sources=sources)
 
 
 def robot_of(topic_map: TopicMap, recs: list[IngestedRecording]) -> RobotSpec | None:

@@ -7,6 +7,7 @@ release method, gaps inside throws, relabeled misses).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from dataclasses import dataclass, field
@@ -21,7 +22,7 @@ from pipeline.core import segmentation as seg
 from pipeline.core.ballistics import DRAG_FREE, FlightModel
 from pipeline.core.fit import state_at
 from pipeline.core.flight_fit import fit_drag
-from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.demonstrations import Demonstrations, RecordedTimes
 from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import MovementSpace, RobotSpec, SpaceError
 from pipeline.errors import PipelineError
@@ -747,8 +748,12 @@ def run(
 
         fill_dir(out, fill, "demonstrations")
         raise SegmentError(f"{ingested}: {exc}; every candidate with its reason is in {out / 'report.md'}") from None
+    th = report.throws
+    recorded = RecordedTimes([t.recording for t in th], [t.start for t in th], [t.release for t in th],
+                             [t.end for t in th], [t.release_method for t in th])  # fmt: skip
     demos.write(out, extra={"report.md": report.markdown(options)}, also={"segmentation": report.tables(demos.ids)},
-                overwrite=force)  # fmt: skip
+                overwrite=force, recorded=recorded, sources=[Path(ingested)],
+                options={"segment": dataclasses.asdict(options)})  # fmt: skip
     return demos, report
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline.core.session import SessionOptions, simulate_session
@@ -146,6 +147,24 @@ def test_cli_segment_writes_demonstrations_and_report(tmp_path):
     assert sum(seg["recordings"]["throws"]) == 15 and len(seg["recordings"]["recording_id"]) == 2
     assert sum(seg["recordings"]["rejected"]) == len(seg["rejected"]["reason"]) > 0
     assert seg["recordings"]["hand_rate_hz"] == pytest.approx([150.0, 150.0], rel=1e-3)
+    # one flat table per throw answers a question in one SELECT, without joins or list columns
+    duckdb = pytest.importorskip("duckdb")
+    throws = tmp_path / "demos" / "throws.parquet"
+    rec = seg["throws"]["recording_id"][0]
+    query = (f"SELECT example_id, release_speed_m_s FROM '{throws}' "
+             f"WHERE recording_id = '{rec}' AND release_speed_m_s > 5 ORDER BY release_unix_s")  # fmt: skip
+    got = duckdb.sql(query).fetchall()
+    flat = pd.read_parquet(throws)
+    want = flat[(flat.recording_id == rec) & (flat.release_speed_m_s > 5)].sort_values("release_unix_s")
+    assert [g[0] for g in got] == want.example_id.tolist() and 0 < len(got) < len(flat)
+    assert not any(pd.api.types.is_list_like(v) for v in flat.iloc[0]) and flat.example_id.tolist() == demos.ids
+    assert np.allclose(flat.release_unix_s - flat.start_unix_s, flat.release_time_s, atol=1e-6)
+    assert np.allclose(flat.end_time_s, demos.durations)
+    assert (flat.segmentation == seg["throws"]["release_method"]).all()
+        np.allclose(flat.end_time_s, demos.durations) and (flat.segmentation == seg["throws"]["release_method"]).all()
+    )
+    p, v = demos.release_states()
+    assert np.allclose(flat.release_speed_m_s, np.linalg.norm(v, axis=1)) and np.all(np.linalg.norm(v, axis=1) > 2)
     res = CliRunner().invoke(cli, ["segment", str(tmp_path / "nope"), "--out", str(tmp_path / "x")])
     assert res.exit_code == 1 and "not a ingested folder" in res.output
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
 import numpy as np
 import pyarrow as pa
@@ -18,15 +18,27 @@ from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import CARTESIAN, MovementSpace, SpaceError
 from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.io.atomic import check_output
+from pipeline.io.card import source_entry
 from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_dataset, write_dataset
 
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["Demonstrations"]
+__all__ = ["Demonstrations", "RecordedTimes"]
 
 SCHEMA = "demonstrations"
 T = TypeVar("T")
+
+
+class RecordedTimes(NamedTuple):
+    """Where each example of a segmented set sits in its recording: one entry per example, in order."""
+
+    recording_id: list[str]
+    start_unix_s: list[float]
+    release_unix_s: list[float]
+    end_unix_s: list[float]
+    method: list[str]
+    """The release method of segmentation."""
 
 
 @dataclass
@@ -152,17 +164,70 @@ class Demonstrations:
             if not np.all(np.isfinite(p)):
                 raise DatasetError(f"{where}: example '{eid}' has non-finite positions")
 
+    def release_states(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Hand position and velocity ``(n, 3)`` at each example's release, interpolated between its
+        samples (the velocity by central differences where the set has none); NaN without a release or
+        in joint space, where the hand is not among the positions."""
+        n = len(self)
+        p, v = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+        if self.space.is_joint or len(self.position_names) != 3:
+            return p, v
+        for k, (t, x) in enumerate(zip(self.times, self.positions, strict=True)):
+            tr = self.release_times[k]
+            if not np.isfinite(tr) or len(t) < 2:
+                continue
+            vel = self.velocities[k] if self.velocities is not None else np.gradient(x, t, axis=0)
+            p[k] = [np.interp(tr, t, x[:, d]) for d in range(3)]
+            v[k] = [np.interp(tr, t, vel[:, d]) for d in range(3)]
+        return p, v
+
+    def throws_table(self, recorded: RecordedTimes | None = None) -> pa.Table:
+        """The flat table of ``schemas/throws.json``: one row per example, with the recording's Unix times
+        and segmentation method where ``recorded`` gives them."""
+        from pipeline.io.tables import nan_as_null
+
+        n = len(self)
+        p, v = self.release_states()
+        rel = self.release_times
+        cols: dict[str, Any] = {
+            "recording_id": list(recorded.recording_id) if recorded else [None] * n,
+            "example_id": self.ids,
+            "source": self.sources,
+            "segmentation": list(recorded.method) if recorded else ["designed"] * n,
+            "start_unix_s": nan_as_null(np.asarray(recorded.start_unix_s if recorded else np.full(n, np.nan))),
+            "release_unix_s": nan_as_null(np.asarray(recorded.release_unix_s if recorded else np.full(n, np.nan))),
+            "end_unix_s": nan_as_null(np.asarray(recorded.end_unix_s if recorded else np.full(n, np.nan))),
+            "start_time_s": np.zeros(n),
+            "release_time_s": nan_as_null(rel),
+            "end_time_s": self.durations,
+            "duration_s": self.durations,
+        }
+        for k, axis in enumerate("xyz"):
+            cols[f"release_{axis}_m"] = nan_as_null(p[:, k])
+        for k, axis in enumerate("xyz"):
+            cols[f"release_v{axis}_m_s"] = nan_as_null(v[:, k])
+        cols["release_speed_m_s"] = nan_as_null(np.linalg.norm(v, axis=1))
+        for k, name in enumerate(self.goal_names):
+            cols[f"goal_{name}"] = self.goals[:, k]
+        cols["outcome"] = self.outcomes
+        cols["miss_distance_m"] = nan_as_null(self.miss_distances)
+        return make_table("throws", "throws", cols, {"goal_names": self.goal_names, "goal_units": self.goal_units})
+
     def write(
         self,
         out: Path,
         extra: dict[str, str] | None = None,
         also: dict[str, dict[str, pa.Table]] | None = None,
         overwrite: bool = False,
+        recorded: RecordedTimes | None = None,
+        sources: list[Path] | None = None,
+        options: dict[str, Any] | None = None,
     ) -> Path:
-        """Write the two Parquet tables (and ``extra`` text files, and tables of other schemas ``also``)
-        into folder ``out``, atomically. As ``--out`` does: ``out`` must be new, empty, or an earlier
-        demonstrations folder of this tool; anything else (a user's folder or file, a library) is refused
-        unless ``overwrite`` (``--force``)."""
+        """Write the two Parquet tables, the flat ``throws.parquet`` (with ``recorded``'s times and
+        methods) (and ``extra`` text files, and tables of other schemas ``also``) into folder ``out``,
+        atomically. As ``--out`` does: ``out`` must be new, empty, or an earlier demonstrations folder of
+        this tool; anything else (a user's folder or file, a library) is refused unless ``overwrite``
+        (``--force``). ``sources`` (hashed) and ``options`` go into the folder's ``dataset.json``."""
         out = Path(out).expanduser()
         check_output(out, SCHEMA, (), overwrite)
         self.validate(out)
@@ -219,7 +284,9 @@ class Demonstrations:
                 "velocity": vel,
             },
         )
-        return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples}, extra, also)
+        also = {**(also or {}), "throws": {"throws": self.throws_table(recorded)}}
+        card = [source_entry(p) for p in sources] if sources is not None else None
+        return write_dataset(out, SCHEMA, {"examples": examples, "samples": samples}, extra, also, card, options)
 
     def save(self, out: Path, overwrite: bool = False) -> Path:
         """:meth:`write`, named as :meth:`Library.save` is."""

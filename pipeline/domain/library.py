@@ -7,6 +7,7 @@ radii and the timing function: all that synthesis needs, in the folder layout of
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, replace
@@ -29,6 +30,7 @@ from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
 from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
+from pipeline.io.card import source_entry
 from pipeline.io.tables import DatasetError, make_table, numbers, read_dataset, write_dataset
 
 if TYPE_CHECKING:
@@ -417,11 +419,14 @@ class Library:
         )
         doc = self.manifest.to_dict(Path(out))
         Manifest.from_dict(doc, Path(out), Path(out) / "manifest.json")  # what is written must read back
+        src = self.manifest.provenance.source
         return write_dataset(
             out,
             SCHEMA,
             {"examples": examples, "coefficients": coefficients, "normal_equations": normal},
             {"manifest.json": json.dumps(doc, indent=2)},
+            sources=[source_entry(Path(src))] if src is not None else None,
+            options={"build": dataclasses.asdict(BuildOptions.of(self.manifest))},
         )
 
     @staticmethod

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import atomic_file, fill_dir
+from pipeline.io.card import write_card
 from pipeline.schema import SchemaError, arrow_schema, load_schema, validate_table
 
 
@@ -195,10 +196,22 @@ def numbers(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     return out
 
 
-def write_atomic_dir(out: Path, fill: Callable[[Path], None], kind: str) -> Path:
+def write_atomic_dir(
+    out: Path,
+    fill: Callable[[Path], None],
+    kind: str,
+    sources: list[dict[str, Any]] | None = None,
+    options: dict[str, Any] | None = None,
+) -> Path:
     """Create folder ``out`` (a ``kind`` output) by letting ``fill`` write into a temporary sibling, then
-    swapping it into place."""
-    return fill_dir(out, fill, kind)
+    swapping it into place, with its dataset card (``dataset.json``: the files, and the ``sources`` and
+    ``options`` a stage gives)."""
+
+    def filled(tmp: Path) -> None:
+        fill(tmp)
+        write_card(tmp, kind, sources, options, final=Path(out))
+
+    return fill_dir(out, filled, kind)
 
 
 def write_table_atomic(tab: pa.Table, path: Path, name: str, table: str) -> Path:
@@ -215,9 +228,12 @@ def write_dataset(
     tables: dict[str, pa.Table],
     extra: dict[str, str] | None = None,
     also: dict[str, dict[str, pa.Table]] | None = None,
+    sources: list[dict[str, Any]] | None = None,
+    options: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``tables`` of schema ``name`` (and extra text files, and the tables of other schemas
-    ``also = {schema: {table: tab}}`` beside them) into folder ``out``, atomically."""
+    ``also = {schema: {table: tab}}`` beside them) into folder ``out``, atomically, with its dataset card
+    (``sources`` and ``options`` as :func:`pipeline.io.card.write_card` takes them)."""
     groups = {name: tables, **(also or {})}
 
     def fill(tmp: Path) -> None:
@@ -229,7 +245,7 @@ def write_dataset(
         for fname, text in (extra or {}).items():
             (tmp / fname).write_text(text)
 
-    return write_atomic_dir(out, fill, name)
+    return write_atomic_dir(out, fill, name, sources, options)
 
 
 def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:

@@ -115,3 +115,31 @@ def test_wrong_values_are_schema_errors_naming_the_column(values, dtype, message
         make_table("demonstrations", "samples", {**cols, "extra": [1]})
     with pytest.raises(SchemaError, match="columns of different lengths"):
         make_table("demonstrations", "samples", {**cols, "t_s": [0.0, 1.0]})
+
+
+def test_every_folder_output_carries_its_dataset_card(tmp_path, demos_1m, library_05m):
+    """dataset.json: kind, software version, conventions, every file with its hash (and rows, columns with
+    units for Parquet), and the sources and options a stage gives, paths relative to the folder."""
+    import hashlib
+    import json
+
+    import pyarrow.parquet as pq
+
+    from pipeline.io.card import CARD
+
+    demos_1m.write(tmp_path / "demos")
+    library_05m.save(tmp_path / "lib")
+    for folder, kind in ((tmp_path / "demos", "demonstrations"), (tmp_path / "lib", "library")):
+        card = json.loads((folder / CARD).read_text())
+        assert card["kind"] == kind and card["software"]["version"] and "REP 103" in card["conventions"]["frames"]
+        listed = {e["path"] for e in card["files"]}
+        assert listed == {p.name for p in folder.iterdir() if not p.name.startswith(".") and p.name != CARD}
+        for e in card["files"]:
+            assert hashlib.sha256((folder / e["path"]).read_bytes()).hexdigest() == e["sha256"]
+            if e["path"].endswith(".parquet"):
+                assert e["rows"] == pq.read_metadata(folder / e["path"]).num_rows == card["counts"][e["path"]]
+        examples = next(e for e in card["files"] if e["path"] == "examples.parquet")
+        assert {"name": "duration_s", "type": "double", "unit": "s"} in examples["columns"]
+    lib_card = json.loads((tmp_path / "lib" / CARD).read_text())
+    assert lib_card["options"]["build"]["velocity_weight"] == library_05m.manifest.fit.velocity_weight
+    assert "throws.parquet" in json.loads((tmp_path / "demos" / CARD).read_text())["counts"]

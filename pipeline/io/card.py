@@ -1,0 +1,120 @@
+"""The dataset card: ``dataset.json`` in every folder output, describing the folder from inside it.
+
+In the spirit of LeRobot's ``meta/info.json``: what kind of output it is, which software wrote it, its
+conventions (units, frames), every file with its size, content hash and, for Parquet, rows and columns
+with their units and frames from ``schemas/``, and where a stage gives them, its sources (with content
+hashes) and options. Paths are relative to the folder, so the card travels with it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+
+from pipeline.schema import load_schema, schema_dir
+
+__all__ = ["CARD", "CARD_VERSION", "CONVENTIONS", "source_entry", "write_card"]
+
+CARD = "dataset.json"
+CARD_VERSION = 1
+CONVENTIONS = {
+    "units": "SI: metres, seconds, radians (units named in column names and in schemas/)",
+    "frames": "REP 103: world is x forward, y left, z up; positions in world unless a column says otherwise",
+    "times": "*_unix_s: Unix time of the recording's clock; *_time_s and t_s: from the movement's start",
+}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("throwlib-pipeline")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+@cache
+def _tables_by_file() -> dict[str, tuple[str, dict[str, Any]]]:
+    """File name -> (schema name, table spec) over every schema in ``schemas/``."""
+    out: dict[str, tuple[str, dict[str, Any]]] = {}
+    for path in sorted(schema_dir().glob("*.json")):
+        doc = load_schema(path.stem)
+        for spec in doc.get("tables", {}).values():
+            if isinstance(spec, dict) and "file" in spec:
+                out.setdefault(spec["file"], (path.stem, spec))
+    return out
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(1 << 20):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _entry(folder: Path, path: Path) -> dict[str, Any]:
+    entry: dict[str, Any] = {"path": path.relative_to(folder).as_posix(), "bytes": path.stat().st_size,
+                             "sha256": _sha256(path)}  # fmt: skip
+    known = _tables_by_file().get(path.name)
+    if known is not None:
+        entry["schema"] = f"schemas/{known[0]}.json"
+    if path.suffix == ".parquet":
+        meta = pq.read_metadata(path)
+        entry["rows"] = meta.num_rows
+        units = {c["name"]: c for c in known[1]["columns"]} if known else {}
+        entry["columns"] = [
+            {"name": f.name, "type": str(f.type),
+             **{k: units[f.name][k] for k in ("unit", "frame") if f.name in units and units[f.name][k]}}
+            for f in meta.schema.to_arrow_schema()
+        ]  # fmt: skip
+    return entry
+
+
+def source_entry(path: Path, sha256: str | None = None) -> dict[str, Any]:
+    """A source of an output: its path as given and its content hash (of a file, or of a folder's files
+    in name order), computed unless given."""
+    p = Path(path)
+    if sha256 is None and p.is_file():
+        sha256 = _sha256(p)
+    elif sha256 is None and p.is_dir():
+        h = hashlib.sha256()
+        for f in sorted(q for q in p.iterdir() if q.is_file() and not q.name.startswith(".")):
+            h.update(_sha256(f).encode())
+        sha256 = h.hexdigest()
+    return {"path": str(path), "sha256": sha256}
+
+
+def write_card(
+    folder: Path,
+    kind: str,
+    sources: list[dict[str, Any]] | None = None,
+    options: dict[str, Any] | None = None,
+    final: Path | None = None,
+) -> None:
+    """Write ``dataset.json`` into ``folder`` (the temporary folder of an output, once it is filled):
+    ``sources`` as :func:`source_entry` gives them, their paths stored relative to ``final`` (where the
+    output ends up), ``options`` as JSON values."""
+    files = sorted(p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".") and p.name != CARD)
+    entries = [_entry(folder, p) for p in files]
+    card: dict[str, Any] = {
+        "card_version": CARD_VERSION,
+        "kind": kind,
+        "software": {"name": "throwlib-pipeline", "version": _version()},
+        "conventions": CONVENTIONS,
+        "counts": {"files": len(entries), **{e["path"]: e["rows"] for e in entries if "rows" in e}},
+        "files": entries,
+    }
+    if sources is not None:
+        where = Path(final if final is not None else folder).resolve()
+        card["sources"] = [{**e, "path": Path(os.path.relpath(Path(e["path"]).resolve(), where)).as_posix()}
+                           for e in sources]  # fmt: skip
+    if options is not None:
+        card["options"] = options
+    (folder / CARD).write_text(json.dumps(card, indent=1, default=str) + "\n", encoding="utf-8")
