@@ -768,9 +768,10 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
         shown = [{**s, "robot_description": {k: v for k, v in s["robot_description"].items() if k != "text"}}
                  if "robot_description" in s else s for s in summaries]  # fmt: skip
         click.echo(_json.dumps({"files": shown}, indent=2))
-    else:
+    else:  # a file that could not be read is said once, as the error below
         for s in summaries:
-            click.echo(stage.format_text(s))
+            if "error" not in s:
+                click.echo(stage.format_text(s))
     if write_map is not None and summaries and ("topics" in summaries[0] or "points" in summaries[0]):
         from pipeline.io.atomic import OutputError, check_output, write_text_atomic
 
@@ -789,9 +790,11 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
             click.echo(f"wrote {urdf} (the URDF on {desc['topic']})", err=True)
         write_text_atomic(write_map, stage.suggest_map(summaries[0], urdf_name))
         click.echo(f"wrote {write_map}", err=True)
-    failed = [s for s in summaries if "error" in s]
+    failed = [f"{s['path']}: {s['error'].split(': ', 1)[-1]}" for s in summaries if "error" in s]
+    for line in failed[:-1]:
+        click.echo(f"Error: {line}", err=True)
     if failed:
-        raise click.ClickException(f"{failed[0]['path']}: {failed[0]['error'].split(': ', 1)[-1]}")
+        raise click.ClickException(failed[-1])
 
 
 @cli.command()

@@ -20,7 +20,7 @@ from pipeline.domain.library import Library
 from pipeline.domain.manifest import Manifest
 from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement, synthesize_many
 from pipeline.io.artifacts import TRAJECTORY_GOAL_HEAD, is_synthesized_mcap, is_table_of, is_trajectory_goal
-from pipeline.io.atomic import check_output, write_text_atomic
+from pipeline.io.atomic import check_output, check_suffix, write_text_atomic
 from pipeline.io.processes import Helpers, usable_cores
 from pipeline.io.synthesized_mcap import ArmTrack, ThrowFile, write_throw, write_throws
 from pipeline.io.tables import write_atomic_dir, write_table_atomic
@@ -295,8 +295,10 @@ def run_one(
 ) -> SynthesizedMovement:
     """Synthesize one goal and write it to ``out`` (an error if the goal is refused), and with
     ``trajectory_out`` the joints as a FollowJointTrajectory goal (YAML)."""
+    check_suffix(out, (".mcap",), "an MCAP file")
     check_output(out, "synthesized MCAP", [library_path], force, is_synthesized_mcap)
     if trajectory_out is not None:
+        check_suffix(trajectory_out, (".yaml", ".yml"), "a FollowJointTrajectory goal (YAML)")
         check_output(trajectory_out, "trajectory goal", [library_path], force, is_trajectory_goal)
     library = Library.load(library_path)
     if trajectory_out is not None and not library.manifest.space.is_joint:
@@ -332,6 +334,7 @@ def run_many(
     if out is not None:
         check_output(out, "synthesized", [library_path, goals_path], force)
     if table_out is not None:
+        check_suffix(table_out, (".parquet",), "a Parquet table")
         check_output(table_out, "synthesis index", [library_path, goals_path], force, is_table_of(INDEX))
     goal_names = Manifest.read(Path(library_path) / "manifest.json").goal_names
     goals = read_goals(goals_path, len(goal_names))

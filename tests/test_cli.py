@@ -220,3 +220,30 @@ def test_version():
     for flag in ("-V", "--version"):
         res = _run(flag)
         assert res.exit_code == 0 and version("throwlib-pipeline") in res.output, res.output
+
+
+def test_errors_said_once_names_that_say_the_format_and_folders_named_as_what_they_are(tmp_path, library_dir):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"xx")
+    res = CliRunner().invoke(cli, ["inspect", str(bad)])
+    assert res.exit_code == 1 and res.output.count("not an MCAP file") == 1, res.output
+    for args, why in (
+        (
+            ["--goal", "3,1", "--out", tmp_path / "t.txt"],
+            "t.txt: an MCAP file is written, so the name must end in .mcap",
+        ),
+        (["--goals", tmp_path / "g.csv", "--table", tmp_path / "t.csv"], "t.csv: a Parquet table is written"),
+    ):
+        (tmp_path / "g.csv").write_text("3,1\n")
+        res = _run("synthesize", library_dir, *args)
+        assert res.exit_code == 1 and why in res.output, res.output
+    assert not (tmp_path / "t.txt").exists() and not (tmp_path / "t.csv").exists()
+    res = _run("build", library_dir, "--out", tmp_path / "lib2")
+    assert (
+        res.exit_code == 1
+        and "this is a library folder (written by pipeline build), not a demonstrations" in res.output
+    )
+    pl_demos = tmp_path / "demos"
+    res = _run("simulate", "--grid", "1.0", "--out", pl_demos)
+    res = _run("synthesize", pl_demos, "--goal", "3,1", "--out", tmp_path / "x.mcap")
+    assert res.exit_code == 1 and "this is a demonstrations folder" in res.output and "not a library" in res.output

@@ -161,8 +161,6 @@ def test_cli_segment_writes_demonstrations_and_report(tmp_path):
     assert np.allclose(flat.release_unix_s - flat.start_unix_s, flat.release_time_s, atol=1e-6)
     assert np.allclose(flat.end_time_s, demos.durations)
     assert (flat.segmentation == seg["throws"]["release_method"]).all()
-        np.allclose(flat.end_time_s, demos.durations) and (flat.segmentation == seg["throws"]["release_method"]).all()
-    )
     p, v = demos.release_states()
     assert np.allclose(flat.release_speed_m_s, np.linalg.norm(v, axis=1)) and np.all(np.linalg.norm(v, axis=1) > 2)
     res = CliRunner().invoke(cli, ["segment", str(tmp_path / "nope"), "--out", str(tmp_path / "x")])

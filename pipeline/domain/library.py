@@ -31,7 +31,7 @@ from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
 from pipeline.io.card import source_entry
-from pipeline.io.tables import DatasetError, make_table, numbers, read_dataset, write_dataset
+from pipeline.io.tables import DatasetError, check_kind, make_table, numbers, read_dataset, write_dataset
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -433,6 +433,7 @@ class Library:
     def load(path: Path) -> Library:
         """Read and validate a library folder written by :meth:`save`."""
         path = Path(path)
+        check_kind(path, SCHEMA)
         manifest = Manifest.read(path / "manifest.json")
         tabs = read_dataset(path, SCHEMA)
         ex = tabs["examples"]

@@ -47,6 +47,12 @@ class OutputError(PipelineError, ValueError):
     """An output path the pipeline refuses to write (it would destroy data that is not its own output)."""
 
 
+def check_suffix(path: Path, suffixes: tuple[str, ...], what: str) -> None:
+    """Refuse an output file whose name says another format than the one written (``t.txt`` for an MCAP)."""
+    if Path(path).suffix.lower() not in suffixes:
+        raise OutputError(f"{path}: {what} is written, so the name must end in {' or '.join(suffixes)}")
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

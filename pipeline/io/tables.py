@@ -18,13 +18,37 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from pipeline.errors import PipelineError
-from pipeline.io.atomic import atomic_file, fill_dir
+from pipeline.io.atomic import atomic_file, fill_dir, read_marker
 from pipeline.io.card import write_card
 from pipeline.schema import SchemaError, arrow_schema, load_schema, validate_table
 
 
 class DatasetError(PipelineError, ValueError):
     """A dataset folder that cannot be read or written."""
+
+
+FOLDER_KINDS = {
+    "ingested": "written by pipeline ingest",
+    "demonstrations": "written by pipeline segment, simulate or retarget",
+    "library": "written by pipeline build",
+    "synthesized": "written by pipeline synthesize --goals",
+    "report": "written by pipeline report",
+    "recordings": "written by pipeline simulate --as-recording",
+}
+"""The kinds of folder output, and what writes each: a folder of one kind given for another is named."""
+
+
+def check_kind(path: Path, name: str) -> None:
+    """Refuse, naming what it is, one of our folders of another kind than ``name`` (a library given to
+    ``build``); folders without our marker are left to the schema checks."""
+    marker = read_marker(path)
+    kind = marker.get("kind") if marker else None
+    if name in FOLDER_KINDS and isinstance(kind, str) and kind != name:
+        made = FOLDER_KINDS.get(kind, "")
+        article = "an" if name[0] in "aeiou" else "a"
+        raise DatasetError(
+            f"{path}: this is a {kind} folder{f' ({made})' if made else ''}, not {article} {name} folder"
+        )
 
 
 def encode_metadata(meta: dict[str, Any]) -> dict[str, str]:
@@ -253,6 +277,7 @@ def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:
     path = Path(path)
     if not path.is_dir():
         raise DatasetError(f"{path}: not a {name} folder (it does not exist or is not a directory)")
+    check_kind(path, name)
     out = {}
     for table, spec in load_schema(name)["tables"].items():
         file = path / spec["file"]
