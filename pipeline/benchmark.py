@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.ballistics import landing_error
+from pipeline.core.choices import AimChoice, Fit, FrameChoice
 from pipeline.core.regression import METHODS, naive_solve, naive_system
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
@@ -42,18 +43,18 @@ from pipeline.progress import Progress, no_progress
 
 GRIDS_M = (1.0, 0.5, 0.25)
 TEST_SPACING_M = 0.025
-FITS = ("pos+vel", "pos")
-FRAMES = ("world", "goal_facing")
-DEFAULT_BUILD = BuildOptions(frame="goal_facing")
-PAPER_AIM = "none"
+FITS = (Fit.POS_VEL, Fit.POS)
+FRAMES = (FrameChoice.WORLD, FrameChoice.GOAL_FACING)
+DEFAULT_BUILD = BuildOptions(frame=FrameChoice.GOAL_FACING)
+PAPER_AIM = AimChoice.NONE
 """Tables I-II are the paper's method: the timing function's duration as it is (no flight aim)."""
 
 
 @dataclass(frozen=True)
 class Condition:
     grid_m: float
-    fit: str
-    frame: str
+    fit: Fit
+    frame: FrameChoice
     joint: bool = False
 
     @property
@@ -287,7 +288,7 @@ def robot_protocol(scenario: ThrowScenario) -> list[dict[str, Any]]:
     cases = [("line", line, line_test, 1), ("area", area, area_test, None)]
     for name, goals, test, k in cases:
         demos, rejected = robot_demonstrations(design, goals, height, f"benchmark:robot:{name}")
-        for aim in ("flight", "none"):
+        for aim in (AimChoice.FLIGHT, AimChoice.NONE):
             library = Library.build(demos, BuildOptions(kernel_neighbors=k, aim=aim))
             batch = synthesize_many(library, test, "constant", max_miss=np.inf, allow_over_limits=True)
             err = landing_error(*batch.release, test, height) * 100

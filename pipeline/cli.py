@@ -11,6 +11,7 @@ from typing import Any
 
 import click
 
+from pipeline.core.choices import AimChoice, Fit, FrameChoice, Method, TimingChoice, values
 from pipeline.errors import PipelineError
 
 
@@ -509,14 +510,14 @@ def retarget(
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option(
     "--fit",
-    type=click.Choice(["pos", "pos+vel"]),
+    type=click.Choice(values(Fit)),
     default="pos+vel",
     show_default=True,
     help="Data rows of the fits and of eq. (6): positions (Table II) or positions and velocities (Table I).",
 )
 @click.option(
     "--frame",
-    type=click.Choice(["auto", "goal_facing", "world"]),
+    type=click.Choice(values(FrameChoice)),
     default="auto",
     show_default=True,
     help="Store trajectories turned to face their goal about the thrower's vertical axis (goal_facing), or as "
@@ -540,7 +541,7 @@ def retarget(
 )
 @click.option(
     "--timing",
-    type=click.Choice(["auto", "spline", "local"]),
+    type=click.Choice(values(TimingChoice)),
     default="auto",
     show_default=True,
     help="Duration/release time: tensor B-spline of the goal (the paper), the trajectory's own local model, or "
@@ -548,7 +549,7 @@ def retarget(
 )
 @click.option(
     "--aim",
-    type=click.Choice(["auto", "flight", "none"]),
+    type=click.Choice(values(AimChoice)),
     default="auto",
     show_default=True,
     help="flight: scale each synthesized duration (shape and release phase kept) so that the released ball "
@@ -588,16 +589,16 @@ def build(
     from pipeline.domain.library import BuildOptions
 
     options = BuildOptions(
-        fit=fit,
-        frame=frame,
+        fit=Fit(fit),
+        frame=FrameChoice(frame),
         pivot=_xy(pivot),
         tolerance=tolerance,
         velocity_weight=velocity_weight,
         max_interior_knots=max_knots,
         kernel_neighbors=kernel_neighbors,
-        timing=timing,
+        timing=TimingChoice(timing),
         max_miss=max_miss,
-        aim=aim,
+        aim=AimChoice(aim),
     )
     lib = stage.run(demos, out, options, force)
     f = lib.manifest.fit
@@ -632,7 +633,7 @@ def build(
 )
 @click.option(
     "--method",
-    type=click.Choice(["linear", "constant", "blend", "nearest"]),
+    type=click.Choice(values(Method)),
     help="Regression method [default: the library's, linear].",
 )
 @click.option(
@@ -699,7 +700,9 @@ def synthesize(
 
     if (goal is None) == (goals_file is None):
         raise click.UsageError("give exactly one of --goal or --goals")
-    start_ns = stage.parse_start_time(start_time)
+    options = stage.SynthesisOptions(
+        Method(method) if method else None, max_miss, allow_over_limits, stage.parse_start_time(start_time), force
+    )
     if trajectory_out is not None and goal is None:
         raise click.UsageError("--trajectory-out goes with --goal (one movement)")
     if goal is not None:
@@ -709,18 +712,14 @@ def synthesize(
 
         lib = Library.load(library)
         movement = stage.run_one(
-            library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, method, force, max_miss, start_ns,
-            trajectory_out, allow_over_limits,
-        )  # fmt: skip
+            library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, options, trajectory_out, lib
+        )
         click.echo(f"wrote {out}: {movement.describe()}" + (f"; and {trajectory_out}" if trajectory_out else ""))
         return
     assert goals_file is not None
     if out is None and table_out is None:
         raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
-    res = stage.run_many(
-        library, goals_file, out, method, table_out, _progress(quiet), force, max_miss, start_ns, allow_over_limits,
-        workers,
-    )  # fmt: skip
+    res = stage.run_many(library, goals_file, out, options, table_out, _progress(quiet), workers)
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
     kinds = ", ".join(f"{n} {code}" for code, n in res.refusal_counts().items())
     click.echo(
@@ -790,7 +789,8 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
             click.echo(f"wrote {urdf} (the URDF on {desc['topic']})", err=True)
         write_text_atomic(write_map, stage.suggest_map(summaries[0], urdf_name))
         click.echo(f"wrote {write_map}", err=True)
-    failed = [f"{s['path']}: {s['error'].split(': ', 1)[-1]}" for s in summaries if "error" in s]
+    # the message names the file it is about (an AMC's skeleton may be the ASF beside it)
+    failed = [s["error"] if ": " in s["error"] else f"{s['path']}: {s['error']}" for s in summaries if "error" in s]
     for line in failed[:-1]:
         click.echo(f"Error: {line}", err=True)
     if failed:
@@ -894,12 +894,12 @@ def replay(
     "(shared), refit when the demonstrations are at hand (auto), or skip it.",
 )
 @click.option("--benchmark", "bench", type=click.Path(path_type=Path), help="`benchmark ude2007` folder to include.")
-@click.option("--fit", type=click.Choice(["pos", "pos+vel"]), default="pos+vel", show_default=True,
+@click.option("--fit", type=click.Choice(values(Fit)), default="pos+vel", show_default=True,
               help="For demonstrations inputs: as `build --fit`.")  # fmt: skip
 @click.option("--kernel-neighbors", type=COUNT, help="As `build --kernel-neighbors` [default: from the goals].")
-@click.option("--timing", type=click.Choice(["auto", "spline", "local"]), default="auto", show_default=True,
+@click.option("--timing", type=click.Choice(values(TimingChoice)), default="auto", show_default=True,
               help="As `build --timing`.")  # fmt: skip
-@click.option("--aim", type=click.Choice(["auto", "flight", "none"]), default="auto", show_default=True,
+@click.option("--aim", type=click.Choice(values(AimChoice)), default="auto", show_default=True,
               help="As `build --aim`.")  # fmt: skip
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def report(
@@ -931,7 +931,9 @@ def report(
 
     options = stage.ReportOptions(
         loo=loo,
-        build=BuildOptions(fit=fit, kernel_neighbors=kernel_neighbors, timing=timing, aim=aim),
+        build=BuildOptions(
+            fit=Fit(fit), kernel_neighbors=kernel_neighbors, timing=TimingChoice(timing), aim=AimChoice(aim)
+        ),
         benchmark=bench,
     )
     sets = stage.run(list(inputs), out, options, _progress(quiet), force)

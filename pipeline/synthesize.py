@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
+from pipeline.core.choices import Method
 from pipeline.core.kinematics import Arm
 from pipeline.domain.library import Library
 from pipeline.domain.manifest import Manifest
@@ -282,30 +283,59 @@ def parse_start_time(text: str) -> int:
     return int(value * 1_000_000_000)
 
 
+@dataclass(frozen=True)
+class SynthesisOptions:
+    """How ``synthesize`` serves goals: the options of the CLI, as one value.
+
+    Attributes
+    ----------
+    method : Method or None
+        Regression method; None: the library's.
+    max_miss : float or None
+        Refuse a throw predicted to land farther than this from its goal, m; None: the library's.
+    allow_over_limits : bool
+        Joint-space libraries: write a movement over a joint limit (flagged) instead of refusing it.
+    start_ns : int
+        Stamps (= log times) of the MCAP start here, ns since the epoch.
+    force : bool
+        Replace outputs that are not this tool's earlier outputs of the same kind.
+    """
+
+    method: Method | None = None
+    max_miss: float | None = None
+    allow_over_limits: bool = False
+    start_ns: int = 0
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        if self.method is not None:
+            if self.method not in tuple(Method):
+                raise SynthesisError(f"unknown method '{self.method}'; choose one of {', '.join(Method)}")
+            object.__setattr__(self, "method", Method(self.method))
+
+
 def run_one(
     library_path: Path,
     goal: NDArray[np.float64],
     out: Path,
-    method: str | None,
-    force: bool = False,
-    max_miss: float | None = None,
-    start_ns: int = 0,
+    options: SynthesisOptions = SynthesisOptions(),
     trajectory_out: Path | None = None,
-    allow_over_limits: bool = False,
+    library: Library | None = None,
 ) -> SynthesizedMovement:
     """Synthesize one goal and write it to ``out`` (an error if the goal is refused), and with
-    ``trajectory_out`` the joints as a FollowJointTrajectory goal (YAML)."""
+    ``trajectory_out`` the joints as a FollowJointTrajectory goal (YAML). ``library``: the library of
+    ``library_path`` already loaded (else it is loaded here)."""
     check_suffix(out, (".mcap",), "an MCAP file")
-    check_output(out, "synthesized MCAP", [library_path], force, is_synthesized_mcap)
+    check_output(out, "synthesized MCAP", [library_path], options.force, is_synthesized_mcap)
     if trajectory_out is not None:
         check_suffix(trajectory_out, (".yaml", ".yml"), "a FollowJointTrajectory goal (YAML)")
-        check_output(trajectory_out, "trajectory goal", [library_path], force, is_trajectory_goal)
-    library = Library.load(library_path)
+        check_output(trajectory_out, "trajectory goal", [library_path], options.force, is_trajectory_goal)
+    library = library if library is not None else Library.load(library_path)
     if trajectory_out is not None and not library.manifest.space.is_joint:
         raise SynthesisError(f"{library_path}: --trajectory-out needs a joint-space library (retarget, or a robot log)")
-    batch = synthesize_many(library, goal[None], method, max_miss, allow_over_limits)
+    batch = synthesize_many(library, goal[None], options.method, options.max_miss, options.allow_over_limits)
     movement = batch.movement(0)
-    write_mcap(movement, out, str(library_path), start_ns)
+    write_mcap(movement, out, str(library_path), options.start_ns)
     if trajectory_out is not None:
         write_text_atomic(trajectory_out, trajectory_yaml(movement))
     return movement
@@ -315,14 +345,11 @@ def run_many(
     library_path: Path,
     goals_path: Path,
     out: Path | None,
-    method: str | None,
+    options: SynthesisOptions = SynthesisOptions(),
     table_out: Path | None = None,
     progress: Progress = no_progress,
-    force: bool = False,
-    max_miss: float | None = None,
-    start_ns: int = 0,
-    allow_over_limits: bool = False,
     workers: int | None = 1,
+    library: Library | None = None,
 ) -> BatchResult:
     """Synthesize every goal of a goals file: one MCAP per good goal plus ``index.parquet`` and ``index.csv``
     in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``.
@@ -330,13 +357,17 @@ def run_many(
     ``workers`` processes write the MCAP files, this one included; ``None``: one per core, each further
     one for at least ``FILES_PER_HELPER`` goals (as the CLI does; the helpers are spawned, so a script
     calling this needs the ``if __name__ == "__main__":`` guard). The files are the same bytes however
-    many processes write them."""
+    many processes write them. ``library``: the library of ``library_path`` already loaded (else it is
+    loaded while the helpers start)."""
+    force, method, start_ns = options.force, options.method, options.start_ns
     if out is not None:
         check_output(out, "synthesized", [library_path, goals_path], force)
     if table_out is not None:
         check_suffix(table_out, (".parquet",), "a Parquet table")
         check_output(table_out, "synthesis index", [library_path, goals_path], force, is_table_of(INDEX))
-    goal_names = Manifest.read(Path(library_path) / "manifest.json").goal_names
+    goal_names = (
+        library.manifest if library is not None else Manifest.read(Path(library_path) / "manifest.json")
+    ).goal_names
     goals = read_goals(goals_path, len(goal_names))
     n = len(goals.goals)
     if workers is None:
@@ -348,11 +379,11 @@ def run_many(
 
     def chunks(tmp: Path | None, helpers: Helpers) -> None:
         nonlocal written
-        library = Library.load(library_path)
+        lib = library if library is not None else Library.load(library_path)
         ticks = iter(progress(range(n), "synthesize", n))
         for lo in range(0, n, CHUNK):  # bounded memory: the movements of one chunk at a time
             sub = GoalsFile(goals.goals[lo : lo + CHUNK], goals.lines[lo : lo + CHUNK], goals.errors[lo : lo + CHUNK])
-            batch = synthesize_many(library, sub.goals, method, max_miss, allow_over_limits)
+            batch = synthesize_many(lib, sub.goals, method, options.max_miss, options.allow_over_limits)
             files: list[str | None] = [None] * len(batch)
             jobs: list[tuple[ThrowFile, Path]] = []
             for k in range(len(batch)):

@@ -40,7 +40,7 @@ def test_simulate_build_synthesize(tmp_path):
     res = _run("synthesize", lib, "--goals", goals, "--out", tmp_path / "many")
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in (tmp_path / "many").iterdir()) == [
-        ".throwlib-output.json", "index.csv", "index.parquet", "throw_00000.mcap", "throw_00001.mcap"
+        ".throwlib-output.json", "dataset.json", "index.csv", "index.parquet", "throw_00000.mcap", "throw_00001.mcap"
     ]  # fmt: skip
 
 
@@ -208,8 +208,11 @@ def test_goals_written_by_helper_processes_are_the_same_bytes(tmp_path, library_
         res = _run("synthesize", library_dir, "--goals", goals, "--out", out, "--start-time", "0", "--quiet",
                    *(("--workers", workers) if workers else ()))  # fmt: skip
         assert res.exit_code == 1 and "2 of 41 goal(s) refused" in res.output
+        # the MCAPs, index.parquet, index.csv and dataset.json
         trees[workers] = {p.name: p.read_bytes() for p in out.iterdir() if p.name != ".throwlib-output.json"}
-    assert len(trees["1"]) == 39 + 2 and trees["3"] == trees["1"] and trees[None] == trees["1"]
+    assert (
+        len(trees["1"]) == 39 + 3 and trees["3"] == trees["1"] and trees[None] == trees["1"]
+    )  # MCAPs, index.parquet, index.csv, dataset.json
     res = _run("synthesize", library_dir, "--goals", goals, "--out", tmp_path / "x", "--workers", "0")
     assert res.exit_code == 2 and "--workers" in res.output
 

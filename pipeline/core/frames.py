@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipeline.core.choices import FrameChoice
 from pipeline.errors import PipelineError
 
-FRAMES = ("world", "goal_facing")
+FRAMES: tuple[FrameChoice, ...] = (FrameChoice.WORLD, FrameChoice.GOAL_FACING)
 
 
 class FrameError(PipelineError, ValueError):

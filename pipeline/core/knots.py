@@ -15,6 +15,7 @@ Two guards keep the result well defined:
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numba
@@ -62,8 +63,10 @@ def extract_common_knots(
     plateau_knots: int = 10,
     plateau_gain: float = 0.05,
     degree: int = DEGREE,
+    on_knot: Callable[[int, float], None] | None = None,
 ) -> KnotResult:
-    """Greedy common knot sequence for all examples in ``samples``.
+    """Greedy common knot sequence for all examples in ``samples``; ``on_knot(interior knots, worst
+    error)`` is called at each step (a progress bar).
 
     Args:
         samples: stacked, time-normalized examples.
@@ -102,6 +105,8 @@ def extract_common_knots(
         err2 = sample_errors(samples, knots, coeffs, velocity_weight, degree, rows)
         worst = float(np.sqrt(err2.max()))
         history.append(worst)
+        if on_knot is not None:
+            on_knot(len(interior), worst)
         if worst <= tolerance:
             return KnotResult(knots, worst, history, True, "tolerance met")
         if len(interior) >= max_interior_knots:

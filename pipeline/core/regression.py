@@ -33,10 +33,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core.banded import NotPositiveDefinite, local_normal_solve
 from pipeline.core.bspline import DEGREE, design_matrix, n_basis
+from pipeline.core.choices import Method
 from pipeline.core.fit import SampleSet
 from pipeline.errors import PipelineError
 
-METHODS = ("constant", "linear", "blend", "nearest")
+METHODS: tuple[Method, ...] = tuple(Method)
 """Synthesis methods, in the order the benchmark reports them."""
 
 _CHUNK = 2048

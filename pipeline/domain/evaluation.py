@@ -27,7 +27,7 @@ from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
 from pipeline.domain.synthesis import synthesize, synthesize_many
 from pipeline.errors import PipelineError
-from pipeline.progress import Progress, no_progress
+from pipeline.progress import Progress, as_progress
 
 __all__ = ["Coverage", "LooRow", "coverage", "leave_one_out", "loo_summary"]
 
@@ -63,10 +63,11 @@ def leave_one_out(
     demos: Demonstrations | None = None,
     options: BuildOptions | None = None,
     methods: tuple[str, ...] = METHODS,
-    progress: Progress = no_progress,
+    progress: bool | Progress = False,
 ) -> list[LooRow]:
     """Leave-one-out rows for every example and method. With ``demos`` (the library's examples, in its
-    order) each fold is rebuilt from the others with ``options`` (default: the library's own)."""
+    order) each fold is rebuilt from the others with ``options`` (default: the library's own).
+    ``progress``: True shows a bar (on stderr), or a ``progress(iterable, desc, total)`` wrapper."""
     if demos is not None and tuple(demos.ids) != tuple(library.ids):
         raise PipelineError("leave-one-out: the demonstrations are not the library's examples")
     opts = options or BuildOptions.of(library.manifest)
@@ -74,7 +75,7 @@ def leave_one_out(
     gx, gy = library.frame.goal_xy
     rows: list[LooRow] = []
     n = len(library.ids)
-    for i in progress(range(n), "leave-one-out", n):
+    for i in as_progress(progress)(range(n), "leave-one-out", n):
         goal = library.goals[i]
         if demos is not None:
             keep = [k for k in range(n) if k != i]

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from pipeline.core.ballistics import FlightModel
 from pipeline.core.bspline import DEGREE, evaluate, retime, rows_at
+from pipeline.core.choices import AimChoice, Fit, FrameChoice, TimingChoice
 from pipeline.core.fit import SampleSet, evaluate_rows, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
@@ -32,6 +33,7 @@ from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
 from pipeline.io.card import source_entry
 from pipeline.io.tables import DatasetError, check_kind, make_table, numbers, read_dataset, write_dataset
+from pipeline.progress import Progress, as_progress
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -39,7 +41,7 @@ if TYPE_CHECKING:
 __all__ = ["BuildError", "BuildOptions", "Library"]
 
 SCHEMA = "library"
-FITS = ("pos", "pos+vel")
+FITS: tuple[Fit, ...] = tuple(Fit)
 DEFAULT_VELOCITY_WEIGHT = 0.01
 """Weight of velocity rows (normalized time) against position rows in fits and the knot criterion."""
 DEFAULT_TOLERANCE = {"pos": 1e-4, "pos+vel": 2e-4}
@@ -49,8 +51,8 @@ DEFAULT_MAX_MISS = 0.05
 """A synthesized throw predicted to land farther than this from its goal (m) is refused."""
 MAX_SAMPLES = 10_000_000
 """Most samples one movement of a library may have (duration x sample rate): bounds what output allocates."""
-FRAME_CHOICES = ("auto", "world", "goal_facing")
-AIM_CHOICES = ("auto", "flight", "none")
+FRAME_CHOICES: tuple[FrameChoice, ...] = tuple(FrameChoice)
+AIM_CHOICES: tuple[AimChoice, ...] = tuple(AimChoice)
 
 
 class BuildError(PipelineError, ValueError):
@@ -95,31 +97,31 @@ class BuildOptions:
         as it is (the paper's method); ``auto``: flight for throws (release times and a basket height).
     """
 
-    fit: str = "pos+vel"
-    frame: str = "auto"
+    fit: Fit = Fit.POS_VEL
+    frame: FrameChoice = FrameChoice.AUTO
     pivot: tuple[float, float] | None = None
     tolerance: float | None = None
     velocity_weight: float = DEFAULT_VELOCITY_WEIGHT
     max_interior_knots: int = 120
-    knot_criterion: str | None = None
+    knot_criterion: Fit | None = None
     kernel_neighbors: int | None = None
-    timing: str = "auto"
+    timing: TimingChoice = TimingChoice.AUTO
     max_miss: float = DEFAULT_MAX_MISS
-    aim: str = "auto"
+    aim: AimChoice = AimChoice.AUTO
 
     def __post_init__(self) -> None:
-        if self.aim not in AIM_CHOICES:
-            raise BuildError(f"unknown aim '{self.aim}'; choose auto, flight or none")
+        # strings are taken as the enum members they name (a typo is refused here, once)
+        for name, kind in (("aim", AimChoice), ("timing", TimingChoice), ("fit", Fit), ("frame", FrameChoice),
+                           ("knot_criterion", Fit)):  # fmt: skip
+            value = getattr(self, name)
+            if value is None and name == "knot_criterion":
+                continue
+            if value not in tuple(kind):
+                what = name.replace("_", " ")
+                raise BuildError(f"unknown {what} '{value}'; choose one of {', '.join(kind)}")
+            object.__setattr__(self, name, kind(value))
         if not (np.isfinite(self.max_miss) and self.max_miss > 0):
             raise BuildError(f"max miss must be a positive number of metres, got {self.max_miss}")
-        if self.timing not in ("auto", "spline", "local"):
-            raise BuildError(f"unknown timing '{self.timing}'; choose auto, spline or local")
-        if self.fit not in FITS:
-            raise BuildError(f"unknown fit '{self.fit}'; choose one of {', '.join(FITS)}")
-        if self.criterion not in FITS:
-            raise BuildError(f"unknown knot criterion '{self.criterion}'; choose one of {', '.join(FITS)}")
-        if self.frame not in FRAME_CHOICES:
-            raise BuildError(f"unknown frame '{self.frame}'; choose world or goal_facing")
         if self.tolerance is not None and not (np.isfinite(self.tolerance) and self.tolerance > 0):
             raise BuildError(f"knot tolerance must be a positive number, got {self.tolerance}")
         if not (np.isfinite(self.velocity_weight) and self.velocity_weight >= 0):
@@ -140,17 +142,17 @@ class BuildOptions:
         """The options a library was built with (to rebuild it from a subset of its examples)."""
         fit, frame = manifest.fit, manifest.frame
         return BuildOptions(
-            fit=fit.rows,
-            frame=frame.kind,
+            fit=Fit(fit.rows),
+            frame=FrameChoice(frame.kind),
             pivot=frame.pivot if frame.kind == "goal_facing" else None,
             tolerance=fit.knot_tolerance,
             velocity_weight=fit.velocity_weight or fit.knot_velocity_weight or DEFAULT_VELOCITY_WEIGHT,
             max_interior_knots=fit.max_interior_knots,
-            knot_criterion=fit.knot_criterion,
+            knot_criterion=Fit(fit.knot_criterion),
             kernel_neighbors=fit.kernel_neighbors,
-            timing=manifest.timing.mode,
+            timing=TimingChoice(manifest.timing.mode),
             max_miss=manifest.max_miss,
-            aim=manifest.timing.aim,
+            aim=AimChoice(manifest.timing.aim),
         )
 
 
@@ -315,7 +317,12 @@ class Library:
     # ------------------------------------------------------------------------------------------ build
 
     @staticmethod
-    def build(demos: Demonstrations, options: BuildOptions | None = None, source: Path | None = None) -> Library:
+    def build(
+        demos: Demonstrations,
+        options: BuildOptions | None = None,
+        source: Path | None = None,
+        progress: bool | Progress = False,
+    ) -> Library:
         """Common knots, per-example normal equations and the timing function for ``demos``.
 
         Parameters
@@ -325,6 +332,9 @@ class Library:
         options : BuildOptions, optional
         source : Path, optional
             The demonstrations folder (recorded, relative to where the library is saved).
+        progress : bool or callable
+            True shows a bar (on stderr) over the knot insertions, the long part; or a
+            ``progress(iterable, desc, total)`` wrapper.
         """
         options = options or BuildOptions()
         where = str(source) if source is not None else "demonstrations"
@@ -345,7 +355,7 @@ class Library:
         vw_knots = options.velocity_weight if options.criterion == "pos+vel" else 0.0
         tolerance = options.tolerance if options.tolerance is not None else DEFAULT_TOLERANCE[options.criterion]
         vw_fit = options.velocity_weight if options.fit == "pos+vel" else 0.0
-        result = _common_knots(samples, tolerance, vw_knots, options.max_interior_knots)
+        result = _common_knots(samples, tolerance, vw_knots, options.max_interior_knots, progress)
         gram, rhs = normal_equations(samples, result.knots, vw_fit)
         coefficients = solve_examples(gram, rhs)
         residual = np.linalg.norm(evaluate_samples(samples, result.knots, coefficients) - samples.position, axis=1)
@@ -519,7 +529,7 @@ def choose_defaults(
     mode = options.timing
     if mode == "auto":
         rms = float(np.max(np.sqrt(np.mean((timing(goals) - values) ** 2, axis=0))))
-        mode = "spline" if rms < SMOOTH_TIMING_S else "local"
+        mode = TimingChoice.SPLINE if rms < SMOOTH_TIMING_S else TimingChoice.LOCAL
         choices["timing"] = (
             f"{mode}: the timing spline fits the examples' timings to {rms * 1000:.3g} ms RMS "
             f"({'<' if mode == 'spline' else '>='} {SMOOTH_TIMING_S * 1000:g} ms)"
@@ -546,7 +556,7 @@ def _aimed(
     ratio = ball_speed_ratio(manifest, demos.goals, coefficients, demos.durations, demos.release_times)
     aim = options.aim
     if aim == "auto":
-        aim = "flight" if throw else "none"
+        aim = AimChoice.FLIGHT if throw else AimChoice.NONE
         why = "a throw (release times and a basket height)" if throw else "not a throw (no release or no basket height)"
         choices["aim"] = f"{aim}: {why}"
     else:
@@ -566,7 +576,9 @@ def _aimed(
 _KNOTS_SEEN: dict[str, KnotResult] = {}
 
 
-def _common_knots(samples: SampleSet, tolerance: float, velocity_weight: float, max_knots: int) -> KnotResult:
+def _common_knots(
+    samples: SampleSet, tolerance: float, velocity_weight: float, max_knots: int, progress: bool | Progress = False
+) -> KnotResult:
     """:func:`extract_common_knots`, remembered for the last few sample sets of this process: libraries
     that differ only in their timing options (the flight aim, the kernel) share their knots."""
     h = hashlib.sha1()
@@ -574,10 +586,15 @@ def _common_knots(samples: SampleSet, tolerance: float, velocity_weight: float, 
         if a is not None:
             h.update(np.ascontiguousarray(a).tobytes())
     key = f"{h.hexdigest()}:{samples.n_examples}:{tolerance!r}:{velocity_weight!r}:{max_knots}"
+    ticks = iter(as_progress(progress)(range(max_knots + 1), "common knots", max_knots + 1))
     if key not in _KNOTS_SEEN:
         if len(_KNOTS_SEEN) >= 4:
             _KNOTS_SEEN.pop(next(iter(_KNOTS_SEEN)))
-        _KNOTS_SEEN[key] = extract_common_knots(samples, tolerance, velocity_weight, max_knots)
+        _KNOTS_SEEN[key] = extract_common_knots(
+            samples, tolerance, velocity_weight, max_knots, on_knot=lambda n, err: next(ticks, None)
+        )
+    for _ in ticks:  # the bar ends full: the search stopped (tolerance, plateau or cap), or was remembered
+        pass
     return _KNOTS_SEEN[key]
 
 
@@ -637,7 +654,7 @@ def _frame(demos: Demonstrations, options: BuildOptions, where: str) -> Trajecto
     robot = demos.space.robot
     if kind == "auto":
         known = (options.pivot or demos.base_xy) is not None if robot is None else _joint_axis(demos, where) != 0
-        kind = "goal_facing" if known else "world"
+        kind = FrameChoice.GOAL_FACING if known else FrameChoice.WORLD
     if kind == "world":
         return TrajectoryFrame("world")
     joint_axis_z = 0.0

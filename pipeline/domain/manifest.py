@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.bspline import n_basis
+from pipeline.core.choices import AimChoice, TimingChoice
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.timing import TimingFunction
 from pipeline.domain.flight import BallFlight
@@ -28,8 +29,8 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "FitInfo", "Manifest", "Provenance", "Tim
 
 FORMAT = "throwlib-library"
 FORMAT_VERSION = 4
-TIMING_MODES = ("spline", "local")
-AIMS = ("flight", "none")
+TIMING_MODES: tuple[TimingChoice, ...] = (TimingChoice.SPLINE, TimingChoice.LOCAL)
+AIMS: tuple[AimChoice, ...] = (AimChoice.FLIGHT, AimChoice.NONE)
 
 
 @dataclass(frozen=True)

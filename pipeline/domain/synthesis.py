@@ -21,6 +21,7 @@ from pipeline.core.limits import peak_rates
 from pipeline.core.regression import METHODS, Refusal, SynthesisError
 from pipeline.domain.library import Library, hand_release_states
 from pipeline.domain.summary import html_summary, line_summary
+from pipeline.progress import Progress, as_progress
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -375,6 +376,25 @@ class Batch:
     to_pandas = table
 
 
+PROGRESS_CHUNK = 4096
+"""Goals per step of a progress bar of :func:`synthesize_many`."""
+
+
+def _concat(parts: list[Batch]) -> Batch:
+    """One batch of the goals of ``parts``, in order."""
+
+    def cat(name: str) -> NDArray[Any]:
+        return np.concatenate([getattr(b, name) for b in parts])
+
+    def join(name: str) -> tuple[Any, ...]:
+        return tuple(x for b in parts for x in getattr(b, name))
+
+    b = parts[0]
+    return Batch(b.library, b.method, cat("goals"), cat("ok"), join("reasons"), cat("coefficients"), cat("weights"),
+                 cat("durations"), cat("release_times"), cat("release_position"), cat("release_velocity"),
+                 cat("landing"), join("over_limits"), join("refusals"))  # fmt: skip
+
+
 @dataclass
 class _Refusals:
     """The goals refused so far while a batch is synthesized: a code and a message per goal."""
@@ -397,6 +417,7 @@ def synthesize_many(
     max_miss: float | None = None,
     allow_over_limits: bool = False,
     check_limits: bool = True,
+    progress: bool | Progress = False,
 ) -> Batch:
     """Synthesize every goal ``(g, m)`` at once, with a status per goal.
 
@@ -416,6 +437,9 @@ def synthesize_many(
     check_limits : bool
         With ``allow_over_limits``, False skips the check (``over_limits`` stays empty): for benchmarks
         that measure landings only.
+    progress : bool or callable
+        True shows a bar (on stderr) over chunks of :data:`PROGRESS_CHUNK` goals, or a
+        ``progress(iterable, desc, total)`` wrapper; the results are the same.
 
     Returns
     -------
@@ -426,6 +450,11 @@ def synthesize_many(
     method = _method(library, method)
     q = _queries(library, goals)
     g = len(q)
+    if progress is not False and progress is not None and g > PROGRESS_CHUNK:
+        starts = range(0, g, PROGRESS_CHUNK)
+        chunks = as_progress(progress)(starts, "synthesize", len(starts))
+        args = (method, max_miss, allow_over_limits, check_limits)
+        return _concat([synthesize_many(library, q[lo : lo + PROGRESS_CHUNK], *args) for lo in chunks])
     codes, messages, screened = library.regressor.screen(q, method)
     refusals = _Refusals(codes, messages)
     ok = refusals.open()

@@ -149,3 +149,22 @@ def test_the_api_keeps_the_output_policy_of_the_cli(tmp_path, library_05m, demos
     assert not (Path.cwd() / "~").exists() and (tmp_path / "home" / ".bashrc").read_text() == "x"
     library_05m.save(user, overwrite=True)  # as --force
     assert not (user / "thesis.txt").exists()
+
+
+def test_long_calls_show_progress_and_give_the_same_results(demos_1m, library_05m, capsys):
+    seen = []
+
+    def wrap(it, desc, total):
+        seen.append((desc, total))
+        return it
+
+    rng = np.random.default_rng(11)
+    goals = np.column_stack([rng.uniform(0, 7, 9000), rng.uniform(-1, 3, 9000)])
+    plain, shown = pl.synthesize_many(library_05m, goals), pl.synthesize_many(library_05m, goals, progress=wrap)
+    assert ("synthesize", 3) in seen and shown.refusals == plain.refusals and shown.reasons == plain.reasons
+    assert np.array_equal(shown.coefficients, plain.coefficients, equal_nan=True)
+    assert np.array_equal(shown.landing, plain.landing, equal_nan=True)
+    lib = pl.Library.build(demos_1m, pl.BuildOptions(kernel_neighbors=2), progress=wrap)
+    assert any(d == "common knots" for d, _ in seen)
+    rows = pl.leave_one_out(lib, progress=True)  # a bar on stderr
+    assert len(rows) == 4 * len(lib) and "leave-one-out" in capsys.readouterr().err
