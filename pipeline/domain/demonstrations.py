@@ -118,6 +118,8 @@ class Demonstrations:
     def subset(self, keep: list[int]) -> Demonstrations:
         """The examples at indices ``keep``, in that order (metadata unchanged)."""
         idx = np.asarray(keep, dtype=np.int64)
+        if idx.size and (idx.min() < -len(self) or idx.max() >= len(self)):
+            raise DatasetError(f"subset: indices must lie in [{-len(self)}, {len(self)}), got {keep}")
 
         def pick(xs: list[T]) -> list[T]:
             return [xs[k] for k in keep]

@@ -173,6 +173,11 @@ def coverage(library: Library, margin: float = 0.25, resolution: int = 80, metho
     for ``method`` (default: the library's)."""
     from scipy.spatial import Delaunay
 
+    if not (isinstance(margin, int | float) and np.isfinite(margin) and 0 <= margin <= 10):
+        raise PipelineError(f"coverage: margin must be a fraction of the goals' extent in [0, 10], got {margin}")
+    if not (isinstance(resolution, int) and 2 <= resolution <= 2000):
+        raise PipelineError(f"coverage: resolution must be a whole number of grid lines in [2, 2000], got {resolution}")
+
     gx, gy = library.frame.goal_xy
     goals = library.goals
     if goals.shape[1] != 2:

@@ -38,6 +38,8 @@ __all__ = [
     "synthesize_many",
 ]
 
+MAX_RATE_HZ = 1e5
+"""Most samples per second a movement is sampled at (a controller's rate is 1 kHz)."""
 DURATION_FACTOR = 2.0
 """A synthesized duration must lie within this factor of the examples' shortest and longest."""
 
@@ -107,6 +109,8 @@ class SynthesizedMovement:
 
     def sample_times(self, rate_hz: float) -> NDArray[np.float64]:
         """Sample times over [0, T] at ``rate_hz``, on a grid that contains the release time exactly."""
+        if not (np.isfinite(rate_hz) and 0 < rate_hz <= MAX_RATE_HZ):
+            raise SynthesisError(f"sample rate must be a number in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz}")
         dt = 1.0 / rate_hz
         anchor = self.release_time if self.release_time is not None else 0.0
         k0 = -int(np.floor(anchor / dt + 1e-9))
@@ -198,7 +202,10 @@ def _method(library: Library, method: str | None) -> str:
 
 
 def _queries(library: Library, goals: ArrayLike) -> NDArray[np.float64]:
-    q = np.asarray(goals, dtype=np.float64)
+    try:
+        q = np.asarray(goals, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SynthesisError(f"goals must be numbers (g, {library.goals.shape[1]}), got {str(goals)[:60]!r}") from None
     q = q.reshape(1, -1) if q.ndim == 1 else q
     if q.ndim != 2 or q.shape[1] != library.goals.shape[1]:
         raise SynthesisError(
@@ -294,6 +301,8 @@ class Batch:
 
     def movement(self, i: int) -> SynthesizedMovement:
         """The movement for goal ``i`` (a :class:`SynthesisError` if it was refused)."""
+        if not -len(self) <= i < len(self):
+            raise SynthesisError(f"goal {i} is not in this batch of {len(self)} goal(s)")
         if not self.ok[i]:
             raise SynthesisError(self.reasons[i], self.refusals[i] if self.refusals else None)
         lib, w = self.library, self.weights[i]
@@ -450,6 +459,8 @@ def synthesize_many(
     method = _method(library, method)
     q = _queries(library, goals)
     g = len(q)
+    if max_miss is not None and not (max_miss > 0):  # inf keeps every throw
+        raise SynthesisError(f"max miss must be a positive number of metres (or inf), got {max_miss}")
     if progress is not False and progress is not None and g > PROGRESS_CHUNK:
         starts = range(0, g, PROGRESS_CHUNK)
         chunks = as_progress(progress)(starts, "synthesize", len(starts))

@@ -168,3 +168,21 @@ def test_long_calls_show_progress_and_give_the_same_results(demos_1m, library_05
     assert any(d == "common knots" for d, _ in seen)
     rows = pl.leave_one_out(lib, progress=True)  # a bar on stderr
     assert len(rows) == 4 * len(lib) and "leave-one-out" in capsys.readouterr().err
+
+
+def test_every_error_of_the_api_is_a_pipeline_error(library_05m, demos_1m):
+    batch = pl.synthesize_many(library_05m, [3.1, 1.25])
+    for call, why in (
+        (lambda: pl.synthesize_many(library_05m, "abc"), "goals must be numbers"),
+        (lambda: pl.synthesize_many(library_05m, [3, 1], max_miss=-1), "max miss must be a positive number"),
+        (lambda: pl.synthesize_many(library_05m, [3, 1], method="fast"), "unknown method 'fast'"),
+        (lambda: batch.movement(5), "goal 5 is not in this batch of 1 goal"),
+        (lambda: batch.movement(0).sample_times(0), "sample rate must be a number"),
+        (lambda: demos_1m.subset([1000]), "subset: indices must lie in"),
+        (lambda: pl.coverage(library_05m, margin=-5), "coverage: margin must be"),
+        (lambda: pl.coverage(library_05m, resolution=0), "coverage: resolution must be"),
+        (lambda: pl.BuildOptions(aim="sideways"), "unknown aim 'sideways'; choose one of auto, flight, none"),
+        (lambda: pl.simulate_grid("a"), "grid spacing must be a positive number"),
+    ):
+        with pytest.raises(pl.PipelineError, match=why):
+            call()
