@@ -135,6 +135,7 @@ _CHECKS: dict[str, Callable[[object], bool]] = {
     "object": lambda v: isinstance(v, dict),
     "object|null": lambda v: v is None or isinstance(v, dict),
     "list": lambda v: isinstance(v, list),
+    "list|null": lambda v: v is None or isinstance(v, list),
     "list<float64>": lambda v: isinstance(v, list) and all(_is_number(x) for x in v),
     "list<float64>|null": lambda v: v is None or (isinstance(v, list) and all(_is_number(x) for x in v)),
     "list<integer>": lambda v: isinstance(v, list) and all(_is_int(x) for x in v),

@@ -5,7 +5,7 @@ import json
 import pandas as pd
 import pyarrow.parquet as pq
 
-from pipeline.schema import load_schema, schema_dir
+from pipeline.schema import columns_of, load_schema, schema_dir
 
 
 def _check_folder(folder, name):
@@ -13,9 +13,10 @@ def _check_folder(folder, name):
     for table, tspec in spec["tables"].items():
         path = folder / tspec["file"]
         schema = pq.read_schema(path)
-        assert schema.names == [c["name"] for c in tspec["columns"]], (name, table)
+        columns = columns_of(name, table, schema.metadata)  # goal_{goal}: a column per goal dimension
+        assert schema.names == [c["name"] for c in columns], (name, table)
         df = pd.read_parquet(path)
-        for col in tspec["columns"]:
+        for col in columns:
             assert col["unit"] is None or isinstance(col["unit"], str)
             assert col["description"]
             if not col["nullable"]:
@@ -31,8 +32,14 @@ def test_every_schema_file_is_valid_json_with_descriptions():
 
 
 def test_demonstrations_folder_matches_schema(tmp_path, demos_1m):
+    from pipeline.schema import validate_keys
+
     demos_1m.write(tmp_path / "d")
     _check_folder(tmp_path / "d", "demonstrations")
+    _check_folder(tmp_path / "d", "throws")  # the flat table beside them
+    assert pq.read_schema(tmp_path / "d" / "throws.parquet").names[-4:-2] == ["goal_basket_x", "goal_basket_y"]
+    card = json.loads((tmp_path / "d" / "dataset.json").read_text())
+    validate_keys(card, load_schema("dataset_card")["card"]["keys"], "dataset.json")
     meta = pq.read_schema(tmp_path / "d" / "examples.parquet").metadata
     for key, text in load_schema("demonstrations")["tables"]["examples"]["metadata"].items():
         assert key.encode() in meta or "absent if" in text

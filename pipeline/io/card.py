@@ -17,7 +17,7 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from pipeline.schema import load_schema, schema_dir
+from pipeline.schema import load_schema, schema_dir, validate_keys
 
 __all__ = ["CARD", "CARD_VERSION", "CONVENTIONS", "source_entry", "write_card"]
 
@@ -111,10 +111,11 @@ def write_card(
         "counts": {"files": len(entries), **{e["path"]: e["rows"] for e in entries if "rows" in e}},
         "files": entries,
     }
+    card["sources"] = None
     if sources is not None:
         where = Path(final if final is not None else folder).resolve()
         card["sources"] = [{**e, "path": Path(os.path.relpath(Path(e["path"]).resolve(), where)).as_posix()}
                            for e in sources]  # fmt: skip
-    if options is not None:
-        card["options"] = options
+    card["options"] = json.loads(json.dumps(options, default=str)) if options is not None else None
+    validate_keys(card, load_schema("dataset_card")["card"]["keys"], folder / CARD)  # schemas/dataset_card.json
     (folder / CARD).write_text(json.dumps(card, indent=1, default=str) + "\n", encoding="utf-8")
