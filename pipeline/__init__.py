@@ -37,6 +37,9 @@ _API = {
     "synthesize_many": "pipeline.domain.synthesis",
     "PipelineError": "pipeline.errors",
     "Refusal": "pipeline.domain.synthesis",
+    "joint_trajectory": "pipeline.synthesize",
+    "write_movement_mcap": "pipeline.synthesize",
+    "write_trajectory_goal": "pipeline.synthesize",
 }
 __all__ = sorted([*_API, "__version__"])
 

@@ -645,7 +645,13 @@ def build(
     "--trajectory-out",
     type=click.Path(path_type=Path),
     help="With --goal, joint-space libraries: also write the joints as a FollowJointTrajectory goal (YAML, as "
-    "`ros2 action send_goal` reads it).",
+    "`ros2 action send_goal` reads it; header.stamp 0: start on receipt).",
+)
+@click.option(
+    "--trajectory-rate",
+    type=_Number(1.0, 2000.0),
+    help="Points per second of the --trajectory-out goal [default: 100 Hz, halved while the YAML would exceed "
+    "64 KB]; its head states the controller's interpolation error between the points.",
 )
 @click.option(
     "--start-time",
@@ -675,6 +681,7 @@ def synthesize(
     method: str | None,
     max_miss: float | None,
     trajectory_out: Path | None,
+    trajectory_rate: float | None,
     start_time: str,
     allow_over_limits: bool,
     workers: int | None,
@@ -705,6 +712,8 @@ def synthesize(
     )
     if trajectory_out is not None and goal is None:
         raise click.UsageError("--trajectory-out goes with --goal (one movement)")
+    if trajectory_rate is not None and trajectory_out is None:
+        raise click.UsageError("--trajectory-rate goes with --trajectory-out")
     if goal is not None:
         if out is None or table_out is not None:
             raise click.UsageError("--goal writes one MCAP: give --out FILE.mcap (and no --table)")
@@ -712,8 +721,9 @@ def synthesize(
 
         lib = Library.load(library)
         movement = stage.run_one(
-            library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, options, trajectory_out, lib
-        )
+            library, stage.parse_goal(goal, len(lib.manifest.goal_names)), out, options, trajectory_out, lib,
+            trajectory_rate,
+        )  # fmt: skip
         click.echo(f"wrote {out}: {movement.describe()}" + (f"; and {trajectory_out}" if trajectory_out else ""))
         return
     assert goals_file is not None

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -106,42 +107,141 @@ def _arm_track(arm: Arm, q: NDArray[np.float64], qd: NDArray[np.float64], qdd: N
     n, n_links = len(q), len(links)
     link_t = np.array([[tr for _, _, tr, _ in pk] for pk in poses], dtype=np.float64).reshape(n, n_links, 3)
     link_q = np.array([[qu for _, _, _, qu in pk] for pk in poses], dtype=np.float64).reshape(n, n_links, 4)
+    fixed = arm.fixed_links()
     return ArmTrack(
         arm.urdf, tuple(arm.joint_names), root, np.asarray(arm.base, dtype=np.float64), _quat_of(arm._rot()),
-        links, link_t, link_q, q, qd, qdd,
+        links, link_t, link_q, q, qd, qdd, tuple(child in fixed for _, child in links),
     )  # fmt: skip
 
 
-def trajectory_yaml(movement: SynthesizedMovement) -> str:
-    """A ``control_msgs/action/FollowJointTrajectory`` goal as ``ros2 action send_goal`` reads it: the
-    synthesized joints at the library's rate, positions, velocities, accelerations, time_from_start."""
-    import yaml
+DEFAULT_TRAJECTORY_RATE_HZ = 100.0
+"""Points per second of the trajectory handed to a controller: ``joint_trajectory_controller`` interpolates
+between points (quintic with positions, velocities and accelerations), so 100 Hz follows a throw to well
+under a microradian while its FollowJointTrajectory goal stays near 40 KB, a third of what one shell
+argument may hold (``ros2 action send_goal ... "$(cat FILE.yaml)"``; Linux: 128 KiB)."""
 
+
+def trajectory_points(
+    movement: SynthesizedMovement, rate_hz: float = DEFAULT_TRAJECTORY_RATE_HZ
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Times ``(k,)`` (s from the start, 0 and T included) and joints ``q, qd, qdd (k, J)`` of the
+    trajectory a controller is sent, at ``rate_hz`` (a joint-space movement)."""
     lib = movement.library
     if not lib.manifest.space.is_joint:
-        raise SynthesisError(f"{lib.manifest.source_name}: --trajectory-out needs a joint-space library")
-    t = movement.sample_times(lib.manifest.sample_rate_hz)
+        raise SynthesisError(f"{lib.manifest.source_name}: a controller trajectory needs a joint-space library")
+    if not (np.isfinite(rate_hz) and 1.0 <= rate_hz <= lib.manifest.sample_rate_hz * 4):
+        raise SynthesisError(
+            f"trajectory rate must be 1 to {lib.manifest.sample_rate_hz * 4:g} Hz (4x the library's), got {rate_hz}"
+        )
+    t = np.unique(np.concatenate([[0.0], movement.sample_times(rate_hz), [movement.duration]]))
+    t = t[np.concatenate([[True], np.diff(t) > 1e-6])]  # no two points within a microsecond
     q, qd = movement.state(t)
-    qdd = movement.acceleration(t)
-    stamps = np.round(t * 1e9).astype(np.int64)
-    ns = stamps - stamps[0]  # as /synthesized/joint_trajectory counts them
+    return t, q, qd, movement.acceleration(t)
+
+
+def interpolation_error(movement: SynthesizedMovement, rate_hz: float = DEFAULT_TRAJECTORY_RATE_HZ) -> float:
+    """Largest joint error (rad) of the quintic interpolation a controller makes between the points of
+    :func:`trajectory_points` (positions, velocities, accelerations), against the movement itself, on a
+    grid 20x finer."""
+    from scipy.interpolate import BPoly
+
+    t, q, qd, qdd = trajectory_points(movement, rate_hz)
+    fine = np.linspace(0.0, movement.duration, max(2, 20 * len(t)))
+    exact, _ = movement.state(fine)
+    err = 0.0
+    for j in range(q.shape[1]):
+        poly = BPoly.from_derivatives(t, np.column_stack([q[:, j], qd[:, j], qdd[:, j]]))
+        err = max(err, float(np.max(np.abs(poly(fine) - exact[:, j]))))
+    return err
+
+
+def joint_trajectory(movement: SynthesizedMovement, rate_hz: float = DEFAULT_TRAJECTORY_RATE_HZ) -> Any:
+    """The ``trajectory_msgs/msg/JointTrajectory`` a controller takes (a rosbags message object of the
+    ROS 2 definitions): the points of :func:`trajectory_points`, ``header.stamp`` zero (start on receipt)."""
+    from pipeline.io import mcap_writer
+
+    t, q, qd, qdd = trajectory_points(movement, rate_hz)
+    names = list(movement.library.manifest.space.arm().joint_names)
+    return mcap_writer.joint_trajectory(0, names, np.round(t * 1e9).astype(np.int64), q, qd, qdd)
+
+
+MAX_GOAL_BYTES = 64_000
+"""The automatic trajectory rate keeps a FollowJointTrajectory goal under this (half of Linux's 128 KiB
+limit for one argument)."""
+
+
+def trajectory_yaml(movement: SynthesizedMovement, rate_hz: float | None = None) -> str:
+    """A ``control_msgs/action/FollowJointTrajectory`` goal as ``ros2 action send_goal`` reads it: the
+    points of :func:`trajectory_points` (positions, velocities, accelerations, time_from_start; 9
+    significant digits, a nanoradian), ``header.stamp`` zero (start on receipt), the interpolation error
+    a controller makes between them in the head. ``rate_hz`` None: :data:`DEFAULT_TRAJECTORY_RATE_HZ`,
+    halved while the goal would exceed :data:`MAX_GOAL_BYTES` (a long movement)."""
+    if rate_hz is None:
+        rate = DEFAULT_TRAJECTORY_RATE_HZ
+        text = _trajectory_yaml(movement, rate)
+        while len(text) > MAX_GOAL_BYTES and rate > 5.0:
+            rate /= 2
+            text = _trajectory_yaml(movement, rate)
+        return text
+    return _trajectory_yaml(movement, rate_hz)
+
+
+def _trajectory_yaml(movement: SynthesizedMovement, rate_hz: float) -> str:
+    import yaml
+
+    t, q, qd, qdd = trajectory_points(movement, rate_hz)
+    ns = np.round(t * 1e9).astype(np.int64)
+
+    def row(a: NDArray[np.float64]) -> list[float]:
+        return [float(f"{v:.9g}") for v in a]
+
     points = [
         {
-            "positions": [float(v) for v in q[k]],
-            "velocities": [float(v) for v in qd[k]],
-            "accelerations": [float(v) for v in qdd[k]],
+            "positions": row(q[k]),
+            "velocities": row(qd[k]),
+            "accelerations": row(qdd[k]),
             "time_from_start": {"sec": int(ns[k] // 1_000_000_000), "nanosec": int(ns[k] % 1_000_000_000)},
         }
         for k in range(len(t))
     ]
-    doc = {"trajectory": {"joint_names": list(lib.manifest.space.arm().joint_names), "points": points}}
+    names = list(movement.library.manifest.space.arm().joint_names)
+    header = {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}
+    doc = {"trajectory": {"header": header, "joint_names": names, "points": points}}
+    err = interpolation_error(movement, rate_hz)
     head = (
         f"{TRAJECTORY_GOAL_HEAD} for {movement.describe()}\n"
+        f"# {len(t)} points at {rate_hz:g} Hz; a controller's quintic interpolation between them is within "
+        f"{err:.2g} rad of the synthesized movement; stamp 0: start on receipt\n"
         f"# release (open the gripper) at {movement.release_time} s from the start\n"
         "# ros2 action send_goal /joint_trajectory_controller/follow_joint_trajectory "
         'control_msgs/action/FollowJointTrajectory "$(cat FILE.yaml)"\n'
     )
-    return head + yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
+    return head + yaml.safe_dump(doc, default_flow_style=None, sort_keys=False, width=200)
+
+
+def write_trajectory_goal(
+    movement: SynthesizedMovement,
+    path: Path,
+    rate_hz: float | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write :func:`trajectory_yaml` to ``path`` (``.yaml``), atomically, under the output policy of
+    ``--trajectory-out``: a new path or this tool's earlier goal file, unless ``overwrite``."""
+    path = Path(path).expanduser()
+    check_suffix(path, (".yaml", ".yml"), "a FollowJointTrajectory goal (YAML)")
+    check_output(path, "trajectory goal", (), overwrite, is_trajectory_goal)
+    write_text_atomic(path, trajectory_yaml(movement, rate_hz))
+    return path
+
+
+def write_movement_mcap(movement: SynthesizedMovement, path: Path, overwrite: bool = False, start_ns: int = 0) -> Path:
+    """Write ``movement`` as the MCAP file ``synthesize --out`` writes (``schemas/synthesized.json``),
+    atomically, under the output policy of ``--out``: a new path or this tool's earlier MCAP, unless
+    ``overwrite``; stamps (= log times) from ``start_ns``."""
+    path = Path(path).expanduser()
+    check_suffix(path, (".mcap",), "an MCAP file")
+    check_output(path, "synthesized MCAP", (), overwrite, is_synthesized_mcap)
+    return write_mcap(movement, path, movement.library.manifest.source_name, start_ns)
 
 
 def _quat_of(rot: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -321,6 +421,7 @@ def run_one(
     options: SynthesisOptions = SynthesisOptions(),
     trajectory_out: Path | None = None,
     library: Library | None = None,
+    trajectory_rate_hz: float | None = None,
 ) -> SynthesizedMovement:
     """Synthesize one goal and write it to ``out`` (an error if the goal is refused), and with
     ``trajectory_out`` the joints as a FollowJointTrajectory goal (YAML). ``library``: the library of
@@ -337,7 +438,7 @@ def run_one(
     movement = batch.movement(0)
     write_mcap(movement, out, str(library_path), options.start_ns)
     if trajectory_out is not None:
-        write_text_atomic(trajectory_out, trajectory_yaml(movement))
+        write_text_atomic(trajectory_out, trajectory_yaml(movement, trajectory_rate_hz))
     return movement
 
 

@@ -79,12 +79,10 @@ def test_synthesized_joints_go_to_a_controller(robot_library, tmp_path):
     vel = np.array([p.velocities for p in traj.points])
     assert np.allclose(np.diff(vel, axis=0) / dt[:, None], 0.5 * (acc[1:] + acc[:-1]), atol=0.05 * np.abs(acc).max())
     doc = yaml.safe_load(goal_yaml.read_text())
-    pts = doc["trajectory"]["points"]
-    assert doc["trajectory"]["joint_names"] == list(traj.joint_names) and len(pts) == len(traj.points)
-    assert np.allclose([q["positions"] for q in pts], [p.positions for p in traj.points])
-    assert np.allclose([q["accelerations"] for q in pts], acc)
-    assert [q["time_from_start"] for q in pts][-1] == {"sec": traj.points[-1].time_from_start.sec,
-                                                      "nanosec": traj.points[-1].time_from_start.nanosec}  # fmt: skip
+    pts = doc["trajectory"]["points"]  # the controller's rate (100 Hz), from 0 to T: the same movement
+    assert doc["trajectory"]["joint_names"] == list(traj.joint_names) and 0 < len(pts) < len(traj.points)
+    assert pts[0]["time_from_start"] == {"sec": 0, "nanosec": 0}
+    assert np.allclose(pts[0]["positions"], traj.points[0].positions, atol=0.01)  # 2 ms apart at most
     ((_, mk),) = raw["/markers"]
     markers = std.deserialize_cdr(mk, "visualization_msgs/msg/MarkerArray").markers
     assert [m.ns for m in markers] == ["basket", "hand_path", "release", "flight"]
@@ -309,3 +307,100 @@ def test_a_joint_log_wider_than_any_robot_is_skipped_with_the_reason(tmp_path):
     res = CliRunner().invoke(cli, ["ingest", str(path), "--map", str(m), "--out", str(tmp_path / "i")])
     assert res.exit_code == 1
     assert "5 skipped: more than 1000 joints in one message (no robot has)" in res.output
+
+
+def test_the_hand_off_to_a_controller_runs_as_the_readme_says(robot_library, tmp_path):
+    """The YAML of a throw was 193-224 KB, over Linux's 128 KiB for one argument, and the JointTrajectory was
+    stamped when the file was written. Now: under 64 KB at 100 Hz with the interpolation error stated and
+    checked, stamp zero in the YAML and the MCAP, fixed joints once on /tf_static, and the README's
+    `ros2 action send_goal` line runs through bash with a stub ros2 that parses its YAML argument."""
+    import os
+    import re
+    import stat
+    import subprocess
+    import sys
+
+    import yaml
+    from rosbags.typesys import Stores, get_typestore
+    from scipy.interpolate import BPoly
+
+    from .conftest import REPO
+
+    std = get_typestore(Stores.ROS2_HUMBLE)
+    out, goal_yaml = tmp_path / "t.mcap", tmp_path / "goal.yaml"
+    args = ["synthesize", str(robot_library), "--goal", "3.1,1.25", "--out", str(out), "--trajectory-out",
+            str(goal_yaml), "--allow-over-limits", "--start-time", "0"]  # fmt: skip
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    text = goal_yaml.read_text()
+    assert len(text.encode()) < 64_000
+    stated = float(re.search(r"within ([0-9.e+-]+) rad of the synthesized movement", text).group(1))
+    doc = yaml.safe_load(text)
+    traj = doc["trajectory"]
+    assert traj["header"]["stamp"] == {"sec": 0, "nanosec": 0}
+    t = np.array([p["time_from_start"]["sec"] + p["time_from_start"]["nanosec"] * 1e-9 for p in traj["points"]])
+    assert np.allclose(np.diff(t)[1:-1], 0.01, atol=1e-6)  # 100 Hz between the first and last points
+    # a controller's quintic interpolation between the points, against the MCAP's joint states at 500 Hz
+    raw = _raw(out)
+    states = [std.deserialize_cdr(d, "sensor_msgs/msg/JointState") for _, d in raw["/synthesized/joint_states"]]
+    ts = np.array([lt for lt, _ in raw["/synthesized/joint_states"]], dtype=np.float64) * 1e-9  # from 0
+    ok = ts <= t[-1]
+    for j in range(len(traj["joint_names"])):
+        cols = [[p[k][j] for p in traj["points"]] for k in ("positions", "velocities", "accelerations")]
+        poly = BPoly.from_derivatives(t, np.column_stack(cols))
+        err = np.abs(poly(ts[ok]) - np.array([s.position[j] for s in states])[ok]).max()
+        assert err <= stated * 1.5 + 1e-8, (j, err, stated)  # 1e-8: the YAML's 9 significant digits
+    ((_, data),) = raw["/synthesized/joint_trajectory"]
+    jt = std.deserialize_cdr(data, "trajectory_msgs/msg/JointTrajectory")
+    assert jt.header.stamp.sec == 0 and jt.header.stamp.nanosec == 0
+    static = [std.deserialize_cdr(d, "tf2_msgs/msg/TFMessage") for _, d in raw["/tf_static"]]
+    fixed = {tr.child_frame_id for m in static for tr in m.transforms}
+    moving = {
+        tr.child_frame_id for _, d in raw["/tf"] for tr in std.deserialize_cdr(d, "tf2_msgs/msg/TFMessage").transforms
+    }
+    assert {"flange", "hand"} <= fixed and not fixed & moving and "link_7" in moving
+    # the README's line, as a user pastes it, with a stub ros2 on the PATH
+    line = next(ln for ln in (REPO / "README.md").read_text().splitlines() if ln.startswith("ros2 action send_goal"))
+    stub = tmp_path / "bin" / "ros2"
+    stub.parent.mkdir()
+    stub.write_text(f"""#!{sys.executable}
+import sys, yaml
+verb, sub, name, kind, goal = sys.argv[1:]
+assert (verb, sub, kind) == ("action", "send_goal", "control_msgs/action/FollowJointTrajectory"), sys.argv
+doc = yaml.safe_load(goal)
+pts = doc["trajectory"]["points"]
+assert doc["trajectory"]["header"]["stamp"] == {{"sec": 0, "nanosec": 0}}
+assert all(len(p["positions"]) == len(doc["trajectory"]["joint_names"]) for p in pts)
+print(f"Goal accepted: {{name}} {{len(pts)}} points")
+""")
+    stub.chmod(stub.stat().st_mode | stat.S_IEXEC)
+    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}"}
+    run = subprocess.run(["bash", "-c", line.replace("FILE.yaml", str(goal_yaml))], capture_output=True, text=True,
+                         env=env, timeout=60)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-500:]
+    assert f"Goal accepted: /joint_trajectory_controller/follow_joint_trajectory {len(t)} points" in run.stdout
+
+
+def test_the_api_writes_what_synthesize_writes(robot_library, tmp_path):
+    import pipeline as pl
+
+    lib = pl.Library.load(robot_library)
+    movement = pl.synthesize_many(lib, [3.1, 1.25], allow_over_limits=True).movement(0)
+    mcap, goal = (
+        pl.write_movement_mcap(movement, tmp_path / "t.mcap"),
+        pl.write_trajectory_goal(movement, tmp_path / "t.yaml"),
+    )
+    assert "/synthesized/joint_trajectory" in _raw(mcap) and goal.read_text().startswith("# FollowJointTrajectory goal")
+    msg = pl.joint_trajectory(movement, 50.0)
+    assert msg.header.stamp.sec == msg.header.stamp.nanosec == 0 and len(msg.points) == len(
+        __import__("yaml").safe_load(pl.synthesize.trajectory_yaml(movement, 50.0))["trajectory"]["points"]
+    )
+    mine = tmp_path / "notes.yaml"
+    mine.write_text("mine: true\n")
+    with pytest.raises(pl.PipelineError, match="notes.yaml"):
+        pl.write_trajectory_goal(movement, mine)
+    with pytest.raises(pl.PipelineError, match="must end in .mcap"):
+        pl.write_movement_mcap(movement, tmp_path / "t.txt")
+    assert mine.read_text() == "mine: true\n"
+    pl.write_trajectory_goal(movement, goal, rate_hz=20.0)  # its own earlier output: replaced
+    assert "at 20 Hz" in goal.read_text()

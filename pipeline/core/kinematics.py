@@ -318,6 +318,22 @@ class Arm:
             )
         return out
 
+    def fixed_links(self) -> frozenset[str]:
+        """The links of :meth:`link_poses` fixed to their parent link (no joint moves between them): their
+        transforms are constant, for ``/tf_static``."""
+        frames = self.model.frames
+        out = set()
+        for i, f in enumerate(frames):
+            if f.type != pin.FrameType.BODY:
+                continue
+            parent = f.parentFrame
+            while parent and frames[parent].type != pin.FrameType.BODY:
+                parent = frames[parent].parentFrame
+            same_joint = f.parentJoint == frames[parent].parentJoint
+            if frames[parent].type == pin.FrameType.BODY and parent != i and same_joint:
+                out.add(f.name)
+        return frozenset(out)
+
     def first_joint_axis(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """World direction of the first joint's axis and a point on it (the joint's origin)."""
         q = pin.neutral(self.model)

@@ -39,6 +39,8 @@ class ArmTrack:
     q: NDArray[np.float64]
     qd: NDArray[np.float64]
     qdd: NDArray[np.float64]
+    fixed: tuple[bool, ...] = ()
+    """Per link: fixed to its parent (a fixed joint), so sent once on ``/tf_static``."""
 
 
 @dataclass(frozen=True)
@@ -108,8 +110,13 @@ def _write_arm(w: mw.Ros2McapWriter, arm: ArmTrack, ns: NDArray[np.int64]) -> No
     ch_desc = w.channel("/robot_description", "std_msgs/msg/String")
     w.write(ch_desc, T["std_msgs/msg/String"](data=arm.urdf), t0)
     ch_static = w.channel("/tf_static", "tf2_msgs/msg/TFMessage")
-    base = _transform(t0, FRAME_ID, arm.root, arm.base, arm.base_q)
-    w.write(ch_static, T["tf2_msgs/msg/TFMessage"](transforms=[base]), t0)
+    fixed = arm.fixed or (False,) * len(arm.links)
+    static = [_transform(t0, FRAME_ID, arm.root, arm.base, arm.base_q)] + [
+        _transform(t0, parent, child, arm.link_t[0, j], arm.link_q[0, j])
+        for j, (parent, child) in enumerate(arm.links) if fixed[j]
+    ]  # fmt: skip
+    w.write(ch_static, T["tf2_msgs/msg/TFMessage"](transforms=static), t0)
+    moving = [j for j in range(len(arm.links)) if not fixed[j]]
     ch_js = w.channel("/synthesized/joint_states", "sensor_msgs/msg/JointState")
     ch_tf = w.channel("/tf", "tf2_msgs/msg/TFMessage")
     names = list(arm.joint_names)
@@ -120,13 +127,11 @@ def _write_arm(w: mw.Ros2McapWriter, arm: ArmTrack, ns: NDArray[np.int64]) -> No
             velocity=arm.qd[k].astype(np.float64), effort=np.zeros(0),
         )  # fmt: skip
         w.write(ch_js, js, tk)
-        trs = [
-            _transform(tk, parent, child, arm.link_t[k, j], arm.link_q[k, j])
-            for j, (parent, child) in enumerate(arm.links)
-        ]
+        trs = [_transform(tk, *arm.links[j], arm.link_t[k, j], arm.link_q[k, j]) for j in moving]
         w.write(ch_tf, T["tf2_msgs/msg/TFMessage"](transforms=trs), tk)
+    # stamp zero: "start on receipt", as a controller given this file later must read it (not the past)
     ch = w.channel("/synthesized/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
-    w.write(ch, mw.joint_trajectory(t0, names, ns - ns[0], arm.q, arm.qd, arm.qdd), t0)
+    w.write(ch, mw.joint_trajectory(0, names, ns - ns[0], arm.q, arm.qd, arm.qdd), t0)
 
 
 def _transform(stamp: int, parent: str, child: str, t: NDArray[np.float64], q: NDArray[np.float64]) -> Any:
