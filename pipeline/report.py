@@ -30,11 +30,14 @@ from pipeline.domain import evaluation as evaluate
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
 from pipeline.domain.paper import CELLS, PAPER_CM
+from pipeline.domain.replay_folds import folds_of
 from pipeline.domain.synthesis import timing_values
 from pipeline.errors import PipelineError
 from pipeline.io import plots
 from pipeline.io.artifacts import ArtifactError, detect
 from pipeline.io.atomic import check_output
+from pipeline.io.evaluation_mcap import FOLD_GAP_S, Fold, write_evaluation
+from pipeline.io.rerun_log import Scene, Throw, write_scene
 from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
 from pipeline.progress import Progress, no_progress
 from pipeline.schema import load_schema, validate_table
@@ -103,7 +106,7 @@ class SetReport:
 
 
 def _optional(path: Path, schema: str) -> dict[str, pa.Table] | None:
-    files = [path / t["file"] for t in load_schema(schema)["tables"].values()]
+    files = [path / t["file"] for t in load_schema(schema)["tables"].values() if not t.get("optional")]
     return read_dataset(path, schema) if all(f.is_file() for f in files) else None
 
 
@@ -218,8 +221,9 @@ def analyse(rep: SetReport, options: ReportOptions, progress: Progress = no_prog
     if mode != "off":
         opts = options.build if rep.kind == "demonstrations" else BuildOptions.of(rep.library.manifest)
         rep.loo = evaluate.leave_one_out(
-            rep.library, rep.demos if mode == "refit" else None, opts, options.methods, progress
-        )
+            rep.library, rep.demos if mode == "refit" else None, opts, options.methods, progress,
+            keep=rep.library.manifest.default_method,
+        )  # fmt: skip
     if rep.library.goals.shape[1] == 2:
         rep.coverage = evaluate.coverage(rep.library)
 
@@ -691,9 +695,111 @@ def run(
         (tmp / "index.html").write_text(page)
         (tmp / "summary.md").write_text(summary)
         pq.write_table(loo_table(sets), tmp / "loo.parquet", compression="zstd")
+        if any(s.loo for s in sets):
+            write_evaluation_replay(sets, tmp, (tmp / "loo.parquet").read_bytes())
 
     write_atomic_dir(out, fill, "report")
     return sets
+
+
+FOXGLOVE_LAYOUT = "evaluation.layout.json"
+"""Foxglove layout shipped beside ``evaluation.mcap``: the 3-D scene, the landing error per fold, the fold table."""
+
+
+def foxglove_layout() -> dict[str, Any]:
+    """A Foxglove layout (import it in Foxglove's layout menu) for ``evaluation.mcap``."""
+    return {
+        "configById": {
+            "3D!evaluation": {
+                "followTf": "world",
+                "topics": {t: {"visible": True} for t in (
+                    "/evaluation/markers", "/evaluation/recorded/hand", "/evaluation/synthesized/hand",
+                    "/evaluation/recorded/ball", "/evaluation/synthesized/ball", "/evaluation/goal")},
+                "layers": {"grid": {"visible": True, "frameLocked": True, "layerId": "foxglove.Grid", "size": 10,
+                                    "divisions": 10, "position": [0, 0, 0], "rotation": [0, 0, 0], "order": 1}},
+            },
+            "Plot!landing": {
+                "title": "landing error per fold (m)",
+                "paths": [{"value": "/evaluation/landing_error_m.data", "enabled": True,
+                           "timestampMethod": "receiveTime", "label": "landing error (m)"}],
+                "showLegend": True, "xAxisVal": "timestamp",
+            },
+            "Plot!hand": {
+                "title": "hand height (m): recorded and synthesized",
+                "paths": [{"value": "/evaluation/recorded/hand.pose.position.z", "enabled": True,
+                           "timestampMethod": "receiveTime", "label": "recorded"},
+                          {"value": "/evaluation/synthesized/hand.pose.position.z", "enabled": True,
+                           "timestampMethod": "receiveTime", "label": "synthesized"}],
+                "showLegend": True, "xAxisVal": "timestamp",
+            },
+            "Table!folds": {"topicPath": "/evaluation/fold"},
+        },
+        "globalVariables": {},
+        "userNodes": {},
+        "linkedGlobalVariables": [],
+        "playbackConfig": {"speed": 1},
+        "layout": {
+            "direction": "row",
+            "first": "3D!evaluation",
+            "second": {"direction": "column", "first": "Plot!landing",
+                       "second": {"direction": "column", "first": "Plot!hand", "second": "Table!folds"}},
+            "splitPercentage": 60,
+        },
+    }  # fmt: skip
+
+
+def write_evaluation_replay(sets: list[SetReport], folder: Path, table: bytes) -> None:
+    """``evaluation.mcap`` (fold after fold, every set with leave-one-out), its Foxglove layout and
+    ``evaluation.rrd``, into ``folder``."""
+    folds: list[Fold] = []
+    summaries: dict[str, Any] = {}
+    for s in sets:
+        method = s.library.manifest.default_method
+        rows = [r for r in s.loo if r.method == method]
+        if not rows:
+            continue
+        flights = (s.segmentation or {}).get("flights")
+        start = folds[-1].end_ns + round(FOLD_GAP_S * 1e9) if folds else 0
+        folds += folds_of(s.name, s.library, s.demos, rows, flights, start)
+        d = next(x for x in evaluate.loo_summary(rows))
+        summaries[s.name] = {"method": method, "mode": s.loo_mode, "folds": len(rows), "refused": d["refused"],
+                             "landing_mean_m": d["landing_mean_m"], "landing_max_m": d["landing_max_m"],
+                             "hand_rms_mean_m": d["hand_rms_mean_m"]}  # fmt: skip
+    if not folds:
+        return
+    meta = {"sets": json.dumps(summaries), "units": "m, s; frame world (REP 103)",
+            "layout": FOXGLOVE_LAYOUT}  # fmt: skip
+    write_evaluation(folder / "evaluation.mcap", folds, meta, table, atomic=False)
+    (folder / FOXGLOVE_LAYOUT).write_text(json.dumps(foxglove_layout(), indent=2) + "\n")
+    write_scene(evaluation_scene(folds), folder / "evaluation.rrd")
+
+
+def evaluation_scene(folds: list[Fold]) -> Scene:
+    """The folds as a Rerun scene on one timeline: recorded and synthesized throws, fold after fold."""
+    scene = Scene("leave-one-out evaluation", "evaluation.mcap", {"recorded": [], "synthesized": []})
+    for k, f in enumerate(folds):
+        t0 = f.start_ns * 1e-9
+        r = f.recorded
+        speed = np.linalg.norm(np.gradient(r.hand, r.t, axis=0), axis=1)
+        rel = None if r.release is None or r.release_t is None else (t0 + r.release_t, r.release, np.zeros(3))
+        ball = None if r.ball is None or r.ball_t is None or r.release_t is None else (
+            t0 + r.release_t + r.ball_t, r.ball)  # fmt: skip
+        name = f"fold_{k + 1:03d}_{f.example_id}"
+        scene.groups["recorded"].append(Throw(name, t0 + r.t, r.hand, speed, f.goal, rel, None, ball))
+        syn = f.synthesized
+        if syn is not None:
+            ts = syn.ns.astype(np.float64) * 1e-9
+            srel = None if syn.release is None or syn.release_ns is None else (syn.release_ns * 1e-9, syn.release,
+                                                                              np.zeros(3))  # fmt: skip
+            flight = None if syn.flight is None or syn.flight_ns is None else (
+                syn.flight_ns.astype(np.float64) * 1e-9, syn.flight)  # fmt: skip
+            scene.groups["synthesized"].append(
+                Throw(name, ts, syn.hand, np.linalg.norm(syn.hand_velocity, axis=1), f.goal, srel, flight)
+            )
+        err = f.landing_error_m
+        scene.notes.append(f"fold {k + 1} ({f.example_id}) at {t0:.2f} s: landing error "
+                           + (f"{err * 100:.2f} cm" if np.isfinite(err) else "none"))  # fmt: skip
+    return scene
 
 
 def loo_table(sets: list[SetReport]) -> pa.Table:

@@ -180,6 +180,16 @@ class _Throw:
     """Residual RMS of that flight about the set's flight model and about a drag-free one, m."""
 
 
+def _flight_columns(ids: list[str], throws: list[_Throw]) -> dict[str, Any]:
+    """The tracked ball of every throw's free flight, one row per sample (``seg_flights.parquet``)."""
+    flights = [(eid, t.flight) for eid, t in zip(ids, throws, strict=True) if t.flight is not None]
+    n = [len(f[0]) for _, f in flights]
+    t_s = np.concatenate([f[0] for _, f in flights]) if flights else np.zeros(0)
+    pos = np.concatenate([f[1] for _, f in flights]) if flights else np.zeros((0, 3))
+    return {"example_id": [eid for (eid, _), k in zip(flights, n, strict=True) for _ in range(k)], "t_s": t_s,
+            "x_m": pos[:, 0], "y_m": pos[:, 1], "z_m": pos[:, 2]}  # fmt: skip
+
+
 @dataclass
 class SegmentReport:
     throws: list[_Throw] = field(default_factory=list)
@@ -220,6 +230,7 @@ class SegmentReport:
                 },
                 {"ball_flight": self.flight.to_dict()},
             ),
+            "flights": make_table("segmentation", "flights", _flight_columns(ids, th)),
             "rejected": make_table(
                 "segmentation",
                 "rejected",

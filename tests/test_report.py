@@ -64,6 +64,22 @@ def test_report_of_a_library_and_joint_demonstrations_side_by_side(tmp_path, lib
     joint_lin = [r for r in loo if r["set"] == "joint" and r["method"] == "linear"]
     assert all(r["landing_error_m"] is not None for r in joint_lin)
     assert np.median([r["landing_error_m"] for r in joint_lin]) < 0.4  # 15 examples 1 m apart: coarse
+    # evaluation.mcap: both sets' folds, one after the other; the joint set's arms as two prefixed TF trees
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    std = get_typestore(Stores.ROS2_HUMBLE)
+    sets_seen, roots = [], set()
+    with open(out / "evaluation.mcap", "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages(topics=["/evaluation/fold", "/tf_static"]):
+            if ch.topic == "/evaluation/fold":
+                sets_seen.append(
+                    __import__("json").loads(std.deserialize_cdr(m.data, "std_msgs/msg/String").data)["set"]
+                )
+            else:
+                roots |= {t.child_frame_id for t in std.deserialize_cdr(m.data, "tf2_msgs/msg/TFMessage").transforms}
+    assert sets_seen == ["library"] * 45 + ["joint"] * 15
+    assert {"recorded/base_link", "synthesized/base_link"} <= roots
 
 
 def test_leave_one_out_on_an_unseen_recorded_set_needs_no_simulator(tmp_path, recorded, monkeypatch):
@@ -158,6 +174,8 @@ def test_the_readme_figures_of_the_shipped_recordings(tmp_path):
     assert 1.24 / 2 < summary["linear"]["landing_mean_m"] * 100 < 1.24 * 2, summary["linear"]
     assert 5.6 / 2 < summary["linear"]["landing_max_m"] * 100 < 5.6 * 2, summary["linear"]
     assert 1.97 / 2 < summary["nearest"]["landing_mean_m"] * 100 < 1.97 * 2, summary["nearest"]
+    # evaluation.mcap: every fold of the default method, read back with mcap and the ROS 2 definitions
+    _check_evaluation_mcap(tmp_path / "rep", s, demos)
 
 
 def test_repeated_targets_show_their_spread(tmp_path, demos_1m):
@@ -191,3 +209,46 @@ def test_report_reads_a_librarys_demonstrations_only_beside_it(tmp_path, demos_1
     doc["source"] = "../../elsewhere/demos"  # edited to point out of the library's parent
     manifest.write_text(json.dumps(doc))
     assert load_set(tmp_path / "a" / "lib", ReportOptions()).demos is None  # never opened
+
+
+def _check_evaluation_mcap(rep, s, demos):
+    import json
+
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from pipeline.schema import load_schema
+
+    std = get_typestore(Stores.ROS2_HUMBLE)
+    spec = load_schema("evaluation_mcap")
+    types = {t["topic"]: t["type"] for t in spec["topics"]}
+    msgs: dict[str, list] = {}
+    with open(rep / "evaluation.mcap", "rb") as f:
+        reader = make_reader(f)
+        for _, ch, m in reader.iter_messages():
+            assert ch.topic in types, ch.topic
+            msgs.setdefault(ch.topic, []).append((m.log_time, std.deserialize_cdr(m.data, types[ch.topic])))
+        f.seek(0)
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+        f.seek(0)
+        attached = {a.name for a in make_reader(f).iter_attachments()}
+    rows = [r for r in s.loo if r.method == "linear"]
+    folds = [json.loads(m.data) for _, m in msgs["/evaluation/fold"]]
+    assert [f["example_id"] for f in folds] == [r.example_id for r in rows] == list(demos.ids)  # every fold, in order
+    for f, r, (_, e) in zip(folds, rows, msgs["/evaluation/landing_error_m"], strict=True):
+        assert f["landing_error_m"] == (r.landing_error_m if np.isfinite(r.landing_error_m) else None)
+        assert e.data == r.landing_error_m or (np.isnan(e.data) and np.isnan(r.landing_error_m))
+    starts = [t for t, _ in msgs["/evaluation/fold"]]
+    assert starts == sorted(starts) and len(set(starts)) == len(starts)  # one after the other
+    stated = json.loads(meta["evaluation"]["sets"])["demos"]
+    summary = (rep / "summary.md").read_text()
+    mean, worst = stated["landing_mean_m"] * 100, stated["landing_max_m"] * 100
+    assert f"| linear | {len(rows)} | {stated['refused']} | {mean:.2f} |" in summary  # summary.md's figures
+    assert f"| {worst:.2f} |" in summary
+    assert attached == {"loo.parquet"} and len(json.loads(meta["evaluation"]["folds"])) == len(rows)
+    assert len(msgs["/evaluation/recorded/ball"]) > 10 * len(rows)  # the ball as tracked, each fold
+    labels = [m.text for _, ma in msgs["/evaluation/markers"] for m in ma.markers if m.ns == "label"]
+    assert labels[0].startswith(f"fold 1/{len(rows)}: {rows[0].example_id}, landing error")
+    layout = json.loads((rep / "evaluation.layout.json").read_text())
+    assert "3D!evaluation" in layout["configById"] and layout["configById"]["Table!folds"]["topicPath"] in msgs
+    assert (rep / "evaluation.rrd").read_bytes()[:4] == b"RRF2"

@@ -102,7 +102,8 @@ def test_joint_space_mcap_fk_of_joint_states_reproduces_the_hand(tmp_path, demos
     q = np.array([list(js.position) for _, js in msgs["/synthesized/joint_states"]])
     hand = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in msgs["/synthesized/hand"]])
     assert q.shape[1] == 7 and np.max(np.linalg.norm(again.fk(q) - hand, axis=1)) < 1e-4
-    assert {tr.child_frame_id for tr in msgs["/tf"][0][1].transforms} >= {"link_1", "link_7", "hand"}
+    assert {tr.child_frame_id for tr in msgs["/tf"][0][1].transforms} >= {"link_1", "link_7"}  # the moving links
+    assert {tr.child_frame_id for tr in msgs["/tf_static"][0][1].transforms} >= {"flange", "hand"}  # fixed: once
 
 
 def test_joint_topics_are_in_the_schema():

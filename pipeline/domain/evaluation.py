@@ -16,7 +16,7 @@ goal space, or with a predicted duration far outside the examples'), and how man
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from pipeline.core.regression import METHODS
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
-from pipeline.domain.synthesis import synthesize, synthesize_many
+from pipeline.domain.synthesis import SynthesizedMovement, synthesize, synthesize_many
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress, as_progress
 
@@ -48,6 +48,8 @@ class LooRow:
     release_error_s: float
     landing_error_m: float
     refused: str = ""
+    movement: SynthesizedMovement | None = field(default=None, compare=False, repr=False)
+    """The movement synthesized for the held-out goal, where ``leave_one_out(keep=...)`` kept it."""
 
 
 def _example_world(lib: Library, demos: Demonstrations | None, i: int) -> tuple[NDArray[np.float64], ...]:
@@ -64,10 +66,12 @@ def leave_one_out(
     options: BuildOptions | None = None,
     methods: tuple[str, ...] = METHODS,
     progress: bool | Progress = False,
+    keep: str | None = None,
 ) -> list[LooRow]:
     """Leave-one-out rows for every example and method. With ``demos`` (the library's examples, in its
     order) each fold is rebuilt from the others with ``options`` (default: the library's own).
-    ``progress``: True shows a bar (on stderr), or a ``progress(iterable, desc, total)`` wrapper."""
+    ``progress``: True shows a bar (on stderr), or a ``progress(iterable, desc, total)`` wrapper.
+    ``keep``: a method whose synthesized movements the rows keep (:attr:`LooRow.movement`), for replay."""
     if demos is not None and tuple(demos.ids) != tuple(library.ids):
         raise PipelineError("leave-one-out: the demonstrations are not the library's examples")
     opts = options or BuildOptions.of(library.manifest)
@@ -78,8 +82,8 @@ def leave_one_out(
     for i in as_progress(progress)(range(n), "leave-one-out", n):
         goal = library.goals[i]
         if demos is not None:
-            keep = [k for k in range(n) if k != i]
-            sub = demos.subset(keep)
+            others = [k for k in range(n) if k != i]
+            sub = demos.subset(others)
             fold = Library.build(sub, opts)
         else:
             fold = library.without(i)
@@ -113,6 +117,7 @@ def leave_one_out(
                     mv.duration - float(library.durations[i]),
                     rel_err,
                     land,
+                    movement=mv if method == keep else None,
                 )
             )
     return rows

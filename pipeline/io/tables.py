@@ -281,6 +281,8 @@ def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:
     out = {}
     for table, spec in load_schema(name)["tables"].items():
         file = path / spec["file"]
+        if not file.is_file() and spec.get("optional"):  # added in a later version: older folders lack it
+            continue
         if not file.is_file():
             raise DatasetError(f"{file}: missing; {path} is not a complete {name} folder")
         try:
