@@ -81,6 +81,7 @@ bench: $(STAMP)
 	$(BIN)/pipeline benchmark output --out reports/bench.json
 	$(BIN)/pipeline benchmark ude2007 --out reports/ude2007 --profile reports/profile_ude2007.txt --bench reports/bench.json
 	$(BIN)/pipeline benchmark flight --out reports/flight --quiet
+	$(BIN)/pipeline benchmark next --out reports/next --quiet
 
 lint: $(STAMP)
 	$(BIN)/ruff check pipeline tests

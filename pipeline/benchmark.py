@@ -25,13 +25,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.ballistics import landing_error
-from pipeline.core.choices import AimChoice, Fit, FrameChoice
+from pipeline.core.choices import AimChoice, Fit, FrameChoice, TimingChoice
 from pipeline.core.regression import METHODS, naive_solve, naive_system
 from pipeline.core.throw_design import ThrowScenario
 from pipeline.domain.demonstrations import Demonstrations
-from pipeline.domain.designed import simulate_grid
+from pipeline.domain.designed import designed_demonstrations, simulate_grid
 from pipeline.domain.library import DEFAULT_METHOD, BuildOptions, Library, library_samples
 from pipeline.domain.paper import CELLS, PAPER_CM
+from pipeline.domain.proposals import next_goals
 from pipeline.domain.retargeting import retarget
 from pipeline.domain.robot_design import area_goals, default_robot_design, line_goals, robot_demonstrations
 from pipeline.domain.synthesis import synthesize_many
@@ -865,3 +866,76 @@ def flight_markdown(rows: list[dict[str, Any]]) -> str:
             f"{d['predicted_minus_real_cm']:.3f} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def next_demonstrations(
+    out: Path, grid: float = 1.0, n_new: int = 5, draws: int = 20, seed: int = 11, progress: Progress = no_progress
+) -> dict[str, Any]:
+    """Where to demonstrate next, judged: designed throws on a ``grid`` (m) plus ``n_new`` more, placed as
+    the report proposes (:func:`pipeline.domain.proposals.next_goals`, from the library's leave-one-out), at random over
+    the area (the mean of ``draws`` draws) or as a regular refinement (the finer grid's new points, evenly
+    spread); each library is built with the paper's timing (``--aim none``, where the landing errors are
+    centimetres) and judged by the landing error over the area on a 0.1 m grid (mean and max, cm).
+    Writes ``next.json`` and ``next.md`` into ``out``."""
+    scenario = ThrowScenario()
+    # the same options for every library (a regular grid alone would get its own kernel and timing)
+    opts = BuildOptions(frame=FrameChoice.GOAL_FACING, aim=AimChoice.NONE, kernel_neighbors=2,
+                        timing=TimingChoice.LOCAL)  # fmt: skip
+    base = scenario.area_grid(grid)
+    test = scenario.area_grid(0.1)
+    lo, hi = np.asarray(scenario.area_origin), np.asarray(scenario.area_origin) + np.asarray(scenario.area_size)
+    base_lib = Library.build(designed_demonstrations(base, scenario), opts)
+    folds = [synthesize_many(base_lib.without(i), base_lib.goals[i], max_miss=np.inf, allow_over_limits=True,
+                             check_limits=False).landing_error[0] for i in range(len(base))]  # fmt: skip
+    proposed = next_goals(base_lib, n_new, np.array(folds))  # as the report proposes, from the same folds
+    finer = scenario.area_grid(grid / 2)
+    new = finer[[not np.any(np.all(np.isclose(p, base), axis=1)) for p in finer]]
+    regular = new[np.round(np.linspace(0, len(new) - 1, n_new)).astype(int)]
+    rng = np.random.default_rng(seed)
+    randoms = [lo + rng.random((n_new, 2)) * (hi - lo) for _ in range(draws)]
+
+    def judged(extra: NDArray[np.float64]) -> tuple[float, float]:
+        lib = Library.build(designed_demonstrations(np.vstack([base, extra]), scenario), opts)
+        err = evaluate_library(lib, test, DEFAULT_METHOD, scenario.basket_height) * 100
+        return float(np.mean(err)), float(np.max(err))
+
+    jobs = [("proposed", proposed), ("regular", regular)] + [(f"random {k}", r) for k, r in enumerate(randoms)]
+    results = {name: judged(extra) for name, extra in progress(jobs, "next demonstrations", len(jobs))}
+    err0 = evaluate_library(base_lib, test, DEFAULT_METHOD, scenario.basket_height) * 100
+    rand = np.array([results[f"random {k}"] for k in range(draws)])
+    doc: dict[str, Any] = {
+        "grid_m": grid, "n_examples": len(base), "n_new": n_new, "test_goals": len(test), "draws": draws,
+        "method": DEFAULT_METHOD, "aim": "none",
+        "before": {"mean_cm": float(np.mean(err0)), "max_cm": float(np.max(err0))},
+        "proposed": {"goals": proposed.tolist(), "mean_cm": results["proposed"][0], "max_cm": results["proposed"][1]},
+        "regular": {"goals": regular.tolist(), "mean_cm": results["regular"][0], "max_cm": results["regular"][1]},
+        "random": {"mean_cm": float(rand[:, 0].mean()), "max_cm": float(rand[:, 1].mean()),
+                   "mean_cm_per_draw": rand[:, 0].tolist(), "max_cm_per_draw": rand[:, 1].tolist()},
+    }  # fmt: skip
+    md = [
+        f"# Where to demonstrate next: {n_new} throws added to the {grid:g} m grid ({len(base)} designed throws)",
+        "",
+        f"Landing error over the area ({len(test)} goals on a 0.1 m grid), method {DEFAULT_METHOD}, the paper's "
+        "timing (`--aim none`: with the flight aim every placement lands within 1e-12 m), every library built with "
+        f"the same options (kernel neighbours 2, local timing). Random: the mean of {draws} draws of {n_new} goals "
+        f"uniform over the area. Regular: {n_new} of the {grid / 2:g} m grid's new points, evenly spread. Proposed: "
+        "the report's next goals, from the leave-one-out of the first library.",
+        "",
+        "| placement | mean (cm) | max (cm) |",
+        "|---|---|---|",
+        f"| none (the {len(base)} throws) | {doc['before']['mean_cm']:.3f} | {doc['before']['max_cm']:.3f} |",
+        f"| proposed (the report's next goals) | {doc['proposed']['mean_cm']:.3f} | {doc['proposed']['max_cm']:.3f} |",
+        f"| random (mean of {draws} draws) | {doc['random']['mean_cm']:.3f} | {doc['random']['max_cm']:.3f} |",
+        f"| regular refinement | {doc['regular']['mean_cm']:.3f} | {doc['regular']['max_cm']:.3f} |",
+        "",
+        "Proposed goals: " + ", ".join(f"({x:.2f}, {y:.2f})" for x, y in proposed),
+        "",
+    ]
+    out = Path(out)
+
+    def fill(tmp: Path) -> None:
+        (tmp / "next.json").write_text(json.dumps(doc, indent=2) + "\n")
+        (tmp / "next.md").write_text("\n".join(md))
+
+    write_atomic_dir(out, fill, "benchmark")
+    return doc

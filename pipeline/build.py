@@ -28,10 +28,23 @@ def limits_line(library: Library) -> str | None:
     return line
 
 
+def uncertainty_line(library: Library) -> str | None:
+    """Throws: one line on the landing radius model and its calibration, or None."""
+    u = library.uncertainty
+    if u is None:
+        return None
+    return (
+        f"landing radius ({u.quantile:.0%}): {u.ratio:.3g} x (spacing {u.spacing:.3g} m + distance to the nearest "
+        f"example + 2 x extrapolation), from {u.n_folds} leave-one-out folds; holds for {u.coverage:.0%} of them "
+        "held out in turn"
+    )
+
+
 def run(demos_path: Path, out: Path, options: BuildOptions, force: bool = False) -> Library:
     """Build the library of the demonstrations at ``demos_path`` and write it to ``out``."""
     check_output(out, "library", [demos_path], force)
     demos = Demonstrations.read(demos_path)
     library = Library.build(demos, options, source=Path(demos_path))
+    library = library.with_uncertainty()
     library.save(out, overwrite=force)
     return library

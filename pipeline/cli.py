@@ -609,9 +609,9 @@ def build(
     )
     for name, why in (lib.manifest.choices or {}).items():
         click.echo(f"  {name} = {why}")
-    limits = stage.limits_line(lib)
-    if limits is not None:
-        click.echo(f"  {limits}")
+    for line in (stage.limits_line(lib), stage.uncertainty_line(lib)):
+        if line is not None:
+            click.echo(f"  {line}")
     if not f.converged:
         click.echo(f"warning: knot extraction stopped: {f.stopped_because}", err=True)
 
@@ -911,6 +911,8 @@ def replay(
               help="As `build --timing`.")  # fmt: skip
 @click.option("--aim", type=click.Choice(values(AimChoice)), default="auto", show_default=True,
               help="As `build --aim`.")  # fmt: skip
+@click.option("--propose", type=_Number(0, 100, integer=True), default=5, show_default=True,
+              help="Goals to propose for the next demonstrations (0: none).")  # fmt: skip
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def report(
     inputs: tuple[Path, ...],
@@ -921,6 +923,7 @@ def report(
     kernel_neighbors: int | None,
     timing: str,
     aim: str,
+    propose: int,
     quiet: bool,
     force: bool,
 ) -> None:
@@ -933,8 +936,11 @@ def report(
     residuals and joint-limit use (from `retarget`); a coverage map of where synthesis is supported,
     extrapolated or refused; leave-one-out cross-validation for every method (each example
     synthesized from the others: trajectory difference, timing errors, landing error of the thrown
-    ball; no simulator involved). Writes OUT/index.html (figures as PNG beside it), summary.md and
-    loo.parquet (schemas/evaluation.json).
+    ball; no simulator involved); how sure synthesis is (the 90 % landing radius and its calibration on
+    the held-out throws) and where to demonstrate next (next_goals.csv, a goals file). Writes
+    OUT/index.html (figures as PNG beside it), summary.md, loo.parquet (schemas/evaluation.json) and,
+    with leave-one-out, evaluation.mcap (every fold for replay, schemas/evaluation_mcap.json) with a
+    Foxglove layout (evaluation.layout.json) and evaluation.rrd for Rerun.
     """
     from pipeline import report as stage
     from pipeline.domain.library import BuildOptions
@@ -945,6 +951,7 @@ def report(
             fit=Fit(fit), kernel_neighbors=kernel_neighbors, timing=TimingChoice(timing), aim=AimChoice(aim)
         ),
         benchmark=bench,
+        propose=propose,
     )
     sets = stage.run(list(inputs), out, options, _progress(quiet), force)
     for s in sets:
@@ -954,7 +961,7 @@ def report(
 
 @cli.group()
 def benchmark() -> None:
-    """Benchmarks: the paper's protocol (ude2007) and speed (speed)."""
+    """Benchmarks: the paper's protocol (ude2007), real balls (flight), where to demonstrate next (next) and speed."""
 
 
 @benchmark.command("ude2007")
@@ -1023,6 +1030,26 @@ def bench_flight(out: Path, rates: str, seed: int, quiet: bool) -> None:
             f"{r['drag_free']['mean_cm']:.2f}"
         )
     click.echo(f"wrote {out / 'flight.md'}")
+
+
+@benchmark.command("next")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/next"), show_default=True)
+@click.option("--grid", type=_Number(0.25, 4.0), default=1.0, show_default=True, help="Spacing of the first throws, m.")
+@click.option("--new", "n_new", type=_Number(1, 50, integer=True), default=5, show_default=True,
+              help="Throws added.")  # fmt: skip
+@click.option("--draws", type=_Number(1, 1000, integer=True), default=20, show_default=True,
+              help="Random placements averaged.")  # fmt: skip
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def bench_next(out: Path, grid: float, n_new: int, draws: int, quiet: bool) -> None:
+    """Where to demonstrate next: designed throws on a grid plus N more, placed as `report` proposes, at
+    random (the mean of --draws) or as a regular refinement; the landing error over the area of each.
+    Writes next.json and next.md."""
+    from pipeline import benchmark as stage
+
+    d = stage.next_demonstrations(out, grid, n_new, draws, progress=_progress(quiet))
+    for key in ("before", "proposed", "random", "regular"):
+        click.echo(f"{key}: landing error mean {d[key]['mean_cm']:.3f} cm, max {d[key]['max_cm']:.3f} cm")
+    click.echo(f"wrote {out / 'next.md'}")
 
 
 @benchmark.command("speed")

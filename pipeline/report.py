@@ -26,10 +26,12 @@ from numpy.typing import NDArray
 
 from pipeline.core.fit import state_at
 from pipeline.core.regression import METHODS, goal_groups, tricube
+from pipeline.core.uncertainty import fit_landing_uncertainty, fold_scales
 from pipeline.domain import evaluation as evaluate
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
 from pipeline.domain.paper import CELLS, PAPER_CM
+from pipeline.domain.proposals import next_goals
 from pipeline.domain.replay_folds import folds_of
 from pipeline.domain.synthesis import timing_values
 from pipeline.errors import PipelineError
@@ -63,6 +65,8 @@ class ReportOptions:
     build: BuildOptions = field(default_factory=BuildOptions)
     benchmark: Path | None = None
     methods: tuple[str, ...] = METHODS
+    propose: int = 5
+    """Goals to propose for the next demonstrations (0: none)."""
 
 
 @dataclass
@@ -78,6 +82,8 @@ class SetReport:
     loo: list[evaluate.LooRow] = field(default_factory=list)
     coverage: evaluate.Coverage | None = None
     figures: dict[str, str] = field(default_factory=dict)
+    proposals: NDArray[np.float64] | None = None
+    """The goals to demonstrate next (k, 2), m, where the set is a throw with 2-D goals."""
 
     def headline(self) -> str:
         """One line: the set and its leave-one-out result for the default method."""
@@ -226,6 +232,11 @@ def analyse(rep: SetReport, options: ReportOptions, progress: Progress = no_prog
         )  # fmt: skip
     if rep.library.goals.shape[1] == 2:
         rep.coverage = evaluate.coverage(rep.library)
+        if options.propose and rep.library.uncertainty is not None:
+            default = [r for r in rep.loo if r.method == rep.library.manifest.default_method]
+            by_id = {r.example_id: r.landing_error_m for r in default}
+            errors = np.array([by_id.get(i, np.nan) for i in rep.library.ids]) if default else None
+            rep.proposals = next_goals(rep.library, options.propose, errors)
 
 
 def draw(rep: SetReport, out: Path, prefix: str) -> None:
@@ -247,7 +258,13 @@ def draw(rep: SetReport, out: Path, prefix: str) -> None:
         if "release_time_s" in grid:
             own["release_time_s"] = lib.release_times
         plots.timing_maps(cov.x, cov.y, grid, lib.goals, own, Path(name("timing")))
-        plots.coverage_map(cov.x, cov.y, cov.status, cov.support, lib.goals, Path(name("coverage")))
+        radius = None
+        if lib.uncertainty is not None:
+            xx, yy = np.meshgrid(cov.x, cov.y)
+            radius = lib.uncertainty.radius(lib.goals, np.column_stack([xx.ravel(), yy.ravel()])).reshape(xx.shape)
+            radius[cov.status >= 2] = np.nan  # refused there: no landing to be sure of
+        plots.coverage_map(cov.x, cov.y, cov.status, cov.support, lib.goals, Path(name("coverage")), radius,
+                           rep.proposals)  # fmt: skip
     unit, scale = ("mrad", 1e3) if lib.manifest.space.is_joint else ("mm", 1e3)
     plots.per_example_bars(
         list(lib.ids),
@@ -466,10 +483,87 @@ def repeat_spread(rep: SetReport) -> list[list[str]]:
     return rows
 
 
-def _set_sections(s: SetReport) -> tuple[list[str], list[str]]:
-    """HTML and Markdown of one set's recordings, rejected candidates, repeated targets and joint limits."""
+def calibration_rows(s: SetReport) -> list[list[str]]:
+    """How well the stated 90 % landing radius holds on the set's held-out throws: the library's model
+    (learned at build from its own leave-one-out) on this report's folds, and a model learned from this
+    report's folds, each fold's radius without it (nested leave-one-out). Empty where there is none."""
+    lib, u = s.library, s.library.uncertainty
+    rows = [r for r in s.loo if r.method == lib.manifest.default_method]
+    if u is None or not rows or not s.is_throw:
+        return []
+    goals = np.array([r.goal for r in rows])
+    err = np.array([r.landing_error_m for r in rows])
+    ok = np.isfinite(err)
+    scale = fold_scales(goals)
+    held = float(np.mean(err[ok] <= u.ratio * scale[ok])) if ok.any() else np.nan
+    out = [["the library's radius model (its own leave-one-out at build)", str(int(ok.sum())), f"{held:.0%}",
+            f"{np.mean(u.ratio * scale[ok]) * 100:.2f}"]]  # fmt: skip
+    own = fit_landing_uncertainty(goals, err)
+    if own is not None:
+        out.append([f"learned from these {s.loo_mode} folds, each held out in turn (nested)", str(own.n_folds),
+                    f"{own.coverage:.0%}", f"{np.mean(own.ratio * scale[ok]) * 100:.2f}"])  # fmt: skip
+    return out
+
+
+CALIBRATION_HEADER = ["radius model", "held-out throws", "within their 90 % radius", "mean radius (cm)"]
+
+
+def _uncertainty_sections(s: SetReport) -> tuple[list[str], list[str]]:
+    """HTML and Markdown of how sure synthesis is (the calibration table) and the goals to demonstrate next."""
     h: list[str] = []
     md: list[str] = []
+    rows = calibration_rows(s)
+    if rows:
+        title = f"How sure: the 90 % landing radius of {s.name}"
+        note = ("Each synthesized goal carries a radius its landing falls within with 90 % probability, learned from "
+                "leave-one-out residuals as a function of the goal's distance to the nearest examples and how far it "
+                "extrapolates (Batch.table() column landing_radius_90_m, the MCAP metadata, the coverage map's dashed "
+                "contours). Calibrated if the held-out throws fall within it about 90 % of the time.")  # fmt: skip
+        h += [f"<h2>{html.escape(title)}</h2>", f"<p>{html.escape(note)}</p>", _table_html(CALIBRATION_HEADER, rows)]
+        md += [f"## {title}", "", note, "", *_table_md(CALIBRATION_HEADER, rows), ""]
+    if s.proposals is not None and len(s.proposals):
+        u = s.library.uncertainty
+        radius = u.radius(s.library.goals, _full_goals(s.library, s.proposals)) if u is not None else None
+        prow = [[str(k + 1), f"{p[0]:.2f}", f"{p[1]:.2f}", f"{radius[k] * 100:.2f}" if radius is not None else ""]
+                for k, p in enumerate(s.proposals)]  # fmt: skip
+        title = f"Where to demonstrate next in {s.name}"
+        note = (f"The {len(prow)} goals that most lower the predicted landing error over the examples' goal area, in "
+                f"order (stars on the coverage map; {NEXT_GOALS} holds them for the thrower, and `pipeline synthesize "
+                "--goals` reads it).")  # fmt: skip
+        hdr = ["order", "goal x (m)", "goal y (m)", "radius now (cm)"]
+        h += [f"<h2>{html.escape(title)}</h2>", f"<p>{html.escape(note)}</p>", _table_html(hdr, prow)]
+        md += [f"## {title}", "", note, "", *_table_md(hdr, prow), ""]
+    return h, md
+
+
+NEXT_GOALS = "next_goals.csv"
+
+
+def _full_goals(lib: Library, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Goals in the library's dimensions from ``(k, 2)`` points on its goal plane (2-D goals)."""
+    out = np.zeros((len(xy), lib.goals.shape[1]))
+    gx, gy = lib.frame.goal_xy
+    out[:, gx], out[:, gy] = xy[:, 0], xy[:, 1]
+    return out
+
+
+def next_goals_csv(sets: list[SetReport]) -> str | None:
+    """The proposed goals of every set, in order, as a goals file ``pipeline synthesize --goals`` reads
+    (a header of the goal names; each set's goals after a ``#`` line naming it), or None."""
+    lines: list[str] = []
+    for s in sets:
+        if s.proposals is None:
+            continue
+        if not lines:
+            lines.append(",".join(s.library.manifest.goal_names))
+        lines.append(f"# {s.name}: the goals to demonstrate next, most useful first")
+        lines += [",".join(f"{v:.3f}" for v in g) for g in _full_goals(s.library, s.proposals)]
+    return "\n".join(lines) + "\n" if lines else None
+
+
+def _set_sections(s: SetReport) -> tuple[list[str], list[str]]:
+    """HTML and Markdown of one set's recordings, rejected candidates, repeated targets and joint limits."""
+    h, md = _uncertainty_sections(s)
     repeats = repeat_spread(s)
     if repeats:
         hdr = ["goal (m)", "examples", "duration spread (ms)", "release-time spread (ms)", "landing spread (cm)"]
@@ -697,6 +791,9 @@ def run(
         pq.write_table(loo_table(sets), tmp / "loo.parquet", compression="zstd")
         if any(s.loo for s in sets):
             write_evaluation_replay(sets, tmp, (tmp / "loo.parquet").read_bytes())
+        proposals = next_goals_csv(sets)
+        if proposals is not None:
+            (tmp / NEXT_GOALS).write_text(proposals)
 
     write_atomic_dir(out, fill, "report")
     return sets

@@ -136,3 +136,14 @@ def test_profile_says_where_the_time_goes(tmp_path):
     with pytest.raises(OutputError, match="notes.txt"):
         profiled("a test", tmp_path / "notes.txt", work)
     assert (tmp_path / "notes.txt").read_text() == "my notes\n"
+
+
+def test_the_proposed_demonstrations_beat_random_and_regular_ones(tmp_path):
+    """Five throws added where the report proposes lower the area's mean and max landing error more than
+    five at random (the mean of the draws) or on a regular refinement."""
+    from pipeline.benchmark import next_demonstrations
+
+    d = next_demonstrations(tmp_path / "next", draws=4)
+    assert d["proposed"]["mean_cm"] < min(d["random"]["mean_cm"], d["regular"]["mean_cm"]) < d["before"]["mean_cm"]
+    assert d["proposed"]["max_cm"] < min(d["random"]["max_cm"], d["regular"]["max_cm"])
+    assert "| proposed (the report's next goals) |" in (tmp_path / "next" / "next.md").read_text()

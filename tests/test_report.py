@@ -176,6 +176,21 @@ def test_the_readme_figures_of_the_shipped_recordings(tmp_path):
     assert 1.97 / 2 < summary["nearest"]["landing_mean_m"] * 100 < 1.97 * 2, summary["nearest"]
     # evaluation.mcap: every fold of the default method, read back with mcap and the ROS 2 definitions
     _check_evaluation_mcap(tmp_path / "rep", s, demos)
+    # how sure: the 90 % radius holds for 85-95 % of the held-out throws; where to demonstrate next
+    from pipeline.report import calibration_rows
+    from pipeline.synthesize import read_goals
+
+    rows = calibration_rows(s)
+    assert [r[0].split(" (")[0] for r in rows] == [
+        "the library's radius model",
+        "learned from these refit folds, each held out in turn",
+    ]
+    held = [float(r[2].rstrip("%")) / 100 for r in rows]
+    assert all(0.85 <= h <= 0.95 for h in held), rows
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert "## How sure: the 90 % landing radius of demos" in md and "## Where to demonstrate next in demos" in md
+    proposed = read_goals(tmp_path / "rep" / "next_goals.csv", 2)
+    assert proposed.goals.shape == (5, 2) and not any(proposed.errors)  # a goals file synthesize reads
 
 
 def test_repeated_targets_show_their_spread(tmp_path, demos_1m):

@@ -20,6 +20,7 @@ from pipeline.core.bspline import n_basis
 from pipeline.core.choices import AimChoice, TimingChoice
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.timing import TimingFunction
+from pipeline.core.uncertainty import LandingUncertainty
 from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import JsonValue, MovementSpace, SpaceError
 from pipeline.io.tables import DatasetError
@@ -28,7 +29,7 @@ from pipeline.schema import SchemaError, validate_manifest
 __all__ = ["FORMAT", "FORMAT_VERSION", "FitInfo", "Manifest", "Provenance", "TimingInfo"]
 
 FORMAT = "throwlib-library"
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 TIMING_MODES: tuple[TimingChoice, ...] = (TimingChoice.SPLINE, TimingChoice.LOCAL)
 AIMS: tuple[AimChoice, ...] = (AimChoice.FLIGHT, AimChoice.NONE)
 
@@ -146,6 +147,8 @@ class Manifest:
     choices: dict[str, str] | None = None
     """Options chosen from the data, with why (``kernel_neighbors``, ``timing``)."""
     flight: BallFlight = field(default_factory=BallFlight)
+    uncertainty: LandingUncertainty | None = None
+    """The landing radius model, learned from leave-one-out (``Library.with_uncertainty``)."""
 
     @property
     def n_basis(self) -> int:
@@ -181,6 +184,7 @@ class Manifest:
             "flight": self.flight.to_dict(),
             "max_miss_m": self.max_miss,
             "choices": dict(self.choices or {}),
+            "landing_uncertainty": self.uncertainty.to_dict() if self.uncertainty is not None else None,
         }
 
     @staticmethod
@@ -277,7 +281,20 @@ def _parse(d: dict[str, JsonValue], folder: Path, where: str) -> Manifest:
         max_miss=float(d["max_miss_m"]),  # type: ignore[arg-type]
         choices={str(k): str(v) for k, v in d["choices"].items()},  # type: ignore[union-attr]
         flight=_flight(d["flight"], where),
+        uncertainty=_uncertainty(d["landing_uncertainty"], where),
     )
+
+
+def _uncertainty(d: JsonValue, where: str) -> LandingUncertainty | None:
+    if d is None:
+        return None
+    try:
+        u = LandingUncertainty.from_dict(d)  # type: ignore[arg-type]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SchemaError(f"{where}: landing_uncertainty is not a radius model ({str(exc)[:60]})") from None
+    if not all(np.isfinite([u.ratio, u.spacing, u.quantile, u.coverage])) or u.ratio < 0 or not 0 < u.quantile < 1:
+        raise SchemaError(f"{where}: landing_uncertainty holds values out of range")
+    return u
 
 
 def _flight(d: JsonValue, where: str) -> BallFlight:

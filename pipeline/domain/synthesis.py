@@ -335,6 +335,16 @@ class Batch:
         gx, gy = self.library.frame.goal_xy
         return np.asarray(np.linalg.norm(self.landing - self.goals[:, [gx, gy]], axis=1), dtype=np.float64)
 
+    @property
+    def landing_radius(self) -> NDArray[np.float64]:
+        """``(g,)`` the radius the landing falls within with 90 % probability (the library's radius model,
+        from leave-one-out, :mod:`pipeline.core.uncertainty`), m; NaN where refused or for no throw."""
+        u = self.library.uncertainty
+        out = np.full(len(self), np.nan)
+        if u is not None and self.ok.any():
+            out[self.ok] = u.radius(self.library.goals, self.goals[self.ok])
+        return out
+
     def arrow(
         self,
         files: list[str | None] | None = None,
@@ -370,6 +380,7 @@ class Batch:
         cols["release_speed_m_s"] = nan_as_null(np.linalg.norm(v, axis=1))
         cols["landing_x_m"], cols["landing_y_m"] = nan_as_null(self.landing[:, 0]), nan_as_null(self.landing[:, 1])
         cols["landing_error_m"] = nan_as_null(self.landing_error)
+        cols["landing_radius_90_m"] = nan_as_null(self.landing_radius)
         meta: dict[str, object] = {"method": self.method, "goal_names": names,
                                    "goal_units": list(self.library.manifest.goal_units)}  # fmt: skip
         if library_path is not None:

@@ -66,6 +66,9 @@ def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int =
     meta["release_velocity"] = json.dumps(v_r.tolist())
     meta["predicted_landing"] = json.dumps(landing.tolist())
     meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
+    u = lib.uncertainty
+    if u is not None:
+        meta["landing_radius_90_m"] = repr(float(u.radius(lib.goals, movement.goal[None])[0]))
     meta["flight_model"] = json.dumps(lib.manifest.flight.to_dict())
     return ThrowFile(ns, goal3, pos, vel, meta, t_r_ns, p_r, flight_ns, flight, arm)
 

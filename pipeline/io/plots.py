@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -130,9 +131,12 @@ def coverage_map(
     support: NDArray[np.int64],
     goals: NDArray[np.float64],
     path: Path,
+    radius: NDArray[np.float64] | None = None,
+    proposals: NDArray[np.float64] | None = None,
 ) -> None:
     """Where synthesis is interpolated, extrapolated or refused over the goal area, with the number
-    of examples that carry weight."""
+    of examples that carry weight; with ``radius (ny, nx)`` (m) its 90 % landing radius as dashed
+    contours (cm), and ``proposals (k, 2)``, the goals to demonstrate next, as stars."""
     from matplotlib.colors import ListedColormap
 
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
@@ -142,16 +146,29 @@ def coverage_map(
     cs = ax.contour(x, y, support, levels=[1, 2, 3, 5, 8], colors="0.3", linewidths=0.7)
     ax.clabel(cs, fmt="%d", fontsize=7)
     ax.scatter(goals[:, 0], goals[:, 1], c="black", s=14, label="example goals")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colors] + [ax.collections[-1]]
+    handles: list[Any] = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colors] + [ax.collections[-1]]
+    labels = [
+        "interpolated (inside the goals' hull)",
+        "extrapolated",
+        "refused (no support, undetermined, implausible timing, or a predicted miss)",
+        "beyond the arm's joint limits (refused; --allow-over-limits)",
+        "example goals",
+    ]
+    if radius is not None and np.isfinite(radius).any():
+        rc = ax.contour(x, y, radius * 100, levels=6, colors="#2050a0", linewidths=0.8, linestyles="dashed")
+        ax.clabel(rc, fmt="%.1f cm", fontsize=7)
+        handles.append(plt.Line2D([], [], color="#2050a0", linestyle="dashed"))
+        labels.append("90 % landing radius (cm)")
+    if proposals is not None and len(proposals):
+        star = ax.scatter(proposals[:, 0], proposals[:, 1], marker="*", s=160, c="#d03030", edgecolors="black",
+                          linewidths=0.6, zorder=5)  # fmt: skip
+        for k, (px, py) in enumerate(proposals[:, :2]):
+            ax.annotate(str(k + 1), (px, py), textcoords="offset points", xytext=(6, 4), fontsize=8)
+        handles.append(star)
+        labels.append("demonstrate next (in order)")
     ax.legend(
         handles,
-        [
-            "interpolated (inside the goals' hull)",
-            "extrapolated",
-            "refused (no support, undetermined, implausible timing, or a predicted miss)",
-            "beyond the arm's joint limits (refused; --allow-over-limits)",
-            "example goals",
-        ],
+        labels,
         loc="upper left",
         bbox_to_anchor=(1.01, 1.0),
         fontsize=8,

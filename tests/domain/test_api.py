@@ -186,3 +186,27 @@ def test_every_error_of_the_api_is_a_pipeline_error(library_05m, demos_1m):
     ):
         with pytest.raises(pl.PipelineError, match=why):
             call()
+
+
+def test_each_synthesized_goal_says_how_sure_it_is(tmp_path, library_05m):
+    """The 90 % landing radius: learned once from the library's leave-one-out, carried by the manifest of
+    a saved library, in Batch.table() and the MCAP metadata, larger where the goal extrapolates."""
+    import json
+
+    from mcap.reader import make_reader
+
+    u = library_05m.uncertainty
+    assert u is not None and u.n_folds >= 40 and 0.8 <= u.coverage <= 1.0
+    batch = pl.synthesize_many(library_05m, [[3.1, 1.25], [5.4, 2.2], [40.0, 40.0]])
+    r = batch.landing_radius
+    assert np.isfinite(r[:2]).all() and np.isnan(r[2]) and r[1] > r[0] > 0  # outside the area: less sure
+    assert np.allclose(batch.table().landing_radius_90_m.to_numpy()[:2], r[:2])
+    library_05m.save(tmp_path / "lib")
+    doc = json.loads((tmp_path / "lib" / "manifest.json").read_text())
+    assert doc["landing_uncertainty"]["ratio"] == u.ratio and doc["format_version"] == 5
+    again = pl.Library.load(tmp_path / "lib")
+    assert again.manifest.uncertainty == u
+    path = pl.write_movement_mcap(batch.movement(0), tmp_path / "t.mcap")
+    with open(path, "rb") as f:
+        meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "synthesis")
+    assert float(meta["landing_radius_90_m"]) == pytest.approx(r[0], rel=1e-12)

@@ -1,0 +1,184 @@
+"""How sure a synthesized throw is: a landing radius it falls within with a stated probability, learned
+from leave-one-out residuals as a function of where the goal sits in the examples' support.
+
+A held-out example's landing error grows with its distance from the other examples' goals and, beyond
+their convex hull, with how far it extrapolates. The scale of a goal ``g`` is
+
+    s(g) = spacing + d_nn(g) + OUTSIDE_WEIGHT * outside(g)
+
+(``spacing``: the median nearest-neighbour distance of the examples' goals; ``d_nn``: distance to the
+nearest example; ``outside``: distance outside their convex hull, 0 inside), and the radius is
+``r(g) = q * s(g)``, ``q`` the ``quantile`` of the folds' ``error / s``. Its calibration is measured by a
+nested leave-one-out over the folds: each fold's radius from the quantile of the other folds' ratios.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "OUTSIDE_WEIGHT",
+    "QUANTILE",
+    "LandingUncertainty",
+    "fit_landing_uncertainty",
+    "propose_goals",
+    "support_features",
+]
+
+QUANTILE = 0.9
+OUTSIDE_WEIGHT = 2.0
+"""Extrapolation counts twice the distance to the nearest example: beyond the hull nothing brackets it."""
+
+
+def _outside_hull_2d(points: NDArray[np.float64], queries: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance ``(g,)`` of 2-D ``queries`` outside the convex hull of ``points`` (0 inside)."""
+    from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+    try:
+        hull = ConvexHull(points)
+        inside = Delaunay(points[hull.vertices]).find_simplex(queries) >= 0
+    except (QhullError, ValueError):  # collinear or too few goals: a box instead
+        return _outside_box(points, queries)
+    a, b = points[hull.simplices[:, 0]], points[hull.simplices[:, 1]]  # the hull's edges
+    ab = b - a
+    t = np.clip(np.einsum("gek,ek->ge", queries[:, None, :] - a[None], ab) / np.sum(ab * ab, axis=1), 0.0, 1.0)
+    nearest = a[None] + t[..., None] * ab[None]
+    dist = np.min(np.linalg.norm(queries[:, None, :] - nearest, axis=2), axis=1)
+    return np.where(inside, 0.0, dist)
+
+
+def _outside_box(points: NDArray[np.float64], queries: NDArray[np.float64]) -> NDArray[np.float64]:
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return np.asarray(np.linalg.norm(np.maximum(lo - queries, 0.0) + np.maximum(queries - hi, 0.0), axis=1))
+
+
+def support_features(goals: ArrayLike, queries: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Distance ``(g,)`` of each query to the nearest of the examples' ``goals (n, m)``, and how far it lies
+    outside their convex hull (2-D goals; a bounding box otherwise), in the goals' units (m)."""
+    g = np.asarray(goals, dtype=np.float64)
+    q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
+    d_nn = np.min(np.linalg.norm(q[:, None, :] - g[None], axis=2), axis=1)
+    outside = _outside_hull_2d(g, q) if g.shape[1] == 2 and len(g) >= 3 else _outside_box(g, q)
+    return d_nn, outside
+
+
+def _spacing(goals: NDArray[np.float64]) -> float:
+    d = np.linalg.norm(goals[:, None, :] - goals[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return float(np.median(d.min(axis=1)))
+
+
+@dataclass(frozen=True)
+class LandingUncertainty:
+    """A landing radius ``r(g) = ratio * s(g)`` holding with probability ``quantile`` (see the module).
+
+    Attributes
+    ----------
+    ratio : float
+        The ``quantile`` of the folds' landing error over their scale.
+    spacing : float
+        Median nearest-neighbour distance of the examples' goals, m.
+    quantile : float
+    n_folds : int
+        Leave-one-out folds it was learned from.
+    coverage : float
+        Share of those folds within their radius by a nested leave-one-out (each fold's radius learned
+        without it): the calibration, to compare with ``quantile``.
+    """
+
+    ratio: float
+    spacing: float
+    quantile: float
+    n_folds: int
+    coverage: float
+
+    def scale(self, goals: ArrayLike, queries: ArrayLike) -> NDArray[np.float64]:
+        """``s (g,)`` of ``queries`` against the library's example ``goals``, m."""
+        d_nn, outside = support_features(goals, queries)
+        return np.asarray(self.spacing + d_nn + OUTSIDE_WEIGHT * outside)
+
+    def radius(self, goals: ArrayLike, queries: ArrayLike) -> NDArray[np.float64]:
+        """The landing radius ``(g,)`` of ``queries``, m."""
+        return np.asarray(self.ratio * self.scale(goals, queries))
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {"ratio": self.ratio, "spacing_m": self.spacing, "quantile": self.quantile, "n_folds": self.n_folds,
+                "coverage": self.coverage, "outside_weight": OUTSIDE_WEIGHT}  # fmt: skip
+
+    @staticmethod
+    def from_dict(d: dict[str, float | int]) -> LandingUncertainty:
+        return LandingUncertainty(float(d["ratio"]), float(d["spacing_m"]), float(d["quantile"]), int(d["n_folds"]),
+                                  float(d["coverage"]))  # fmt: skip
+
+
+def fold_scales(goals: ArrayLike) -> NDArray[np.float64]:
+    """``s (n,)`` of each example's goal against the others' (what a leave-one-out fold sees)."""
+    g = np.asarray(goals, dtype=np.float64)
+    spacing = _spacing(g)
+    out = np.empty(len(g))
+    for i in range(len(g)):
+        others = np.delete(g, i, axis=0)
+        d_nn, outside = support_features(others, g[i : i + 1])
+        out[i] = spacing + d_nn[0] + OUTSIDE_WEIGHT * outside[0]
+    return out
+
+
+def fit_landing_uncertainty(
+    goals: ArrayLike, errors: ArrayLike, quantile: float = QUANTILE
+) -> LandingUncertainty | None:
+    """The radius model from leave-one-out landing ``errors (n,)`` (m; NaN or inf where a fold has none) of
+    the examples at ``goals (n, m)``; None with fewer than 5 folds with a landing."""
+    g = np.asarray(goals, dtype=np.float64)
+    err = np.asarray(errors, dtype=np.float64)
+    ok = np.isfinite(err)
+    if ok.sum() < 5 or len(g) < 3:
+        return None
+    s = fold_scales(g)
+    r = err[ok] / s[ok]
+    q = float(np.quantile(r, quantile))
+    nested = np.array([np.quantile(np.delete(r, k), quantile) for k in range(len(r))])
+    coverage = float(np.mean(r <= nested))
+    return LandingUncertainty(q, _spacing(g), quantile, int(ok.sum()), coverage)
+
+
+def error_field(goals: ArrayLike, errors: ArrayLike, points: ArrayLike) -> NDArray[np.float64]:
+    """The landing error expected at ``points (a, m)`` from the leave-one-out ``errors (n,)`` of the
+    examples at ``goals (n, m)``: inverse-square-distance weighting (a fold without a landing counts as
+    the worst one)."""
+    g = np.asarray(goals, dtype=np.float64)
+    e = np.asarray(errors, dtype=np.float64)
+    finite = np.isfinite(e)
+    e = np.where(finite, e, np.max(e[finite]) if finite.any() else 1.0)
+    d = np.linalg.norm(np.atleast_2d(np.asarray(points, dtype=np.float64))[:, None, :] - g[None], axis=2)
+    w = 1.0 / np.maximum(d, 1e-9) ** 2
+    return np.asarray((w * e).sum(axis=1) / w.sum(axis=1))
+
+
+def propose_goals(
+    goals: ArrayLike, area: ArrayLike, candidates: ArrayLike, n: int, weights: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """The ``n`` goals ``(n, m)`` among ``candidates (c, m)`` to demonstrate next that most lower the
+    predicted error over the ``area`` points ``(a, m)``: the scale ``s`` (so the radius) weighted by the
+    error expected there (``weights (a,)``, e.g. :func:`error_field` of the leave-one-out errors; default
+    uniform), chosen greedily. Each candidate's gain counts its own distance as a new nearest example and
+    bounds the extrapolation by it (a goal added outside the hull brings the hull to it), and each pick
+    joins the examples before the next."""
+    g = np.asarray(goals, dtype=np.float64)
+    a = np.atleast_2d(np.asarray(area, dtype=np.float64))
+    c = np.atleast_2d(np.asarray(candidates, dtype=np.float64))
+    w = np.ones(len(a)) if weights is None else np.asarray(weights, dtype=np.float64)
+    picks: list[NDArray[np.float64]] = []
+    d_nn, outside = support_features(g, a)
+    dist = np.linalg.norm(a[:, None, :] - c[None], axis=2)  # (area, candidates)
+    for _ in range(n):
+        now = d_nn + OUTSIDE_WEIGHT * outside
+        after = np.minimum(d_nn[:, None], dist) + OUTSIDE_WEIGHT * np.minimum(outside[:, None], dist)
+        gain = np.sum(w[:, None] * (now[:, None] - after), axis=0)
+        k = int(np.argmax(gain))
+        picks.append(c[k])
+        g = np.vstack([g, c[k]])
+        d_nn, outside = support_features(g, a)
+    return np.array(picks).reshape(n, c.shape[1])
