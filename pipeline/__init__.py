@@ -35,6 +35,8 @@ _API = {
     "SynthesisError": "pipeline.domain.synthesis",
     "SynthesizedMovement": "pipeline.domain.synthesis",
     "synthesize_many": "pipeline.domain.synthesis",
+    "landing_uncertainty": "pipeline.domain.synthesis",
+    "with_uncertainty": "pipeline.domain.synthesis",
     "PipelineError": "pipeline.errors",
     "Refusal": "pipeline.domain.synthesis",
     "joint_trajectory": "pipeline.synthesize",

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library
+from pipeline.domain.synthesis import with_uncertainty
 from pipeline.io.atomic import check_output
 
 
@@ -30,7 +31,7 @@ def limits_line(library: Library) -> str | None:
 
 def uncertainty_line(library: Library) -> str | None:
     """Throws: one line on the landing radius model and its calibration, or None."""
-    u = library.uncertainty
+    u = library.manifest.uncertainty
     if u is None:
         return None
     return (
@@ -45,6 +46,6 @@ def run(demos_path: Path, out: Path, options: BuildOptions, force: bool = False)
     check_output(out, "library", [demos_path], force)
     demos = Demonstrations.read(demos_path)
     library = Library.build(demos, options, source=Path(demos_path))
-    library = library.with_uncertainty()
+    library = with_uncertainty(library)
     library.save(out, overwrite=force)
     return library

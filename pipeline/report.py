@@ -33,7 +33,7 @@ from pipeline.domain.library import BuildOptions, Library
 from pipeline.domain.paper import CELLS, PAPER_CM
 from pipeline.domain.proposals import next_goals
 from pipeline.domain.replay_folds import folds_of
-from pipeline.domain.synthesis import timing_values
+from pipeline.domain.synthesis import landing_uncertainty, timing_values
 from pipeline.errors import PipelineError
 from pipeline.io import plots
 from pipeline.io.artifacts import ArtifactError, detect
@@ -232,7 +232,7 @@ def analyse(rep: SetReport, options: ReportOptions, progress: Progress = no_prog
         )  # fmt: skip
     if rep.library.goals.shape[1] == 2:
         rep.coverage = evaluate.coverage(rep.library)
-        if options.propose and rep.library.uncertainty is not None:
+        if options.propose and landing_uncertainty(rep.library) is not None:
             default = [r for r in rep.loo if r.method == rep.library.manifest.default_method]
             by_id = {r.example_id: r.landing_error_m for r in default}
             errors = np.array([by_id.get(i, np.nan) for i in rep.library.ids]) if default else None
@@ -259,9 +259,10 @@ def draw(rep: SetReport, out: Path, prefix: str) -> None:
             own["release_time_s"] = lib.release_times
         plots.timing_maps(cov.x, cov.y, grid, lib.goals, own, Path(name("timing")))
         radius = None
-        if lib.uncertainty is not None:
+        u = landing_uncertainty(lib)
+        if u is not None:
             xx, yy = np.meshgrid(cov.x, cov.y)
-            radius = lib.uncertainty.radius(lib.goals, np.column_stack([xx.ravel(), yy.ravel()])).reshape(xx.shape)
+            radius = u.radius(lib.goals, np.column_stack([xx.ravel(), yy.ravel()])).reshape(xx.shape)
             radius[cov.status >= 2] = np.nan  # refused there: no landing to be sure of
         plots.coverage_map(cov.x, cov.y, cov.status, cov.support, lib.goals, Path(name("coverage")), radius,
                            rep.proposals)  # fmt: skip
@@ -487,7 +488,7 @@ def calibration_rows(s: SetReport) -> list[list[str]]:
     """How well the stated 90 % landing radius holds on the set's held-out throws: the library's model
     (learned at build from its own leave-one-out) on this report's folds, and a model learned from this
     report's folds, each fold's radius without it (nested leave-one-out). Empty where there is none."""
-    lib, u = s.library, s.library.uncertainty
+    lib, u = s.library, landing_uncertainty(s.library)
     rows = [r for r in s.loo if r.method == lib.manifest.default_method]
     if u is None or not rows or not s.is_throw:
         return []
@@ -522,7 +523,7 @@ def _uncertainty_sections(s: SetReport) -> tuple[list[str], list[str]]:
         h += [f"<h2>{html.escape(title)}</h2>", f"<p>{html.escape(note)}</p>", _table_html(CALIBRATION_HEADER, rows)]
         md += [f"## {title}", "", note, "", *_table_md(CALIBRATION_HEADER, rows), ""]
     if s.proposals is not None and len(s.proposals):
-        u = s.library.uncertainty
+        u = landing_uncertainty(s.library)
         radius = u.radius(s.library.goals, _full_goals(s.library, s.proposals)) if u is not None else None
         prow = [[str(k + 1), f"{p[0]:.2f}", f"{p[1]:.2f}", f"{radius[k] * 100:.2f}" if radius is not None else ""]
                 for k, p in enumerate(s.proposals)]  # fmt: skip

@@ -266,4 +266,10 @@ def _check_evaluation_mcap(rep, s, demos):
     assert labels[0].startswith(f"fold 1/{len(rows)}: {rows[0].example_id}, landing error")
     layout = json.loads((rep / "evaluation.layout.json").read_text())
     assert "3D!evaluation" in layout["configById"] and layout["configById"]["Table!folds"]["topicPath"] in msgs
-    assert (rep / "evaluation.rrd").read_bytes()[:4] == b"RRF2"
+    from .test_replay import check_entities, read_rrd
+
+    ents = read_rrd(rep / "evaluation.rrd")  # Rerun's own reader: both throws of every fold
+    check_entities(ents)
+    for group in ("recorded", "synthesized"):
+        found = {p.split("/")[3] for p in ents if p.startswith(f"/world/{group}/") and p.endswith("/hand")}
+        assert len(found) == len(rows) - (group == "synthesized") * sum(1 for r in rows if r.refused)

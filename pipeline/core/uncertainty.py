@@ -29,6 +29,8 @@ __all__ = [
 ]
 
 QUANTILE = 0.9
+SAME_GOAL_M = 1e-3
+"""Goals closer than this are one target demonstrated again, not a spacing."""
 OUTSIDE_WEIGHT = 2.0
 """Extrapolation counts twice the distance to the nearest example: beyond the hull nothing brackets it."""
 
@@ -44,7 +46,8 @@ def _outside_hull_2d(points: NDArray[np.float64], queries: NDArray[np.float64]) 
         return _outside_box(points, queries)
     a, b = points[hull.simplices[:, 0]], points[hull.simplices[:, 1]]  # the hull's edges
     ab = b - a
-    t = np.clip(np.einsum("gek,ek->ge", queries[:, None, :] - a[None], ab) / np.sum(ab * ab, axis=1), 0.0, 1.0)
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)  # an edge between repeated goals has none
+    t = np.clip(np.einsum("gek,ek->ge", queries[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
     nearest = a[None] + t[..., None] * ab[None]
     dist = np.min(np.linalg.norm(queries[:, None, :] - nearest, axis=2), axis=1)
     return np.where(inside, 0.0, dist)
@@ -66,9 +69,12 @@ def support_features(goals: ArrayLike, queries: ArrayLike) -> tuple[NDArray[np.f
 
 
 def _spacing(goals: NDArray[np.float64]) -> float:
+    """Median distance from each goal to the nearest other distinct goal (repeated targets share one)."""
     d = np.linalg.norm(goals[:, None, :] - goals[None], axis=2)
-    np.fill_diagonal(d, np.inf)
-    return float(np.median(d.min(axis=1)))
+    d[d <= SAME_GOAL_M] = np.inf
+    near = d.min(axis=1)
+    near = near[np.isfinite(near)]
+    return float(np.median(near)) if near.size else 1.0
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass, replace
-from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -27,7 +26,6 @@ from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import KnotResult, extract_common_knots
 from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales
 from pipeline.core.timing import TimingFunction, fit_timing
-from pipeline.core.uncertainty import LandingUncertainty, fit_landing_uncertainty
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
 from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
@@ -394,31 +392,6 @@ class Library:
         return Library(manifest, regressor, demos.durations.copy(), demos.release_times.copy(),
                        tuple(demos.sources), fit_rms, fit_max, counts.astype(np.int64))  # fmt: skip
 
-    # ------------------------------------------------------------------------------- how sure it is
-
-    @cached_property
-    def uncertainty(self) -> LandingUncertainty | None:
-        """The landing radius model (:mod:`pipeline.core.uncertainty`): the manifest's, else learned here
-        once from a leave-one-out on the library's own knots (None for a movement that is no throw)."""
-        if self.manifest.uncertainty is not None:
-            return self.manifest.uncertainty
-        if not self.is_throw or len(self.ids) < 6:
-            return None
-        from pipeline.domain.synthesis import synthesize_many
-
-        errors = np.full(len(self.ids), np.nan)
-        for i in range(len(self.ids)):
-            fold = self.without(i)
-            batch = synthesize_many(fold, self.goals[i], max_miss=np.inf, allow_over_limits=True, check_limits=False)
-            errors[i] = batch.landing_error[0]
-        return fit_landing_uncertainty(self.goals, errors)
-
-    def with_uncertainty(self) -> Library:
-        """This library with :attr:`uncertainty` in its manifest (what :meth:`save` writes)."""
-        if self.manifest.uncertainty is not None or self.uncertainty is None:
-            return self
-        return replace(self, manifest=replace(self.manifest, uncertainty=self.uncertainty))
-
     # ------------------------------------------------------------------------------------------ files
 
     def save(self, out: Path, overwrite: bool = False) -> Path:
@@ -427,8 +400,6 @@ class Library:
         folder or file, demonstrations) is refused unless ``overwrite`` (``--force``)."""
         out = Path(out).expanduser()
         check_output(out, SCHEMA, (), overwrite)
-        if self.manifest.uncertainty is None and self.uncertainty is not None:  # saved with its radius model
-            return self.with_uncertainty().save(out, overwrite)
         reg = self.regressor
         n = reg.rhs.shape[0]
         ids = list(reg.ids)

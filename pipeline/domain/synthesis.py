@@ -9,7 +9,8 @@ examples do not determine, or a predicted duration far outside the examples'), n
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import weakref
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -19,6 +20,7 @@ from pipeline.core.bspline import evaluate, evaluate_orders, retime
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.limits import peak_rates
 from pipeline.core.regression import METHODS, Refusal, SynthesisError
+from pipeline.core.uncertainty import LandingUncertainty, fit_landing_uncertainty
 from pipeline.domain.library import Library, hand_release_states
 from pipeline.domain.summary import html_summary, line_summary
 from pipeline.progress import Progress, as_progress
@@ -33,9 +35,11 @@ __all__ = [
     "Refusal",
     "SynthesisError",
     "SynthesizedMovement",
+    "landing_uncertainty",
     "plausible_durations",
     "synthesize",
     "synthesize_many",
+    "with_uncertainty",
 ]
 
 MAX_RATE_HZ = 1e5
@@ -339,7 +343,7 @@ class Batch:
     def landing_radius(self) -> NDArray[np.float64]:
         """``(g,)`` the radius the landing falls within with 90 % probability (the library's radius model,
         from leave-one-out, :mod:`pipeline.core.uncertainty`), m; NaN where refused or for no throw."""
-        u = self.library.uncertainty
+        u = landing_uncertainty(self.library)
         out = np.full(len(self), np.nan)
         if u is not None and self.ok.any():
             out[self.ok] = u.radius(self.library.goals, self.goals[self.ok])
@@ -394,6 +398,36 @@ class Batch:
         return self.arrow().to_pandas()
 
     to_pandas = table
+
+
+_LEARNED: weakref.WeakKeyDictionary[Library, LandingUncertainty | None] = weakref.WeakKeyDictionary()
+
+
+def landing_uncertainty(library: Library) -> LandingUncertainty | None:
+    """The library's landing radius model (:mod:`pipeline.core.uncertainty`): its manifest's, else learned
+    once per library object from a leave-one-out on its own knots (each example synthesized from the
+    others; about 6 ms a fold). None for a movement that is no throw, or fewer than 6 examples."""
+    if library.manifest.uncertainty is not None:
+        return library.manifest.uncertainty
+    if library not in _LEARNED:
+        _LEARNED[library] = None
+        if library.is_throw and len(library.ids) >= 6:
+            errors = np.full(len(library.ids), np.nan)
+            for i in range(len(library.ids)):
+                batch = synthesize_many(library.without(i), library.goals[i], max_miss=np.inf,
+                                        allow_over_limits=True, check_limits=False)  # fmt: skip
+                errors[i] = batch.landing_error[0]
+            _LEARNED[library] = fit_landing_uncertainty(library.goals, errors)
+    return _LEARNED[library]
+
+
+def with_uncertainty(library: Library) -> Library:
+    """``library`` with :func:`landing_uncertainty` in its manifest, so that :meth:`Library.save` stores it
+    (``pipeline build`` does this)."""
+    u = landing_uncertainty(library)
+    if library.manifest.uncertainty is not None or u is None:
+        return library
+    return replace(library, manifest=replace(library.manifest, uncertainty=u))
 
 
 PROGRESS_CHUNK = 4096

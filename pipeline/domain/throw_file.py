@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from pipeline.core.kinematics import Arm
 from pipeline.domain.library import Library
-from pipeline.domain.synthesis import SynthesisError, SynthesizedMovement
+from pipeline.domain.synthesis import SynthesisError, SynthesizedMovement, landing_uncertainty
 from pipeline.io.synthesized_mcap import ArmTrack, ThrowFile
 
 __all__ = ["arm_track", "goal_height", "throw_file"]
@@ -66,7 +66,7 @@ def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int =
     meta["release_velocity"] = json.dumps(v_r.tolist())
     meta["predicted_landing"] = json.dumps(landing.tolist())
     meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
-    u = lib.uncertainty
+    u = landing_uncertainty(lib)
     if u is not None:
         meta["landing_radius_90_m"] = repr(float(u.radius(lib.goals, movement.goal[None])[0]))
     meta["flight_model"] = json.dumps(lib.manifest.flight.to_dict())

@@ -195,13 +195,15 @@ def test_each_synthesized_goal_says_how_sure_it_is(tmp_path, library_05m):
 
     from mcap.reader import make_reader
 
-    u = library_05m.uncertainty
+    u = pl.landing_uncertainty(library_05m)
     assert u is not None and u.n_folds >= 40 and 0.8 <= u.coverage <= 1.0
     batch = pl.synthesize_many(library_05m, [[3.1, 1.25], [5.4, 2.2], [40.0, 40.0]])
     r = batch.landing_radius
     assert np.isfinite(r[:2]).all() and np.isnan(r[2]) and r[1] > r[0] > 0  # outside the area: less sure
     assert np.allclose(batch.table().landing_radius_90_m.to_numpy()[:2], r[:2])
-    library_05m.save(tmp_path / "lib")
+    library_05m.save(tmp_path / "plain")  # learned again when used
+    assert json.loads((tmp_path / "plain" / "manifest.json").read_text())["landing_uncertainty"] is None
+    pl.with_uncertainty(library_05m).save(tmp_path / "lib")  # as `pipeline build` saves it
     doc = json.loads((tmp_path / "lib" / "manifest.json").read_text())
     assert doc["landing_uncertainty"]["ratio"] == u.ratio and doc["format_version"] == 5
     again = pl.Library.load(tmp_path / "lib")
