@@ -71,8 +71,8 @@ def folds_of(
                "landing_error_m": _num(r.landing_error_m), "hand_rms_m": _num(r.hand_rms_m),
                "duration_error_s": _num(r.duration_error_s), "release_error_s": _num(r.release_error_s),
                "refused": r.refused}  # fmt: skip
-        fold = Fold(r.example_id, goal, t0, rec, throw_file(mv, set_name, t0) if mv is not None else None, landing,
-                    float(r.landing_error_m), row)  # fmt: skip
+        synthesized = throw_file(mv, set_name, t0, radius=False) if mv is not None else None
+        fold = Fold(r.example_id, goal, t0, rec, synthesized, landing, float(r.landing_error_m), row)
         out.append(fold)
         t0 = fold.end_ns + round(FOLD_GAP_S * 1e9)
     return out

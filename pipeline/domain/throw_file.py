@@ -28,8 +28,9 @@ def goal_height(library: Library) -> float:
     return float(m.goal_height) if m.goal_height is not None else 0.0
 
 
-def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int = 0) -> ThrowFile:
-    """What the MCAP file of ``movement`` holds (:func:`write_mcap`), as arrays."""
+def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int = 0, radius: bool = True) -> ThrowFile:
+    """What the MCAP file of ``movement`` holds (:func:`write_mcap`), as arrays; ``radius`` False leaves
+    the landing radius out (a leave-one-out fold's library would learn its own, for nothing)."""
     lib = movement.library
     height = goal_height(lib)
     rate = lib.manifest.sample_rate_hz
@@ -66,7 +67,7 @@ def throw_file(movement: SynthesizedMovement, library_name: str, start_ns: int =
     meta["release_velocity"] = json.dumps(v_r.tolist())
     meta["predicted_landing"] = json.dumps(landing.tolist())
     meta["predicted_error_m"] = repr(float(np.linalg.norm(landing - goal3[:2])))
-    u = landing_uncertainty(lib)
+    u = landing_uncertainty(lib) if radius else None
     if u is not None:
         meta["landing_radius_90_m"] = repr(float(u.radius(lib.goals, movement.goal[None])[0]))
     meta["flight_model"] = json.dumps(lib.manifest.flight.to_dict())

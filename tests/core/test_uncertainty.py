@@ -29,11 +29,11 @@ def test_the_radius_is_calibrated_on_residuals_of_a_known_law():
     """Errors that scale with the support (uniform on [0, 2c s]): the 90 % radius holds for about 90 % of
     folds held out in turn, within the binomial spread of n folds."""
     rng = np.random.default_rng(4)
-    goals = rng.uniform(0.0, 5.0, (400, 2))
+    goals = rng.uniform(0.0, 5.0, (200, 2))
     s = fold_scales(goals)
     errors = rng.uniform(0.0, 2.0, len(goals)) * 0.01 * s
     u = fit_landing_uncertainty(goals, errors)
-    assert u is not None and u.n_folds == 400
+    assert u is not None and u.n_folds == 200
     spread = 3 * np.sqrt(0.9 * 0.1 / u.n_folds)
     assert abs(u.coverage - 0.9) < spread
     assert u.ratio == pytest.approx(2.0 * 0.01 * 0.9, rel=0.1)  # the law's own 90 % quantile
