@@ -298,9 +298,9 @@ class Arm:
             out[k] = np.asarray(pts) @ rot.T + self.base
         return out
 
-    def link_poses(self, q: ArrayLike) -> list[tuple[str, str, NDArray[np.float64], NDArray[np.float64]]]:
-        """``(parent link, child link, translation, quaternion xyzw)`` of every link below the root, for ``/tf``."""
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=np.float64))
+    def _body_links(self) -> list[tuple[int, int]]:
+        """``(frame, parent frame)`` of every link below the root: body frames and their nearest body
+        ancestor (the root link, placed in world by the static base transform, has none)."""
         frames = self.model.frames
         out = []
         for i, f in enumerate(frames):
@@ -309,30 +309,31 @@ class Arm:
             parent = f.parentFrame
             while parent and frames[parent].type != pin.FrameType.BODY:
                 parent = frames[parent].parentFrame
-            if frames[parent].type != pin.FrameType.BODY or parent == i:
-                continue  # the root link: placed in world by the static base transform
+            if frames[parent].type == pin.FrameType.BODY and parent != i:
+                out.append((i, parent))
+        return out
+
+    def link_poses(self, q: ArrayLike) -> list[tuple[str, str, NDArray[np.float64], NDArray[np.float64]]]:
+        """``(parent link, child link, translation, quaternion xyzw)`` of every link below the root, for ``/tf``."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=np.float64))
+        frames = self.model.frames
+        out = []
+        for i, parent in self._body_links():
             rel = self.data.oMf[parent].inverse() * self.data.oMf[i]
             quat = pin.Quaternion(rel.rotation)
             out.append(
-                (frames[parent].name, f.name, np.array(rel.translation), np.array([quat.x, quat.y, quat.z, quat.w]))
-            )
+                (frames[parent].name, frames[i].name, np.array(rel.translation),
+                 np.array([quat.x, quat.y, quat.z, quat.w]))
+            )  # fmt: skip
         return out
 
     def fixed_links(self) -> frozenset[str]:
         """The links of :meth:`link_poses` fixed to their parent link (no joint moves between them): their
         transforms are constant, for ``/tf_static``."""
         frames = self.model.frames
-        out = set()
-        for i, f in enumerate(frames):
-            if f.type != pin.FrameType.BODY:
-                continue
-            parent = f.parentFrame
-            while parent and frames[parent].type != pin.FrameType.BODY:
-                parent = frames[parent].parentFrame
-            same_joint = f.parentJoint == frames[parent].parentJoint
-            if frames[parent].type == pin.FrameType.BODY and parent != i and same_joint:
-                out.add(f.name)
-        return frozenset(out)
+        return frozenset(
+            frames[i].name for i, p in self._body_links() if frames[i].parentJoint == frames[p].parentJoint
+        )
 
     def first_joint_axis(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """World direction of the first joint's axis and a point on it (the joint's origin)."""
