@@ -45,6 +45,8 @@ demo: $(STAMP)
 	@echo ""
 	@echo "demo outputs in $(OUT)/:"
 	@echo "  report/index.html        report on the shipped recordings (open in a browser; summary.md beside it)"
+	@echo "  report/evaluation.mcap   every leave-one-out fold for replay (Foxglove: import report/evaluation.layout.json;"
+	@echo "                           Rerun: report/evaluation.rrd); report/next_goals.csv: where to demonstrate next"
 	@echo "  recording.rrd            session_00 in 3-D (rerun $(OUT)/recording.rrd)"
 	@echo "  joint_throw.rrd          a synthesized joint-space throw with the arm (rerun $(OUT)/joint_throw.rrd)"
 	@echo "  throw_3.1_1.25.mcap      synthesized from the recordings (opens in Foxglove)"
