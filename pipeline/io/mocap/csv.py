@@ -49,11 +49,20 @@ def _xyz_columns(path: Path, names: list[str], axes: list[str], kinds: list[str]
 
 
 def _table(path: Path, body: list[str], pd: object, io: object) -> NDArray[np.float64]:
-    frame = pd.read_csv(io.StringIO("\n".join(body)), header=None, skip_blank_lines=True)  # type: ignore[attr-defined]
-    values = frame.apply(pd.to_numeric, errors="coerce").to_numpy(dtype=np.float64)  # type: ignore[attr-defined]
-    if values.size == 0:
+    """The numbers of the data rows ``(frames, columns)``, NaN where a cell is empty or not a number: the
+    rows split by the csv module (quotes honoured) and converted at once (a DataFrame of 10^5 marker
+    columns took 30 s to build, and a per-column conversion as long again)."""
+    import csv
+
+    rows = [r for r in csv.reader(ln for ln in body if ln.strip())]
+    width = max((len(r) for r in rows), default=0)
+    if not rows or width == 0:
         raise MocapError(f"{path}: no frames")
-    return values
+    cells = np.full((len(rows), width), "", dtype=object)
+    for k, r in enumerate(rows):
+        cells[k, : len(r)] = r
+    flat = pd.to_numeric(cells.ravel(), errors="coerce")  # type: ignore[attr-defined]
+    return np.asarray(flat, dtype=np.float64).reshape(len(rows), width)
 
 
 def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: object) -> MocapTake:
