@@ -285,3 +285,42 @@ def test_the_working_directory_is_never_an_output_even_with_force(tmp_path, monk
     assert (tmp_path / "thesis.txt").read_text() == "mine"
     res = CliRunner().invoke(cli, ["simulate", "--grid", "1.0", "--out", "sub"])  # below it: fine
     assert res.exit_code == 0, res.output
+
+
+def test_many_channels_of_one_type_parse_their_schema_once(tmp_path, monkeypatch):
+    """50,000 channels sharing one schema took 47 s to inspect (rosbags parses a definition per
+    connection, and so did our decoders per channel): the schema is now parsed once, whatever reads it."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    import pipeline.io.ros.recording as recording
+    from pipeline.inspection import inspect_file
+    from pipeline.io.tracks import read_recording
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T, kind = ts.types, "geometry_msgs/msg/PointStamped"
+    stamp = T["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
+    msg = T[kind](
+        header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="world"),
+        point=T["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+    )
+    data = bytes(ts.serialize_cdr(msg, kind))
+    path = tmp_path / "chans.mcap"
+    n = recording.MAX_ROSBAGS_CHANNELS + 500
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(kind, "ros2msg", ts.generate_msgdef(kind, ros_version=2)[0].encode())
+        for k in range(n):
+            w.add_message(
+                w.register_channel(f"/t{k}", "cdr", sid), log_time=10**9 + k, data=data, publish_time=10**9 + k
+            )
+        w.finish()
+    calls = []
+    real = recording._mcap_decoder
+    monkeypatch.setattr(recording, "_mcap_decoder", lambda ch, schema: calls.append(ch.id) or real(ch, schema))
+    summary = inspect_file(path)
+    assert len(summary["topics"]) == n and len(calls) == 1
+    calls.clear()
+    rec = read_recording(path, TopicMap.from_dict({"world_frame": "world", "hand": {"topic": "/t7"}}))
+    assert rec.messages_read == n and rec.messages_used == 1 and len(calls) == 1

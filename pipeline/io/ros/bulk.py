@@ -402,13 +402,17 @@ def _read_mcap(path: Path) -> RawBlock | None:
         ids = sorted(summary.channels)
         index_of = _index_of(ids)
         channels, decoders = [], []
+        by_schema: dict[tuple[str, int], Any] = {}  # one decoder per schema, however many channels share it
         for cid in ids:
             ch = summary.channels[cid]
             if ch.schema_id and ch.schema_id not in summary.schemas:
                 return None  # a summary without the schemas: the stream has them
             schema = summary.schemas.get(ch.schema_id)
             channels.append((ch.topic, _ros2_name(schema.name) if schema is not None else "", ch.message_encoding))
-            decoders.append(_mcap_decoder(ch, schema))
+            key = (ch.message_encoding, ch.schema_id)
+            if key not in by_schema:
+                by_schema[key] = _mcap_decoder(ch, schema)
+            decoders.append(by_schema[key])
         parts, chans, logs, starts, lens = [], [], [], [], []
         base = 0
         for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):

@@ -91,6 +91,11 @@ def detect_format(path: Path) -> str:
     raise RecordingError(f"{path}: not an MCAP file, ROS 1 bag or ROS 2 bag (its first bytes are no such signature)")
 
 
+MAX_ROSBAGS_CHANNELS = 1000
+"""An indexed MCAP with more channels is read by the stream reader, which parses each schema once; rosbags
+parses the definition of every channel (50,000 channels of one type: 47 s)."""
+
+
 class Recording:
     """A recording opened for reading; iterate :meth:`messages` (each call is a new pass).
 
@@ -134,6 +139,8 @@ class Recording:
             return False
         if summary is None or not summary.channels or summary.statistics is None:
             return False
+        if len(summary.channels) > MAX_ROSBAGS_CHANNELS:  # rosbags parses a definition per channel
+            return False
         return all_ros2(summary)
 
     def _mcap(self, topics: set[str] | None, decode: bool) -> Iterator[RawMessage]:
@@ -157,7 +164,7 @@ class Recording:
 
         schemas: dict[int, Any] = {}
         channels: dict[int, Any] = {}
-        decoders: dict[int, tuple[Callable[[bytes], Any] | None, str | None]] = {}
+        decoders: dict[tuple[str, int], tuple[Callable[[bytes], Any] | None, str | None]] = {}
         with open(self.path, "rb") as f:
             records = StreamReader(f, skip_magic=False).records
             while True:
@@ -183,9 +190,10 @@ class Recording:
                         continue
                     schema = schemas.get(ch.schema_id)
                     msgtype = _ros2_name(schema.name) if schema is not None else ""
-                    if ch.id not in decoders:
-                        decoders[ch.id] = _mcap_decoder(ch, schema) if decode else (None, "not decoded")
-                    fn, why = decoders[ch.id]
+                    key = (ch.message_encoding, ch.schema_id)  # one decoder per schema, however many channels
+                    if key not in decoders:
+                        decoders[key] = _mcap_decoder(ch, schema) if decode else (None, "not decoded")
+                    fn, why = decoders[key]
                     yield RawMessage(ch.topic, msgtype, ch.message_encoding, rec.log_time, rec.data, fn, why)
 
     # Bags -------------------------------------------------------------------------------------
