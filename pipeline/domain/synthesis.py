@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core.bspline import evaluate, evaluate_orders, retime
+from pipeline.core.choices import TimingChoice
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.limits import peak_rates
 from pipeline.core.regression import METHODS, Refusal, SynthesisError
@@ -406,7 +407,7 @@ _LEARNED: weakref.WeakKeyDictionary[Library, LandingUncertainty | None] = weakre
 def landing_uncertainty(library: Library) -> LandingUncertainty | None:
     """The library's landing radius model (:mod:`pipeline.core.uncertainty`): its manifest's, else learned
     once per library object from a leave-one-out on its own knots (each example synthesized from the
-    others; about 6 ms a fold). None for a movement that is no throw, or fewer than 6 examples."""
+    others with local timing; about 6 ms a fold). None for a movement that is no throw, or fewer than 6 examples."""
     if library.manifest.uncertainty is not None:
         return library.manifest.uncertainty
     if library not in _LEARNED:
@@ -414,8 +415,13 @@ def landing_uncertainty(library: Library) -> LandingUncertainty | None:
         if library.is_throw and len(library.ids) >= 6:
             errors = np.full(len(library.ids), np.nan)
             for i in range(len(library.ids)):
-                batch = synthesize_many(library.without(i), library.goals[i], max_miss=np.inf,
-                                        allow_over_limits=True, check_limits=False)  # fmt: skip
+                fold = library.without(i)
+                # a design without one example is no longer the regular design the spline timing needs:
+                # a fold times locally, as `build` would choose for it (the report's refit folds do)
+                m = fold.manifest
+                fold = replace(fold, manifest=replace(m, timing=replace(m.timing, mode=TimingChoice.LOCAL)))
+                batch = synthesize_many(fold, library.goals[i], max_miss=np.inf, allow_over_limits=True,
+                                        check_limits=False)  # fmt: skip
                 errors[i] = batch.landing_error[0]
             _LEARNED[library] = fit_landing_uncertainty(library.goals, errors)
     return _LEARNED[library]
