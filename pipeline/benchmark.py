@@ -396,6 +396,32 @@ def tables_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def synthesis_flops(n_basis: int, band: int, dims: int, terms: int, support: float) -> float:
+    """Floating-point operations of one goal's solve (:func:`pipeline.core.banded.local_normal_solve`),
+    counting a multiply-add as 2: the weighted moments of ``support`` examples' Gram bands (``n_basis`` x
+    ``band`` entries, one moment per pair of the ``terms`` model terms) and right-hand sides (``dims``
+    columns), the banded Cholesky of order ``n_basis terms`` with ``terms band`` diagonals, and the two
+    triangular solves."""
+    pairs = terms * (terms + 1) / 2
+    order, width = n_basis * terms, terms * band
+    moments = 2.0 * support * (pairs * n_basis * band + terms * n_basis * dims)
+    cholesky = order * width * (width + 1)  # ~ n b^2: per column, b divisions and b (b + 1) / 2 updates x 2
+    solves = 2 * 2.0 * order * width * dims
+    return moments + cholesky + solves
+
+
+def peak_gflops(n: int = 1500, repeats: int = 3) -> float:
+    """The machine's measured peak: the best of ``repeats`` float64 matrix products (BLAS dgemm, every
+    core), GFLOP/s."""
+    a = np.random.default_rng(0).random((n, n))
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ a
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * n**3 / best / 1e9
+
+
 def speed(
     out_json: Path, n_goals: int = 2000, n_naive: int = 8, seed: int = 0, grid: float = 0.25, repeats: int = 15
 ) -> list[dict[str, Any]]:
@@ -413,6 +439,9 @@ def speed(
     lo = np.asarray(scenario.area_origin)
     goals = lo + rng.random((n_goals, 2)) * np.asarray(scenario.area_size)
     vw = float(library.manifest.fit.velocity_weight)
+    peak = peak_gflops()
+    reg = library.regressor
+    support = float(np.mean(np.count_nonzero(reg.weights(goals) > 0, axis=1)))
     entries = []
     for method in ("constant", "linear"):
         library.regressor.solve(goals[:16], method)  # warm-up
@@ -430,6 +459,9 @@ def speed(
             naive_times.append(time.perf_counter() - t0)
         naive_per_goal = min(naive_times)  # the baseline's best goal, too
         diff = float(max(np.linalg.norm(x - batched[k]) for k, x in enumerate(naive)))
+        terms = 1 + goals.shape[1] if method == "linear" else 1
+        band = reg._gram_band[0].shape[2]  # the Gram band the solve reads (h + 1 diagonals)
+        flops = synthesis_flops(reg.rhs.shape[1], band, reg.rhs.shape[2], terms, support)
         bound = 0.0  # both are backward-stable solves: each within P eps cond of the exact solution
         for k, g in enumerate(goals[:n_naive]):
             a = naive_system(samples, library.knots, library.goals, library.regressor.scales, g, method, vw)[0]
@@ -454,6 +486,11 @@ def speed(
                     "naive_median_s_per_goal": float(np.median(naive_times)),
                     "max_difference": diff,
                     "difference_bound": bound,
+                    "mean_support": support,
+                    "flops_per_goal": flops,
+                    "gflops": flops / per_goal / 1e9,
+                    "peak_gflops": peak,
+                    "peak_fraction": flops / per_goal / 1e9 / peak,
                 },
             }
         )
@@ -543,7 +580,9 @@ def describe_entry(e: dict[str, Any]) -> str:
     if e["unit"] == "s/goal":
         return (f"{e['name']}: {e['value'] * 1e3:.3f} ms/goal vs {e['baseline_value'] * 1e3:.1f} ms/goal naive "
                 f"-> {e['ratio']:.0f}x (difference {e['detail']['max_difference']:.1e}, "
-                f"float64 bound {e['detail']['difference_bound']:.1e})")  # fmt: skip
+                f"float64 bound {e['detail']['difference_bound']:.1e}); {e['detail']['flops_per_goal']:.3g} flop/goal, "
+                f"{e['detail']['gflops']:.2f} GFLOP/s = {e['detail']['peak_fraction']:.1%} of the measured dgemm peak "
+                f"{e['detail']['peak_gflops']:.1f}")  # fmt: skip
     return (f"{e['name']}: {e['value']:.4g} {e['unit']} vs {e['baseline_value']:.4g} ({e['baseline']}) "
             f"-> {e['ratio']:.1f}x")  # fmt: skip
 

@@ -95,8 +95,21 @@ def test_speed_entries_are_well_formed(tmp_path):
     for e in entries[:2]:
         d = e["detail"]  # batched and naive solve the same problem: within what float64 guarantees of it
         assert d["max_difference"] <= d["difference_bound"] < 1e-6
+        assert d["flops_per_goal"] > 0 and d["peak_gflops"] > 0 and 0 < d["peak_fraction"] < 1
+        assert d["gflops"] == pytest.approx(d["flops_per_goal"] / e["value"] / 1e9)
+    assert entries[1]["detail"]["flops_per_goal"] > 4 * entries[0]["detail"]["flops_per_goal"]  # P = 3 vs 1
     enc = entries[2]
     assert enc["name"] == "mcap_per_sample_encoding" and enc["detail"]["bytes_identical"] is True
+
+
+def test_the_flop_model_of_a_goal_solve():
+    from pipeline.benchmark import synthesis_flops
+
+    # constant model, 1 example, a diagonal Gram (band 1), 1 dimension: moments 2 N + 2 N, Cholesky 2 N, solves 4 N
+    assert synthesis_flops(10, 1, 1, 1, 1.0) == 2 * 10 + 2 * 10 + 10 * 1 * 2 + 4 * 10
+    base = synthesis_flops(29, 6, 3, 3, 5.0)
+    extra = synthesis_flops(29, 6, 3, 3, 6.0) - base  # one more supporting example: its moments only
+    assert extra == pytest.approx(2 * (6 * 29 * 6 + 3 * 29 * 3))
 
 
 def test_ingest_speed_entry(tmp_path):
