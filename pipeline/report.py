@@ -859,7 +859,7 @@ def write_evaluation_replay(sets: list[SetReport], folder: Path, table: bytes) -
         flights = (s.segmentation or {}).get("flights")
         start = folds[-1].end_ns + round(FOLD_GAP_S * 1e9) if folds else 0
         folds += folds_of(s.name, s.library, s.demos, rows, flights, start)
-        d = next(x for x in evaluate.loo_summary(rows))
+        (d,) = evaluate.loo_summary(rows)  # one method
         summaries[s.name] = {"method": method, "mode": s.loo_mode, "folds": len(rows), "refused": d["refused"],
                              "landing_mean_m": d["landing_mean_m"], "landing_max_m": d["landing_max_m"],
                              "hand_rms_mean_m": d["hand_rms_mean_m"]}  # fmt: skip

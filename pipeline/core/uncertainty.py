@@ -61,16 +61,24 @@ def _outside_box(points: NDArray[np.float64], queries: NDArray[np.float64]) -> N
 def support_features(goals: ArrayLike, queries: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Distance ``(g,)`` of each query to the nearest of the examples' ``goals (n, m)``, and how far it lies
     outside their convex hull (2-D goals; a bounding box otherwise), in the goals' units (m)."""
+    from scipy.spatial import cKDTree
+
     g = np.asarray(goals, dtype=np.float64)
     q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
-    d_nn = np.min(np.linalg.norm(q[:, None, :] - g[None], axis=2), axis=1)
-    outside = _outside_hull_2d(g, q) if g.shape[1] == 2 and len(g) >= 3 else _outside_box(g, q)
-    return d_nn, outside
+    d_nn = np.asarray(cKDTree(g).query(q)[0], dtype=np.float64)  # not a (queries x goals) distance matrix
+    return d_nn, _outside(g, q)
+
+
+def _outside(g: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    return _outside_hull_2d(g, q) if g.shape[1] == 2 and len(g) >= 3 else _outside_box(g, q)
 
 
 def _spacing(goals: NDArray[np.float64]) -> float:
     """Median distance from each goal to the nearest other distinct goal (repeated targets share one)."""
-    d = np.linalg.norm(goals[:, None, :] - goals[None], axis=2)
+    from scipy.spatial import cKDTree
+
+    k = min(len(goals), 32)  # a goal's nearest distinct one is among its 32 nearest, unless repeated 31 times
+    d = np.asarray(cKDTree(goals).query(goals, k=k)[0], dtype=np.float64).reshape(len(goals), k)
     d[d <= SAME_GOAL_M] = np.inf
     near = d.min(axis=1)
     near = near[np.isfinite(near)]
@@ -122,14 +130,25 @@ class LandingUncertainty:
 
 def fold_scales(goals: ArrayLike) -> NDArray[np.float64]:
     """``s (n,)`` of each example's goal against the others' (what a leave-one-out fold sees)."""
+    from scipy.spatial import ConvexHull, QhullError, cKDTree
+
     g = np.asarray(goals, dtype=np.float64)
-    spacing = _spacing(g)
-    out = np.empty(len(g))
-    for i in range(len(g)):
-        others = np.delete(g, i, axis=0)
-        d_nn, outside = support_features(others, g[i : i + 1])
-        out[i] = spacing + d_nn[0] + OUTSIDE_WEIGHT * outside[0]
-    return out
+    n = len(g)
+    d_nn = np.asarray(cKDTree(g).query(g, k=2)[0], dtype=np.float64)[:, 1] if n > 1 else np.zeros(n)
+    # only an example that bounds the others can lie outside them: a hull vertex (2-D), or one at an
+    # extreme of a coordinate; the rest lie inside the others' hull (or box), which they did not shape
+    edge = np.ones(n, dtype=bool)  # every example, where no hull tells them apart
+    if g.shape[1] != 2:
+        edge = np.any((g == g.min(axis=0)) | (g == g.max(axis=0)), axis=1)
+    elif n >= 4:
+        try:
+            edge = np.isin(np.arange(n), ConvexHull(g).vertices)
+        except QhullError:  # collinear goals: a box, as support_features takes then
+            pass
+    outside = np.zeros(n)
+    for i in np.nonzero(edge)[0]:
+        outside[i] = _outside(np.delete(g, i, axis=0), g[i : i + 1])[0]
+    return np.asarray(_spacing(g) + d_nn + OUTSIDE_WEIGHT * outside)
 
 
 def fit_landing_uncertainty(

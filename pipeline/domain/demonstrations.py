@@ -196,9 +196,12 @@ class Demonstrations:
             "example_id": self.ids,
             "source": self.sources,
             "segmentation": list(recorded.method) if recorded else ["designed"] * n,
-            "start_unix_s": nan_as_null(np.asarray(recorded.start_unix_s if recorded else np.full(n, np.nan))),
-            "release_unix_s": nan_as_null(np.asarray(recorded.release_unix_s if recorded else np.full(n, np.nan))),
-            "end_unix_s": nan_as_null(np.asarray(recorded.end_unix_s if recorded else np.full(n, np.nan))),
+            **{
+                f"{k}_unix_s": nan_as_null(
+                    np.asarray(getattr(recorded, f"{k}_unix_s")) if recorded else np.full(n, np.nan)
+                )
+                for k in ("start", "release", "end")
+            },
             "start_time_s": np.zeros(n),
             "release_time_s": nan_as_null(rel),
             "end_time_s": self.durations,

@@ -10,11 +10,13 @@ from numpy.typing import NDArray
 from pipeline.core.uncertainty import error_field, propose_goals
 from pipeline.domain.library import Library
 
-__all__ = ["AREA_STEP_M", "next_goals"]
+__all__ = ["AREA_STEP_M", "MAX_AREA_POINTS", "next_goals"]
 
 
 AREA_STEP_M = 0.1
-"""Grid of the goal area that proposals are scored on and chosen from, m."""
+"""Grid of the goal area that proposals are scored on and chosen from, m (coarser for a large area)."""
+MAX_AREA_POINTS = 2500
+"""Most grid points: the greedy search holds a (points x points) distance matrix."""
 
 
 def next_goals(lib: Library, n: int, errors: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
@@ -24,7 +26,8 @@ def next_goals(lib: Library, n: int, errors: NDArray[np.float64] | None = None) 
     gx, gy = lib.frame.goal_xy
     goals = lib.goals[:, [gx, gy]]
     lo, hi = goals.min(axis=0), goals.max(axis=0)
-    xs, ys = (np.arange(lo[k], hi[k] + 1e-9, AREA_STEP_M) for k in range(2))
+    step = max(AREA_STEP_M, float(np.sqrt(np.prod(hi - lo + AREA_STEP_M) / MAX_AREA_POINTS)))
+    xs, ys = (np.arange(lo[k], hi[k] + 1e-9, step) for k in range(2))
     xx, yy = np.meshgrid(xs, ys)
     area = np.column_stack([xx.ravel(), yy.ravel()])
     weights = error_field(goals, errors, area) if errors is not None and np.isfinite(errors).any() else None

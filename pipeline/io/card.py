@@ -19,7 +19,7 @@ import pyarrow.parquet as pq
 
 from pipeline.schema import load_schema, schema_dir, validate_keys
 
-__all__ = ["CARD", "CARD_VERSION", "CONVENTIONS", "source_entry", "write_card"]
+__all__ = ["CARD", "CARD_VERSION", "CONVENTIONS", "sha256_of", "source_entry", "write_card"]
 
 CARD = "dataset.json"
 CARD_VERSION = 1
@@ -51,17 +51,21 @@ def _tables_by_file() -> dict[str, tuple[str, dict[str, Any]]]:
     return out
 
 
-def _sha256(path: Path) -> str:
+def sha256_of(path: Path) -> str:
+    """SHA-256 of a file's content, or of a folder's files concatenated in name order (a ROS 2 bag)."""
+    path = Path(path)
+    files = [path] if path.is_file() else sorted(p for p in path.iterdir() if p.is_file())
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            h.update(block)
+    for f in files:
+        with open(f, "rb") as fh:
+            while block := fh.read(1 << 20):
+                h.update(block)
     return h.hexdigest()
 
 
 def _entry(folder: Path, path: Path) -> dict[str, Any]:
     entry: dict[str, Any] = {"path": path.relative_to(folder).as_posix(), "bytes": path.stat().st_size,
-                             "sha256": _sha256(path)}  # fmt: skip
+                             "sha256": sha256_of(path)}  # fmt: skip
     known = _tables_by_file().get(path.name)
     if known is not None:
         entry["schema"] = f"schemas/{known[0]}.json"
@@ -78,17 +82,10 @@ def _entry(folder: Path, path: Path) -> dict[str, Any]:
 
 
 def source_entry(path: Path, sha256: str | None = None) -> dict[str, Any]:
-    """A source of an output: its path as given and its content hash (of a file, or of a folder's files
-    in name order), computed unless given."""
+    """A source of an output: its path as given and its content hash (:func:`sha256_of`), computed unless
+    given (an ingested recording's is known already)."""
     p = Path(path)
-    if sha256 is None and p.is_file():
-        sha256 = _sha256(p)
-    elif sha256 is None and p.is_dir():
-        h = hashlib.sha256()
-        for f in sorted(q for q in p.iterdir() if q.is_file() and not q.name.startswith(".")):
-            h.update(_sha256(f).encode())
-        sha256 = h.hexdigest()
-    return {"path": str(path), "sha256": sha256}
+    return {"path": str(path), "sha256": sha256 if sha256 is not None or not p.exists() else sha256_of(p)}
 
 
 def write_card(

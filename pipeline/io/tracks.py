@@ -9,7 +9,6 @@ skipped with its reason.
 
 from __future__ import annotations
 
-import hashlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ from numpy.typing import NDArray
 from pipeline.core import transforms as tf
 from pipeline.core.tf_buffer import TfBuffer, TfError
 from pipeline.errors import PipelineError
+from pipeline.io.card import sha256_of
 from pipeline.io.mocap import MOCAP_SUFFIXES, MocapError, MocapTake, detect_mocap, read_mocap, to_rep103
 from pipeline.io.ros import bulk, fastmsg
 from pipeline.io.ros.bulk import RawBlock
@@ -135,16 +135,6 @@ def choose_time(
     if source == "header" and len(stamps) and np.all(stamps == 0):
         source, reason = "log", "all header stamps are zero"
     return (log if source == "log" else stamps), source, reason
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    files = [path] if path.is_file() else sorted(p for p in path.iterdir() if p.is_file())
-    for f in files:
-        with open(f, "rb") as fh:
-            while block := fh.read(1 << 20):
-                h.update(block)
-    return h.hexdigest()
 
 
 class _Pass:

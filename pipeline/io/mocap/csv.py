@@ -14,8 +14,6 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     """A marker-trajectory CSV export: OptiTrack Motive (header rows with ``Frame,Time (Seconds)``, marker
     names on a ``Name`` row, ``X,Y,Z`` columns, length units in the first row) or Vicon Nexus
     (``Trajectories`` / rate / marker row / ``Frame,Sub Frame,X,Y,Z,...`` / units row, mm)."""
-    import io
-
     import pandas as pd
 
     scale = options.scale
@@ -24,10 +22,10 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     if not lines:
         raise MocapError(f"{path}: empty")
     if lines[0].startswith("Format Version") or "Take Name" in lines[0]:
-        return _motive(path, lines, scale, pd, io)
+        return _motive(path, lines, scale, pd)
     starts = [k for k, ln in enumerate(lines) if ln.strip().strip(",").lower() == "trajectories"]
     if starts and (starts[0] == 0 or lines[0].strip().strip(",").lower() == "devices"):
-        return _nexus(path, lines[starts[0] :], scale, pd, io, skipped_rows=starts[0])
+        return _nexus(path, lines[starts[0] :], scale, pd, skipped_rows=starts[0])
     raise MocapError(f"{path}: not a Motive or Nexus trajectory CSV (its first line names neither)")
 
 
@@ -48,7 +46,7 @@ def _xyz_columns(path: Path, names: list[str], axes: list[str], kinds: list[str]
     return cols
 
 
-def _table(path: Path, body: list[str], pd: object, io: object) -> NDArray[np.float64]:
+def _table(path: Path, body: list[str], pd: object) -> NDArray[np.float64]:
     """The numbers of the data rows ``(frames, columns)``, NaN where a cell is empty or not a number: the
     rows split by the csv module (quotes honoured) and converted at once (a DataFrame of 10^5 marker
     columns took 30 s to build, and a per-column conversion as long again)."""
@@ -58,14 +56,15 @@ def _table(path: Path, body: list[str], pd: object, io: object) -> NDArray[np.fl
     width = max((len(r) for r in rows), default=0)
     if not rows or width == 0:
         raise MocapError(f"{path}: no frames")
-    cells = np.full((len(rows), width), "", dtype=object)
-    for k, r in enumerate(rows):
-        cells[k, : len(r)] = r
+    short = [k for k, r in enumerate(rows) if len(r) < width]  # a trailing cell left out: padded, empty
+    for k in short:
+        rows[k] = rows[k] + [""] * (width - len(rows[k]))
+    cells = np.array(rows, dtype=object)
     flat = pd.to_numeric(cells.ravel(), errors="coerce")  # type: ignore[attr-defined]
     return np.asarray(flat, dtype=np.float64).reshape(len(rows), width)
 
 
-def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: object) -> MocapTake:
+def _motive(path: Path, lines: list[str], scale: float | None, pd: object) -> MocapTake:
     first = lines[0].split(",")
     info = {first[k].strip(): first[k + 1].strip() for k in range(0, len(first) - 1, 2)}
     header = next((k for k, ln in enumerate(lines) if ln.startswith("Frame,")), None)
@@ -77,7 +76,7 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     kinds = lines[header - 1].split(",") if header > 0 and lines[header - 1].startswith(",,") else None
     empty = not any(a.strip() for a in axes[2:])
     cols = {} if empty else _xyz_columns(path, names, axes, kinds)
-    values = _table(path, lines[header + 1 :], pd, io)
+    values = _table(path, lines[header + 1 :], pd)
     units = info.get("Length Units", "Meters").lower()
     factor = {"meters": 1.0, "centimeters": 1e-2, "millimeters": 1e-3}.get(units)
     if scale is None and factor is None:
@@ -118,9 +117,7 @@ def _motive(path: Path, lines: list[str], scale: float | None, pd: object, io: o
     return MocapTake(str(path), "csv", rate, t, points, "marker", how, "y", rate_note, notes=notes, metres_per_unit=m)
 
 
-def _nexus(
-    path: Path, lines: list[str], scale: float | None, pd: object, io: object, skipped_rows: int = 0
-) -> MocapTake:
+def _nexus(path: Path, lines: list[str], scale: float | None, pd: object, skipped_rows: int = 0) -> MocapTake:
     try:
         rate = float(lines[1].split(",")[0])
         names, axes, units_row = lines[2].split(","), lines[3].split(","), lines[4].split(",")
@@ -134,7 +131,7 @@ def _nexus(
         if not ln.strip():
             break  # the next section (e.g. Model Outputs) follows a blank line
         body.append(ln)
-    values = _table(path, body, pd, io)
+    values = _table(path, body, pd)
     units = next((u.strip() for u in units_row if u.strip()), "mm")
     factor = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(units)
     if scale is None and factor is None:
