@@ -68,3 +68,35 @@ def test_coverage_classes(library_05m):
 
     with pytest.raises(PipelineError):
         synthesize(library_05m, [[cov.x[0], cov.y[0]]])
+
+
+@pytest.mark.parametrize("options", [BuildOptions(), BuildOptions(fit="pos", aim="none")])
+def test_fold_libraries_are_the_folds_built_from_scratch(demos_1m, options):
+    """Leave-one-out's folds share the knot search and the fits, yet each is the library that building
+    its examples from scratch gives; the rows (every method) agree with those of such folds to 1e-9."""
+    from pipeline.domain import evaluation
+    from pipeline.domain.library import fold_libraries
+
+    lib = Library.build(demos_1m, options)
+    n = len(lib.ids)
+    folds = dict(fold_libraries(demos_1m, options))
+    assert sorted(folds) == list(range(n))
+    expect_rows = []
+    for i in range(n):
+        alone = Library.build(demos_1m.subset([k for k in range(n) if k != i]), options)
+        fold = folds[i]
+        assert np.array_equal(fold.manifest.knots, alone.manifest.knots)
+        assert fold.manifest.fit == alone.manifest.fit and fold.manifest.choices == alone.manifest.choices
+        assert fold.ids == alone.ids and np.array_equal(fold.regressor.scales, alone.regressor.scales)
+        for name in ("gram", "rhs", "coefficients"):
+            assert np.array_equal(getattr(fold.regressor, name), getattr(alone.regressor, name)), name
+        assert np.array_equal(fold.fit_rms, alone.fit_rms) and np.array_equal(fold.fit_max, alone.fit_max)
+        expect_rows += evaluation._fold_rows(lib, demos_1m, alone, i, evaluation.METHODS, None)
+    rows = leave_one_out(lib, demos_1m, options)
+    assert [(r.example_id, r.method, r.refused) for r in rows] == [
+        (r.example_id, r.method, r.refused) for r in expect_rows
+    ]
+    for name in ("trajectory_rms", "hand_rms_m", "duration_error_s", "release_error_s", "landing_error_m"):
+        a = np.array([getattr(r, name) for r in rows])
+        b = np.array([getattr(r, name) for r in expect_rows])
+        assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), name

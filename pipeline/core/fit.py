@@ -57,6 +57,13 @@ class SampleSet:
     def dim(self) -> int:
         return int(self.position.shape[1])
 
+    def without(self, example: int) -> SampleSet:
+        """These samples without those of ``example``; the examples after it move down by one."""
+        keep = self.example != example
+        ex = self.example[keep]
+        vel = None if self.velocity is None else self.velocity[keep]
+        return SampleSet(ex - (ex > example), self.s[keep], self.position[keep], vel, self.n_examples - 1)
+
     @staticmethod
     def from_examples(
         times: list[NDArray[np.float64]],

@@ -15,7 +15,7 @@ Two guards keep the result well defined:
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numba
@@ -53,6 +53,18 @@ class KnotResult:
     stopped_because: str = "tolerance met"
 
 
+@dataclass(frozen=True)
+class _Params:
+    tolerance: float
+    velocity_weight: float
+    max_interior_knots: int
+    min_samples_per_span: int
+    max_candidates: int
+    plateau_knots: int
+    plateau_gain: float
+    degree: int
+
+
 def extract_common_knots(
     samples: SampleSet,
     tolerance: float,
@@ -80,62 +92,186 @@ def extract_common_knots(
         plateau_knots, plateau_gain: stop, at the data's noise floor, when the last ``plateau_knots``
             insertions lowered the largest error by less than the fraction ``plateau_gain``.
     """
-    if tolerance <= 0:
-        raise SplineError(f"knot tolerance must be positive, got {tolerance}")
+    params = _Params(tolerance, velocity_weight, max_interior_knots, min_samples_per_span, max_candidates,
+                     plateau_knots, plateau_gain, degree)  # fmt: skip
+    return _Search(samples, params).run([], on_knot)
+
+
+def extract_common_knots_folds(
+    samples: SampleSet,
+    tolerance: float,
+    velocity_weight: float = 0.0,
+    max_interior_knots: int = 120,
+    min_samples_per_span: int = 2,
+    max_candidates: int = 256,
+    plateau_knots: int = 10,
+    plateau_gain: float = 0.05,
+    degree: int = DEGREE,
+) -> Iterator[tuple[int, KnotResult, bool]]:
+    """:func:`extract_common_knots` of ``samples`` without example ``e``, for every ``e``: the leave-one-out
+    folds' knots, the same as searching each fold from scratch, yielded as ``(e, result, shared)`` in the
+    order the folds finish.
+
+    Every example is fitted on its own, so while the folds' knots agree every fold's fits and errors are
+    the full search's without one example: one search serves all folds, and a fold leaves it only at the
+    step where the held-out example decides (it holds the worst sample, it alone made a better candidate
+    inadmissible, or without it the search stops, or goes on, where the full one does not). From there
+    the fold goes on alone, from the full search's state without the example. ``shared``: the fold's
+    knots are the full search's at the step it stopped (folds that share them share their fits too).
+    """
+    params = _Params(tolerance, velocity_weight, max_interior_knots, min_samples_per_span, max_candidates,
+                     plateau_knots, plateau_gain, degree)  # fmt: skip
+    full = _Search(samples, params)
+    n = samples.n_examples
+    on_path: list[int] = []
+    for e in range(n):
+        if _gap(samples.without(e), params) != full.gap:  # the fold's candidate spacing differs: alone at once
+            yield e, _Search(samples.without(e), params).run([]), False
+        else:
+            on_path.append(e)
+    history: list[float] = []
+    fold_history: dict[int, list[float]] = {e: [] for e in on_path}
+    starts = np.searchsorted(samples.example[full.by_example], np.arange(n))
+    while on_path:
+        err2 = full.errors()
+        per = np.maximum.reduceat(err2[full.by_example], starts)  # each example's worst squared error
+        top = int(np.argmax(per))
+        runner_up = float(np.max(np.delete(per, top)))
+        history.append(float(np.sqrt(per[top])))
+        stop = full.stopped(history)
+        chosen, rejected = (None, []) if stop is not None else full.choose(err2)
+        # folds for which a candidate that the full search passed over is admissible: it failed for their example only
+        alone = set()
+        for c in rejected:
+            failing = full.spans.failing(float(samples.s[c]))
+            if failing.size == 1 and failing[0] != samples.example[c]:
+                alone.add(int(failing[0]))
+        still = []
+        for e in on_path:
+            own = fold_history[e]
+            own.append(float(np.sqrt(runner_up if e == top else per[top])))
+            result = full.stopped(own)
+            if result is not None:
+                yield e, result, True
+            elif chosen is None or samples.example[chosen] == e or e in alone:
+                yield e, full.without(e).run(own[:-1]), False
+            else:
+                still.append(e)
+        on_path = still
+        if chosen is not None and on_path:
+            full.insert(float(samples.s[chosen]))
+
+
+def _gap(samples: SampleSet, params: _Params) -> float:
+    """Typical spacing of the sparsest example's samples in normalized time (the candidates' spacing)."""
     counts = np.bincount(samples.example, minlength=samples.n_examples)
-    if counts.min() < degree + 1:
+    if counts.min() < params.degree + 1:
         raise SplineError(
             f"example {int(np.argmin(counts))} has {int(counts.min())} samples; "
-            f"a degree-{degree} spline needs at least {degree + 1}"
+            f"a degree-{params.degree} spline needs at least {params.degree + 1}"
         )
-    # Typical spacing of the sparsest example's samples in normalized time.
-    step = max(float(np.median(np.diff(samples.s[samples.example == int(np.argmin(counts))]))), 1e-12)
-    gap, end_gap = max(min_samples_per_span, 1) * step, (degree + 1) * step
-    interior: list[float] = []
-    history: list[float] = []
-    knots = clamped_knots(interior, degree)
-    rows = basis_rows(samples, knots, degree)
-    band, rhs = normal_bands(samples, knots, velocity_weight, degree, rows)
-    spans = SpanCounts(samples, knots, min_samples_per_span, degree)
-    while True:
+    return max(float(np.median(np.diff(samples.s[samples.example == int(np.argmin(counts))]))), 1e-12)
+
+
+class _Search:
+    """The greedy search's state on its current knots: every sample's basis rows, every example's normal
+    equations (lower bands) and sample counts per span, all updated knot by knot."""
+
+    def __init__(self, samples: SampleSet, params: _Params, state: _Search | None = None, drop: int = -1) -> None:
+        if params.tolerance <= 0:
+            raise SplineError(f"knot tolerance must be positive, got {params.tolerance}")
+        self.samples, self.params = samples, params
+        self.gap = _gap(samples, params)
+        p = params.degree
+        self.between, self.end_gap = max(params.min_samples_per_span, 1) * self.gap, (p + 1) * self.gap
+        if state is None:
+            self.interior: list[float] = []
+            self.knots = clamped_knots(self.interior, p)
+            self.rows = basis_rows(samples, self.knots, p)
+            self.band, self.rhs = normal_bands(samples, self.knots, params.velocity_weight, p, self.rows)
+        else:  # ``state`` without example ``drop``: every example's fit is its own, so the rest stays as it is
+            keep = state.samples.example != drop
+            self.interior, self.knots = list(state.interior), state.knots
+            first, val, der = state.rows
+            self.rows = (first[keep], val[keep], der[keep])
+            self.band, self.rhs = np.delete(state.band, drop, axis=0), np.delete(state.rhs, drop, axis=0)
+        self.spans = SpanCounts(samples, self.knots, params.min_samples_per_span, p)
+        self.by_example = np.argsort(samples.example, kind="stable")
+
+    def without(self, example: int) -> _Search:
+        """This search's state for the samples without ``example`` (a fold leaving the shared search)."""
+        return _Search(self.samples.without(example), self.params, self, example)
+
+    def errors(self) -> NDArray[np.float64]:
+        """Every sample's squared error on the current knots (each example fitted on its own)."""
         try:
-            coeffs = solve_bands(band, rhs)
+            coeffs = solve_bands(self.band, self.rhs)
         except NotPositiveDefinite:
             raise SplineError("a knot span holds too few samples of some example: its fit is not unique") from None
-        err2 = sample_errors(samples, knots, coeffs, velocity_weight, degree, rows)
-        worst = float(np.sqrt(err2.max()))
-        history.append(worst)
-        if on_knot is not None:
-            on_knot(len(interior), worst)
-        if worst <= tolerance:
-            return KnotResult(knots, worst, history, True, "tolerance met")
-        if len(interior) >= max_interior_knots:
-            return KnotResult(knots, worst, history, False, f"reached {max_interior_knots} interior knots")
-        if len(history) > plateau_knots and worst > (1 - plateau_gain) * history[-1 - plateau_knots]:
+        return sample_errors(
+            self.samples, self.knots, coeffs, self.params.velocity_weight, self.params.degree, self.rows
+        )
+
+    def stopped(self, history: list[float]) -> KnotResult | None:
+        """The result if the search stops here, with ``history`` ending in the current worst error."""
+        q, worst = self.params, history[-1]
+        if worst <= q.tolerance:
+            return KnotResult(self.knots, worst, list(history), True, "tolerance met")
+        if len(self.interior) >= q.max_interior_knots:
+            return KnotResult(self.knots, worst, list(history), False, f"reached {q.max_interior_knots} interior knots")
+        if len(history) > q.plateau_knots and worst > (1 - q.plateau_gain) * history[-1 - q.plateau_knots]:
             # Noisy (recorded) data: more knots would fit the noise, not the movement.
             return KnotResult(
-                knots, worst, history, True,
-                f"error plateau: the last {plateau_knots} knots gained less than {plateau_gain:.0%} (noise floor)",
+                self.knots, worst, list(history), True,
+                f"error plateau: the last {q.plateau_knots} knots gained less than {q.plateau_gain:.0%} (noise floor)",
             )  # fmt: skip
-        # Worst samples first (stable sort: ties in sample order); the first admissible one wins.
-        # Sites too close to a knot (fewer samples than needed between them) are not candidates.
+        return None
+
+    def choose(self, err2: NDArray[np.float64]) -> tuple[int | None, list[int]]:
+        """The next knot's sample (None if none of the worst is admissible) and the worse ones passed over.
+
+        Worst samples first (stable sort: ties in sample order); the first admissible one wins. Sites too
+        close to a knot (fewer samples than needed between them) are not candidates."""
+        s = self.samples.s
         cand, inside = np.empty_like(err2), np.empty(err2.shape, dtype=np.bool_)
-        _candidates(np.ascontiguousarray(samples.s), spans.distinct, err2, gap, end_gap, cand, inside)
-        order = _worst_first(cand, max_candidates)
+        _candidates(np.ascontiguousarray(s), self.spans.distinct, err2, self.between, self.end_gap, cand, inside)
+        order = _worst_first(cand, self.params.max_candidates)
+        rejected: list[int] = []
         for j in order[inside[order]]:
-            if spans.admits(float(samples.s[j])):
-                break
-        else:
-            return KnotResult(
-                knots, worst, history, False, f"none of the {max_candidates} worst samples is an admissible knot"
-            )
-        new = float(samples.s[j])
-        interior.append(new)
-        knots = clamped_knots(interior, degree)
-        spans.insert(new)
+            if self.spans.admits(float(s[j])):
+                return int(j), rejected
+            rejected.append(int(j))
+        return None, rejected
+
+    def insert(self, new: float) -> None:
+        p = self.params.degree
+        self.interior.append(new)
+        self.knots = clamped_knots(self.interior, p)
+        self.spans.insert(new)
         # only the sites near the new knot, and the basis columns they touch, are evaluated again
-        rows = insert_knot_rows(samples.s, rows, knots, new, degree)
-        band, rhs = normal_bands_after_insertion(samples, knots, new, (band, rhs), velocity_weight, degree, rows)
+        self.rows = insert_knot_rows(self.samples.s, self.rows, self.knots, new, p)
+        self.band, self.rhs = normal_bands_after_insertion(
+            self.samples, self.knots, new, (self.band, self.rhs), self.params.velocity_weight, p, self.rows
+        )
+
+    def run(self, history: list[float], on_knot: Callable[[int, float], None] | None = None) -> KnotResult:
+        """Search on from the current knots; ``history``: the worst errors before each earlier insertion."""
+        history = list(history)
+        while True:
+            err2 = self.errors()
+            history.append(float(np.sqrt(err2.max())))
+            if on_knot is not None:
+                on_knot(len(self.interior), history[-1])
+            result = self.stopped(history)
+            if result is not None:
+                return result
+            chosen, _ = self.choose(err2)
+            if chosen is None:
+                return KnotResult(
+                    self.knots, history[-1], history, False,
+                    f"none of the {self.params.max_candidates} worst samples is an admissible knot",
+                )  # fmt: skip
+            self.insert(float(self.samples.s[chosen]))
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -252,6 +388,18 @@ class SpanCounts:
         # k + 1 of the m + 1 spans with the new knot
         pair = self._span_ok(np.column_stack([left, right]), np.array([k, k + 1]), self.distinct.size)
         return bool(np.delete(self._ok, k).all() and pair.all())
+
+    def failing(self, knot: float) -> NDArray[np.int64]:
+        """The examples for which :meth:`admits` fails: too few of their samples in some span with ``knot``."""
+        m = self.distinct.size - 1
+        split = self._split(knot)
+        if split is None:
+            return np.flatnonzero(~np.all(self.counts >= self._need(np.arange(m), m), axis=1))
+        k, left, right = split
+        others = np.delete(np.arange(m), k)
+        bad = ~np.all(self.counts[:, others] >= self._need(others, m), axis=1)
+        need = self._need(np.array([k, k + 1]), m + 1)
+        return np.flatnonzero(bad | (left < need[0]) | (right < need[1]))
 
     def insert(self, knot: float) -> None:
         """Add ``knot`` (as :meth:`admits` saw it)."""

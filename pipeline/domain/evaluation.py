@@ -16,6 +16,7 @@ goal space, or with a predicted duration far outside the examples'), and how man
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,7 +25,7 @@ from numpy.typing import NDArray
 
 from pipeline.core.regression import METHODS
 from pipeline.domain.demonstrations import Demonstrations
-from pipeline.domain.library import BuildOptions, Library
+from pipeline.domain.library import BuildOptions, Library, fold_libraries
 from pipeline.domain.synthesis import SynthesizedMovement, synthesize, synthesize_many
 from pipeline.errors import PipelineError
 from pipeline.progress import Progress, as_progress
@@ -75,51 +76,58 @@ def leave_one_out(
     if demos is not None and tuple(demos.ids) != tuple(library.ids):
         raise PipelineError("leave-one-out: the demonstrations are not the library's examples")
     opts = options or BuildOptions.of(library.manifest)
+    n = len(library.ids)
+    if demos is not None:
+        folds: Iterator[tuple[int, Library]] = fold_libraries(demos, opts)
+    else:
+        folds = ((i, library.without(i)) for i in range(n))
+    by_fold: dict[int, list[LooRow]] = {}
+    for i, fold in as_progress(progress)(folds, "leave-one-out", n):
+        by_fold[i] = _fold_rows(library, demos, fold, i, methods, keep)
+    return [row for i in sorted(by_fold) for row in by_fold[i]]
+
+
+def _fold_rows(
+    library: Library, demos: Demonstrations | None, fold: Library, i: int, methods: tuple[str, ...], keep: str | None
+) -> list[LooRow]:
+    """The rows of fold ``i``: each method's movement from ``fold`` at example ``i``'s goal against it."""
     space = library.manifest.space
     gx, gy = library.frame.goal_xy
+    goal = library.goals[i]
+    t, p_ex = _example_world(library, demos, i)
+    s = t / float(library.durations[i])
+    hand_ex = space.hand_positions(p_ex)
     rows: list[LooRow] = []
-    n = len(library.ids)
-    for i in as_progress(progress)(range(n), "leave-one-out", n):
-        goal = library.goals[i]
-        if demos is not None:
-            others = [k for k in range(n) if k != i]
-            sub = demos.subset(others)
-            fold = Library.build(sub, opts)
-        else:
-            fold = library.without(i)
-        t, p_ex = _example_world(library, demos, i)
-        s = t / float(library.durations[i])
-        hand_ex = space.hand_positions(p_ex)
-        for method in methods:
-            try:
-                mv = synthesize(fold, goal[None], method, max_miss=np.inf, allow_over_limits=True)[0]  # measured
-            except PipelineError as exc:
-                nan = np.nan
-                rows.append(LooRow(library.ids[i], method, tuple(goal), nan, nan, nan, nan, nan, str(exc)))
-                continue
-            p_syn, _ = mv.state(s * mv.duration)
-            traj = float(np.sqrt(np.mean(np.sum((p_syn - p_ex) ** 2, axis=1))))
-            hand = float(np.sqrt(np.mean(np.sum((space.hand_positions(p_syn) - hand_ex) ** 2, axis=1))))
-            rel_err = land = np.nan
-            if mv.release_time is not None and np.isfinite(library.release_times[i]):
-                rel_err = mv.release_time - float(library.release_times[i])
-                landed = mv.predicted_landing()
-                if landed is not None:
-                    d = float(np.linalg.norm(landed - goal[[gx, gy]]))
-                    land = d if np.isfinite(d) else np.inf
-            rows.append(
-                LooRow(
-                    library.ids[i],
-                    method,
-                    tuple(goal),
-                    traj,
-                    hand,
-                    mv.duration - float(library.durations[i]),
-                    rel_err,
-                    land,
-                    movement=mv if method == keep else None,
-                )
+    for method in methods:
+        try:
+            mv = synthesize(fold, goal[None], method, max_miss=np.inf, allow_over_limits=True)[0]  # measured
+        except PipelineError as exc:
+            nan = np.nan
+            rows.append(LooRow(library.ids[i], method, tuple(goal), nan, nan, nan, nan, nan, str(exc)))
+            continue
+        p_syn, _ = mv.state(s * mv.duration)
+        traj = float(np.sqrt(np.mean(np.sum((p_syn - p_ex) ** 2, axis=1))))
+        hand = float(np.sqrt(np.mean(np.sum((space.hand_positions(p_syn) - hand_ex) ** 2, axis=1))))
+        rel_err = land = np.nan
+        if mv.release_time is not None and np.isfinite(library.release_times[i]):
+            rel_err = mv.release_time - float(library.release_times[i])
+            landed = mv.predicted_landing()
+            if landed is not None:
+                d = float(np.linalg.norm(landed - goal[[gx, gy]]))
+                land = d if np.isfinite(d) else np.inf
+        rows.append(
+            LooRow(
+                library.ids[i],
+                method,
+                tuple(goal),
+                traj,
+                hand,
+                mv.duration - float(library.durations[i]),
+                rel_err,
+                land,
+                movement=mv if method == keep else None,
             )
+        )
     return rows
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,7 +24,7 @@ from pipeline.core.choices import AimChoice, Fit, FrameChoice, TimingChoice
 from pipeline.core.fit import SampleSet, evaluate_rows, evaluate_samples, normal_equations, solve_examples
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
-from pipeline.core.knots import KnotResult, extract_common_knots
+from pipeline.core.knots import KnotResult, extract_common_knots, extract_common_knots_folds
 from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales
 from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
@@ -336,61 +337,10 @@ class Library:
             True shows a bar (on stderr) over the knot insertions, the long part; or a
             ``progress(iterable, desc, total)`` wrapper.
         """
-        options = options or BuildOptions()
-        where = str(source) if source is not None else "demonstrations"
-        uses_vel = "pos+vel" in (options.fit, options.criterion)
-        if uses_vel and demos.velocities is None:
-            raise BuildError(f"{where}: no velocities in the samples; use --fit pos")
-        if len(demos) < 2:
-            raise BuildError(f"{where}: a library needs at least 2 examples, got {len(demos)}")
-        has_release = bool(np.all(np.isfinite(demos.release_times)))
-        values = np.column_stack([demos.durations, demos.release_times]) if has_release else demos.durations[:, None]
-        names = ("duration_s", "release_time_s") if has_release else ("duration_s",)
-        timing_fn = fit_timing(demos.goals, values, names)
-        options, choices = choose_defaults(demos.goals, values, timing_fn, options)
-        assert options.kernel_neighbors is not None
-        scales = kernel_scales(demos.goals, demos.ids, options.kernel_neighbors)
-        frame = _frame(demos, options, where)
-        samples = library_samples(demos, frame)
-        vw_knots = options.velocity_weight if options.criterion == "pos+vel" else 0.0
-        tolerance = options.tolerance if options.tolerance is not None else DEFAULT_TOLERANCE[options.criterion]
-        vw_fit = options.velocity_weight if options.fit == "pos+vel" else 0.0
-        result = _common_knots(samples, tolerance, vw_knots, options.max_interior_knots, progress)
-        gram, rhs = normal_equations(samples, result.knots, vw_fit)
-        coefficients = solve_examples(gram, rhs)
-        residual = np.linalg.norm(evaluate_samples(samples, result.knots, coefficients) - samples.position, axis=1)
-        counts = np.bincount(samples.example, minlength=len(demos))
-        fit_rms = np.sqrt(np.bincount(samples.example, residual**2, len(demos)) / counts)
-        fit_max = np.zeros(len(demos))
-        np.maximum.at(fit_max, samples.example, residual)
-        rates = [1.0 / np.median(np.diff(t)) for t in demos.times]
-        fit = FitInfo(options.fit, vw_fit, options.criterion, vw_knots, tolerance, options.max_interior_knots,
-                      options.kernel_neighbors, result.converged, result.max_error, result.stopped_because,
-                      tuple(result.history))  # fmt: skip
-        manifest = Manifest(
-            degree=DEGREE,
-            knots=result.knots,
-            space=demos.space,
-            goal_names=tuple(demos.goal_names),
-            goal_units=tuple(demos.goal_units),
-            position_names=tuple(demos.position_names),
-            position_units=tuple(demos.position_units),
-            goal_height=demos.goal_height,
-            frame=frame,
-            fit=fit,
-            timing=TimingInfo(options.timing, timing_fn),
-            default_method=DEFAULT_METHOD,
-            sample_rate_hz=float(np.median(rates)),
-            provenance=Provenance(None if source is None else Path(source).resolve(), len(demos)),
-            max_miss=options.max_miss,
-            choices=choices,
-            flight=demos.flight,
-        )
-        manifest = _aimed(manifest, options, choices, demos, coefficients)
-        assert DEFAULT_METHOD in METHODS
-        regressor = GoalRegressor(demos.goals.copy(), scales, gram, rhs, coefficients, tuple(demos.ids))
-        return Library(manifest, regressor, demos.durations.copy(), demos.release_times.copy(),
-                       tuple(demos.sources), fit_rms, fit_max, counts.astype(np.int64))  # fmt: skip
+        plan = _Plan.of(demos, options, source)
+        samples = library_samples(demos, plan.frame)
+        result = _common_knots(samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots, progress)
+        return plan.library(result, _Fits.of(samples, result.knots, plan.fit_weight))
 
     # ------------------------------------------------------------------------------------------ files
 
@@ -596,6 +546,143 @@ def _common_knots(
     for _ in ticks:  # the bar ends full: the search stopped (tolerance, plateau or cap), or was remembered
         pass
     return _KNOTS_SEEN[key]
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What a build decides before the knots: checked demonstrations, resolved options, timing and frame."""
+
+    demos: Demonstrations
+    options: BuildOptions
+    choices: dict[str, str]
+    timing: TimingFunction
+    scales: NDArray[np.float64]
+    frame: TrajectoryFrame
+    source: Path | None
+
+    @staticmethod
+    def of(demos: Demonstrations, options: BuildOptions | None, source: Path | None) -> _Plan:
+        options = options or BuildOptions()
+        where = str(source) if source is not None else "demonstrations"
+        uses_vel = "pos+vel" in (options.fit, options.criterion)
+        if uses_vel and demos.velocities is None:
+            raise BuildError(f"{where}: no velocities in the samples; use --fit pos")
+        if len(demos) < 2:
+            raise BuildError(f"{where}: a library needs at least 2 examples, got {len(demos)}")
+        has_release = bool(np.all(np.isfinite(demos.release_times)))
+        values = np.column_stack([demos.durations, demos.release_times]) if has_release else demos.durations[:, None]
+        names = ("duration_s", "release_time_s") if has_release else ("duration_s",)
+        timing = fit_timing(demos.goals, values, names)
+        options, choices = choose_defaults(demos.goals, values, timing, options)
+        assert options.kernel_neighbors is not None
+        scales = kernel_scales(demos.goals, demos.ids, options.kernel_neighbors)
+        return _Plan(demos, options, choices, timing, scales, _frame(demos, options, where), source)
+
+    @property
+    def tolerance(self) -> float:
+        o = self.options
+        return o.tolerance if o.tolerance is not None else DEFAULT_TOLERANCE[o.criterion]
+
+    @property
+    def knot_weight(self) -> float:
+        return self.options.velocity_weight if self.options.criterion == "pos+vel" else 0.0
+
+    @property
+    def fit_weight(self) -> float:
+        return self.options.velocity_weight if self.options.fit == "pos+vel" else 0.0
+
+    def library(self, result: KnotResult, fits: _Fits) -> Library:
+        """The library of these demonstrations on the knots of ``result`` with their ``fits``."""
+        demos, options, choices = self.demos, self.options, dict(self.choices)
+        assert options.kernel_neighbors is not None
+        rates = [1.0 / np.median(np.diff(t)) for t in demos.times]
+        fit = FitInfo(options.fit, self.fit_weight, options.criterion, self.knot_weight, self.tolerance,
+                      options.max_interior_knots, options.kernel_neighbors, result.converged, result.max_error,
+                      result.stopped_because, tuple(result.history))  # fmt: skip
+        manifest = Manifest(
+            degree=DEGREE,
+            knots=result.knots,
+            space=demos.space,
+            goal_names=tuple(demos.goal_names),
+            goal_units=tuple(demos.goal_units),
+            position_names=tuple(demos.position_names),
+            position_units=tuple(demos.position_units),
+            goal_height=demos.goal_height,
+            frame=self.frame,
+            fit=fit,
+            timing=TimingInfo(options.timing, self.timing),
+            default_method=DEFAULT_METHOD,
+            sample_rate_hz=float(np.median(rates)),
+            provenance=Provenance(None if self.source is None else Path(self.source).resolve(), len(demos)),
+            max_miss=options.max_miss,
+            choices=choices,
+            flight=demos.flight,
+        )
+        manifest = _aimed(manifest, options, choices, demos, fits.coefficients)
+        assert DEFAULT_METHOD in METHODS
+        regressor = GoalRegressor(
+            demos.goals.copy(), self.scales, fits.gram, fits.rhs, fits.coefficients, tuple(demos.ids)
+        )
+        return Library(manifest, regressor, demos.durations.copy(), demos.release_times.copy(),
+                       tuple(demos.sources), fits.fit_rms, fits.fit_max, fits.counts)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _Fits:
+    """Every example's own fit on the common knots: normal equations, coefficients, residuals (``(n, ...)``)."""
+
+    gram: NDArray[np.float64]
+    rhs: NDArray[np.float64]
+    coefficients: NDArray[np.float64]
+    fit_rms: NDArray[np.float64]
+    fit_max: NDArray[np.float64]
+    counts: NDArray[np.int64]
+
+    @staticmethod
+    def of(samples: SampleSet, knots: NDArray[np.float64], velocity_weight: float) -> _Fits:
+        gram, rhs = normal_equations(samples, knots, velocity_weight)
+        coefficients = solve_examples(gram, rhs)
+        residual = np.linalg.norm(evaluate_samples(samples, knots, coefficients) - samples.position, axis=1)
+        n = samples.n_examples
+        counts = np.bincount(samples.example, minlength=n)
+        fit_rms = np.sqrt(np.bincount(samples.example, residual**2, n) / counts)
+        fit_max = np.zeros(n)
+        np.maximum.at(fit_max, samples.example, residual)
+        return _Fits(gram, rhs, coefficients, fit_rms, fit_max, counts.astype(np.int64))
+
+    def without(self, example: int) -> _Fits:
+        """The same fits without ``example`` (every example's fit is its own)."""
+        return _Fits(*(np.delete(a, example, axis=0) for a in dataclasses.astuple(self)))
+
+
+def fold_libraries(
+    demos: Demonstrations, options: BuildOptions | None = None, source: Path | None = None
+) -> Iterator[tuple[int, Library]]:
+    """``(i, Library.build(demos without example i, options))`` for every example ``i``, in the order the
+    folds finish: the leave-one-out libraries, the same as building each from scratch, without doing so.
+
+    What does not depend on the held-out example is done once: the samples in the library frame, the
+    greedy knot search as far as the fold's knots agree with the others' (:func:`extract_common_knots_folds`)
+    and, for the folds that end on the same knots, every example's fit (a fold's are the others' without
+    its own). The timing, the kernel radii and the options a build resolves are the fold's own."""
+    plan = _Plan.of(demos, options, source)
+    samples = library_samples(demos, plan.frame)
+    n = len(demos)
+    shared: dict[bytes, _Fits] = {}
+    folds = extract_common_knots_folds(samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots)
+    for i, result, on_path in folds:
+        others = demos.subset([k for k in range(n) if k != i])
+        fold = _Plan.of(others, options, source)
+        if on_path:
+            key = result.knots.tobytes()
+            if key not in shared:
+                if len(shared) >= 4:
+                    shared.pop(next(iter(shared)))
+                shared[key] = _Fits.of(samples, result.knots, fold.fit_weight)
+            fits = shared[key].without(i)
+        else:
+            fits = _Fits.of(samples.without(i), result.knots, fold.fit_weight)
+        yield i, fold.library(result, fits)
 
 
 def hand_release_states(

@@ -3,7 +3,7 @@ import pytest
 
 from pipeline.core import bspline
 from pipeline.core.fit import SampleSet, normal_equations, sample_errors, solve_examples
-from pipeline.core.knots import SpanCounts, extract_common_knots, spans_well_sampled
+from pipeline.core.knots import SpanCounts, extract_common_knots, extract_common_knots_folds, spans_well_sampled
 
 
 def _samples(demos, with_velocity=True):
@@ -130,3 +130,58 @@ def test_candidate_filter_is_the_numpy_rule(seed):
     _candidates(s, distinct, err2, gap, end_gap, out, got)
     assert np.array_equal(got, inside) and inside.any() and not inside.all()
     assert np.array_equal(out, np.where(inside, err2, -1.0))
+
+
+def _noisy(seed: int, n_examples: int = 8) -> SampleSet:
+    """Examples with a sharp feature each and measurement noise; example 3 is sampled more sparsely (its
+    fold spaces the candidates differently), example 5 has a gap."""
+    rng = np.random.default_rng(seed)
+    times, pos = [], []
+    for k in range(n_examples):
+        t = np.linspace(0, 1, 120 if k == 3 else 200)
+        if k == 5:  # a gap where the others change fastest: knots there are admissible only without it
+            t = t[(t < 0.45) | (t > 0.55)]
+        feature = np.tanh((t - rng.uniform(0.4, 0.6)) * rng.uniform(5, 30))
+        p = np.column_stack([feature, np.sin(3 * t + k), t**2]) + rng.normal(0, 2e-4, (t.size, 3))
+        times.append(t)
+        pos.append(p)
+    return SampleSet.from_examples(times, np.ones(n_examples), pos)
+
+
+@pytest.mark.parametrize(("tolerance", "max_knots"), [(1e-3, 40), (1e-2, 40), (1e-3, 10)])
+def test_fold_knots_are_each_folds_own_search(tolerance, max_knots):
+    """The shared search gives every fold the knots, error history and stop of searching it from scratch:
+    folds that stay on the shared path to its end, folds that leave it (where a knot refused for the
+    held-out example alone is theirs), and one that never joins it; stopped by tolerance, plateau or cap."""
+    kinds = set()
+    for seed in range(3):
+        smp = _noisy(seed)
+        got = list(extract_common_knots_folds(smp, tolerance, 0.0, max_knots))
+        assert sorted(e for e, _, _ in got) == list(range(8))
+        for e, result, shared in got:
+            alone = extract_common_knots(smp.without(e), tolerance, 0.0, max_knots)
+            assert np.array_equal(result.knots, alone.knots), (seed, e)
+            assert result.history == alone.history and result.stopped_because == alone.stopped_because
+            assert result.converged == alone.converged and result.max_error == alone.max_error
+            kinds.add(shared)
+        assert got[0][0] == 3 and not got[0][2]  # the sparse example's fold searched alone from the start
+    assert kinds == {True, False}
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_failing_names_the_examples_that_refuse_a_knot(seed):
+    """:meth:`SpanCounts.failing` is the set of examples whose own samples fail the span rule with the knot."""
+    rng = np.random.default_rng(seed)
+    times = [np.sort(rng.uniform(0, 1, n)) for n in rng.integers(25, 60, 5)]
+    smp = SampleSet.from_examples(times, np.ones(5), [np.zeros((t.size, 1)) for t in times])
+    interior = [0.3, 0.7]
+    spans = SpanCounts(smp, bspline.clamped_knots(interior), 2)
+    for cand in rng.uniform(0.01, 0.99, 40):
+        knots = bspline.clamped_knots([*interior, float(cand)])
+        own = [i for i in range(5) if not spans_well_sampled(_one(times[i]), knots, 2)]
+        assert spans.failing(float(cand)).tolist() == own
+        assert spans.admits(float(cand)) == (not own)
+
+
+def _one(t: np.ndarray) -> SampleSet:
+    return SampleSet.from_examples([t], np.ones(1), [np.zeros((t.size, 1))])
