@@ -20,6 +20,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipeline.core.simd import vadd, vdiv, vload, vmad, vmul, vset, vsplat, vstore, vsub, vzero
 from pipeline.errors import PipelineError
 
 if TYPE_CHECKING:
@@ -253,45 +254,83 @@ def _count_at_most(knots: NDArray[np.float64], u: float) -> int:  # pragma: no c
     return lo
 
 
+_L = 4
+"""Sites evaluated together, one per vector lane (:mod:`pipeline.core.simd`)."""
+
+
 @numba.njit(cache=True, error_model="numpy")
-def _site_rows(  # pragma: no cover - compiled
-    u: float,
+def _rows_of(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    idx: NDArray[np.int64],
+    count: int,
     knots: NDArray[np.float64],
     p: int,
-    k: int,
     first: NDArray[np.int64],
     val: NDArray[np.float64],
     der: NDArray[np.float64],
-    ndu: NDArray[np.float64],
-    left: NDArray[np.float64],
-    right: NDArray[np.float64],
 ) -> None:
-    """Site ``u`` into row ``k``: the first of its ``p + 1`` non-zero basis functions, their values and
-    their first derivatives (de Boor's triangle, The NURBS Book A2.3), with the scratch arrays
-    ``ndu (p + 1, p + 1)``, ``left`` and ``right (p + 1,)``. A site outside the knots takes the polynomial
-    of the nearest end span."""
+    """Sites ``s[idx[:count]]`` into their rows of ``first (n,)``, ``val`` and ``der`` ``(n, p + 1)``: the
+    first of each site's ``p + 1`` non-zero basis functions, their values and first derivatives (de Boor's
+    triangle, The NURBS Book A2.3). Four sites at a time, one per lane, each with the scalar algorithm's
+    operations in its order (the same bits). A site outside the knots takes the polynomial of the nearest
+    end span."""
     nb = knots.size - p - 1
-    span = min(max(_count_at_most(knots, u) - 1, p), nb - 1)
-    ndu[0, 0] = 1.0
-    for j in range(1, p + 1):
-        left[j] = u - knots[span + 1 - j]
-        right[j] = knots[span + j] - u
-        saved = 0.0
-        for r in range(j):
-            ndu[j, r] = right[r + 1] + left[j - r]
-            temp = ndu[r, j - 1] / ndu[j, r]
-            ndu[r, j] = saved + right[r + 1] * temp
-            saved = left[j - r] * temp
-        ndu[j, j] = saved
-    for r in range(p + 1):
-        val[k, r] = ndu[r, p]
-        d = 0.0
-        if r >= 1:
-            d += ndu[r - 1, p - 1] / ndu[p, r - 1]
-        if r <= p - 1:
-            d -= ndu[r, p - 1] / ndu[p, r]
-        der[k, r] = p * d
-    first[k] = span - p
+    w = p + 1
+    u = np.empty(_L)
+    span = np.empty(_L, np.int64)
+    left, right = np.empty(w * _L), np.empty(w * _L)  # [j * L + lane]
+    col, new, diff = np.empty(w * _L), np.empty(w * _L), np.empty(w * _L)  # triangle columns, knot differences
+    der_out = np.empty(w * _L)
+    one, order = vsplat(1.0), vsplat(float(p))
+    at = p  # the last site's span: sites in increasing order walk from it
+    for start in range(0, count, _L):
+        m = min(_L, count - start)
+        for lane in range(_L):  # a short last group repeats its last site
+            x = s[idx[start + min(lane, m - 1)]]
+            u[lane] = x
+            if x != x:
+                at = nb - 1
+            else:
+                if x < knots[at]:
+                    at = p
+                while at < nb - 1 and knots[at + 1] <= x:
+                    at += 1
+            span[lane] = at
+        uv = vset(u[0], u[1], u[2], u[3])
+        vstore(col, 0, one)
+        for j in range(1, w):
+            s0, s1, s2, s3 = span[0], span[1], span[2], span[3]
+            kl = vset(knots[s0 + 1 - j], knots[s1 + 1 - j], knots[s2 + 1 - j], knots[s3 + 1 - j])
+            kr = vset(knots[s0 + j], knots[s1 + j], knots[s2 + j], knots[s3 + j])
+            vstore(left, j * _L, vsub(uv, kl))
+            vstore(right, j * _L, vsub(kr, uv))
+            saved = vzero()
+            for r in range(j):
+                rr, lr = vload(right, (r + 1) * _L), vload(left, (j - r) * _L)
+                d = vadd(rr, lr)
+                vstore(diff, r * _L, d)
+                temp = vdiv(vload(col, r * _L), d)
+                vstore(new, r * _L, vmad(saved, rr, temp))
+                saved = vmul(lr, temp)
+            vstore(new, j * _L, saved)
+            if j < p:
+                col, new = new, col
+        if p == 0:
+            new = col
+        # new: the values (column p); col: column p - 1; diff: the knot differences of column p
+        for r in range(w):
+            d = vzero()
+            if r >= 1:
+                d = vadd(d, vdiv(vload(col, (r - 1) * _L), vload(diff, (r - 1) * _L)))
+            if r <= p - 1:
+                d = vsub(d, vdiv(vload(col, r * _L), vload(diff, r * _L)))
+            vstore(der_out, r * _L, vmul(order, d))
+        for lane in range(m):
+            k = idx[start + lane]
+            for r in range(w):
+                val[k, r] = new[r * _L + lane]
+                der[k, r] = der_out[r * _L + lane]
+            first[k] = span[lane] - p
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -305,12 +344,9 @@ def _rows_block(  # pragma: no cover - compiled
     val: NDArray[np.float64],
     der: NDArray[np.float64],
 ) -> None:
-    """Sites ``lo .. hi - 1`` into ``first (n,)``, ``val`` and ``der`` ``(n, p + 1)`` (:func:`_site_rows`)."""
-    ndu = np.empty((p + 1, p + 1))
-    left = np.empty(p + 1)
-    right = np.empty(p + 1)
-    for k in range(lo, hi):
-        _site_rows(s[k], knots, p, k, first, val, der, ndu, left, right)
+    """Sites ``lo .. hi - 1`` into ``first (n,)``, ``val`` and ``der`` ``(n, p + 1)`` (:func:`_rows_of`)."""
+    idx = np.arange(lo, hi)
+    _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)
@@ -329,15 +365,17 @@ def _rows_insert(  # pragma: no cover - compiled
     others right of ``knot`` with their first function moved up by one."""
     block = 4096
     for blk in numba.prange((s.size + block - 1) // block):
-        ndu = np.empty((p + 1, p + 1))
-        left = np.empty(p + 1)
-        right = np.empty(p + 1)
-        for k in range(blk * block, min(s.size, (blk + 1) * block)):
+        b0, b1 = blk * block, min(s.size, (blk + 1) * block)
+        idx = np.empty(b1 - b0, np.int64)
+        count = 0
+        for k in range(b0, b1):
             u = s[k]
             if lo <= u <= hi:
-                _site_rows(u, knots, p, k, first, val, der, ndu, left, right)
+                idx[count] = k
+                count += 1
             elif u > knot:
                 first[k] += 1
+        _rows_of(s, idx, count, knots, p, first, val, der)
 
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)

@@ -22,7 +22,7 @@ from numba.core.errors import TypingError
 from numba.extending import intrinsic, models, register_model
 from numpy.typing import NDArray
 
-__all__ = ["f64x4", "vdiv", "vload", "vmad", "vnms", "vsplat", "vstore", "vzero"]
+__all__ = ["f64x4", "vadd", "vdiv", "vload", "vmad", "vmul", "vnms", "vset", "vsplat", "vstore", "vsub", "vzero"]
 
 _LANES = 4
 _VEC = ir.VectorType(ir.DoubleType(), _LANES)
@@ -96,14 +96,23 @@ _vnms = _product_then("fsub", "``a - b * c`` lane by lane, the product rounded b
 _vmad = _product_then("fadd", "``a + b * c`` lane by lane, the product rounded before the addition.")
 
 
-@intrinsic
-def _vdiv(typingctx: Any, a: Any, b: Any) -> Any:
-    """``a / b`` lane by lane."""
+def _binary(name: str, doc: str) -> Any:
+    """An intrinsic ``(a, b) -> a op b``, lane by lane."""
 
-    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-        return builder.fdiv(args[0], args[1])
+    def op(typingctx: Any, a: Any, b: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return getattr(builder, name)(args[0], args[1])
 
-    return f64x4(f64x4, f64x4), codegen
+        return f64x4(f64x4, f64x4), codegen
+
+    op.__doc__ = doc
+    return intrinsic(op)
+
+
+_vdiv = _binary("fdiv", "``a / b`` lane by lane.")
+_vadd = _binary("fadd", "``a + b`` lane by lane.")
+_vsub = _binary("fsub", "``a - b`` lane by lane.")
+_vmul = _binary("fmul", "``a * b`` lane by lane.")
 
 
 @intrinsic
@@ -119,6 +128,21 @@ def _vsplat(typingctx: Any, x: Any) -> Any:
         return v
 
     return f64x4(x), codegen
+
+
+@intrinsic
+def _vset(typingctx: Any, a: Any, b: Any, c: Any, d: Any) -> Any:
+    """The vector ``(a, b, c, d)``, built in registers (no store and reload)."""
+    if any(x != types.float64 for x in (a, b, c, d)):
+        raise TypingError("vset needs four float64")
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        v = ir.Constant(_VEC, ir.Undefined)
+        for lane in range(_LANES):
+            v = builder.insert_element(v, args[lane], ir.Constant(ir.IntType(32), lane))
+        return v
+
+    return f64x4(a, b, c, d), codegen
 
 
 @intrinsic
@@ -138,5 +162,9 @@ vstore = cast(Callable[[NDArray[np.float64], int | np.integer[Any], _Vec], None]
 vnms = cast(Callable[[_Vec, _Vec, _Vec], _Vec], _vnms)
 vmad = cast(Callable[[_Vec, _Vec, _Vec], _Vec], _vmad)
 vdiv = cast(Callable[[_Vec, _Vec], _Vec], _vdiv)
+vadd = cast(Callable[[_Vec, _Vec], _Vec], _vadd)
+vsub = cast(Callable[[_Vec, _Vec], _Vec], _vsub)
+vmul = cast(Callable[[_Vec, _Vec], _Vec], _vmul)
 vsplat = cast(Callable[[float], _Vec], _vsplat)
 vzero = cast(Callable[[], _Vec], _vzero)
+vset = cast(Callable[[float, float, float, float], _Vec], _vset)
