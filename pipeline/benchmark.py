@@ -460,7 +460,7 @@ def speed(
         naive_per_goal = min(naive_times)  # the baseline's best goal, too
         diff = float(max(np.linalg.norm(x - batched[k]) for k, x in enumerate(naive)))
         terms = 1 + goals.shape[1] if method == "linear" else 1
-        band = reg._gram_band[0].shape[2]  # the Gram band the solve reads (h + 1 diagonals)
+        band = reg.band.shape[2]  # the Gram band the solve reads (h + 1 diagonals)
         flops = synthesis_flops(reg.rhs.shape[1], band, reg.rhs.shape[2], terms, support)
         bound = 0.0  # both are backward-stable solves: each within P eps cond of the exact solution
         for k, g in enumerate(goals[:n_naive]):

@@ -224,13 +224,19 @@ def normal_equations(
     velocity rows are used only when the samples carry velocities and ``w > 0``).
     """
     band, rhs = normal_bands(samples, knots, velocity_weight, degree)
+    return dense_from_bands(band), rhs
+
+
+def dense_from_bands(band: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Dense symmetric matrices ``(n, N, N)`` from their lower bands ``(n, N, h + 1)``, ``[i, j, d] =
+    G_i[j + d, j]`` (:func:`normal_bands`)."""
     n_ex, nb, p1 = band.shape
     gram = np.zeros((n_ex, nb, nb))
     idx = np.arange(nb)
-    for d in range(p1):
+    for d in range(min(p1, nb)):
         gram[:, idx[d:], idx[: nb - d]] = band[:, : nb - d, d]
         gram[:, idx[: nb - d], idx[d:]] = band[:, : nb - d, d]
-    return gram, rhs
+    return gram
 
 
 def solve_examples(gram: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:

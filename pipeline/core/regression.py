@@ -24,7 +24,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from functools import cached_property
 from typing import Any
 
 import numba
@@ -34,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from pipeline.core.banded import NotPositiveDefinite, local_normal_solve
 from pipeline.core.bspline import DEGREE, design_matrix, n_basis
 from pipeline.core.choices import Method
-from pipeline.core.fit import SampleSet
+from pipeline.core.fit import SampleSet, dense_from_bands
 from pipeline.errors import PipelineError
 
 METHODS: tuple[Method, ...] = tuple(Method)
@@ -89,12 +88,17 @@ only by the tracking noise of the basket."""
 
 def goal_groups(goals: ArrayLike, tolerance: float = SAME_GOAL) -> NDArray[np.int64]:
     """``(n,)`` group index of each goal ``(n, m)``: goals within ``tolerance`` of each other (transitively)
-    share one (repeated throws at one target), numbered in order of first appearance."""
-    import scipy.sparse as sp
+    share one (repeated throws at one target), numbered in order of first appearance. The close pairs come
+    from a KD-tree (memory and time grow as n log n), judged by the distance ``||q_i - q_j||`` itself."""
+    from scipy.sparse import coo_array
     from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
 
     q = np.asarray(goals, dtype=np.float64)
-    close = sp.csr_array(np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2) <= tolerance)
+    n = len(q)
+    pairs = cKDTree(q).query_pairs(tolerance * (1 + 1e-9) + 1e-300, output_type="ndarray").reshape(-1, 2)
+    pairs = pairs[np.linalg.norm(q[pairs[:, 0]] - q[pairs[:, 1]], axis=1) <= tolerance]
+    close = coo_array((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(close, directed=False)
     _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
     rank = np.argsort(np.argsort(first))  # components renumbered by their first member
@@ -126,12 +130,46 @@ def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors:
         raise SynthesisError(
             f"kernel neighbors must be between 1 and {targets - 1} (distinct targets), got {neighbors}"
         )
-    dist = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
-    dist[group[:, None] == group[None, :]] = np.inf
-    # the k-th nearest other *target*: each target once, at its nearest example
-    per_target = np.full((len(q), targets), np.inf)
-    np.minimum.at(per_target, (np.repeat(np.arange(len(q)), len(q)), np.tile(group, len(q))), dist.ravel())
-    return 2.0 * np.sort(per_target, axis=1)[:, neighbors - 1]
+    return 2.0 * nearest_other_target(q, group, neighbors)
+
+
+def nearest_other_target(
+    q: NDArray[np.float64], group: NDArray[np.int64], k: int, rows: NDArray[np.int64] | None = None
+) -> NDArray[np.float64]:
+    """For each goal ``q[rows]`` (default: all), the distance to the ``k``-th nearest target other than its
+    own group (each target at its nearest member), as ``||q_i - q_j||``: from a KD-tree's nearest
+    neighbours, more of them for a goal until they hold its ``k`` nearest targets (no n x n matrix)."""
+    from scipy.spatial import cKDTree
+
+    n, targets = len(q), int(group.max()) + 1
+    todo = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
+    where = np.full(n, -1)
+    where[todo] = np.arange(len(todo))
+    out = np.full(len(todo), np.nan)
+    tree = cKDTree(q)
+    m = min(n, 2 * k + 8)
+    while todo.size:
+        dkd, idx = tree.query(q[todo], k=m)
+        dkd, idx = np.asarray(dkd).reshape(len(todo), m), np.asarray(idx).reshape(len(todo), m)
+        d = np.linalg.norm(q[todo][:, None, :] - q[idx], axis=2)
+        g = group[idx]
+        d[g == group[todo][:, None]] = np.inf
+        order = np.argsort(d, axis=1, kind="stable")
+        d, g = np.take_along_axis(d, order, axis=1), np.take_along_axis(g, order, axis=1)
+        # each target's first (nearest) appearance in its row; own-group entries (inf) sort last
+        _, first = np.unique((np.arange(len(todo))[:, None] * targets + g).ravel(), return_index=True)
+        first.sort()
+        row = first // m
+        rank = np.arange(len(first)) - np.searchsorted(row, row)
+        kth = np.full(len(todo), np.inf)
+        pick = rank == k - 1
+        kth[row[pick]] = d.ravel()[first[pick]]
+        # complete where the k-th target lies within the neighbours found (closer than the farthest of them)
+        done = np.isfinite(kth) & ((m == n) | (kth < dkd[:, -1] * (1 - 1e-12)))
+        out[where[todo[done]]] = kth[done]
+        todo = todo[~done]
+        m = min(n, 2 * m)
+    return out
 
 
 @dataclass(frozen=True)
@@ -141,7 +179,8 @@ class GoalRegressor:
     Attributes:
         goals: ``(n, m)`` example goals.
         scales: ``(n,)`` kernel radii ``a_i``.
-        gram: ``(n, N, N)`` per-example Gram matrices ``G_i``.
+        band: ``(n, N, h + 1)`` the lower band of each example's Gram matrix, ``band[i, k, e] = G_i[k + e, k]``
+            (a B-spline Gram matrix has half-bandwidth ``h`` = the degree; :attr:`gram` is the dense form).
         rhs: ``(n, N, D)`` per-example right-hand sides ``r_i``.
         coefficients: ``(n, N, D)`` each example's own spline fit (for ``blend`` and ``nearest``).
         ids: example ids, used in error messages.
@@ -149,7 +188,7 @@ class GoalRegressor:
 
     goals: NDArray[np.float64]
     scales: NDArray[np.float64]
-    gram: NDArray[np.float64]
+    band: NDArray[np.float64]
     rhs: NDArray[np.float64]
     coefficients: NDArray[np.float64]
     ids: tuple[str, ...]
@@ -277,16 +316,10 @@ class GoalRegressor:
         rhs = np.einsum("gi,gia,gik->gak", ws, z, y[support])
         return np.asarray(np.linalg.solve(moment, rhs)[:, 0, :], dtype=np.float64)
 
-    @cached_property
-    def _gram_band(self) -> tuple[NDArray[np.float64], int]:
-        """Lower band of every Gram matrix, ``Gb[i, k, e] = G_i[k + e, k]`` ``(n, N, h + 1)``, and ``h``."""
-        n, nb, _ = self.gram.shape
-        used = np.nonzero(np.any(self.gram != 0, axis=0))
-        h = int(np.max(np.abs(used[0] - used[1]))) if used[0].size else 0
-        band = np.zeros((n, nb, h + 1))
-        for e in range(h + 1):
-            band[:, : nb - e, e] = np.diagonal(self.gram, offset=-e, axis1=1, axis2=2)
-        return band, h
+    @property
+    def gram(self) -> NDArray[np.float64]:
+        """The per-example Gram matrices ``G_i`` ``(n, N, N)``, dense (made from :attr:`band` on each call)."""
+        return dense_from_bands(self.band)
 
     def _design_offsets(self, q: NDArray[np.float64], examples: NDArray[np.int64]) -> NDArray[np.float64]:
         """``z_gi = [1, (q_i - q_g) / a]`` of shape ``(g, s, 1 + m)`` over ``examples (g, s)`` per goal;
@@ -324,7 +357,7 @@ class GoalRegressor:
             if bad.size:
                 raise SynthesisError(self._unspanned(q[bad[0]], w[bad[0]]), Refusal.NOT_SPANNED)
         try:
-            return local_normal_solve(self._gram_band[0], self.rhs, support, ws, z)
+            return local_normal_solve(self.band, self.rhs, support, ws, z)
         except NotPositiveDefinite as exc:
             k = int(exc.batch[0])
             raise SynthesisError(

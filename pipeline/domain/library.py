@@ -21,7 +21,14 @@ from numpy.typing import NDArray
 from pipeline.core.ballistics import FlightModel
 from pipeline.core.bspline import DEGREE, evaluate, retime, rows_at
 from pipeline.core.choices import AimChoice, Fit, FrameChoice, TimingChoice
-from pipeline.core.fit import SampleSet, evaluate_rows, evaluate_samples, normal_equations, solve_examples
+from pipeline.core.fit import (
+    SampleSet,
+    dense_from_bands,
+    evaluate_rows,
+    evaluate_samples,
+    normal_bands,
+    solve_examples,
+)
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import KnotResult, extract_common_knots, extract_common_knots_folds
@@ -306,7 +313,7 @@ class Library:
         scales = kernel_scales(goals, ids, m.fit.kernel_neighbors)
         return Library(
             manifest=manifest,
-            regressor=GoalRegressor(goals, scales, reg.gram[keep], reg.rhs[keep], reg.coefficients[keep], ids),
+            regressor=GoalRegressor(goals, scales, reg.band[keep], reg.rhs[keep], reg.coefficients[keep], ids),
             durations=self.durations[keep],
             release_times=self.release_times[keep],
             sources=tuple(s for k, s in enumerate(self.sources) if keep[k]),
@@ -360,7 +367,7 @@ class Library:
             {
                 "example_id": ids,
                 "source": list(self.sources),
-                "goal": reg.goals.tolist(),
+                "goal": reg.goals,
                 "duration_s": self.durations.tolist(),
                 "release_time_s": rel,
                 "kernel_radius": reg.scales.tolist(),
@@ -370,12 +377,12 @@ class Library:
             },
         )
         coefficients = make_table(
-            SCHEMA, "coefficients", {"example_id": ids, "coefficients": reg.coefficients.reshape(n, -1).tolist()}
+            SCHEMA, "coefficients", {"example_id": ids, "coefficients": reg.coefficients.reshape(n, -1)}
         )
         normal = make_table(
             SCHEMA,
             "normal_equations",
-            {"example_id": ids, "gram": reg.gram.reshape(n, -1).tolist(), "rhs": reg.rhs.reshape(n, -1).tolist()},
+            {"example_id": ids, "gram_band": reg.band.reshape(n, -1), "rhs": reg.rhs.reshape(n, -1)},
         )
         doc = self.manifest.to_dict(Path(out))
         Manifest.from_dict(doc, Path(out), Path(out) / "manifest.json")  # what is written must read back
@@ -420,7 +427,7 @@ class Library:
         reg = GoalRegressor(
             goals=arr("examples", "goal", (n, len(manifest.goal_names))),
             scales=scales,
-            gram=arr("normal_equations", "gram", (n, nb, nb)),
+            band=arr("normal_equations", "gram_band", (n, nb, manifest.degree + 1)),
             rhs=arr("normal_equations", "rhs", (n, nb, dim)),
             coefficients=arr("coefficients", "coefficients", (n, nb, dim)),
             ids=ids,
@@ -621,7 +628,7 @@ class _Plan:
         manifest = _aimed(manifest, options, choices, demos, fits.coefficients)
         assert DEFAULT_METHOD in METHODS
         regressor = GoalRegressor(
-            demos.goals.copy(), self.scales, fits.gram, fits.rhs, fits.coefficients, tuple(demos.ids)
+            demos.goals.copy(), self.scales, fits.band, fits.rhs, fits.coefficients, tuple(demos.ids)
         )
         return Library(manifest, regressor, demos.durations.copy(), demos.release_times.copy(),
                        tuple(demos.sources), fits.fit_rms, fits.fit_max, fits.counts)  # fmt: skip
@@ -629,9 +636,10 @@ class _Plan:
 
 @dataclass(frozen=True)
 class _Fits:
-    """Every example's own fit on the common knots: normal equations, coefficients, residuals (``(n, ...)``)."""
+    """Every example's own fit on the common knots: normal equations (Gram lower bands), coefficients,
+    residuals (``(n, ...)``)."""
 
-    gram: NDArray[np.float64]
+    band: NDArray[np.float64]
     rhs: NDArray[np.float64]
     coefficients: NDArray[np.float64]
     fit_rms: NDArray[np.float64]
@@ -640,19 +648,26 @@ class _Fits:
 
     @staticmethod
     def of(samples: SampleSet, knots: NDArray[np.float64], velocity_weight: float) -> _Fits:
-        gram, rhs = normal_equations(samples, knots, velocity_weight)
-        coefficients = solve_examples(gram, rhs)
+        band, rhs = normal_bands(samples, knots, velocity_weight)
+        coefficients = np.empty_like(rhs)
+        for lo in range(0, len(band), _SOLVE_CHUNK):  # dense only a chunk at a time: memory stays flat
+            sl = slice(lo, lo + _SOLVE_CHUNK)
+            coefficients[sl] = solve_examples(dense_from_bands(band[sl]), rhs[sl])
         residual = np.linalg.norm(evaluate_samples(samples, knots, coefficients) - samples.position, axis=1)
         n = samples.n_examples
         counts = np.bincount(samples.example, minlength=n)
         fit_rms = np.sqrt(np.bincount(samples.example, residual**2, n) / counts)
         fit_max = np.zeros(n)
         np.maximum.at(fit_max, samples.example, residual)
-        return _Fits(gram, rhs, coefficients, fit_rms, fit_max, counts.astype(np.int64))
+        return _Fits(band, rhs, coefficients, fit_rms, fit_max, counts.astype(np.int64))
 
     def without(self, example: int) -> _Fits:
         """The same fits without ``example`` (every example's fit is its own)."""
         return _Fits(*(np.delete(a, example, axis=0) for a in dataclasses.astuple(self)))
+
+
+_SOLVE_CHUNK = 256
+"""Examples whose dense normal equations are solved at once."""
 
 
 def fold_libraries(

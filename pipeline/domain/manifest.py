@@ -29,7 +29,7 @@ from pipeline.schema import SchemaError, validate_manifest
 __all__ = ["FORMAT", "FORMAT_VERSION", "FitInfo", "Manifest", "Provenance", "TimingInfo"]
 
 FORMAT = "throwlib-library"
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6
 TIMING_MODES: tuple[TimingChoice, ...] = (TimingChoice.SPLINE, TimingChoice.LOCAL)
 AIMS: tuple[AimChoice, ...] = (AimChoice.FLIGHT, AimChoice.NONE)
 

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from pipeline.core import bspline
+from pipeline.core.banded import band_from_dense
 from pipeline.core.fit import SampleSet, normal_equations, solve_examples
 from pipeline.core.regression import (
     GoalRegressor,
@@ -53,8 +54,9 @@ def _linear_family(goals):
     smp = SampleSet.from_examples([t] * len(goals), np.ones(len(goals)), pos)
     gram, rhs = normal_equations(smp, knots)
     reg = GoalRegressor(
-        goals, kernel_scales(goals), gram, rhs, solve_examples(gram, rhs), tuple(map(str, range(len(goals))))
-    )
+        goals, kernel_scales(goals), band_from_dense(gram, 5), rhs, solve_examples(gram, rhs),
+        tuple(map(str, range(len(goals)))),
+    )  # fmt: skip
     system = lambda q, method: naive_system(smp, knots, goals, reg.scales, q, method)[0].toarray()  # noqa: E731
     return reg, lambda q: a + np.einsum("m,mkd->kd", q, b), system
 

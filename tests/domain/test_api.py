@@ -205,7 +205,7 @@ def test_each_synthesized_goal_says_how_sure_it_is(tmp_path, library_05m):
     assert json.loads((tmp_path / "plain" / "manifest.json").read_text())["landing_uncertainty"] is None
     pl.with_uncertainty(library_05m).save(tmp_path / "lib")  # as `pipeline build` saves it
     doc = json.loads((tmp_path / "lib" / "manifest.json").read_text())
-    assert doc["landing_uncertainty"]["ratio"] == u.ratio and doc["format_version"] == 5
+    assert doc["landing_uncertainty"]["ratio"] == u.ratio and doc["format_version"] == 6
     again = pl.Library.load(tmp_path / "lib")
     assert again.manifest.uncertainty == u
     path = pl.write_movement_mcap(batch.movement(0), tmp_path / "t.mcap")
