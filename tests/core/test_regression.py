@@ -5,9 +5,11 @@ from pipeline.core import bspline
 from pipeline.core.banded import band_from_dense
 from pipeline.core.fit import SampleSet, normal_equations, solve_examples
 from pipeline.core.regression import (
+    SAME_GOAL,
     GoalRegressor,
     SynthesisError,
     extreme_eigenvalues,
+    goal_groups,
     kernel_scales,
     naive_solve,
     naive_system,
@@ -170,3 +172,41 @@ def test_extreme_eigenvalues_match_lapack(p):
         graded = np.einsum("gij,j,gkj->gik", q, spectrum, q)
         got = extreme_eigenvalues(graded)
         assert np.allclose(got[:, 1], 1.0, rtol=1e-14) and np.allclose(got[:, 0], 1e-12, rtol=1e-3)
+
+
+def _dense_groups(q: np.ndarray) -> np.ndarray:
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    close = sp.csr_array(np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2) <= SAME_GOAL)
+    _, labels = connected_components(close, directed=False)
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    return np.argsort(np.argsort(first))[inverse]
+
+
+def _dense_scales(q: np.ndarray, k: int) -> np.ndarray:
+    """Eq. (8) by its definition: every distance, each other target at its nearest member, the k-th."""
+    group = _dense_groups(q)
+    dist = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
+    dist[group[:, None] == group[None, :]] = np.inf
+    per_target = np.full((len(q), group.max() + 1), np.inf)
+    np.minimum.at(per_target, (np.repeat(np.arange(len(q)), len(q)), np.tile(group, len(q))), dist.ravel())
+    return 2.0 * np.sort(per_target, axis=1)[:, k - 1]
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_groups_and_radii_from_the_tree_are_the_dense_definitions(seed):
+    """Scattered goals in 1-3 D, repeated throws (chains of near goals) and a regular grid (ties): the
+    KD-tree's groups and radii are the dense definition's, bit for bit, for 1 to 3 neighbours."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 250))
+    q = rng.uniform(0, 1, (n, int(rng.integers(1, 4))))
+    if seed % 3 == 0:
+        q = np.repeat(q[: n // 3 + 1], 3, axis=0)[:n] + rng.normal(0, 0.006, (n, q.shape[1]))
+    if seed % 4 == 1:
+        q = np.array([(x, y) for x in np.arange(0, 1.01, 0.25) for y in np.arange(0, 1.01, 0.125)])
+    group = goal_groups(q)
+    assert np.array_equal(group, _dense_groups(q))
+    for k in (1, 2, 3):
+        if k <= group.max():
+            assert np.array_equal(kernel_scales(q, neighbors=k), _dense_scales(q, k)), k
