@@ -100,3 +100,32 @@ def test_fold_libraries_are_the_folds_built_from_scratch(demos_1m, options):
         a = np.array([getattr(r, name) for r in rows])
         b = np.array([getattr(r, name) for r in expect_rows])
         assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), name
+
+
+def test_local_folds_are_the_library_without_each_example(library_05m):
+    """The shared-buffer folds of the radius model are ``without(i)`` timed locally: the same arrays,
+    radii and ids, and the same landing errors at the held-out goals."""
+    from dataclasses import replace
+
+    from pipeline.core.choices import TimingChoice
+    from pipeline.domain.synthesis import synthesize_many
+
+    seen = 0
+    for i, fold in library_05m.local_folds():
+        ref = library_05m.without(i)
+        assert fold.ids == ref.ids and fold.sources == ref.sources and fold.manifest.timing.mode == "local"
+        for a, b in zip(
+            (fold.regressor.goals, fold.regressor.scales, fold.regressor.band, fold.regressor.rhs, fold.durations),
+            (ref.regressor.goals, ref.regressor.scales, ref.regressor.band, ref.regressor.rhs, ref.durations),
+            strict=True,
+        ):
+            assert np.array_equal(a, b)
+        m = ref.manifest
+        ref = replace(ref, manifest=replace(m, timing=replace(m.timing, mode=TimingChoice.LOCAL)))
+        args = {"max_miss": np.inf, "allow_over_limits": True, "check_limits": False}
+        goal = library_05m.goals[i]
+        assert (
+            synthesize_many(fold, goal, **args).landing_error[0] == synthesize_many(ref, goal, **args).landing_error[0]
+        )
+        seen += 1
+    assert seen == len(library_05m.ids)

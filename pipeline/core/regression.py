@@ -133,6 +133,36 @@ def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors:
     return 2.0 * nearest_other_target(q, group, neighbors)
 
 
+def kernel_scales_without(
+    goals: ArrayLike, scales: NDArray[np.float64], neighbors: int, index: int, ids: Sequence[str] | None = None
+) -> NDArray[np.float64]:
+    """``kernel_scales(goals without example index)`` from the ``scales`` of all ``goals (n, m)``: only the
+    radii that the held-out goal can change are computed again (those of the examples it is within reach
+    of: closer than their k-th nearest target plus the spread of its own target), so a leave-one-out fold
+    costs a few nearest-neighbour queries instead of all of them. The same numbers as computing the fold's."""
+    q = np.asarray(goals, dtype=np.float64)
+    keep = np.arange(len(q)) != index
+    fold_q, fold_ids = q[keep], None if ids is None else [s for k, s in enumerate(ids) if keep[k]]
+    group = goal_groups(q)
+    own = np.flatnonzero(group == group[index])
+    rest = own[own != index]
+    fold_group = group.copy()
+    if rest.size > 1:  # without it, its target may fall apart into several
+        parts = goal_groups(q[rest])
+        fold_group[rest] = np.where(parts == 0, group[index], group.max() + parts)
+    fold_group = fold_group[keep]
+    targets = len(np.unique(fold_group))
+    if len(fold_q) < 2 or targets < 2 or not 1 <= neighbors < targets:
+        return kernel_scales(fold_q, fold_ids, neighbors)  # the fold's own error
+    spread = float(np.max(np.linalg.norm(q[own] - q[index], axis=1)))
+    reach = np.linalg.norm(fold_q - q[index], axis=1) <= (np.asarray(scales)[keep] / 2 + spread) * (1 + 1e-9) + 1e-12
+    out: NDArray[np.float64] = np.array(scales, dtype=np.float64)[keep]
+    near = np.flatnonzero(reach)
+    if near.size:
+        out[near] = 2.0 * nearest_other_target(fold_q, fold_group, neighbors, near)
+    return out
+
+
 def nearest_other_target(
     q: NDArray[np.float64], group: NDArray[np.int64], k: int, rows: NDArray[np.int64] | None = None
 ) -> NDArray[np.float64]:

@@ -13,7 +13,7 @@ import json
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +32,7 @@ from pipeline.core.fit import (
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import KnotResult, extract_common_knots, extract_common_knots_folds
-from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales
+from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales, kernel_scales_without
 from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
@@ -172,7 +172,8 @@ class Library:
     ----------
     manifest : Manifest
     regressor : GoalRegressor
-        Goals ``(n, m)``, kernel radii ``(n,)``, normal equations ``(n, N, N)``, ``(n, N, D)`` and
+        Goals ``(n, m)``, kernel radii ``(n,)``, normal equations (Gram bands ``(n, N, degree + 1)``,
+        right-hand sides ``(n, N, D)``) and
         each example's own coefficients ``(n, N, D)`` in the library frame.
     durations, release_times : ndarray, shape (n,)
         The examples' T_i and t_r, s (NaN where there is no release).
@@ -297,6 +298,41 @@ class Library:
             out.append(limit_use(t, qd, names, robot.speed_limits(), robot.acceleration_array()))
         return out
 
+    def local_folds(self) -> Iterator[tuple[int, Library]]:
+        """``(i, self.without(i))`` for every example ``i``, each timed locally (the timing mode ``local``;
+        the timing spline, which local timing does not use, is not refitted): the folds of a leave-one-out
+        on this library's own knots, for many examples. The folds share their arrays, each valid until the
+        next is made: fold ``i + 1`` is fold ``i`` with one row put back, and the kernel radii are computed
+        again only near the held-out goal (:func:`kernel_scales_without`)."""
+        n = len(self.ids)
+        reg, m = self.regressor, self.manifest
+        arrays = (reg.goals, reg.band, reg.rhs, reg.coefficients, self.durations, self.release_times,
+                  self.fit_rms, self.fit_max, self.n_samples)  # fmt: skip
+        bufs: list[Any] = [a[1:].copy() for a in arrays]  # without example 0
+        manifest = replace(
+            m, timing=replace(m.timing, mode=TimingChoice.LOCAL), provenance=Provenance(m.provenance.source, n - 1)
+        )
+        for i in range(n):
+            if i:
+                for buf, a in zip(bufs, arrays, strict=True):
+                    buf[i - 1] = a[i - 1]
+            goals, band, rhs, coefficients, durations, release, fit_rms, fit_max, n_samples = bufs
+            ids = reg.ids[:i] + reg.ids[i + 1 :]
+            scales = kernel_scales_without(reg.goals, reg.scales, m.fit.kernel_neighbors, i, reg.ids)
+            yield (
+                i,
+                Library(
+                    manifest=manifest,
+                    regressor=GoalRegressor(goals, scales, band, rhs, coefficients, ids),
+                    durations=durations,
+                    release_times=release,
+                    sources=self.sources[:i] + self.sources[i + 1 :],
+                    fit_rms=fit_rms,
+                    fit_max=fit_max,
+                    n_samples=n_samples,
+                ),
+            )
+
     def without(self, index: int) -> Library:
         """This library without example ``index``, on the same common knots: kernel radii and the timing
         function are refitted on the others (the knots still saw the example)."""
@@ -310,7 +346,7 @@ class Library:
         manifest = replace(
             m, timing=replace(m.timing, function=timing), provenance=Provenance(m.provenance.source, len(ids))
         )
-        scales = kernel_scales(goals, ids, m.fit.kernel_neighbors)
+        scales = kernel_scales_without(reg.goals, reg.scales, m.fit.kernel_neighbors, index, reg.ids)
         return Library(
             manifest=manifest,
             regressor=GoalRegressor(goals, scales, reg.band[keep], reg.rhs[keep], reg.coefficients[keep], ids),

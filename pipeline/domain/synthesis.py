@@ -17,7 +17,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core.bspline import evaluate, evaluate_orders, retime
-from pipeline.core.choices import TimingChoice
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.limits import peak_rates
 from pipeline.core.regression import METHODS, Refusal, SynthesisError
@@ -414,12 +413,9 @@ def landing_uncertainty(library: Library) -> LandingUncertainty | None:
         _LEARNED[library] = None
         if library.is_throw and len(library.ids) >= 6:
             errors = np.full(len(library.ids), np.nan)
-            for i in range(len(library.ids)):
-                fold = library.without(i)
-                # a design without one example is no longer the regular design the spline timing needs:
-                # a fold times locally, as `build` would choose for it (the report's refit folds do)
-                m = fold.manifest
-                fold = replace(fold, manifest=replace(m, timing=replace(m.timing, mode=TimingChoice.LOCAL)))
+            # a design without one example is no longer the regular design the spline timing needs: a fold
+            # times locally, as `build` would choose for it (the report's refit folds do)
+            for i, fold in library.local_folds():
                 batch = synthesize_many(fold, library.goals[i], max_miss=np.inf, allow_over_limits=True,
                                         check_limits=False)  # fmt: skip
                 errors[i] = batch.landing_error[0]

@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from pipeline.core.regression import (
     extreme_eigenvalues,
     goal_groups,
     kernel_scales,
+    kernel_scales_without,
     naive_solve,
     naive_system,
     tricube,
@@ -210,3 +213,30 @@ def test_groups_and_radii_from_the_tree_are_the_dense_definitions(seed):
     for k in (1, 2, 3):
         if k <= group.max():
             assert np.array_equal(kernel_scales(q, neighbors=k), _dense_scales(q, k)), k
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_fold_radii_are_those_of_the_fold(seed):
+    """A fold's kernel radii, computed again only near the held-out goal, are those of its goals: for
+    scattered goals, repeated throws, a grid, and a target that falls apart without its middle goal."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(4, 80))
+    q = rng.uniform(0, 1, (n, 1 + seed % 3))
+    if seed % 3 == 0:
+        q = np.repeat(q[: n // 3 + 1], 3, axis=0)[:n] + rng.normal(0, 0.007, (n, q.shape[1]))
+    if seed % 4 == 1:
+        q = np.array([(x, y) for x in np.arange(0, 1.01, 0.25) for y in np.arange(0, 1.01, 0.125)])
+    if seed % 2 == 0:  # three goals 15 mm apart: one target, two without the middle one
+        chain = np.full((3, q.shape[1]), 0.5)
+        chain[:, 0] += [0.0, 0.015, 0.03]
+        q = np.r_[q, chain]
+    for k in (1, 3):
+        scales = kernel_scales(q, neighbors=k)
+        for i in range(len(q)):
+            try:
+                expect = kernel_scales(np.delete(q, i, axis=0), neighbors=k)
+            except SynthesisError as exc:
+                with pytest.raises(SynthesisError, match=re.escape(str(exc))):
+                    kernel_scales_without(q, scales, k, i)
+                continue
+            assert np.array_equal(kernel_scales_without(q, scales, k, i), expect), (k, i)
