@@ -156,7 +156,13 @@ def cli() -> None:
 
 @cli.command()
 @click.option(
-    "--grid", "spacing", type=_Number(0.05, 10.0), default=0.5, show_default=True, help="Spacing of the basket grid, m."
+    "--grid",
+    "spacing",
+    type=_Number(0.03, 10.0),
+    default=0.5,
+    show_default=True,
+    help="Spacing of the basket grid, m (0.04 gives 5151 examples; at least 0.03, so that neighbouring baskets stay "
+    "distinct targets).",
 )
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Folder to write.")
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")

@@ -167,8 +167,9 @@ def nearest_other_target(
     q: NDArray[np.float64], group: NDArray[np.int64], k: int, rows: NDArray[np.int64] | None = None
 ) -> NDArray[np.float64]:
     """For each goal ``q[rows]`` (default: all), the distance to the ``k``-th nearest target other than its
-    own group (each target at its nearest member), as ``||q_i - q_j||``: from a KD-tree's nearest
-    neighbours, more of them for a goal until they hold its ``k`` nearest targets (no n x n matrix)."""
+    own group (each target at its nearest member; inf if there are fewer), as ``||q_i - q_j||``: from a
+    KD-tree's nearest neighbours, more of them for a goal until they hold its ``k`` nearest targets (no
+    n x n matrix)."""
     from scipy.spatial import cKDTree
 
     n, targets = len(q), int(group.max()) + 1
@@ -195,7 +196,7 @@ def nearest_other_target(
         pick = rank == k - 1
         kth[row[pick]] = d.ravel()[first[pick]]
         # complete where the k-th target lies within the neighbours found (closer than the farthest of them)
-        done = np.isfinite(kth) & ((m == n) | (kth < dkd[:, -1] * (1 - 1e-12)))
+        done = (m == n) | (np.isfinite(kth) & (kth < dkd[:, -1] * (1 - 1e-12)))  # inf: fewer than k other targets
         out[where[todo[done]]] = kth[done]
         todo = todo[~done]
         m = min(n, 2 * m)

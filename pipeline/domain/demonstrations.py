@@ -313,7 +313,6 @@ class Demonstrations:
         position_names = list(meta["position_names"])
         dim = len(position_names)
         goals = _list_column(ex.column("goal"), len(goal_names), Path(path) / "examples.parquet", "goal")
-        sample_ids = np.asarray(sm.column("example_id").to_numpy(zero_copy_only=False), dtype=object)
         t = sm.column("t_s").to_numpy()
         pos = _list_column(sm.column("position"), dim, Path(path) / "samples.parquet", "position")
         vcol = sm.column("velocity")
@@ -321,18 +320,14 @@ class Demonstrations:
         vel = _list_column(vcol, dim, Path(path) / "samples.parquet", "velocity") if has_vel else None
         if vcol.null_count not in (0, len(vcol)):
             raise DatasetError(f"{Path(path) / 'samples.parquet'}: velocity is given for some samples but not all")
-        order = np.argsort(sample_ids, kind="stable")
-        sorted_ids = sample_ids[order]
-        known = set(ids)
-        stray = sorted(set(sorted_ids) - known)
-        if stray:
-            raise DatasetError(f"{Path(path) / 'samples.parquet'}: samples of unknown example '{stray[0]}'")
-        bounds = {eid: (lo, hi) for eid, lo, hi in _runs(sorted_ids)}
+        owner = _owners(sm.column("example_id"), ids, Path(path) / "samples.parquet")
+        order = np.argsort(owner, kind="stable")  # each example's samples in file order
+        bounds = np.searchsorted(owner[order], np.arange(len(ids) + 1))
         times, positions, velocities = [], [], []
-        for eid in ids:
-            if eid not in bounds:
+        for k, eid in enumerate(ids):
+            if bounds[k] == bounds[k + 1]:
                 raise DatasetError(f"{Path(path) / 'samples.parquet'}: example '{eid}' has no samples")
-            idx = order[bounds[eid][0] : bounds[eid][1]]
+            idx = order[bounds[k] : bounds[k + 1]]
             times.append(t[idx])
             positions.append(pos[idx])
             if vel is not None:
@@ -382,11 +377,15 @@ def _list_column(col: pa.ChunkedArray, width: int, where: Path, name: str) -> ND
     return np.asarray(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1, width)
 
 
-def _runs(sorted_ids: NDArray[np.object_]) -> list[tuple[str, int, int]]:
-    """``(id, start, stop)`` for each run of equal ids in a sorted array."""
-    if len(sorted_ids) == 0:
-        return []
-    change = np.nonzero(sorted_ids[1:] != sorted_ids[:-1])[0] + 1
-    starts = np.concatenate([[0], change])
-    stops = np.concatenate([change, [len(sorted_ids)]])
-    return [(str(sorted_ids[a]), int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
+def _owners(column: pa.ChunkedArray, ids: list[str], where: Path) -> NDArray[np.int64]:
+    """``(n,)`` the index in ``ids`` of each sample's example id (as integer codes: no Python string per
+    sample); a sample of an example not in ``ids`` is an error naming the first such id."""
+    import pyarrow.compute as pc
+
+    codes = pc.index_in(column, value_set=pa.array(ids, pa.string()))
+    if codes.null_count:
+        stray = sorted(str(s) for s in pc.unique(column.filter(pc.is_null(codes))).to_pylist())
+        raise DatasetError(f"{where}: samples of unknown example '{stray[0]}'")
+    return np.asarray(codes.to_numpy(), dtype=np.int64)
+
+

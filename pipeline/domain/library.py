@@ -32,7 +32,14 @@ from pipeline.core.fit import (
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import KnotResult, extract_common_knots, extract_common_knots_folds
-from pipeline.core.regression import METHODS, GoalRegressor, goal_groups, kernel_scales, kernel_scales_without
+from pipeline.core.regression import (
+    METHODS,
+    GoalRegressor,
+    goal_groups,
+    kernel_scales,
+    kernel_scales_without,
+    nearest_other_target,
+)
 from pipeline.core.timing import TimingFunction, fit_timing
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.manifest import FitInfo, Manifest, Provenance, TimingInfo
@@ -510,9 +517,7 @@ def choose_defaults(
     targets = int(group.max()) + 1
     k = options.kernel_neighbors
     if k is None:
-        dist = np.linalg.norm(goals[:, None, :] - goals[None, :, :], axis=2)
-        dist[group[:, None] == group[None, :]] = np.inf
-        nn = dist.min(axis=1)
+        nn = nearest_other_target(np.asarray(goals, dtype=np.float64), group, 1)  # inf with one target
         cv = float(np.std(nn) / np.mean(nn)) if np.all(np.isfinite(nn)) else 0.0
         k = 1 if cv < REGULAR_CV else min(3, targets - 1)
         how = "a regular design" if cv < REGULAR_CV else "scattered"
