@@ -36,21 +36,42 @@ OUTSIDE_WEIGHT = 2.0
 
 
 def _outside_hull_2d(points: NDArray[np.float64], queries: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Distance ``(g,)`` of 2-D ``queries`` outside the convex hull of ``points`` (0 inside)."""
-    from scipy.spatial import ConvexHull, Delaunay, QhullError
-
-    try:
-        hull = ConvexHull(points)
-        inside = Delaunay(points[hull.vertices]).find_simplex(queries) >= 0
-    except (QhullError, ValueError):  # collinear or too few goals: a box instead
+    """Distance ``(g,)`` of 2-D ``queries`` outside the convex hull of ``points`` (0 inside); a bounding box
+    where the points are collinear."""
+    hull = _hull_2d(points)
+    if len(hull) < 3:
         return _outside_box(points, queries)
-    a, b = points[hull.simplices[:, 0]], points[hull.simplices[:, 1]]  # the hull's edges
+    a, b = hull, np.roll(hull, -1, axis=0)  # the hull's edges, counter-clockwise
     ab = b - a
-    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)  # an edge between repeated goals has none
-    t = np.clip(np.einsum("gek,ek->ge", queries[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
+    rel = queries[:, None, :] - a[None]
+    inside = np.all(ab[None, :, 0] * rel[..., 1] - ab[None, :, 1] * rel[..., 0] >= 0, axis=1)
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
+    t = np.clip(np.einsum("gek,ek->ge", rel, ab) / length2, 0.0, 1.0)
     nearest = a[None] + t[..., None] * ab[None]
     dist = np.min(np.linalg.norm(queries[:, None, :] - nearest, axis=2), axis=1)
     return np.where(inside, 0.0, dist)
+
+
+def _hull_2d(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Vertices of the convex hull of 2-D ``points``, counter-clockwise, without collinear ones (Andrew's
+    monotone chain; no Qhull, so that one goal's radius needs no scipy)."""
+    p = np.unique(points, axis=0)  # sorted by x, then y
+    if len(p) < 3:
+        return p
+
+    def chain(seq: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        out: list[NDArray[np.float64]] = []
+        for x in seq:
+            while len(out) >= 2:
+                (ax, ay), (bx, by) = out[-2], out[-1]
+                if (bx - ax) * (x[1] - ay) - (by - ay) * (x[0] - ax) > 0:
+                    break
+                out.pop()
+            out.append(x)
+        return out
+
+    lower, upper = chain(p), chain(p[::-1])
+    return np.array(lower[:-1] + upper[:-1])
 
 
 def _outside_box(points: NDArray[np.float64], queries: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -61,11 +82,14 @@ def _outside_box(points: NDArray[np.float64], queries: NDArray[np.float64]) -> N
 def support_features(goals: ArrayLike, queries: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Distance ``(g,)`` of each query to the nearest of the examples' ``goals (n, m)``, and how far it lies
     outside their convex hull (2-D goals; a bounding box otherwise), in the goals' units (m)."""
-    from scipy.spatial import cKDTree
-
     g = np.asarray(goals, dtype=np.float64)
     q = np.atleast_2d(np.asarray(queries, dtype=np.float64))
-    d_nn = np.asarray(cKDTree(g).query(q)[0], dtype=np.float64)  # not a (queries x goals) distance matrix
+    if len(q) * len(g) <= 1 << 16:  # a few goals: every distance (no KD-tree, no scipy to import)
+        d_nn = np.linalg.norm(q[:, None, :] - g[None], axis=2).min(axis=1)
+    else:
+        from scipy.spatial import cKDTree
+
+        d_nn = np.asarray(cKDTree(g).query(q)[0], dtype=np.float64)  # not a (queries x goals) distance matrix
     return d_nn, _outside(g, q)
 
 

@@ -387,5 +387,3 @@ def _owners(column: pa.ChunkedArray, ids: list[str], where: Path) -> NDArray[np.
         stray = sorted(str(s) for s in pc.unique(column.filter(pc.is_null(codes))).to_pylist())
         raise DatasetError(f"{where}: samples of unknown example '{stray[0]}'")
     return np.asarray(codes.to_numpy(), dtype=np.int64)
-
-

@@ -56,3 +56,27 @@ def test_proposals_fill_the_gaps_where_the_errors_are():
     picks = propose_goals(grid, area, area, 3, error_field(grid, np.where(grid[:, 0] < 1.5, 1.0, 0.01), area))
     assert np.all(picks[:, 0] < 1.5), picks
     assert error_field(design, errors, design[:1])[0] == pytest.approx(errors[0], rel=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_hull_without_qhull_is_qhulls(seed):
+    """The monotone-chain hull has Qhull's vertices (collinear and repeated goals dropped), and the distance
+    outside it is the distance to the nearest of Qhull's edges."""
+    from scipy.spatial import ConvexHull, Delaunay
+
+    from pipeline.core.uncertainty import _hull_2d, _outside_hull_2d
+
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(0, 4, (int(rng.integers(4, 60)), 2))
+    if seed % 2:
+        p = np.round(p * 2) / 2  # a grid: points on the hull's edges, repeated goals
+    hull = ConvexHull(p)
+    assert {tuple(v) for v in _hull_2d(p)} == {tuple(v) for v in p[hull.vertices]}
+    q = np.r_[rng.uniform(-2, 6, (300, 2)), p]
+    a, b = p[hull.simplices[:, 0]], p[hull.simplices[:, 1]]
+    t = np.clip(np.einsum("gek,ek->ge", q[:, None] - a, b - a) / np.sum((b - a) ** 2, axis=1), 0, 1)
+    edge = np.min(np.linalg.norm(q[:, None] - (a + t[..., None] * (b - a)), axis=2), axis=1)
+    got = _outside_hull_2d(p, q)
+    inside = Delaunay(p[hull.vertices]).find_simplex(q) >= 0
+    assert np.array_equal(got == 0, inside | (edge == 0))
+    assert np.allclose(got[~inside], edge[~inside], rtol=0, atol=1e-12)
