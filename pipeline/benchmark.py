@@ -199,7 +199,7 @@ def ude2007(
                        "simulate_and_retarget_s": t_pre, "conditions_sum_s": t_conditions,
                        "conditions_wall_s": t_pool_end - t_pool_start, "figures_s": timer["figures"],
                        "after_s": t_after,
-                       "target_s": 60.0},
+                       "target_s": 30.0},
         }])  # fmt: skip
     if profile_txt is not None:
         c = heaviest[0][0]
@@ -978,3 +978,149 @@ def next_demonstrations(
 
     write_atomic_dir(out, fill, "benchmark")
     return doc
+
+
+def _timed_process(
+    command: list[str], env: dict[str, str] | None = None, cwd: Path | None = None
+) -> tuple[float, float]:
+    """Wall seconds and peak resident memory (MB) of one child process, which must succeed."""
+    import subprocess
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=cwd)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode(errors="replace") if proc.stderr is not None else ""
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise RuntimeError(f"{' '.join(command)} failed ({proc.returncode}): {err.strip()[-400:]}")
+    return wall, usage.ru_maxrss / 1024
+
+
+def start_speed(out_json: Path, repeats: int = 5) -> list[dict[str, Any]]:
+    """``pipeline synthesize LIB --goal X,Y`` against ``python -c "import numpy"`` (best of ``repeats`` each,
+    alternating), and the first such run after an install against the second: in a copy of the package
+    with no compiled kernels, after ``python -m pipeline.warmup`` as ``make install`` runs it (and, for
+    comparison, the first run in another copy without it)."""
+    import shutil
+    import sys
+    import tempfile
+
+    exe = sys.executable
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        lib = Library.build(simulate_grid(0.5), DEFAULT_BUILD).save(tmp / "library")
+        goal = ["synthesize", str(lib), "--goal", "3.1,1.25", "--force", "--out"]
+        numpy_s, single_s = [], []
+        for k in range(repeats):
+            numpy_s.append(_timed_process([exe, "-c", "import numpy"])[0])
+            single_s.append(_timed_process([exe, "-m", "pipeline.cli", *goal, str(tmp / f"g{k}.mcap")])[0])
+        runs: dict[str, list[float]] = {}
+        for name, warm in (("warm", True), ("cold", False)):
+            pkg = tmp / f"install_{name}"
+            root = Path(__file__).resolve().parents[1]
+            shutil.copytree(root / "pipeline", pkg / "pipeline", ignore=shutil.ignore_patterns("__pycache__"))
+            shutil.copytree(root / "schemas", pkg / "schemas")
+            env = dict(os.environ, PYTHONPATH=str(pkg), PYTHONDONTWRITEBYTECODE="")
+            t_warm = _timed_process([exe, "-m", "pipeline.warmup"], env, tmp)[0] if warm else 0.0
+            runs[name] = [t_warm] + [
+                _timed_process([exe, "-m", "pipeline.cli", *goal, str(tmp / f"{name}{k}.mcap")], env, tmp)[0]
+                for k in range(2)
+            ]
+    t_numpy, t_single = min(numpy_s), min(single_s)
+    (t_warmup, first, second), cold = runs["warm"], runs["cold"]
+    entries = [
+        {"name": "synthesize_goal_cli_start_s", "value": t_single, "unit": "s",
+         "baseline": '`python -c "import numpy"` (best of the same number of runs, alternating)',
+         "baseline_value": t_numpy, "ratio": t_single / t_numpy,
+         "detail": {"runs": repeats, "target_ratio": 2.0}},
+        {"name": "synthesize_first_run_after_install_s", "value": first, "unit": "s",
+         "baseline": "the second run after the same install (a copy of the package, `python -m pipeline.warmup` "
+                     "as `make install` runs it)",
+         "baseline_value": second, "ratio": first / second,
+         "detail": {"warmup_s": t_warmup, "first_run_without_warmup_s": cold[1],
+                    "second_run_without_warmup_s": cold[2], "target_ratio": 2.0}},
+    ]  # fmt: skip
+    merge_bench(out_json, entries)
+    return entries
+
+
+def loo_speed(out_json: Path, recorded: Path | None = None, sampled_folds: int = 8) -> list[dict[str, Any]]:
+    """``leave_one_out`` (shared knot search and fits) against refitting every fold from scratch (the same
+    rows, their largest difference in the entry): 45 designed throws, ``recorded`` demonstrations (the
+    shipped throws segmented), and 561 designed throws, whose refit is timed on ``sampled_folds`` folds and
+    scaled to all of them."""
+    from pipeline.domain import evaluation
+
+    sets = [("designed_45", simulate_grid(0.5))]
+    if recorded is not None:
+        sets.append(("recorded", Demonstrations.read(recorded)))
+    sets.append(("designed_561", simulate_grid(0.125)))
+    entries = []
+    fields = ("trajectory_rms", "hand_rms_m", "duration_error_s", "release_error_s", "landing_error_m")
+    for name, demos in sets:
+        lib = Library.build(demos)
+        opts = BuildOptions.of(lib.manifest)
+        n = len(demos)
+        t0 = time.perf_counter()
+        rows = evaluation.leave_one_out(lib, demos, opts)
+        t_new = time.perf_counter() - t0
+        folds = range(n) if n <= 50 else np.linspace(0, n - 1, sampled_folds).astype(int).tolist()
+        t0 = time.perf_counter()
+        ref = []
+        for i in folds:
+            fold = Library.build(demos.subset([k for k in range(n) if k != i]), opts)
+            ref += evaluation._fold_rows(lib, demos, fold, i, METHODS, None)
+        t_ref = (time.perf_counter() - t0) * n / len(folds)
+        by_key = {(r.example_id, r.method): r for r in rows}
+        diff = max(
+            (abs(getattr(by_key[(r.example_id, r.method)], f) - getattr(r, f)) for r in ref for f in fields
+             if np.isfinite(getattr(r, f))),
+            default=0.0,
+        )  # fmt: skip
+        entries.append({
+            "name": f"leave_one_out_{name}_s", "value": t_new, "unit": "s",
+            "baseline": "every fold built from scratch (Library.build of the others), the same rows"
+                        + ("" if len(folds) == n else f"; timed on {len(folds)} folds and scaled to all {n}"),
+            "baseline_value": t_ref, "ratio": t_ref / t_new,
+            "detail": {"examples": n, "folds_refitted": len(folds), "largest_row_difference": float(diff),
+                       "target_s": 2.0 if n <= 50 else None},
+        })  # fmt: skip
+    merge_bench(out_json, entries)
+    return entries
+
+
+def build_scale(out_json: Path, grids: tuple[float, float] = (0.125, 0.04)) -> list[dict[str, Any]]:
+    """``pipeline build`` of designed throws written by ``pipeline simulate`` on two grids (561 and 5151
+    examples): wall time and peak memory of each process, against the smaller one, and against a process
+    that only imports what ``build`` imports."""
+    import sys
+    import tempfile
+
+    exe = [sys.executable, "-m", "pipeline.cli"]
+    _, imports_mb = _timed_process(
+        [sys.executable, "-c", "import pipeline.cli, pipeline.build, pipeline.domain.synthesis"]
+    )
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        for g in grids:
+            _timed_process([*exe, "simulate", "--grid", f"{g:g}", "--out", str(tmp / f"d{g:g}")])
+            n = len(Demonstrations.read(tmp / f"d{g:g}").ids)
+            wall, peak = _timed_process([*exe, "build", str(tmp / f"d{g:g}"), "--out", str(tmp / f"l{g:g}")])
+            size = sum(f.stat().st_size for f in (tmp / f"l{g:g}").iterdir()) / 1e6
+            runs.append({"examples": n, "wall_s": wall, "peak_mb": peak, "library_mb": size})
+    small, large = runs
+    slope = (large["peak_mb"] - small["peak_mb"]) / (large["examples"] - small["examples"])
+    intercept = small["peak_mb"] - imports_mb - slope * small["examples"]
+    entries = [{
+        "name": f"build_{large['examples']}_examples", "value": large["wall_s"], "unit": "s",
+        "baseline": f"the build of {small['examples']} examples (same run), scaled by the number of examples",
+        "baseline_value": small["wall_s"] * large["examples"] / small["examples"],
+        "ratio": small["wall_s"] * large["examples"] / small["examples"] / large["wall_s"],
+        "detail": {"runs": runs, "imports_mb": imports_mb, "peak_mb_per_example": slope,
+                   "peak_mb_beyond_imports_at_0": intercept,
+                   "target": "peak under 100 MB + 0.1 MB per example (beyond the imports)"},
+    }]  # fmt: skip
+    merge_bench(out_json, entries)
+    return entries

@@ -1080,6 +1080,44 @@ def bench_output(out: Path) -> None:
     click.echo(f"wrote {out}")
 
 
+@benchmark.command("start")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+def bench_start(out: Path) -> None:
+    """`pipeline synthesize --goal` against `python -c "import numpy"`, and the first run after an install
+    against the second (same run)."""
+    from pipeline import benchmark as stage
+
+    for e in stage.start_speed(out):
+        click.echo(stage.describe_entry(e))
+    click.echo(f"wrote {out}")
+
+
+@benchmark.command("loo")
+@click.option("--demos", type=click.Path(path_type=Path), help="Recorded demonstrations to time too.")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+def bench_loo(demos: Path | None, out: Path) -> None:
+    """Leave-one-out (shared knot search) against refitting every fold from scratch: 45 and 561 designed
+    throws, and --demos (same run, the same rows)."""
+    from pipeline import benchmark as stage
+
+    for e in stage.loo_speed(out, demos):
+        click.echo(stage.describe_entry(e))
+    click.echo(f"wrote {out}")
+
+
+@benchmark.command("build")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+def bench_build(out: Path) -> None:
+    """`pipeline build` time and peak memory at 561 and 5151 designed examples (same run)."""
+    from pipeline import benchmark as stage
+
+    for e in stage.build_scale(out):
+        click.echo(stage.describe_entry(e))
+        for r in e["detail"]["runs"]:
+            click.echo(f"  {r['examples']} examples: {r['wall_s']:.1f} s, peak {r['peak_mb']:.0f} MB")
+    click.echo(f"wrote {out}")
+
+
 @benchmark.command("ingest")
 @click.argument("files", nargs=-1, type=click.Path(path_type=Path))
 @click.option("--map", "map_path", type=click.Path(path_type=Path), default=Path("recordings/sim/topic_map.toml"))
