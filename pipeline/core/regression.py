@@ -134,42 +134,54 @@ def kernel_scales(goals: ArrayLike, ids: Sequence[str] | None = None, neighbors:
 
 
 def kernel_scales_without(
-    goals: ArrayLike, scales: NDArray[np.float64], neighbors: int, index: int, ids: Sequence[str] | None = None
+    goals: ArrayLike,
+    scales: NDArray[np.float64],
+    neighbors: int,
+    index: int,
+    ids: Sequence[str] | None = None,
+    group: NDArray[np.int64] | None = None,
+    tree: Any = None,
 ) -> NDArray[np.float64]:
     """``kernel_scales(goals without example index)`` from the ``scales`` of all ``goals (n, m)``: only the
     radii that the held-out goal can change are computed again (those of the examples it is within reach
     of: closer than their k-th nearest target plus the spread of its own target), so a leave-one-out fold
-    costs a few nearest-neighbour queries instead of all of them. The same numbers as computing the fold's."""
+    costs a few nearest-neighbour queries instead of all of them. The same numbers as computing the fold's.
+    ``group`` (:func:`goal_groups` of all goals) and ``tree`` (a ``cKDTree`` of them) may be given, for many
+    folds of one library."""
     q = np.asarray(goals, dtype=np.float64)
     keep = np.arange(len(q)) != index
-    fold_q, fold_ids = q[keep], None if ids is None else [s for k, s in enumerate(ids) if keep[k]]
-    group = goal_groups(q)
+    group = goal_groups(q) if group is None else group
     own = np.flatnonzero(group == group[index])
     rest = own[own != index]
     fold_group = group.copy()
     if rest.size > 1:  # without it, its target may fall apart into several
         parts = goal_groups(q[rest])
         fold_group[rest] = np.where(parts == 0, group[index], group.max() + parts)
-    fold_group = fold_group[keep]
-    targets = len(np.unique(fold_group))
-    if len(fold_q) < 2 or targets < 2 or not 1 <= neighbors < targets:
-        return kernel_scales(fold_q, fold_ids, neighbors)  # the fold's own error
+    targets = len(np.unique(fold_group[keep]))
+    if len(q) < 3 or targets < 2 or not 1 <= neighbors < targets:
+        fold_ids = None if ids is None else [s for k, s in enumerate(ids) if keep[k]]
+        return kernel_scales(q[keep], fold_ids, neighbors)  # the fold's own error
     spread = float(np.max(np.linalg.norm(q[own] - q[index], axis=1)))
-    reach = np.linalg.norm(fold_q - q[index], axis=1) <= (np.asarray(scales)[keep] / 2 + spread) * (1 + 1e-9) + 1e-12
-    out: NDArray[np.float64] = np.array(scales, dtype=np.float64)[keep]
-    near = np.flatnonzero(reach)
+    reach = np.linalg.norm(q - q[index], axis=1) <= (np.asarray(scales) / 2 + spread) * (1 + 1e-9) + 1e-12
+    out: NDArray[np.float64] = np.array(scales, dtype=np.float64)
+    near = np.flatnonzero(reach & keep)
     if near.size:
-        out[near] = 2.0 * nearest_other_target(fold_q, fold_group, neighbors, near)
-    return out
+        out[near] = 2.0 * nearest_other_target(q, fold_group, neighbors, near, tree, exclude=index)
+    return out[keep]
 
 
 def nearest_other_target(
-    q: NDArray[np.float64], group: NDArray[np.int64], k: int, rows: NDArray[np.int64] | None = None
+    q: NDArray[np.float64],
+    group: NDArray[np.int64],
+    k: int,
+    rows: NDArray[np.int64] | None = None,
+    tree: Any = None,
+    exclude: int | None = None,
 ) -> NDArray[np.float64]:
     """For each goal ``q[rows]`` (default: all), the distance to the ``k``-th nearest target other than its
     own group (each target at its nearest member; inf if there are fewer), as ``||q_i - q_j||``: from a
-    KD-tree's nearest neighbours, more of them for a goal until they hold its ``k`` nearest targets (no
-    n x n matrix)."""
+    KD-tree's nearest neighbours (``tree``, a ``cKDTree`` of ``q``, or one made here), more of them for a
+    goal until they hold its ``k`` nearest targets (no n x n matrix). ``exclude``: a goal that is not there."""
     from scipy.spatial import cKDTree
 
     n, targets = len(q), int(group.max()) + 1
@@ -177,14 +189,16 @@ def nearest_other_target(
     where = np.full(n, -1)
     where[todo] = np.arange(len(todo))
     out = np.full(len(todo), np.nan)
-    tree = cKDTree(q)
-    m = min(n, 2 * k + 8)
+    tree = cKDTree(q) if tree is None else tree
+    m = min(n, 2 * k + 8 + (exclude is not None))
     while todo.size:
         dkd, idx = tree.query(q[todo], k=m)
         dkd, idx = np.asarray(dkd).reshape(len(todo), m), np.asarray(idx).reshape(len(todo), m)
         d = np.linalg.norm(q[todo][:, None, :] - q[idx], axis=2)
         g = group[idx]
         d[g == group[todo][:, None]] = np.inf
+        if exclude is not None:
+            d[idx == exclude] = np.inf
         order = np.argsort(d, axis=1, kind="stable")
         d, g = np.take_along_axis(d, order, axis=1), np.take_along_axis(g, order, axis=1)
         # each target's first (nearest) appearance in its row; own-group entries (inf) sort last

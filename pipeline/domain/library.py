@@ -319,13 +319,16 @@ class Library:
         manifest = replace(
             m, timing=replace(m.timing, mode=TimingChoice.LOCAL), provenance=Provenance(m.provenance.source, n - 1)
         )
+        from scipy.spatial import cKDTree
+
+        group, tree = goal_groups(reg.goals), cKDTree(reg.goals)
         for i in range(n):
             if i:
                 for buf, a in zip(bufs, arrays, strict=True):
                     buf[i - 1] = a[i - 1]
             goals, band, rhs, coefficients, durations, release, fit_rms, fit_max, n_samples = bufs
             ids = reg.ids[:i] + reg.ids[i + 1 :]
-            scales = kernel_scales_without(reg.goals, reg.scales, m.fit.kernel_neighbors, i, reg.ids)
+            scales = kernel_scales_without(reg.goals, reg.scales, m.fit.kernel_neighbors, i, reg.ids, group, tree)
             yield (
                 i,
                 Library(
