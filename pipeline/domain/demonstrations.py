@@ -313,7 +313,7 @@ class Demonstrations:
         position_names = list(meta["position_names"])
         dim = len(position_names)
         goals = _list_column(ex.column("goal"), len(goal_names), Path(path) / "examples.parquet", "goal")
-        t = sm.column("t_s").to_numpy()
+        t = np.array(sm.column("t_s").to_numpy(), dtype=np.float64)  # writable, not a view of the table
         pos = _list_column(sm.column("position"), dim, Path(path) / "samples.parquet", "position")
         vcol = sm.column("velocity")
         has_vel = vcol.null_count == 0 and len(vcol) > 0
@@ -321,17 +321,22 @@ class Demonstrations:
         if vcol.null_count not in (0, len(vcol)):
             raise DatasetError(f"{Path(path) / 'samples.parquet'}: velocity is given for some samples but not all")
         owner = _owners(sm.column("example_id"), ids, Path(path) / "samples.parquet")
-        order = np.argsort(owner, kind="stable")  # each example's samples in file order
-        bounds = np.searchsorted(owner[order], np.arange(len(ids) + 1))
+        del tabs, sm
+        if np.any(np.diff(owner) < 0):  # each example's samples in file order, as one run
+            order = np.argsort(owner, kind="stable")
+            owner, t, pos = owner[order], t[order], pos[order]
+            vel = None if vel is None else vel[order]
+        pa.default_memory_pool().release_unused()  # the tables' buffers: what was read is in numpy now
+        bounds = np.searchsorted(owner, np.arange(len(ids) + 1))
         times, positions, velocities = [], [], []
         for k, eid in enumerate(ids):
             if bounds[k] == bounds[k + 1]:
                 raise DatasetError(f"{Path(path) / 'samples.parquet'}: example '{eid}' has no samples")
-            idx = order[bounds[k] : bounds[k + 1]]
-            times.append(t[idx])
-            positions.append(pos[idx])
+            run = slice(bounds[k], bounds[k + 1])  # views of one array per column, not a copy per example
+            times.append(t[run])
+            positions.append(pos[run])
             if vel is not None:
-                velocities.append(vel[idx])
+                velocities.append(vel[run])
         rel = ex.column("release_time_s").to_numpy(zero_copy_only=False).astype(np.float64)
         miss = ex.column("miss_distance_m").to_numpy(zero_copy_only=False).astype(np.float64)
         demos = Demonstrations(
@@ -374,7 +379,7 @@ def _list_column(col: pa.ChunkedArray, width: int, where: Path, name: str) -> ND
     if np.any(lengths != width):
         row = int(np.nonzero(lengths != width)[0][0])
         raise DatasetError(f"{where}: row {row} of '{name}' has {lengths[row]} values, expected {width}")
-    return np.asarray(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1, width)
+    return np.array(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1, width)  # writable
 
 
 def _owners(column: pa.ChunkedArray, ids: list[str], where: Path) -> NDArray[np.int64]:

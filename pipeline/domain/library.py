@@ -25,7 +25,6 @@ from pipeline.core.fit import (
     SampleSet,
     dense_from_bands,
     evaluate_rows,
-    evaluate_samples,
     normal_bands,
     solve_examples,
 )
@@ -697,7 +696,12 @@ class _Fits:
         for lo in range(0, len(band), _SOLVE_CHUNK):  # dense only a chunk at a time: memory stays flat
             sl = slice(lo, lo + _SOLVE_CHUNK)
             coefficients[sl] = solve_examples(dense_from_bands(band[sl]), rhs[sl])
-        residual = np.linalg.norm(evaluate_samples(samples, knots, coefficients) - samples.position, axis=1)
+        residual = np.empty(len(samples.s))
+        for lo in range(0, len(samples.s), _SAMPLE_CHUNK):  # the rows a chunk at a time: memory stays flat
+            sl = slice(lo, lo + _SAMPLE_CHUNK)
+            first, val, _ = rows_at(samples.s[sl], knots)
+            p = evaluate_rows(first, val, coefficients, samples.example[sl])
+            residual[sl] = np.linalg.norm(p - samples.position[sl], axis=1)
         n = samples.n_examples
         counts = np.bincount(samples.example, minlength=n)
         fit_rms = np.sqrt(np.bincount(samples.example, residual**2, n) / counts)
@@ -712,6 +716,8 @@ class _Fits:
 
 _SOLVE_CHUNK = 256
 """Examples whose dense normal equations are solved at once."""
+_SAMPLE_CHUNK = 1 << 16
+"""Samples whose fit residuals are evaluated at once."""
 
 
 def fold_libraries(
@@ -783,16 +789,24 @@ def ball_speed_ratio(
 
 
 def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:
-    """The demonstrations' samples, time-normalized and turned into the library frame."""
+    """The demonstrations' samples, time-normalized and turned into the library frame (as
+    :meth:`SampleSet.from_examples` stacks them, written into the stacked arrays directly: one copy)."""
     yaw = frame.yaw(demos.goals)
-    local_p, local_v = [], []
+    counts = np.array([len(t) for t in demos.times], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    n, dim = int(starts[-1]), len(demos.position_names)
+    durations = np.asarray(demos.durations, dtype=np.float64)
+    s, pos = np.empty(n), np.empty((n, dim))
+    vel = np.empty((n, dim)) if demos.velocities is not None else None
     for i in range(len(demos)):
-        vel = demos.velocities[i] if demos.velocities is not None else None
-        p, v = frame.to_local(demos.positions[i], vel, yaw[i])
-        local_p.append(p)
-        if v is not None:
-            local_v.append(v)
-    return SampleSet.from_examples(demos.times, demos.durations, local_p, local_v if local_v else None)
+        run = slice(starts[i], starts[i + 1])
+        p, v = frame.to_local(demos.positions[i], demos.velocities[i] if demos.velocities is not None else None, yaw[i])
+        pos[run] = p
+        if vel is not None and v is not None:
+            vel[run] = np.asarray(v, dtype=np.float64) * durations[i]
+        s[run] = np.asarray(demos.times[i], dtype=np.float64) / durations[i]
+    example = np.repeat(np.arange(len(demos)), counts)
+    return SampleSet(example, np.clip(s, 0.0, 1.0, out=s), pos, vel, len(demos))
 
 
 def _frame(demos: Demonstrations, options: BuildOptions, where: str) -> TrajectoryFrame:
