@@ -167,7 +167,7 @@ def kernel_scales_without(
     near = np.flatnonzero(reach & keep)
     if near.size:
         out[near] = 2.0 * nearest_other_target(q, fold_group, neighbors, near, tree, exclude=index)
-    return out[keep]
+    return np.asarray(out[keep], dtype=np.float64)
 
 
 def nearest_other_target(
