@@ -985,15 +985,18 @@ def _timed_process(
 ) -> tuple[float, float]:
     """Wall seconds and peak resident memory (MB) of one child process, which must succeed."""
     import subprocess
+    import tempfile
 
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=cwd)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    err = proc.stderr.read().decode(errors="replace") if proc.stderr is not None else ""
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise RuntimeError(f"{' '.join(command)} failed ({proc.returncode}): {err.strip()[-400:]}")
+    with tempfile.TemporaryFile() as err:  # a file, not a pipe: a child that writes much cannot block on it
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=err, env=env, cwd=cwd)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        if proc.returncode:
+            err.seek(0)
+            text = err.read().decode(errors="replace").strip()[-400:]
+            raise RuntimeError(f"{' '.join(command)} failed ({proc.returncode}): {text}")
     return wall, usage.ru_maxrss / 1024
 
 

@@ -158,7 +158,7 @@ def cli() -> None:
 @click.option(
     "--grid",
     "spacing",
-    type=_Number(0.03, 10.0),
+    type=_Number(0.03, 10.0),  # pipeline.domain.designed.MIN_SPACING_M (not imported: the CLI starts light)
     default=0.5,
     show_default=True,
     help="Spacing of the basket grid, m (0.04 gives 5151 examples; at least 0.03, so that neighbouring baskets stay "
@@ -1058,15 +1058,24 @@ def bench_next(out: Path, grid: float, n_new: int, draws: int, quiet: bool) -> N
     click.echo(f"wrote {out / 'next.md'}")
 
 
+def _echo_entries(entries: list[dict[str, Any]], out: Path, extra: list[str] | None = None) -> None:
+    """A line per benchmark entry against its baseline, then ``extra`` lines and where they were written."""
+    from pipeline.benchmark import describe_entry
+
+    for e in entries:
+        click.echo(describe_entry(e))
+    for line in extra or []:
+        click.echo(line)
+    click.echo(f"wrote {out}")
+
+
 @benchmark.command("speed")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
 def bench_speed(out: Path) -> None:
     """Batched synthesis per goal against the naive per-goal sparse solve (same run, same library)."""
     from pipeline import benchmark as stage
 
-    for e in stage.speed(out):
-        click.echo(stage.describe_entry(e))
-    click.echo(f"wrote {out}")
+    _echo_entries(stage.speed(out), out)
 
 
 @benchmark.command("output")
@@ -1075,9 +1084,7 @@ def bench_output(out: Path) -> None:
     """`pipeline synthesize` for many goals (MCAP files, a table) against one process per goal (same run)."""
     from pipeline import benchmark as stage
 
-    for e in stage.batch_output(out):
-        click.echo(stage.describe_entry(e))
-    click.echo(f"wrote {out}")
+    _echo_entries(stage.batch_output(out), out)
 
 
 @benchmark.command("start")
@@ -1087,9 +1094,7 @@ def bench_start(out: Path) -> None:
     against the second (same run)."""
     from pipeline import benchmark as stage
 
-    for e in stage.start_speed(out):
-        click.echo(stage.describe_entry(e))
-    click.echo(f"wrote {out}")
+    _echo_entries(stage.start_speed(out), out)
 
 
 @benchmark.command("loo")
@@ -1100,9 +1105,7 @@ def bench_loo(demos: Path | None, out: Path) -> None:
     throws, and --demos (same run, the same rows)."""
     from pipeline import benchmark as stage
 
-    for e in stage.loo_speed(out, demos):
-        click.echo(stage.describe_entry(e))
-    click.echo(f"wrote {out}")
+    _echo_entries(stage.loo_speed(out, demos), out)
 
 
 @benchmark.command("build")
@@ -1111,11 +1114,12 @@ def bench_build(out: Path) -> None:
     """`pipeline build` time and peak memory at 561 and 5151 designed examples (same run)."""
     from pipeline import benchmark as stage
 
-    for e in stage.build_scale(out):
-        click.echo(stage.describe_entry(e))
-        for r in e["detail"]["runs"]:
-            click.echo(f"  {r['examples']} examples: {r['wall_s']:.1f} s, peak {r['peak_mb']:.0f} MB")
-    click.echo(f"wrote {out}")
+    entries = stage.build_scale(out)
+    runs = [
+        f"  {r['examples']} examples: {r['wall_s']:.1f} s, peak {r['peak_mb']:.0f} MB"
+        for r in entries[0]["detail"]["runs"]
+    ]
+    _echo_entries(entries, out, runs)
 
 
 @benchmark.command("ingest")

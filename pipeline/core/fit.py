@@ -11,6 +11,7 @@ weighted sum of these Gram matrices, which is what makes batched synthesis cheap
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numba
@@ -66,24 +67,37 @@ class SampleSet:
 
     @staticmethod
     def from_examples(
-        times: list[NDArray[np.float64]],
+        times: Sequence[NDArray[np.float64]],
         durations: NDArray[np.float64],
-        positions: list[NDArray[np.float64]],
-        velocities: list[NDArray[np.float64]] | None = None,
+        positions: Iterable[NDArray[np.float64]],
+        velocities: Iterable[NDArray[np.float64]] | None = None,
     ) -> SampleSet:
         """Stack examples given in real time: ``times[i]`` (s) ``(n_i,)``, ``positions[i]`` ``(n_i, D)``,
-        ``velocities[i]`` (per second) ``(n_i, D)``; ``durations[i] = T_i`` (s)."""
+        ``velocities[i]`` (per second) ``(n_i, D)``; ``durations[i] = T_i`` (s). Positions and velocities
+        are taken one example at a time (they may be generators) and written into the stacked arrays."""
         durations = np.asarray(durations, dtype=np.float64)
-        counts = np.array([len(t) for t in times])
-        example = np.repeat(np.arange(len(times)), counts)
-        s = np.concatenate([np.asarray(t, dtype=np.float64) / d for t, d in zip(times, durations, strict=True)])
-        p = np.concatenate(positions).astype(np.float64)
-        v = None
-        if velocities is not None:
-            v = np.concatenate(
-                [np.asarray(vi, dtype=np.float64) * d for vi, d in zip(velocities, durations, strict=True)]
-            )
-        return SampleSet(example, np.clip(s, 0.0, 1.0), p, v, len(times))
+        counts = np.array([len(t) for t in times], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(counts)])
+        n = int(starts[-1])
+        s = np.empty(n)
+        p: NDArray[np.float64] | None = None
+        v: NDArray[np.float64] | None = None
+        vels = iter(velocities) if velocities is not None else None
+        for i, (t, d, pi) in enumerate(zip(times, durations, positions, strict=True)):
+            run = slice(starts[i], starts[i + 1])
+            pi = np.asarray(pi, dtype=np.float64)
+            if p is None:
+                p = np.empty((n, pi.shape[1]))
+            p[run] = pi
+            s[run] = np.asarray(t, dtype=np.float64) / d
+            if vels is not None:
+                vi = np.asarray(next(vels), dtype=np.float64) * d
+                if v is None:
+                    v = np.empty((n, vi.shape[1]))
+                v[run] = vi
+        if p is None:
+            raise SplineError("samples: no examples to stack")
+        return SampleSet(np.repeat(np.arange(len(times)), counts), np.clip(s, 0.0, 1.0, out=s), p, v, len(times))
 
 
 @numba.njit(cache=True, error_model="numpy", parallel=True)
@@ -249,6 +263,20 @@ def solve_bands(band: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[
     return cholesky_solve_banded(band, rhs)
 
 
+def solve_examples_from_bands(band: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`solve_examples` of the dense matrices of ``band`` (the same numbers), made dense
+    :data:`SOLVE_CHUNK` examples at a time, so that memory stays that of the bands."""
+    out = np.empty_like(rhs)
+    for lo in range(0, len(band), SOLVE_CHUNK):
+        sl = slice(lo, lo + SOLVE_CHUNK)
+        out[sl] = solve_examples(dense_from_bands(band[sl]), rhs[sl])
+    return out
+
+
+SOLVE_CHUNK = 256
+"""Examples whose dense normal equations :func:`solve_examples_from_bands` solves at once."""
+
+
 def evaluate_samples(
     samples: SampleSet,
     knots: NDArray[np.float64],
@@ -260,8 +288,16 @@ def evaluate_samples(
     ``(n, D)``."""
     if nu not in (0, 1):
         raise SplineError(f"samples are evaluated with their value or first derivative, not derivative {nu}")
-    first, val, der = basis_rows(samples, knots, degree)
-    return evaluate_rows(first, val if nu == 0 else der, coefficients, samples.example)
+    out = np.empty(samples.position.shape[:1] + coefficients.shape[2:])
+    for lo in range(0, len(samples.s), _EVALUATE_CHUNK):  # the basis rows a chunk at a time: memory stays flat
+        sl = slice(lo, lo + _EVALUATE_CHUNK)
+        first, val, der = rows_at(samples.s[sl], knots, degree)
+        out[sl] = evaluate_rows(first, val if nu == 0 else der, coefficients, samples.example[sl])
+    return out
+
+
+_EVALUATE_CHUNK = 1 << 16
+"""Samples evaluated at once by :func:`evaluate_samples`."""
 
 
 def evaluate_rows(

@@ -123,10 +123,12 @@ def extract_common_knots_folds(
                      plateau_knots, plateau_gain, degree)  # fmt: skip
     full = _Search(samples, params)
     n = samples.n_examples
+    counts, steps = _steps(samples, params)
     on_path: list[int] = []
     for e in range(n):
-        if _gap(samples.without(e), params) != full.gap:  # the fold's candidate spacing differs: alone at once
-            yield e, _Search(samples.without(e), params).run([]), False
+        others = np.delete(np.arange(n), e)
+        if steps[others[np.argmin(counts[others])]] != full.gap:  # the fold's candidate spacing differs
+            yield e, _Search(samples.without(e), params).run([]), False  # alone from the start
         else:
             on_path.append(e)
     history: list[float] = []
@@ -141,7 +143,7 @@ def extract_common_knots_folds(
         stop = full.stopped(history)
         chosen, rejected = (None, []) if stop is not None else full.choose(err2)
         # folds for which a candidate that the full search passed over is admissible: it failed for their example only
-        alone = set()
+        alone: set[int] = set()
         for c in rejected:
             failing = full.spans.failing(float(samples.s[c]))
             if failing.size == 1 and failing[0] != samples.example[c]:
@@ -164,13 +166,28 @@ def extract_common_knots_folds(
 
 def _gap(samples: SampleSet, params: _Params) -> float:
     """Typical spacing of the sparsest example's samples in normalized time (the candidates' spacing)."""
+    counts, steps = _steps(samples, params, sparsest_only=True)
+    return float(steps[int(np.argmin(counts))])
+
+
+def _steps(
+    samples: SampleSet, params: _Params, sparsest_only: bool = False
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Each example's sample count and median sample spacing in normalized time (at least 1e-12; with
+    ``sparsest_only``, only the first sparsest example's, the rest NaN); an example with too few samples
+    for the degree is an error."""
     counts = np.bincount(samples.example, minlength=samples.n_examples)
     if counts.min() < params.degree + 1:
         raise SplineError(
             f"example {int(np.argmin(counts))} has {int(counts.min())} samples; "
             f"a degree-{params.degree} spline needs at least {params.degree + 1}"
         )
-    return max(float(np.median(np.diff(samples.s[samples.example == int(np.argmin(counts))]))), 1e-12)
+    order = np.argsort(samples.example, kind="stable")  # each example's sites as one run, in their order
+    s, bounds = samples.s[order], np.concatenate([[0], np.cumsum(counts)])
+    steps = np.full(samples.n_examples, np.nan)
+    for k in [int(np.argmin(counts))] if sparsest_only else range(samples.n_examples):
+        steps[k] = max(float(np.median(np.diff(s[bounds[k] : bounds[k + 1]]))), 1e-12)
+    return counts, steps
 
 
 class _Search:

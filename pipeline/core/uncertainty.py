@@ -58,6 +58,17 @@ def _hull_2d(points: NDArray[np.float64]) -> NDArray[np.float64]:
     p = np.unique(points, axis=0)  # sorted by x, then y
     if len(p) < 3:
         return p
+    # points strictly inside the polygon of the extremes in 8 directions (counter-clockwise) are no vertex
+    x, y = p[:, 0], p[:, 1]
+    ext = p[[np.argmax(d) for d in (x, x + y, y, y - x, -x, -x - y, -y, x - y)]]
+    ext = ext[np.r_[True, np.any(np.diff(ext, axis=0) != 0, axis=1)]]  # each extreme once, in order
+    if len(ext) > 1 and np.array_equal(ext[-1], ext[0]):
+        ext = ext[:-1]
+    if len(ext) >= 3:
+        e = ext[np.r_[1 : len(ext), 0]] - ext
+        rel = p[:, None, :] - ext[None]
+        inside = np.all(e[None, :, 0] * rel[..., 1] - e[None, :, 1] * rel[..., 0] > 0, axis=1)
+        p = p[~inside]
 
     def chain(seq: NDArray[np.float64]) -> list[NDArray[np.float64]]:
         out: list[NDArray[np.float64]] = []

@@ -17,11 +17,20 @@ class DesignError(PipelineError, ValueError):
     """Options the designed demonstrations cannot be made with."""
 
 
+MIN_SPACING_M = 0.03
+"""Closest basket grid: baskets nearer than the repeated-throw tolerance (20 mm) would be one target."""
+
+
 def simulate_grid(spacing: float, scenario: ThrowScenario | None = None) -> Demonstrations:
     """Designed throws for baskets on a regular grid of ``spacing`` m over the scenario's area."""
     scenario = scenario or ThrowScenario()
     if not isinstance(spacing, int | float | np.number) or not (np.isfinite(spacing) and spacing > 0):
         raise DesignError(f"grid spacing must be a positive number of metres, got {spacing}")
+    if spacing < MIN_SPACING_M:
+        raise DesignError(
+            f"grid spacing must be at least {MIN_SPACING_M:g} m, so that neighbouring baskets stay distinct "
+            f"targets, got {spacing}"
+        )
     return designed_demonstrations(scenario.area_grid(spacing), scenario, f"simulate:ude2007:grid={spacing:g}m")
 
 

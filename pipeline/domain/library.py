@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,10 +24,10 @@ from pipeline.core.bspline import DEGREE, evaluate, retime, rows_at
 from pipeline.core.choices import AimChoice, Fit, FrameChoice, TimingChoice
 from pipeline.core.fit import (
     SampleSet,
-    dense_from_bands,
     evaluate_rows,
+    evaluate_samples,
     normal_bands,
-    solve_examples,
+    solve_examples_from_bands,
 )
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
@@ -692,16 +693,8 @@ class _Fits:
     @staticmethod
     def of(samples: SampleSet, knots: NDArray[np.float64], velocity_weight: float) -> _Fits:
         band, rhs = normal_bands(samples, knots, velocity_weight)
-        coefficients = np.empty_like(rhs)
-        for lo in range(0, len(band), _SOLVE_CHUNK):  # dense only a chunk at a time: memory stays flat
-            sl = slice(lo, lo + _SOLVE_CHUNK)
-            coefficients[sl] = solve_examples(dense_from_bands(band[sl]), rhs[sl])
-        residual = np.empty(len(samples.s))
-        for lo in range(0, len(samples.s), _SAMPLE_CHUNK):  # the rows a chunk at a time: memory stays flat
-            sl = slice(lo, lo + _SAMPLE_CHUNK)
-            first, val, _ = rows_at(samples.s[sl], knots)
-            p = evaluate_rows(first, val, coefficients, samples.example[sl])
-            residual[sl] = np.linalg.norm(p - samples.position[sl], axis=1)
+        coefficients = solve_examples_from_bands(band, rhs)
+        residual = np.linalg.norm(evaluate_samples(samples, knots, coefficients) - samples.position, axis=1)
         n = samples.n_examples
         counts = np.bincount(samples.example, minlength=n)
         fit_rms = np.sqrt(np.bincount(samples.example, residual**2, n) / counts)
@@ -712,12 +705,6 @@ class _Fits:
     def without(self, example: int) -> _Fits:
         """The same fits without ``example`` (every example's fit is its own)."""
         return _Fits(*(np.delete(a, example, axis=0) for a in dataclasses.astuple(self)))
-
-
-_SOLVE_CHUNK = 256
-"""Examples whose dense normal equations are solved at once."""
-_SAMPLE_CHUNK = 1 << 16
-"""Samples whose fit residuals are evaluated at once."""
 
 
 def fold_libraries(
@@ -789,24 +776,18 @@ def ball_speed_ratio(
 
 
 def library_samples(demos: Demonstrations, frame: TrajectoryFrame) -> SampleSet:
-    """The demonstrations' samples, time-normalized and turned into the library frame (as
-    :meth:`SampleSet.from_examples` stacks them, written into the stacked arrays directly: one copy)."""
+    """The demonstrations' samples, time-normalized and turned into the library frame (one example at a
+    time, straight into the stacked arrays)."""
     yaw = frame.yaw(demos.goals)
-    counts = np.array([len(t) for t in demos.times], dtype=np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    n, dim = int(starts[-1]), len(demos.position_names)
-    durations = np.asarray(demos.durations, dtype=np.float64)
-    s, pos = np.empty(n), np.empty((n, dim))
-    vel = np.empty((n, dim)) if demos.velocities is not None else None
-    for i in range(len(demos)):
-        run = slice(starts[i], starts[i + 1])
-        p, v = frame.to_local(demos.positions[i], demos.velocities[i] if demos.velocities is not None else None, yaw[i])
-        pos[run] = p
-        if vel is not None and v is not None:
-            vel[run] = np.asarray(v, dtype=np.float64) * durations[i]
-        s[run] = np.asarray(demos.times[i], dtype=np.float64) / durations[i]
-    example = np.repeat(np.arange(len(demos)), counts)
-    return SampleSet(example, np.clip(s, 0.0, 1.0, out=s), pos, vel, len(demos))
+    vels = demos.velocities if demos.velocities is not None else [None] * len(demos)
+    local = (frame.to_local(p, v, a) for p, v, a in zip(demos.positions, vels, yaw, strict=True))
+    if demos.velocities is None:
+        return SampleSet.from_examples(demos.times, demos.durations, (p for p, _ in local))
+    # one pass: from_examples takes a position and a velocity in turn, so the tee holds one example
+    first, second = itertools.tee(local)
+    return SampleSet.from_examples(
+        demos.times, demos.durations, (p for p, _ in first), (cast(NDArray[np.float64], v) for _, v in second)
+    )
 
 
 def _frame(demos: Demonstrations, options: BuildOptions, where: str) -> TrajectoryFrame:

@@ -212,3 +212,14 @@ def test_each_synthesized_goal_says_how_sure_it_is(tmp_path, library_05m):
     with open(path, "rb") as f:
         meta = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "synthesis")
     assert float(meta["landing_radius_90_m"]) == pytest.approx(r[0], rel=1e-12)
+
+
+def test_the_api_refuses_the_grids_the_cli_refuses():
+    """`simulate_grid` keeps the CLI's bound on the spacing (baskets closer than it would merge)."""
+    from pipeline.cli import simulate
+    from pipeline.domain.designed import MIN_SPACING_M
+
+    grid = next(p for p in simulate.params if p.name == "spacing")
+    assert grid.type.lo == MIN_SPACING_M and f"at least {MIN_SPACING_M:g}" in grid.help
+    with pytest.raises(pl.PipelineError, match="grid spacing must be at least 0.03 m"):
+        pl.simulate_grid(0.02)
