@@ -309,6 +309,9 @@ class Demonstrations:
         ex, sm = tabs["examples"], tabs["samples"]
         meta = decode_metadata(ex)
         ids = [str(i) for i in ex.column("example_id").to_pylist()]
+        repeated = next((i for i, k in Counter(ids).items() if k > 1), None)
+        if repeated is not None:  # before the samples are matched to them (as validate() says it)
+            raise DatasetError(f"{Path(path) / 'examples.parquet'}: example id '{repeated}' appears more than once")
         goal_names = list(meta["goal_names"])
         position_names = list(meta["position_names"])
         dim = len(position_names)
