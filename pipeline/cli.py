@@ -84,6 +84,23 @@ def _progress(quiet: bool) -> Any:
     return wrap
 
 
+def _executor_options(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``--executor`` and ``--ray-address``, shared by the commands that run many independent tasks."""
+    fn = click.option(
+        "--ray-address",
+        metavar="ADDRESS",
+        help="With --executor ray: the cluster to join (host:port or ray://host:port) [default: $RAY_ADDRESS, "
+        "else a local Ray instance started for this run].",
+    )(fn)
+    return click.option(
+        "--executor",
+        type=click.Choice(["local", "ray"]),
+        default="local",
+        show_default=True,
+        help="Where the tasks run: this machine's processes, or a Ray cluster (pip install 'throwlib-pipeline[ray]').",
+    )(fn)
+
+
 def _xy(text: str | None) -> tuple[float, float] | None:
     if text is None:
         return None
@@ -822,11 +839,21 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
 @click.option(
     "--workers",
     type=_Number(1, 64, integer=True),
-    help="Parallel processes [default: one per core, at most one per file].",
+    help="Parallel processes [default: one per core, at most one per file]; with --executor ray, tasks at a time "
+    "[default: the cluster's CPUs].",
 )
+@_executor_options
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def ingest(
-    inputs: tuple[Path, ...], map_path: Path, out: Path, keep_going: bool, workers: int | None, quiet: bool, force: bool
+    inputs: tuple[Path, ...],
+    map_path: Path,
+    out: Path,
+    keep_going: bool,
+    workers: int | None,
+    executor: str,
+    ray_address: str | None,
+    quiet: bool,
+    force: bool,
 ) -> None:
     """Recordings (MCAP, ROS 1 .bag, ROS 2 bag folders; files or folders of them) -> canonical Parquet.
 
@@ -844,19 +871,27 @@ def ingest(
     Positions (PoseStamped, PointStamped, TransformStamped, Vector3Stamped, Odometry, TF) are
     resolved into world_frame through /tf and /tf_static. Time: header stamps, or log times with
     time = "log" or when all stamps are zero. Every message is used or counted as skipped with a
-    reason (report.md, accounting.parquet); gaps are reported, never filled.
+    reason (report.md, accounting/); gaps are reported, never filled.
+
+    \b
+    Every table is Hive-partitioned by recording (positions/recording=ID/part-0.parquet), so that
+    DuckDB, Polars and Arrow read one recording without the others. One task per recording, on this
+    machine's processes or a Ray cluster (--executor ray). A recording that fails is listed with its
+    reason and the others go on; a rerun (after a failure, a kill, or over an earlier --out) reuses
+    every recording whose file, content hash and options are unchanged, and reads only the rest.
     """
     from pipeline import ingest as stage
     from pipeline.io.topic_map import TopicMap
 
     topic_map = TopicMap.load(map_path)
-    done, errors = stage.run(
-        list(inputs), topic_map, out, keep_going, workers, _progress(quiet), force=force, map_path=map_path
-    )
-    read = sum(r.messages_read for r in done)
-    used = sum(r.messages_used for r in done)
-    click.echo(f"wrote {out}: {len(done)} recording(s), {read} messages read, {used} used, {read - used} skipped")
-    for e in errors:
+    res = stage.run(list(inputs), topic_map, out, keep_going, workers, _progress(quiet), force=force,
+                    map_path=map_path, executor=executor, ray_address=ray_address)  # fmt: skip
+    read = sum(r.messages_read for r in res.done)
+    used = sum(r.messages_used for r in res.done)
+    reused = f" ({res.reused} reused from an earlier run)" if res.reused else ""
+    click.echo(f"wrote {out}: {len(res.done)} recording(s){reused}, {read} messages read, {used} used, "
+               f"{read - used} skipped")  # fmt: skip
+    for e in res.errors:
         click.echo(f"failed: {e}", err=True)
 
 

@@ -7,12 +7,15 @@ either used or counted as skipped with its reason; gaps in the samples are repor
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import os
+import shutil
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -20,20 +23,24 @@ from numpy.typing import NDArray
 
 from pipeline.domain.space import RobotSpec, SpaceError
 from pipeline.errors import PipelineError
-from pipeline.io.atomic import check_output
-from pipeline.io.card import source_entry
-from pipeline.io.processes import die_with_parent
+from pipeline.io.atomic import adopt_leftovers, check_output, read_marker, write_text_atomic
+from pipeline.io.card import sha256_of, source_entry
+from pipeline.io.executor import Executor, TaskFailure, make_executor
 from pipeline.io.ros.recording import scan
-from pipeline.io.tables import make_table, write_dataset
+from pipeline.io.tables import make_table, partition_dir, partition_values, write_atomic_dir, write_partition
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import IngestedRecording, read_recording
 from pipeline.progress import Progress, no_progress
+from pipeline.schema import load_schema
 
 SCHEMA = "ingested"
 
 
 class IngestError(PipelineError, ValueError):
     """Recordings that cannot be ingested."""
+
+    resumable = False
+    """True where the run's finished recordings were kept for a rerun (:mod:`pipeline.io.atomic`)."""
 
 
 def _lists(a: NDArray[np.float64] | None, n: int, width: int) -> pa.Array | NDArray[np.float64]:
@@ -43,130 +50,119 @@ def _lists(a: NDArray[np.float64] | None, n: int, width: int) -> pa.Array | NDAr
     return np.asarray(a, dtype=np.float64).reshape(n, width)
 
 
-def write_ingested(out: Path, recs: list[IngestedRecording], robot: RobotSpec | None = None) -> Path:
-    """Write the tables of ``schemas/ingested.json`` for ``recs`` into folder ``out`` (atomically), with
-    ``robot.json`` for a robot's own joint log."""
+def recording_tables(r: IngestedRecording) -> dict[str, pa.Table]:
+    """The rows of one recording in every table of ``schemas/ingested.json`` (each table's partition)."""
+    rid = r.recording_id
     recordings = make_table(
         SCHEMA,
         "recordings",
         {
-            "recording_id": [r.recording_id for r in recs],
-            "source": [r.source for r in recs],
-            "sha256": [r.sha256 for r in recs],
-            "format": [r.format for r in recs],
-            "messages_read": [r.messages_read for r in recs],
-            "messages_used": [r.messages_used for r in recs],
-            "start_s": [None if r.start_ns is None else r.start_ns / 1e9 for r in recs],
-            "end_s": [None if r.end_ns is None else r.end_ns / 1e9 for r in recs],
-            "world_frame": [r.world_frame for r in recs],
-            "time_sources": [json.dumps(r.time_sources) for r in recs],
-            "cut": [r.cut for r in recs],
+            "recording_id": [rid],
+            "source": [r.source],
+            "sha256": [r.sha256],
+            "format": [r.format],
+            "messages_read": [r.messages_read],
+            "messages_used": [r.messages_used],
+            "start_s": [None if r.start_ns is None else r.start_ns / 1e9],
+            "end_s": [None if r.end_ns is None else r.end_ns / 1e9],
+            "world_frame": [r.world_frame],
+            "time_sources": [json.dumps(r.time_sources)],
+            "cut": [r.cut],
         },
     )
     pos_parts = []
-    for r in recs:
-        for role, cols in r.positions.items():
-            n = len(cols["t_s"])
-            pos_parts.append(
-                make_table(
-                    SCHEMA,
-                    "positions",
-                    {
-                        "recording_id": [r.recording_id] * n,
-                        "role": [role] * n,
-                        "t_s": cols["t_s"],
-                        "stamp_ns": cols["stamp_ns"],
-                        "log_ns": cols["log_ns"],
-                        "position": _lists(cols["position"], n, 3),
-                        "orientation": _lists(cols["orientation"], n, 4),
-                    },
-                )
+    for role, cols in r.positions.items():
+        n = len(cols["t_s"])
+        pos_parts.append(
+            make_table(
+                SCHEMA,
+                "positions",
+                {
+                    "recording_id": [rid] * n,
+                    "role": [role] * n,
+                    "t_s": cols["t_s"],
+                    "stamp_ns": cols["stamp_ns"],
+                    "log_ns": cols["log_ns"],
+                    "position": _lists(cols["position"], n, 3),
+                    "orientation": _lists(cols["orientation"], n, 4),
+                },
             )
-    empty_pos: dict[str, list[Any]] = {c: [] for c in ("recording_id", "role", "t_s", "stamp_ns", "log_ns")}
-    empty_pos |= {"position": [], "orientation": []}
-    positions = pa.concat_tables(pos_parts) if pos_parts else make_table(SCHEMA, "positions", empty_pos)
+        )
     jcols: dict[str, list[Any]] = {k: [] for k in ("recording_id", "t_s", "stamp_ns", "log_ns", "names", "position",
                                                    "velocity")}  # fmt: skip
-    for r in recs:
-        if r.joints:
-            jcols["recording_id"] += [r.recording_id] * len(r.joints["t_s"])
-            for k in ("t_s", "stamp_ns", "log_ns", "names", "position", "velocity"):
-                jcols[k] += r.joints[k]
-    ev = [(r.recording_id, *e) for r in recs for e in r.events]
-    acc = [(r.recording_id, *a) for r in recs for a in r.accounting]
-    gaps = [(r.recording_id, *g) for r in recs for g in r.gaps]
+    if r.joints:
+        jcols["recording_id"] = [rid] * len(r.joints["t_s"])
+        for k in ("t_s", "stamp_ns", "log_ns", "names", "position", "velocity"):
+            jcols[k] = list(r.joints[k])
 
     def columns_of(rows: list[tuple[Any, ...]], names: list[str]) -> dict[str, list[Any]]:
         return {n: [row[i] for row in rows] for i, n in enumerate(names)}
 
     tables = {
         "recordings": recordings,
-        "positions": positions,
+        "positions": pa.concat_tables(pos_parts) if pos_parts else None,
         "joints": make_table(SCHEMA, "joints", jcols),
-        "events": make_table(SCHEMA, "events", columns_of(ev, ["recording_id", "role", "t_s", "topic", "msgtype"])),
-        "accounting": make_table(
-            SCHEMA, "accounting", columns_of(acc, ["recording_id", "topic", "msgtype", "outcome", "reason", "count"])
-        ),
-        "gaps": make_table(SCHEMA, "gaps", columns_of(gaps, ["recording_id", "role", "start_s", "end_s", "missing"])),
-    }
-    extra = {"report.md": ingest_report(recs)}
-    if robot is not None:
-        extra["robot.json"] = json.dumps(robot.to_dict(), indent=2)
-    sources = [source_entry(Path(r.source), r.sha256) for r in recs]
-    return write_dataset(out, SCHEMA, tables, extra, sources=sources)
+        "events": make_table(SCHEMA, "events", columns_of([(rid, *e) for e in r.events],
+                                                          ["recording_id", "role", "t_s", "topic", "msgtype"])),
+        "accounting": make_table(SCHEMA, "accounting", columns_of(
+            [(rid, *a) for a in r.accounting], ["recording_id", "topic", "msgtype", "outcome", "reason", "count"])),
+        "gaps": make_table(SCHEMA, "gaps", columns_of([(rid, *g) for g in r.gaps],
+                                                      ["recording_id", "role", "start_s", "end_s", "missing"])),
+    }  # fmt: skip
+    return {k: t for k, t in tables.items() if t is not None and t.num_rows}
 
 
-def robot_of(topic_map: TopicMap, recs: list[IngestedRecording]) -> RobotSpec | None:
-    """The map's ``[robot]`` as a spec, checked against every recording's joints (they must name all of
-    the arm's joints)."""
+def robot_of(topic_map: TopicMap) -> tuple[RobotSpec, list[str]] | None:
+    """The map's ``[robot]`` as a spec with the arm's joint names, or None without one."""
     if topic_map.robot is None:
         return None
     r = topic_map.robot
     try:
         spec = RobotSpec.from_urdf_file(r.urdf, r.ee_frame, r.base, r.yaw, r.inverted, limits_file=r.limits)
-        names = spec.arm(str(r.urdf)).joint_names
+        return spec, list(spec.arm(str(r.urdf)).joint_names)
     except (SpaceError, PipelineError) as exc:
         raise IngestError(str(exc)) from exc
-    for rec in recs:
-        if not rec.joints or not rec.joints["names"]:
-            topic = topic_map.roles["joints"].topic
-            skipped = [f"{a.n} skipped: {a.reason}" for a in rec.accounting
-                       if a.source == topic and a.outcome != "used"]  # fmt: skip
-            why = f" ({'; '.join(skipped)})" if skipped else ""
-            raise IngestError(f"{rec.source}: no joint states on the [joints] topic{why}; the [robot] needs them")
-        have = set(rec.joints["names"][0])
-        missing = [n for n in names if n not in have]
-        if missing:
-            raise IngestError(
-                f"{rec.source}: the joint states lack joint(s) {', '.join(missing[:4])} of {r.urdf.name} "
-                f"(they name {', '.join(sorted(have)[:6])}{', ...' if len(have) > 6 else ''})"
-            )
-    return spec
 
 
-def ingest_report(recs: list[IngestedRecording]) -> str:
-    """Markdown: per recording, messages read/used/skipped by reason, time sources, gaps."""
-    lines = ["# Ingest report", ""]
-    for r in recs:
-        lines += [
-            f"## {r.recording_id}",
-            "",
-            f"- source: `{r.source}` ({r.format}, sha256 {r.sha256[:16]}…)",
-            f"- messages read {r.messages_read}, used {r.messages_used}, skipped {r.messages_read - r.messages_used}",
-        ]
-        if r.cut:
-            lines.append(f"- **cut short or damaged {r.cut}**: the messages before it were read (--keep-going)")
-        for role, ts in r.time_sources.items():
-            n = len(r.positions[role]["t_s"]) if role in r.positions else None
-            count = f", {n} samples" if n is not None else ""
-            lines.append(f"- {role}: time from {ts['source']} stamps ({ts['reason']}){count}")
-        role_gaps = Counter(g[0] for g in r.gaps)
-        for role, n in sorted(role_gaps.items()):
-            missing = sum(g[3] for g in r.gaps if g[0] == role)
-            lines.append(f"- {role}: {n} gap(s), {missing} sample(s) missing at the nominal rate (kept as gaps)")
-        lines += ["", "| topic | type | outcome | reason | messages |", "|---|---|---|---|---|"]
-        lines += [f"| {t} | {mt} | {o} | {why} | {n} |" for t, mt, o, why, n in r.accounting]
-        lines.append("")
+def check_joints(rec: IngestedRecording, topic_map: TopicMap, names: list[str]) -> None:
+    """Refuse a recording whose joint states do not name every joint of the map's ``[robot]``."""
+    urdf = topic_map.robot.urdf.name if topic_map.robot is not None else "the URDF"
+    if not rec.joints or not rec.joints["names"]:
+        topic = topic_map.roles["joints"].topic
+        skipped = [f"{a.n} skipped: {a.reason}" for a in rec.accounting if a.source == topic and a.outcome != "used"]
+        why = f" ({'; '.join(skipped)})" if skipped else ""
+        raise IngestError(f"{rec.source}: no joint states on the [joints] topic{why}; the [robot] needs them")
+    have = set(rec.joints["names"][0])
+    missing = [n for n in names if n not in have]
+    if missing:
+        raise IngestError(
+            f"{rec.source}: the joint states lack joint(s) {', '.join(missing[:4])} of {urdf} "
+            f"(they name {', '.join(sorted(have)[:6])}{', ...' if len(have) > 6 else ''})"
+        )
+
+
+def report_section(r: IngestedRecording) -> str:
+    """Markdown of one recording: messages read/used/skipped by reason, time sources, gaps."""
+    lines: list[str] = []
+    lines += [
+        f"## {r.recording_id}",
+        "",
+        f"- source: `{r.source}` ({r.format}, sha256 {r.sha256[:16]}…)",
+        f"- messages read {r.messages_read}, used {r.messages_used}, skipped {r.messages_read - r.messages_used}",
+    ]
+    if r.cut:
+        lines.append(f"- **cut short or damaged {r.cut}**: the messages before it were read (--keep-going)")
+    for role, ts in r.time_sources.items():
+        n = len(r.positions[role]["t_s"]) if role in r.positions else None
+        count = f", {n} samples" if n is not None else ""
+        lines.append(f"- {role}: time from {ts['source']} stamps ({ts['reason']}){count}")
+    role_gaps = Counter(g[0] for g in r.gaps)
+    for role, n in sorted(role_gaps.items()):
+        missing = sum(g[3] for g in r.gaps if g[0] == role)
+        lines.append(f"- {role}: {n} gap(s), {missing} sample(s) missing at the nominal rate (kept as gaps)")
+    lines += ["", "| topic | type | outcome | reason | messages |", "|---|---|---|---|---|"]
+    lines += [f"| {t} | {mt} | {o} | {why} | {n} |" for t, mt, o, why, n in r.accounting]
+    lines.append("")
     return "\n".join(lines)
 
 
@@ -200,12 +196,139 @@ def _unique_ids(paths: list[Path]) -> list[str]:
     return ids
 
 
-def _work(args: tuple[Path, dict[str, Any], str, bool]) -> IngestedRecording | str:
-    path, map_dict, rid, keep_partial = args
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What one recording of an ingest run gave (its rows are in the folder's partitions)."""
+
+    recording_id: str
+    source: str
+    sha256: str
+    format: str
+    messages_read: int
+    messages_used: int
+    joint_samples: int
+    cut: str | None = None
+    """Where the file is cut short or damaged (read up to there with ``keep_going``), or None."""
+    reused: bool = False
+    """Taken over from an earlier run over the same content and options, not read again."""
+
+
+class IngestRun(NamedTuple):
+    """The recordings an ingest run wrote (in id order) and the failures of the others, one line each."""
+
+    done: list[RecordingSummary]
+    errors: list[str]
+
+    @property
+    def reused(self) -> int:
+        return sum(r.reused for r in self.done)
+
+
+@dataclass(frozen=True)
+class _Shared:
+    map_dict: dict[str, Any]
+    keep_partial: bool
+    joint_names: list[str] | None
+
+
+@dataclass(frozen=True)
+class _Ingested:
+    summary: RecordingSummary
+    tables: dict[str, pa.Table]
+    report: str
+
+
+RECORD = "_recording.json"
+"""Beside a recording's row: what a rerun needs to reuse it, and its section of report.md."""
+
+
+def ingest_one(job: tuple[str, str], shared: _Shared) -> _Ingested | str:
+    """One task: read recording ``job = (path, recording_id)`` into its tables, or say why it cannot be."""
+    path, rid = job
+    topic_map = TopicMap.from_dict(shared.map_dict)
     try:
-        return read_recording(path, TopicMap.from_dict(map_dict), rid, keep_partial)
+        rec = read_recording(Path(path), topic_map, rid, shared.keep_partial)
+        if shared.joint_names is not None:
+            check_joints(rec, topic_map, shared.joint_names)
     except PipelineError as exc:
         return str(exc)
+    joints = len(rec.joints["t_s"]) if rec.joints else 0
+    summary = RecordingSummary(rid, rec.source, rec.sha256, rec.format, rec.messages_read, rec.messages_used, joints,
+                               rec.cut)  # fmt: skip
+    return _Ingested(summary, recording_tables(rec), report_section(rec))
+
+
+def _options_digest(topic_map: TopicMap) -> str:
+    """What a recording's rows depend on besides its content (``keep_going`` only matters for a damaged
+    file, which is reused only with ``keep_going``)."""
+    doc = {"map": topic_map.to_dict(), "schema": load_schema(SCHEMA)["version"]}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _record(path: Path, summary: RecordingSummary, digest: str, report: str) -> dict[str, Any]:
+    return {"source_resolved": str(path.resolve()), "bytes": _size(path), "options_sha256": digest,
+            "summary": dataclasses.asdict(summary), "report": report}  # fmt: skip
+
+
+def _size(path: Path) -> int:
+    return path.stat().st_size if path.is_file() else sum(p.stat().st_size for p in path.iterdir() if p.is_file())
+
+
+def _tables_dir(folder: Path, rid: str) -> list[Path]:
+    return [partition_dir(folder, spec, rid) for spec in load_schema(SCHEMA)["tables"].values()]
+
+
+def _reusable(folders: list[Path], digest: str) -> dict[str, tuple[Path, dict[str, Any]]]:
+    """Per recording id, a folder (a killed run's or the earlier output) holding it complete for ``digest``."""
+    spec = load_schema(SCHEMA)["tables"]["recordings"]
+    found: dict[str, tuple[Path, dict[str, Any]]] = {}
+    for folder in folders:
+        for rid in partition_values(folder, spec):
+            try:
+                meta = json.loads((partition_dir(folder, spec, rid) / RECORD).read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue  # not finished when its run was killed
+            if isinstance(meta, dict) and meta.get("options_sha256") == digest and rid not in found:
+                found[rid] = (folder, meta)
+    return found
+
+
+def _reuse(
+    path: Path, rid: str, hit: tuple[Path, dict[str, Any]] | None, into: Path, keep_going: bool
+) -> RecordingSummary | None:
+    """Link the partitions of recording ``rid`` from an earlier run into ``into`` if they were made from
+    this very file (path, size and content hash); None if not."""
+    if hit is None:
+        return None
+    folder, meta = hit
+    try:
+        if meta["summary"]["cut"] is not None and not keep_going:
+            return None  # read up to its damage with --keep-going: without it, it is refused
+        if meta["source_resolved"] != str(path.resolve()) or meta["bytes"] != _size(path):
+            return None
+        if meta["summary"]["sha256"] != sha256_of(path):
+            return None
+        summary = RecordingSummary(**{**meta["summary"], "reused": True})
+    except (OSError, KeyError, TypeError):
+        return None
+    for src, dst in zip(_tables_dir(folder, rid), _tables_dir(into, rid), strict=True):
+        if src.is_dir():
+            dst.mkdir(parents=True, exist_ok=True)
+            for f in src.iterdir():
+                try:
+                    os.link(f, dst / f.name)
+                except OSError:
+                    shutil.copy2(f, dst / f.name)
+    return summary
+
+
+def _write_recording(into: Path, path: Path, done: _Ingested, digest: str) -> None:
+    rid = done.summary.recording_id
+    for table, tab in done.tables.items():
+        write_partition(into, SCHEMA, table, rid, tab)
+    meta = _record(path, done.summary, digest, done.report)  # last: the recording is complete
+    spec = load_schema(SCHEMA)["tables"]["recordings"]
+    write_text_atomic(partition_dir(into, spec, rid) / RECORD, json.dumps(meta, indent=1) + "\n")
 
 
 def run(
@@ -217,24 +340,74 @@ def run(
     progress: Progress = no_progress,
     force: bool = False,
     map_path: Path | None = None,
-) -> tuple[list[IngestedRecording], list[str]]:
-    """Ingest every recording (in parallel across cores) and write one folder; returns (done, errors)."""
+    executor: str | Executor = "local",
+    ray_address: str | None = None,
+) -> IngestRun:
+    """Ingest every recording, one task each on ``executor`` (``local`` processes or ``ray``), into folder
+    ``out``, one partition per recording.
+
+    Each recording's partitions are written as its task finishes. A recording that fails is listed with
+    its reason while the others go on; without ``keep_going`` the run then fails, leaving what it
+    finished for the next run. A rerun (after a failure, a kill or over an earlier output) reuses every
+    recording whose file, content hash and options are unchanged and reads only the others.
+    ``out`` appears when complete, swapped in whole (:mod:`pipeline.io.atomic`)."""
     urdf = [p for p in (topic_map.robot.urdf, topic_map.robot.limits) if p is not None] if topic_map.robot else []
     check_output(out, "ingested", [*inputs, *([map_path] if map_path else []), *urdf], force)
     paths = collect_inputs(inputs)
     ids = _unique_ids(paths)
-    jobs = [(p, topic_map.to_dict(), rid, keep_going) for p, rid in zip(paths, ids, strict=True)]
-    n = workers or min(len(jobs), os.cpu_count() or 1)
-    if n > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=n, initializer=die_with_parent) as pool:
-            results = list(progress(pool.map(_work, jobs), "ingest", len(jobs)))
-    else:
-        results = [_work(j) for j in progress(jobs, "ingest", len(jobs))]
-    errors = [r for r in results if isinstance(r, str)]
-    done = [r for r in results if not isinstance(r, str)]
-    if errors and not keep_going:
-        raise IngestError(errors[0] + (f" (and {len(errors) - 1} more failed)" if len(errors) > 1 else ""))
-    if not done:
-        raise IngestError(f"no recording could be ingested: {errors[0] if errors else 'no inputs'}")
-    write_ingested(out, done, robot_of(topic_map, done))
-    return done, errors
+    robot = robot_of(topic_map)
+    shared = _Shared(topic_map.to_dict(), keep_going, robot[1] if robot else None)
+    digest = _options_digest(topic_map)
+    done: dict[str, RecordingSummary] = {}
+    reports: dict[str, str] = {}
+    failed: list[tuple[int, str]] = []
+    errors: list[str] = []
+    adopted = adopt_leftovers(out)
+    try:
+        earlier = [*adopted, *([Path(out)] if Path(out).is_dir() and read_marker(out) else [])]
+        reusable = _reusable(earlier, digest)
+
+        def fill(tmp: Path) -> None:
+            todo: list[tuple[int, tuple[str, str]]] = []
+            for i, (p, rid) in enumerate(zip(paths, ids, strict=True)):
+                summary = _reuse(p, rid, reusable.get(rid), tmp, keep_going)
+                if summary is None:
+                    todo.append((i, (str(p), rid)))
+                else:
+                    done[rid] = summary
+                    reports[rid] = str(reusable[rid][1]["report"])
+            runner = executor if isinstance(executor, Executor) else make_executor(executor, workers, ray_address)
+            try:
+                results = runner.run(ingest_one, [job for _, job in todo], shared)
+                for k, result in progress(results, "ingest", len(todo)):
+                    i, (path, rid) = todo[k]
+                    if isinstance(result, _Ingested):
+                        _write_recording(tmp, Path(path), result, digest)
+                        done[rid], reports[rid] = result.summary, result.report
+                    else:
+                        failed.append((i, result.reason if isinstance(result, TaskFailure) else result))
+            finally:
+                if runner is not executor:
+                    runner.close()
+            errors.extend(e if str(paths[i]) in e else f"{paths[i]}: {e}" for i, e in sorted(failed))
+            if errors and not keep_going:
+                more = f" (and {len(errors) - 1} more failed)" if len(errors) > 1 else ""
+                kept = f"; the {len(done)} others are kept for a rerun" if done else ""
+                error = IngestError(errors[0] + more + kept)
+                error.resumable = bool(done)  # what finished stays for the rerun (pipeline.io.atomic)
+                raise error
+            if not done:
+                raise IngestError(f"no recording could be ingested: {errors[0] if errors else 'no inputs'}")
+            text = "\n".join(["# Ingest report", "", *(reports[rid] for rid in sorted(done))])
+            (tmp / "report.md").write_text(text)
+            if robot is not None:
+                (tmp / "robot.json").write_text(json.dumps(robot[0].to_dict(), indent=2))
+
+        def sources() -> list[dict[str, Any]]:
+            return [source_entry(Path(done[rid].source), done[rid].sha256) for rid in sorted(done)]
+
+        write_atomic_dir(out, fill, SCHEMA, sources, resumable=True)
+    finally:
+        for folder in adopted:
+            shutil.rmtree(folder, ignore_errors=True)
+    return IngestRun([done[rid] for rid in sorted(done)], errors)

@@ -132,7 +132,7 @@ def test_out_never_destroys_a_users_data(tmp_path, library_dir):
     res = _run("segment", ing, "--out", ing)
     assert res.exit_code == 1 and "is an input of this run" in res.output
     res = _run("segment", ing, "--out", ing, "--force")
-    assert res.exit_code == 1 and (ing / "recordings.parquet").is_file()
+    assert res.exit_code == 1 and (ing / "recordings").is_dir()
     assert _run("segment", ing, "--out", mine, "--force").exit_code == 0 and not (mine / "deep").exists()
 
 

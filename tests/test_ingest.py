@@ -61,11 +61,11 @@ def test_run_writes_tables_accounting_and_report(tmp_path, session):
     mocap_recording.write_bag(session, tmp_path / "rec" / "a.bag")
     done, errors = run([tmp_path / "rec"], MAP, tmp_path / "out", workers=2)
     assert not errors and sorted(r.recording_id for r in done) == ["a.bag", "a.mcap"]
-    recs = pd.read_parquet(tmp_path / "out" / "recordings.parquet")
+    recs = pd.read_parquet(tmp_path / "out" / "recordings")  # partitioned: pandas reads the folder
     assert set(recs.format) == {"mcap", "ros1"} and recs.sha256.str.len().eq(64).all()
-    acc = pd.read_parquet(tmp_path / "out" / "accounting.parquet")
+    acc = pd.read_parquet(tmp_path / "out" / "accounting")
     assert acc.groupby("recording_id")["count"].sum().tolist() == recs.messages_read.tolist()
-    pos = pd.read_parquet(tmp_path / "out" / "positions.parquet")
+    pos = pd.read_parquet(tmp_path / "out" / "positions")
     assert set(pos.role) == {"hand", "ball", "target"}
     assert "time from header stamps" in (tmp_path / "out" / "report.md").read_text()
 
@@ -143,7 +143,7 @@ def test_bad_inputs_are_one_line_errors(tmp_path, session):
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 1 and "cut.mcap: the file is truncated" in res.output and not (tmp_path / "o").exists()
     res = CliRunner().invoke(cli, [*args, "--keep-going"])
-    assert res.exit_code == 0 and (tmp_path / "o" / "positions.parquet").is_file()
+    assert res.exit_code == 0 and (tmp_path / "o" / "positions" / "recording=s" / "part-0.parquet").is_file()
     assert "failed: " in res.output
 
 

@@ -15,6 +15,7 @@ from pipeline.core.session import SessionOptions
 from pipeline.domain.library import Library
 from pipeline.domain.synthesis import synthesize_many
 from pipeline.ingest import IngestError
+from pipeline.io.tables import read_table
 from pipeline.ingest import run as ingest_run
 from pipeline.io import mcap_writer as mw
 from pipeline.io.topic_map import TopicMap, TopicMapError
@@ -100,8 +101,8 @@ def test_synthesized_joints_go_to_a_controller(robot_library, tmp_path):
 def test_joint_log_to_a_joint_space_library_that_throws_within_a_centimetre(robot_set, tmp_path):
     rec = robot_set / "rec"
     done, _ = ingest_run(sorted(rec.glob("*.mcap")), TopicMap.load(rec / "topic_map.toml"), tmp_path / "ing")
-    assert (tmp_path / "ing" / "robot.json").is_file() and all(r.joints for r in done)
-    assert {a[0] for r in done for a in r.accounting} == {"/joint_states", "/ball/position", "/basket/position",
+    assert (tmp_path / "ing" / "robot.json").is_file() and all(r.joint_samples for r in done)
+    assert set(read_table(tmp_path / "ing", "ingested", "accounting").column("topic").to_pylist()) == {"/joint_states", "/ball/position", "/basket/position",
                                                           "/gripper/open"}  # fmt: skip
     demos, report = segment(tmp_path / "ing")
     c = compare_truth(demos, rec / "truth.json")
@@ -157,8 +158,9 @@ def test_controller_state_desired_joints_and_map_errors(robot_set, tmp_path):
     urdf = robot_set / "rec" / "arm7.urdf"
     doc = {"joints": {"topic": "/arm_controller/controller_state"},
            "robot": {"urdf": str(urdf), "ee_frame": "hand"}}  # fmt: skip
-    done, _ = ingest_run([path], TopicMap.from_dict(doc), tmp_path / "ing")
-    assert np.allclose(done[0].joints["position"][5], 0.05)  # the desired joints, not the actual ones
+    ingest_run([path], TopicMap.from_dict(doc), tmp_path / "ing")
+    joints = read_table(tmp_path / "ing", "ingested", "joints").column("position").to_pylist()
+    assert np.allclose(joints[5], 0.05)  # the desired joints, not the actual ones
     # a robot whose joints the log does not name, a URDF that is not there, a [robot] without [joints]
     doc["robot"] = {"urdf": str(urdf), "ee_frame": "hand"}
     (tmp_path / "other.urdf").write_text(urdf.read_text().replace('"joint_7"', '"wrist_roll"'))
@@ -263,7 +265,7 @@ def test_write_map_proposes_the_robot_from_its_own_log(tmp_path):
     assert res.exit_code == 0, res.output
     import pyarrow.parquet as pq
 
-    events = pq.read_table(tmp_path / "i" / "events.parquet").to_pydict()
+    events = pq.read_table(tmp_path / "i" / "events").to_pydict()
     # the fingers open between samples 100 and 101 (2 ms apart): the release is at the first open sample
     assert events["t_s"] == [pytest.approx(t0 / 1e9 + 101 * 0.002, abs=1e-6)]
     assert events["msgtype"] == ["sensor_msgs/msg/JointState: finger_joint_left opening"]

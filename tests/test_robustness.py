@@ -72,9 +72,9 @@ def test_nan_hand_positions_are_skipped_with_the_reason(tmp_path, session):
     assert res.exit_code == 0, res.output
     import pandas as pd
 
-    pos = pd.read_parquet(tmp_path / "ing" / "positions.parquet")
+    pos = pd.read_parquet(tmp_path / "ing" / "positions")
     assert np.all(np.isfinite(np.stack(pos.position.to_numpy())))
-    acc = pd.read_parquet(tmp_path / "ing" / "accounting.parquet")
+    acc = pd.read_parquet(tmp_path / "ing" / "accounting")
     assert acc.reason.str.contains("not finite").any()
     assert _run("segment", tmp_path / "ing", "--out", tmp_path / "demos").exit_code == 0
 

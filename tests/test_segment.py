@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -147,16 +149,19 @@ def test_cli_segment_writes_demonstrations_and_report(tmp_path):
     assert sum(seg["recordings"]["throws"]) == 15 and len(seg["recordings"]["recording_id"]) == 2
     assert sum(seg["recordings"]["rejected"]) == len(seg["rejected"]["reason"]) > 0
     assert seg["recordings"]["hand_rate_hz"] == pytest.approx([150.0, 150.0], rel=1e-3)
-    # one flat table per throw answers a question in one SELECT, without joins or list columns
+    # one flat table per throw answers a question in one SELECT, without joins or list columns, and
+    # DuckDB reads only the asked recording's partition (its profile counts the files read)
     duckdb = pytest.importorskip("duckdb")
-    throws = tmp_path / "demos" / "throws.parquet"
+    throws = tmp_path / "demos" / "throws"
     rec = seg["throws"]["recording_id"][0]
-    query = (f"SELECT example_id, release_speed_m_s FROM '{throws}' "
-             f"WHERE recording_id = '{rec}' AND release_speed_m_s > 5 ORDER BY release_unix_s")  # fmt: skip
+    query = (f"SELECT example_id, release_speed_m_s FROM read_parquet('{throws}/*/*.parquet', hive_partitioning=true) "
+             f"WHERE recording = '{rec}' AND release_speed_m_s > 5 ORDER BY release_unix_s")  # fmt: skip
     got = duckdb.sql(query).fetchall()
     flat = pd.read_parquet(throws)
     want = flat[(flat.recording_id == rec) & (flat.release_speed_m_s > 5)].sort_values("release_unix_s")
     assert [g[0] for g in got] == want.example_id.tolist() and 0 < len(got) < len(flat)
+    assert files_read(duckdb, query) == 1 and len(list(throws.iterdir())) == 2
+    flat = flat.drop(columns="recording")  # the partition, as pandas adds it
     assert not any(pd.api.types.is_list_like(v) for v in flat.iloc[0]) and flat.example_id.tolist() == demos.ids
     assert np.allclose(flat.release_unix_s - flat.start_unix_s, flat.release_time_s, atol=1e-6)
     assert np.allclose(flat.end_time_s, demos.durations)
@@ -350,3 +355,20 @@ def test_a_short_precise_throw_is_timed_from_rest_at_its_own_noise_floor():
     rep = SegmentReport()
     segment_recording("arm", "arm.mcap", (t, short), None, None, np.array([]), SegmentOptions(basket_height=0.3), rep)
     assert any("above the track's rest speed 0.002 m/s < 0.25 s (--min-duration)" in r[3] for r in rep.rejected)
+
+
+def files_read(duckdb, query):
+    """How many Parquet files DuckDB opened to answer ``query`` (from its JSON profile)."""
+    con = duckdb.connect()
+    con.sql("PRAGMA enable_profiling='json'")
+    profile = json.loads(con.sql(f"EXPLAIN ANALYZE {query}").fetchall()[0][1])
+
+    def scans(node):
+        info = node.get("extra_info", {})
+        if info.get("Function") == "READ_PARQUET":
+            yield int(info["Total Files Read"])
+        for child in node.get("children", node.get("operator", [])):
+            yield from scans(child)
+
+    (n,) = scans(profile)
+    return n

@@ -28,11 +28,12 @@ def detect(path: Path) -> str:
         for marker, kind in (
             ("manifest.json", "library"),
             ("samples.parquet", "demonstrations"),
-            ("recordings.parquet", "ingested"),
+            ("recordings.parquet", "ingested"),  # version 1; version 2 is partitioned (recordings/)
+            ("recordings/", "ingested"),
             ("loo.parquet", "report"),
             ("metadata.yaml", "recording"),
         ):
-            if (path / marker).is_file():
+            if (path / marker).is_dir() if marker.endswith("/") else (path / marker).is_file():
                 return kind
         raise ArtifactError(f"{path}: not a recording, ingested, demonstrations, library or report folder")
     if path.suffix == ".mcap":

@@ -29,6 +29,7 @@ from pipeline.errors import PipelineError
 __all__ = [
     "MARKER",
     "OutputError",
+    "adopt_leftovers",
     "atomic_dir",
     "atomic_file",
     "check_output",
@@ -70,6 +71,9 @@ def _alive(pid: int) -> bool:
         return True
     return True
 
+
+_IN_USE: set[Path] = set()
+"""The temporaries this process is writing."""
 
 _LEFTOVERS: dict[Path, dict[str, list[Path]]] = {}
 """Per folder, the temporaries of dead processes by output name: each folder is listed once per process."""
@@ -181,13 +185,37 @@ def new_file(path: Path) -> Iterator[Path]:
         raise
 
 
+def adopt_leftovers(path: Path) -> list[Path]:
+    """The temporaries that processes no longer running left beside ``path`` (a killed run's finished
+    work), renamed as this process's own so that no other write removes them while this one reads them;
+    the caller removes them when done (a run killed in turn leaves them for the next)."""
+    out = Path(path)
+    if not out.parent.is_dir():
+        return []
+    adopted = []
+    for p in sorted(out.parent.iterdir()):
+        m = _TMP.match(p.name)
+        if not m or m["name"] != out.name or not p.is_dir() or p.is_symlink() or p in _IN_USE:
+            continue
+        if int(m["pid"]) == os.getpid() or not _alive(int(m["pid"])):  # own ones: an earlier call that failed
+            mine = Path(tempfile.mkdtemp(prefix=_prefix(out), suffix=".old", dir=out.parent))
+            os.replace(p, mine)
+            adopted.append(mine)
+    _LEFTOVERS.pop(out.parent.resolve(), None)  # listed before the renames: list again
+    return adopted
+
+
 @contextmanager
-def atomic_dir(path: Path, kind: str | None = None) -> Iterator[Path]:
-    """Yield a temporary folder beside ``path``; on success it replaces ``path``, marked as a ``kind`` output."""
+def atomic_dir(path: Path, kind: str | None = None, resumable: bool = False) -> Iterator[Path]:
+    """Yield a temporary folder beside ``path``; on success it replaces ``path``, marked as a ``kind`` output.
+    A ``resumable`` write that is interrupted (Ctrl-C) or fails with an error whose ``resumable``
+    attribute is true leaves its temporary for the next run to adopt (:func:`adopt_leftovers`); a killed
+    one leaves it anyway."""
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     clean_leftovers(out)
     tmp = Path(tempfile.mkdtemp(prefix=_prefix(out), suffix=".partial", dir=out.parent))
+    _IN_USE.add(tmp)
     try:
         tmp.chmod(0o777 & ~_umask())
         yield tmp
@@ -195,9 +223,12 @@ def atomic_dir(path: Path, kind: str | None = None) -> Iterator[Path]:
             doc = {"tool": TOOL, "kind": kind, "version": MARKER_VERSION}
             (tmp / MARKER).write_text(json.dumps(doc) + "\n", encoding="utf-8")
         _swap_in(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException as exc:
+        if not (resumable and (isinstance(exc, KeyboardInterrupt) or getattr(exc, "resumable", False))):
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        _IN_USE.discard(tmp)
 
 
 _RENAME_EXCHANGE = 2
@@ -239,8 +270,8 @@ def write_bytes_atomic(path: Path, data: bytes) -> Path:
     return Path(path)
 
 
-def fill_dir(path: Path, fill: Callable[[Path], None], kind: str | None = None) -> Path:
+def fill_dir(path: Path, fill: Callable[[Path], None], kind: str | None = None, resumable: bool = False) -> Path:
     """Create folder ``path`` by letting ``fill`` write into the temporary folder of :func:`atomic_dir`."""
-    with atomic_dir(path, kind) as tmp:
+    with atomic_dir(path, kind, resumable) as tmp:
         fill(tmp)
     return Path(path)

@@ -67,6 +67,8 @@ def _entry(folder: Path, path: Path) -> dict[str, Any]:
     entry: dict[str, Any] = {"path": path.relative_to(folder).as_posix(), "bytes": path.stat().st_size,
                              "sha256": sha256_of(path)}  # fmt: skip
     known = _tables_by_file().get(path.name)
+    if known is None and path.name == "part-0.parquet":  # a partition: <table>/<key>=<value>/part-0.parquet
+        known = _tables_by_file().get(f"{path.parent.parent.name}.parquet")
     if known is not None:
         entry["schema"] = f"schemas/{known[0]}.json"
     if path.suffix == ".parquet":

@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from pipeline.errors import PipelineError
-from pipeline.io.atomic import atomic_file, fill_dir, read_marker
+from pipeline.io.atomic import atomic_dir, atomic_file, fill_dir, read_marker
 from pipeline.io.card import write_card
 from pipeline.schema import SchemaError, arrow_schema, load_schema, validate_table
 
@@ -224,18 +224,20 @@ def write_atomic_dir(
     out: Path,
     fill: Callable[[Path], None],
     kind: str,
-    sources: list[dict[str, Any]] | None = None,
+    sources: list[dict[str, Any]] | Callable[[], list[dict[str, Any]]] | None = None,
     options: dict[str, Any] | None = None,
+    resumable: bool = False,
 ) -> Path:
     """Create folder ``out`` (a ``kind`` output) by letting ``fill`` write into a temporary sibling, then
     swapping it into place, with its dataset card (``dataset.json``: the files, and the ``sources`` and
-    ``options`` a stage gives)."""
+    ``options`` a stage gives, or that ``sources``, called, returns once ``fill`` is done)."""
 
     def filled(tmp: Path) -> None:
         fill(tmp)
-        write_card(tmp, kind, sources, options, final=Path(out))
+        listed = sources() if callable(sources) else sources
+        write_card(tmp, kind, listed, options, final=Path(out))
 
-    return fill_dir(out, filled, kind)
+    return fill_dir(out, filled, kind, resumable)
 
 
 def write_table_atomic(tab: pa.Table, path: Path, name: str, table: str) -> Path:
@@ -244,6 +246,48 @@ def write_table_atomic(tab: pa.Table, path: Path, name: str, table: str) -> Path
     with atomic_file(path) as tmp:
         pq.write_table(tab, tmp, compression="zstd")
     return Path(path)
+
+
+PART = "part-0.parquet"
+"""The file of one partition, as Spark, Arrow and DuckDB name them."""
+
+HIVE_NULL = "__HIVE_DEFAULT_PARTITION__"
+"""The partition of rows whose partition column is null (Hive's name, which Arrow reads as null)."""
+
+
+def partition_key(spec: dict[str, Any]) -> str | None:
+    """The Hive partition key of a table spec (``recording`` for ``"partition": "recording_id"``), or None."""
+    col = spec.get("partition")
+    return None if col is None else str(col).removesuffix("_id")
+
+
+def partition_dir(folder: Path, spec: dict[str, Any], value: str) -> Path:
+    """Folder of one partition of a partitioned table: ``<table>/<key>=<value>/`` (the value URI-encoded,
+    as Arrow's and DuckDB's Hive partitioning decode it)."""
+    from urllib.parse import quote
+
+    return Path(folder) / Path(spec["file"]).stem / f"{partition_key(spec)}={quote(value, safe='')}"
+
+
+def partition_values(folder: Path, spec: dict[str, Any]) -> list[str]:
+    """The values of a partitioned table's partitions in ``folder``, sorted."""
+    from urllib.parse import unquote
+
+    root, prefix = Path(folder) / Path(spec["file"]).stem, f"{partition_key(spec)}="
+    if not root.is_dir():
+        return []
+    return sorted(unquote(p.name[len(prefix) :]) for p in root.iterdir() if p.name.startswith(prefix) and p.is_dir())
+
+
+def write_partition(folder: Path, name: str, table: str, value: str, tab: pa.Table) -> Path:
+    """Write the rows of partition ``value`` of a partitioned table of ``schemas/<name>.json`` into
+    ``folder``: its folder appears complete or not at all."""
+    spec = load_schema(name)["tables"][table]
+    where = partition_dir(folder, spec, value)
+    validate_table(tab, name, table, where / PART)
+    with atomic_dir(where) as tmp:
+        pq.write_table(tab, tmp / PART, compression="zstd")
+    return where / PART
 
 
 def write_dataset(
@@ -257,19 +301,63 @@ def write_dataset(
 ) -> Path:
     """Write ``tables`` of schema ``name`` (and extra text files, and the tables of other schemas
     ``also = {schema: {table: tab}}`` beside them) into folder ``out``, atomically, with its dataset card
-    (``sources`` and ``options`` as :func:`pipeline.io.card.write_card` takes them)."""
+    (``sources`` and ``options`` as :func:`pipeline.io.card.write_card` takes them). A partitioned table
+    is written one partition per value of its partition column."""
     groups = {name: tables, **(also or {})}
 
     def fill(tmp: Path) -> None:
         for schema, tabs in groups.items():
             spec = load_schema(schema)["tables"]
             for table, tab in tabs.items():
+                if spec[table].get("partition"):
+                    col = spec[table]["partition"]
+                    keys = [HIVE_NULL if v is None else v for v in tab.column(col).to_pylist()]
+                    order = {k: i for i, k in enumerate(dict.fromkeys(keys))}
+                    codes = np.fromiter((order[k] for k in keys), np.int64, len(keys))
+                    rows = np.argsort(codes, kind="stable")
+                    bounds = np.searchsorted(codes[rows], np.arange(len(order) + 1))
+                    for key, i in order.items():
+                        write_partition(tmp, schema, table, key, tab.take(pa.array(rows[bounds[i] : bounds[i + 1]])))
+                    continue
                 validate_table(tab, schema, table, tmp / spec[table]["file"])
                 pq.write_table(tab, tmp / spec[table]["file"], compression="zstd")
         for fname, text in (extra or {}).items():
             (tmp / fname).write_text(text)
 
     return write_atomic_dir(out, fill, name, sources, options)
+
+
+def _read_parquet(file: Path, name: str, table: str) -> pa.Table:
+    try:
+        with pq.ParquetFile(file) as parquet:  # not pq.read_table: that imports pyarrow.dataset, and pandas
+            tab = parquet.read()
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise DatasetError(f"{file}: not a readable Parquet file ({exc})") from exc
+    validate_table(tab, name, table, file)
+    return tab
+
+
+def read_table(path: Path, name: str, table: str, values: list[str] | None = None) -> pa.Table | None:
+    """Table ``table`` of schema ``name`` from folder ``path``: a partitioned table's partitions in the
+    order of their values (only ``values`` where given), or the single file an older folder holds; None
+    where an optional table is absent."""
+    spec = load_schema(name)["tables"][table]
+    file = Path(path) / spec["file"]
+    if spec.get("partition") and not file.is_file():
+        parts = []
+        for value in partition_values(path, spec) if values is None else values:
+            part = partition_dir(path, spec, value) / PART
+            if not part.is_file():
+                raise DatasetError(f"{part}: missing; {path} is not a complete {name} folder")
+            parts.append(_read_parquet(part, name, table))
+        if parts:
+            return pa.concat_tables(parts)
+        return arrow_schema(name, table).empty_table()
+    if not file.is_file() and spec.get("optional"):  # added in a later version: older folders lack it
+        return None
+    if not file.is_file():
+        raise DatasetError(f"{file}: missing; {path} is not a complete {name} folder")
+    return _read_parquet(file, name, table)
 
 
 def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:
@@ -279,17 +367,8 @@ def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:
         raise DatasetError(f"{path}: not a {name} folder (it does not exist or is not a directory)")
     check_kind(path, name)
     out = {}
-    for table, spec in load_schema(name)["tables"].items():
-        file = path / spec["file"]
-        if not file.is_file() and spec.get("optional"):  # added in a later version: older folders lack it
-            continue
-        if not file.is_file():
-            raise DatasetError(f"{file}: missing; {path} is not a complete {name} folder")
-        try:
-            with pq.ParquetFile(file) as parquet:  # not pq.read_table: that imports pyarrow.dataset, and pandas
-                tab = parquet.read()
-        except (pa.ArrowInvalid, OSError) as exc:
-            raise DatasetError(f"{file}: not a readable Parquet file ({exc})") from exc
-        validate_table(tab, name, table, file)
-        out[table] = tab
+    for table in load_schema(name)["tables"]:
+        tab = read_table(path, name, table)
+        if tab is not None:
+            out[table] = tab
     return out

@@ -39,23 +39,28 @@ def test_cmu_pitches_read_straight_from_asf_amc(tmp_path):
 @needs_cmu
 def test_cmu_pitches_segment_at_the_wrists_peak_speed(tmp_path):
     from pipeline.ingest import run as ingest_run
+    from pipeline.io.tables import read_table
     from pipeline.segment import SegmentOptions
     from pipeline.segment import run as segment_run
 
     topic_map = TopicMap.from_dict({"up": "y", "hand": {"segment": "rwrist"}})
-    done, _ = ingest_run([CMU / "124_01.amc", CMU / "124_02.amc"], topic_map, tmp_path / "ing")
-    acc = {(r.recording_id, a[0], a[2]) for r in done for a in r.accounting}
+    ingest_run([CMU / "124_01.amc", CMU / "124_02.amc"], topic_map, tmp_path / "ing")
+    acc = read_table(tmp_path / "ing", "ingested", "accounting").to_pydict()
+    acc = set(zip(acc["recording_id"], acc["topic"], acc["outcome"], strict=True))
     assert ("124_01", "rwrist", "used") in acc and ("124_01", "head", "skipped") in acc
     demos, report = segment_run(tmp_path / "ing", tmp_path / "demos", SegmentOptions(basket_height=1.0))
     per = [s.split("#")[0] for s in demos.sources]
     assert sum("124_01" in s for s in per) == 1 and sum("124_02" in s for s in per) == 2
-    for rec in done:
-        cols = rec.positions["hand"]
-        speed = np.linalg.norm(np.gradient(cols["position"], cols["t_s"], axis=0), axis=1)
-        for th in (th for th in report.throws if th.recording == rec.recording_id):
-            inside = (cols["t_s"] >= th.start) & (cols["t_s"] <= th.end)
-            peak = cols["t_s"][inside][np.argmax(speed[inside])]
-            assert abs(th.release - peak) < 0.05, (rec.recording_id, th.release, peak)
+    pos = read_table(tmp_path / "ing", "ingested", "positions").to_pydict()
+    for rid in ("124_01", "124_02"):
+        rows = [i for i, (r, role) in enumerate(zip(pos["recording_id"], pos["role"], strict=True))
+                if r == rid and role == "hand"]  # fmt: skip
+        t = np.array([pos["t_s"][i] for i in rows])
+        speed = np.linalg.norm(np.gradient(np.array([pos["position"][i] for i in rows]), t, axis=0), axis=1)
+        for th in (th for th in report.throws if th.recording == rid):
+            inside = (t >= th.start) & (t <= th.end)
+            peak = t[inside][np.argmax(speed[inside])]
+            assert abs(th.release - peak) < 0.05, (rid, th.release, peak)
     text = (tmp_path / "demos" / "report.md").read_text()
     assert text.count("| 124_01 |") == 1 and text.count("| 124_02 |") == 2
 

@@ -133,13 +133,18 @@ def test_every_folder_output_carries_its_dataset_card(tmp_path, demos_1m, librar
         card = json.loads((folder / CARD).read_text())
         assert card["kind"] == kind and card["software"]["version"] and "REP 103" in card["conventions"]["frames"]
         listed = {e["path"] for e in card["files"]}
-        assert listed == {p.name for p in folder.iterdir() if not p.name.startswith(".") and p.name != CARD}
+        files = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
+        assert listed == {f for f in files if not f.startswith(".") and f != CARD}
         for e in card["files"]:
             assert hashlib.sha256((folder / e["path"]).read_bytes()).hexdigest() == e["sha256"]
             if e["path"].endswith(".parquet"):
                 assert e["rows"] == pq.read_metadata(folder / e["path"]).num_rows == card["counts"][e["path"]]
         examples = next(e for e in card["files"] if e["path"] == "examples.parquet")
         assert {"name": "duration_s", "type": "double", "unit": "s"} in examples["columns"]
+        if kind == "demonstrations":  # a partition's columns carry their units as the table's file would
+            part = next(e for e in card["files"] if e["path"].startswith("throws/"))
+            assert {"name": "duration_s", "type": "double", "unit": "s"} in part["columns"]
     lib_card = json.loads((tmp_path / "lib" / CARD).read_text())
     assert lib_card["options"]["build"]["velocity_weight"] == library_05m.manifest.fit.velocity_weight
-    assert "throws.parquet" in json.loads((tmp_path / "demos" / CARD).read_text())["counts"]
+    counts = json.loads((tmp_path / "demos" / CARD).read_text())["counts"]
+    assert "throws/recording=__HIVE_DEFAULT_PARTITION__/part-0.parquet" in counts  # designed: no recording

@@ -1,0 +1,189 @@
+"""Where a stage's independent tasks run: this machine's processes (``local``, the default) or a Ray
+cluster (``ray``), behind one small interface.
+
+A stage hands :meth:`Executor.run` a function ``fn(job, shared)``, its jobs and one ``shared`` value (a
+topic map, a library); it gets ``(index, result)`` pairs back as tasks finish, so that it can write
+each result at once. ``shared`` crosses to the workers once: into each local worker at its start, into
+Ray's object store once per run (tasks receive it zero-copy, never pickled per task).
+
+A task whose worker dies (killed, out of memory) is one failed task on Ray, reported as a
+:class:`TaskFailure` in place of its result, while the others go on; the local pool cannot survive a
+dead worker and raises :class:`~pipeline.io.processes.HelperError`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any
+
+from pipeline.errors import PipelineError
+from pipeline.io.processes import HelperError, die_with_parent, usable_cores
+
+__all__ = ["EXECUTORS", "Executor", "ExecutorError", "LocalExecutor", "RayExecutor", "TaskFailure", "make_executor"]
+
+EXECUTORS = ("local", "ray")
+RAY_HINT = "pip install 'throwlib-pipeline[ray]' (or, in a clone, pip install -e '.[ray]')"
+
+
+class ExecutorError(PipelineError, ValueError):
+    """An executor that cannot be started (Ray missing, a cluster that cannot be reached)."""
+
+
+@dataclass(frozen=True)
+class TaskFailure:
+    """A task that ended without a result: its worker died or the cluster lost it."""
+
+    reason: str
+
+
+_SHARED: Any = None
+
+
+def _worker_start(shared: Any) -> None:
+    global _SHARED
+    die_with_parent()
+    _SHARED = shared
+
+
+def _call(fn: Callable[[Any, Any], Any], job: Any) -> Any:
+    return fn(job, _SHARED)
+
+
+class Executor:
+    """Runs ``fn(job, shared)`` over jobs; subclasses say where."""
+
+    name = "executor"
+    workers = 1
+
+    def run(self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None) -> Iterator[tuple[int, Any]]:
+        """``(index, fn(jobs[index], shared))`` for every job, in the order the tasks finish; ``fn`` must be
+        a module-level function (it is imported by name in the workers)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release what :meth:`run` started (a local Ray instance)."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class LocalExecutor(Executor):
+    """This machine's processes: ``workers`` of them (default: one per usable core, at most one per job);
+    one worker runs the jobs in this process."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None) -> None:
+        if workers is not None and workers < 1:
+            raise ExecutorError(f"--workers must be at least 1, got {workers}")
+        self.workers = workers or usable_cores()
+
+    def run(self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None) -> Iterator[tuple[int, Any]]:
+        n = min(self.workers, len(jobs))
+        if n <= 1:
+            for i, job in enumerate(jobs):
+                yield i, fn(job, shared)
+            return
+        with ProcessPoolExecutor(max_workers=n, initializer=_worker_start, initargs=(shared,)) as pool:
+            pending = {pool.submit(_call, fn, job): i for i, job in enumerate(jobs)}
+            try:
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        i = pending.pop(f)
+                        try:
+                            yield i, f.result()
+                        except BrokenExecutor as err:
+                            raise HelperError(f"a worker process died before finishing its jobs ({err})") from None
+            finally:
+                for f in pending:
+                    f.cancel()
+
+
+class RayExecutor(Executor):
+    """Tasks on a Ray cluster: the one at ``address`` (or ``RAY_ADDRESS``), else a local instance started
+    here with ``workers`` CPUs (default: the usable cores) and stopped by :meth:`close`. One CPU per task;
+    at most ``4 x`` the cluster's CPUs are in flight, so that a run of 100,000 recordings does not queue
+    them all at once."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, workers: int | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ExecutorError(f"--executor ray needs Ray, which is not installed: {RAY_HINT}") from None
+        if workers is not None and workers < 1:
+            raise ExecutorError(f"--workers must be at least 1, got {workers}")
+        self._ray = ray
+        self._started = False
+        address = address or os.environ.get("RAY_ADDRESS") or None
+        if not ray.is_initialized():
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                       "logging_level": logging.ERROR, "configure_logging": True}  # fmt: skip
+            if address is None:
+                options["num_cpus"] = workers or usable_cores()
+            try:
+                ray.init(address=address, **options)
+            except (ConnectionError, RuntimeError, ValueError) as exc:
+                where = f"the Ray cluster at {address}" if address else "a local Ray instance"
+                raise ExecutorError(f"cannot start {where}: {str(exc).splitlines()[0] if str(exc) else exc}") from None
+            self._started = True
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.workers = min(workers, cpus) if workers else cpus
+        self._remote: dict[Callable[..., Any], Any] = {}
+
+    def run(self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None) -> Iterator[tuple[int, Any]]:
+        ray = self._ray
+        if fn not in self._remote:
+            self._remote[fn] = ray.remote(num_cpus=1, max_retries=0)(fn)
+        task = self._remote[fn]
+        ref = ray.put(shared)  # once: every task gets the same object, zero-copy for arrays
+        limit = 4 * self.workers
+        pending: dict[Any, int] = {}
+        todo = iter(enumerate(jobs))
+        try:
+            while True:
+                while len(pending) < limit:
+                    nxt = next(todo, None)
+                    if nxt is None:
+                        break
+                    pending[task.remote(nxt[1], ref)] = nxt[0]
+                if not pending:
+                    return
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for r in done:
+                    i = pending.pop(r)
+                    try:
+                        result = ray.get(r)
+                    except ray.exceptions.RayTaskError as exc:  # fn raised: a bug, not the input's fault
+                        raise exc.as_instanceof_cause() from None
+                    except ray.exceptions.RayError as exc:  # the worker died or the task was lost
+                        result = TaskFailure(f"its task failed on the cluster ({type(exc).__name__})")
+                    yield i, result
+        finally:
+            for r in pending:
+                ray.cancel(r, force=True)
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+
+def make_executor(kind: str = "local", workers: int | None = None, address: str | None = None) -> Executor:
+    """The executor named ``kind`` (one of :data:`EXECUTORS`); ``address`` only goes with ``ray``."""
+    if kind == "local":
+        if address is not None:
+            raise ExecutorError("--ray-address goes with --executor ray")
+        return LocalExecutor(workers)
+    if kind == "ray":
+        return RayExecutor(address, workers)
+    raise ExecutorError(f"unknown executor '{kind}' (use {' or '.join(EXECUTORS)})")

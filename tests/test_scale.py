@@ -1,0 +1,126 @@
+"""An archive of recordings through the local processes and a real local Ray instance: the same folder
+byte for byte, a damaged recording reported while the others finish, a rerun that reads only what is
+missing (after a failure or a kill), and per-recording partitions that DuckDB and Polars read in place."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from pipeline.cli import cli
+from pipeline.ingest import IngestError, run
+from pipeline.io.topic_map import TopicMap
+
+pytestmark = pytest.mark.slow
+
+
+def _run(*args: object) -> object:
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """15 recordings of one throw each, written by ``pipeline simulate --as-recording`` (100 Hz, small)."""
+    out = tmp_path_factory.mktemp("archive") / "rec"
+    res = _run("simulate", "--grid", "1.0", "--as-recording", "--throws-per-file", "1", "--format", "mcap",
+               "--rate", "100", "--out", out)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _leftovers(parent: Path) -> list[Path]:
+    return [p for p in parent.iterdir() if p.name.startswith(".")]
+
+
+def test_ray_writes_the_same_folder_as_the_local_processes(archive, tmp_path):
+    recs = sorted(archive.glob("*.mcap"))[:6]
+    res = _run("ingest", *recs, "--map", archive / "topic_map.toml", "--out", tmp_path / "local", "--workers", 2)
+    assert res.exit_code == 0, res.output
+    res = _run("ingest", *recs, "--map", archive / "topic_map.toml", "--out", tmp_path / "ray", "--executor", "ray",
+               "--workers", 2)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "6 recording(s)" in res.output and "Traceback" not in res.output
+    local, ray = _files(tmp_path / "local"), _files(tmp_path / "ray")
+    assert sum(f.startswith("positions/recording=") for f in local) == 6 and local == ray
+    for name in ("local", "ray"):
+        assert _run("segment", tmp_path / name, "--out", tmp_path / f"{name}_demos").exit_code == 0
+    local, ray = _files(tmp_path / "local_demos"), _files(tmp_path / "ray_demos")
+    cards = [json.loads(c.pop("dataset.json")) for c in (local, ray)]
+    assert local == ray and cards[0]["files"] == cards[1]["files"]  # the cards' sources name each input folder
+
+
+def test_a_damaged_recording_is_reported_the_others_finish_and_a_rerun_reads_only_what_is_missing(archive, tmp_path):
+    recs = sorted(archive.glob("*.mcap"))[:5]
+    bad = tmp_path / "in" / "damaged.mcap"
+    bad.parent.mkdir()
+    bad.write_bytes(recs[0].read_bytes()[:3000])
+    topic_map = TopicMap.load(archive / "topic_map.toml")
+    out = tmp_path / "ing"
+    with pytest.raises(IngestError, match=r"damaged.mcap: .*truncated.*; the 5 others are kept for a rerun"):
+        run([*recs, bad], topic_map, out, executor="ray", workers=2)
+    assert not out.exists() and len(_leftovers(tmp_path)) == 1  # hidden, for the rerun
+    # the rerun without the damaged file reads nothing again and leaves nothing behind
+    again = run(recs, topic_map, out)
+    assert again.reused == 5 and not again.errors and not _leftovers(tmp_path)
+    assert run(recs, topic_map, tmp_path / "fresh").reused == 0 and _files(tmp_path / "fresh") == _files(out)
+    # --keep-going: the damaged file is listed, the others written; a changed file is read again
+    res = _run("ingest", *recs, bad, "--map", archive / "topic_map.toml", "--out", out, "--keep-going")
+    assert res.exit_code == 0 and "5 reused" in res.output and "failed: " in res.output and "damaged.mcap" in res.output
+    touched = tmp_path / "in" / recs[1].name
+    touched.write_bytes(recs[1].read_bytes())  # the same content elsewhere: another source, read again
+    assert run([recs[0], touched], topic_map, tmp_path / "two").reused == 0
+
+
+def test_a_killed_run_is_finished_by_the_next_one(archive, tmp_path):
+    recs = sorted(archive.glob("*.mcap"))
+    out = tmp_path / "ing"
+    cmd = [sys.executable, "-m", "pipeline.cli", "ingest", *map(str, recs), "--map", str(archive / "topic_map.toml"),
+           "--out", str(out), "--workers", "1", "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    finished: list[Path] = []
+    while time.monotonic() < deadline and proc.poll() is None and len(finished) < 3:
+        finished = list(tmp_path.glob(".ing.*.partial/recordings/*/_recording.json"))
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert len(finished) >= 3, "the run ended before it could be killed"
+    assert not out.exists()  # nothing visible of the killed run
+    done = run(recs, TopicMap.load(archive / "topic_map.toml"), out)
+    assert len(finished) <= done.reused < len(recs) and len(done.done) == len(recs)
+    assert not _leftovers(tmp_path)
+    run(recs, TopicMap.load(archive / "topic_map.toml"), tmp_path / "fresh")
+    assert _files(out) == _files(tmp_path / "fresh")
+
+
+def test_duckdb_and_polars_read_one_recording_in_place(archive, tmp_path):
+    duckdb = pytest.importorskip("duckdb")
+    pl = pytest.importorskip("polars")
+    from tests.test_segment import files_read
+
+    recs = sorted(archive.glob("*.mcap"))[:4]
+    run(recs, TopicMap.load(archive / "topic_map.toml"), tmp_path / "ing")
+    positions = tmp_path / "ing" / "positions"
+    t0 = 1_700_000_001  # t_s is the recording's clock: one second of the hand, 1 s after it starts
+    query = (f"SELECT count(*), min(t_s), max(t_s) FROM read_parquet('{positions}/*/*.parquet', hive_partitioning=true)"
+             f" WHERE recording = 'session_02' AND role = 'hand' AND t_s BETWEEN {t0} AND {t0 + 1}")  # fmt: skip
+    ((n, lo, hi),) = duckdb.sql(query).fetchall()
+    assert n > 50 and t0 <= lo < hi <= t0 + 1 and files_read(duckdb, query) == 1
+    lazy = pl.scan_parquet(positions, hive_partitioning=True).filter(
+        (pl.col("recording") == "session_02") & (pl.col("role") == "hand") & pl.col("t_s").is_between(t0, t0 + 1)
+    )
+    assert lazy.select(pl.len()).collect().item() == n
+    card = json.loads((tmp_path / "ing" / "dataset.json").read_text())
+    assert "positions/recording=session_02/part-0.parquet" in card["counts"]
