@@ -694,6 +694,7 @@ def build(
     help="With --goals: processes writing the MCAP files, this one included [default: one per core, each "
     "further one for at least 32 goals]. The files are the same bytes however many write them.",
 )
+@_executor_options
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synthesize(
     library: Path,
@@ -708,6 +709,8 @@ def synthesize(
     start_time: str,
     allow_over_limits: bool,
     workers: int | None,
+    executor: str,
+    ray_address: str | None,
     quiet: bool,
     force: bool,
 ) -> None:
@@ -730,6 +733,8 @@ def synthesize(
 
     if (goal is None) == (goals_file is None):
         raise click.UsageError("give exactly one of --goal or --goals")
+    if executor != "local" and goals_file is None:
+        raise click.UsageError("--executor ray goes with --goals (one goal is one task)")
     options = stage.SynthesisOptions(
         Method(method) if method else None, max_miss, allow_over_limits, stage.parse_start_time(start_time), force
     )
@@ -752,7 +757,8 @@ def synthesize(
     assert goals_file is not None
     if out is None and table_out is None:
         raise click.UsageError("--goals needs --out DIR (MCAP files and their index) and/or --table OUT.parquet")
-    res = stage.run_many(library, goals_file, out, options, table_out, _progress(quiet), workers)
+    res = stage.run_many(library, goals_file, out, options, table_out, _progress(quiet), workers,
+                         executor=executor, ray_address=ray_address)  # fmt: skip
     where = ", ".join(str(p) for p in (out, table_out) if p is not None)
     kinds = ", ".join(f"{n} {code}" for code, n in res.refusal_counts().items())
     click.echo(

@@ -22,6 +22,7 @@ from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement
 from pipeline.domain.throw_file import throw_file
 from pipeline.io.artifacts import TRAJECTORY_GOAL_HEAD, is_synthesized_mcap, is_table_of, is_trajectory_goal
 from pipeline.io.atomic import check_output, check_suffix, write_text_atomic
+from pipeline.io.executor import TaskFailure, make_executor
 from pipeline.io.processes import Helpers, usable_cores
 from pipeline.io.synthesized_mcap import ThrowFile, write_throw, write_throws
 from pipeline.io.tables import write_atomic_dir, write_table_atomic
@@ -367,6 +368,41 @@ def run_one(
     return movement
 
 
+RAY_CHUNK = 256
+"""Goals per task on a Ray cluster."""
+
+
+@dataclass(frozen=True)
+class _ChunkShared:
+    library: Library
+    library_path: str
+    options: SynthesisOptions
+    write: bool
+
+
+def synthesize_chunk(
+    job: tuple[int, GoalsFile], shared: _ChunkShared
+) -> tuple[pa.Table, tuple[str, ...], list[tuple[str, bytes]]]:
+    """One task: the goals of ``job = (first index, goals)``, their index rows, refusals and MCAP files
+    (name and bytes: a worker of a cluster need not see the output folder)."""
+    import tempfile
+
+    lo, sub = job
+    o = shared.options
+    batch = synthesize_many(shared.library, sub.goals, o.method, o.max_miss, o.allow_over_limits)
+    files: list[str | None] = [None] * len(batch)
+    blobs: list[tuple[str, bytes]] = []
+    if shared.write:
+        with tempfile.TemporaryDirectory() as scratch:
+            for k in np.flatnonzero(batch.ok):
+                files[k] = name = f"throw_{lo + k:05d}.mcap"
+                path = Path(scratch) / name
+                write_throw(throw_file(batch.movement(int(k)), shared.library_path, o.start_ns), path, atomic=False)
+                blobs.append((name, path.read_bytes()))
+    table, bad = index_table(batch, sub, files, Path(shared.library_path))
+    return table, bad, blobs
+
+
 def run_many(
     library_path: Path,
     goals_path: Path,
@@ -376,6 +412,8 @@ def run_many(
     progress: Progress = no_progress,
     workers: int | None = 1,
     library: Library | None = None,
+    executor: str = "local",
+    ray_address: str | None = None,
 ) -> BatchResult:
     """Synthesize every goal of a goals file: one MCAP per good goal plus ``index.parquet`` and ``index.csv``
     in folder ``out`` (written whole, then swapped in), and/or only the index table at ``table_out``.
@@ -384,7 +422,9 @@ def run_many(
     one for at least ``FILES_PER_HELPER`` goals (as the CLI does; the helpers are spawned, so a script
     calling this needs the ``if __name__ == "__main__":`` guard). The files are the same bytes however
     many processes write them. ``library``: the library of ``library_path`` already loaded (else it is
-    loaded while the helpers start)."""
+    loaded while the helpers start). ``executor="ray"``: one task per ``RAY_CHUNK`` goals on a Ray cluster
+    (``ray_address``, else a local instance), the library put in its object store once; the same files
+    and index."""
     force, method, start_ns = options.force, options.method, options.start_ns
     if out is not None:
         check_output(out, "synthesized", [library_path, goals_path], force)
@@ -396,6 +436,7 @@ def run_many(
     ).goal_names
     goals = read_goals(goals_path, len(goal_names))
     n = len(goals.goals)
+    asked = workers
     if workers is None:
         workers = min(usable_cores(), MAX_WORKERS, 1 + n // FILES_PER_HELPER)
     workers = min(workers, 1 + -(-n // HELPER_JOB))  # no helper without a job to take
@@ -403,8 +444,31 @@ def run_many(
     refused: list[str] = []
     written = 0
 
+    def ray_chunks(tmp: Path | None) -> None:
+        nonlocal written
+        lib = library if library is not None else Library.load(library_path)
+        jobs = [(lo, GoalsFile(goals.goals[lo : lo + RAY_CHUNK], goals.lines[lo : lo + RAY_CHUNK],
+                               goals.errors[lo : lo + RAY_CHUNK])) for lo in range(0, n, RAY_CHUNK)]  # fmt: skip
+        results: dict[int, tuple[pa.Table, tuple[str, ...]]] = {}
+        with make_executor("ray", asked, ray_address) as runner:
+            shared = _ChunkShared(lib, str(library_path), options, tmp is not None)
+            for i, result in progress(runner.run(synthesize_chunk, jobs, shared), "synthesize", len(jobs)):
+                if isinstance(result, TaskFailure):
+                    raise SynthesisError(f"{goals_path}: goals from line {goals.lines[jobs[i][0]]}: {result.reason}")
+                table, bad, blobs = result
+                for name, data in blobs:
+                    (tmp / name).write_bytes(data)
+                written += len(blobs)
+                results[i] = (table, bad)
+        for i in sorted(results):
+            parts.append(results[i][0])
+            refused.extend(results[i][1])
+
     def chunks(tmp: Path | None, helpers: Helpers) -> None:
         nonlocal written
+        if executor != "local":
+            ray_chunks(tmp)
+            return
         lib = library if library is not None else Library.load(library_path)
         ticks = iter(progress(range(n), "synthesize", n))
         for lo in range(0, n, CHUNK):  # bounded memory: the movements of one chunk at a time
@@ -431,7 +495,7 @@ def run_many(
         def fill(tmp: Path) -> None:
             # the helpers start at once (they import the MCAP writer only) while this process loads the
             # library; every file is written (or the helpers stopped) before the folder is swapped in
-            with Helpers(workers - 1, ("pipeline.io.synthesized_mcap",)) as helpers:
+            with Helpers(workers - 1 if executor == "local" else 0, ("pipeline.io.synthesized_mcap",)) as helpers:
                 chunks(tmp, helpers)
             table = pa.concat_tables(parts)
             write_table_atomic(table, tmp / "index.parquet", INDEX, "index")

@@ -15,9 +15,9 @@ from pipeline.core.session import SessionOptions
 from pipeline.domain.library import Library
 from pipeline.domain.synthesis import synthesize_many
 from pipeline.ingest import IngestError
-from pipeline.io.tables import read_table
 from pipeline.ingest import run as ingest_run
 from pipeline.io import mcap_writer as mw
+from pipeline.io.tables import read_table
 from pipeline.io.topic_map import TopicMap, TopicMapError
 from pipeline.segment import SegmentOptions, compare_truth, segment
 from pipeline.simulate import simulate_recordings, simulate_robot_recordings
@@ -102,8 +102,8 @@ def test_joint_log_to_a_joint_space_library_that_throws_within_a_centimetre(robo
     rec = robot_set / "rec"
     done, _ = ingest_run(sorted(rec.glob("*.mcap")), TopicMap.load(rec / "topic_map.toml"), tmp_path / "ing")
     assert (tmp_path / "ing" / "robot.json").is_file() and all(r.joint_samples for r in done)
-    assert set(read_table(tmp_path / "ing", "ingested", "accounting").column("topic").to_pylist()) == {"/joint_states", "/ball/position", "/basket/position",
-                                                          "/gripper/open"}  # fmt: skip
+    topics = set(read_table(tmp_path / "ing", "ingested", "accounting").column("topic").to_pylist())
+    assert topics == {"/joint_states", "/ball/position", "/basket/position", "/gripper/open"}
     demos, report = segment(tmp_path / "ing")
     c = compare_truth(demos, rec / "truth.json")
     assert c["found"] == c["true"] == 15 and np.max(np.abs(c["release_error_s"])) < 1 / 500

@@ -124,3 +124,18 @@ def test_duckdb_and_polars_read_one_recording_in_place(archive, tmp_path):
     assert lazy.select(pl.len()).collect().item() == n
     card = json.loads((tmp_path / "ing" / "dataset.json").read_text())
     assert "positions/recording=session_02/part-0.parquet" in card["counts"]
+
+
+def test_synthesize_goals_on_ray_writes_the_same_files(library_dir, tmp_path):
+    goals = tmp_path / "goals.csv"
+    lines = [f"{1.5 + 0.18 * (k % 20):.2f},{0.3 + 0.1 * (k // 20):.2f}" for k in range(300)] + ["40,40", "not a goal"]
+    goals.write_text("\n".join(lines) + "\n")
+    common = ["--goals", goals, "--start-time", 0, "--quiet"]
+    local = _run("synthesize", library_dir, *common, "--out", tmp_path / "local")
+    ray = _run("synthesize", library_dir, *common, "--out", tmp_path / "ray", "--executor", "ray", "--workers", 2)
+    assert local.exit_code == ray.exit_code == 1
+    assert local.output == ray.output.replace(str(tmp_path / "ray"), str(tmp_path / "local"))
+    assert "300 MCAP file(s), 2 refused" in ray.output  # more than one task's worth (RAY_CHUNK = 256)
+    assert _files(tmp_path / "local") == _files(tmp_path / "ray")
+    res = _run("synthesize", library_dir, "--goal", "3,1", "--out", tmp_path / "t.mcap", "--executor", "ray")
+    assert res.exit_code == 2 and "--executor ray goes with --goals" in res.output
