@@ -87,6 +87,7 @@ bench: $(STAMP)
 	$(BIN)/pipeline segment out/bench/ingested --out out/bench/demos --force
 	$(BIN)/pipeline benchmark loo --demos out/bench/demos --out reports/bench.json
 	$(BIN)/pipeline benchmark build --out reports/bench.json
+	$(BIN)/pipeline benchmark scale --out reports/bench.json
 	$(BIN)/pipeline benchmark ude2007 --out reports/ude2007 --profile reports/profile_ude2007.txt --bench reports/bench.json
 	$(BIN)/pipeline benchmark flight --out reports/flight --quiet
 	$(BIN)/pipeline benchmark next --out reports/next --quiet

@@ -1127,3 +1127,57 @@ def build_scale(out_json: Path, grids: tuple[float, float] = (0.125, 0.04)) -> l
     }]  # fmt: skip
     merge_bench(out_json, entries)
     return entries
+
+
+def scale_speed(out_json: Path, grid: float = 0.125, rate_hz: float = 250.0) -> list[dict[str, Any]]:
+    """``pipeline ingest`` of an archive of one-throw recordings written by ``pipeline simulate
+    --as-recording`` (``grid`` 0.125 m: 561 of them), each run a fresh process into a fresh folder: the
+    local executor with one process and by default, and Ray (a local instance) with 1 and 2 workers.
+    Files per second against the local default, the efficiency against one process per worker, and
+    whether the four folders are the same bytes."""
+    import hashlib
+    import sys
+    import tempfile
+
+    exe = [sys.executable, "-m", "pipeline.cli"]
+    with tempfile.TemporaryDirectory() as tmp_s:
+        tmp = Path(tmp_s)
+        arch = tmp / "archive"
+        _timed_process([*exe, "simulate", "--grid", f"{grid:g}", "--as-recording", "--throws-per-file", "1",
+                        "--format", "mcap", "--rate", f"{rate_hz:g}", "--out", str(arch)])  # fmt: skip
+        files = sorted(arch.glob("*.mcap"))
+        archive_mb = sum(f.stat().st_size for f in files) / 1e6
+        base = [*exe, "ingest", str(arch), "--map", str(arch / "topic_map.toml"), "--quiet", "--out"]
+        runs: dict[str, dict[str, Any]] = {}
+        for name, extra, workers in (("local_1", ["--workers", "1"], 1), ("local_default", [], 0),
+                                     ("ray_1", ["--executor", "ray", "--workers", "1"], 1),
+                                     ("ray_2", ["--executor", "ray", "--workers", "2"], 2)):  # fmt: skip
+            out = tmp / f"out_{name}"
+            wall, peak = _timed_process([*base, str(out), *extra])
+            digest = hashlib.sha256()
+            for f in sorted(p for p in out.rglob("*") if p.is_file()):
+                digest.update(f.relative_to(out).as_posix().encode() + f.read_bytes())
+            runs[name] = {"wall_s": wall, "files_per_s": len(files) / wall, "peak_mb": peak,
+                          "workers": workers or min(len(files), _cores()), "sha256": digest.hexdigest()}  # fmt: skip
+    one = runs["local_1"]["files_per_s"]
+    for r in runs.values():
+        r["efficiency"] = r["files_per_s"] / (one * r["workers"])
+    identical = len({r["sha256"] for r in runs.values()}) == 1
+    default = runs["local_default"]
+    entries = [
+        {"name": f"scale_ingest_{name}_files_per_s", "value": runs[name]["files_per_s"], "unit": "files/s",
+         "baseline": f"--executor local with its default workers ({default['workers']}), same archive, same run",
+         "baseline_value": default["files_per_s"], "ratio": runs[name]["files_per_s"] / default["files_per_s"],
+         "detail": {"recordings": len(files), "archive_mb": archive_mb, "rate_hz": rate_hz,
+                    "per_recording_s_one_process": 1 / one, "runs": runs, "outputs_identical": identical,
+                    "target": "ray_2 within 20 % of local_default (ratio >= 0.8)"}}
+        for name in ("local_1", "ray_1", "ray_2")
+    ]  # fmt: skip
+    merge_bench(out_json, entries)
+    return entries
+
+
+def _cores() -> int:
+    from pipeline.io.processes import usable_cores
+
+    return usable_cores()

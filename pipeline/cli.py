@@ -165,6 +165,7 @@ def cli() -> None:
       benchmark flight    real balls (drag)        -> reports/flight/
       benchmark speed     batched vs naive solve   -> reports/bench.json
       benchmark ingest    ingest vs rosbags        -> reports/bench.json
+      benchmark scale     local vs Ray ingest      -> reports/bench.json
       benchmark ik        warm vs cold-started IK  -> reports/bench.json
 
     Units are SI (m, s, rad), frames follow REP 103 (world: z up).
@@ -1161,6 +1162,27 @@ def bench_build(out: Path) -> None:
         for r in entries[0]["detail"]["runs"]
     ]
     _echo_entries(entries, out, runs)
+
+
+@benchmark.command("scale")
+@click.option(
+    "--grid",
+    type=_Number(0.03, 1.0),
+    default=0.125,
+    show_default=True,
+    help="Basket grid of the archive, m (0.125: 561 recordings of one throw; it must divide the 4 x 2 m area).",
+)
+@click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
+def bench_scale(grid: float, out: Path) -> None:
+    """Ingest an archive written by `simulate --as-recording`: local (1 process, default) and Ray (1, 2 workers)."""
+    from pipeline import benchmark as stage
+
+    entries = stage.scale_speed(out, grid)
+    detail = entries[0]["detail"]
+    runs = [f"  {name}: {r['files_per_s']:.1f} files/s ({r['wall_s']:.1f} s, {r['workers']} worker(s), "
+            f"efficiency {r['efficiency']:.2f})" for name, r in detail["runs"].items()]  # fmt: skip
+    same = "the same bytes" if detail["outputs_identical"] else "NOT the same bytes"
+    _echo_entries(entries, out, [*runs, f"  {detail['recordings']} recordings; the four folders are {same}"])
 
 
 @benchmark.command("ingest")

@@ -238,6 +238,9 @@ class _Ingested:
     report: str
 
 
+SECONDS_PER_MB = 0.4
+"""About what ingesting takes per MB of recording, one core (``benchmark scale``): to batch small files."""
+
 RECORD = "_recording.json"
 """Beside a recording's row: what a rerun needs to reuse it, and its section of report.md."""
 
@@ -378,7 +381,9 @@ def run(
                     reports[rid] = str(reusable[rid][1]["report"])
             runner = executor if isinstance(executor, Executor) else make_executor(executor, workers, ray_address)
             try:
-                results = runner.run(ingest_one, [job for _, job in todo], shared)
+                sizes = [_size(Path(job[0])) for _, job in todo]
+                per_job = SECONDS_PER_MB * float(np.mean(sizes)) / 1e6 if sizes else 0.0
+                results = runner.run(ingest_one, [job for _, job in todo], shared, per_job)
                 for k, result in progress(results, "ingest", len(todo)):
                     i, (path, rid) = todo[k]
                     if isinstance(result, _Ingested):

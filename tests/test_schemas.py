@@ -14,9 +14,7 @@ def _files(folder, tspec):
     if not tspec.get("partition"):
         return [folder / tspec["file"]]
     key = tspec["partition"].removesuffix("_id")
-    parts = sorted((folder / tspec["file"].removesuffix(".parquet")).glob(f"{key}=*/part-0.parquet"))
-    assert parts, (folder, tspec["file"])
-    return parts
+    return sorted((folder / tspec["file"].removesuffix(".parquet")).glob(f"{key}=*/part-0.parquet"))
 
 
 def _check_folder(folder, name):
@@ -77,6 +75,9 @@ def test_ingested_folder_matches_schema_and_reads_per_recording(tmp_path):
     sim = Path(__file__).resolve().parent.parent / "recordings" / "sim"
     run(sorted(sim.glob("session_0[01].mcap")), TopicMap.load(sim / "topic_map.toml"), tmp_path / "ing")
     _check_folder(tmp_path / "ing", "ingested")
+    spec = load_schema("ingested")["tables"]
+    for table in ("recordings", "positions", "accounting"):  # no joints or release events in these recordings
+        assert len(_files(tmp_path / "ing", spec[table])) == 2, table
     # plain pandas reads a partitioned table's folder, the partition as a column
     pos = pd.read_parquet(tmp_path / "ing" / "positions", filters=[("recording", "=", "session_01")])
     assert set(pos.recording_id) == {"session_01"} and len(pos) > 1000

@@ -53,15 +53,23 @@ def _call(fn: Callable[[Any, Any], Any], job: Any) -> Any:
     return fn(job, _SHARED)
 
 
+def _batch(fn: Callable[[Any, Any], Any], jobs: list[Any], shared: Any) -> list[Any]:
+    """One Ray task: ``fn`` over a few jobs (fewer tasks: Ray's cost per task is paid once per batch)."""
+    return [fn(job, shared) for job in jobs]
+
+
 class Executor:
     """Runs ``fn(job, shared)`` over jobs; subclasses say where."""
 
     name = "executor"
     workers = 1
 
-    def run(self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None) -> Iterator[tuple[int, Any]]:
+    def run(
+        self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None, seconds_per_job: float = 0.0
+    ) -> Iterator[tuple[int, Any]]:
         """``(index, fn(jobs[index], shared))`` for every job, in the order the tasks finish; ``fn`` must be
-        a module-level function (it is imported by name in the workers)."""
+        a module-level function (it is imported by name in the workers). ``seconds_per_job``: about how
+        long a job takes, where an executor batches short ones."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -85,7 +93,9 @@ class LocalExecutor(Executor):
             raise ExecutorError(f"--workers must be at least 1, got {workers}")
         self.workers = workers or usable_cores()
 
-    def run(self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None) -> Iterator[tuple[int, Any]]:
+    def run(
+        self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None, seconds_per_job: float = 0.0
+    ) -> Iterator[tuple[int, Any]]:
         n = min(self.workers, len(jobs))
         if n <= 1:
             for i, job in enumerate(jobs):
@@ -114,6 +124,8 @@ class RayExecutor(Executor):
     them all at once."""
 
     name = "ray"
+    batch_s = 0.5
+    """About how long one task should run: jobs are batched up to it (``run``'s ``seconds_per_job``)."""
 
     def __init__(self, address: str | None = None, workers: int | None = None) -> None:
         try:
@@ -140,34 +152,43 @@ class RayExecutor(Executor):
         self.workers = min(workers, cpus) if workers else cpus
         self._remote: dict[Callable[..., Any], Any] = {}
 
-    def run(self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None) -> Iterator[tuple[int, Any]]:
+    def run(
+        self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None, seconds_per_job: float = 0.0
+    ) -> Iterator[tuple[int, Any]]:
+        """As :meth:`Executor.run`; jobs that take about ``seconds_per_job`` each go a few to a task (up
+        to :attr:`batch_s` per task, and never fewer than 4 tasks per worker), so that Ray's fixed cost per
+        task stays small against the work. A batch whose worker dies fails as a whole."""
         ray = self._ray
-        if fn not in self._remote:
-            self._remote[fn] = ray.remote(num_cpus=1, max_retries=0)(fn)
-        task = self._remote[fn]
+        task = self._remote.get(_batch)
+        if task is None:
+            task = self._remote[_batch] = ray.remote(num_cpus=1, max_retries=0)(_batch)
         ref = ray.put(shared)  # once: every task gets the same object, zero-copy for arrays
+        size = 1
+        if seconds_per_job > 0:
+            size = max(1, min(int(self.batch_s / seconds_per_job), len(jobs) // (4 * self.workers)))
+        batches = [list(range(lo, min(lo + size, len(jobs)))) for lo in range(0, len(jobs), size)]
         limit = 4 * self.workers
-        pending: dict[Any, int] = {}
-        todo = iter(enumerate(jobs))
+        pending: dict[Any, list[int]] = {}
+        todo = iter(batches)
         try:
             while True:
                 while len(pending) < limit:
                     nxt = next(todo, None)
                     if nxt is None:
                         break
-                    pending[task.remote(nxt[1], ref)] = nxt[0]
+                    pending[task.remote(fn, [jobs[i] for i in nxt], ref)] = nxt
                 if not pending:
                     return
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for r in done:
-                    i = pending.pop(r)
+                    index = pending.pop(r)
                     try:
-                        result = ray.get(r)
+                        results = ray.get(r)
                     except ray.exceptions.RayTaskError as exc:  # fn raised: a bug, not the input's fault
                         raise exc.as_instanceof_cause() from None
                     except ray.exceptions.RayError as exc:  # the worker died or the task was lost
-                        result = TaskFailure(f"its task failed on the cluster ({type(exc).__name__})")
-                    yield i, result
+                        results = [TaskFailure(f"its task failed on the cluster ({type(exc).__name__})")] * len(index)
+                    yield from zip(index, results, strict=True)
         finally:
             for r in pending:
                 ray.cancel(r, force=True)
