@@ -1129,15 +1129,18 @@ def build_scale(out_json: Path, grids: tuple[float, float] = (0.125, 0.04)) -> l
     return entries
 
 
-def scale_speed(out_json: Path, grid: float = 0.125, rate_hz: float = 250.0) -> list[dict[str, Any]]:
+def scale_speed(out_json: Path, grid: float = 0.125, rate_hz: float = 500.0) -> list[dict[str, Any]]:
     """``pipeline ingest`` of an archive of one-throw recordings written by ``pipeline simulate
     --as-recording`` (``grid`` 0.125 m: 561 of them), each run a fresh process into a fresh folder: the
-    local executor with one process and by default, and Ray (a local instance) with 1 and 2 workers.
-    Files per second against the local default, the efficiency against one process per worker, and
-    whether the four folders are the same bytes."""
+    local executor with one process and by default; then, on a Ray cluster started by this process (a
+    local instance of 2 CPUs, as a cluster user's would be running already), the command with 1 and 2
+    workers, and the command starting its own Ray instance. Files per second against the local default,
+    the efficiency against one process per worker, and whether all folders are the same bytes."""
     import hashlib
     import sys
     import tempfile
+
+    import ray
 
     exe = [sys.executable, "-m", "pipeline.cli"]
     with tempfile.TemporaryDirectory() as tmp_s:
@@ -1149,16 +1152,26 @@ def scale_speed(out_json: Path, grid: float = 0.125, rate_hz: float = 250.0) -> 
         archive_mb = sum(f.stat().st_size for f in files) / 1e6
         base = [*exe, "ingest", str(arch), "--map", str(arch / "topic_map.toml"), "--quiet", "--out"]
         runs: dict[str, dict[str, Any]] = {}
-        for name, extra, workers in (("local_1", ["--workers", "1"], 1), ("local_default", [], 0),
-                                     ("ray_1", ["--executor", "ray", "--workers", "1"], 1),
-                                     ("ray_2", ["--executor", "ray", "--workers", "2"], 2)):  # fmt: skip
+
+        def timed(name: str, extra: list[str], workers: int) -> None:
             out = tmp / f"out_{name}"
             wall, peak = _timed_process([*base, str(out), *extra])
             digest = hashlib.sha256()
             for f in sorted(p for p in out.rglob("*") if p.is_file()):
                 digest.update(f.relative_to(out).as_posix().encode() + f.read_bytes())
             runs[name] = {"wall_s": wall, "files_per_s": len(files) / wall, "peak_mb": peak,
-                          "workers": workers or min(len(files), _cores()), "sha256": digest.hexdigest()}  # fmt: skip
+                          "workers": workers, "sha256": digest.hexdigest()}  # fmt: skip
+
+        timed("local_1", ["--workers", "1"], 1)
+        timed("local_default", [], min(len(files), _cores()))
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        try:
+            address = ray.get_runtime_context().gcs_address
+            timed("ray_1", ["--executor", "ray", "--ray-address", address, "--workers", "1"], 1)
+            timed("ray_2", ["--executor", "ray", "--ray-address", address, "--workers", "2"], 2)
+        finally:
+            ray.shutdown()
+        timed("ray_own_instance_2", ["--executor", "ray", "--workers", "2"], 2)
     one = runs["local_1"]["files_per_s"]
     for r in runs.values():
         r["efficiency"] = r["files_per_s"] / (one * r["workers"])
@@ -1171,7 +1184,7 @@ def scale_speed(out_json: Path, grid: float = 0.125, rate_hz: float = 250.0) -> 
          "detail": {"recordings": len(files), "archive_mb": archive_mb, "rate_hz": rate_hz,
                     "per_recording_s_one_process": 1 / one, "runs": runs, "outputs_identical": identical,
                     "target": "ray_2 within 20 % of local_default (ratio >= 0.8)"}}
-        for name in ("local_1", "ray_1", "ray_2")
+        for name in ("local_1", "ray_1", "ray_2", "ray_own_instance_2")
     ]  # fmt: skip
     merge_bench(out_json, entries)
     return entries

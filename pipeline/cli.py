@@ -1174,7 +1174,7 @@ def bench_build(out: Path) -> None:
 )
 @click.option("--out", type=click.Path(path_type=Path), default=Path("reports/bench.json"), show_default=True)
 def bench_scale(grid: float, out: Path) -> None:
-    """Ingest an archive written by `simulate --as-recording`: local (1 process, default) and Ray (1, 2 workers)."""
+    """Ingest an archive written by `simulate --as-recording`: local (1 process, default), Ray (1, 2 workers)."""
     from pipeline import benchmark as stage
 
     entries = stage.scale_speed(out, grid)
@@ -1182,7 +1182,7 @@ def bench_scale(grid: float, out: Path) -> None:
     runs = [f"  {name}: {r['files_per_s']:.1f} files/s ({r['wall_s']:.1f} s, {r['workers']} worker(s), "
             f"efficiency {r['efficiency']:.2f})" for name, r in detail["runs"].items()]  # fmt: skip
     same = "the same bytes" if detail["outputs_identical"] else "NOT the same bytes"
-    _echo_entries(entries, out, [*runs, f"  {detail['recordings']} recordings; the four folders are {same}"])
+    _echo_entries(entries, out, [*runs, f"  {detail['recordings']} recordings; the folders are {same}"])
 
 
 @benchmark.command("ingest")

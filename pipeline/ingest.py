@@ -24,10 +24,17 @@ from numpy.typing import NDArray
 from pipeline.domain.space import RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import adopt_leftovers, check_output, read_marker, write_text_atomic
-from pipeline.io.card import sha256_of, source_entry
+from pipeline.io.card import file_entry, sha256_of, source_entry
 from pipeline.io.executor import Executor, TaskFailure, make_executor
 from pipeline.io.ros.recording import scan
-from pipeline.io.tables import make_table, partition_dir, partition_values, write_atomic_dir, write_partition
+from pipeline.io.tables import (
+    make_table,
+    parquet_bytes,
+    partition_dir,
+    partition_file,
+    partition_values,
+    write_atomic_dir,
+)
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import IngestedRecording, read_recording
 from pipeline.progress import Progress, no_progress
@@ -234,7 +241,10 @@ class _Shared:
 @dataclass(frozen=True)
 class _Ingested:
     summary: RecordingSummary
-    tables: dict[str, pa.Table]
+    files: dict[str, bytes]
+    """Each table's partition as Parquet bytes, by path in the folder (encoded by the worker)."""
+    entries: list[dict[str, Any]]
+    """Their dataset-card entries."""
     report: str
 
 
@@ -258,7 +268,9 @@ def ingest_one(job: tuple[str, str], shared: _Shared) -> _Ingested | str:
     joints = len(rec.joints["t_s"]) if rec.joints else 0
     summary = RecordingSummary(rid, rec.source, rec.sha256, rec.format, rec.messages_read, rec.messages_used, joints,
                                rec.cut)  # fmt: skip
-    return _Ingested(summary, recording_tables(rec), report_section(rec))
+    files = {partition_file(Path(), SCHEMA, table, rid).as_posix(): parquet_bytes(tab, SCHEMA, table, path)
+             for table, tab in recording_tables(rec).items()}  # fmt: skip
+    return _Ingested(summary, files, [file_entry(rel, data) for rel, data in files.items()], report_section(rec))
 
 
 def _options_digest(topic_map: TopicMap) -> str:
@@ -268,9 +280,9 @@ def _options_digest(topic_map: TopicMap) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _record(path: Path, summary: RecordingSummary, digest: str, report: str) -> dict[str, Any]:
+def _record(path: Path, done: _Ingested, digest: str) -> dict[str, Any]:
     return {"source_resolved": str(path.resolve()), "bytes": _size(path), "options_sha256": digest,
-            "summary": dataclasses.asdict(summary), "report": report}  # fmt: skip
+            "summary": dataclasses.asdict(done.summary), "report": done.report, "files": done.entries}  # fmt: skip
 
 
 def _size(path: Path) -> int:
@@ -297,10 +309,15 @@ def _reusable(folders: list[Path], digest: str) -> dict[str, tuple[Path, dict[st
 
 
 def _reuse(
-    path: Path, rid: str, hit: tuple[Path, dict[str, Any]] | None, into: Path, keep_going: bool
+    path: Path,
+    rid: str,
+    hit: tuple[Path, dict[str, Any]] | None,
+    into: Path,
+    keep_going: bool,
+    known: dict[str, dict[str, Any]],
 ) -> RecordingSummary | None:
     """Link the partitions of recording ``rid`` from an earlier run into ``into`` if they were made from
-    this very file (path, size and content hash); None if not."""
+    this very file (path, size and content hash), adding their card entries to ``known``; None if not."""
     if hit is None:
         return None
     folder, meta = hit
@@ -312,6 +329,7 @@ def _reuse(
         if meta["summary"]["sha256"] != sha256_of(path):
             return None
         summary = RecordingSummary(**{**meta["summary"], "reused": True})
+        known.update((e["path"], e) for e in meta.get("files", []))
     except (OSError, KeyError, TypeError):
         return None
     for src, dst in zip(_tables_dir(folder, rid), _tables_dir(into, rid), strict=True):
@@ -327,11 +345,12 @@ def _reuse(
 
 def _write_recording(into: Path, path: Path, done: _Ingested, digest: str) -> None:
     rid = done.summary.recording_id
-    for table, tab in done.tables.items():
-        write_partition(into, SCHEMA, table, rid, tab)
-    meta = _record(path, done.summary, digest, done.report)  # last: the recording is complete
+    for rel, data in done.files.items():
+        (into / rel).parent.mkdir(parents=True, exist_ok=True)
+        (into / rel).write_bytes(data)
+    meta = _record(path, done, digest)  # last: the recording is complete
     spec = load_schema(SCHEMA)["tables"]["recordings"]
-    write_text_atomic(partition_dir(into, spec, rid) / RECORD, json.dumps(meta, indent=1) + "\n")
+    write_text_atomic(partition_dir(into, spec, rid) / RECORD, json.dumps(meta, separators=(",", ":")) + "\n")
 
 
 def run(
@@ -365,6 +384,7 @@ def run(
     reports: dict[str, str] = {}
     failed: list[tuple[int, str]] = []
     errors: list[str] = []
+    known: dict[str, dict[str, Any]] = {}  # card entries the workers computed
     adopted = adopt_leftovers(out)
     try:
         earlier = [*adopted, *([Path(out)] if Path(out).is_dir() and read_marker(out) else [])]
@@ -373,7 +393,7 @@ def run(
         def fill(tmp: Path) -> None:
             todo: list[tuple[int, tuple[str, str]]] = []
             for i, (p, rid) in enumerate(zip(paths, ids, strict=True)):
-                summary = _reuse(p, rid, reusable.get(rid), tmp, keep_going)
+                summary = _reuse(p, rid, reusable.get(rid), tmp, keep_going, known)
                 if summary is None:
                     todo.append((i, (str(p), rid)))
                 else:
@@ -388,6 +408,7 @@ def run(
                     i, (path, rid) = todo[k]
                     if isinstance(result, _Ingested):
                         _write_recording(tmp, Path(path), result, digest)
+                        known.update((e["path"], e) for e in result.entries)
                         done[rid], reports[rid] = result.summary, result.report
                     else:
                         failed.append((i, result.reason if isinstance(result, TaskFailure) else result))
@@ -411,7 +432,7 @@ def run(
         def sources() -> list[dict[str, Any]]:
             return [source_entry(Path(done[rid].source), done[rid].sha256) for rid in sorted(done)]
 
-        write_atomic_dir(out, fill, SCHEMA, sources, resumable=True)
+        write_atomic_dir(out, fill, SCHEMA, sources, resumable=True, known=known)
     finally:
         for folder in adopted:
             shutil.rmtree(folder, ignore_errors=True)

@@ -12,14 +12,14 @@ import hashlib
 import json
 import os
 from functools import cache
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import pyarrow.parquet as pq
 
 from pipeline.schema import load_schema, schema_dir, validate_keys
 
-__all__ = ["CARD", "CARD_VERSION", "CONVENTIONS", "sha256_of", "source_entry", "write_card"]
+__all__ = ["CARD", "CARD_VERSION", "CONVENTIONS", "file_entry", "sha256_of", "source_entry", "write_card"]
 
 CARD = "dataset.json"
 CARD_VERSION = 1
@@ -64,15 +64,27 @@ def sha256_of(path: Path) -> str:
 
 
 def _entry(folder: Path, path: Path) -> dict[str, Any]:
-    entry: dict[str, Any] = {"path": path.relative_to(folder).as_posix(), "bytes": path.stat().st_size,
-                             "sha256": sha256_of(path)}  # fmt: skip
-    known = _tables_by_file().get(path.name)
-    if known is None and path.name == "part-0.parquet":  # a partition: <table>/<key>=<value>/part-0.parquet
-        known = _tables_by_file().get(f"{path.parent.parent.name}.parquet")
+    rel = path.relative_to(folder).as_posix()
+    if path.suffix == ".parquet":
+        return file_entry(rel, path.read_bytes())
+    return {"path": rel, "bytes": path.stat().st_size, "sha256": sha256_of(path)}
+
+
+def file_entry(rel: str, data: bytes) -> dict[str, Any]:
+    """The card's entry of a file at ``rel`` (relative to its folder) holding ``data``: size and hash, and
+    for Parquet its schema, rows and columns with their units and frames; a worker that wrote the bytes
+    can give it, so that the card need not read the file again."""
+    import io
+
+    name = PurePosixPath(rel)
+    entry: dict[str, Any] = {"path": rel, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    known = _tables_by_file().get(name.name)
+    if known is None and name.name == "part-0.parquet":  # a partition: <table>/<key>=<value>/part-0.parquet
+        known = _tables_by_file().get(f"{name.parent.parent.name}.parquet")
     if known is not None:
         entry["schema"] = f"schemas/{known[0]}.json"
-    if path.suffix == ".parquet":
-        meta = pq.read_metadata(path)
+    if name.suffix == ".parquet":
+        meta = pq.read_metadata(io.BytesIO(data))
         entry["rows"] = meta.num_rows
         units = {c["name"]: c for c in known[1]["columns"]} if known else {}
         entry["columns"] = [
@@ -96,12 +108,19 @@ def write_card(
     sources: list[dict[str, Any]] | None = None,
     options: dict[str, Any] | None = None,
     final: Path | None = None,
+    known: dict[str, dict[str, Any]] | None = None,
 ) -> None:
     """Write ``dataset.json`` into ``folder`` (the temporary folder of an output, once it is filled):
     ``sources`` as :func:`source_entry` gives them, their paths stored relative to ``final`` (where the
-    output ends up), ``options`` as JSON values."""
+    output ends up), ``options`` as JSON values; ``known``: entries (:func:`file_entry`) already computed,
+    by path, used where the file's size agrees."""
     files = sorted(p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".") and p.name != CARD)
-    entries = [_entry(folder, p) for p in files]
+    known = known or {}
+    entries = []
+    for p in files:  # an entry given by the writer of the file stands where its size agrees
+        rel = p.relative_to(folder).as_posix()
+        given = known.get(rel)
+        entries.append(given if given is not None and given["bytes"] == p.stat().st_size else _entry(folder, p))
     card: dict[str, Any] = {
         "card_version": CARD_VERSION,
         "kind": kind,

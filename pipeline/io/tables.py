@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from pipeline.errors import PipelineError
-from pipeline.io.atomic import atomic_dir, atomic_file, fill_dir, read_marker
+from pipeline.io.atomic import atomic_file, fill_dir, read_marker
 from pipeline.io.card import write_card
 from pipeline.schema import SchemaError, arrow_schema, load_schema, validate_table
 
@@ -227,15 +227,17 @@ def write_atomic_dir(
     sources: list[dict[str, Any]] | Callable[[], list[dict[str, Any]]] | None = None,
     options: dict[str, Any] | None = None,
     resumable: bool = False,
+    known: dict[str, dict[str, Any]] | None = None,
 ) -> Path:
     """Create folder ``out`` (a ``kind`` output) by letting ``fill`` write into a temporary sibling, then
     swapping it into place, with its dataset card (``dataset.json``: the files, and the ``sources`` and
-    ``options`` a stage gives, or that ``sources``, called, returns once ``fill`` is done)."""
+    ``options`` a stage gives, or that ``sources``, called, returns once ``fill`` is done; ``known``: card
+    entries ``fill`` already has, by path)."""
 
     def filled(tmp: Path) -> None:
         fill(tmp)
         listed = sources() if callable(sources) else sources
-        write_card(tmp, kind, listed, options, final=Path(out))
+        write_card(tmp, kind, listed, options, final=Path(out), known=known)
 
     return fill_dir(out, filled, kind, resumable)
 
@@ -279,15 +281,28 @@ def partition_values(folder: Path, spec: dict[str, Any]) -> list[str]:
     return sorted(unquote(p.name[len(prefix) :]) for p in root.iterdir() if p.name.startswith(prefix) and p.is_dir())
 
 
+def parquet_bytes(tab: pa.Table, name: str, table: str, where: str | Path = "") -> bytes:
+    """``tab``, validated against ``schemas/<name>.json``, as the bytes of the Parquet file every writer
+    here writes (zstd): what a worker hands back for its driver to store."""
+    validate_table(tab, name, table, where or f"table '{table}'")
+    sink = pa.BufferOutputStream()
+    pq.write_table(tab, sink, compression="zstd")
+    return bytes(sink.getvalue().to_pybytes())
+
+
+def partition_file(folder: Path, name: str, table: str, value: str) -> Path:
+    """The file of partition ``value`` of a partitioned table of ``schemas/<name>.json`` in ``folder``."""
+    return partition_dir(folder, load_schema(name)["tables"][table], value) / PART
+
+
 def write_partition(folder: Path, name: str, table: str, value: str, tab: pa.Table) -> Path:
     """Write the rows of partition ``value`` of a partitioned table of ``schemas/<name>.json`` into
-    ``folder``: its folder appears complete or not at all."""
-    spec = load_schema(name)["tables"][table]
-    where = partition_dir(folder, spec, value)
-    validate_table(tab, name, table, where / PART)
-    with atomic_dir(where) as tmp:
-        pq.write_table(tab, tmp / PART, compression="zstd")
-    return where / PART
+    ``folder`` (the temporary folder of an output, swapped in whole)."""
+    path = partition_file(folder, name, table, value)
+    validate_table(tab, name, table, path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(tab, path, compression="zstd")
+    return path
 
 
 def write_dataset(
