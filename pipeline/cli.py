@@ -448,6 +448,12 @@ def segment(
     type=FINITE,
     help="Goal heading (deg about z from the base) the rest posture is meant for [default: mount yaw - 90].",
 )
+@click.option(
+    "--workers",
+    type=_Number(1, 64, integer=True),
+    help="Processes (default: this one) or, with --executor ray, tasks at a time [default: the cluster's CPUs].",
+)
+@_executor_options
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def retarget(
     demos: Path,
@@ -463,6 +469,9 @@ def retarget(
     accel_limits: str | None,
     limits: Path | None,
     rest_heading: float | None,
+    workers: int | None,
+    executor: str,
+    ray_address: str | None,
     quiet: bool,
     force: bool,
 ) -> None:
@@ -519,7 +528,7 @@ def retarget(
         max_residual=max_residual,
         index_by_achieved=not keep_recorded_goals,
     )
-    joint, report = stage.run(demos, out, options, _progress(quiet), force)
+    joint, report = stage.run(demos, out, options, _progress(quiet), force, executor, workers, ray_address)
     worst = max(r["max_residual_m"] for r in report.rows)
     click.echo(
         f"wrote {len(joint)} joint-space demonstrations to {out} ({len(report.rejected)} rejected), "

@@ -139,3 +139,13 @@ def test_synthesize_goals_on_ray_writes_the_same_files(library_dir, tmp_path):
     assert _files(tmp_path / "local") == _files(tmp_path / "ray")
     res = _run("synthesize", library_dir, "--goal", "3,1", "--out", tmp_path / "t.mcap", "--executor", "ray")
     assert res.exit_code == 2 and "--executor ray goes with --goals" in res.output
+
+
+def test_retarget_on_ray_writes_the_same_folder(demos_1m, tmp_path):
+    demos_1m.write(tmp_path / "d")
+    local = _run("retarget", tmp_path / "d", "--out", tmp_path / "local", "--workers", 2)
+    ray = _run("retarget", tmp_path / "d", "--out", tmp_path / "ray", "--executor", "ray", "--workers", 2)
+    one = _run("retarget", tmp_path / "d", "--out", tmp_path / "one")  # this process alone, as by default
+    assert local.exit_code == ray.exit_code == one.exit_code == 0, ray.output
+    assert "15 joint-space demonstrations" in ray.output
+    assert _files(tmp_path / "local") == _files(tmp_path / "ray") == _files(tmp_path / "one")

@@ -10,6 +10,7 @@ landing point (the recorded goal is kept in the report).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from pipeline.core.kinematics import (
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.space import MovementSpace, RobotSpec
 from pipeline.errors import PipelineError
+from pipeline.io.executor import Executor, TaskFailure
 from pipeline.io.tables import make_table
 from pipeline.progress import Progress
 
@@ -222,15 +224,18 @@ def _achieved_landing(
 
 
 def retarget(
-    demos: Demonstrations, options: RetargetOptions = RetargetOptions(), progress: Progress | None = None
+    demos: Demonstrations,
+    options: RetargetOptions = RetargetOptions(),
+    progress: Progress | None = None,
+    executor: Executor | None = None,
 ) -> tuple[Demonstrations, RetargetReport, Arm]:
     """Joint-space demonstrations of ``demos`` (Cartesian) for the arm; ``progress(iterable, desc, total)``
-    wraps the loop over examples (a progress bar)."""
+    wraps the loop over examples (a progress bar). ``executor``: where the examples' IK runs, one task
+    each (:mod:`pipeline.io.executor`; default: here); the result is the same."""
     if demos.space.is_joint or len(demos.position_names) != 3:
         raise RetargetError(f"retargeting needs Cartesian (x, y, z) demonstrations, these are '{demos.space.kind}'")
     spec = make_robot(demos, options)
     arm = spec.arm()
-    shoulder, reach = arm.reach()
     report = RetargetReport()
     keep: list[int] = []
     joints: list[NDArray[np.float64]] = []
@@ -244,49 +249,30 @@ def retarget(
     rest_heading = options.yaw - np.pi / 2 if options.rest_heading is None else options.rest_heading
     names = demos.goal_names
     gx, gy = (names.index("basket_x"), names.index("basket_y")) if {"basket_x", "basket_y"} <= set(names) else (0, 1)
-    examples = enumerate(demos.ids)
-    for i, eid in progress(examples, "retarget", len(demos)) if progress else examples:
-        p = demos.positions[i]
-        if options.anchor is not None:
-            p = shoulder + options.scale * (p - np.asarray(options.anchor))
-        far = float(np.max(np.linalg.norm(p - shoulder, axis=1)))
-        if far > reach:
-            report.rejected.append((eid, f"reaches {far:.3f} m from the shoulder, beyond the arm's {reach:.3f} m"))
-            continue
-        rest = arm.rest_towards(float(np.arctan2(*(demos.goals[i, [gy, gx]] - arm.base[[1, 0]]))), rest_heading)
-        q, res, _ = ik_path(arm, p, options=IkOptions(), rest=rest)
-        if res.max() > options.max_residual:
-            k = int(np.argmax(res))
-            report.rejected.append((eid, f"IK misses sample {k} by {res[k]:.4f} m (max {options.max_residual} m)"))
-            continue
-        # The hand's velocity mapped exactly (J^+ v) plus the null-space drift of the IK path (from its
-        # finite differences): J qdot = v, and qdot is the derivative of q, as pos+vel fits need.
-        v = (
-            demos.velocities[i] * options.scale
-            if demos.velocities is not None
-            else np.gradient(p, demos.times[i], axis=0)
-        )
-        qd = joint_velocities(arm, q, v, np.gradient(q, demos.times[i], axis=0, edge_order=2))
-        limits = limit_use(demos.times[i], qd, arm.joint_names, speed, accel)
-        achieved = demos.goals[i]
-        land = _achieved_landing(arm, demos.times[i], p, v, q, demos.release_times[i], rest, height, demos.flight.model)
-        if land is not None and options.index_by_achieved:
-            achieved = land
-        report.rows.append(
-            {
-                "example_id": eid,
-                "max_residual_m": float(res.max()),
-                "recorded_goal": demos.goals[i].tolist(),
-                "achieved_goal": np.asarray(achieved).tolist(),
-                "limits": limits,
-                "residuals": res,
-                "times": demos.times[i],
-            }
-        )
-        keep.append(i)
-        joints.append(q)
-        joint_vel.append(qd)
-        goals.append(np.asarray(achieved, dtype=np.float64))
+    shared = _Shared(spec, options, height, demos.flight.model, speed, accel, rest_heading)
+    jobs = [(eid, demos.times[i], demos.positions[i], None if demos.velocities is None else demos.velocities[i],
+             demos.goals[i], float(demos.release_times[i]), (gx, gy)) for i, eid in enumerate(demos.ids)]  # fmt: skip
+    if executor is None:
+        results: Iterable[tuple[int, Any]] = ((i, retarget_example(job, shared)) for i, job in enumerate(jobs))
+    else:
+        per_job = 2e-5 * float(np.mean([len(t) for t in demos.times]))  # about 20 us of IK per sample
+        results = executor.run(retarget_example, jobs, shared, seconds_per_job=per_job)
+    done: dict[int, Any] = {}
+    for i, result in progress(results, "retarget", len(jobs)) if progress else results:
+        done[i] = result
+    for i in range(len(jobs)):  # in the examples' order, however the tasks finished
+        result = done[i]
+        if isinstance(result, TaskFailure):
+            report.rejected.append((demos.ids[i], result.reason))
+        elif isinstance(result, str):
+            report.rejected.append((demos.ids[i], result))
+        else:
+            row, q, qd, achieved = result
+            report.rows.append(row)
+            keep.append(i)
+            joints.append(q)
+            joint_vel.append(qd)
+            goals.append(achieved)
     if not keep:
         raise RetargetError(f"no example could be retargeted: {report.rejected[0][1] if report.rejected else ''}")
     out = replace(
@@ -301,6 +287,48 @@ def retarget(
     report.robot = spec
     report.rest_heading = rest_heading
     return out, report, arm
+
+
+@dataclass(frozen=True)
+class _Shared:
+    spec: RobotSpec
+    options: RetargetOptions
+    height: float
+    model: FlightModel
+    speed: Any
+    accel: NDArray[np.float64] | None
+    rest_heading: float
+
+
+def retarget_example(job: tuple[Any, ...], shared: _Shared) -> tuple[dict[str, Any], Any, Any, Any] | str:
+    """One task: the IK of one example ``job = (id, times, positions, velocities or None, goal, release
+    time, goal axes)``: its report row, joints, joint velocities and achieved goal, or why it is rejected."""
+    eid, t, p, vel, goal, release, (gx, gy) = job
+    options = shared.options
+    arm = shared.spec.arm()  # built once per process and spec
+    shoulder, reach = arm.reach()
+    if options.anchor is not None:
+        p = shoulder + options.scale * (p - np.asarray(options.anchor))
+    far = float(np.max(np.linalg.norm(p - shoulder, axis=1)))
+    if far > reach:
+        return f"reaches {far:.3f} m from the shoulder, beyond the arm's {reach:.3f} m"
+    rest = arm.rest_towards(float(np.arctan2(*(goal[[gy, gx]] - arm.base[[1, 0]]))), shared.rest_heading)
+    q, res, _ = ik_path(arm, p, options=IkOptions(), rest=rest)
+    if res.max() > options.max_residual:
+        k = int(np.argmax(res))
+        return f"IK misses sample {k} by {res[k]:.4f} m (max {options.max_residual} m)"
+    # The hand's velocity mapped exactly (J^+ v) plus the null-space drift of the IK path (from its
+    # finite differences): J qdot = v, and qdot is the derivative of q, as pos+vel fits need.
+    v = vel * options.scale if vel is not None else np.gradient(p, t, axis=0)
+    qd = joint_velocities(arm, q, v, np.gradient(q, t, axis=0, edge_order=2))
+    limits = limit_use(t, qd, arm.joint_names, shared.speed, shared.accel)
+    achieved = goal
+    land = _achieved_landing(arm, t, p, v, q, release, rest, shared.height, shared.model)
+    if land is not None and options.index_by_achieved:
+        achieved = land
+    row = {"example_id": eid, "max_residual_m": float(res.max()), "recorded_goal": goal.tolist(),
+           "achieved_goal": np.asarray(achieved).tolist(), "limits": limits, "residuals": res, "times": t}  # fmt: skip
+    return row, q, qd, np.asarray(achieved, dtype=np.float64)
 
 
 def session_joints(
