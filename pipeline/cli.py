@@ -356,6 +356,13 @@ def simulate(
 @click.option("--joint-smooth", type=POSITIVE, default=0.01, show_default=True,
               help="Savitzky-Golay window for a robot's own joint log (a map with [robot]), s.")  # fmt: skip
 @_ball_options("fitted to the tracked ball's flights, drag-free where none is tracked")
+@click.option(
+    "--workers",
+    type=_Number(1, 64, integer=True),
+    help="Processes (default: this one) or, with --executor ray, tasks at a time [default: the cluster's CPUs]; "
+    "each task reads one recording's partitions.",
+)
+@_executor_options
 def segment(
     ingested: Path,
     out: Path,
@@ -377,6 +384,9 @@ def segment(
     force: bool,
     ball: str | None,
     drag: float | None,
+    workers: int | None,
+    executor: str,
+    ray_address: str | None,
 ) -> None:
     """Cut throws out of ingested continuous recordings -> demonstrations (Parquet) + report.md.
 
@@ -412,7 +422,7 @@ def segment(
         joint_smooth_s=joint_smooth,
         drag=_drag(ball, drag),
     )
-    demos, report = stage.run(ingested, out, options, force)
+    demos, report = stage.run(ingested, out, options, force, executor, workers, ray_address)
     click.echo(
         f"wrote {len(demos)} throws to {out} ({len(report.rejected)} candidates rejected, "
         f"{sum(o == 'relabeled' for o in demos.outcomes)} misses relabeled); see {out / 'report.md'}"

@@ -27,7 +27,8 @@ from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import MovementSpace, RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output, fill_dir
-from pipeline.io.tables import make_table, read_dataset
+from pipeline.io.executor import Executor, TaskFailure, make_executor
+from pipeline.io.tables import make_table, read_dataset, read_table
 
 
 class SegmentError(PipelineError, ValueError):
@@ -613,53 +614,95 @@ def _read_inputs(ingested: Path, options: SegmentOptions) -> _Inputs:
                    joints, goals)  # fmt: skip
 
 
-def _segment_pass(data: _Inputs, options: SegmentOptions, model: FlightModel) -> tuple[list[_Throw], SegmentReport]:
-    """Every recording's throws, the ball flying by ``model``."""
-    recs, pos, ev = data.recs, data.pos, data.events
+def _segment_rid(
+    rec: tuple[str, str, int, int], data: _Inputs, options: SegmentOptions, model: FlightModel
+) -> tuple[dict[str, Any], list[_Throw], SegmentReport]:
+    """The throws of one recording ``rec = (id, source, messages read, used)`` of ``data``, with its row of
+    the recordings table and what it rejected (in a report of its own)."""
+    rid, source, n_read, n_used = rec
     arm = data.robot.arm() if data.robot is not None else None
     report = SegmentReport()
+    jt = None
+    if arm is not None:  # a robot's own log: the hand is the forward kinematics of its joints
+        jt = _joint_track(data.joints, rid, arm.joint_names)
+        hand = (jt[0], arm.fk(jt[1]) if len(jt[0]) else np.zeros((0, 3)))
+    else:
+        hand = _track(data.pos, rid, "hand")
+    dt = np.diff(hand[0])
+    entry = {
+        "recording_id": str(rid),
+        "source": str(source),
+        "duration_s": float(hand[0][-1] - hand[0][0]) if len(hand[0]) else 0.0,
+        "hand_samples": len(hand[0]),
+        "hand_rate_hz": float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else 0.0,
+        "messages_read": int(n_read),
+        "messages_used": int(n_used),
+    }
+    ball = _track(data.pos, rid, "ball")
+    target = _track(data.pos, rid, "target")
+    ev = data.events
+    events = np.asarray(ev["t_s"][(ev["recording_id"] == rid) & (ev["role"] == "release")], dtype=np.float64)
+    found = segment_recording(rid, source, hand, ball if len(ball[0]) else None, target if len(target[0]) else None,
+                              events, options, report, data.goals, model)  # fmt: skip
+    if jt is not None and found:
+        qs, qds = seg.smooth_track(jt[0], jt[1], options.joint_smooth_s)
+        for th in found:
+            inside = (jt[0] >= th.start) & (jt[0] <= th.end)
+            th.joints = (qs[inside], qds[inside])
+    return entry, found, report
+
+
+@dataclass(frozen=True)
+class _TaskShared:
+    ingested: str
+    options: SegmentOptions
+    model: FlightModel
+    robot: RobotSpec | None
+    goals: Any
+
+
+def segment_one(
+    rec: tuple[str, str, int, int], shared: _TaskShared
+) -> tuple[dict[str, Any], list[_Throw], SegmentReport]:
+    """One task: :func:`_segment_rid` of one recording, reading only its partitions of the ingested folder."""
+    folder, rid = Path(shared.ingested), rec[0]
+
+    def rows(table: str) -> Any:
+        return read_table(folder, "ingested", table, [rid]).to_pandas()  # type: ignore[union-attr]
+
+    data = _Inputs(None, rows("positions"), rows("events"), shared.robot,
+                   rows("joints") if shared.robot is not None else None, shared.goals)  # fmt: skip
+    return _segment_rid(rec, data, shared.options, shared.model)
+
+
+def _segment_pass(
+    data: _Inputs,
+    options: SegmentOptions,
+    model: FlightModel,
+    executor: Executor | None = None,
+    ingested: Path | None = None,
+) -> tuple[list[_Throw], SegmentReport]:
+    """Every recording's throws, the ball flying by ``model``: here, or one task per recording on
+    ``executor`` (each reading its own partitions of the folder ``ingested``); the same throws."""
+    recs = data.recs
+    jobs = list(zip(recs["recording_id"], recs["source"], recs["messages_read"].tolist(),
+                    recs["messages_used"].tolist(), strict=True))  # fmt: skip
+    if executor is None or ingested is None:
+        results = {i: _segment_rid(job, data, options, model) for i, job in enumerate(jobs)}
+    else:
+        shared = _TaskShared(str(ingested), options, model, data.robot, data.goals)
+        results = {}
+        for i, result in executor.run(segment_one, jobs, shared, seconds_per_job=0.02):
+            if isinstance(result, TaskFailure):
+                raise SegmentError(f"{ingested}: recording {jobs[i][0]}: {result.reason}")
+            results[i] = result
+    report = SegmentReport()
     throws: list[_Throw] = []
-    for rid, source, n_read, n_used in zip(
-        recs["recording_id"], recs["source"], recs["messages_read"], recs["messages_used"], strict=True
-    ):
-        jt = None
-        if arm is not None:  # a robot's own log: the hand is the forward kinematics of its joints
-            jt = _joint_track(data.joints, rid, arm.joint_names)
-            hand = (jt[0], arm.fk(jt[1]) if len(jt[0]) else np.zeros((0, 3)))
-        else:
-            hand = _track(pos, rid, "hand")
-        dt = np.diff(hand[0])
-        report.recordings.append(
-            {
-                "recording_id": str(rid),
-                "source": str(source),
-                "duration_s": float(hand[0][-1] - hand[0][0]) if len(hand[0]) else 0.0,
-                "hand_samples": len(hand[0]),
-                "hand_rate_hz": float(1.0 / np.median(dt)) if len(dt) and np.median(dt) > 0 else 0.0,
-                "messages_read": int(n_read),
-                "messages_used": int(n_used),
-            }
-        )
-        ball = _track(pos, rid, "ball")
-        target = _track(pos, rid, "target")
-        events = np.asarray(ev["t_s"][(ev["recording_id"] == rid) & (ev["role"] == "release")], dtype=np.float64)
-        found = segment_recording(
-            rid,
-            source,
-            hand,
-            ball if len(ball[0]) else None,
-            target if len(target[0]) else None,
-            events,
-            options,
-            report,
-            data.goals,
-            model,
-        )
-        if jt is not None and found:
-            qs, qds = seg.smooth_track(jt[0], jt[1], options.joint_smooth_s)
-            for th in found:
-                inside = (jt[0] >= th.start) & (jt[0] <= th.end)
-                th.joints = (qs[inside], qds[inside])
+    for i in range(len(jobs)):  # in the recordings' order, however the tasks finished
+        entry, found, part = results[i]
+        report.recordings.append(entry)
+        report.rejected += part.rejected
+        report.gaps += part.gaps
         throws += found
     report.throws = throws
     return throws, report
@@ -691,17 +734,20 @@ def flight_model(throws: list[_Throw], drag: float | None = None) -> BallFlight:
     )
 
 
-def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple[Demonstrations, SegmentReport]:
-    """Throws of every recording of an ingested folder, as demonstrations, with the ball's flight model."""
+def segment(
+    ingested: Path, options: SegmentOptions = SegmentOptions(), executor: Executor | None = None
+) -> tuple[Demonstrations, SegmentReport]:
+    """Throws of every recording of an ingested folder, as demonstrations, with the ball's flight model;
+    ``executor``: where the recordings are segmented, one task each (default: here); the same result."""
     data = _read_inputs(ingested, options)
     model = FlightModel(options.drag) if options.drag is not None else DRAG_FREE
-    throws, report = _segment_pass(data, options, model)
+    throws, report = _segment_pass(data, options, model, executor, ingested)
     flight = flight_model(throws, options.drag)
     for _ in range(MAX_PASSES - 1):
         if flight.source != "fitted" or flight.model == model:
             break
         model = flight.model
-        throws, report = _segment_pass(data, options, model)
+        throws, report = _segment_pass(data, options, model, executor, ingested)
         again = flight_model(throws)
         settled = abs(again.model.drag - flight.model.drag) <= again.sigma
         flight = again
@@ -745,12 +791,24 @@ def segment(ingested: Path, options: SegmentOptions = SegmentOptions()) -> tuple
 
 
 def run(
-    ingested: Path, out: Path, options: SegmentOptions, force: bool = False
+    ingested: Path,
+    out: Path,
+    options: SegmentOptions,
+    force: bool = False,
+    executor: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
 ) -> tuple[Demonstrations, SegmentReport]:
-    """Segment the ingested folder ``ingested`` and write the demonstrations (and ``report.md``) to ``out``."""
+    """Segment the ingested folder ``ingested`` and write the demonstrations (and ``report.md``) to ``out``:
+    one task per recording on ``executor`` (``local`` with ``workers`` processes, by default this one
+    alone, or ``ray``); the same folder."""
     check_output(out, "demonstrations", [ingested, *([options.goals_table] if options.goals_table else [])], force)
     try:
-        demos, report = segment(ingested, options)
+        if executor == "local" and (workers or 1) == 1:
+            demos, report = segment(ingested, options)
+        else:
+            with make_executor(executor, workers, ray_address) as runner:
+                demos, report = segment(ingested, options, runner)
     except NoThrowsError as exc:  # the report still says why every candidate was rejected
         text = exc.report.markdown(options)
 

@@ -54,8 +54,9 @@ def test_ray_writes_the_same_folder_as_the_local_processes(archive, tmp_path):
     assert "6 recording(s)" in res.output and "Traceback" not in res.output
     local, ray = _files(tmp_path / "local"), _files(tmp_path / "ray")
     assert sum(f.startswith("positions/recording=") for f in local) == 6 and local == ray
-    for name in ("local", "ray"):
-        assert _run("segment", tmp_path / name, "--out", tmp_path / f"{name}_demos").exit_code == 0
+    assert _run("segment", tmp_path / "local", "--out", tmp_path / "local_demos").exit_code == 0
+    res = _run("segment", tmp_path / "ray", "--out", tmp_path / "ray_demos", "--executor", "ray", "--workers", 2)
+    assert res.exit_code == 0, res.output  # one task per recording, each reading its own partitions
     local, ray = _files(tmp_path / "local_demos"), _files(tmp_path / "ray_demos")
     cards = [json.loads(c.pop("dataset.json")) for c in (local, ray)]
     assert local == ray and cards[0]["files"] == cards[1]["files"]  # the cards' sources name each input folder

@@ -354,8 +354,9 @@ def _read_parquet(file: Path, name: str, table: str) -> pa.Table:
 
 def read_table(path: Path, name: str, table: str, values: list[str] | None = None) -> pa.Table | None:
     """Table ``table`` of schema ``name`` from folder ``path``: a partitioned table's partitions in the
-    order of their values (only ``values`` where given), or the single file an older folder holds; None
-    where an optional table is absent."""
+    order of their values (only ``values`` where given: a value without a partition has no rows), or the
+    single file an older folder holds (only the rows of ``values`` where given); None where an optional
+    table is absent."""
     spec = load_schema(name)["tables"][table]
     file = Path(path) / spec["file"]
     if spec.get("partition") and not file.is_file():
@@ -363,6 +364,8 @@ def read_table(path: Path, name: str, table: str, values: list[str] | None = Non
         for value in partition_values(path, spec) if values is None else values:
             part = partition_dir(path, spec, value) / PART
             if not part.is_file():
+                if values is not None:
+                    continue  # no rows in this table
                 raise DatasetError(f"{part}: missing; {path} is not a complete {name} folder")
             parts.append(_read_parquet(part, name, table))
         if parts:
@@ -372,7 +375,12 @@ def read_table(path: Path, name: str, table: str, values: list[str] | None = Non
         return None
     if not file.is_file():
         raise DatasetError(f"{file}: missing; {path} is not a complete {name} folder")
-    return _read_parquet(file, name, table)
+    tab = _read_parquet(file, name, table)
+    if values is not None and spec.get("partition"):
+        import pyarrow.compute as pc
+
+        tab = tab.filter(pc.is_in(tab.column(spec["partition"]), pa.array(values)))
+    return tab
 
 
 def read_dataset(path: Path, name: str) -> dict[str, pa.Table]:
