@@ -857,9 +857,9 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
 
 
 @cli.command()
-@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("inputs", nargs=-1, required=True)
 @click.option("--map", "map_path", type=click.Path(path_type=Path), required=True, help="Topic map (TOML).")
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Ingested folder to write.")
+@click.option("--out", required=True, help="Ingested folder to write (a path, or a URI such as s3://bucket/ingested).")
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--keep-going", is_flag=True, help="Ingest every good recording and list the bad ones.")
 @click.option(
@@ -871,9 +871,9 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
 @_executor_options
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def ingest(
-    inputs: tuple[Path, ...],
+    inputs: tuple[str, ...],
     map_path: Path,
-    out: Path,
+    out: str,
     keep_going: bool,
     workers: int | None,
     executor: str,
@@ -905,13 +905,17 @@ def ingest(
     machine's processes or a Ray cluster (--executor ray). A recording that fails is listed with its
     reason and the others go on; a rerun (after a failure, a kill, or over an earlier --out) reuses
     every recording whose file, content hash and options are unchanged, and reads only the rest.
+    Inputs and --out may be URIs (s3://, gs://, file://: whatever pyarrow.fs reaches): each task copies
+    its recording from there, and the folder is uploaded when complete, its dataset card last.
     """
     from pipeline import ingest as stage
     from pipeline.io.topic_map import TopicMap
+    from pipeline.io.uri import is_uri
 
     topic_map = TopicMap.load(map_path)
-    res = stage.run(list(inputs), topic_map, out, keep_going, workers, _progress(quiet), force=force,
-                    map_path=map_path, executor=executor, ray_address=ray_address)  # fmt: skip
+    where: list[Path | str] = [p if is_uri(p) else Path(p) for p in inputs]
+    res = stage.run(where, topic_map, out if is_uri(out) else Path(out), keep_going, workers, _progress(quiet),
+                    force=force, map_path=map_path, executor=executor, ray_address=ray_address)  # fmt: skip
     read = sum(r.messages_read for r in res.done)
     used = sum(r.messages_used for r in res.done)
     reused = f" ({res.reused} reused from an earlier run)" if res.reused else ""

@@ -14,7 +14,7 @@ import os
 import shutil
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -37,6 +37,7 @@ from pipeline.io.tables import (
 )
 from pipeline.io.topic_map import TopicMap
 from pipeline.io.tracks import IngestedRecording, read_recording
+from pipeline.io.uri import UriError, fetched, is_uri, list_recordings, published
 from pipeline.progress import Progress, no_progress
 from pipeline.schema import load_schema
 
@@ -173,11 +174,19 @@ def report_section(r: IngestedRecording) -> str:
     return "\n".join(lines)
 
 
-def collect_inputs(inputs: list[Path]) -> list[Path]:
+def collect_inputs(inputs: list[Path | str]) -> list[Path | str]:
     """Recordings among the inputs: files, ROS 2 bag folders, and what a reader here reads inside other
-    folders (:func:`pipeline.io.ros.recording.scan`); a folder with none is an error that says what it holds."""
-    out: list[Path] = []
+    folders (:func:`pipeline.io.ros.recording.scan`); a folder with none is an error that says what it holds.
+    A URI (:mod:`pipeline.io.uri`) names a recording or a folder of MCAP files, ROS 1 bags and ROS 2 bags."""
+    out: list[Path | str] = []
     for p in inputs:
+        if is_uri(p):
+            try:
+                out += list_recordings(str(p))
+            except UriError as exc:
+                raise IngestError(str(exc)) from None
+            continue
+        p = Path(p)
         found, skipped = scan([p])
         if not found:
             seen = f"; skipped {len(skipped)} file(s): " + ", ".join(f"{q.name} ({why})" for q, why in skipped[:3])
@@ -189,12 +198,17 @@ def collect_inputs(inputs: list[Path]) -> list[Path]:
     return out
 
 
-def _unique_ids(paths: list[Path]) -> list[str]:
+def _name(p: Path | str) -> PurePosixPath:
+    return PurePosixPath(str(p).rstrip("/")) if is_uri(p) else PurePosixPath(Path(p).name)
+
+
+def _unique_ids(paths: list[Path | str]) -> list[str]:
     """File stems, or whole names where stems collide (``a.mcap`` beside ``a.bag``), made unique."""
-    stems = Counter(p.stem for p in paths)
+    stems = Counter(_name(p).stem for p in paths)
     ids: list[str] = []
     for p in paths:
-        base = p.stem if stems[p.stem] == 1 else p.name
+        own = _name(p)
+        base = own.stem if stems[own.stem] == 1 else own.name
         name, k = base, 1
         while name in ids:
             k += 1
@@ -260,7 +274,14 @@ def ingest_one(job: tuple[str, str], shared: _Shared) -> _Ingested | str:
     path, rid = job
     topic_map = TopicMap.from_dict(shared.map_dict)
     try:
-        rec = read_recording(Path(path), topic_map, rid, shared.keep_partial)
+        if is_uri(path):
+            with fetched(path) as local:  # the readers seek: a local copy, named as the URI says
+                try:
+                    rec = dataclasses.replace(read_recording(local, topic_map, rid, shared.keep_partial), source=path)
+                except PipelineError as exc:
+                    return str(exc).replace(str(local), path)
+        else:
+            rec = read_recording(Path(path), topic_map, rid, shared.keep_partial)
         if shared.joint_names is not None:
             check_joints(rec, topic_map, shared.joint_names)
     except PipelineError as exc:
@@ -280,8 +301,10 @@ def _options_digest(topic_map: TopicMap) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _record(path: Path, done: _Ingested, digest: str) -> dict[str, Any]:
-    return {"source_resolved": str(path.resolve()), "bytes": _size(path), "options_sha256": digest,
+def _record(path: Path | str, done: _Ingested, digest: str) -> dict[str, Any]:
+    local = not is_uri(path)
+    return {"source_resolved": str(Path(path).resolve()) if local else path,
+            "bytes": _size(Path(path)) if local else None, "options_sha256": digest,
             "summary": dataclasses.asdict(done.summary), "report": done.report, "files": done.entries}  # fmt: skip
 
 
@@ -309,7 +332,7 @@ def _reusable(folders: list[Path], digest: str) -> dict[str, tuple[Path, dict[st
 
 
 def _reuse(
-    path: Path,
+    path: Path | str,
     rid: str,
     hit: tuple[Path, dict[str, Any]] | None,
     into: Path,
@@ -318,9 +341,9 @@ def _reuse(
 ) -> RecordingSummary | None:
     """Link the partitions of recording ``rid`` from an earlier run into ``into`` if they were made from
     this very file (path, size and content hash), adding their card entries to ``known``; None if not."""
-    if hit is None:
+    if hit is None or is_uri(path):  # a URI's content is read again: no cheap check of it here
         return None
-    folder, meta = hit
+    path, (folder, meta) = Path(path), hit
     try:
         if meta["summary"]["cut"] is not None and not keep_going:
             return None  # read up to its damage with --keep-going: without it, it is refused
@@ -343,7 +366,7 @@ def _reuse(
     return summary
 
 
-def _write_recording(into: Path, path: Path, done: _Ingested, digest: str) -> None:
+def _write_recording(into: Path, path: Path | str, done: _Ingested, digest: str) -> None:
     rid = done.summary.recording_id
     for rel, data in done.files.items():
         (into / rel).parent.mkdir(parents=True, exist_ok=True)
@@ -354,9 +377,9 @@ def _write_recording(into: Path, path: Path, done: _Ingested, digest: str) -> No
 
 
 def run(
-    inputs: list[Path],
+    inputs: list[Path] | list[Path | str],
     topic_map: TopicMap,
-    out: Path,
+    out: Path | str,
     keep_going: bool = False,
     workers: int | None = None,
     progress: Progress = no_progress,
@@ -372,10 +395,22 @@ def run(
     its reason while the others go on; without ``keep_going`` the run then fails, leaving what it
     finished for the next run. A rerun (after a failure, a kill or over an earlier output) reuses every
     recording whose file, content hash and options are unchanged and reads only the others.
-    ``out`` appears when complete, swapped in whole (:mod:`pipeline.io.atomic`)."""
+    ``out`` appears when complete, swapped in whole (:mod:`pipeline.io.atomic`).
+
+    Inputs and ``out`` may be URIs (``s3://...``, :mod:`pipeline.io.uri`): each task copies its recording
+    from there; the folder is built here and uploaded, its card last (a rerun reads every URI again)."""
+    if is_uri(out):
+        try:
+            with published(str(out), SCHEMA, force) as local:
+                return run(inputs, topic_map, local, keep_going, workers, progress, False, map_path, executor,
+                           ray_address)  # fmt: skip
+        except UriError as exc:
+            raise IngestError(str(exc)) from None
+    out = Path(out)
     urdf = [p for p in (topic_map.robot.urdf, topic_map.robot.limits) if p is not None] if topic_map.robot else []
-    check_output(out, "ingested", [*inputs, *([map_path] if map_path else []), *urdf], force)
-    paths = collect_inputs(inputs)
+    local_inputs = [Path(p) for p in inputs if not is_uri(p)]
+    check_output(out, "ingested", [*local_inputs, *([map_path] if map_path else []), *urdf], force)
+    paths = collect_inputs(list(inputs))
     ids = _unique_ids(paths)
     robot = robot_of(topic_map)
     shared = _Shared(topic_map.to_dict(), keep_going, robot[1] if robot else None)
@@ -387,7 +422,7 @@ def run(
     known: dict[str, dict[str, Any]] = {}  # card entries the workers computed
     adopted = adopt_leftovers(out)
     try:
-        earlier = [*adopted, *([Path(out)] if Path(out).is_dir() and read_marker(out) else [])]
+        earlier = [*adopted, *([out] if out.is_dir() and read_marker(out) else [])]
         reusable = _reusable(earlier, digest)
 
         def fill(tmp: Path) -> None:
@@ -401,13 +436,13 @@ def run(
                     reports[rid] = str(reusable[rid][1]["report"])
             runner = executor if isinstance(executor, Executor) else make_executor(executor, workers, ray_address)
             try:
-                sizes = [_size(Path(job[0])) for _, job in todo]
+                sizes = [_size(Path(job[0])) if not is_uri(job[0]) else 1e6 for _, job in todo]
                 per_job = SECONDS_PER_MB * float(np.mean(sizes)) / 1e6 if sizes else 0.0
                 results = runner.run(ingest_one, [job for _, job in todo], shared, per_job)
                 for k, result in progress(results, "ingest", len(todo)):
                     i, (path, rid) = todo[k]
                     if isinstance(result, _Ingested):
-                        _write_recording(tmp, Path(path), result, digest)
+                        _write_recording(tmp, path, result, digest)
                         known.update((e["path"], e) for e in result.entries)
                         done[rid], reports[rid] = result.summary, result.report
                     else:
@@ -430,7 +465,7 @@ def run(
                 (tmp / "robot.json").write_text(json.dumps(robot[0].to_dict(), indent=2))
 
         def sources() -> list[dict[str, Any]]:
-            return [source_entry(Path(done[rid].source), done[rid].sha256) for rid in sorted(done)]
+            return [source_entry(done[rid].source, done[rid].sha256) for rid in sorted(done)]
 
         write_atomic_dir(out, fill, SCHEMA, sources, resumable=True, known=known)
     finally:

@@ -150,3 +150,30 @@ def test_retarget_on_ray_writes_the_same_folder(demos_1m, tmp_path):
     assert local.exit_code == ray.exit_code == one.exit_code == 0, ray.output
     assert "15 joint-space demonstrations" in ray.output
     assert _files(tmp_path / "local") == _files(tmp_path / "ray") == _files(tmp_path / "one")
+
+
+def test_recordings_and_output_by_uri(archive, tmp_path):
+    """Inputs and --out named by URI go through pyarrow.fs (a local filesystem URI here, as s3:// would)."""
+    recs = sorted(archive.glob("*.mcap"))[:3]
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for r in recs:
+        (folder / r.name).write_bytes(r.read_bytes())
+    (folder / "notes.txt").write_text("not a recording")
+    res = _run("ingest", folder.as_uri(), "--map", archive / "topic_map.toml", "--out", (tmp_path / "u").as_uri())
+    assert res.exit_code == 0 and "3 recording(s)" in res.output, res.output
+    assert _run("ingest", folder, "--map", archive / "topic_map.toml", "--out", tmp_path / "p").exit_code == 0
+    by_uri, by_path = _files(tmp_path / "u"), _files(tmp_path / "p")
+    assert {k for k in by_uri if k.startswith("positions/")} == {k for k in by_path if k.startswith("positions/")}
+    assert all(by_uri[k] == by_path[k] for k in by_uri if k.startswith(("positions/", "accounting/", "gaps/")))
+    card = json.loads(by_uri["dataset.json"])
+    assert all(s["path"].startswith("file://") and len(s["sha256"]) == 64 for s in card["sources"])
+    assert ".throwlib-output.json" in by_uri  # uploaded last, with the card
+    # a user's folder at a URI is refused; a URI that names no filesystem is one line
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    res = _run("ingest", folder, "--map", archive / "topic_map.toml", "--out", (tmp_path / "mine").as_uri())
+    assert res.exit_code == 1 and "is not an output of this tool" in res.output
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
+    res = _run("ingest", "nope://bucket/x", "--map", archive / "topic_map.toml", "--out", tmp_path / "n")
+    assert res.exit_code == 1 and "nope://bucket/x: cannot be opened" in res.output and "Traceback" not in res.output

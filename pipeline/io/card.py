@@ -95,9 +95,11 @@ def file_entry(rel: str, data: bytes) -> dict[str, Any]:
     return entry
 
 
-def source_entry(path: Path, sha256: str | None = None) -> dict[str, Any]:
-    """A source of an output: its path as given and its content hash (:func:`sha256_of`), computed unless
-    given (an ingested recording's is known already)."""
+def source_entry(path: Path | str, sha256: str | None = None) -> dict[str, Any]:
+    """A source of an output: its path (or URI) as given and its content hash (:func:`sha256_of`), computed
+    unless given (an ingested recording's is known already)."""
+    if "://" in str(path):
+        return {"path": str(path), "sha256": sha256}
     p = Path(path)
     return {"path": str(path), "sha256": sha256 if sha256 is not None or not p.exists() else sha256_of(p)}
 
@@ -132,7 +134,8 @@ def write_card(
     card["sources"] = None
     if sources is not None:
         where = Path(final if final is not None else folder).resolve()
-        card["sources"] = [{**e, "path": Path(os.path.relpath(Path(e["path"]).resolve(), where)).as_posix()}
+        card["sources"] = [{**e, "path": e["path"] if "://" in str(e["path"]) else  # a URI stays one
+                            Path(os.path.relpath(Path(e["path"]).resolve(), where)).as_posix()}
                            for e in sources]  # fmt: skip
     card["options"] = json.loads(json.dumps(options, default=str)) if options is not None else None
     validate_keys(card, load_schema("dataset_card")["card"]["keys"], folder / CARD)  # schemas/dataset_card.json
