@@ -984,6 +984,13 @@ def replay(
               help="As `build --aim`.")  # fmt: skip
 @click.option("--propose", type=_Number(0, 100, integer=True), default=5, show_default=True,
               help="Goals to propose for the next demonstrations (0: none).")  # fmt: skip
+@click.option(
+    "--workers",
+    type=_Number(1, 64, integer=True),
+    help="Leave-one-out: processes for the folds that leave the shared knot search (default: this one), or "
+    "with --executor ray tasks at a time [default: the cluster's CPUs].",
+)
+@_executor_options
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def report(
     inputs: tuple[Path, ...],
@@ -995,6 +1002,9 @@ def report(
     timing: str,
     aim: str,
     propose: int,
+    workers: int | None,
+    executor: str,
+    ray_address: str | None,
     quiet: bool,
     force: bool,
 ) -> None:
@@ -1024,7 +1034,7 @@ def report(
         benchmark=bench,
         propose=propose,
     )
-    sets = stage.run(list(inputs), out, options, _progress(quiet), force)
+    sets = stage.run(list(inputs), out, options, _progress(quiet), force, executor, workers, ray_address)
     for s in sets:
         click.echo(s.headline())
     click.echo(f"wrote {out / 'index.html'} and {out / 'summary.md'}")

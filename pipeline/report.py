@@ -39,6 +39,7 @@ from pipeline.io import plots
 from pipeline.io.artifacts import ArtifactError, detect
 from pipeline.io.atomic import check_output
 from pipeline.io.evaluation_mcap import FOLD_GAP_S, Fold, write_evaluation
+from pipeline.io.executor import Executor, make_executor
 from pipeline.io.rerun_log import Scene, Throw, write_scene
 from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
 from pipeline.progress import Progress, no_progress
@@ -214,8 +215,11 @@ def _timing_grid(lib: Library, cov: evaluate.Coverage) -> dict[str, NDArray[np.f
     return out
 
 
-def analyse(rep: SetReport, options: ReportOptions, progress: Progress = no_progress) -> None:
-    """Leave-one-out and coverage for one set (fills ``rep``)."""
+def analyse(
+    rep: SetReport, options: ReportOptions, progress: Progress = no_progress, executor: Executor | None = None
+) -> None:
+    """Leave-one-out (the refit folds that leave the shared knot search on ``executor``, if given) and
+    coverage for one set (fills ``rep``)."""
     mode = options.loo
     if mode not in LOO_MODES:
         raise ReportError(f"unknown leave-one-out mode '{mode}'; choose one of {', '.join(LOO_MODES)}")
@@ -228,7 +232,7 @@ def analyse(rep: SetReport, options: ReportOptions, progress: Progress = no_prog
         opts = options.build if rep.kind == "demonstrations" else BuildOptions.of(rep.library.manifest)
         rep.loo = evaluate.leave_one_out(
             rep.library, rep.demos if mode == "refit" else None, opts, options.methods, progress,
-            keep=rep.library.manifest.default_method,
+            keep=rep.library.manifest.default_method, executor=executor,
         )  # fmt: skip
     if rep.library.goals.shape[1] == 2:
         rep.coverage = evaluate.coverage(rep.library)
@@ -765,8 +769,13 @@ def run(
     options: ReportOptions = ReportOptions(),
     progress: Progress = no_progress,
     force: bool = False,
+    executor: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
 ) -> list[SetReport]:
-    """Analyse every input and write ``index.html``, ``summary.md`` and the figures into ``out``."""
+    """Analyse every input and write ``index.html``, ``summary.md`` and the figures into ``out``; the
+    leave-one-out folds that leave the shared knot search run one task each on ``executor`` (``local``:
+    here unless ``workers`` > 1, or ``ray``); the same report."""
     if not inputs:
         raise ReportError("give at least one demonstrations or library folder")
     check_output(out, "report", [*inputs, *([options.benchmark] if options.benchmark else [])], force)
@@ -776,8 +785,13 @@ def run(
         seen[s.name] = seen.get(s.name, 0) + 1
         if seen[s.name] > 1:
             s.name = f"{s.name} ({seen[s.name]})"
-    for s in sets:
-        analyse(s, options, progress)
+    if executor == "local" and (workers or 1) == 1:
+        for s in sets:
+            analyse(s, options, progress)
+    else:
+        with make_executor(executor, workers, ray_address) as runner:
+            for s in sets:
+                analyse(s, options, progress, runner)
     if options.benchmark is not None and not (options.benchmark / "tables.json").is_file():
         raise ReportError(f"{options.benchmark}: no tables.json; run `pipeline benchmark ude2007 --out` first")
 

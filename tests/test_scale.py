@@ -177,3 +177,22 @@ def test_recordings_and_output_by_uri(archive, tmp_path):
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
     res = _run("ingest", "nope://bucket/x", "--map", archive / "topic_map.toml", "--out", tmp_path / "n")
     assert res.exit_code == 1 and "nope://bucket/x: cannot be opened" in res.output and "Traceback" not in res.output
+
+
+def test_leave_one_out_folds_as_tasks_give_the_same_rows(demos_1m, tmp_path):
+    """The folds that leave the shared knot search finish as tasks (their shared steps done again there):
+    the same rows, in processes and on Ray; and `report` with either gives the same table."""
+    import pipeline as pl
+    from pipeline.io.executor import make_executor
+
+    lib = pl.Library.build(demos_1m)
+    here = pl.leave_one_out(lib, demos_1m)
+    for kind in ("local", "ray"):
+        with make_executor(kind, 2) as ex:
+            assert pl.leave_one_out(lib, demos_1m, executor=ex) == here, kind
+    demos_1m.write(tmp_path / "d")
+    common = ["--loo", "refit", "--propose", 0, "--quiet"]
+    assert _run("report", tmp_path / "d", "--out", tmp_path / "one", *common).exit_code == 0
+    res = _run("report", tmp_path / "d", "--out", tmp_path / "ray", *common, "--executor", "ray", "--workers", 2)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "one" / "loo.parquet").read_bytes() == (tmp_path / "ray" / "loo.parquet").read_bytes()

@@ -107,10 +107,12 @@ def extract_common_knots_folds(
     plateau_knots: int = 10,
     plateau_gain: float = 0.05,
     degree: int = DEGREE,
-) -> Iterator[tuple[int, KnotResult, bool]]:
+    defer: bool = False,
+) -> Iterator[tuple[int, KnotResult | FoldStart, bool]]:
     """:func:`extract_common_knots` of ``samples`` without example ``e``, for every ``e``: the leave-one-out
     folds' knots, the same as searching each fold from scratch, yielded as ``(e, result, shared)`` in the
-    order the folds finish.
+    order the folds finish; with ``defer``, a fold that goes on alone is yielded as the
+    :class:`FoldStart` that :func:`finish_fold` completes (elsewhere: a task of its own).
 
     Every example is fitted on its own, so while the folds' knots agree every fold's fits and errors are
     the full search's without one example: one search serves all folds, and a fold leaves it only at the
@@ -128,7 +130,10 @@ def extract_common_knots_folds(
     for e in range(n):
         others = np.delete(np.arange(n), e)
         if steps[others[np.argmin(counts[others])]] != full.gap:  # the fold's candidate spacing differs
-            yield e, _Search(samples.without(e), params).run([]), False  # alone from the start
+            if defer:
+                yield e, FoldStart(e, (), (), params), False
+            else:
+                yield e, _Search(samples.without(e), params).run([]), False  # alone from the start
         else:
             on_path.append(e)
     history: list[float] = []
@@ -156,12 +161,37 @@ def extract_common_knots_folds(
             if result is not None:
                 yield e, result, True
             elif chosen is None or samples.example[chosen] == e or e in alone:
-                yield e, full.without(e).run(own[:-1]), False
+                if defer:
+                    yield e, FoldStart(e, tuple(full.interior), tuple(own[:-1]), params), False
+                else:
+                    yield e, full.without(e).run(own[:-1]), False
             else:
                 still.append(e)
         on_path = still
         if chosen is not None and on_path:
             full.insert(float(samples.s[chosen]))
+
+
+@dataclass(frozen=True)
+class FoldStart:
+    """Where a leave-one-out fold leaves the shared search: the held-out example, the interior knots the
+    search had inserted by then (in order) and the fold's own error history before each of them."""
+
+    example: int
+    interior: tuple[float, ...]
+    history: tuple[float, ...]
+    params: _Params
+
+
+def finish_fold(samples: SampleSet, start: FoldStart) -> KnotResult:
+    """The knots of the fold ``start`` describes: its search rebuilt from ``samples`` without the example,
+    the shared knots inserted as the shared search inserted them, then run on alone. The same result as
+    the fold finished inside :func:`extract_common_knots_folds`, at the cost of the shared steps again:
+    what lets folds run as independent tasks."""
+    search = _Search(samples.without(start.example), start.params)
+    for knot in start.interior:
+        search.insert(knot)
+    return search.run(list(start.history))
 
 
 def _gap(samples: SampleSet, params: _Params) -> float:

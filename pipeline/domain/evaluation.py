@@ -28,6 +28,7 @@ from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.library import BuildOptions, Library, fold_libraries
 from pipeline.domain.synthesis import SynthesizedMovement, synthesize, synthesize_many
 from pipeline.errors import PipelineError
+from pipeline.io.executor import Executor
 from pipeline.progress import Progress, as_progress
 
 __all__ = ["Coverage", "LooRow", "coverage", "leave_one_out", "loo_summary"]
@@ -68,17 +69,20 @@ def leave_one_out(
     methods: tuple[str, ...] = METHODS,
     progress: bool | Progress = False,
     keep: str | None = None,
+    executor: Executor | None = None,
 ) -> list[LooRow]:
     """Leave-one-out rows for every example and method. With ``demos`` (the library's examples, in its
     order) each fold is rebuilt from the others with ``options`` (default: the library's own).
     ``progress``: True shows a bar (on stderr), or a ``progress(iterable, desc, total)`` wrapper.
-    ``keep``: a method whose synthesized movements the rows keep (:attr:`LooRow.movement`), for replay."""
+    ``keep``: a method whose synthesized movements the rows keep (:attr:`LooRow.movement`), for replay.
+    ``executor`` (:mod:`pipeline.io.executor`): where the folds that leave the shared knot search finish,
+    one task each (:func:`pipeline.domain.library.fold_libraries`); the same rows."""
     if demos is not None and tuple(demos.ids) != tuple(library.ids):
         raise PipelineError("leave-one-out: the demonstrations are not the library's examples")
     opts = options or BuildOptions.of(library.manifest)
     n = len(library.ids)
     if demos is not None:
-        folds: Iterator[tuple[int, Library]] = fold_libraries(demos, opts)
+        folds: Iterator[tuple[int, Library]] = fold_libraries(demos, opts, executor=executor)
     else:
         folds = ((i, library.without(i)) for i in range(n))
     by_fold: dict[int, list[LooRow]] = {}

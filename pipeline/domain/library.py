@@ -11,7 +11,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -31,7 +31,7 @@ from pipeline.core.fit import (
 )
 from pipeline.core.frames import TrajectoryFrame
 from pipeline.core.kinematics import LimitUse, limit_use
-from pipeline.core.knots import KnotResult, extract_common_knots, extract_common_knots_folds
+from pipeline.core.knots import FoldStart, KnotResult, extract_common_knots, extract_common_knots_folds, finish_fold
 from pipeline.core.regression import (
     METHODS,
     GoalRegressor,
@@ -47,6 +47,7 @@ from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
 from pipeline.io.card import source_entry
+from pipeline.io.executor import Executor, TaskFailure
 from pipeline.io.tables import DatasetError, check_kind, make_table, numbers, read_dataset, write_dataset
 from pipeline.progress import Progress, as_progress
 
@@ -707,8 +708,16 @@ class _Fits:
         return _Fits(*(np.delete(a, example, axis=0) for a in dataclasses.astuple(self)))
 
 
+def _finish_fold(start: FoldStart, samples: SampleSet) -> KnotResult:
+    """One task: the knot search of a fold that left the shared one (:func:`finish_fold`)."""
+    return finish_fold(samples, start)
+
+
 def fold_libraries(
-    demos: Demonstrations, options: BuildOptions | None = None, source: Path | None = None
+    demos: Demonstrations,
+    options: BuildOptions | None = None,
+    source: Path | None = None,
+    executor: Executor | None = None,
 ) -> Iterator[tuple[int, Library]]:
     """``(i, Library.build(demos without example i, options))`` for every example ``i``, in the order the
     folds finish: the leave-one-out libraries, the same as building each from scratch, without doing so.
@@ -716,13 +725,32 @@ def fold_libraries(
     What does not depend on the held-out example is done once: the samples in the library frame, the
     greedy knot search as far as the fold's knots agree with the others' (:func:`extract_common_knots_folds`)
     and, for the folds that end on the same knots, every example's fit (a fold's are the others' without
-    its own). The timing, the kernel radii and the options a build resolves are the fold's own."""
+    its own). The timing, the kernel radii and the options a build resolves are the fold's own.
+
+    ``executor``: the folds that leave the shared search finish there, one task each (the samples sent
+    once), their shared steps done again in the task; the same libraries."""
     plan = _Plan.of(demos, options, source)
     samples = library_samples(demos, plan.frame)
     n = len(demos)
     shared: dict[bytes, _Fits] = {}
-    folds = extract_common_knots_folds(samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots)
-    for i, result, on_path in folds:
+    folds: Iterable[tuple[int, KnotResult | FoldStart, bool]] = extract_common_knots_folds(
+        samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots, defer=executor is not None
+    )
+    starts: list[FoldStart] = []
+
+    def finished() -> Iterator[tuple[int, KnotResult, bool]]:
+        for i, result, on_path in folds:
+            if isinstance(result, FoldStart):
+                starts.append(result)
+            else:
+                yield i, result, on_path
+        if starts and executor is not None:
+            for k, result in executor.run(_finish_fold, starts, samples, seconds_per_job=0.1):
+                if isinstance(result, TaskFailure):
+                    raise BuildError(f"leave-one-out fold {starts[k].example}: {result.reason}")
+                yield starts[k].example, result, False
+
+    for i, result, on_path in finished():
         others = demos.subset([k for k in range(n) if k != i])
         fold = _Plan.of(others, options, source)
         if on_path:

@@ -14,9 +14,11 @@ dead worker and raises :class:`~pipeline.io.processes.HelperError`.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +49,34 @@ def _worker_start(shared: Any) -> None:
     global _SHARED
     die_with_parent()
     _SHARED = shared
+
+
+def _start_method() -> str:
+    """``fork`` (fast: the workers have this process's imports) unless GNU OpenMP is loaded here (numba's
+    parallel kernels), whose threads a forked child cannot use: then ``spawn``."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            return "spawn" if "libgomp" in maps.read() else "fork"
+    except OSError:  # not Linux
+        return "spawn"
+
+
+@contextmanager
+def _one_thread_each() -> Iterator[None]:
+    """Processes started inside run numba's parallel kernels on one thread (``NUMBA_NUM_THREADS``, read
+    when numba is imported there), so that n workers on n cores do not run n x n threads."""
+    before = os.environ.get(_THREADS)
+    os.environ[_THREADS] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[_THREADS]
+        else:
+            os.environ[_THREADS] = before
+
+
+_THREADS = "NUMBA_NUM_THREADS"
 
 
 def _call(fn: Callable[[Any, Any], Any], job: Any) -> Any:
@@ -101,7 +131,11 @@ class LocalExecutor(Executor):
             for i, job in enumerate(jobs):
                 yield i, fn(job, shared)
             return
-        with ProcessPoolExecutor(max_workers=n, initializer=_worker_start, initargs=(shared,)) as pool:
+        context = multiprocessing.get_context(_start_method())
+        with ProcessPoolExecutor(n, mp_context=context, initializer=_worker_start, initargs=(shared,)) as pool:
+            with _one_thread_each():  # a worker is a core: its numba kernels run on one thread
+                for _ in range(n):
+                    pool.submit(int)  # every worker starts now, in this environment
             pending = {pool.submit(_call, fn, job): i for i, job in enumerate(jobs)}
             try:
                 while pending:
@@ -161,7 +195,8 @@ class RayExecutor(Executor):
         ray = self._ray
         task = self._remote.get(_batch)
         if task is None:
-            task = self._remote[_batch] = ray.remote(num_cpus=1, max_retries=0)(_batch)
+            one = {"env_vars": {_THREADS: "1"}}  # a task is a core: its numba kernels on one thread
+            task = self._remote[_batch] = ray.remote(num_cpus=1, max_retries=0, runtime_env=one)(_batch)
         ref = ray.put(shared)  # once: every task gets the same object, zero-copy for arrays
         size = 1
         if seconds_per_job > 0:

@@ -3,7 +3,14 @@ import pytest
 
 from pipeline.core import bspline
 from pipeline.core.fit import SampleSet, normal_equations, sample_errors, solve_examples
-from pipeline.core.knots import SpanCounts, extract_common_knots, extract_common_knots_folds, spans_well_sampled
+from pipeline.core.knots import (
+    FoldStart,
+    SpanCounts,
+    extract_common_knots,
+    extract_common_knots_folds,
+    finish_fold,
+    spans_well_sampled,
+)
 
 
 def _samples(demos, with_velocity=True):
@@ -166,6 +173,21 @@ def test_fold_knots_are_each_folds_own_search(tolerance, max_knots):
             kinds.add(shared)
         assert got[0][0] == 3 and not got[0][2]  # the sparse example's fold searched alone from the start
     assert kinds == {True, False}
+
+
+@pytest.mark.parametrize(("tolerance", "max_knots"), [(1e-3, 40), (1e-3, 10)])
+def test_deferred_folds_finish_as_they_would_have(tolerance, max_knots):
+    """With ``defer``, a fold that leaves the shared search comes out as a FoldStart; finish_fold, from the
+    samples alone, gives what the shared search would have: the same knots, history and stop."""
+    for seed in range(2):
+        smp = _noisy(seed)
+        inline = {e: r for e, r, _ in extract_common_knots_folds(smp, tolerance, 0.0, max_knots)}
+        deferred = list(extract_common_knots_folds(smp, tolerance, 0.0, max_knots, defer=True))
+        assert any(isinstance(r, FoldStart) and r.interior for _, r, _ in deferred)  # some leave it midway
+        for e, r, _ in deferred:
+            done = finish_fold(smp, r) if isinstance(r, FoldStart) else r
+            assert np.array_equal(done.knots, inline[e].knots) and done.history == inline[e].history
+            assert done.stopped_because == inline[e].stopped_because and done.max_error == inline[e].max_error
 
 
 @pytest.mark.parametrize("seed", range(3))
