@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, ProcessPoolExecutor, wait
 from contextlib import contextmanager
@@ -85,7 +86,12 @@ def _call(fn: Callable[[Any, Any], Any], job: Any) -> Any:
 
 def _batch(fn: Callable[[Any, Any], Any], jobs: list[Any], shared: Any) -> list[Any]:
     """One Ray task: ``fn`` over a few jobs (fewer tasks: Ray's cost per task is paid once per batch)."""
-    return [fn(job, shared) for job in jobs]
+    out = []
+    for job in jobs:
+        if "numba" in sys.modules:  # a task is a core: its numba kernels on one thread
+            sys.modules["numba"].set_num_threads(1)
+        out.append(fn(job, shared))
+    return out
 
 
 class Executor:
@@ -195,8 +201,7 @@ class RayExecutor(Executor):
         ray = self._ray
         task = self._remote.get(_batch)
         if task is None:
-            one = {"env_vars": {_THREADS: "1"}}  # a task is a core: its numba kernels on one thread
-            task = self._remote[_batch] = ray.remote(num_cpus=1, max_retries=0, runtime_env=one)(_batch)
+            task = self._remote[_batch] = ray.remote(num_cpus=1, max_retries=0)(_batch)
         ref = ray.put(shared)  # once: every task gets the same object, zero-copy for arrays
         size = 1
         if seconds_per_job > 0:
