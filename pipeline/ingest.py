@@ -468,7 +468,15 @@ def run(
             return [source_entry(done[rid].source, done[rid].sha256) for rid in sorted(done)]
 
         write_atomic_dir(out, fill, SCHEMA, sources, resumable=True, known=known)
-    finally:
-        for folder in adopted:
-            shutil.rmtree(folder, ignore_errors=True)
+    except BaseException as exc:
+        # what an earlier run left is dropped only once this run's own temporary holds it: when it is kept
+        if isinstance(exc, KeyboardInterrupt) or getattr(exc, "resumable", False):
+            _drop(adopted)
+        raise
+    _drop(adopted)
     return IngestRun([done[rid] for rid in sorted(done)], errors)
+
+
+def _drop(folders: list[Path]) -> None:
+    for folder in folders:
+        shutil.rmtree(folder, ignore_errors=True)
