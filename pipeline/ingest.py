@@ -15,13 +15,12 @@ import shutil
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
-from pipeline.domain.space import RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import adopt_leftovers, check_output, read_marker, write_text_atomic
 from pipeline.io.card import file_entry, sha256_of, source_entry
@@ -40,6 +39,9 @@ from pipeline.io.tracks import IngestedRecording, read_recording
 from pipeline.io.uri import UriError, fetched, is_uri, list_recordings, published
 from pipeline.progress import Progress, no_progress
 from pipeline.schema import load_schema
+
+if TYPE_CHECKING:
+    from pipeline.domain.space import RobotSpec
 
 SCHEMA = "ingested"
 
@@ -124,6 +126,7 @@ def robot_of(topic_map: TopicMap) -> tuple[RobotSpec, list[str]] | None:
     """The map's ``[robot]`` as a spec with the arm's joint names, or None without one."""
     if topic_map.robot is None:
         return None
+    from pipeline.domain.space import RobotSpec, SpaceError  # Pinocchio and numba: only for a robot
     r = topic_map.robot
     try:
         spec = RobotSpec.from_urdf_file(r.urdf, r.ee_frame, r.base, r.yaw, r.inverted, limits_file=r.limits)

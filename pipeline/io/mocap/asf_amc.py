@@ -5,10 +5,13 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 from pipeline.io.mocap.take import (
     INCH,
@@ -87,6 +90,7 @@ def _parse_asf(path: Path, text: str) -> tuple[dict[str, _Bone], dict[str, list[
 
 
 def _bone(path: Path, block: str, degrees: bool) -> _Bone:
+    from scipy.spatial.transform import Rotation  # here: 0.4 s that a recording of another format need not pay
     fields: dict[str, list[str]] = {}
     for line in block.splitlines():
         w = line.split()
@@ -140,6 +144,7 @@ def _parse_amc(path: Path, text: str, widths: dict[str, int]) -> dict[str, NDArr
 
 def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     """An AMC motion on its ASF skeleton: every segment's distal end (and ``root``), in metres."""
+    from scipy.spatial.transform import Rotation  # here: 0.4 s that a recording of another format need not pay
     rate_hz, scale = options.rate_hz, options.scale
     asf = _asf_for(path)
     try:

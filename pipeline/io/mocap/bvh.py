@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from pipeline.io.mocap.take import (
     MAX_SEGMENTS,
@@ -29,6 +28,7 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     By the format (and bvhio, Blender, MotionBuilder): a joint's origin is its OFFSET from its parent in
     the parent's rotated frame, except that position channels, where a joint has them, replace the
     OFFSET's coordinates; rotation channels apply in the order they are listed."""
+    from scipy.spatial.transform import Rotation  # here: 0.4 s that a recording of another format need not pay
     scale = options.scale
     text = text_of(path, data)
     head, sep, motion = text.partition("MOTION")
