@@ -320,7 +320,7 @@ def simulate(
 
 @cli.command()
 @click.argument("ingested", type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), required=True, help="Demonstrations folder to write.")
+@click.option("--out", required=True, help="Demonstrations folder to write (a path, or a URI such as s3://bucket/demos).")
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--v-on", type=POSITIVE, default=0.5, show_default=True, help="Hand speed that starts a movement, m/s.")
 @click.option("--v-off", type=POSITIVE, default=0.1, show_default=True, help="Hand speed of rest, m/s.")
@@ -365,7 +365,7 @@ def simulate(
 @_executor_options
 def segment(
     ingested: Path,
-    out: Path,
+    out: str,
     v_on: float,
     v_off: float,
     min_rest: float,
@@ -422,10 +422,13 @@ def segment(
         joint_smooth_s=joint_smooth,
         drag=_drag(ball, drag),
     )
-    demos, report = stage.run(ingested, out, options, force, executor, workers, ray_address)
+    from pipeline.io.uri import is_uri
+
+    where = out if is_uri(out) else Path(out)
+    demos, report = stage.run(ingested, where, options, force, executor, workers, ray_address)
     click.echo(
         f"wrote {len(demos)} throws to {out} ({len(report.rejected)} candidates rejected, "
-        f"{sum(o == 'relabeled' for o in demos.outcomes)} misses relabeled); see {out / 'report.md'}"
+        f"{sum(o == 'relabeled' for o in demos.outcomes)} misses relabeled); see {out.rstrip('/')}/report.md"
     )
 
 

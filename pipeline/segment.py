@@ -28,7 +28,8 @@ from pipeline.domain.space import MovementSpace, RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output, fill_dir
 from pipeline.io.executor import Executor, TaskFailure, make_executor
-from pipeline.io.tables import make_table, read_dataset, read_table
+from pipeline.io.tables import check_kind, make_table, read_dataset, read_table
+from pipeline.io.uri import UriError, is_uri, published
 
 
 class SegmentError(PipelineError, ValueError):
@@ -605,10 +606,17 @@ class _Inputs:
     goals: Any
 
 
-def _read_inputs(ingested: Path, options: SegmentOptions) -> _Inputs:
-    tabs = read_dataset(ingested, "ingested")
+def _read_inputs(ingested: Path, options: SegmentOptions, rows: bool = True) -> _Inputs:
+    """What segmenting the folder needs; without ``rows`` only its recordings table (the tasks of an
+    executor read their own recording's rows)."""
     goals = read_goals_table(options.goals_table) if options.goals_table is not None else None
     robot = read_robot(ingested)
+    if not rows:
+        check_kind(Path(ingested), "ingested")
+        recs = read_table(ingested, "ingested", "recordings")
+        assert recs is not None  # not optional
+        return _Inputs(recs.to_pandas(), None, None, robot, None, goals)
+    tabs = read_dataset(ingested, "ingested")
     joints = tabs["joints"].to_pandas() if robot is not None else None
     return _Inputs(tabs["recordings"].to_pandas(), tabs["positions"].to_pandas(), tabs["events"].to_pandas(), robot,
                    joints, goals)  # fmt: skip
@@ -688,7 +696,7 @@ def _segment_pass(
     jobs = list(zip(recs["recording_id"], recs["source"], recs["messages_read"].tolist(),
                     recs["messages_used"].tolist(), strict=True))  # fmt: skip
     if executor is None or ingested is None:
-        results = {i: _segment_rid(job, data, options, model) for i, job in enumerate(jobs)}
+        results = {i: _segment_rid(job, data, options, model) for i, job in enumerate(jobs)}  # rows read here
     else:
         shared = _TaskShared(str(ingested), options, model, data.robot, data.goals)
         results = {}
@@ -739,7 +747,7 @@ def segment(
 ) -> tuple[Demonstrations, SegmentReport]:
     """Throws of every recording of an ingested folder, as demonstrations, with the ball's flight model;
     ``executor``: where the recordings are segmented, one task each (default: here); the same result."""
-    data = _read_inputs(ingested, options)
+    data = _read_inputs(ingested, options, rows=executor is None)
     model = FlightModel(options.drag) if options.drag is not None else DRAG_FREE
     throws, report = _segment_pass(data, options, model, executor, ingested)
     flight = flight_model(throws, options.drag)
@@ -792,16 +800,26 @@ def segment(
 
 def run(
     ingested: Path,
-    out: Path,
+    out: Path | str,
     options: SegmentOptions,
     force: bool = False,
     executor: str = "local",
     workers: int | None = None,
     ray_address: str | None = None,
 ) -> tuple[Demonstrations, SegmentReport]:
-    """Segment the ingested folder ``ingested`` and write the demonstrations (and ``report.md``) to ``out``:
-    one task per recording on ``executor`` (``local`` with ``workers`` processes, by default this one
-    alone, or ``ray``); the same folder."""
+    """Segment the ingested folder ``ingested`` and write the demonstrations (and ``report.md``) to ``out``
+    (a path, or a URI the folder is uploaded to when complete: :mod:`pipeline.io.uri`): one task per
+    recording on ``executor`` (``local`` with ``workers`` processes, by default this one alone, or
+    ``ray``); the same folder."""
+    if is_uri(out):
+        try:
+            with published(str(out), "demonstrations", force) as local:
+                return run(ingested, local, options, False, executor, workers, ray_address)
+        except UriError as exc:
+            raise SegmentError(str(exc)) from None
+        except SegmentError as exc:  # its report.md was written locally, not uploaded
+            raise SegmentError(str(exc).split("; every candidate")[0] + f" (nothing was written to {out})") from None
+    out = Path(out)
     check_output(out, "demonstrations", [ingested, *([options.goals_table] if options.goals_table else [])], force)
     try:
         if executor == "local" and (workers or 1) == 1:

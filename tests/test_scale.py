@@ -169,6 +169,14 @@ def test_recordings_and_output_by_uri(archive, tmp_path):
     card = json.loads(by_uri["dataset.json"])
     assert all(s["path"].startswith("file://") and len(s["sha256"]) == 64 for s in card["sources"])
     assert ".throwlib-output.json" in by_uri  # uploaded last, with the card
+    # segment writes its demonstrations (throws partitioned by recording) to a URI the same way
+    res = _run("segment", tmp_path / "p", "--out", (tmp_path / "demos_uri").as_uri())
+    assert res.exit_code == 0, res.output
+    assert _run("segment", tmp_path / "p", "--out", tmp_path / "demos").exit_code == 0
+    local, remote = _files(tmp_path / "demos"), _files(tmp_path / "demos_uri")
+    cards = [json.loads(c.pop("dataset.json")) for c in (local, remote)]
+    assert local == remote and cards[0]["files"] == cards[1]["files"]
+    assert cards[1]["sources"][0]["path"] == (tmp_path / "p").resolve().as_uri()  # absolute: it was uploaded
     # a user's folder at a URI is refused; a URI that names no filesystem is one line
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("keep me")

@@ -89,6 +89,18 @@ def fetched(uri: str) -> Iterator[Path]:
         yield local
 
 
+def _absolute_sources(card: Path) -> None:
+    """The card's sources, stored relative to the folder, as ``file://`` URIs: relative to a folder that
+    is uploaded elsewhere they would name nothing."""
+    if not card.is_file():
+        return
+    doc = json.loads(card.read_text(encoding="utf-8"))
+    for source in doc.get("sources") or []:
+        if "://" not in source["path"]:
+            source["path"] = (card.parent / source["path"]).resolve().as_uri()
+    card.write_text(json.dumps(doc, indent=1, default=str) + "\n", encoding="utf-8")
+
+
 def _marker_kind(fs: Any, path: str) -> str | None:
     from pipeline.io.atomic import MARKER, TOOL
 
@@ -123,6 +135,7 @@ def published(uri: str, kind: str, force: bool = False) -> Iterator[Path]:
     with tempfile.TemporaryDirectory(prefix="throwlib-publish-") as tmp:
         local = Path(tmp) / "out"
         yield local
+        _absolute_sources(local / CARD)
         if existing:
             fs.delete_dir_contents(path)
         fs.create_dir(path, recursive=True)
