@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -12,6 +16,21 @@ from pipeline.domain.library import BuildOptions, Library
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def ray_temp_dir() -> Iterator[None]:
+    """The Ray instances the tests start keep their sessions, sockets and logs in a folder of their own
+    (short: socket paths are limited to 107 bytes), not in a user's /tmp/ray; removed at the end."""
+    folder = tempfile.mkdtemp(prefix="throwlib-ray-", dir="/tmp" if Path("/tmp").is_dir() else None)
+    before = os.environ.get("RAY_TMPDIR")
+    os.environ["RAY_TMPDIR"] = folder
+    yield
+    if before is None:
+        os.environ.pop("RAY_TMPDIR", None)
+    else:
+        os.environ["RAY_TMPDIR"] = before
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
