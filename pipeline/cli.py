@@ -84,8 +84,22 @@ def _progress(quiet: bool) -> Any:
     return wrap
 
 
-def _executor_options(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """``--executor`` and ``--ray-address``, shared by the commands that run many independent tasks."""
+def _executor_options(local: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--workers`` (``local``: what it means for this machine's processes), ``--executor`` and
+    ``--ray-address``, shared by the commands that run many independent tasks."""
+
+    def add(fn: Callable[..., Any]) -> Callable[..., Any]:
+        fn = click.option(
+            "--workers",
+            type=_Number(1, 64, integer=True),
+            help=f"{local}; with --executor ray, tasks at a time [default: the cluster's CPUs].",
+        )(fn)
+        return _ray_options(fn)
+
+    return add
+
+
+def _ray_options(fn: Callable[..., Any]) -> Callable[..., Any]:
     fn = click.option(
         "--ray-address",
         metavar="ADDRESS",
@@ -320,7 +334,9 @@ def simulate(
 
 @cli.command()
 @click.argument("ingested", type=click.Path(path_type=Path))
-@click.option("--out", required=True, help="Demonstrations folder to write (a path, or a URI such as s3://bucket/demos).")
+@click.option(
+    "--out", required=True, help="Demonstrations folder to write (a path, or a URI such as s3://bucket/demos)."
+)
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--v-on", type=POSITIVE, default=0.5, show_default=True, help="Hand speed that starts a movement, m/s.")
 @click.option("--v-off", type=POSITIVE, default=0.1, show_default=True, help="Hand speed of rest, m/s.")
@@ -356,13 +372,7 @@ def simulate(
 @click.option("--joint-smooth", type=POSITIVE, default=0.01, show_default=True,
               help="Savitzky-Golay window for a robot's own joint log (a map with [robot]), s.")  # fmt: skip
 @_ball_options("fitted to the tracked ball's flights, drag-free where none is tracked")
-@click.option(
-    "--workers",
-    type=_Number(1, 64, integer=True),
-    help="Processes (default: this one) or, with --executor ray, tasks at a time [default: the cluster's CPUs]; "
-    "each task reads one recording's partitions.",
-)
-@_executor_options
+@_executor_options("Processes, each task reading one recording's partitions [default: this process alone]")
 def segment(
     ingested: Path,
     out: str,
@@ -461,12 +471,7 @@ def segment(
     type=FINITE,
     help="Goal heading (deg about z from the base) the rest posture is meant for [default: mount yaw - 90].",
 )
-@click.option(
-    "--workers",
-    type=_Number(1, 64, integer=True),
-    help="Processes (default: this one) or, with --executor ray, tasks at a time [default: the cluster's CPUs].",
-)
-@_executor_options
+@_executor_options("Processes, one IK task per example [default: this process alone]")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def retarget(
     demos: Path,
@@ -711,13 +716,10 @@ def build(
     help="Joint-space libraries: write a movement that exceeds a joint's speed, acceleration or jerk limit "
     "(flagged in the metadata) instead of refusing it.",
 )
-@click.option(
-    "--workers",
-    type=_Number(1, 64, integer=True),
-    help="With --goals: processes writing the MCAP files, this one included [default: one per core, each "
-    "further one for at least 32 goals]. The files are the same bytes however many write them.",
+@_executor_options(
+    "With --goals: processes writing the MCAP files, this one included [default: one per core, each "
+    "further one for at least 32 goals]; the files are the same bytes however many write them"
 )
-@_executor_options
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synthesize(
     library: Path,
@@ -865,13 +867,7 @@ def inspect_cmd(paths: tuple[Path, ...], as_json: bool, write_map: Path | None) 
 @click.option("--out", required=True, help="Ingested folder to write (a path, or a URI such as s3://bucket/ingested).")
 @click.option("--force", is_flag=True, help="Replace --out even if it is not an earlier output of this command.")
 @click.option("--keep-going", is_flag=True, help="Ingest every good recording and list the bad ones.")
-@click.option(
-    "--workers",
-    type=_Number(1, 64, integer=True),
-    help="Parallel processes [default: one per core, at most one per file]; with --executor ray, tasks at a time "
-    "[default: the cluster's CPUs].",
-)
-@_executor_options
+@_executor_options("Parallel processes [default: one per core, at most one per file]")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def ingest(
     inputs: tuple[str, ...],
@@ -987,13 +983,9 @@ def replay(
               help="As `build --aim`.")  # fmt: skip
 @click.option("--propose", type=_Number(0, 100, integer=True), default=5, show_default=True,
               help="Goals to propose for the next demonstrations (0: none).")  # fmt: skip
-@click.option(
-    "--workers",
-    type=_Number(1, 64, integer=True),
-    help="Leave-one-out: processes for the folds that leave the shared knot search (default: this one), or "
-    "with --executor ray tasks at a time [default: the cluster's CPUs].",
+@_executor_options(
+    "Leave-one-out: processes for the folds that leave the shared knot search [default: this process alone]"
 )
-@_executor_options
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def report(
     inputs: tuple[Path, ...],

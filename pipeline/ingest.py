@@ -98,12 +98,11 @@ def recording_tables(r: IngestedRecording) -> dict[str, pa.Table]:
                 },
             )
         )
-    jcols: dict[str, list[Any]] = {k: [] for k in ("recording_id", "t_s", "stamp_ns", "log_ns", "names", "position",
-                                                   "velocity")}  # fmt: skip
+    joints = None
     if r.joints:
-        jcols["recording_id"] = [rid] * len(r.joints["t_s"])
-        for k in ("t_s", "stamp_ns", "log_ns", "names", "position", "velocity"):
-            jcols[k] = list(r.joints[k])
+        names = ("t_s", "stamp_ns", "log_ns", "names", "position", "velocity")
+        joints = make_table(SCHEMA, "joints", {"recording_id": [rid] * len(r.joints["t_s"]),
+                                               **{k: list(r.joints[k]) for k in names}})  # fmt: skip
 
     def columns_of(rows: list[tuple[Any, ...]], names: list[str]) -> dict[str, list[Any]]:
         return {n: [row[i] for row in rows] for i, n in enumerate(names)}
@@ -111,7 +110,7 @@ def recording_tables(r: IngestedRecording) -> dict[str, pa.Table]:
     tables = {
         "recordings": recordings,
         "positions": pa.concat_tables(pos_parts) if pos_parts else None,
-        "joints": make_table(SCHEMA, "joints", jcols),
+        "joints": joints,
         "events": make_table(SCHEMA, "events", columns_of([(rid, *e) for e in r.events],
                                                           ["recording_id", "role", "t_s", "topic", "msgtype"])),
         "accounting": make_table(SCHEMA, "accounting", columns_of(
@@ -127,6 +126,7 @@ def robot_of(topic_map: TopicMap) -> tuple[RobotSpec, list[str]] | None:
     if topic_map.robot is None:
         return None
     from pipeline.domain.space import RobotSpec, SpaceError  # Pinocchio and numba: only for a robot
+
     r = topic_map.robot
     try:
         spec = RobotSpec.from_urdf_file(r.urdf, r.ee_frame, r.base, r.yaw, r.inverted, limits_file=r.limits)
@@ -154,8 +154,7 @@ def check_joints(rec: IngestedRecording, topic_map: TopicMap, names: list[str]) 
 
 def report_section(r: IngestedRecording) -> str:
     """Markdown of one recording: messages read/used/skipped by reason, time sources, gaps."""
-    lines: list[str] = []
-    lines += [
+    lines = [
         f"## {r.recording_id}",
         "",
         f"- source: `{r.source}` ({r.format}, sha256 {r.sha256[:16]}…)",

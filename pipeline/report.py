@@ -39,7 +39,7 @@ from pipeline.io import plots
 from pipeline.io.artifacts import ArtifactError, detect
 from pipeline.io.atomic import check_output
 from pipeline.io.evaluation_mcap import FOLD_GAP_S, Fold, write_evaluation
-from pipeline.io.executor import Executor, make_executor
+from pipeline.io.executor import Executor, executor_of
 from pipeline.io.rerun_log import Scene, Throw, write_scene
 from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
 from pipeline.progress import Progress, no_progress
@@ -785,13 +785,9 @@ def run(
         seen[s.name] = seen.get(s.name, 0) + 1
         if seen[s.name] > 1:
             s.name = f"{s.name} ({seen[s.name]})"
-    if executor == "local" and (workers or 1) == 1:
+    with executor_of(executor, workers, ray_address) as runner:
         for s in sets:
-            analyse(s, options, progress)
-    else:
-        with make_executor(executor, workers, ray_address) as runner:
-            for s in sets:
-                analyse(s, options, progress, runner)
+            analyse(s, options, progress, runner)
     if options.benchmark is not None and not (options.benchmark / "tables.json").is_file():
         raise ReportError(f"{options.benchmark}: no tables.json; run `pipeline benchmark ude2007 --out` first")
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from pipeline.domain.demonstrations import Demonstrations
 from pipeline.domain.retargeting import RetargetOptions, RetargetReport, retarget
 from pipeline.io.atomic import check_output
-from pipeline.io.executor import make_executor
+from pipeline.io.executor import executor_of
 from pipeline.progress import Progress
 
 
@@ -29,7 +29,7 @@ def run(
     (``local`` with ``workers`` processes, by default this one alone, or ``ray``); the same folder."""
     check_output(out, "demonstrations", [demos_path, options.urdf], force)
     demos = Demonstrations.read(demos_path)
-    with make_executor(executor, workers or (None if executor == "ray" else 1), ray_address) as runner:
+    with executor_of(executor, workers, ray_address) as runner:
         joint, report, arm = retarget(demos, options, progress, runner)
     joint.write(
         out,

@@ -27,7 +27,7 @@ from pipeline.domain.flight import BallFlight
 from pipeline.domain.space import MovementSpace, RobotSpec, SpaceError
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output, fill_dir
-from pipeline.io.executor import Executor, TaskFailure, make_executor
+from pipeline.io.executor import Executor, TaskFailure, executor_of
 from pipeline.io.tables import check_kind, make_table, read_dataset, read_table
 from pipeline.io.uri import UriError, is_uri, published
 
@@ -822,11 +822,8 @@ def run(
     out = Path(out)
     check_output(out, "demonstrations", [ingested, *([options.goals_table] if options.goals_table else [])], force)
     try:
-        if executor == "local" and (workers or 1) == 1:
-            demos, report = segment(ingested, options)
-        else:
-            with make_executor(executor, workers, ray_address) as runner:
-                demos, report = segment(ingested, options, runner)
+        with executor_of(executor, workers, ray_address) as runner:
+            demos, report = segment(ingested, options, runner)
     except NoThrowsError as exc:  # the report still says why every candidate was rejected
         text = exc.report.markdown(options)
 

@@ -26,7 +26,16 @@ from typing import Any
 from pipeline.errors import PipelineError
 from pipeline.io.processes import HelperError, die_with_parent, usable_cores
 
-__all__ = ["EXECUTORS", "Executor", "ExecutorError", "LocalExecutor", "RayExecutor", "TaskFailure", "make_executor"]
+__all__ = [
+    "EXECUTORS",
+    "Executor",
+    "ExecutorError",
+    "LocalExecutor",
+    "RayExecutor",
+    "TaskFailure",
+    "executor_of",
+    "make_executor",
+]
 
 EXECUTORS = ("local", "ray")
 RAY_HINT = "pip install 'throwlib-pipeline[ray]' (or, in a clone, pip install -e '.[ray]')"
@@ -62,25 +71,17 @@ def _start_method() -> str:
         return "spawn"
 
 
-@contextmanager
-def _one_thread_each() -> Iterator[None]:
-    """Processes started inside run numba's parallel kernels on one thread (``NUMBA_NUM_THREADS``, read
-    when numba is imported there), so that n workers on n cores do not run n x n threads."""
-    before = os.environ.get(_THREADS)
-    os.environ[_THREADS] = "1"
-    try:
-        yield
-    finally:
-        if before is None:
-            del os.environ[_THREADS]
-        else:
-            os.environ[_THREADS] = before
-
-
-_THREADS = "NUMBA_NUM_THREADS"
+def _one_thread() -> None:
+    """In a worker: numba's parallel kernels on one thread (a worker is a core; n workers on n cores must
+    not run n x n threads). numba is set where it is imported already: a job that imports it later runs
+    its first kernels with numba's default."""
+    numba = sys.modules.get("numba")
+    if numba is not None:
+        numba.set_num_threads(1)
 
 
 def _call(fn: Callable[[Any, Any], Any], job: Any) -> Any:
+    _one_thread()
     return fn(job, _SHARED)
 
 
@@ -88,8 +89,7 @@ def _batch(fn: Callable[[Any, Any], Any], jobs: list[Any], shared: Any) -> list[
     """One Ray task: ``fn`` over a few jobs (fewer tasks: Ray's cost per task is paid once per batch)."""
     out = []
     for job in jobs:
-        if "numba" in sys.modules:  # a task is a core: its numba kernels on one thread
-            sys.modules["numba"].set_num_threads(1)
+        _one_thread()
         out.append(fn(job, shared))
     return out
 
@@ -139,9 +139,6 @@ class LocalExecutor(Executor):
             return
         context = multiprocessing.get_context(_start_method())
         with ProcessPoolExecutor(n, mp_context=context, initializer=_worker_start, initargs=(shared,)) as pool:
-            with _one_thread_each():  # a worker is a core: its numba kernels run on one thread
-                for _ in range(n):
-                    pool.submit(int)  # every worker starts now, in this environment
             pending = {pool.submit(_call, fn, job): i for i, job in enumerate(jobs)}
             try:
                 while pending:
@@ -190,7 +187,7 @@ class RayExecutor(Executor):
             self._started = True
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = min(workers, cpus) if workers else cpus
-        self._remote: dict[Callable[..., Any], Any] = {}
+        self._task: Any = None  # the remote form of _batch, made once
 
     def run(
         self, fn: Callable[[Any, Any], Any], jobs: Sequence[Any], shared: Any = None, seconds_per_job: float = 0.0
@@ -199,9 +196,9 @@ class RayExecutor(Executor):
         to :attr:`batch_s` per task, and never fewer than 4 tasks per worker), so that Ray's fixed cost per
         task stays small against the work. A batch whose worker dies fails as a whole."""
         ray = self._ray
-        task = self._remote.get(_batch)
-        if task is None:
-            task = self._remote[_batch] = ray.remote(num_cpus=1, max_retries=0)(_batch)
+        if self._task is None:
+            self._task = ray.remote(num_cpus=1, max_retries=0)(_batch)
+        task = self._task
         ref = ray.put(shared)  # once: every task gets the same object, zero-copy for arrays
         size = 1
         if seconds_per_job > 0:
@@ -237,6 +234,17 @@ class RayExecutor(Executor):
         if self._started:
             self._ray.shutdown()
             self._started = False
+
+
+@contextmanager
+def executor_of(kind: str, workers: int | None, address: str | None = None) -> Iterator[Executor | None]:
+    """For a stage whose work stays in this process by default: None where it does (``local`` with at
+    most one worker), else the executor, closed after the block."""
+    if kind == "local" and address is None and (workers or 1) == 1:
+        yield None
+        return
+    with make_executor(kind, workers, address) as runner:
+        yield runner
 
 
 def make_executor(kind: str = "local", workers: int | None = None, address: str | None = None) -> Executor:

@@ -287,7 +287,7 @@ def parquet_bytes(tab: pa.Table, name: str, table: str, where: str | Path = "") 
     validate_table(tab, name, table, where or f"table '{table}'")
     sink = pa.BufferOutputStream()
     pq.write_table(tab, sink, compression="zstd")
-    return bytes(sink.getvalue().to_pybytes())
+    return sink.getvalue().to_pybytes()
 
 
 def partition_file(folder: Path, name: str, table: str, value: str) -> Path:

@@ -91,6 +91,7 @@ def _parse_asf(path: Path, text: str) -> tuple[dict[str, _Bone], dict[str, list[
 
 def _bone(path: Path, block: str, degrees: bool) -> _Bone:
     from scipy.spatial.transform import Rotation  # here: 0.4 s that a recording of another format need not pay
+
     fields: dict[str, list[str]] = {}
     for line in block.splitlines():
         w = line.split()
@@ -145,6 +146,7 @@ def _parse_amc(path: Path, text: str, widths: dict[str, int]) -> dict[str, NDArr
 def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     """An AMC motion on its ASF skeleton: every segment's distal end (and ``root``), in metres."""
     from scipy.spatial.transform import Rotation  # here: 0.4 s that a recording of another format need not pay
+
     rate_hz, scale = options.rate_hz, options.scale
     asf = _asf_for(path)
     try:

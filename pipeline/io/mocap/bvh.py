@@ -29,6 +29,7 @@ def read(path: Path, data: bytes, options: ReadOptions) -> MocapTake:
     the parent's rotated frame, except that position channels, where a joint has them, replace the
     OFFSET's coordinates; rotation channels apply in the order they are listed."""
     from scipy.spatial.transform import Rotation  # here: 0.4 s that a recording of another format need not pay
+
     scale = options.scale
     text = text_of(path, data)
     head, sep, motion = text.partition("MOTION")
