@@ -1022,7 +1022,9 @@ def start_speed(out_json: Path, repeats: int = 5) -> list[dict[str, Any]]:
         for name, warm in (("warm", True), ("cold", False)):
             pkg = tmp / f"install_{name}"
             root = Path(__file__).resolve().parents[1]
-            shutil.copytree(root / "pipeline", pkg / "pipeline", ignore=shutil.ignore_patterns("__pycache__"))
+            shutil.copytree(
+                root / "pipeline", pkg / "pipeline", ignore=shutil.ignore_patterns("__pycache__", "_compiled*")
+            )
             shutil.copytree(root / "schemas", pkg / "schemas")
             env = dict(os.environ, PYTHONPATH=str(pkg), PYTHONDONTWRITEBYTECODE="")
             t_warm = _timed_process([exe, "-m", "pipeline.warmup"], env, tmp)[0] if warm else 0.0

@@ -22,8 +22,6 @@ from pipeline.domain.synthesis import Batch, SynthesisError, SynthesizedMovement
 from pipeline.domain.throw_file import throw_file
 from pipeline.io.artifacts import TRAJECTORY_GOAL_HEAD, is_synthesized_mcap, is_table_of, is_trajectory_goal
 from pipeline.io.atomic import check_output, check_suffix, write_text_atomic
-from pipeline.io.executor import TaskFailure, make_executor
-from pipeline.io.processes import Helpers, usable_cores
 from pipeline.io.synthesized_mcap import ThrowFile, write_throw, write_throws
 from pipeline.io.tables import write_atomic_dir, write_table_atomic
 from pipeline.progress import Progress, no_progress
@@ -425,6 +423,9 @@ def run_many(
     loaded while the helpers start). ``executor="ray"``: one task per ``RAY_CHUNK`` goals on a Ray cluster
     (``ray_address``, else a local instance), the library put in its object store once; the same files
     and index."""
+    from pipeline.io.executor import TaskFailure, make_executor  # here: a one-goal call starts no processes
+    from pipeline.io.processes import Helpers, usable_cores
+
     force, method, start_ns = options.force, options.method, options.start_ns
     if out is not None:
         check_output(out, "synthesized", [library_path, goals_path], force)

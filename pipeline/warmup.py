@@ -1,6 +1,8 @@
-"""Compile every numerical kernel once, into numba's on-disk cache (``make install`` runs this).
+"""Compile every numerical kernel once (``make install`` runs this): ahead of time, the kernels a one-goal
+synthesis calls, into an extension module that loads without numba (:mod:`pipeline.core.jit`); and all of
+them into numba's on-disk cache.
 
-The kernels are compiled on their first call and cached beside their sources (``__pycache__``), keyed by
+numba compiles a kernel on its first call and caches it beside its source (``__pycache__``), keyed by
 the source file and the CPU. Without this the first command after an install compiles for seconds
 (12 s for ``synthesize``); after it the first run starts as fast as the second. The work is the
 pipeline's own on a small designed set and on a shipped recording, in memory: a bulk read of an MCAP
@@ -18,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.core import jit
 from pipeline.core.regression import METHODS
 from pipeline.domain.designed import simulate_grid
 from pipeline.domain.evaluation import leave_one_out
@@ -33,9 +36,18 @@ RECORDINGS = Path(__file__).resolve().parents[1] / "recordings" / "sim"
 """The shipped recordings (in a source checkout; skipped where the package is installed without them)."""
 
 
+def compile_ahead() -> str:
+    """Build the ahead-of-time kernels; what happened, in a line (a failure leaves numba's builds)."""
+    try:
+        return f"ahead-of-time kernels: {jit.compile_ahead().name}"
+    except Exception as exc:
+        return f"ahead-of-time kernels not built ({type(exc).__name__}: {exc}); numba compiles them at first use"
+
+
 def warm() -> float:
     """Run every compiled path once; returns the seconds it took (compiling, or loading the cache)."""
     t0 = time.perf_counter()
+    jit.use_jit()
     topic_map = RECORDINGS / "topic_map.toml"
     if topic_map.is_file():
         tmap = TopicMap.load(topic_map)
@@ -55,4 +67,6 @@ def warm() -> float:
 
 
 if __name__ == "__main__":
+    t_aot = time.perf_counter()
+    print(f"{compile_ahead()} ({time.perf_counter() - t_aot:.1f} s)", file=sys.stderr)
     print(f"compiled kernels ready ({warm():.1f} s)", file=sys.stderr)

@@ -10,14 +10,17 @@ Storage is lower band, column-wise: ``ab[j, d] = A[j + d, j]`` for ``d = 0 .. b`
 
 from __future__ import annotations
 
-import numba
 import numpy as np
-from numba import uint64 as u8
 from numpy.typing import NDArray
 
-from pipeline.core.simd import vdiv, vload, vmad, vnms, vsplat, vstore, vzero
+from pipeline.core.jit import deferred, kernel
 
 __all__ = ["NotPositiveDefinite", "band_from_dense", "cholesky_solve_banded", "local_normal_solve"]
+
+prange, u8 = deferred("numba", "prange", "uint64")
+vdiv, vload, vmad, vnms, vsplat, vstore, vzero = deferred(
+    "pipeline.core.simd", "vdiv", "vload", "vmad", "vnms", "vsplat", "vstore", "vzero"
+)  # numba's, once it is loaded (pipeline.core.jit)
 
 
 class NotPositiveDefinite(ArithmeticError):
@@ -44,7 +47,7 @@ registers while the trailing band is updated. The tile's update window (18 colum
 goals (LLVM's own vectorization) 1.6x slower."""
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(cache=True, nogil=True, error_model="numpy")
 def _solve_tile(ab: NDArray[np.float64], r: NDArray[np.float64], ok: NDArray[np.bool_]) -> None:  # pragma: no cover
     """Factor the tile ``ab (n, b + 1, 8)`` in place (``L``) and overwrite ``r (n, k, 8)`` with the
     solutions; ``ok[t]`` turns False where a pivot is not positive (that goal then goes on with 1).
@@ -125,11 +128,11 @@ def _solve_tile(ab: NDArray[np.float64], r: NDArray[np.float64], ok: NDArray[np.
             vstore(r_, rb + h, vdiv(y1, p1))
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(cache=True, parallel=True, aot="void(f8[:, :, ::1], f8[:, :, ::1], b1[::1])")
 def _solve_many(ab: NDArray[np.float64], rhs: NDArray[np.float64], ok: NDArray[np.bool_]) -> None:  # pragma: no cover
     g_count, n, w = ab.shape
     k = rhs.shape[2]
-    for tile in numba.prange((g_count + _T - 1) // _T):
+    for tile in prange((g_count + _T - 1) // _T):
         fac = np.empty((n, w, _T))
         r = np.empty((n, k, _T))
         good = np.ones(_T, dtype=np.bool_)
@@ -144,7 +147,7 @@ def _solve_many(ab: NDArray[np.float64], rhs: NDArray[np.float64], ok: NDArray[n
             rhs[g] = r[:, :, t]
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel(cache=True, nogil=True, error_model="numpy")
 def _weighted_sums(  # pragma: no cover - compiled
     rows: NDArray[np.float64],
     act: NDArray[np.int64],
@@ -186,7 +189,12 @@ def _weighted_sums(  # pragma: no cover - compiled
             out[mo + u8(q)] = acc
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
+@kernel(
+    cache=True,
+    parallel=True,
+    error_model="numpy",
+    aot="void(f8[:, :, ::1], f8[:, :, ::1], i8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], b1[::1])",
+)
 def _local_many(  # pragma: no cover - compiled
     gband: NDArray[np.float64],
     rhs_ex: NDArray[np.float64],
@@ -225,7 +233,7 @@ def _local_many(  # pragma: no cover - compiled
                         src[k * p + a, off] = pair[a, bb] * ne + k * h1 + e
     q16 = ne - ne % 16
     r16 = nr - nr % 16
-    for tile in numba.prange((g_count + _T - 1) // _T):
+    for tile in prange((g_count + _T - 1) // _T):
         mom = np.empty((_T, c * ne))
         rm = np.empty((_T, p * nr))  # [a nr + k dim + c]: sum_i w_i z_ia r_i[k, c]
         act = np.empty(width, dtype=np.int64)

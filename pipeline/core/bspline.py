@@ -16,12 +16,17 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.core.simd import vadd, vdiv, vload, vmad, vmul, vset, vsplat, vstore, vsub, vzero
+from pipeline.core.jit import deferred, kernel
 from pipeline.errors import PipelineError
+
+prange = deferred("numba", "prange")
+vadd, vdiv, vload, vmad, vmul, vset, vsplat, vstore, vsub, vzero = deferred(
+    "pipeline.core.simd", "vadd", "vdiv", "vload", "vmad", "vmul", "vset", "vsplat", "vstore", "vsub", "vzero"
+)  # numba's, once it is loaded (pipeline.core.jit)
+
 
 if TYPE_CHECKING:
     import scipy.sparse as sp
@@ -238,7 +243,7 @@ _SERIAL = 4096
 (70 µs against 60 µs of work for 400 sites)."""
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy")
 def _count_at_most(knots: NDArray[np.float64], u: float) -> int:  # pragma: no cover - compiled
     """``np.searchsorted(knots, u, side="right")`` (NaN after every knot), as a plain binary search: numba's
     searchsorted cost a fifth of a site's evaluation."""
@@ -258,7 +263,7 @@ _L = 4
 """Sites evaluated together, one per vector lane (:mod:`pipeline.core.simd`)."""
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy")
 def _rows_of(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     idx: NDArray[np.int64],
@@ -333,7 +338,7 @@ def _rows_of(  # pragma: no cover - compiled
             first[k] = span[lane] - p
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy", aot="void(f8[::1], f8[::1], i8, i8, i8, i8[::1], f8[:, ::1], f8[:, ::1])")
 def _rows_block(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     knots: NDArray[np.float64],
@@ -349,7 +354,7 @@ def _rows_block(  # pragma: no cover - compiled
     _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 
-@numba.njit(cache=True, error_model="numpy", parallel=True)
+@kernel(cache=True, error_model="numpy", parallel=True)
 def _rows_insert(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     knots: NDArray[np.float64],
@@ -364,7 +369,7 @@ def _rows_insert(  # pragma: no cover - compiled
     """Rows on ``knots`` from rows on them without ``knot``: the sites in ``[lo, hi]`` evaluated again, the
     others right of ``knot`` with their first function moved up by one."""
     block = 4096
-    for blk in numba.prange((s.size + block - 1) // block):
+    for blk in prange((s.size + block - 1) // block):
         b0, b1 = blk * block, min(s.size, (blk + 1) * block)
         idx = np.empty(b1 - b0, np.int64)
         count = 0
@@ -378,7 +383,7 @@ def _rows_insert(  # pragma: no cover - compiled
         _rows_of(s, idx, count, knots, p, first, val, der)
 
 
-@numba.njit(cache=True, error_model="numpy", parallel=True)
+@kernel(cache=True, error_model="numpy", parallel=True)
 def _rows_parallel(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     knots: NDArray[np.float64],
@@ -388,11 +393,11 @@ def _rows_parallel(  # pragma: no cover - compiled
     der: NDArray[np.float64],
 ) -> None:
     block = 1024
-    for blk in numba.prange((s.size + block - 1) // block):
+    for blk in prange((s.size + block - 1) // block):
         _rows_block(s, knots, p, blk * block, min(s.size, (blk + 1) * block), first, val, der)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy", aot="f8[:, ::1](i8[::1], f8[:, ::1], f8[:, ::1])")
 def _combine(  # pragma: no cover - compiled
     first: NDArray[np.int64], basis: NDArray[np.float64], c: NDArray[np.float64]
 ) -> NDArray[np.float64]:

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from pipeline.core.jit import kernel
 
 STEP_S = 1.0 / 128.0
 """Largest integration step, s."""
@@ -25,13 +26,13 @@ MAX_FLIGHT_S = 30.0
 _NEWTON = 4
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(cache=True, inline="always")
 def _acc(vx: float, vy: float, vz: float, k: float, g: float) -> tuple[float, float, float]:
     s = k * math.sqrt(vx * vx + vy * vy + vz * vz)
     return -s * vx, -s * vy, -g - s * vz
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(cache=True, inline="always")
 def _rk4(
     x: float, y: float, z: float, vx: float, vy: float, vz: float, h: float, k: float, g: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -55,7 +56,7 @@ def _rk4(
     )
 
 
-@numba.njit(cache=True)
+@kernel(cache=True)
 def _advance(
     s: tuple[float, float, float, float, float, float], dt: float, k: float, g: float
 ) -> tuple[float, float, float, float, float, float]:
@@ -69,7 +70,7 @@ def _advance(
     return s
 
 
-@numba.njit(cache=True)
+@kernel(cache=True)
 def states(
     p0: NDArray[np.float64], v0: NDArray[np.float64], t: NDArray[np.float64], k: float, g: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -95,7 +96,7 @@ def states(
     return pos, vel
 
 
-@numba.njit(cache=True)
+@kernel(cache=True)
 def _descent_one(
     s: tuple[float, float, float, float, float, float], height: float, k: float, g: float
 ) -> tuple[float, tuple[float, float, float, float, float, float]]:
@@ -127,7 +128,7 @@ def _descent_one(
     return nan, none
 
 
-@numba.njit(cache=True)
+@kernel(cache=True)
 def descent(
     p0: NDArray[np.float64], v0: NDArray[np.float64], height: NDArray[np.float64], k: float, g: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -147,7 +148,7 @@ def descent(
     return tau, pos, vel
 
 
-@numba.njit(cache=True)
+@kernel(cache=True)
 def _reach(
     p: NDArray[np.float64], v: NDArray[np.float64], a: float, ux: float, uy: float, h: float, k: float, g: float
 ) -> float:
@@ -160,7 +161,7 @@ def _reach(
     return float((st[0] - p[0]) * ux + (st[1] - p[1]) * uy)
 
 
-@numba.njit(cache=True)
+@kernel(cache=True)
 def speed_scale(
     p0: NDArray[np.float64],
     v0: NDArray[np.float64],

@@ -14,13 +14,14 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
-from numba import uint64 as u8
 from numpy.typing import NDArray
 
 from pipeline.core.banded import cholesky_solve_banded
 from pipeline.core.bspline import DEGREE, BasisRows, SplineError, n_basis, rows_at, simple_knot_index
+from pipeline.core.jit import deferred, kernel
+
+prange, u8 = deferred("numba", "prange", "uint64")  # numba's, once it is loaded (pipeline.core.jit)
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,7 @@ class SampleSet:
         return SampleSet(np.repeat(np.arange(len(times)), counts), np.clip(s, 0.0, 1.0, out=s), p, v, len(times))
 
 
-@numba.njit(cache=True, error_model="numpy", parallel=True)
+@kernel(cache=True, error_model="numpy", parallel=True)
 def _gram_rhs(  # pragma: no cover - compiled
     first: NDArray[np.int64],
     val: NDArray[np.float64],
@@ -122,7 +123,7 @@ def _gram_rhs(  # pragma: no cover - compiled
     n_examples = starts.size - 1
     # flat arrays and unsigned indices: no negative-index checks in the loops (1.6x)
     vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
-    for e in numba.prange(n_examples):
+    for e in prange(n_examples):
         be, re = band[e].reshape(-1), rhs[e].reshape(-1)
         for k in range(starts[e], starts[e + 1]):
             f = first[k]
@@ -328,7 +329,7 @@ def sample_errors(
     )
 
 
-@numba.njit(cache=True, error_model="numpy", parallel=True)
+@kernel(cache=True, error_model="numpy", parallel=True)
 def _errors(  # pragma: no cover - compiled
     first: NDArray[np.int64],
     val: NDArray[np.float64],
@@ -344,7 +345,7 @@ def _errors(  # pragma: no cover - compiled
     nb = coef.shape[1]
     cflat, vflat, dflat = coef.reshape(-1), val.reshape(-1), der.reshape(-1)
     out = np.empty(n)
-    for k in numba.prange(n):
+    for k in prange(n):
         base = (u8(example[k]) * u8(nb) + u8(first[k])) * u8(dim)  # coef[e, f, 0]
         vo = u8(k * p1)
         acc = 0.0

@@ -20,10 +20,10 @@ from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipeline.core.jit import kernel
 from pipeline.errors import PipelineError
 
 if TYPE_CHECKING:
@@ -479,7 +479,7 @@ def _inv3(a: NDArray[np.float64], damping2: float) -> NDArray[np.float64]:
     return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]], dtype=np.float64) / float(det)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy")
 def _chain_hand(  # pragma: no cover - compiled
     parents: NDArray[np.int64],
     rotations: NDArray[np.float64],
@@ -540,7 +540,7 @@ def _chain_hand(  # pragma: no cover - compiled
             jac[0, i] = jac[1, i] = jac[2, i] = 0.0
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy")
 def _chain_many(  # pragma: no cover - compiled
     parents: NDArray[np.int64],
     rotations: NDArray[np.float64],
@@ -562,7 +562,7 @@ def _chain_many(  # pragma: no cover - compiled
                     rots, origins, z, hands[k], jacs[k])  # fmt: skip
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy")
 def _ik_chain(  # pragma: no cover - compiled
     parents: NDArray[np.int64],
     rotations: NDArray[np.float64],

@@ -18,7 +18,6 @@ import functools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -32,6 +31,7 @@ from pipeline.core.fit import (
     sample_errors,
     solve_bands,
 )
+from pipeline.core.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -321,7 +321,7 @@ class _Search:
             self.insert(float(self.samples.s[chosen]))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@kernel(cache=True, error_model="numpy")
 def _candidates(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     distinct: NDArray[np.float64],

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -34,10 +33,19 @@ from pipeline.core.banded import NotPositiveDefinite, local_normal_solve
 from pipeline.core.bspline import DEGREE, design_matrix, n_basis
 from pipeline.core.choices import Method
 from pipeline.core.fit import SampleSet, dense_from_bands
+from pipeline.core.jit import deferred, kernel, use_jit
 from pipeline.errors import PipelineError
+
+prange = deferred("numba", "prange")  # numba's, once it is loaded (pipeline.core.jit)
+
 
 METHODS: tuple[Method, ...] = tuple(Method)
 """Synthesis methods, in the order the benchmark reports them."""
+
+JIT_GOALS = 20_000
+"""From this many goals in one solve, the kernels' just-in-time builds (:mod:`pipeline.core.jit`): on 2
+cores they solve a goal 2.6x faster than the single-core ahead-of-time build (14 against 36 µs, linear,
+153 examples), which repays loading numba (0.5 s) from about 20,000 goals."""
 
 _CHUNK = 2048
 """Query goals solved per batch (bounds memory to a few tens of MB)."""
@@ -324,6 +332,8 @@ class GoalRegressor:
         if method not in METHODS:
             raise SynthesisError(f"unknown method '{method}'; choose one of {', '.join(METHODS)}")
         q = self._queries(queries)
+        if len(q) >= JIT_GOALS:
+            use_jit()
         if method == "nearest":
             dist = np.linalg.norm(q[:, None, :] - self.goals[None, :, :], axis=2)
             near = np.argmin(dist, axis=1)
@@ -370,7 +380,7 @@ class GoalRegressor:
         """``z_gi = [1, (q_i - q_g) / a]`` of shape ``(g, s, 1 + m)`` over ``examples (g, s)`` per goal;
         ``a`` only conditions the system."""
         z = np.empty((*examples.shape, 1 + self.goal_dim))
-        _offsets(np.ascontiguousarray(q), self.goals, examples, float(np.median(self.scales)), z)
+        _offsets(np.ascontiguousarray(q), self.goals, examples, _median(self.scales), z)
         return z
 
     def _supported(self, w: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
@@ -412,6 +422,16 @@ class GoalRegressor:
             ) from None
 
 
+def _median(x: NDArray[np.float64]) -> float:
+    """``np.median(x)``, the same value, without numpy's masked-array check (it imports ``numpy.ma``:
+    10 ms of a one-goal CLI call)."""
+    v = np.sort(np.asarray(x, dtype=np.float64).ravel())
+    h = v.size // 2
+    if v.size == 0 or np.isnan(v[-1]):
+        return float("nan")
+    return float(v[h]) if v.size % 2 else float((v[h - 1] + v[h]) / 2.0)
+
+
 def _moment(w: NDArray[np.float64], z: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(g, P, P)``: the weighted moment ``sum_i w_i z_i z_i^T`` of ``w (g, s)``, ``z (g, s, P)``."""
     moment = np.empty((len(w), z.shape[2], z.shape[2]))
@@ -442,7 +462,9 @@ def extreme_eigenvalues(a: NDArray[np.float64]) -> NDArray[np.float64]:
 # in the same order (no fast-math), so the same numbers.
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
+@kernel(
+    cache=True, parallel=True, error_model="numpy", aot="void(f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], i8[::1])"
+)
 def _tricube_weights(  # pragma: no cover - compiled
     q: NDArray[np.float64],
     goals: NDArray[np.float64],
@@ -451,7 +473,7 @@ def _tricube_weights(  # pragma: no cover - compiled
     count: NDArray[np.int64],
 ) -> None:
     n, m = goals.shape
-    for g in numba.prange(q.shape[0]):
+    for g in prange(q.shape[0]):
         c = 0
         for i in range(n):
             d2 = 0.0
@@ -469,7 +491,7 @@ def _tricube_weights(  # pragma: no cover - compiled
         count[g] = c
 
 
-@numba.njit(cache=True)
+@kernel(cache=True, aot="i8(f8[:, ::1])")
 def _most_positive(w: NDArray[np.float64]) -> int:  # pragma: no cover - compiled
     """The largest count of positive weights in a row of ``w (g, n)`` (0 for no rows)."""
     most = 0
@@ -481,10 +503,10 @@ def _most_positive(w: NDArray[np.float64]) -> int:  # pragma: no cover - compile
     return most
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(cache=True, parallel=True, aot="void(f8[:, ::1], i8[:, ::1], f8[:, ::1])")
 def _compact(w: NDArray[np.float64], support: NDArray[np.int64], ws: NDArray[np.float64]) -> None:  # pragma: no cover
     width = support.shape[1]
-    for g in numba.prange(w.shape[0]):
+    for g in prange(w.shape[0]):
         s = 0
         for inside in (True, False):
             for i in range(w.shape[1]):
@@ -496,22 +518,24 @@ def _compact(w: NDArray[np.float64], support: NDArray[np.int64], ws: NDArray[np.
                     s += 1
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
+@kernel(
+    cache=True, parallel=True, error_model="numpy", aot="void(f8[:, ::1], f8[:, ::1], i8[:, ::1], f8, f8[:, :, ::1])"
+)
 def _offsets(  # pragma: no cover - compiled
     q: NDArray[np.float64], goals: NDArray[np.float64], idx: NDArray[np.int64], a: float, z: NDArray[np.float64]
 ) -> None:
     m = goals.shape[1]
-    for g in numba.prange(idx.shape[0]):
+    for g in prange(idx.shape[0]):
         for s in range(idx.shape[1]):
             z[g, s, 0] = 1.0
             for k in range(m):
                 z[g, s, 1 + k] = (goals[idx[g, s], k] - q[g, k]) / a
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(cache=True, parallel=True, aot="void(f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1])")
 def _moments(w: NDArray[np.float64], z: NDArray[np.float64], out: NDArray[np.float64]) -> None:  # pragma: no cover
     p = z.shape[2]
-    for g in numba.prange(w.shape[0]):
+    for g in prange(w.shape[0]):
         for a in range(p):
             for b in range(a, p):
                 acc = 0.0
@@ -521,10 +545,10 @@ def _moments(w: NDArray[np.float64], z: NDArray[np.float64], out: NDArray[np.flo
                 out[g, b, a] = acc
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
+@kernel(cache=True, parallel=True, error_model="numpy", aot="void(f8[:, :, ::1], f8[:, ::1])")
 def _jacobi_extremes(a: NDArray[np.float64], out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     p = a.shape[1]
-    for g in numba.prange(a.shape[0]):
+    for g in prange(a.shape[0]):
         m = a[g]
         for _ in range(50):  # quadratic convergence: 3 x 3 matrices take 3-5 sweeps
             off = 0.0
@@ -602,7 +626,7 @@ def naive_system(
     y = np.vstack(targets)
     wr = np.concatenate(row_w)
     if method == "linear":
-        diff = (gq[np.concatenate([samples.example] * len(rows))] - q) / float(np.median(np.asarray(scales)))
+        diff = (gq[np.concatenate([samples.example] * len(rows))] - q) / _median(np.asarray(scales))
         a = sp.hstack([a] + [sp.diags_array(diff[:, k]) @ a for k in range(gq.shape[1])]).tocsr()
     elif method != "constant":
         raise SynthesisError(f"the naive reference solves 'constant' and 'linear', not '{method}'")

@@ -47,12 +47,13 @@ from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.errors import PipelineError
 from pipeline.io.atomic import check_output
 from pipeline.io.card import source_entry
-from pipeline.io.executor import Executor, TaskFailure
 from pipeline.io.tables import DatasetError, check_kind, make_table, numbers, read_dataset, write_dataset
 from pipeline.progress import Progress, as_progress
 
 if TYPE_CHECKING:
     import pandas as pd
+
+    from pipeline.io.executor import Executor
 
 __all__ = ["BuildError", "BuildOptions", "Library"]
 
@@ -745,6 +746,8 @@ def fold_libraries(
             else:
                 yield i, result, on_path
         if starts and executor is not None:
+            from pipeline.io.executor import TaskFailure
+
             for k, result in executor.run(_finish_fold, starts, samples, seconds_per_job=0.1):
                 if isinstance(result, TaskFailure):
                     raise BuildError(f"leave-one-out fold {starts[k].example}: {result.reason}")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import html
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -39,6 +37,8 @@ def line_summary(kind: str, head: str, items: dict[str, str]) -> str:
 
 def html_summary(kind: str, head: str, items: dict[str, str]) -> str:
     """The same as an HTML table, for Jupyter's ``_repr_html_``."""
+    import html
+
     rows = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th><td style='text-align:left'>"
                    f"{html.escape(v)}</td></tr>" for k, v in items.items())  # fmt: skip
     return f"<b>{html.escape(kind)}</b> {html.escape(head)}<table>{rows}</table>"

@@ -198,12 +198,21 @@ def arrow_array(values: Any, dtype: pa.DataType) -> pa.Array:
     raise TypeError(f"no builder for Arrow type {dtype}")
 
 
+def _list_values(arr: pa.ListArray) -> pa.Array:
+    """``arr.flatten()``; without nulls, as a slice of its values (``flatten`` imports ``pyarrow.compute``:
+    40 ms of a one-goal CLI call)."""
+    if arr.null_count:
+        return arr.flatten()
+    offsets = np.frombuffer(arr.buffers()[1], dtype=np.int32)[arr.offset : arr.offset + len(arr) + 1]
+    return arr.values.slice(int(offsets[0]), int(offsets[-1] - offsets[0])) if len(arr) else arr.values.slice(0, 0)
+
+
 def numbers(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     """A numeric or boolean column (or the flattened values of a list column) as a numpy array; nulls of a
     float column are NaN (other columns with nulls are an error)."""
     arr = column.combine_chunks() if isinstance(column, pa.ChunkedArray) else column
     if pa.types.is_list(arr.type):
-        arr = arr.flatten()
+        arr = _list_values(arr)
     n, off = len(arr), arr.offset
     bitmap, data = arr.buffers()[:2]
     if pa.types.is_boolean(arr.type):

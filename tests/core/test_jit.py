@@ -1,0 +1,111 @@
+"""The kernels' two builds (pipeline.core.jit): the ahead-of-time one gives the just-in-time one's bits on
+the inputs a synthesis really passes, and a one-goal CLI call imports neither numba nor scipy."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pipeline.core import jit
+from pipeline.core.banded import band_from_dense, cholesky_solve_banded
+from pipeline.core.regression import METHODS
+from pipeline.domain.library import Library
+from pipeline.domain.synthesis import synthesize_many, with_uncertainty
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _aot_module() -> Any:
+    current, why = jit.aot_status()
+    if not current:
+        pytest.skip(f"no current ahead-of-time build here: {why}")
+    return importlib.import_module(f"pipeline.core.{jit.COMPILED}")
+
+
+def _copy(values: tuple[Any, ...]) -> list[Any]:
+    return [v.copy() if isinstance(v, np.ndarray) else v for v in values]
+
+
+@pytest.fixture
+def recorded_calls() -> Iterator[list[tuple[jit.Kernel, list[Any], list[Any], Any]]]:
+    """Every call of a kernel that has an ahead-of-time build, run by its jit build: (kernel, arguments
+    before, arguments after, result)."""
+    jit.use_jit()
+    calls: list[tuple[jit.Kernel, list[Any], list[Any], Any]] = []
+    aot = [k for k in jit.kernels() if k.aot is not None]
+    for k in aot:
+
+        def record(*args: Any, _k: jit.Kernel = k, _d: Any = k.dispatcher) -> Any:
+            before = _copy(args)
+            out = _d(*args)
+            calls.append((_k, before, _copy(args), out.copy() if isinstance(out, np.ndarray) else out))
+            return out
+
+        k._impl = record
+    yield calls
+    for k in aot:
+        k._impl = None
+
+
+def test_ahead_of_time_build_gives_the_jit_bits(
+    recorded_calls: list[tuple[jit.Kernel, list[Any], list[Any], Any]], library_05m: Library
+) -> None:
+    module = _aot_module()
+    lo, hi = library_05m.goals.min(axis=0), library_05m.goals.max(axis=0)
+    goals = lo + (hi - lo) * np.random.default_rng(3).random((19, 2))  # 3 tiles of 8, the last one short
+    for method in METHODS:
+        batch = synthesize_many(library_05m, goals, method)
+        batch.movement(0).state(np.linspace(0.0, batch.movement(0).duration, 50))
+        synthesize_many(library_05m, goals[:1], method).movement(0)
+    rng = np.random.default_rng(4)
+    a = rng.random((11, 30, 30))
+    spd = a @ a.transpose(0, 2, 1) + 30 * np.eye(30)
+    band = band_from_dense(spd, 5)
+    cholesky_solve_banded(band, rng.random((11, 30, 3)))
+
+    called = {k.export_name for k, *_ in recorded_calls}
+    assert called == {k.export_name for k in jit.kernels() if k.aot is not None}
+    for k, before, after, out in recorded_calls:
+        args = _copy(tuple(before))
+        got = getattr(module, k.export_name)(*args)
+        for x, y in zip(args, after, strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=k.export_name, strict=True)
+        np.testing.assert_array_equal(got, out, err_msg=k.export_name, strict=True)
+
+
+def test_a_stale_build_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(jit._State, "aot", None)
+    monkeypatch.setattr(jit, "source_digest", lambda: "0" * 64)
+    current, why = jit.aot_status()
+    assert not current and "older than the sources" in why
+    monkeypatch.setattr(jit._State, "aot", None)  # looked for again by the next caller
+
+
+_IMPORTED = """
+import json, sys
+from pipeline.cli import cli
+try:
+    cli(sys.argv[1:], prog_name="pipeline")
+except SystemExit as exc:
+    code = exc.code
+print(json.dumps({"code": code, "modules": sorted({m.split(".")[0] for m in sys.modules})}))
+"""
+
+
+def test_one_goal_from_the_cli_imports_neither_numba_nor_scipy(library_05m: Library, tmp_path: Path) -> None:
+    _aot_module()
+    library = with_uncertainty(library_05m).save(tmp_path / "library")  # as `pipeline build` writes it
+    out = tmp_path / "t.mcap"
+    args = ["synthesize", str(library), "--goal", "3.1,1.25", "--out", str(out)]
+    run = subprocess.run([sys.executable, "-c", _IMPORTED, *args], capture_output=True, text=True, check=True)
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    assert report["code"] == 0 and out.is_file()
+    assert {"numba", "scipy", "pandas", "pinocchio", "rerun"} & set(report["modules"]) == set()
