@@ -123,15 +123,28 @@ def simple_knot_index(knots: NDArray[np.float64], knot: float, degree: int = DEG
     return None
 
 
+def increasing_runs(s: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Starts of the runs of ``s`` that do not decrease, and ``s.size`` last (one run per example for
+    examples' sites in time order): :func:`insert_knot_rows` finds a knot's sites in each by bisection."""
+    x = np.asarray(s, dtype=np.float64)
+    return np.concatenate([[0], np.flatnonzero(~(x[1:] >= x[:-1])) + 1, [x.size]]).astype(np.int64)
+
+
 def insert_knot_rows(
-    s: NDArray[np.float64], rows: BasisRows, knots: NDArray[np.float64], knot: float, degree: int = DEGREE
+    s: NDArray[np.float64],
+    rows: BasisRows,
+    knots: NDArray[np.float64],
+    knot: float,
+    degree: int = DEGREE,
+    runs: NDArray[np.int64] | None = None,
 ) -> BasisRows:
     """``rows_at(s, knots)`` from ``rows = rows_at(s, knots without knot)``, updating ``rows`` in place.
 
     A site's basis values depend on the ``2 degree`` knots around its span only, so inserting the simple
     knot ``knot`` changes those of the sites within ``degree`` knots of it; they are evaluated again,
     the others keep their values (the same bits) and, right of it, the index of their first function
-    moves up by one. A knot that is not simple in ``knots`` gets all rows evaluated again.
+    moves up by one. A knot that is not simple in ``knots`` gets all rows evaluated again. ``runs``:
+    :func:`increasing_runs` of ``s``, so that only the sites near the knot are visited.
     """
     first, val, der = rows
     x = np.ascontiguousarray(s, dtype=np.float64)
@@ -139,7 +152,11 @@ def insert_knot_rows(
     if m is None or first.shape != x.shape:
         return rows_at(x, knots, degree)
     t = np.ascontiguousarray(knots, dtype=np.float64)
-    _rows_insert(x, t, degree, float(knot), float(knots[m - degree]), float(knots[m + degree]), first, val, der)
+    lo, hi = float(knots[m - degree]), float(knots[m + degree])
+    if runs is None:
+        _rows_insert(x, t, degree, float(knot), lo, hi, first, val, der)
+    else:
+        _rows_insert_runs(x, np.ascontiguousarray(runs, dtype=np.int64), t, degree, lo, hi, first, val, der)
     return first, val, der
 
 
@@ -381,6 +398,43 @@ def _rows_insert(  # pragma: no cover - compiled
             elif u > knot:
                 first[k] += 1
         _rows_of(s, idx, count, knots, p, first, val, der)
+
+
+@kernel(cache=True, error_model="numpy", parallel=True)
+def _rows_insert_runs(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    runs: NDArray[np.int64],
+    knots: NDArray[np.float64],
+    p: int,
+    lo: float,
+    hi: float,
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+) -> None:
+    """:func:`_rows_insert` for sites in non-decreasing runs (starts ``runs``): in each, the sites in
+    ``[lo, hi]`` are found by bisection and evaluated again, and those after them (right of the knot) move
+    up by one; the sites before them are not visited."""
+    for r in prange(runs.size - 1):
+        r0, r1 = runs[r], runs[r + 1]
+        a, b = r0, r1
+        while a < b:  # the first site >= lo
+            mid = (a + b) >> 1
+            if s[mid] < lo:
+                a = mid + 1
+            else:
+                b = mid
+        start, b = a, r1
+        while a < b:  # the first site > hi
+            mid = (a + b) >> 1
+            if s[mid] <= hi:
+                a = mid + 1
+            else:
+                b = mid
+        for k in range(a, r1):
+            first[k] += 1
+        idx = np.arange(start, a)
+        _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 
 @kernel(cache=True, error_model="numpy", parallel=True)

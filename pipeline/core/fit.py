@@ -11,6 +11,7 @@ weighted sum of these Gram matrices, which is what makes batched synthesis cheap
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -58,6 +59,18 @@ class SampleSet:
     @property
     def dim(self) -> int:
         return int(self.position.shape[1])
+
+    @functools.cached_property
+    def runs(self) -> tuple[NDArray[np.int64] | None, NDArray[np.int64], bool]:
+        """How the kernels take these samples: the order that makes each example's samples one run (None:
+        they are one already), the runs' starts ``(n_examples + 1,)``, and whether every run's sites
+        increase (then a kernel finds the samples near a knot by bisection instead of visiting all)."""
+        order = None if np.all(np.diff(self.example) >= 0) else np.argsort(self.example, kind="stable")
+        ex, s = (self.example, self.s) if order is None else (self.example[order], self.s[order])
+        starts = np.searchsorted(ex, np.arange(self.n_examples + 1)).astype(np.int64)
+        inner = np.ones(max(s.size - 1, 0), dtype=np.bool_)
+        inner[starts[1:-1][(starts[1:-1] > 0) & (starts[1:-1] < s.size)] - 1] = False  # a new run may start lower
+        return order, starts, bool(np.all(np.diff(s)[inner] >= 0))
 
     def without(self, example: int) -> SampleSet:
         """These samples without those of ``example``; the examples after it move down by one."""
@@ -114,10 +127,13 @@ def _gram_rhs(  # pragma: no cover - compiled
     rhs: NDArray[np.float64],
     c0: int,
     c1: int,
+    ordered: bool,
 ) -> None:
     """Add every sample's terms to columns ``c0 .. c1`` of the lower bands ``[e, j, d] = G_e[j + d, j]``
     ``(n_examples, N, degree + 1)`` and of the right-hand sides ``(n_examples, N, D)``, in sample order,
-    for samples sorted by example (example ``e`` holds samples ``starts[e]:starts[e + 1]``)."""
+    for samples sorted by example (example ``e`` holds samples ``starts[e]:starts[e + 1]``). ``ordered``:
+    each example's sites increase, so its samples that touch the columns are one run, found by bisection
+    (the same samples, the same sums)."""
     dim = pos.shape[1]
     p1 = val.shape[1]
     n_examples = starts.size - 1
@@ -125,7 +141,24 @@ def _gram_rhs(  # pragma: no cover - compiled
     vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
     for e in prange(n_examples):
         be, re = band[e].reshape(-1), rhs[e].reshape(-1)
-        for k in range(starts[e], starts[e + 1]):
+        k0, k1 = starts[e], starts[e + 1]
+        if ordered:  # first[k] does not decrease: skip the samples left of c0 and right of c1 at once
+            lo, hi = k0, k1
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if first[mid] + p1 <= c0:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            k0, hi = lo, k1
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if first[mid] <= c1:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            k1 = lo
+        for k in range(k0, k1):
             f = first[k]
             if f + p1 <= c0 or f > c1:
                 continue
@@ -172,7 +205,7 @@ def normal_bands(
     nb = n_basis(knots, degree)
     band = np.zeros((samples.n_examples, nb, degree + 1))
     rhs = np.zeros((samples.n_examples, nb, pos.shape[1]))
-    _gram_rhs(first, val, der, starts, pos, vel, w, band, rhs, 0, nb - 1)
+    _gram_rhs(first, val, der, starts, pos, vel, w, band, rhs, 0, nb - 1, samples.runs[2])
     return band, rhs
 
 
@@ -201,7 +234,7 @@ def normal_bands_after_insertion(
     rhs = np.empty((samples.n_examples, old_rhs.shape[1] + 1, old_rhs.shape[2]))
     for new, old in ((band, old_band), (rhs, old_rhs)):  # the columns left of c0 stay, right of c1 move up one
         new[:, :c0], new[:, c0 : c1 + 1], new[:, c1 + 1 :] = old[:, :c0], 0.0, old[:, c1:]
-    _gram_rhs(first, val, der, starts, pos, vel, w, band, rhs, c0, c1)
+    _gram_rhs(first, val, der, starts, pos, vel, w, band, rhs, c0, c1, samples.runs[2])
     return band, rhs
 
 
@@ -217,13 +250,10 @@ def _by_example(
         raise SplineError("a velocity weight was given but the samples carry no velocities")
     first, val, der = basis_rows(samples, knots, degree) if rows is None else rows
     pos, vel, w = _targets(samples, velocity_weight)
-    order = None if np.all(np.diff(samples.example) >= 0) else np.argsort(samples.example, kind="stable")
+    order, starts, _ = samples.runs
     if order is not None:  # the kernels take each example's samples as one run
         first, val, der, pos, vel = first[order], val[order], der[order], pos[order], vel[order]
-    starts = np.searchsorted(
-        samples.example if order is None else samples.example[order], np.arange(samples.n_examples + 1)
-    )
-    return first, val, der, starts.astype(np.int64), pos, vel, w
+    return first, val, der, starts, pos, vel, w
 
 
 def normal_equations(

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.banded import NotPositiveDefinite
-from pipeline.core.bspline import DEGREE, SplineError, clamped_knots, insert_knot_rows
+from pipeline.core.bspline import DEGREE, SplineError, clamped_knots, increasing_runs, insert_knot_rows
 from pipeline.core.fit import (
     SampleSet,
     basis_rows,
@@ -244,6 +244,7 @@ class _Search:
             self.band, self.rhs = np.delete(state.band, drop, axis=0), np.delete(state.rhs, drop, axis=0)
         self.spans = SpanCounts(samples, self.knots, params.min_samples_per_span, p)
         self.by_example = np.argsort(samples.example, kind="stable")
+        self.runs = increasing_runs(samples.s)
 
     def without(self, example: int) -> _Search:
         """This search's state for the samples without ``example`` (a fold leaving the shared search)."""
@@ -296,7 +297,7 @@ class _Search:
         self.knots = clamped_knots(self.interior, p)
         self.spans.insert(new)
         # only the sites near the new knot, and the basis columns they touch, are evaluated again
-        self.rows = insert_knot_rows(self.samples.s, self.rows, self.knots, new, p)
+        self.rows = insert_knot_rows(self.samples.s, self.rows, self.knots, new, p, self.runs)
         self.band, self.rhs = normal_bands_after_insertion(
             self.samples, self.knots, new, (self.band, self.rhs), self.params.velocity_weight, p, self.rows
         )
