@@ -1098,13 +1098,18 @@ def loo_speed(out_json: Path, recorded: Path | None = None, sampled_folds: int =
 def build_scale(out_json: Path, grids: tuple[float, float] = (0.125, 0.04)) -> list[dict[str, Any]]:
     """``pipeline build`` of designed throws written by ``pipeline simulate`` on two grids (561 and 5151
     examples): wall time and peak memory of each process, against the smaller one, and against a process
-    that only imports what ``build`` imports."""
+    that only imports what ``build`` imports (numba loaded, as a build loads it, and scipy's spatial)."""
     import sys
     import tempfile
 
     exe = [sys.executable, "-m", "pipeline.cli"]
     _, imports_mb = _timed_process(
-        [sys.executable, "-c", "import pipeline.cli, pipeline.build, pipeline.domain.synthesis"]
+        [
+            sys.executable,
+            "-c",
+            "import pipeline.cli, pipeline.build, pipeline.domain.synthesis, scipy.spatial; "
+            "from pipeline.core import jit; jit.use_jit()",
+        ]
     )
     runs = []
     with tempfile.TemporaryDirectory() as tmp_s:

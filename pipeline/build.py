@@ -44,8 +44,8 @@ def uncertainty_line(library: Library) -> str | None:
 def run(demos_path: Path, out: Path, options: BuildOptions, force: bool = False) -> Library:
     """Build the library of the demonstrations at ``demos_path`` and write it to ``out``."""
     check_output(out, "library", [demos_path], force)
-    demos = Demonstrations.read(demos_path)
-    library = Library.build(demos, options, source=Path(demos_path))
+    # no reference kept here: the build frees the recorded samples once it has them in the library frame
+    library = Library.build(Demonstrations.read(demos_path), options, source=Path(demos_path))
     library = with_uncertainty(library)
     library.save(out, overwrite=force)
     return library

@@ -138,10 +138,10 @@ def extract_common_knots_folds(
             on_path.append(e)
     history: list[float] = []
     fold_history: dict[int, list[float]] = {e: [] for e in on_path}
-    starts = np.searchsorted(samples.example[full.by_example], np.arange(n))
+    order, runs, _ = samples.runs
     while on_path:
         err2 = full.errors()
-        per = np.maximum.reduceat(err2[full.by_example], starts)  # each example's worst squared error
+        per = np.maximum.reduceat(err2 if order is None else err2[order], runs[:-1])  # each example's worst
         top = int(np.argmax(per))
         runner_up = float(np.max(np.delete(per, top)))
         history.append(float(np.sqrt(per[top])))
@@ -243,7 +243,6 @@ class _Search:
             self.rows = (first[keep], val[keep], der[keep])
             self.band, self.rhs = np.delete(state.band, drop, axis=0), np.delete(state.rhs, drop, axis=0)
         self.spans = SpanCounts(samples, self.knots, params.min_samples_per_span, p)
-        self.by_example = np.argsort(samples.example, kind="stable")
         self.runs = increasing_runs(samples.s)
 
     def without(self, example: int) -> _Search:
@@ -280,12 +279,17 @@ class _Search:
 
         Worst samples first (stable sort: ties in sample order); the first admissible one wins. Sites too
         close to a knot (fewer samples than needed between them) are not candidates."""
-        s = self.samples.s
-        cand, inside = np.empty_like(err2), np.empty(err2.shape, dtype=np.bool_)
-        _candidates(np.ascontiguousarray(s), self.spans.distinct, err2, self.between, self.end_gap, cand, inside)
-        order = _worst_first(cand, self.params.max_candidates)
+        s = np.ascontiguousarray(self.samples.s)
+        k = self.params.max_candidates
+        top_v, top_i = np.empty(min(k, 1)), np.empty(min(k, 1), dtype=np.int64)
+        c = _top_candidates(s, self.spans.distinct, err2, self.between, self.end_gap, top_v, top_i)
+        if c and self.spans.admits(float(s[top_i[0]])):  # the worst is a knot: the usual case, in one pass
+            return int(top_i[0]), []
+        if c and k > 1:  # it is refused: the next worst, in order
+            top_v, top_i = np.empty(k), np.empty(k, dtype=np.int64)
+            c = _top_candidates(s, self.spans.distinct, err2, self.between, self.end_gap, top_v, top_i)
         rejected: list[int] = []
-        for j in order[inside[order]]:
+        for j in top_i[:c][np.lexsort((top_i[:c], -top_v[:c]))]:
             if self.spans.admits(float(s[j])):
                 return int(j), rejected
             rejected.append(int(j))
@@ -353,6 +357,66 @@ def _candidates(  # pragma: no cover - compiled
         out[k] = err2[k] if ok else -1.0
 
 
+@kernel(cache=True, error_model="numpy")
+def _top_candidates(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    distinct: NDArray[np.float64],
+    err2: NDArray[np.float64],
+    gap: float,
+    end_gap: float,
+    top_v: NDArray[np.float64],
+    top_i: NDArray[np.int64],
+) -> int:
+    """The worst ``k = top_v.size`` sites among :func:`_candidates`' (the first ``k`` of a stable descending
+    sort of their ``err2``), into ``top_v``, ``top_i`` in no order; returns how many there are. One pass
+    with a heap of ``k``: no array over the samples beside ``err2``."""
+    k = top_v.size
+    c = 0
+    if k == 0:
+        return 0
+    last = distinct.size - 1
+    pos = 1
+    prev = np.inf
+    for j in range(s.size):
+        u = s[j]
+        if not u >= prev:
+            pos = 1
+        while pos < last and distinct[pos] < u:
+            pos += 1
+        prev = u
+        need_left = end_gap if pos == 1 else gap
+        need_right = end_gap if pos == last else gap
+        if not ((u - distinct[pos - 1] >= need_left) and (distinct[pos] - u >= need_right)):
+            continue
+        v = err2[j]
+        if c < k:  # sift up: the root is the least bad kept (smallest value; of equal ones, the latest site)
+            i = c
+            c += 1
+            while i > 0:
+                up = (i - 1) >> 1
+                if top_v[up] < v or (top_v[up] == v and top_i[up] > j):
+                    break
+                top_v[i], top_i[i] = top_v[up], top_i[up]
+                i = up
+            top_v[i], top_i[i] = v, j
+        elif v > top_v[0]:  # a later site of equal value is never preferred: it sorts after
+            i = 0
+            while True:  # sift down
+                a = 2 * i + 1
+                if a >= k:
+                    break
+                b = a + 1
+                if b < k and (top_v[b] < top_v[a] or (top_v[b] == top_v[a] and top_i[b] > top_i[a])):
+                    a = b
+                if top_v[a] < v or (top_v[a] == v and top_i[a] > j):  # the child is less bad: it goes up
+                    top_v[i], top_i[i] = top_v[a], top_i[a]
+                    i = a
+                else:
+                    break
+            top_v[i], top_i[i] = v, j
+    return c
+
+
 def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:
     """Indices of the ``k`` largest values, largest first, ties in index order: the first ``k`` of a
     stable descending sort, without sorting all of them."""
@@ -361,6 +425,40 @@ def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:
     kth = np.partition(values, n - k)[n - k]
     cand = np.nonzero(values >= kth)[0]
     return np.asarray(cand[np.lexsort((cand, -values[cand]))][:k], dtype=np.int64)
+
+
+@kernel(cache=True)
+def _split_counts(  # pragma: no cover - compiled
+    s: NDArray[np.float64],
+    runs: NDArray[np.int64],
+    lo: float,
+    use_lo: bool,
+    knot: float,
+    hi: float,
+    use_hi: bool,
+    left: NDArray[np.int64],
+    right: NDArray[np.int64],
+) -> None:
+    """Each example's sites in ``[lo, knot)`` and in ``[knot, hi)`` (no bound where ``use_lo``/``use_hi``
+    is False), for sites in increasing runs (example ``e``: ``runs[e]:runs[e + 1]``), by bisection."""
+    for e in range(runs.size - 1):
+        r0, r1 = runs[e], runs[e + 1]
+        a = _first_at_least(s, r0, r1, lo) if use_lo else r0
+        b = _first_at_least(s, a, r1, knot)
+        c = _first_at_least(s, b, r1, hi) if use_hi else r1
+        left[e], right[e] = b - a, c - b
+
+
+@kernel(cache=True, inline="always")
+def _first_at_least(s: NDArray[np.float64], a: int, b: int, x: float) -> int:  # pragma: no cover - compiled
+    """The first index in ``a .. b`` whose site is at least ``x`` (``b`` if none): increasing sites."""
+    while a < b:
+        mid = (a + b) >> 1
+        if s[mid] < x:
+            a = mid + 1
+        else:
+            b = mid
+    return a
 
 
 def spans_well_sampled(
@@ -418,6 +516,12 @@ class SpanCounts:
         k = min(max(int(np.searchsorted(d, knot, side="right")) - 1, 0), m - 1)
         if knot in (d[k], d[k + 1]):
             return None
+        order, runs, increasing = self._samples.runs
+        if order is None and increasing:  # each example's sites one increasing run: bisect each
+            n = self._samples.n_examples
+            left, right = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+            _split_counts(self._samples.s, runs, float(d[k]), k > 0, knot, float(d[k + 1]), k < m - 1, left, right)
+            return k, left, right
         s, example = self._by_site
         lo = 0 if k == 0 else int(np.searchsorted(s, d[k], side="left"))
         hi = s.size if k == m - 1 else int(np.searchsorted(s, d[k + 1], side="left"))

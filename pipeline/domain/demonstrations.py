@@ -19,7 +19,7 @@ from pipeline.domain.space import CARTESIAN, MovementSpace, SpaceError
 from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.io.atomic import check_output
 from pipeline.io.card import source_entry
-from pipeline.io.tables import DatasetError, decode_metadata, make_table, read_dataset, write_dataset
+from pipeline.io.tables import DatasetError, decode_metadata, make_table, numbers, read_dataset, write_dataset
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -316,15 +316,17 @@ class Demonstrations:
         position_names = list(meta["position_names"])
         dim = len(position_names)
         goals = _list_column(ex.column("goal"), len(goal_names), Path(path) / "examples.parquet", "goal")
-        t = np.array(sm.column("t_s").to_numpy(), dtype=np.float64)  # writable, not a view of the table
+        t = numbers(sm.column("t_s")).astype(
+            np.float64, copy=False
+        )  # a copy (writable); ChunkedArray.to_numpy imports pandas
         pos = _list_column(sm.column("position"), dim, Path(path) / "samples.parquet", "position")
         vcol = sm.column("velocity")
         has_vel = vcol.null_count == 0 and len(vcol) > 0
         vel = _list_column(vcol, dim, Path(path) / "samples.parquet", "velocity") if has_vel else None
         if vcol.null_count not in (0, len(vcol)):
             raise DatasetError(f"{Path(path) / 'samples.parquet'}: velocity is given for some samples but not all")
-        owner = _owners(sm.column("example_id"), ids, Path(path) / "samples.parquet")
-        del tabs, sm
+        owner = _owners(sm.column("example_id"), ex.column("example_id"), Path(path) / "samples.parquet")
+        del tabs, sm, vcol
         if np.any(np.diff(owner) < 0):  # each example's samples in file order, as one run
             order = np.argsort(owner, kind="stable")
             owner, t, pos = owner[order], t[order], pos[order]
@@ -340,13 +342,13 @@ class Demonstrations:
             positions.append(pos[run])
             if vel is not None:
                 velocities.append(vel[run])
-        rel = ex.column("release_time_s").to_numpy(zero_copy_only=False).astype(np.float64)
-        miss = ex.column("miss_distance_m").to_numpy(zero_copy_only=False).astype(np.float64)
+        rel = numbers(ex.column("release_time_s")).astype(np.float64)
+        miss = numbers(ex.column("miss_distance_m")).astype(np.float64)
         demos = Demonstrations(
             ids=ids,
             sources=[str(s) for s in ex.column("source").to_pylist()],
             goals=goals,
-            durations=ex.column("duration_s").to_numpy().astype(np.float64),
+            durations=numbers(ex.column("duration_s")).astype(np.float64),
             release_times=rel,
             outcomes=[str(s) for s in ex.column("outcome").to_pylist()],
             miss_distances=miss,
@@ -378,20 +380,24 @@ def _space(meta: dict[str, Any], where: Path) -> MovementSpace:
 def _list_column(col: pa.ChunkedArray, width: int, where: Path, name: str) -> NDArray[np.float64]:
     """A ``list<float64>`` column whose lists all have ``width`` values, as an ``(n, width)`` array."""
     arr = col.combine_chunks()
-    lengths = arr.value_lengths().to_numpy(zero_copy_only=False)
+    if not (len(arr) and pa.types.is_list(arr.type) and arr.null_count == 0):  # else from the offsets, no compute
+        lengths = arr.value_lengths().to_numpy(zero_copy_only=False)
+    else:
+        lengths = np.diff(np.frombuffer(arr.buffers()[1], np.int32)[arr.offset : arr.offset + len(arr) + 1])
     if np.any(lengths != width):
         row = int(np.nonzero(lengths != width)[0][0])
         raise DatasetError(f"{where}: row {row} of '{name}' has {lengths[row]} values, expected {width}")
-    return np.array(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1, width)  # writable
+    return numbers(arr).astype(np.float64, copy=False).reshape(-1, width)  # a copy: writable
 
 
-def _owners(column: pa.ChunkedArray, ids: list[str], where: Path) -> NDArray[np.int64]:
-    """``(n,)`` the index in ``ids`` of each sample's example id (as integer codes: no Python string per
-    sample); a sample of an example not in ``ids`` is an error naming the first such id."""
+def _owners(column: pa.ChunkedArray, ids: pa.ChunkedArray, where: Path) -> NDArray[np.int64]:
+    """``(n,)`` the index in ``ids`` (the examples' id column) of each sample's example id (as integer
+    codes: no Python string per sample); a sample of an example not in ``ids`` is an error naming the
+    first such id. The ids stay Arrow's: an array built from Python objects imports pandas (0.2 s)."""
     import pyarrow.compute as pc
 
-    codes = pc.index_in(column, value_set=pa.array(ids, pa.string()))
+    codes = pc.index_in(column, value_set=ids.combine_chunks().cast(pa.string()))
     if codes.null_count:
         stray = sorted(str(s) for s in pc.unique(column.filter(pc.is_null(codes))).to_pylist())
         raise DatasetError(f"{where}: samples of unknown example '{stray[0]}'")
-    return np.asarray(codes.to_numpy(), dtype=np.int64)
+    return numbers(codes).astype(np.int64)  # ChunkedArray.to_numpy imports pandas

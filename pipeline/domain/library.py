@@ -53,6 +53,8 @@ from pipeline.progress import Progress, as_progress
 if TYPE_CHECKING:
     import pandas as pd
 
+    from pipeline.domain.flight import BallFlight
+    from pipeline.domain.space import MovementSpace
     from pipeline.io.executor import Executor
 
 __all__ = ["BuildError", "BuildOptions", "Library"]
@@ -394,6 +396,8 @@ class Library:
         """
         plan = _Plan.of(demos, options, source)
         samples = library_samples(demos, plan.frame)
+        plan = replace(plan, demos=_Examples.of(demos))  # the samples are in ``samples`` now: a caller that
+        del demos  # keeps no reference of its own (``pipeline build``) has the recorded ones freed
         result = _common_knots(samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots, progress)
         return plan.library(result, _Fits.of(samples, result.knots, plan.fit_weight))
 
@@ -546,7 +550,7 @@ def _aimed(
     manifest: Manifest,
     options: BuildOptions,
     choices: dict[str, str],
-    demos: Demonstrations,
+    demos: Demonstrations | _Examples,
     coefficients: NDArray[np.float64],
 ) -> Manifest:
     """The manifest with the aim resolved; for throws the choice also says how well the hand's release
@@ -602,10 +606,42 @@ def _common_knots(
 
 
 @dataclass(frozen=True)
+class _Examples:
+    """What a build keeps of its demonstrations once their samples are in the library frame: all but the
+    samples (whose median rate it keeps)."""
+
+    ids: list[str]
+    sources: list[str]
+    goals: NDArray[np.float64]
+    durations: NDArray[np.float64]
+    release_times: NDArray[np.float64]
+    space: MovementSpace
+    goal_names: list[str]
+    goal_units: list[str]
+    position_names: list[str]
+    position_units: list[str]
+    goal_height: float | None
+    flight: BallFlight
+    sample_rate_hz: float
+
+    @staticmethod
+    def of(demos: Demonstrations | _Examples) -> _Examples:
+        if isinstance(demos, _Examples):
+            return demos
+        rate = float(np.median([1.0 / np.median(np.diff(t)) for t in demos.times]))
+        return _Examples(list(demos.ids), list(demos.sources), demos.goals, demos.durations, demos.release_times,
+                         demos.space, list(demos.goal_names), list(demos.goal_units), list(demos.position_names),
+                         list(demos.position_units), demos.goal_height, demos.flight, rate)  # fmt: skip
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass(frozen=True)
 class _Plan:
     """What a build decides before the knots: checked demonstrations, resolved options, timing and frame."""
 
-    demos: Demonstrations
+    demos: Demonstrations | _Examples
     options: BuildOptions
     choices: dict[str, str]
     timing: TimingFunction
@@ -646,9 +682,8 @@ class _Plan:
 
     def library(self, result: KnotResult, fits: _Fits) -> Library:
         """The library of these demonstrations on the knots of ``result`` with their ``fits``."""
-        demos, options, choices = self.demos, self.options, dict(self.choices)
+        demos, options, choices = _Examples.of(self.demos), self.options, dict(self.choices)
         assert options.kernel_neighbors is not None
-        rates = [1.0 / np.median(np.diff(t)) for t in demos.times]
         fit = FitInfo(options.fit, self.fit_weight, options.criterion, self.knot_weight, self.tolerance,
                       options.max_interior_knots, options.kernel_neighbors, result.converged, result.max_error,
                       result.stopped_because, tuple(result.history))  # fmt: skip
@@ -665,7 +700,7 @@ class _Plan:
             fit=fit,
             timing=TimingInfo(options.timing, self.timing),
             default_method=DEFAULT_METHOD,
-            sample_rate_hz=float(np.median(rates)),
+            sample_rate_hz=demos.sample_rate_hz,
             provenance=Provenance(None if self.source is None else Path(self.source).resolve(), len(demos)),
             max_miss=options.max_miss,
             choices=choices,

@@ -207,3 +207,25 @@ def test_failing_names_the_examples_that_refuse_a_knot(seed):
 
 def _one(t: np.ndarray) -> SampleSet:
     return SampleSet.from_examples([t], np.ones(1), [np.zeros((t.size, 1))])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_top_candidates_are_the_worst_first_of_the_candidates(seed):
+    """The one-pass heap gives the first ``k`` of a stable descending sort of the admissible sites' errors:
+    ties (repeated errors) in site order, fewer admissible sites than ``k``, and ``k`` of 1."""
+    from pipeline.core.knots import _candidates, _top_candidates, _worst_first
+
+    rng = np.random.default_rng(seed)
+    s = np.concatenate([np.sort(np.r_[rng.uniform(0, 1, n), 0.0, 1.0]) for n in rng.integers(5, 400, 6)])
+    distinct = np.unique(bspline.clamped_knots(np.sort(rng.uniform(0.02, 0.98, int(rng.integers(0, 12))))))
+    err2 = rng.choice(rng.random(40), s.size) if seed % 2 else rng.random(s.size)  # many ties, or none
+    for k in (1, 7, 256, s.size + 5):
+        cand, inside = np.empty_like(err2), np.empty(s.size, dtype=np.bool_)
+        _candidates(s, distinct, err2, 0.01, 0.03, cand, inside)
+        order = _worst_first(cand, k)
+        expect = order[inside[order]]
+        top_v, top_i = np.empty(k), np.empty(k, dtype=np.int64)
+        c = _top_candidates(s, distinct, err2, 0.01, 0.03, top_v, top_i)
+        got = top_i[:c][np.lexsort((top_i[:c], -top_v[:c]))]
+        assert np.array_equal(got, expect), k
+        assert c == min(k, int(inside.sum()))
