@@ -35,7 +35,7 @@ from pipeline.domain.paper import CELLS, PAPER_CM
 from pipeline.domain.proposals import next_goals
 from pipeline.domain.retargeting import retarget
 from pipeline.domain.robot_design import area_goals, default_robot_design, line_goals, robot_demonstrations
-from pipeline.domain.synthesis import synthesize_many
+from pipeline.domain.synthesis import synthesize_many, with_uncertainty
 from pipeline.io.artifacts import is_bench_json
 from pipeline.io.atomic import check_output, write_text_atomic
 from pipeline.io.processes import usable_cores
@@ -633,7 +633,8 @@ def batch_output(
 
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
-        lib = Library.build(simulate_grid(0.5, scenario), DEFAULT_BUILD).save(tmp / "library")
+        # as `pipeline build` writes it: with its landing radius model (else each synthesis learns it again)
+        lib = with_uncertainty(Library.build(simulate_grid(0.5, scenario), DEFAULT_BUILD)).save(tmp / "library")
         goals = lo + 0.1 * size + rng.random((max(n_files, n_table, n_large), 2)) * 0.8 * size
         np.savetxt(tmp / "files.csv", goals[:n_files], delimiter=",", fmt="%.4f")
         np.savetxt(tmp / "large.csv", goals[:n_large], delimiter=",", fmt="%.4f")
@@ -1012,7 +1013,7 @@ def start_speed(out_json: Path, repeats: int = 5) -> list[dict[str, Any]]:
     exe = sys.executable
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
-        lib = Library.build(simulate_grid(0.5), DEFAULT_BUILD).save(tmp / "library")
+        lib = with_uncertainty(Library.build(simulate_grid(0.5), DEFAULT_BUILD)).save(tmp / "library")  # as `build`
         goal = ["synthesize", str(lib), "--goal", "3.1,1.25", "--force", "--out"]
         numpy_s, single_s = [], []
         for k in range(repeats):

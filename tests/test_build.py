@@ -3,6 +3,7 @@ import pytest
 
 from pipeline.core.regression import SynthesisError
 from pipeline.domain.demonstrations import Demonstrations
+from pipeline.domain.designed import simulate_grid
 from pipeline.domain.library import BuildError, BuildOptions, Library
 from pipeline.io.tables import DatasetError
 
@@ -71,3 +72,29 @@ def test_repeated_throws_at_one_target_build_and_synthesize(demos_1m):
     goals = np.array([[2.3, 0.7], [4.1, 1.6]])
     err = synthesize_many(lib, goals).landing_error
     assert np.all(err < 2 * synthesize_many(base, goals).landing_error + 0.01)
+
+
+def test_the_build_frees_the_recorded_samples_it_no_longer_needs(monkeypatch):
+    """Once the samples are in the library frame, a build holds nothing of the demonstrations' own arrays:
+    a caller that keeps no reference (as ``pipeline build``) has them freed during the knot search."""
+    import gc
+    import weakref
+
+    from pipeline.domain import library as library_module
+
+    refs: dict[str, weakref.ref] = {}
+    to_frame, search = library_module.library_samples, library_module._common_knots
+
+    def samples(demos, frame):
+        refs["demos"] = weakref.ref(demos)
+        return to_frame(demos, frame)
+
+    def knots(*args, **kwargs):
+        gc.collect()
+        refs["alive"] = refs["demos"]()
+        return search(*args, **kwargs)
+
+    monkeypatch.setattr(library_module, "library_samples", samples)
+    monkeypatch.setattr(library_module, "_common_knots", knots)
+    lib = Library.build(simulate_grid(1.0))
+    assert refs["alive"] is None and len(lib.ids) == 15

@@ -60,7 +60,8 @@ def flight(release: ArrayLike, velocity: ArrayLike, t: ArrayLike, gravity: float
     v0 = _as_batch(velocity, "velocity")
     tt = np.asarray(t, dtype=np.float64)[None, :, None]
     acc = np.array([0.0, 0.0, -gravity])
-    return p0[:, None, :] + v0[:, None, :] * tt + 0.5 * acc * tt**2
+    out: NDArray[np.float64] = p0[:, None, :] + v0[:, None, :] * tt + 0.5 * acc * tt**2
+    return out
 
 
 def descent_time(

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib
-import inspect
 import json
 import sys
 from collections.abc import Callable
@@ -180,10 +179,11 @@ def _aot() -> ModuleType | None:
 def _choose(k: Kernel) -> Callable[..., Any]:
     if _State.numba is None and k.aot is not None:
         module = _aot()
-        fn = getattr(module, k.export_name, None) if module is not None else None
+        fn: Callable[..., Any] | None = getattr(module, k.export_name, None) if module is not None else None
         if fn is not None:
             return fn
-    return k.dispatcher
+    dispatcher: Callable[..., Any] = k.dispatcher
+    return dispatcher
 
 
 def _load_numba() -> ModuleType:
@@ -195,7 +195,7 @@ def _load_numba() -> ModuleType:
 
     @typeof_impl.register(Kernel)
     def _typeof_kernel(val: Kernel, c: Any) -> Any:  # a kernel calling a kernel calls its dispatcher
-        return typeof(val.dispatcher, c.purpose)
+        return typeof(val.dispatcher, c.purpose)  # type: ignore[no-untyped-call,unused-ignore]
 
     _State.numba = numba
     for k in _REGISTRY:
@@ -211,6 +211,8 @@ def _load_numba() -> ModuleType:
 def export_signature(k: Kernel) -> tuple[str, Callable[..., Any]]:
     """What the ahead-of-time build exports for ``k``: its name and a wrapper with ``k``'s parameters
     that calls ``k``'s serial build (so that its options, e.g. the error model, hold)."""
+    import inspect
+
     params = list(inspect.signature(k.py_func).parameters)
     args = ", ".join(params)
     scope: dict[str, Any] = {"_k": k.serial}
@@ -222,10 +224,10 @@ KERNEL_MODULES = ("banded", "bspline", "drag", "fit", "kinematics", "knots", "re
 """The modules of this package that declare kernels."""
 
 
-def compile_ahead(out_dir: Path | None = None) -> Path:
-    """Compile every kernel with an ``aot`` signature into ``pipeline.core._compiled`` (in ``out_dir``,
-    by default beside this file), then write its ``_compiled.json`` stamp; returns the module's path.
-    Needs numba's ``pycc`` and a C compiler."""
+def compile_ahead() -> Path:
+    """Compile every kernel with an ``aot`` signature into ``pipeline.core._compiled`` beside this file,
+    then write its ``_compiled.json`` stamp; returns the module's path. Needs numba's ``pycc`` and a C
+    compiler."""
     import os
     import tempfile
     import warnings
@@ -234,19 +236,19 @@ def compile_ahead(out_dir: Path | None = None) -> Path:
         importlib.import_module(f"{__package__}.{name}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # pycc is deprecated in numba; it is what builds without numba at run time
-        from numba.pycc import CC
+        from numba.pycc import CC  # type: ignore[attr-defined,unused-ignore]
 
-    out = Path(out_dir) if out_dir is not None else _HERE
+    out = _HERE
     digest = source_digest()
     _State.serial = True
     try:
         with tempfile.TemporaryDirectory(dir=out, prefix=".compiling-") as tmp:
-            cc = CC(COMPILED)
+            cc = CC(COMPILED)  # type: ignore[no-untyped-call,unused-ignore]
             cc.output_dir = tmp
             for k in _REGISTRY:
                 if k.aot is not None:
                     name, fn = export_signature(k)
-                    cc.export(name, k.aot)(fn)
+                    cc.export(name, k.aot)(fn)  # type: ignore[no-untyped-call,unused-ignore]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 cc.compile()

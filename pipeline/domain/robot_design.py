@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -140,7 +141,8 @@ def robot_demonstrations(
 ) -> tuple[Demonstrations, list[tuple[str, str]]]:
     """Joint-space demonstrations of the designed throws at ``goals (g, 2)``, each indexed by where its
     ball lands, and the goals the arm cannot throw to within its limits, with why."""
-    rows, rejected = [], []
+    rows: list[tuple[Any, ...]] = []
+    rejected: list[tuple[str, str]] = []
     for k, goal in enumerate(np.atleast_2d(goals)):
         try:
             rows.append((k, goal, *design.throw(goal, height)))

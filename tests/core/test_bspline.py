@@ -121,9 +121,11 @@ def test_evaluate_orders_against_scipy_every_derivative_and_nan_outside(shape):
         assert np.all(beyond[np.isfinite(ours[0])] == 0.0) and np.all(np.isnan(beyond[5:8]))
 
 
-def test_rows_after_a_knot_insertion_equal_a_fresh_evaluation_bit_for_bit():
+@pytest.mark.parametrize("by_runs", [False, True])
+def test_rows_after_a_knot_insertion_equal_a_fresh_evaluation_bit_for_bit(by_runs):
     """The knot search's incremental rows: sites near the new knot evaluated again, the others shifted,
-    equal to evaluating every site on the new knots (ends, sites on knots, a repeated knot included)."""
+    equal to evaluating every site on the new knots (ends, sites on knots, a repeated knot included);
+    ``by_runs``: the sites' increasing runs bisected (here short runs of random sites, and long ones)."""
     rng = np.random.default_rng(5)
     s = np.concatenate([[0.0, 1.0], rng.random(3000), np.linspace(0, 1, 41)])
     interior = list(np.sort(rng.random(12)))
@@ -131,7 +133,8 @@ def test_rows_after_a_knot_insertion_equal_a_fresh_evaluation_bit_for_bit():
         old_knots = bspline.clamped_knots(interior)
         new_knots = bspline.clamped_knots(sorted([*interior, new]))
         rows = bspline.rows_at(s, old_knots)
-        got = bspline.insert_knot_rows(s, rows, new_knots, new)
+        runs = bspline.increasing_runs(s) if by_runs else None
+        got = bspline.insert_knot_rows(s, rows, new_knots, new, runs=runs)
         want = bspline.rows_at(s, new_knots)
         for g, w in zip(got, want, strict=True):
             np.testing.assert_array_equal(g, w)

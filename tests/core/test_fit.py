@@ -44,20 +44,23 @@ def test_shape_errors():
         normal_equations(smp, bspline.clamped_knots(), velocity_weight=1.0)
 
 
-@pytest.mark.parametrize("velocity_weight", [0.0, 0.3])
-def test_normal_bands_after_a_knot_insertion_equal_a_fresh_assembly_bit_for_bit(velocity_weight):
+@pytest.mark.parametrize(("velocity_weight", "interleaved"), [(0.0, True), (0.3, True), (0.3, False)])
+def test_normal_bands_after_a_knot_insertion_equal_a_fresh_assembly_bit_for_bit(velocity_weight, interleaved):
     """The knot search's incremental Gram bands: only the columns near the new knot summed again, the
-    others copied or shifted, equal to assembling every sample on the new knots (examples interleaved,
-    an insertion next to each end, a knot that is already there)."""
+    others copied or shifted, equal to assembling every sample on the new knots (examples interleaved, or
+    each one increasing run whose samples near the knot are found by bisection; an insertion next to
+    each end, a knot that is already there)."""
     rng = np.random.default_rng(9)
     n_ex = 5
     times = [np.sort(rng.random(400 + 37 * i)) for i in range(n_ex)]
     durations = np.ones(n_ex)
     pos = [rng.normal(size=(t.size, 3)) for t in times]
     samples = SampleSet.from_examples(times, durations, pos, [rng.normal(size=(t.size, 3)) for t in times])
-    shuffled = rng.permutation(samples.s.size)  # examples interleaved: the kernels' per-example runs
-    samples = SampleSet(samples.example[shuffled], samples.s[shuffled], samples.position[shuffled],
-                        samples.velocity[shuffled], n_ex)  # fmt: skip
+    if interleaved:  # the kernels make each example's samples one run, not in time order
+        shuffled = rng.permutation(samples.s.size)
+        samples = SampleSet(samples.example[shuffled], samples.s[shuffled], samples.position[shuffled],
+                            samples.velocity[shuffled], n_ex)  # fmt: skip
+    assert samples.runs[2] is not interleaved
     interior = sorted(rng.random(15))
     for new in [*rng.random(5), 2e-3, 0.998, interior[7]]:
         old_knots = bspline.clamped_knots(interior)

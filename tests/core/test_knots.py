@@ -79,13 +79,19 @@ def test_spans_guard_rejects_sparse_span():
 @pytest.mark.parametrize("seed", range(6))
 def test_span_counts_answer_as_spans_well_sampled_knot_after_knot(seed):
     """Irregular examples (uneven rates, a gap, repeated and end sites), candidates anywhere: inside spans,
-    on knots and on samples, next to 0 and 1; the incremental answer is the full count's."""
+    on knots and on samples, next to 0 and 1; the incremental answer is the full count's. Samples in
+    examples' time order are counted by bisection of each example's run, others (odd seeds, shuffled)
+    over the sites sorted."""
     rng = np.random.default_rng(seed)
     times = []
     for n in rng.integers(30, 90, 5):
         t = np.sort(np.r_[rng.uniform(0, 1, n), 0.0, 1.0, np.repeat(rng.uniform(0, 1), 3)])
         times.append(t[(t < 0.45) | (t > 0.52)] if seed % 2 else t)  # a gap in every other case
     smp = SampleSet.from_examples(times, np.ones(len(times)), [np.zeros((t.size, 1)) for t in times])
+    if seed % 2:
+        mix = rng.permutation(smp.s.size)
+        smp = SampleSet(smp.example[mix], smp.s[mix], smp.position[mix], None, smp.n_examples)
+    assert (smp.runs[0] is None) is (seed % 2 == 0)
     interior: list[float] = []
     spans = SpanCounts(smp, bspline.clamped_knots(interior), min_samples_per_span=2)
     tried = 0
