@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from pipeline.core.fit import state_at
@@ -41,7 +40,7 @@ from pipeline.io.atomic import check_output
 from pipeline.io.evaluation_mcap import FOLD_GAP_S, Fold, write_evaluation
 from pipeline.io.executor import Executor, executor_of
 from pipeline.io.rerun_log import Scene, Throw, write_scene
-from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir
+from pipeline.io.tables import DatasetError, make_table, read_dataset, write_atomic_dir, write_parquet
 from pipeline.progress import Progress, no_progress
 from pipeline.schema import load_schema, validate_table
 
@@ -799,7 +798,7 @@ def run(
         page, summary = render(sets, options.benchmark, f"Library report: {', '.join(s.name for s in sets)}")
         (tmp / "index.html").write_text(page)
         (tmp / "summary.md").write_text(summary)
-        pq.write_table(loo_table(sets), tmp / "loo.parquet", compression="zstd")
+        write_parquet(loo_table(sets), tmp / "loo.parquet")
         if any(s.loo for s in sets):
             write_evaluation_replay(sets, tmp, (tmp / "loo.parquet").read_bytes())
         proposals = next_goals_csv(sets)

@@ -251,11 +251,19 @@ def write_atomic_dir(
     return fill_dir(out, filled, kind, resumable)
 
 
+def write_parquet(tab: pa.Table, where: Any) -> None:
+    """Every Parquet file here: zstd, dictionary pages for text columns only (for numbers they cost the
+    writer a hash table of every value, 35 MB for a 5 MB library, and save nothing)."""
+    text = [f.name for f in tab.schema if pa.types.is_string(f.type) or pa.types.is_dictionary(f.type)
+            or (pa.types.is_list(f.type) and pa.types.is_string(f.type.value_type))]  # fmt: skip
+    pq.write_table(tab, where, compression="zstd", use_dictionary=text)
+
+
 def write_table_atomic(tab: pa.Table, path: Path, name: str, table: str) -> Path:
     """Validate ``tab`` against ``schemas/<name>.json`` and write it as one Parquet file, atomically."""
     validate_table(tab, name, table, path)
     with atomic_file(path) as tmp:
-        pq.write_table(tab, tmp, compression="zstd")
+        write_parquet(tab, tmp)
     return Path(path)
 
 
@@ -295,7 +303,7 @@ def parquet_bytes(tab: pa.Table, name: str, table: str, where: str | Path = "") 
     here writes (zstd): what a worker hands back for its driver to store."""
     validate_table(tab, name, table, where or f"table '{table}'")
     sink = pa.BufferOutputStream()
-    pq.write_table(tab, sink, compression="zstd")
+    write_parquet(tab, sink)
     return sink.getvalue().to_pybytes()
 
 
@@ -310,7 +318,7 @@ def write_partition(folder: Path, name: str, table: str, value: str, tab: pa.Tab
     path = partition_file(folder, name, table, value)
     validate_table(tab, name, table, path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(tab, path, compression="zstd")
+    write_parquet(tab, path)
     return path
 
 
@@ -344,7 +352,7 @@ def write_dataset(
                         write_partition(tmp, schema, table, key, tab.take(pa.array(rows[bounds[i] : bounds[i + 1]])))
                     continue
                 validate_table(tab, schema, table, tmp / spec[table]["file"])
-                pq.write_table(tab, tmp / spec[table]["file"], compression="zstd")
+                write_parquet(tab, tmp / spec[table]["file"])
         for fname, text in (extra or {}).items():
             (tmp / fname).write_text(text)
 
