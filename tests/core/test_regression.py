@@ -240,3 +240,13 @@ def test_fold_radii_are_those_of_the_fold(seed):
                     kernel_scales_without(q, scales, k, i)
                 continue
             assert np.array_equal(kernel_scales_without(q, scales, k, i), expect), (k, i)
+
+
+def test_median_without_numpy_ma_is_numpys():
+    from pipeline.core.regression import _median
+
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 7, 10, 153):
+        x = rng.random(n) * 10.0 ** rng.integers(-3, 3)
+        assert _median(x) == float(np.median(x))
+    assert np.isnan(_median(np.array([1.0, np.nan, 2.0]))) and np.isnan(_median(np.zeros(0)))

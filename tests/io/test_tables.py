@@ -86,6 +86,9 @@ def test_numbers_reads_slices_and_chunks():
     assert np.array_equal(numbers(pa.array([1.0, None, 3.0]).slice(1)), [np.nan, 3.0], equal_nan=True)
     assert numbers(pa.chunked_array([[1, 2], [3]])).tolist() == [1, 2, 3]
     assert numbers(pa.array([[1.0], [2.0, 3.0]]).slice(1)).tolist() == [2.0, 3.0]
+    assert numbers(pa.array([[1.0], [2.0, 3.0], [4.0]]).slice(1, 1)).tolist() == [2.0, 3.0]  # from the offsets
+    assert numbers(pa.array([[1.0], None, [2.0, 3.0]])).tolist() == [1.0, 2.0, 3.0]  # a null list: flattened
+    assert numbers(pa.array([[1.0]]).slice(1)).size == 0
     assert numbers(pa.array([True, False, True]).slice(1)).tolist() == [False, True]
     with pytest.raises(ValueError, match="holds nulls"):
         numbers(pa.array([1, None]))
