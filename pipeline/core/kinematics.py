@@ -540,7 +540,12 @@ def _chain_hand(  # pragma: no cover - compiled
             jac[0, i] = jac[1, i] = jac[2, i] = 0.0
 
 
-@kernel(cache=True, error_model="numpy")
+@kernel(
+    cache=True,
+    error_model="numpy",
+    aot="void(i8[::1], f8[:, :, ::1], f8[:, ::1], f8[:, ::1], i8, f8[::1], b1[::1], f8[:, ::1], f8[:, ::1], "
+    "f8[:, :, ::1])",
+)
 def _chain_many(  # pragma: no cover - compiled
     parents: NDArray[np.int64],
     rotations: NDArray[np.float64],

@@ -1,5 +1,6 @@
 """The kernels' two builds (pipeline.core.jit): the ahead-of-time one gives the just-in-time one's bits on
-the inputs a synthesis really passes, and a one-goal CLI call imports neither numba nor scipy."""
+the inputs a synthesis really passes (Cartesian and joint-space), and a one-goal CLI call imports neither
+numba nor scipy."""
 
 from __future__ import annotations
 
@@ -18,7 +19,9 @@ from pipeline.core import jit
 from pipeline.core.banded import band_from_dense, cholesky_solve_banded
 from pipeline.core.regression import METHODS
 from pipeline.domain.library import Library
+from pipeline.domain.robot_design import area_goals, default_robot_design, robot_demonstrations
 from pipeline.domain.synthesis import synthesize_many, with_uncertainty
+from pipeline.domain.throw_file import throw_file
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -65,6 +68,10 @@ def test_ahead_of_time_build_gives_the_jit_bits(
         batch = synthesize_many(library_05m, goals, method)
         batch.movement(0).state(np.linspace(0.0, batch.movement(0).duration, 50))
         synthesize_many(library_05m, goals[:1], method).movement(0)
+    design = default_robot_design()  # a joint-space library: its hand topics are forward kinematics
+    demos, _ = robot_demonstrations(design, area_goals(design, 0.3, 3, 3), 0.3, "test")
+    joint = Library.build(demos)
+    throw_file(synthesize_many(joint, joint.goals[:1], "constant", np.inf, allow_over_limits=True).movement(0), "t")
     rng = np.random.default_rng(4)
     a = rng.random((11, 30, 30))
     spd = a @ a.transpose(0, 2, 1) + 30 * np.eye(30)
