@@ -215,7 +215,7 @@ class FlightModel:
             return pos, vel
         from pipeline.core import drag
 
-        grid = np.ascontiguousarray(np.broadcast_to(tt, (len(p0), len(tt))))
+        grid = np.array(np.broadcast_to(tt, (len(p0), len(tt))), order="C")  # a copy: writable, as the kernels take
         return drag.states(p0, v0, grid, self.drag, self.gravity)
 
     def positions(self, release: ArrayLike, velocity: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
@@ -240,7 +240,7 @@ class FlightModel:
             return tau, pos, vel
         from pipeline.core import drag
 
-        return drag.descent(p0, v0, np.ascontiguousarray(h), self.drag, self.gravity)
+        return drag.descent(p0, v0, np.array(h, order="C"), self.drag, self.gravity)
 
     def descent_time(self, release: ArrayLike, velocity: ArrayLike, height: float | ArrayLike) -> NDArray[np.float64]:
         """Time (s) after release at which the descending ball passes through ``height`` (m), ``(n,)``."""
@@ -289,9 +289,9 @@ class FlightModel:
 
         p0, v0 = _as_batch(release, "release"), _as_batch(velocity, "velocity")
         tgt = np.atleast_2d(np.asarray(target_xy, dtype=np.float64))
-        tgt = np.ascontiguousarray(np.broadcast_to(tgt, (len(p0), 2)))
-        h = np.ascontiguousarray(np.broadcast_to(np.asarray(height, dtype=np.float64), (len(p0),)))
-        return drag.speed_scale(p0, v0, tgt, h, np.ascontiguousarray(a0), self.drag, self.gravity)
+        tgt = np.array(np.broadcast_to(tgt, (len(p0), 2)), order="C")
+        h = np.array(np.broadcast_to(np.asarray(height, dtype=np.float64), (len(p0),)), order="C")
+        return drag.speed_scale(p0, v0, tgt, h, np.array(a0, dtype=np.float64, order="C"), self.drag, self.gravity)
 
     def describe(self) -> str:
         return "drag-free" if self.drag_free else f"quadratic drag k = {self.drag:.4g} 1/m"

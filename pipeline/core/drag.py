@@ -70,7 +70,7 @@ def _advance(
     return s
 
 
-@kernel(cache=True)
+@kernel(cache=True, aot="UniTuple(f8[:, :, ::1], 2)(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8, f8)")
 def states(
     p0: NDArray[np.float64], v0: NDArray[np.float64], t: NDArray[np.float64], k: float, g: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -128,7 +128,7 @@ def _descent_one(
     return nan, none
 
 
-@kernel(cache=True)
+@kernel(cache=True, aot="Tuple((f8[::1], f8[:, ::1], f8[:, ::1]))(f8[:, ::1], f8[:, ::1], f8[::1], f8, f8)")
 def descent(
     p0: NDArray[np.float64], v0: NDArray[np.float64], height: NDArray[np.float64], k: float, g: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -161,7 +161,7 @@ def _reach(
     return float((st[0] - p[0]) * ux + (st[1] - p[1]) * uy)
 
 
-@kernel(cache=True)
+@kernel(cache=True, aot="f8[::1](f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8, f8)")
 def speed_scale(
     p0: NDArray[np.float64],
     v0: NDArray[np.float64],

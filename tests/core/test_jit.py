@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from pipeline.core import jit
+from pipeline.core.ballistics import FlightModel
 from pipeline.core.banded import band_from_dense, cholesky_solve_banded
 from pipeline.core.regression import METHODS
 from pipeline.domain.library import Library
@@ -41,6 +42,8 @@ def _copy(values: tuple[Any, ...]) -> list[Any]:
 def recorded_calls() -> Iterator[list[tuple[jit.Kernel, list[Any], list[Any], Any]]]:
     """Every call of a kernel that has an ahead-of-time build, run by its jit build: (kernel, arguments
     before, arguments after, result)."""
+    for name in jit.KERNEL_MODULES:  # every kernel declared, those imported later on too
+        importlib.import_module(f"pipeline.core.{name}")
     jit.use_jit()
     calls: list[tuple[jit.Kernel, list[Any], list[Any], Any]] = []
     aot = [k for k in jit.kernels() if k.aot is not None]
@@ -72,6 +75,12 @@ def test_ahead_of_time_build_gives_the_jit_bits(
     demos, _ = robot_demonstrations(design, area_goals(design, 0.3, 3, 3), 0.3, "test")
     joint = Library.build(demos)
     throw_file(synthesize_many(joint, joint.goals[:1], "constant", np.inf, allow_over_limits=True).movement(0), "t")
+    tennis = FlightModel(drag=0.0205)  # a ball with drag: its flight is integrated by the drag kernels
+    for n in (1, 3):
+        p, v = np.tile([0.0, 0.0, 1.5], (n, 1)), np.tile([4.0, 1.0, 3.0], (n, 1))
+        tennis.states(p, v, np.linspace(0.0, 0.8, 9))
+        tennis.descent(p, v, 0.3)
+        tennis.speed_scale_to_reach(p, v, [[3.0, 0.75]], 0.3)
     rng = np.random.default_rng(4)
     a = rng.random((11, 30, 30))
     spd = a @ a.transpose(0, 2, 1) + 30 * np.eye(30)
@@ -85,7 +94,8 @@ def test_ahead_of_time_build_gives_the_jit_bits(
         got = getattr(module, k.export_name)(*args)
         for x, y in zip(args, after, strict=True):
             np.testing.assert_array_equal(x, y, err_msg=k.export_name, strict=True)
-        np.testing.assert_array_equal(got, out, err_msg=k.export_name, strict=True)
+        for x, y in zip(*((r if isinstance(r, tuple) else (r,)) for r in (got, out)), strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=k.export_name, strict=True)
 
 
 def test_a_stale_build_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
