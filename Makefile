@@ -112,3 +112,4 @@ recordings: $(STAMP)
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache .hypothesis
 	find pipeline -name __pycache__ -type d -prune -exec rm -rf {} +  # bytecode and numba's compiled kernels
+	rm -f pipeline/core/_compiled*  # the ahead-of-time kernels

@@ -6,7 +6,8 @@ runs one of two builds of the same source:
 
 - **ahead of time**: ``python -m pipeline.warmup`` (``make install``) compiles every kernel declared
   with an ``aot`` signature into an extension module beside this file (``_compiled*.so``, with
-  ``_compiled.json`` holding the digest of the sources it was compiled from). A process that finds it
+  ``_compiled.json`` holding the digest of the sources and of the numba and numpy versions it was
+  compiled with). A process that finds it
   current calls it without importing numba. Its kernels run on one core (parallel loops become plain
   loops) for the CPU family, not the exact CPU.
 - **just in time**: ``numba.njit`` with the kernel's options, cached on disk, used by every kernel from
@@ -140,11 +141,11 @@ def use_jit() -> None:
 
 
 def source_digest() -> str:
-    """SHA-256 of the sources an ahead-of-time build depends on: this package's modules and numba's
-    version (read from its metadata, without importing it)."""
+    """SHA-256 of what an ahead-of-time build depends on: this package's modules and the versions of numba
+    and of numpy, whose C interface the module calls (read from their metadata, without importing them)."""
     from importlib.metadata import version
 
-    h = hashlib.sha256(f"numba {version('numba')}\n".encode())
+    h = hashlib.sha256(f"numba {version('numba')}\nnumpy {version('numpy')}\n".encode())
     for path in sorted(_HERE.glob("*.py")):
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()

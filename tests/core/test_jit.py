@@ -126,3 +126,15 @@ def test_one_goal_from_the_cli_imports_neither_numba_nor_scipy(library_05m: Libr
     report = json.loads(run.stdout.strip().splitlines()[-1])
     assert report["code"] == 0 and out.is_file()
     assert {"numba", "scipy", "pandas", "pinocchio", "rerun"} & set(report["modules"]) == set()
+
+
+def test_a_failed_ahead_of_time_build_leaves_the_jit_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where numba's pycc or the C toolchain fails, the warm-up says so in one line and goes on."""
+    from pipeline import warmup
+
+    def fails() -> Path:
+        raise RuntimeError("no C compiler")
+
+    monkeypatch.setattr(jit, "compile_ahead", fails)
+    line = warmup.compile_ahead()
+    assert line.startswith("ahead-of-time kernels not built (RuntimeError: no C compiler)") and "\n" not in line
