@@ -40,8 +40,9 @@ def compile_ahead() -> str:
     """Build the ahead-of-time kernels; what happened, in a line (a failure leaves numba's builds)."""
     try:
         return f"ahead-of-time kernels: {jit.compile_ahead().name}"
-    except Exception as exc:
-        return f"ahead-of-time kernels not built ({type(exc).__name__}: {exc}); numba compiles them at first use"
+    except Exception as exc:  # a compiler's output runs over many lines: its first says what failed
+        why = next(iter(str(exc).splitlines()), "")
+        return f"ahead-of-time kernels not built ({type(exc).__name__}: {why}); numba compiles them at first use"
 
 
 def warm() -> float:

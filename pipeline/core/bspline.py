@@ -14,7 +14,7 @@ its first and last knot removed.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -260,20 +260,20 @@ _SERIAL = 4096
 (70 µs against 60 µs of work for 400 sites)."""
 
 
-@kernel(cache=True, error_model="numpy")
-def _count_at_most(knots: NDArray[np.float64], u: float) -> int:  # pragma: no cover - compiled
-    """``np.searchsorted(knots, u, side="right")`` (NaN after every knot), as a plain binary search: numba's
-    searchsorted cost a fifth of a site's evaluation."""
-    if u != u:
-        return knots.size
-    lo, hi = 0, knots.size
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if knots[mid] <= u:
-            lo = mid + 1
+@kernel(cache=True, inline="always")
+def bisect(v: NDArray[Any], a: int, b: int, x: float, right: bool) -> int:  # pragma: no cover - compiled
+    """``a + np.searchsorted(v[a:b], x, side="right" if right else "left")`` for non-decreasing ``v`` (NaN
+    after every value, as numpy sorts it), as a plain binary search: numba's searchsorted cost a fifth
+    of a site's evaluation."""
+    if x != x:
+        return b
+    while a < b:
+        mid = (a + b) >> 1
+        if (v[mid] <= x) if right else (v[mid] < x):
+            a = mid + 1
         else:
-            hi = mid
-    return lo
+            b = mid
+    return a
 
 
 _L = 4
@@ -417,23 +417,11 @@ def _rows_insert_runs(  # pragma: no cover - compiled
     up by one; the sites before them are not visited."""
     for r in prange(runs.size - 1):
         r0, r1 = runs[r], runs[r + 1]
-        a, b = r0, r1
-        while a < b:  # the first site >= lo
-            mid = (a + b) >> 1
-            if s[mid] < lo:
-                a = mid + 1
-            else:
-                b = mid
-        start, b = a, r1
-        while a < b:  # the first site > hi
-            mid = (a + b) >> 1
-            if s[mid] <= hi:
-                a = mid + 1
-            else:
-                b = mid
-        for k in range(a, r1):
+        start = bisect(s, r0, r1, lo, False)
+        end = bisect(s, start, r1, hi, True)
+        for k in range(end, r1):
             first[k] += 1
-        idx = np.arange(start, a)
+        idx = np.arange(start, end)
         _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.banded import cholesky_solve_banded
-from pipeline.core.bspline import DEGREE, BasisRows, SplineError, n_basis, rows_at, simple_knot_index
+from pipeline.core.bspline import DEGREE, BasisRows, SplineError, bisect, n_basis, rows_at, simple_knot_index
 from pipeline.core.jit import deferred, kernel
 
 prange, u8 = deferred("numba", "prange", "uint64")  # numba's, once it is loaded (pipeline.core.jit)
@@ -143,21 +143,8 @@ def _gram_rhs(  # pragma: no cover - compiled
         be, re = band[e].reshape(-1), rhs[e].reshape(-1)
         k0, k1 = starts[e], starts[e + 1]
         if ordered:  # first[k] does not decrease: skip the samples left of c0 and right of c1 at once
-            lo, hi = k0, k1
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                if first[mid] + p1 <= c0:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            k0, hi = lo, k1
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                if first[mid] <= c1:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            k1 = lo
+            k0 = bisect(first, k0, k1, c0 - p1, True)  # the first with first[k] + p1 > c0
+            k1 = bisect(first, k0, k1, c1, True)  # the first with first[k] > c1
         for k in range(k0, k1):
             f = first[k]
             if f + p1 <= c0 or f > c1:

@@ -33,6 +33,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, TypeVar, cast
 
+import numpy as np
+
 __all__ = ["COMPILED", "Kernel", "aot_status", "deferred", "kernel", "kernels", "source_digest", "use_jit"]
 
 COMPILED = "_compiled"
@@ -83,6 +85,7 @@ class Kernel:
         self.__doc__ = fn.__doc__
         self._dispatcher: Any = None
         self._serial: Any = None
+        self._spec = _parameters(aot) if aot is not None else ()
         self._impl: Callable[..., Any] | None = None
 
     @property
@@ -111,6 +114,8 @@ class Kernel:
         impl = self._impl
         if impl is None:
             impl = self._impl = _choose(self)
+        if impl is not self._dispatcher and not _takes(self._spec, args):
+            return self.dispatcher(*args)  # arguments the ahead-of-time build does not take: numba's, for them
         return impl(*args)
 
     def __repr__(self) -> str:
@@ -175,6 +180,52 @@ def _aot() -> ModuleType | None:
         except ImportError as exc:
             _State.aot_reason = f"the ahead-of-time build does not load ({exc})"
     return _State.aot if isinstance(_State.aot, ModuleType) else None
+
+
+_DTYPES = {"f8": np.float64, "i8": np.int64, "b1": np.bool_}
+
+
+def _parameters(signature: str) -> tuple[tuple[type, int], ...]:
+    """``(dtype, ndim)`` of each parameter of an ahead-of-time signature (ndim 0: a scalar), e.g.
+    ``"void(f8[:, ::1], i8)"``: the arrays it takes are C-contiguous and writable."""
+    end = start = signature.rindex(")")
+    depth = 0
+    while depth or start == end:  # back to the "(" that the last ")" closes: the parameters' list
+        depth += {")": 1, "(": -1}.get(signature[start], 0)
+        start -= 1
+    inner = signature[start + 2 : end]
+    out, depth, start = [], 0, 0
+    for i, ch in enumerate(inner + ","):
+        if ch in "[(":
+            depth += 1
+        elif ch in "])":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            arg = inner[start:i].strip()
+            out.append((_DTYPES[arg[:2]], arg.count(":") - arg.count("::") if "[" in arg else 0))
+            start = i + 1
+    return tuple(out)
+
+
+def _takes(spec: tuple[tuple[type, int], ...], args: tuple[Any, ...]) -> bool:
+    """Whether ``args`` are what the ahead-of-time build was compiled for: it does not check them, and a
+    view or another dtype would be read as the memory it is not (a crash)."""
+    if len(args) != len(spec):
+        return False
+    for a, (dtype, ndim) in zip(args, spec, strict=True):
+        if ndim:
+            if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.ndim == ndim and a.flags.c_contiguous
+                    and a.flags.writeable):  # fmt: skip
+                return False
+        elif dtype is np.int64:
+            if not isinstance(a, int | np.integer) or isinstance(a, bool | np.bool_):
+                return False
+        elif dtype is np.bool_:
+            if not isinstance(a, bool | np.bool_):
+                return False
+        elif not isinstance(a, int | float | np.integer | np.floating) or isinstance(a, bool | np.bool_):
+            return False
+    return True
 
 
 def _choose(k: Kernel) -> Callable[..., Any]:

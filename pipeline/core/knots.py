@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.core.banded import NotPositiveDefinite
-from pipeline.core.bspline import DEGREE, SplineError, clamped_knots, increasing_runs, insert_knot_rows
+from pipeline.core.bspline import DEGREE, SplineError, bisect, clamped_knots, increasing_runs, insert_knot_rows
 from pipeline.core.fit import (
     SampleSet,
     basis_rows,
@@ -327,37 +327,6 @@ class _Search:
 
 
 @kernel(cache=True, error_model="numpy")
-def _candidates(  # pragma: no cover - compiled
-    s: NDArray[np.float64],
-    distinct: NDArray[np.float64],
-    err2: NDArray[np.float64],
-    gap: float,
-    end_gap: float,
-    out: NDArray[np.float64],
-    inside: NDArray[np.bool_],
-) -> None:
-    """``inside[k]``: site ``s[k]`` is far enough from the knots ``distinct`` to become one (``gap`` from
-    each neighbour, ``end_gap`` from 0 and 1); ``out[k] = err2[k]`` there, else -1. A site's span follows
-    the previous site's while the sites increase (within an example), so the search walks instead of
-    bisecting: one pass, where numpy took eight over all samples."""
-    last = distinct.size - 1
-    pos = 1
-    prev = np.inf
-    for k in range(s.size):
-        u = s[k]
-        if not u >= prev:  # a new example (or a NaN): search from the start
-            pos = 1
-        while pos < last and distinct[pos] < u:  # the first knot >= u, within [1, last]
-            pos += 1
-        prev = u
-        need_left = end_gap if pos == 1 else gap
-        need_right = end_gap if pos == last else gap
-        ok = (u - distinct[pos - 1] >= need_left) and (distinct[pos] - u >= need_right)
-        inside[k] = ok
-        out[k] = err2[k] if ok else -1.0
-
-
-@kernel(cache=True, error_model="numpy")
 def _top_candidates(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     distinct: NDArray[np.float64],
@@ -367,9 +336,11 @@ def _top_candidates(  # pragma: no cover - compiled
     top_v: NDArray[np.float64],
     top_i: NDArray[np.int64],
 ) -> int:
-    """The worst ``k = top_v.size`` sites among :func:`_candidates`' (the first ``k`` of a stable descending
-    sort of their ``err2``), into ``top_v``, ``top_i`` in no order; returns how many there are. One pass
-    with a heap of ``k``: no array over the samples beside ``err2``."""
+    """The ``k = top_v.size`` worst sites that may become a knot (the first ``k`` of a stable descending sort
+    of their ``err2``), into ``top_v``, ``top_i`` in no order; returns how many there are. A site may if it
+    is far enough from the knots ``distinct``: ``gap`` from each neighbour, ``end_gap`` from 0 and 1. A
+    site's span follows the previous site's while the sites increase (within an example), so the search
+    walks instead of bisecting; one pass, with a heap of ``k``, and no array over the samples."""
     k = top_v.size
     c = 0
     if k == 0:
@@ -379,9 +350,9 @@ def _top_candidates(  # pragma: no cover - compiled
     prev = np.inf
     for j in range(s.size):
         u = s[j]
-        if not u >= prev:
+        if not u >= prev:  # a new example (or a NaN): search from the start
             pos = 1
-        while pos < last and distinct[pos] < u:
+        while pos < last and distinct[pos] < u:  # the first knot >= u, within [1, last]
             pos += 1
         prev = u
         need_left = end_gap if pos == 1 else gap
@@ -417,16 +388,6 @@ def _top_candidates(  # pragma: no cover - compiled
     return c
 
 
-def _worst_first(values: NDArray[np.float64], k: int) -> NDArray[np.int64]:
-    """Indices of the ``k`` largest values, largest first, ties in index order: the first ``k`` of a
-    stable descending sort, without sorting all of them."""
-    n = values.size
-    k = min(k, n)
-    kth = np.partition(values, n - k)[n - k]
-    cand = np.nonzero(values >= kth)[0]
-    return np.asarray(cand[np.lexsort((cand, -values[cand]))][:k], dtype=np.int64)
-
-
 @kernel(cache=True)
 def _split_counts(  # pragma: no cover - compiled
     s: NDArray[np.float64],
@@ -443,22 +404,10 @@ def _split_counts(  # pragma: no cover - compiled
     is False), for sites in increasing runs (example ``e``: ``runs[e]:runs[e + 1]``), by bisection."""
     for e in range(runs.size - 1):
         r0, r1 = runs[e], runs[e + 1]
-        a = _first_at_least(s, r0, r1, lo) if use_lo else r0
-        b = _first_at_least(s, a, r1, knot)
-        c = _first_at_least(s, b, r1, hi) if use_hi else r1
+        a = bisect(s, r0, r1, lo, False) if use_lo else r0
+        b = bisect(s, a, r1, knot, False)
+        c = bisect(s, b, r1, hi, False) if use_hi else r1
         left[e], right[e] = b - a, c - b
-
-
-@kernel(cache=True, inline="always")
-def _first_at_least(s: NDArray[np.float64], a: int, b: int, x: float) -> int:  # pragma: no cover - compiled
-    """The first index in ``a .. b`` whose site is at least ``x`` (``b`` if none): increasing sites."""
-    while a < b:
-        mid = (a + b) >> 1
-        if s[mid] < x:
-            a = mid + 1
-        else:
-            b = mid
-    return a
 
 
 def spans_well_sampled(

@@ -55,8 +55,9 @@ def _outside_hull_2d(points: NDArray[np.float64], queries: NDArray[np.float64]) 
 def _hull_2d(points: NDArray[np.float64]) -> NDArray[np.float64]:
     """Vertices of the convex hull of 2-D ``points``, counter-clockwise, without collinear ones (Andrew's
     monotone chain; no Qhull, so that one goal's radius needs no scipy)."""
-    p = points[np.lexsort((points[:, 1], points[:, 0]))]  # sorted by x, then y, each point once (np.unique's
-    p = p[np.r_[True, np.any(np.diff(p, axis=0) != 0, axis=1)]]  # result, without importing numpy.ma)
+    # np.unique(points, axis=0): sorted by x, then y, each point once (np.unique imports numpy.ma)
+    p = points[np.lexsort((points[:, 1], points[:, 0]))]
+    p = p[np.r_[True, np.any(np.diff(p, axis=0) != 0, axis=1)]]
     if len(p) < 3:
         return p
     # points strictly inside the polygon of the extremes in 8 directions (counter-clockwise) are no vertex

@@ -19,7 +19,15 @@ from pipeline.domain.space import CARTESIAN, MovementSpace, SpaceError
 from pipeline.domain.summary import goal_spans, html_summary, line_summary, span
 from pipeline.io.atomic import check_output
 from pipeline.io.card import source_entry
-from pipeline.io.tables import DatasetError, decode_metadata, make_table, numbers, read_dataset, write_dataset
+from pipeline.io.tables import (
+    DatasetError,
+    decode_metadata,
+    list_offsets,
+    make_table,
+    numbers,
+    read_dataset,
+    write_dataset,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -380,10 +388,10 @@ def _space(meta: dict[str, Any], where: Path) -> MovementSpace:
 def _list_column(col: pa.ChunkedArray, width: int, where: Path, name: str) -> NDArray[np.float64]:
     """A ``list<float64>`` column whose lists all have ``width`` values, as an ``(n, width)`` array."""
     arr = col.combine_chunks()
-    if not (len(arr) and pa.types.is_list(arr.type) and arr.null_count == 0):  # else from the offsets, no compute
+    if pa.types.is_list(arr.type) and arr.null_count == 0:
+        lengths = np.diff(list_offsets(arr))
+    else:  # a null row, or another list type
         lengths = arr.value_lengths().to_numpy(zero_copy_only=False)
-    else:
-        lengths = np.diff(np.frombuffer(arr.buffers()[1], np.int32)[arr.offset : arr.offset + len(arr) + 1])
     if np.any(lengths != width):
         row = int(np.nonzero(lengths != width)[0][0])
         raise DatasetError(f"{where}: row {row} of '{name}' has {lengths[row]} values, expected {width}")

@@ -198,13 +198,20 @@ def arrow_array(values: Any, dtype: pa.DataType) -> pa.Array:
     raise TypeError(f"no builder for Arrow type {dtype}")
 
 
+def list_offsets(arr: pa.ListArray) -> NDArray[np.int32]:
+    """The ``len(arr) + 1`` offsets of a list array's rows into its values, read from its buffer
+    (``value_lengths`` and ``flatten`` import ``pyarrow.compute``: 40 ms of a one-goal CLI call)."""
+    if not len(arr):
+        return np.zeros(1, dtype=np.int32)
+    return np.frombuffer(arr.buffers()[1], dtype=np.int32)[arr.offset : arr.offset + len(arr) + 1]
+
+
 def _list_values(arr: pa.ListArray) -> pa.Array:
-    """``arr.flatten()``; without nulls, as a slice of its values (``flatten`` imports ``pyarrow.compute``:
-    40 ms of a one-goal CLI call)."""
+    """``arr.flatten()``; without nulls, as a slice of its values (no ``pyarrow.compute``)."""
     if arr.null_count:
         return arr.flatten()
-    offsets = np.frombuffer(arr.buffers()[1], dtype=np.int32)[arr.offset : arr.offset + len(arr) + 1]
-    return arr.values.slice(int(offsets[0]), int(offsets[-1] - offsets[0])) if len(arr) else arr.values.slice(0, 0)
+    offsets = list_offsets(arr)
+    return arr.values.slice(int(offsets[0]), int(offsets[-1] - offsets[0]))
 
 
 def numbers(column: pa.ChunkedArray | pa.Array) -> np.ndarray:

@@ -141,12 +141,16 @@ def test_rows_after_a_knot_insertion_equal_a_fresh_evaluation_bit_for_bit(by_run
         interior = sorted({*interior, new})
 
 
-def test_span_search_is_numpys_searchsorted_right():
-    from pipeline.core.bspline import _count_at_most
+def test_bisection_is_numpys_searchsorted():
+    from pipeline.core.bspline import bisect
 
     rng = np.random.default_rng(5)
     knots = bspline.clamped_knots(np.sort(np.r_[rng.uniform(0.05, 0.95, 9), 0.5, 0.5]))  # a double knot
     sites = np.r_[rng.uniform(-0.2, 1.2, 200), knots, np.nextafter(knots, 2), np.nextafter(knots, -1),
                   np.nan, np.inf, -np.inf, -0.0]  # fmt: skip
-    got = np.array([_count_at_most(knots, float(u)) for u in sites])
-    assert np.array_equal(got, np.searchsorted(knots, sites, side="right"))
+    for right, side in ((True, "right"), (False, "left")):
+        got = np.array([bisect(knots, 0, knots.size, float(u), right) for u in sites])
+        assert np.array_equal(got, np.searchsorted(knots, sites, side=side))
+    lo, hi = 3, knots.size - 4  # within a range: the same as searching the slice
+    got = np.array([bisect(knots, lo, hi, float(u), True) for u in sites])
+    assert np.array_equal(got, lo + np.searchsorted(knots[lo:hi], sites, side="right"))

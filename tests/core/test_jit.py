@@ -10,7 +10,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -138,3 +138,21 @@ def test_a_failed_ahead_of_time_build_leaves_the_jit_one(monkeypatch: pytest.Mon
     monkeypatch.setattr(jit, "compile_ahead", fails)
     line = warmup.compile_ahead()
     assert line.startswith("ahead-of-time kernels not built (RuntimeError: no C compiler)") and "\n" not in line
+
+
+def test_arguments_the_ahead_of_time_signature_does_not_take_go_to_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The ahead-of-time build does not check its arguments (a view or another dtype is read as memory it
+    is not: a crash), so a call with such arguments goes to numba's build: the same answer, written into
+    the array given."""
+    from pipeline.core.regression import _moments, _most_positive
+
+    module = _aot_module()
+    for k in (_most_positive, _moments):
+        kern = cast(jit.Kernel, k)
+        monkeypatch.setattr(kern, "_impl", getattr(module, kern.export_name))
+    w = np.array([[0.0, 1.0, 2.0, 0.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 3.0]])
+    assert _most_positive(w[:, ::2]) == 2 and _most_positive(w.astype(np.float32)) == 4 and _most_positive(w) == 4
+    big = np.zeros((2, 2, 4))
+    _moments(np.ones((2, 3)), np.ones((2, 3, 2)), big[:, :, ::2])  # the output a view
+    assert np.array_equal(big[:, :, ::2], np.full((2, 2, 2), 3.0)) and not big[:, :, 1::2].any()
+    assert jit._takes(cast(jit.Kernel, _moments)._spec, (np.ones((2, 3)), np.ones((2, 3, 2)), np.ones((2, 2, 2))))

@@ -123,7 +123,7 @@ def test_bad_tolerance_and_too_short_example():
 def test_candidate_filter_is_the_numpy_rule(seed):
     """The compiled one-pass filter against the rule written with numpy: examples one after another (the
     sites fall back at each new one), sites on knots, at 0 and 1, next to the end spans, and a NaN."""
-    from pipeline.core.knots import _candidates
+    from pipeline.core.knots import _top_candidates
 
     rng = np.random.default_rng(seed)
     s = np.concatenate([np.sort(np.r_[rng.uniform(0, 1, n), 0.0, 1.0]) for n in rng.integers(5, 80, 6)])
@@ -139,8 +139,12 @@ def test_candidate_filter_is_the_numpy_rule(seed):
         inside = (left >= np.where(pos == 1, end_gap, gap)) & (
             right >= np.where(pos == distinct.size - 1, end_gap, gap)
         )
-    out, got = np.empty_like(err2), np.empty(s.size, dtype=np.bool_)
-    _candidates(s, distinct, err2, gap, end_gap, out, got)
+    top_v, top_i = np.empty(s.size), np.empty(s.size, dtype=np.int64)  # room for every site: all admissible
+    c = _top_candidates(s, distinct, err2, gap, end_gap, top_v, top_i)
+    got = np.zeros(s.size, dtype=np.bool_)
+    got[top_i[:c]] = True
+    out = np.full(s.size, -1.0)
+    out[top_i[:c]] = top_v[:c]
     assert np.array_equal(got, inside) and inside.any() and not inside.all()
     assert np.array_equal(out, np.where(inside, err2, -1.0))
 
@@ -219,17 +223,19 @@ def _one(t: np.ndarray) -> SampleSet:
 def test_top_candidates_are_the_worst_first_of_the_candidates(seed):
     """The one-pass heap gives the first ``k`` of a stable descending sort of the admissible sites' errors:
     ties (repeated errors) in site order, fewer admissible sites than ``k``, and ``k`` of 1."""
-    from pipeline.core.knots import _candidates, _top_candidates, _worst_first
+    from pipeline.core.knots import _top_candidates
 
     rng = np.random.default_rng(seed)
     s = np.concatenate([np.sort(np.r_[rng.uniform(0, 1, n), 0.0, 1.0]) for n in rng.integers(5, 400, 6)])
     distinct = np.unique(bspline.clamped_knots(np.sort(rng.uniform(0.02, 0.98, int(rng.integers(0, 12))))))
     err2 = rng.choice(rng.random(40), s.size) if seed % 2 else rng.random(s.size)  # many ties, or none
+    pos = np.clip(np.searchsorted(distinct, s), 1, distinct.size - 1)  # the admissible sites, with numpy
+    left, right = s - distinct[pos - 1], distinct[pos] - s
+    inside = (left >= np.where(pos == 1, 0.03, 0.01)) & (right >= np.where(pos == distinct.size - 1, 0.03, 0.01))
+    admissible = np.flatnonzero(inside)
+    ranked = admissible[np.argsort(-err2[admissible], kind="stable")]  # worst first, ties in site order
     for k in (1, 7, 256, s.size + 5):
-        cand, inside = np.empty_like(err2), np.empty(s.size, dtype=np.bool_)
-        _candidates(s, distinct, err2, 0.01, 0.03, cand, inside)
-        order = _worst_first(cand, k)
-        expect = order[inside[order]]
+        expect = ranked[:k]
         top_v, top_i = np.empty(k), np.empty(k, dtype=np.int64)
         c = _top_candidates(s, distinct, err2, 0.01, 0.03, top_v, top_i)
         got = top_i[:c][np.lexsort((top_i[:c], -top_v[:c]))]
