@@ -583,8 +583,12 @@ def describe_entry(e: dict[str, Any]) -> str:
                 f"float64 bound {e['detail']['difference_bound']:.1e}); {e['detail']['flops_per_goal']:.3g} flop/goal, "
                 f"{e['detail']['gflops']:.2f} GFLOP/s = {e['detail']['peak_fraction']:.1%} of the measured dgemm peak "
                 f"{e['detail']['peak_gflops']:.1f}")  # fmt: skip
-    return (f"{e['name']}: {e['value']:.4g} {e['unit']} vs {e['baseline_value']:.4g} ({e['baseline']}) "
+    line = (f"{e['name']}: {e['value']:.4g} {e['unit']} vs {e['baseline_value']:.4g} ({e['baseline']}) "
             f"-> {e['ratio']:.1f}x")  # fmt: skip
+    if "libraries_import_s" in e.get("detail", {}):
+        d = e["detail"]
+        line += f"; `{d['libraries']}` alone: {d['libraries_import_s']:.4g} s ({d['libraries_import_ratio']:.2f}x)"
+    return line
 
 
 def merge_bench(path: Path, entries: list[dict[str, Any]]) -> None:
@@ -1001,24 +1005,32 @@ def _timed_process(
     return wall, usage.ru_maxrss / 1024
 
 
+_START_FLOOR = "import numpy, click, pyarrow.parquet, mcap.writer"
+"""What ``synthesize --goal`` imports of other packages (it reads Parquet and writes MCAP): the part of its
+start that is not the pipeline's, timed beside it."""
+
+
 def start_speed(out_json: Path, repeats: int = 5) -> list[dict[str, Any]]:
     """``pipeline synthesize LIB --goal X,Y`` against ``python -c "import numpy"`` (best of ``repeats`` each,
     alternating), and the first such run after an install against the second: in a copy of the package
     with no compiled kernels, after ``python -m pipeline.warmup`` as ``make install`` runs it (and, for
     comparison, the first run in another copy without it)."""
+    import compileall
     import shutil
     import sys
     import tempfile
 
+    compileall.compile_dir(str(Path(__file__).parent), quiet=1)  # the bytecode, as an install leaves it
     exe = sys.executable
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         lib = with_uncertainty(Library.build(simulate_grid(0.5), DEFAULT_BUILD)).save(tmp / "library")  # as `build`
         goal = ["synthesize", str(lib), "--goal", "3.1,1.25", "--force", "--out"]
-        numpy_s, single_s = [], []
+        numpy_s, single_s, floor_s = [], [], []
         for k in range(repeats):
             numpy_s.append(_timed_process([exe, "-c", "import numpy"])[0])
             single_s.append(_timed_process([exe, "-m", "pipeline.cli", *goal, str(tmp / f"g{k}.mcap")])[0])
+            floor_s.append(_timed_process([exe, "-c", _START_FLOOR])[0])
         runs: dict[str, list[float]] = {}
         for name, warm in (("warm", True), ("cold", False)):
             pkg = tmp / f"install_{name}"
@@ -1033,13 +1045,14 @@ def start_speed(out_json: Path, repeats: int = 5) -> list[dict[str, Any]]:
                 _timed_process([exe, "-m", "pipeline.cli", *goal, str(tmp / f"{name}{k}.mcap")], env, tmp)[0]
                 for k in range(2)
             ]
-    t_numpy, t_single = min(numpy_s), min(single_s)
+    t_numpy, t_single, t_floor = min(numpy_s), min(single_s), min(floor_s)
     (t_warmup, first, second), cold = runs["warm"], runs["cold"]
     entries = [
         {"name": "synthesize_goal_cli_start_s", "value": t_single, "unit": "s",
          "baseline": '`python -c "import numpy"` (best of the same number of runs, alternating)',
          "baseline_value": t_numpy, "ratio": t_single / t_numpy,
-         "detail": {"runs": repeats, "target_ratio": 2.0}},
+         "detail": {"runs": repeats, "target_ratio": 2.0, "libraries_import_s": t_floor,
+                    "libraries_import_ratio": t_floor / t_numpy, "libraries": _START_FLOOR}},
         {"name": "synthesize_first_run_after_install_s", "value": first, "unit": "s",
          "baseline": "the second run after the same install (a copy of the package, `python -m pipeline.warmup` "
                      "as `make install` runs it)",

@@ -323,10 +323,38 @@ def evaluate_rows(
 ) -> NDArray[np.float64]:
     """``(n, D)``: row ``k`` of the spline ``coefficients[owner[k]]`` (``(m, N, D)``) from its non-zero basis
     values (or derivatives) ``basis (n, degree + 1)`` starting at basis function ``first[k]``
-    (:func:`rows_at`)."""
-    cols = first[:, None] + np.arange(basis.shape[1])
-    near = coefficients[np.asarray(owner)[:, None], cols]  # (n, degree + 1, D)
-    return np.asarray(np.einsum("na,nad->nd", basis, near), dtype=np.float64)
+    (:func:`rows_at`); each sum over the ``degree + 1`` terms in their order."""
+    coef = np.ascontiguousarray(coefficients, dtype=np.float64)
+    first = np.ascontiguousarray(first, dtype=np.int64)
+    owner = np.ascontiguousarray(owner, dtype=np.int64)
+    basis = np.ascontiguousarray(basis, dtype=np.float64)
+    n = first.shape[0]
+    if coef.ndim != 3 or basis.shape[:1] != (n,) or owner.shape != (n,):
+        raise SplineError(
+            f"evaluate_rows: rows {first.shape}, basis {basis.shape} and owners {owner.shape} must describe the "
+            f"same samples, coefficients (m, N, D), got {coef.shape}"
+        )
+    if n and (owner.min() < 0 or owner.max() >= coef.shape[0] or first.min() < 0
+              or first.max() + basis.shape[1] > coef.shape[1]):  # fmt: skip
+        raise SplineError(f"evaluate_rows: rows or owners outside the coefficients {coef.shape}")
+    return np.asarray(_evaluate_rows(first, basis, coef, owner))
+
+
+@kernel(cache=True, error_model="numpy", parallel=True, aot="f8[:, ::1](i8[::1], f8[:, ::1], f8[:, :, ::1], i8[::1])")
+def _evaluate_rows(  # pragma: no cover - compiled
+    first: NDArray[np.int64], basis: NDArray[np.float64], coef: NDArray[np.float64], owner: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    n, p1 = basis.shape
+    dim = coef.shape[2]
+    out = np.empty((n, dim))
+    for k in prange(n):
+        e, f = owner[k], first[k]
+        for d in range(dim):
+            acc = 0.0
+            for a in range(p1):
+                acc += basis[k, a] * coef[e, f + a, d]
+            out[k, d] = acc
+    return out
 
 
 def sample_errors(

@@ -72,3 +72,31 @@ def test_normal_bands_after_a_knot_insertion_equal_a_fresh_assembly_bit_for_bit(
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1])
         interior = sorted({*interior, new})
+
+
+def test_evaluate_rows_equals_each_owners_spline_and_checks_its_indices():
+    """Every sample's row of its own example's spline (values and derivatives) against the dense design
+    matrix times that example's coefficients: each is a sum of degree + 1 products, within (degree + 1)
+    eps of the sum of their magnitudes; rows or owners outside the coefficients are refused."""
+    from pipeline.core.bspline import SplineError
+    from pipeline.core.fit import evaluate_rows
+
+    rng = np.random.default_rng(4)
+    knots = bspline.clamped_knots(np.sort(rng.random(7)))
+    nb = bspline.n_basis(knots)
+    coef = rng.normal(size=(3, nb, 2))
+    s = rng.random(500)
+    owner = rng.integers(0, 3, size=s.size)
+    first, val, der = bspline.rows_at(s, knots)
+    for nu, basis in ((0, val), (1, der)):
+        dense = bspline.design_matrix(s, knots, nu=nu).toarray()  # (n, N)
+        ref = np.einsum("nk,nkd->nd", dense, coef[owner])
+        bound = (val.shape[1] + 1) * np.finfo(float).eps * np.einsum("nk,nkd->nd", np.abs(dense), np.abs(coef[owner]))
+        got = evaluate_rows(first, basis, coef, owner)
+        assert got.shape == (s.size, 2) and np.all(np.abs(got - ref) <= bound)
+    with pytest.raises(SplineError, match="outside the coefficients"):
+        evaluate_rows(first, val, coef, np.where(owner == 2, 3, owner))
+    with pytest.raises(SplineError, match="outside the coefficients"):
+        evaluate_rows(first, val, coef[:, :-1], owner)
+    with pytest.raises(SplineError, match="must describe the same samples"):
+        evaluate_rows(first, val, coef, owner[:-1])
