@@ -625,16 +625,23 @@ class _Examples:
     sample_rate_hz: float
 
     @staticmethod
-    def of(demos: Demonstrations | _Examples) -> _Examples:
+    def of(demos: Demonstrations | _Examples, rates_hz: NDArray[np.float64] | None = None) -> _Examples:
+        """``rates_hz``: :func:`example_rates` of ``demos``, if known (the folds of a leave-one-out take
+        theirs from the whole set's: each example's median costs as much as its samples)."""
         if isinstance(demos, _Examples):
             return demos
-        rate = float(np.median([1.0 / np.median(np.diff(t)) for t in demos.times]))
+        rate = float(np.median(example_rates(demos) if rates_hz is None else rates_hz))
         return _Examples(list(demos.ids), list(demos.sources), demos.goals, demos.durations, demos.release_times,
                          demos.space, list(demos.goal_names), list(demos.goal_units), list(demos.position_names),
                          list(demos.position_units), demos.goal_height, demos.flight, rate)  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.ids)
+
+
+def example_rates(demos: Demonstrations) -> NDArray[np.float64]:
+    """Each example's sample rate (Hz): one over the median interval between its samples."""
+    return np.array([1.0 / np.median(np.diff(t)) for t in demos.times])
 
 
 @dataclass(frozen=True)
@@ -788,9 +795,11 @@ def fold_libraries(
                     raise BuildError(f"leave-one-out fold {starts[k].example}: {result.reason}")
                 yield starts[k].example, result, False
 
+    rates = example_rates(demos)
     for i, result, on_path in finished():
         others = demos.subset([k for k in range(n) if k != i])
         fold = _Plan.of(others, options, source)
+        fold = replace(fold, demos=_Examples.of(others, np.delete(rates, i)))
         if on_path:
             key = result.knots.tobytes()
             if key not in shared:
