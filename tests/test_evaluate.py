@@ -129,3 +129,27 @@ def test_local_folds_are_the_library_without_each_example(library_05m):
         )
         seen += 1
     assert seen == len(library_05m.ids)
+
+
+def test_each_fold_has_the_sample_rate_of_its_own_examples(demos_1m):
+    """The folds take their examples' rates from the whole set's (computed once): with examples sampled
+    at different rates, each fold's library states the median of the rates of the examples it holds."""
+    from dataclasses import replace
+
+    from pipeline.domain.library import fold_libraries
+
+    def thinned(a, k):  # every k-th sample and the last: the same movement at a k-th of the rate
+        return a[np.unique(np.r_[np.arange(0, len(a), k), len(a) - 1])]
+
+    strides = [1 + k % 2 for k in range(len(demos_1m))]
+    demos = replace(
+        demos_1m,
+        times=[thinned(t, k) for t, k in zip(demos_1m.times, strides, strict=True)],
+        positions=[thinned(p, k) for p, k in zip(demos_1m.positions, strides, strict=True)],
+        velocities=[thinned(v, k) for v, k in zip(demos_1m.velocities, strides, strict=True)],
+    )
+    rates = [1.0 / np.median(np.diff(t)) for t in demos.times]
+    expect = {i: float(np.median(np.delete(rates, i))) for i in range(len(demos))}
+    assert len(set(expect.values())) > 1  # the folds' rates differ: a fold given another's would show
+    got = {i: lib.manifest.sample_rate_hz for i, lib in fold_libraries(demos, BuildOptions())}
+    assert got == expect
