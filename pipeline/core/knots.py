@@ -438,11 +438,13 @@ class SpanCounts:
         span = np.clip(np.searchsorted(self.distinct, samples.s, side="right") - 1, 0, m - 1)
         self.counts = np.bincount(samples.example * m + span, minlength=samples.n_examples * m).reshape(-1, m)
         self._ok = self._span_ok(self.counts, np.arange(m), m)
+        self._n_ok = int(self._ok.sum())
+        self._last: tuple[float, tuple[int, NDArray[np.int64], NDArray[np.int64]] | None] | None = None
 
     @property
     def well_sampled(self) -> bool:
         """Whether every span of the knots holds enough samples of every example."""
-        return bool(self._ok.all())
+        return self._n_ok == self._ok.size
 
     @functools.cached_property
     def _by_site(self) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
@@ -459,7 +461,15 @@ class SpanCounts:
         return ok
 
     def _split(self, knot: float) -> tuple[int, NDArray[np.int64], NDArray[np.int64]] | None:
-        """The span ``knot`` falls in and its counts left and right of it; None for a knot already there."""
+        """The span ``knot`` falls in and its counts left and right of it; None for a knot already there.
+        The last answer is kept: the search asks for its chosen knot twice (admits, then insert)."""
+        if self._last is not None and self._last[0] == knot:
+            return self._last[1]
+        split = self._count_split(knot)
+        self._last = (knot, split)
+        return split
+
+    def _count_split(self, knot: float) -> tuple[int, NDArray[np.int64], NDArray[np.int64]] | None:
         d = self.distinct
         m = d.size - 1
         k = min(max(int(np.searchsorted(d, knot, side="right")) - 1, 0), m - 1)
@@ -479,16 +489,24 @@ class SpanCounts:
         right = np.bincount(example[mid:hi], minlength=self._samples.n_examples)
         return k, left, right
 
+    def _halves_ok(self, k: int, left: NDArray[np.int64], right: NDArray[np.int64]) -> tuple[bool, bool]:
+        """Whether the two halves of span ``k`` hold enough samples of every example: they are spans ``k``
+        and ``k + 1`` of the ``m + 1`` spans with the new knot (an end span needs more)."""
+        last = self.distinct.size - 1  # the index of the last span with the new knot
+        need_left = self._end if k == 0 else self._inner
+        need_right = self._end if k + 1 == last else self._inner
+        return bool(np.all(left >= need_left)), bool(np.all(right >= need_right))
+
     def admits(self, knot: float) -> bool:
         """:func:`spans_well_sampled` of the knots with ``knot`` added."""
         split = self._split(knot)
         if split is None:  # the distinct knots, and so the spans, stay as they are
             return self.well_sampled
         k, left, right = split
-        # the other spans keep their counts and their place (end or inner); the two halves are spans k and
-        # k + 1 of the m + 1 spans with the new knot
-        pair = self._span_ok(np.column_stack([left, right]), np.array([k, k + 1]), self.distinct.size)
-        return bool(np.delete(self._ok, k).all() and pair.all())
+        # the other spans keep their counts and their place (end or inner)
+        if self._n_ok - int(self._ok[k]) != self._ok.size - 1:
+            return False
+        return all(self._halves_ok(k, left, right))
 
     def failing(self, knot: float) -> NDArray[np.int64]:
         """The examples for which :meth:`admits` fails: too few of their samples in some span with ``knot``."""
@@ -505,10 +523,12 @@ class SpanCounts:
     def insert(self, knot: float) -> None:
         """Add ``knot`` (as :meth:`admits` saw it)."""
         split = self._split(knot)
+        self._last = None
         if split is None:
             return
         k, left, right = split
+        halves = self._halves_ok(k, left, right)
         self.distinct = np.insert(self.distinct, k + 1, knot)
         self.counts = np.concatenate([self.counts[:, :k], left[:, None], right[:, None], self.counts[:, k + 1 :]], 1)
-        m = self.distinct.size - 1
-        self._ok = self._span_ok(self.counts, np.arange(m), m)
+        self._ok = np.concatenate([self._ok[:k], halves, self._ok[k + 1 :]])
+        self._n_ok = int(self._ok.sum())
