@@ -495,7 +495,7 @@ class SpanCounts:
         last = self.distinct.size - 1  # the index of the last span with the new knot
         need_left = self._end if k == 0 else self._inner
         need_right = self._end if k + 1 == last else self._inner
-        return bool(np.all(left >= need_left)), bool(np.all(right >= need_right))
+        return bool((left >= need_left).all()), bool((right >= need_right).all())
 
     def admits(self, knot: float) -> bool:
         """:func:`spans_well_sampled` of the knots with ``knot`` added."""
