@@ -1064,11 +1064,13 @@ def start_speed(out_json: Path, repeats: int = 5) -> list[dict[str, Any]]:
     return entries
 
 
-def loo_speed(out_json: Path, recorded: Path | None = None, sampled_folds: int = 8) -> list[dict[str, Any]]:
+def loo_speed(
+    out_json: Path, recorded: Path | None = None, sampled_folds: int = 8, repeats: int = 3
+) -> list[dict[str, Any]]:
     """``leave_one_out`` (shared knot search and fits) against refitting every fold from scratch (the same
     rows, their largest difference in the entry): 45 designed throws, ``recorded`` demonstrations (the
-    shipped throws segmented), and 561 designed throws, whose refit is timed on ``sampled_folds`` folds and
-    scaled to all of them."""
+    shipped throws segmented), each the best of ``repeats`` runs of both, and 561 designed throws (one run),
+    whose refit is timed on ``sampled_folds`` folds and scaled to all of them."""
     from pipeline.domain import evaluation
 
     sets = [("designed_45", simulate_grid(0.5))]
@@ -1081,16 +1083,21 @@ def loo_speed(out_json: Path, recorded: Path | None = None, sampled_folds: int =
         lib = Library.build(demos)
         opts = BuildOptions.of(lib.manifest)
         n = len(demos)
-        t0 = time.perf_counter()
-        rows = evaluation.leave_one_out(lib, demos, opts)
-        t_new = time.perf_counter() - t0
+        runs = repeats if n <= 50 else 1  # the best of a few, as timeit reports (a shared machine's speed varies)
+        t_new = np.inf
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            rows = evaluation.leave_one_out(lib, demos, opts)
+            t_new = min(t_new, time.perf_counter() - t0)
         folds = range(n) if n <= 50 else np.linspace(0, n - 1, sampled_folds).astype(int).tolist()
-        t0 = time.perf_counter()
-        ref = []
-        for i in folds:
-            fold = Library.build(demos.subset([k for k in range(n) if k != i]), opts)
-            ref += evaluation._fold_rows(lib, demos, fold, i, METHODS, None)
-        t_ref = (time.perf_counter() - t0) * n / len(folds)
+        t_ref = np.inf
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            ref = []
+            for i in folds:
+                fold = Library.build(demos.subset([k for k in range(n) if k != i]), opts)
+                ref += evaluation._fold_rows(lib, demos, fold, i, METHODS, None)
+            t_ref = min(t_ref, (time.perf_counter() - t0) * n / len(folds))
         by_key = {(r.example_id, r.method): r for r in rows}
         diff = max(
             (abs(getattr(by_key[(r.example_id, r.method)], f) - getattr(r, f)) for r in ref for f in fields
@@ -1102,7 +1109,7 @@ def loo_speed(out_json: Path, recorded: Path | None = None, sampled_folds: int =
             "baseline": "every fold built from scratch (Library.build of the others), the same rows"
                         + ("" if len(folds) == n else f"; timed on {len(folds)} folds and scaled to all {n}"),
             "baseline_value": t_ref, "ratio": t_ref / t_new,
-            "detail": {"examples": n, "folds_refitted": len(folds), "largest_row_difference": float(diff),
+            "detail": {"examples": n, "folds_refitted": len(folds), "largest_row_difference": float(diff), "runs": runs,
                        "target_s": 2.0 if n <= 50 else None},
         })  # fmt: skip
     merge_bench(out_json, entries)

@@ -303,6 +303,7 @@ def local_normal_solve(
     support: NDArray[np.int64],
     weights: NDArray[np.float64],
     offsets: NDArray[np.float64],
+    out: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Assemble and solve, per goal, ``sum_i w_i (z_i z_i^T kron G_i) u = sum_i w_i z_i kron r_i``.
 
@@ -316,15 +317,22 @@ def local_normal_solve(
         support: ``(g, s)`` indices of the examples that support each goal.
         weights: ``(g, s)`` their kernel weights (0 for padding).
         offsets: ``(g, s, P)`` their model terms ``z_i`` (``[1]`` for a constant model).
+        out: ``(g, N, D)`` C-contiguous float64 array to write the solutions into (a caller's slice of
+            its own result: a new array of that size costs its first writes as much as a tenth of the
+            solve, in page faults); a new one if None.
 
     Returns:
-        ``(g, N, D)`` the constant term ``a = 0`` of each goal's solution.
+        ``(g, N, D)`` the constant term ``a = 0`` of each goal's solution (``out`` if given).
 
     Raises:
         NotPositiveDefinite: naming the goals whose system is singular.
     """
     g = support.shape[0]
-    out = np.empty((g, gram_band.shape[1], rhs.shape[2]))
+    shape = (g, gram_band.shape[1], rhs.shape[2])
+    if out is None:
+        out = np.empty(shape)
+    elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f"out must be a writable C-contiguous float64 array of shape {shape}, got {out.shape}")
     ok = np.ones(g, dtype=np.bool_)
     _local_many(
         np.ascontiguousarray(gram_band, dtype=np.float64),

@@ -347,7 +347,7 @@ class GoalRegressor:
         out = np.empty((len(q), *self.rhs.shape[1:]))
         for lo in range(0, len(q), _CHUNK):
             sl = slice(lo, lo + _CHUNK)
-            out[sl] = self._solve_local(q[sl], w[sl], method == "linear", check=screened is None)
+            self._solve_local(q[sl], w[sl], method == "linear", check=screened is None, out=out[sl])
         return out, w
 
     def local_values(
@@ -401,10 +401,15 @@ class GoalRegressor:
         return _ill_conditioned(ws, self._design_offsets(q, support))
 
     def _solve_local(
-        self, q: NDArray[np.float64], w: NDArray[np.float64], linear: bool, check: bool = True
+        self,
+        q: NDArray[np.float64],
+        w: NDArray[np.float64],
+        linear: bool,
+        check: bool = True,
+        out: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Weighted normal equations of eq. (6) (``linear=False``) or of the local linear model, from the
-        Gram bands of the examples inside the kernel only (:func:`local_normal_solve`)."""
+        Gram bands of the examples inside the kernel only (:func:`local_normal_solve`), into ``out``."""
         support, ws = self._supported(w)
         z = self._design_offsets(q, support) if linear else np.ones((*support.shape, 1))
         if linear and check:
@@ -412,7 +417,7 @@ class GoalRegressor:
             if bad.size:
                 raise SynthesisError(self._unspanned(q[bad[0]], w[bad[0]]), Refusal.NOT_SPANNED)
         try:
-            return local_normal_solve(self.band, self.rhs, support, ws, z)
+            return local_normal_solve(self.band, self.rhs, support, ws, z, out)
         except NotPositiveDefinite as exc:
             k = int(exc.batch[0])
             raise SynthesisError(

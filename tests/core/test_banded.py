@@ -48,6 +48,13 @@ def test_local_normal_solve_matches_dense_assembly(g, p, dim):
     w[:, 4:] = 0.0  # padding
     z = np.concatenate([np.ones((g, 6, 1)), rng.normal(size=(g, 6, p - 1))], axis=2)
     x = local_normal_solve(gband, rhs, support, w, z)
+    into = np.full((g + 3, nb, dim), np.nan)  # a caller's result, the goals a slice of it
+    assert local_normal_solve(gband, rhs, support, w, z, into[2 : g + 2]) is not None
+    np.testing.assert_array_equal(into[2 : g + 2], x)
+    assert np.isnan(into[:2]).all() and np.isnan(into[g + 2 :]).all()  # nothing written outside it
+    for bad in (into[:g, :, :-1], into[:g].astype(np.float32), into[:g, :, ::-1]):  # shape, type, order
+        with pytest.raises(ValueError, match="out must be"):
+            local_normal_solve(gband, rhs, support, w, z, bad)
     for k in range(g):
         a = sum(w[k, s] * np.kron(gram[support[k, s]], np.outer(z[k, s], z[k, s])) for s in range(6))
         r = sum(w[k, s] * np.kron(rhs[support[k, s]], z[k, s][:, None]) for s in range(6))
