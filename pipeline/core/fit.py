@@ -329,7 +329,7 @@ def evaluate_rows(
     owner = np.ascontiguousarray(owner, dtype=np.int64)
     basis = np.ascontiguousarray(basis, dtype=np.float64)
     n = first.shape[0]
-    if coef.ndim != 3 or basis.shape[:1] != (n,) or owner.shape != (n,):
+    if first.ndim != 1 or coef.ndim != 3 or basis.ndim != 2 or basis.shape[0] != n or owner.shape != (n,):
         raise SplineError(
             f"evaluate_rows: rows {first.shape}, basis {basis.shape} and owners {owner.shape} must describe the "
             f"same samples, coefficients (m, N, D), got {coef.shape}"

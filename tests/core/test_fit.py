@@ -98,5 +98,6 @@ def test_evaluate_rows_equals_each_owners_spline_and_checks_its_indices():
         evaluate_rows(first, val, coef, np.where(owner == 2, 3, owner))
     with pytest.raises(SplineError, match="outside the coefficients"):
         evaluate_rows(first, val, coef[:, :-1], owner)
-    with pytest.raises(SplineError, match="must describe the same samples"):
-        evaluate_rows(first, val, coef, owner[:-1])
+    for rows, basis, owners in ((first, val, owner[:-1]), (first, val[:, 0], owner), (first[:, None], val, owner)):
+        with pytest.raises(SplineError, match="must describe the same samples"):
+            evaluate_rows(rows, basis, coef, owners)
