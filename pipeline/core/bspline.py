@@ -144,7 +144,8 @@ def insert_knot_rows(
     knot ``knot`` changes those of the sites within ``degree`` knots of it; they are evaluated again,
     the others keep their values (the same bits) and, right of it, the index of their first function
     moves up by one. A knot that is not simple in ``knots`` gets all rows evaluated again. ``runs``:
-    :func:`increasing_runs` of ``s``, so that only the sites near the knot are visited.
+    :func:`increasing_runs` of ``s`` (found here if not given), so that only the sites near the knot are
+    visited.
     """
     first, val, der = rows
     x = np.ascontiguousarray(s, dtype=np.float64)
@@ -153,10 +154,8 @@ def insert_knot_rows(
         return rows_at(x, knots, degree)
     t = np.ascontiguousarray(knots, dtype=np.float64)
     lo, hi = float(knots[m - degree]), float(knots[m + degree])
-    if runs is None:
-        _rows_insert(x, t, degree, float(knot), lo, hi, first, val, der)
-    else:
-        _rows_insert_runs(x, np.ascontiguousarray(runs, dtype=np.int64), t, degree, lo, hi, first, val, der)
+    runs = increasing_runs(x) if runs is None else np.ascontiguousarray(runs, dtype=np.int64)
+    _rows_insert_runs(x, runs, t, degree, lo, hi, first, val, der)
     return first, val, der
 
 
@@ -372,35 +371,6 @@ def _rows_block(  # pragma: no cover - compiled
 
 
 @kernel(cache=True, error_model="numpy", parallel=True)
-def _rows_insert(  # pragma: no cover - compiled
-    s: NDArray[np.float64],
-    knots: NDArray[np.float64],
-    p: int,
-    knot: float,
-    lo: float,
-    hi: float,
-    first: NDArray[np.int64],
-    val: NDArray[np.float64],
-    der: NDArray[np.float64],
-) -> None:
-    """Rows on ``knots`` from rows on them without ``knot``: the sites in ``[lo, hi]`` evaluated again, the
-    others right of ``knot`` with their first function moved up by one."""
-    block = 4096
-    for blk in prange((s.size + block - 1) // block):
-        b0, b1 = blk * block, min(s.size, (blk + 1) * block)
-        idx = np.empty(b1 - b0, np.int64)
-        count = 0
-        for k in range(b0, b1):
-            u = s[k]
-            if lo <= u <= hi:
-                idx[count] = k
-                count += 1
-            elif u > knot:
-                first[k] += 1
-        _rows_of(s, idx, count, knots, p, first, val, der)
-
-
-@kernel(cache=True, error_model="numpy", parallel=True)
 def _rows_insert_runs(  # pragma: no cover - compiled
     s: NDArray[np.float64],
     runs: NDArray[np.int64],
@@ -412,9 +382,9 @@ def _rows_insert_runs(  # pragma: no cover - compiled
     val: NDArray[np.float64],
     der: NDArray[np.float64],
 ) -> None:
-    """:func:`_rows_insert` for sites in non-decreasing runs (starts ``runs``): in each, the sites in
-    ``[lo, hi]`` are found by bisection and evaluated again, and those after them (right of the knot) move
-    up by one; the sites before them are not visited."""
+    """Rows on ``knots`` from rows on them without the knot inside ``[lo, hi]``, for sites in non-decreasing
+    runs (starts ``runs``): in each, the sites in ``[lo, hi]`` are found by bisection and evaluated again,
+    and those after them (right of the knot) move up by one; the sites before them are not visited."""
     for r in prange(runs.size - 1):
         r0, r1 = runs[r], runs[r + 1]
         start = bisect(s, r0, r1, lo, False)

@@ -489,12 +489,15 @@ class SpanCounts:
         right = np.bincount(example[mid:hi], minlength=self._samples.n_examples)
         return k, left, right
 
-    def _halves_ok(self, k: int, left: NDArray[np.int64], right: NDArray[np.int64]) -> tuple[bool, bool]:
-        """Whether the two halves of span ``k`` hold enough samples of every example: they are spans ``k``
-        and ``k + 1`` of the ``m + 1`` spans with the new knot (an end span needs more)."""
+    def _half_needs(self, k: int) -> tuple[int, int]:
+        """The samples per example that the two halves of span ``k`` need: they are spans ``k`` and ``k + 1``
+        of the ``m + 1`` spans with the new knot (an end span needs more)."""
         last = self.distinct.size - 1  # the index of the last span with the new knot
-        need_left = self._end if k == 0 else self._inner
-        need_right = self._end if k + 1 == last else self._inner
+        return (self._end if k == 0 else self._inner), (self._end if k + 1 == last else self._inner)
+
+    def _halves_ok(self, k: int, left: NDArray[np.int64], right: NDArray[np.int64]) -> tuple[bool, bool]:
+        """Whether the two halves of span ``k`` hold enough samples of every example."""
+        need_left, need_right = self._half_needs(k)
         return bool((left >= need_left).all()), bool((right >= need_right).all())
 
     def admits(self, knot: float) -> bool:
@@ -517,8 +520,8 @@ class SpanCounts:
         k, left, right = split
         others = np.delete(np.arange(m), k)
         bad = ~np.all(self.counts[:, others] >= self._need(others, m), axis=1)
-        need = self._need(np.array([k, k + 1]), m + 1)
-        return np.flatnonzero(bad | (left < need[0]) | (right < need[1]))
+        need_left, need_right = self._half_needs(k)
+        return np.flatnonzero(bad | (left < need_left) | (right < need_right))
 
     def insert(self, knot: float) -> None:
         """Add ``knot`` (as :meth:`admits` saw it)."""

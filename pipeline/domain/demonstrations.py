@@ -324,9 +324,8 @@ class Demonstrations:
         position_names = list(meta["position_names"])
         dim = len(position_names)
         goals = _list_column(ex.column("goal"), len(goal_names), Path(path) / "examples.parquet", "goal")
-        t = numbers(sm.column("t_s")).astype(
-            np.float64, copy=False
-        )  # a copy (writable); ChunkedArray.to_numpy imports pandas
+        # numbers() copies (writable, not a view of the table); ChunkedArray.to_numpy would import pandas
+        t = numbers(sm.column("t_s")).astype(np.float64, copy=False)
         pos = _list_column(sm.column("position"), dim, Path(path) / "samples.parquet", "position")
         vcol = sm.column("velocity")
         has_vel = vcol.null_count == 0 and len(vcol) > 0
