@@ -27,15 +27,22 @@ from __future__ import annotations
 import hashlib
 import importlib
 import json
+import os
 import sys
-from collections.abc import Callable
+import threading
+import types
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 from typing import Any, TypeVar, cast
 
 import numpy as np
 
-__all__ = ["COMPILED", "Kernel", "aot_status", "deferred", "kernel", "kernels", "source_digest", "use_jit"]
+__all__ = [
+    "COMPILED", "Kernel", "aot_status", "deferred", "kernel", "kernels", "serial_kernels", "source_digest",
+    "thread_budget", "use_jit",
+]  # fmt: skip
 
 COMPILED = "_compiled"
 """Name of the ahead-of-time extension module in this package (``pipeline.core._compiled``)."""
@@ -50,6 +57,38 @@ class _State:
     aot: ModuleType | bool | None = None  # None: not looked for yet; False: absent or stale
     aot_reason = "not looked for yet"
     serial = False  # while compiling ahead of time: kernels called from kernels in their serial build
+
+
+class _Thread(threading.local):
+    serial = False  # this thread runs every kernel's serial build that releases the GIL (:func:`serial_kernels`)
+
+
+_THREAD = _Thread()
+
+
+@contextmanager
+def serial_kernels() -> Iterator[None]:
+    """In this thread, every kernel runs its build without parallel loops that releases the GIL
+    (:attr:`Kernel.threaded`): for work spread over threads, one per core, which parallel loops would
+    oversubscribe. The same bits as the other builds."""
+    before = _THREAD.serial
+    _THREAD.serial = True
+    try:
+        yield
+    finally:
+        _THREAD.serial = before
+
+
+def thread_budget() -> int:
+    """Threads this thread's compiled work may run on: numba's setting where numba is loaded (a pool's
+    worker, one core of several, is given 1), else the cores the process may run on."""
+    numba = _State.numba
+    if numba is not None:
+        return int(numba.get_num_threads())
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 class Deferred:
@@ -85,6 +124,7 @@ class Kernel:
         self.__doc__ = fn.__doc__
         self._dispatcher: Any = None
         self._serial: Any = None
+        self._threaded: Any = None
         self._spec = _parameters(aot) if aot is not None else ()
         self._impl: Callable[..., Any] | None = None
 
@@ -110,7 +150,21 @@ class Kernel:
             self._serial = _load_numba().njit(self.py_func, **options)
         return self._serial
 
+    @property
+    def threaded(self) -> Any:
+        """numba's dispatcher of the serial build that releases the GIL (:func:`serial_kernels`), cached on
+        disk under a name of its own: numba's cache does not tell builds apart by their parallel option."""
+        if self._threaded is None:
+            f = self.py_func
+            fn = types.FunctionType(f.__code__, f.__globals__, f.__name__, f.__defaults__, f.__closure__)
+            fn.__qualname__, fn.__module__, fn.__doc__ = f"{f.__qualname__}__nogil", f.__module__, f.__doc__
+            options = {k: v for k, v in self.options.items() if k not in ("parallel", "nogil")}
+            self._threaded = _load_numba().njit(fn, nogil=True, **options)
+        return self._threaded
+
     def __call__(self, *args: Any) -> Any:
+        if _THREAD.serial:
+            return self.threaded(*args)
         impl = self._impl
         if impl is None:
             impl = self._impl = _choose(self)
@@ -247,7 +301,8 @@ def _load_numba() -> ModuleType:
 
     @typeof_impl.register(Kernel)
     def _typeof_kernel(val: Kernel, c: Any) -> Any:  # a kernel calling a kernel calls its dispatcher
-        return typeof(val.dispatcher, c.purpose)  # type: ignore[no-untyped-call,unused-ignore]
+        inner = val.threaded if _THREAD.serial else val.dispatcher  # a serial build calls serial builds
+        return typeof(inner, c.purpose)  # type: ignore[no-untyped-call,unused-ignore]
 
     _State.numba = numba
     for k in _REGISTRY:

@@ -15,8 +15,9 @@ Two guards keep the result well defined:
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,7 +32,10 @@ from pipeline.core.fit import (
     sample_errors,
     solve_bands,
 )
-from pipeline.core.jit import kernel
+from pipeline.core.jit import kernel, serial_kernels
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,7 @@ def extract_common_knots_folds(
     plateau_gain: float = 0.05,
     degree: int = DEGREE,
     defer: bool = False,
+    threads: int = 1,
 ) -> Iterator[tuple[int, KnotResult | FoldStart, bool]]:
     """:func:`extract_common_knots` of ``samples`` without example ``e``, for every ``e``: the leave-one-out
     folds' knots, the same as searching each fold from scratch, yielded as ``(e, result, shared)`` in the
@@ -120,10 +125,28 @@ def extract_common_knots_folds(
     inadmissible, or without it the search stops, or goes on, where the full one does not). From there
     the fold goes on alone, from the full search's state without the example. ``shared``: the fold's
     knots are the full search's at the step it stopped (folds that share them share their fits too).
+    ``threads`` (without ``defer``): the folds that go on alone run on that many threads beside the shared
+    search, each with the kernels' serial builds (:func:`pipeline.core.jit.serial_kernels`); the same
+    results, and at most ``threads`` folds wait for a thread (each holds a copy of the search's state).
     """
     params = _Params(tolerance, velocity_weight, max_interior_knots, min_samples_per_span, max_candidates,
                      plateau_knots, plateau_gain, degree)  # fmt: skip
     full = _Search(samples, params)
+    if defer or threads <= 1:
+        yield from _folds(samples, params, full, defer, _Inline())
+        return
+    # this thread's parallel loops would spin against the folds' threads: its kernels run serial too, as do
+    # the caller's between the folds yielded
+    with _Threads(threads) as runner, serial_kernels():
+        yield from _folds(samples, params, full, defer, runner)
+        yield from runner.rest()
+
+
+def _folds(
+    samples: SampleSet, params: _Params, full: _Search, defer: bool, runner: _Inline
+) -> Iterator[tuple[int, KnotResult | FoldStart, bool]]:
+    """:func:`extract_common_knots_folds` from the full search ``full``; the folds that go on alone are
+    run by ``runner``, which yields each as it finishes."""
     n = samples.n_examples
     counts, steps = _steps(samples, params)
     on_path: list[int] = []
@@ -132,14 +155,15 @@ def extract_common_knots_folds(
         if steps[others[np.argmin(counts[others])]] != full.gap:  # the fold's candidate spacing differs
             if defer:
                 yield e, FoldStart(e, (), (), params), False
-            else:
-                yield e, _Search(samples.without(e), params).run([]), False  # alone from the start
+            else:  # alone from the start
+                yield from runner.run(e, functools.partial(_Search, samples.without(e), params), [])
         else:
             on_path.append(e)
     history: list[float] = []
     fold_history: dict[int, list[float]] = {e: [] for e in on_path}
     order, runs, _ = samples.runs
     while on_path:
+        yield from runner.finished()
         err2 = full.errors()
         per = np.maximum.reduceat(err2 if order is None else err2[order], runs[:-1])  # each example's worst
         top = int(np.argmax(per))
@@ -164,12 +188,75 @@ def extract_common_knots_folds(
                 if defer:
                     yield e, FoldStart(e, tuple(full.interior), tuple(own[:-1]), params), False
                 else:
-                    yield e, full.without(e).run(own[:-1]), False
+                    state = full.without(e)  # now: the full search goes on
+                    yield from runner.run(e, functools.partial(_same, state), own[:-1])
             else:
                 still.append(e)
         on_path = still
         if chosen is not None and on_path:
             full.insert(float(samples.s[chosen]))
+
+
+class _Inline:
+    """Folds that go on alone, run where they leave the shared search."""
+
+    def run(
+        self, e: int, search: Callable[[], _Search], history: list[float]
+    ) -> Iterator[tuple[int, KnotResult, bool]]:
+        yield e, search().run(history), False
+
+    def finished(self) -> Iterator[tuple[int, KnotResult, bool]]:
+        """The folds run elsewhere that have finished since last asked."""
+        yield from ()
+
+
+class _Threads(_Inline):
+    """Folds that go on alone, run on ``n`` threads with the kernels' serial builds; at most ``n`` wait."""
+
+    def __init__(self, n: int) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.n = n
+        self.pool = ThreadPoolExecutor(n, thread_name_prefix="fold")
+        self.pending: dict[Future[KnotResult], int] = {}
+
+    def __enter__(self) -> _Threads:
+        return self
+
+    def __exit__(self, *exc: object) -> None:  # also when the caller stops early: the folds waiting are dropped
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+    def run(
+        self, e: int, search: Callable[[], _Search], history: list[float]
+    ) -> Iterator[tuple[int, KnotResult, bool]]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        yield from self.finished()
+        while len(self.pending) >= 2 * self.n:  # each holds a copy of the search's state: memory stays bounded
+            yield from self._done(wait(self.pending, return_when=FIRST_COMPLETED).done)
+        self.pending[self.pool.submit(_serial_run, search, history)] = e
+
+    def finished(self) -> Iterator[tuple[int, KnotResult, bool]]:
+        yield from self._done([f for f in self.pending if f.done()])
+
+    def rest(self) -> Iterator[tuple[int, KnotResult, bool]]:
+        from concurrent.futures import as_completed
+
+        yield from self._done(as_completed(list(self.pending)))
+
+    def _done(self, futures: Iterable[Future[KnotResult]]) -> Iterator[tuple[int, KnotResult, bool]]:
+        for f in futures:
+            e = self.pending.pop(f)
+            yield e, f.result(), False
+
+
+def _same(search: _Search) -> _Search:
+    return search
+
+
+def _serial_run(search: Callable[[], _Search], history: list[float]) -> KnotResult:
+    with serial_kernels():
+        return search().run(history)
 
 
 @dataclass(frozen=True)

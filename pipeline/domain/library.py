@@ -30,6 +30,7 @@ from pipeline.core.fit import (
     solve_examples_from_bands,
 )
 from pipeline.core.frames import TrajectoryFrame
+from pipeline.core.jit import thread_budget
 from pipeline.core.kinematics import LimitUse, limit_use
 from pipeline.core.knots import FoldStart, KnotResult, extract_common_knots, extract_common_knots_folds, finish_fold
 from pipeline.core.regression import (
@@ -756,6 +757,11 @@ def _finish_fold(start: FoldStart, samples: SampleSet) -> KnotResult:
     return finish_fold(samples, start)
 
 
+FOLD_THREADS = 8
+"""Threads at most on which :func:`fold_libraries` finishes the folds that leave the shared knot search (each
+holds a copy of the search's state)."""
+
+
 def fold_libraries(
     demos: Demonstrations,
     options: BuildOptions | None = None,
@@ -771,14 +777,17 @@ def fold_libraries(
     its own). The timing, the kernel radii and the options a build resolves are the fold's own.
 
     ``executor``: the folds that leave the shared search finish there, one task each (the samples sent
-    once), their shared steps done again in the task; the same libraries."""
+    once), their shared steps done again in the task; the same libraries. Without one they finish on
+    threads of this process beside the shared search, as many as its compiled work may use
+    (:func:`pipeline.core.jit.thread_budget`, at most :data:`FOLD_THREADS`)."""
     plan = _Plan.of(demos, options, source)
     samples = library_samples(demos, plan.frame)
     n = len(demos)
     shared: dict[bytes, _Fits] = {}
     folds: Iterable[tuple[int, KnotResult | FoldStart, bool]] = extract_common_knots_folds(
-        samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots, defer=executor is not None
-    )
+        samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots, defer=executor is not None,
+        threads=1 if executor is not None else min(thread_budget(), FOLD_THREADS),
+    )  # fmt: skip
     starts: list[FoldStart] = []
 
     def finished() -> Iterator[tuple[int, KnotResult, bool]]:

@@ -18,6 +18,8 @@ import pytest
 from pipeline.core import jit
 from pipeline.core.ballistics import FlightModel
 from pipeline.core.banded import band_from_dense, cholesky_solve_banded
+from pipeline.core.fit import SampleSet
+from pipeline.core.knots import extract_common_knots
 from pipeline.core.regression import METHODS
 from pipeline.domain.library import Library
 from pipeline.domain.robot_design import area_goals, default_robot_design, robot_demonstrations
@@ -156,3 +158,79 @@ def test_arguments_the_ahead_of_time_signature_does_not_take_go_to_numba(monkeyp
     _moments(np.ones((2, 3)), np.ones((2, 3, 2)), big[:, :, ::2])  # the output a view
     assert np.array_equal(big[:, :, ::2], np.full((2, 2, 2), 3.0)) and not big[:, :, 1::2].any()
     assert jit._takes(cast(jit.Kernel, _moments)._spec, (np.ones((2, 3)), np.ones((2, 3, 2)), np.ones((2, 2, 2))))
+
+
+def test_the_serial_builds_for_threads_give_the_parallel_bits(demos_1m: Any) -> None:
+    """Every kernel with parallel loops that a build and a synthesis call, replayed by its serial build that
+    releases the GIL (:func:`jit.serial_kernels`, for leave-one-out's threads), gives the bits of its
+    parallel build; kernels calling kernels included (the row update calls the rows' evaluation)."""
+    jit.use_jit()
+    calls: list[tuple[jit.Kernel, list[Any], list[Any], Any]] = []
+    parallel = [k for k in jit.kernels() if k.options.get("parallel")]
+    seen: dict[str, int] = {}
+    for k in parallel:
+
+        def record(*args: Any, _k: jit.Kernel = k, _d: Any = k.dispatcher) -> Any:
+            keep = seen.get(_k.export_name, 0) < 3  # the first calls of each: a few MB, not every insertion's
+            before = _copy(args) if keep else []
+            out = _d(*args)
+            if keep:
+                seen[_k.export_name] = seen.get(_k.export_name, 0) + 1
+                calls.append((_k, before, _copy(args), out.copy() if isinstance(out, np.ndarray) else out))
+            return out
+
+        k._impl = k._dispatcher = record  # what a kernel without an ahead-of-time build calls
+    try:
+        times = [np.linspace(0.0, 1.0, n) for n in (300, 340, 5000)]  # the last one: the rows' parallel loop
+        pos = [np.column_stack([np.tanh((t - 0.5) * (8 + k)), np.sin(3 * t + k), t**2]) for k, t in enumerate(times)]
+        vel = [np.gradient(p, t, axis=0) for p, t in zip(pos, times, strict=True)]
+        extract_common_knots(SampleSet.from_examples(times, np.ones(3), pos, vel), 1e-4, 0.01, 30)
+        lib = with_uncertainty(Library.build(demos_1m))
+        lo, hi = lib.goals.min(axis=0), lib.goals.max(axis=0)
+        goals = lo + (hi - lo) * np.random.default_rng(5).random((40, 2))
+        for method in METHODS:
+            synthesize_many(lib, goals, method).movement(0)
+    finally:
+        for k in parallel:
+            k._impl = k._dispatcher = None
+    called = {k.export_name for k, *_ in calls}
+    assert {"fit___gram_rhs", "fit___errors", "bspline___rows_insert_runs", "bspline___rows_parallel",
+            "banded___solve_many", "regression___tricube_weights"} <= called  # fmt: skip
+    for k, before, after, out in calls:
+        args = _copy(tuple(before))
+        with jit.serial_kernels():
+            got = k(*args)
+        assert k._threaded is not None  # the serial build ran, not the parallel one
+        for x, y in zip(args, after, strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=k.export_name, strict=True)
+        for x, y in zip(*((r if isinstance(r, tuple) else (r,)) for r in (got, out)), strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=k.export_name, strict=True)
+
+
+def test_serial_kernels_holds_for_its_thread_only() -> None:
+    import threading
+
+    seen: list[bool] = []
+    with jit.serial_kernels():
+        other = threading.Thread(target=lambda: seen.append(jit._THREAD.serial))
+        other.start()
+        other.join()
+        assert jit._THREAD.serial
+        with jit.serial_kernels():
+            pass
+        assert jit._THREAD.serial  # nested: the outer one still holds
+    assert seen == [False] and not jit._THREAD.serial
+
+
+def test_the_thread_budget_is_numbas_setting_once_loaded() -> None:
+    """A pool's worker sets numba to 1 thread: leave-one-out's folds then run in that thread alone."""
+    import numba
+
+    jit.use_jit()
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        assert jit.thread_budget() == 1
+    finally:
+        numba.set_num_threads(before)
+    assert jit.thread_budget() == before

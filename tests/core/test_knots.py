@@ -1,7 +1,10 @@
+import threading
+
 import numpy as np
 import pytest
 
 from pipeline.core import bspline
+from pipeline.core.bspline import SplineError
 from pipeline.core.fit import SampleSet, normal_equations, sample_errors, solve_examples
 from pipeline.core.knots import (
     FoldStart,
@@ -165,15 +168,17 @@ def _noisy(seed: int, n_examples: int = 8) -> SampleSet:
     return SampleSet.from_examples(times, np.ones(n_examples), pos)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize(("tolerance", "max_knots"), [(1e-3, 40), (1e-2, 40), (1e-3, 10)])
-def test_fold_knots_are_each_folds_own_search(tolerance, max_knots):
+def test_fold_knots_are_each_folds_own_search(tolerance, max_knots, threads):
     """The shared search gives every fold the knots, error history and stop of searching it from scratch:
     folds that stay on the shared path to its end, folds that leave it (where a knot refused for the
-    held-out example alone is theirs), and one that never joins it; stopped by tolerance, plateau or cap."""
+    held-out example alone is theirs), and one that never joins it; stopped by tolerance, plateau or cap;
+    the folds that go on alone on threads as well."""
     kinds = set()
     for seed in range(3):
         smp = _noisy(seed)
-        got = list(extract_common_knots_folds(smp, tolerance, 0.0, max_knots))
+        got = list(extract_common_knots_folds(smp, tolerance, 0.0, max_knots, threads=threads))
         assert sorted(e for e, _, _ in got) == list(range(8))
         for e, result, shared in got:
             alone = extract_common_knots(smp.without(e), tolerance, 0.0, max_knots)
@@ -181,8 +186,39 @@ def test_fold_knots_are_each_folds_own_search(tolerance, max_knots):
             assert result.history == alone.history and result.stopped_because == alone.stopped_because
             assert result.converged == alone.converged and result.max_error == alone.max_error
             kinds.add(shared)
-        assert got[0][0] == 3 and not got[0][2]  # the sparse example's fold searched alone from the start
+        assert not dict((e, shared) for e, _, shared in got)[3]  # the sparse example's: alone from the start
+        if threads == 1:
+            assert got[0][0] == 3  # first: where it leaves (before the shared search's first step)
     assert kinds == {True, False}
+
+
+def test_fold_threads_stop_with_the_caller_and_pass_on_errors(monkeypatch):
+    """Folds on threads: at most ``threads`` wait for one (each holds a copy of the search's state); a
+    caller that stops early stops them; a fold's error reaches the caller, as without threads."""
+    from pipeline.core import knots
+
+    smp = _noisy(1)
+    waiting = []
+    run = knots._Threads.run
+
+    def counted(self, *args):
+        yield from run(self, *args)
+        waiting.append(len(self.pending) - self.n)
+
+    monkeypatch.setattr(knots._Threads, "run", counted)
+    assert len(list(extract_common_knots_folds(smp, 1e-3, 0.0, 40, threads=2))) == 8
+    assert waiting and max(waiting) <= 2
+    folds = extract_common_knots_folds(smp, 1e-3, 0.0, 40, threads=2)
+    next(folds)
+    folds.close()  # the pool is shut down, the threads joined: nothing left running
+    assert not [t for t in threading.enumerate() if t.name.startswith("fold")]
+
+    def fails(self, history):
+        raise SplineError("a fold's own failure")
+
+    monkeypatch.setattr(knots._Search, "run", fails)
+    with pytest.raises(SplineError, match="a fold's own failure"):
+        list(extract_common_knots_folds(smp, 1e-3, 0.0, 40, threads=2))
 
 
 @pytest.mark.parametrize(("tolerance", "max_knots"), [(1e-3, 40), (1e-3, 10)])
