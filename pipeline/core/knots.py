@@ -35,6 +35,7 @@ from pipeline.core.fit import (
 from pipeline.core.jit import kernel, serial_kernels
 
 if TYPE_CHECKING:
+    import threading
     from concurrent.futures import Future
 
 
@@ -214,16 +215,21 @@ class _Threads(_Inline):
     """Folds that go on alone, run on ``n`` threads with the kernels' serial builds; at most ``n`` wait."""
 
     def __init__(self, n: int) -> None:
+        import threading
         from concurrent.futures import ThreadPoolExecutor
 
         self.n = n
         self.pool = ThreadPoolExecutor(n, thread_name_prefix="fold")
         self.pending: dict[Future[KnotResult], int] = {}
+        self.stop = threading.Event()
 
     def __enter__(self) -> _Threads:
         return self
 
-    def __exit__(self, *exc: object) -> None:  # also when the caller stops early: the folds waiting are dropped
+    def __exit__(self, *exc: object) -> None:
+        # also when the caller stops early (or Ctrl-C): the folds waiting are dropped, those running stop
+        # at their next knot
+        self.stop.set()
         self.pool.shutdown(wait=True, cancel_futures=True)
 
     def run(
@@ -234,7 +240,7 @@ class _Threads(_Inline):
         yield from self.finished()
         while len(self.pending) >= 2 * self.n:  # each holds a copy of the search's state: memory stays bounded
             yield from self._done(wait(self.pending, return_when=FIRST_COMPLETED).done)
-        self.pending[self.pool.submit(_serial_run, search, history)] = e
+        self.pending[self.pool.submit(_serial_run, search, history, self.stop)] = e
 
     def finished(self) -> Iterator[tuple[int, KnotResult, bool]]:
         yield from self._done([f for f in self.pending if f.done()])
@@ -254,9 +260,17 @@ def _same(search: _Search) -> _Search:
     return search
 
 
-def _serial_run(search: Callable[[], _Search], history: list[float]) -> KnotResult:
+class _Stopped(Exception):
+    """A fold's search stopped because its caller did."""
+
+
+def _serial_run(search: Callable[[], _Search], history: list[float], stop: threading.Event) -> KnotResult:
+    def check(n: int, worst: float) -> None:
+        if stop.is_set():
+            raise _Stopped
+
     with serial_kernels():
-        return search().run(history)
+        return search().run(history, check)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,6 @@
+import functools
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -194,7 +196,8 @@ def test_fold_knots_are_each_folds_own_search(tolerance, max_knots, threads):
 
 def test_fold_threads_stop_with_the_caller_and_pass_on_errors(monkeypatch):
     """Folds on threads: at most ``threads`` wait for one (each holds a copy of the search's state); a
-    caller that stops early stops them; a fold's error reaches the caller, as without threads."""
+    caller that stops early stops them (those waiting never start, those running stop at their next knot);
+    a fold's error reaches the caller, as without threads."""
     from pipeline.core import knots
 
     smp = _noisy(1)
@@ -208,12 +211,29 @@ def test_fold_threads_stop_with_the_caller_and_pass_on_errors(monkeypatch):
     monkeypatch.setattr(knots._Threads, "run", counted)
     assert len(list(extract_common_knots_folds(smp, 1e-3, 0.0, 40, threads=2))) == 8
     assert waiting and max(waiting) <= 2
-    folds = extract_common_knots_folds(smp, 1e-3, 0.0, 40, threads=2)
-    next(folds)
-    folds.close()  # the pool is shut down, the threads joined: nothing left running
+    assert not [t for t in threading.enumerate() if t.name.startswith("fold")]  # the pool's threads joined
+
+    steps = []
+    search_run = knots._Search.run
+
+    def slow(self, history, on_knot=None):  # a fold that would take 10 s, or more
+        def tick(n, worst):
+            steps.append(n)
+            on_knot(n, worst)
+            time.sleep(0.25)
+
+        return search_run(self, history, tick)
+
+    monkeypatch.setattr(knots._Search, "run", slow)
+    full = knots._Search(smp, knots._Params(1e-3, 0.0, 40, 2, 256, 10, 0.05, bspline.DEGREE))
+    runner = knots._Threads(2)
+    for e in range(4):  # 2 run, 2 wait
+        assert list(runner.run(e, functools.partial(knots._same, full.without(e)), [])) == []
+    runner.__exit__(None, None, None)  # as when the caller stops early: the running folds stop at their next knot
+    assert len(steps) <= 8 and all(f.done() for f in runner.pending)
     assert not [t for t in threading.enumerate() if t.name.startswith("fold")]
 
-    def fails(self, history):
+    def fails(self, *args):
         raise SplineError("a fold's own failure")
 
     monkeypatch.setattr(knots._Search, "run", fails)
