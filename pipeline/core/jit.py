@@ -2,7 +2,7 @@
 
 Importing numba and loading its cached kernels costs a CLI call about 0.5 s, most of a one-goal
 ``pipeline synthesize``. So a kernel is declared with :func:`kernel` instead of ``numba.njit``, and
-runs one of two builds of the same source:
+runs one of the builds of the same source:
 
 - **ahead of time**: ``python -m pipeline.warmup`` (``make install``) compiles every kernel declared
   with an ``aot`` signature into an extension module beside this file (``_compiled*.so``, with
@@ -13,8 +13,11 @@ runs one of two builds of the same source:
 - **just in time**: ``numba.njit`` with the kernel's options, cached on disk, used by every kernel from
   the moment numba is loaded in the process: by a kernel that has no ahead-of-time build, or by
   :func:`use_jit` (work over many goals, where the parallel loops pay).
+- **serial, for threads**: ``numba.njit`` without parallel loops and releasing the GIL, cached on disk
+  under a name of its own, run by every kernel in a thread inside :func:`serial_kernels` (leave-one-out's
+  folds, one thread per core: parallel loops there would spin against each other).
 
-Both builds do the same IEEE operations in the same order (no fast-math, no FMA contraction), so they
+All builds do the same IEEE operations in the same order (no fast-math, no FMA contraction), so they
 give the same bits; ``tests/core/test_jit.py`` checks that on the kernels' real inputs.
 
 Inside a kernel, numba objects (``prange``, ``uint64``, the :mod:`pipeline.core.simd` intrinsics) are

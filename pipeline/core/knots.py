@@ -257,6 +257,7 @@ class _Threads(_Inline):
 
 
 def _same(search: _Search) -> _Search:
+    """The search as given: a fold's state copied when it left the shared search (bound now, not later)."""
     return search
 
 
