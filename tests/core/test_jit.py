@@ -165,6 +165,19 @@ def test_the_serial_builds_for_threads_give_the_parallel_bits(demos_1m: Any) -> 
     releases the GIL (:func:`jit.serial_kernels`, for leave-one-out's threads), gives the bits of its
     parallel build; kernels calling kernels included (the row update calls the rows' evaluation)."""
     jit.use_jit()
+
+    def work() -> None:
+        times = [np.linspace(0.0, 1.0, n) for n in (300, 340, 5000)]  # the last one: the rows' parallel loop
+        pos = [np.column_stack([np.tanh((t - 0.5) * (8 + k)), np.sin(3 * t + k), t**2]) for k, t in enumerate(times)]
+        vel = [np.gradient(p, t, axis=0) for p, t in zip(pos, times, strict=True)]
+        extract_common_knots(SampleSet.from_examples(times, np.ones(3), pos, vel), 1e-4, 0.01, 30)
+        lib = with_uncertainty(Library.build(demos_1m))
+        lo, hi = lib.goals.min(axis=0), lib.goals.max(axis=0)
+        goals = lo + (hi - lo) * np.random.default_rng(5).random((40, 2))
+        for method in METHODS:
+            synthesize_many(lib, goals, method).movement(0)
+
+    work()  # compiled first where the cache lacks a build: a kernel compiled while recorded would call the recorder
     calls: list[tuple[jit.Kernel, list[Any], list[Any], Any]] = []
     parallel = [k for k in jit.kernels() if k.options.get("parallel")]
     seen: dict[str, int] = {}
@@ -181,15 +194,7 @@ def test_the_serial_builds_for_threads_give_the_parallel_bits(demos_1m: Any) -> 
 
         k._impl = k._dispatcher = record  # what a kernel without an ahead-of-time build calls
     try:
-        times = [np.linspace(0.0, 1.0, n) for n in (300, 340, 5000)]  # the last one: the rows' parallel loop
-        pos = [np.column_stack([np.tanh((t - 0.5) * (8 + k)), np.sin(3 * t + k), t**2]) for k, t in enumerate(times)]
-        vel = [np.gradient(p, t, axis=0) for p, t in zip(pos, times, strict=True)]
-        extract_common_knots(SampleSet.from_examples(times, np.ones(3), pos, vel), 1e-4, 0.01, 30)
-        lib = with_uncertainty(Library.build(demos_1m))
-        lo, hi = lib.goals.min(axis=0), lib.goals.max(axis=0)
-        goals = lo + (hi - lo) * np.random.default_rng(5).random((40, 2))
-        for method in METHODS:
-            synthesize_many(lib, goals, method).movement(0)
+        work()
     finally:
         for k in parallel:
             k._impl = k._dispatcher = None
