@@ -13,9 +13,10 @@ runs one of the builds of the same source:
 - **just in time**: ``numba.njit`` with the kernel's options, cached on disk, used by every kernel from
   the moment numba is loaded in the process: by a kernel that has no ahead-of-time build, or by
   :func:`use_jit` (work over many goals, where the parallel loops pay).
-- **serial, for threads**: ``numba.njit`` without parallel loops and releasing the GIL, cached on disk
-  under a name of its own, run by every kernel in a thread inside :func:`serial_kernels` (leave-one-out's
-  folds, one thread per core: parallel loops there would spin against each other).
+- **serial, for threads**: the build the ahead-of-time one compiles, without parallel loops and releasing
+  the GIL, cached on disk under a name of its own; run by every kernel in a thread inside
+  :func:`serial_kernels` (leave-one-out's folds, one thread per core: parallel loops there would spin
+  against each other).
 
 All builds do the same IEEE operations in the same order (no fast-math, no FMA contraction), so they
 give the same bits; ``tests/core/test_jit.py`` checks that on the kernels' real inputs.
@@ -30,7 +31,6 @@ from __future__ import annotations
 import hashlib
 import importlib
 import json
-import os
 import sys
 import threading
 import types
@@ -72,7 +72,7 @@ _THREAD = _Thread()
 @contextmanager
 def serial_kernels() -> Iterator[None]:
     """In this thread, every kernel runs its build without parallel loops that releases the GIL
-    (:attr:`Kernel.threaded`): for work spread over threads, one per core, which parallel loops would
+    (:attr:`Kernel.serial`): for work spread over threads, one per core, which parallel loops would
     oversubscribe. The same bits as the other builds."""
     before = _THREAD.serial
     _THREAD.serial = True
@@ -82,16 +82,10 @@ def serial_kernels() -> Iterator[None]:
         _THREAD.serial = before
 
 
-def thread_budget() -> int:
-    """Threads this thread's compiled work may run on: numba's setting where numba is loaded (a pool's
-    worker, one core of several, is given 1), else the cores the process may run on."""
-    numba = _State.numba
-    if numba is not None:
-        return int(numba.get_num_threads())
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
+def thread_budget() -> int | None:
+    """Threads this thread's compiled work may run on: numba's setting (a pool's worker, one core of
+    several, is given 1); None before numba is loaded."""
+    return None if _State.numba is None else int(_State.numba.get_num_threads())
 
 
 class Deferred:
@@ -127,7 +121,6 @@ class Kernel:
         self.__doc__ = fn.__doc__
         self._dispatcher: Any = None
         self._serial: Any = None
-        self._threaded: Any = None
         self._spec = _parameters(aot) if aot is not None else ()
         self._impl: Callable[..., Any] | None = None
 
@@ -147,27 +140,20 @@ class Kernel:
 
     @property
     def serial(self) -> Any:
-        """numba's dispatcher of the build without parallel loops (the ahead-of-time one), not cached."""
+        """numba's dispatcher of the build without parallel loops, which releases the GIL: what the
+        ahead-of-time build compiles, and what threads run (:func:`serial_kernels`). Cached on disk under a
+        name of its own: numba's cache does not tell builds of one function apart by their options."""
         if self._serial is None:
-            options = {k: v for k, v in self.options.items() if k not in ("cache", "parallel")}
-            self._serial = _load_numba().njit(self.py_func, **options)
-        return self._serial
-
-    @property
-    def threaded(self) -> Any:
-        """numba's dispatcher of the serial build that releases the GIL (:func:`serial_kernels`), cached on
-        disk under a name of its own: numba's cache does not tell builds apart by their parallel option."""
-        if self._threaded is None:
             f = self.py_func
             fn = types.FunctionType(f.__code__, f.__globals__, f.__name__, f.__defaults__, f.__closure__)
             fn.__qualname__, fn.__module__, fn.__doc__ = f"{f.__qualname__}__nogil", f.__module__, f.__doc__
             options = {k: v for k, v in self.options.items() if k not in ("parallel", "nogil")}
-            self._threaded = _load_numba().njit(fn, nogil=True, **options)
-        return self._threaded
+            self._serial = _load_numba().njit(fn, nogil=True, **options)
+        return self._serial
 
     def __call__(self, *args: Any) -> Any:
         if _THREAD.serial:
-            return self.threaded(*args)
+            return self.serial(*args)
         impl = self._impl
         if impl is None:
             impl = self._impl = _choose(self)
@@ -304,7 +290,7 @@ def _load_numba() -> ModuleType:
 
     @typeof_impl.register(Kernel)
     def _typeof_kernel(val: Kernel, c: Any) -> Any:  # a kernel calling a kernel calls its dispatcher
-        inner = val.threaded if _THREAD.serial else val.dispatcher  # a serial build calls serial builds
+        inner = val.serial if _THREAD.serial else val.dispatcher  # a serial build calls serial builds
         return typeof(inner, c.purpose)  # type: ignore[no-untyped-call,unused-ignore]
 
     _State.numba = numba

@@ -237,7 +237,6 @@ class _Threads(_Inline):
     ) -> Iterator[tuple[int, KnotResult, bool]]:
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        yield from self.finished()
         while len(self.pending) >= 2 * self.n:  # each holds a copy of the search's state: memory stays bounded
             yield from self._done(wait(self.pending, return_when=FIRST_COMPLETED).done)
         self.pending[self.pool.submit(_serial_run, search, history, self.stop)] = e

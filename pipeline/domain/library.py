@@ -779,14 +779,16 @@ def fold_libraries(
     ``executor``: the folds that leave the shared search finish there, one task each (the samples sent
     once), their shared steps done again in the task; the same libraries. Without one they finish on
     threads of this process beside the shared search, as many as its compiled work may use
-    (:func:`pipeline.core.jit.thread_budget`, at most :data:`FOLD_THREADS`)."""
+    (:func:`pipeline.core.jit.thread_budget`, else its cores; at most :data:`FOLD_THREADS`)."""
+    from pipeline.io.processes import usable_cores  # not at import: a one-goal synthesis does not need it
+
     plan = _Plan.of(demos, options, source)
     samples = library_samples(demos, plan.frame)
     n = len(demos)
     shared: dict[bytes, _Fits] = {}
     folds: Iterable[tuple[int, KnotResult | FoldStart, bool]] = extract_common_knots_folds(
         samples, plan.tolerance, plan.knot_weight, plan.options.max_interior_knots, defer=executor is not None,
-        threads=1 if executor is not None else min(thread_budget(), FOLD_THREADS),
+        threads=1 if executor is not None else min(thread_budget() or usable_cores(), FOLD_THREADS),
     )  # fmt: skip
     starts: list[FoldStart] = []
 

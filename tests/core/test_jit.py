@@ -205,7 +205,7 @@ def test_the_serial_builds_for_threads_give_the_parallel_bits(demos_1m: Any) -> 
         args = _copy(tuple(before))
         with jit.serial_kernels():
             got = k(*args)
-        assert k._threaded is not None  # the serial build ran, not the parallel one
+        assert k._serial is not None  # the serial build ran, not the parallel one
         for x, y in zip(args, after, strict=True):
             np.testing.assert_array_equal(x, y, err_msg=k.export_name, strict=True)
         for x, y in zip(*((r if isinstance(r, tuple) else (r,)) for r in (got, out)), strict=True):
