@@ -299,10 +299,8 @@ def _rows_of(  # pragma: no cover - compiled
     w = p + 1
     u = np.empty(_L)
     span = np.empty(_L, np.int64)
-    left, right = np.empty(w * _L), np.empty(w * _L)  # [j * L + lane]
-    col, new, diff = np.empty(w * _L), np.empty(w * _L), np.empty(w * _L)  # triangle columns, knot differences
-    der_out = np.empty(w * _L)
-    one, order = vsplat(1.0), vsplat(float(p))
+    vals, ders = np.empty(w * _L), np.empty(w * _L)  # [r * L + lane]
+    scratch = np.empty((5, w * _L))
     at = p  # the last site's span: sites in increasing order walk from it
     for start in range(0, count, _L):
         m = min(_L, count - start)
@@ -317,41 +315,147 @@ def _rows_of(  # pragma: no cover - compiled
                 while at < nb - 1 and knots[at + 1] <= x:
                     at += 1
             span[lane] = at
-        uv = vset(u[0], u[1], u[2], u[3])
-        vstore(col, 0, one)
-        for j in range(1, w):
-            s0, s1, s2, s3 = span[0], span[1], span[2], span[3]
-            kl = vset(knots[s0 + 1 - j], knots[s1 + 1 - j], knots[s2 + 1 - j], knots[s3 + 1 - j])
-            kr = vset(knots[s0 + j], knots[s1 + j], knots[s2 + j], knots[s3 + j])
-            vstore(left, j * _L, vsub(uv, kl))
-            vstore(right, j * _L, vsub(kr, uv))
-            saved = vzero()
-            for r in range(j):
-                rr, lr = vload(right, (r + 1) * _L), vload(left, (j - r) * _L)
-                d = vadd(rr, lr)
-                vstore(diff, r * _L, d)
-                temp = vdiv(vload(col, r * _L), d)
-                vstore(new, r * _L, vmad(saved, rr, temp))
-                saved = vmul(lr, temp)
-            vstore(new, j * _L, saved)
-            if j < p:
-                col, new = new, col
-        if p == 0:
-            new = col
-        # new: the values (column p); col: column p - 1; diff: the knot differences of column p
-        for r in range(w):
-            d = vzero()
-            if r >= 1:
-                d = vadd(d, vdiv(vload(col, (r - 1) * _L), vload(diff, (r - 1) * _L)))
-            if r <= p - 1:
-                d = vsub(d, vdiv(vload(col, r * _L), vload(diff, r * _L)))
-            vstore(der_out, r * _L, vmul(order, d))
+        if p == 5:  # the usual degree: the triangle in registers (1.5x)
+            _de_boor_5(u, span, knots, vals, ders)
+        else:
+            _de_boor(u, span, knots, p, vals, ders, scratch)
         for lane in range(m):
             k = idx[start + lane]
             for r in range(w):
-                val[k, r] = new[r * _L + lane]
-                der[k, r] = der_out[r * _L + lane]
+                val[k, r] = vals[r * _L + lane]
+                der[k, r] = ders[r * _L + lane]
             first[k] = span[lane] - p
+
+
+@kernel(cache=True, error_model="numpy")
+def _de_boor(  # pragma: no cover - compiled
+    u: NDArray[np.float64],
+    span: NDArray[np.int64],
+    knots: NDArray[np.float64],
+    p: int,
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+    scratch: NDArray[np.float64],
+) -> None:
+    """De Boor's triangle for the four sites ``u (4,)`` in their spans ``span (4,)``, one per lane: the
+    values and derivatives of their ``p + 1`` non-zero basis functions into ``val`` and ``der``
+    ``[r * 4 + lane]``; ``scratch (5, (p + 1) * 4)``."""
+    w = p + 1
+    uv = vset(u[0], u[1], u[2], u[3])
+    s0, s1, s2, s3 = span[0], span[1], span[2], span[3]
+    left, right, col, new, quot = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]  # [j * L + lane]
+    vstore(col, 0, vsplat(1.0))
+    for j in range(1, w):
+        vstore(left, j * _L, vsub(uv, _knots_at(knots, s0, s1, s2, s3, 1 - j)))
+        vstore(right, j * _L, vsub(_knots_at(knots, s0, s1, s2, s3, j), uv))
+        saved = vzero()
+        for r in range(j):
+            rr, lr = vload(right, (r + 1) * _L), vload(left, (j - r) * _L)
+            temp = vdiv(vload(col, r * _L), vadd(rr, lr))
+            if j == p:  # the last column's quotients, which the derivatives reuse (no division again)
+                vstore(quot, r * _L, temp)
+            vstore(new, r * _L, vmad(saved, rr, temp))
+            saved = vmul(lr, temp)
+        vstore(new, j * _L, saved)
+        if j < p:
+            col, new = new, col
+    if p == 0:
+        new = col
+    # new: the values (column p); quot: column p - 1 over the knot differences of column p
+    order = vsplat(float(p))
+    for r in range(w):
+        vstore(val, r * _L, vload(new, r * _L))
+        d = vzero()
+        if r >= 1:
+            d = vadd(d, vload(quot, (r - 1) * _L))
+        if r <= p - 1:
+            d = vsub(d, vload(quot, r * _L))
+        vstore(der, r * _L, vmul(order, d))
+
+
+@kernel(cache=True, error_model="numpy")
+def _knots_at(knots: NDArray[np.float64], s0: int, s1: int, s2: int, s3: int, offset: int) -> Any:  # pragma: no cover
+    """The vector of ``knots[s + offset]`` for the four lanes' spans."""
+    return vset(knots[s0 + offset], knots[s1 + offset], knots[s2 + offset], knots[s3 + offset])
+
+
+@kernel(cache=True, error_model="numpy")
+def _de_boor_5(  # pragma: no cover - compiled
+    u: NDArray[np.float64],
+    span: NDArray[np.int64],
+    knots: NDArray[np.float64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+) -> None:
+    """:func:`_de_boor` at degree 5, written out so that the triangle's columns stay in registers (the
+    loop holds them in scratch arrays): ``l{j}``, ``r{j}`` the knot distances, ``t{j}_{r}`` the quotients,
+    ``n{j}_{r}`` the new column, ``m{j}_{r}`` the running ``saved``; the same operations in the same order."""
+    uv = vset(u[0], u[1], u[2], u[3])
+    s0, s1, s2, s3 = span[0], span[1], span[2], span[3]
+    one, zero = vsplat(1.0), vzero()
+    l1, r1 = vsub(uv, _knots_at(knots, s0, s1, s2, s3, 0)), vsub(_knots_at(knots, s0, s1, s2, s3, 1), uv)
+    t1_0 = vdiv(one, vadd(r1, l1))
+    n1_0 = vmad(zero, r1, t1_0)
+    m1_0 = vmul(l1, t1_0)
+    l2 = vsub(uv, _knots_at(knots, s0, s1, s2, s3, -1))
+    r2 = vsub(_knots_at(knots, s0, s1, s2, s3, 2), uv)
+    t2_0 = vdiv(n1_0, vadd(r1, l2))
+    n2_0 = vmad(zero, r1, t2_0)
+    m2_0 = vmul(l2, t2_0)
+    t2_1 = vdiv(m1_0, vadd(r2, l1))
+    n2_1 = vmad(m2_0, r2, t2_1)
+    m2_1 = vmul(l1, t2_1)
+    l3 = vsub(uv, _knots_at(knots, s0, s1, s2, s3, -2))
+    r3 = vsub(_knots_at(knots, s0, s1, s2, s3, 3), uv)
+    t3_0 = vdiv(n2_0, vadd(r1, l3))
+    n3_0 = vmad(zero, r1, t3_0)
+    m3_0 = vmul(l3, t3_0)
+    t3_1 = vdiv(n2_1, vadd(r2, l2))
+    n3_1 = vmad(m3_0, r2, t3_1)
+    m3_1 = vmul(l2, t3_1)
+    t3_2 = vdiv(m2_1, vadd(r3, l1))
+    n3_2 = vmad(m3_1, r3, t3_2)
+    m3_2 = vmul(l1, t3_2)
+    l4 = vsub(uv, _knots_at(knots, s0, s1, s2, s3, -3))
+    r4 = vsub(_knots_at(knots, s0, s1, s2, s3, 4), uv)
+    t4_0 = vdiv(n3_0, vadd(r1, l4))
+    n4_0 = vmad(zero, r1, t4_0)
+    m4_0 = vmul(l4, t4_0)
+    t4_1 = vdiv(n3_1, vadd(r2, l3))
+    n4_1 = vmad(m4_0, r2, t4_1)
+    m4_1 = vmul(l3, t4_1)
+    t4_2 = vdiv(n3_2, vadd(r3, l2))
+    n4_2 = vmad(m4_1, r3, t4_2)
+    m4_2 = vmul(l2, t4_2)
+    t4_3 = vdiv(m3_2, vadd(r4, l1))
+    n4_3 = vmad(m4_2, r4, t4_3)
+    m4_3 = vmul(l1, t4_3)
+    l5 = vsub(uv, _knots_at(knots, s0, s1, s2, s3, -4))
+    r5 = vsub(_knots_at(knots, s0, s1, s2, s3, 5), uv)
+    t5_0 = vdiv(n4_0, vadd(r1, l5))
+    n5_0 = vmad(zero, r1, t5_0)
+    m5_0 = vmul(l5, t5_0)
+    t5_1 = vdiv(n4_1, vadd(r2, l4))
+    n5_1 = vmad(m5_0, r2, t5_1)
+    m5_1 = vmul(l4, t5_1)
+    t5_2 = vdiv(n4_2, vadd(r3, l3))
+    n5_2 = vmad(m5_1, r3, t5_2)
+    m5_2 = vmul(l3, t5_2)
+    t5_3 = vdiv(n4_3, vadd(r4, l2))
+    n5_3 = vmad(m5_2, r4, t5_3)
+    m5_3 = vmul(l2, t5_3)
+    t5_4 = vdiv(m4_3, vadd(r5, l1))
+    n5_4 = vmad(m5_3, r5, t5_4)
+    m5_4 = vmul(l1, t5_4)
+    for r, v in enumerate((n5_0, n5_1, n5_2, n5_3, n5_4, m5_4)):
+        vstore(val, r * _L, v)
+    order = vsplat(5.0)
+    vstore(der, 0, vmul(order, vsub(zero, t5_0)))
+    vstore(der, 4, vmul(order, vsub(vadd(zero, t5_0), t5_1)))
+    vstore(der, 8, vmul(order, vsub(vadd(zero, t5_1), t5_2)))
+    vstore(der, 12, vmul(order, vsub(vadd(zero, t5_2), t5_3)))
+    vstore(der, 16, vmul(order, vsub(vadd(zero, t5_3), t5_4)))
+    vstore(der, 20, vmul(order, vadd(zero, t5_4)))
 
 
 @kernel(cache=True, error_model="numpy", aot="void(f8[::1], f8[::1], i8, i8, i8, i8[::1], f8[:, ::1], f8[:, ::1])")
@@ -367,7 +471,10 @@ def _rows_block(  # pragma: no cover - compiled
 ) -> None:
     """Sites ``lo .. hi - 1`` into ``first (n,)``, ``val`` and ``der`` ``(n, p + 1)`` (:func:`_rows_of`)."""
     idx = np.arange(lo, hi)
-    _rows_of(s, idx, idx.size, knots, p, first, val, der)
+    if p == DEGREE:  # as in :func:`_rows_insert_runs`
+        _rows_of(s, idx, idx.size, knots, DEGREE, first, val, der)
+    else:
+        _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 
 @kernel(cache=True, error_model="numpy", parallel=True)
@@ -392,7 +499,10 @@ def _rows_insert_runs(  # pragma: no cover - compiled
         for k in range(end, r1):
             first[k] += 1
         idx = np.arange(start, end)
-        _rows_of(s, idx, idx.size, knots, p, first, val, der)
+        if p == DEGREE:  # the usual degree: the compiler unrolls the triangle's loops (1.5x)
+            _rows_of(s, idx, idx.size, knots, DEGREE, first, val, der)
+        else:
+            _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 
 @kernel(cache=True, error_model="numpy", parallel=True)

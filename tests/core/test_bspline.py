@@ -154,3 +154,24 @@ def test_bisection_is_numpys_searchsorted():
     lo, hi = 3, knots.size - 4  # within a range: the same as searching the slice
     got = np.array([bisect(knots, lo, hi, float(u), True) for u in sites])
     assert np.array_equal(got, lo + np.searchsorted(knots[lo:hi], sites, side="right"))
+
+
+def test_the_triangle_written_out_at_degree_5_is_the_loops_bits():
+    """:func:`bspline._de_boor_5` (the rows' triangle at the usual degree, in registers) against the loop it
+    writes out, on sites in every span of knots close together and far apart, at the ends, and outside."""
+    from pipeline.core import jit
+
+    jit.use_jit()
+    rng = np.random.default_rng(8)
+    for trial in range(60):
+        interior = np.sort(np.r_[rng.uniform(0.0, 1.0, 7), 0.4 + 1e-9 * rng.random(2)])
+        knots = bspline.clamped_knots(interior)
+        nb = bspline.n_basis(knots)
+        u = np.r_[rng.uniform(-0.1, 1.1, 2), 0.0, 1.0] if trial % 3 == 0 else rng.random(4)
+        span = np.clip(np.searchsorted(knots, u, side="right") - 1, bspline.DEGREE, nb - 1).astype(np.int64)
+        v5, d5, v, d = (np.empty(4 * (bspline.DEGREE + 1)) for _ in range(4))
+        bspline._de_boor_5(u, span, knots, v5, d5)
+        bspline._de_boor(u, span, knots, bspline.DEGREE, v, d, np.empty((5, v.size)))
+        np.testing.assert_array_equal(v5, v, strict=True)
+        np.testing.assert_array_equal(d5, d, strict=True)
+        assert np.all(np.isfinite(v))

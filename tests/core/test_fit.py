@@ -101,3 +101,38 @@ def test_evaluate_rows_equals_each_owners_spline_and_checks_its_indices():
     for rows, basis, owners in ((first, val, owner[:-1]), (first, val[:, 0], owner), (first[:, None], val, owner)):
         with pytest.raises(SplineError, match="must describe the same samples"):
             evaluate_rows(rows, basis, coef, owners)
+
+
+def _wide_samples(dim: int, seed: int = 4) -> tuple[SampleSet, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    times = [np.r_[0.0, np.sort(rng.random(n)), 1.0] for n in (90, 130, 70)]
+    pos = [rng.normal(size=(len(t), dim)) for t in times]
+    vel = [rng.normal(size=(len(t), dim)) for t in times]
+    knots = bspline.clamped_knots(np.sort(rng.uniform(0.05, 0.95, 9)))
+    return SampleSet.from_examples(times, np.ones(3), pos, vel), knots
+
+
+@pytest.mark.parametrize("dim", [3, 2])
+def test_the_usual_widths_build_gives_the_generic_loops_bits(dim):
+    """At degree 5 with three coordinates the Gram and error kernels run builds whose loop lengths are
+    constants (the errors with the coordinates as vector lanes): bit for bit what the generic loop gives,
+    here called with the widths as run-time values; with two coordinates both are the generic loop."""
+    from pipeline.core import jit
+    from pipeline.core.fit import _by_example, _errors_of, _gram_rhs_of, sample_errors
+
+    jit.use_jit()
+    smp, knots = _wide_samples(dim)
+    band, rhs = normal_bands(smp, knots, 0.3)
+    first, val, der, starts, pos, vel, w = _by_example(smp, knots, 0.3, bspline.DEGREE, None)
+    ref_band, ref_rhs = np.zeros_like(band), np.zeros_like(rhs)
+    for e in range(smp.n_examples):
+        _gram_rhs_of(first, val, der, starts[e], starts[e + 1], pos, vel, w, ref_band[e], ref_rhs[e], 0,
+                     band.shape[1] - 1, True, val.shape[1], dim)  # fmt: skip
+    np.testing.assert_array_equal(band, ref_band, strict=True)
+    np.testing.assert_array_equal(rhs, ref_rhs, strict=True)
+    coef = solve_examples(normal_equations(smp, knots, 0.3)[0], rhs)
+    err = sample_errors(smp, knots, coef, 0.3)
+    ref = np.empty(smp.s.size)
+    _errors_of(first, val, der, np.ascontiguousarray(smp.example), np.ascontiguousarray(coef), pos, vel, w, ref, 0,
+               ref.size, val.shape[1], dim)  # fmt: skip
+    np.testing.assert_array_equal(err, ref, strict=True)
