@@ -157,7 +157,8 @@ def _folds(
             if defer:
                 yield e, FoldStart(e, (), (), params), False
             else:  # alone from the start
-                yield from runner.run(e, functools.partial(_Search, samples.without(e), params), [])
+                alone_samples = samples.without(e)
+                yield from runner.run(e, functools.partial(_Search, alone_samples, params), [], _nbytes(alone_samples))
         else:
             on_path.append(e)
     history: list[float] = []
@@ -190,7 +191,7 @@ def _folds(
                     yield e, FoldStart(e, tuple(full.interior), tuple(own[:-1]), params), False
                 else:
                     state = full.without(e)  # now: the full search goes on
-                    yield from runner.run(e, functools.partial(_same, state), own[:-1])
+                    yield from runner.run(e, functools.partial(_same, state), own[:-1], state.nbytes)
             else:
                 still.append(e)
         on_path = still
@@ -198,12 +199,30 @@ def _folds(
             full.insert(float(samples.s[chosen]))
 
 
+FOLD_STATES_BYTES = 256 * 2**20
+"""Bytes that the copies of the search's state held by leave-one-out folds not yet finished on threads may
+take (more when ``2 threads`` of them are larger): the more wait, the further the shared search runs ahead
+and the sooner the last folds start."""
+
+
+def _nbytes(*arrays: object) -> int:
+    """Bytes of the arrays (and of the sample sets' arrays) given."""
+    total = 0
+    for a in arrays:
+        if isinstance(a, SampleSet):
+            total += _nbytes(a.example, a.s, a.position, a.velocity)
+        elif isinstance(a, np.ndarray):
+            total += a.nbytes
+    return total
+
+
 class _Inline:
     """Folds that go on alone, run where they leave the shared search."""
 
     def run(
-        self, e: int, search: Callable[[], _Search], history: list[float]
+        self, e: int, search: Callable[[], _Search], history: list[float], nbytes: int = 0
     ) -> Iterator[tuple[int, KnotResult, bool]]:
+        """Fold ``e`` from ``search`` (which holds ``nbytes`` until the fold has run) and ``history``."""
         yield e, search().run(history), False
 
     def finished(self) -> Iterator[tuple[int, KnotResult, bool]]:
@@ -212,15 +231,18 @@ class _Inline:
 
 
 class _Threads(_Inline):
-    """Folds that go on alone, run on ``n`` threads with the kernels' serial builds; at most ``n`` wait."""
+    """Folds that go on alone, run on ``n`` threads with the kernels' serial builds. Those not finished hold
+    at most ``budget`` bytes of the search's state (the shared search waits for one to finish first), or
+    ``2 n`` folds where their states are larger: the shared search then runs ahead of them by little."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, budget: int | None = None) -> None:
         import threading
         from concurrent.futures import ThreadPoolExecutor
 
-        self.n = n
+        self.n, self.budget = n, FOLD_STATES_BYTES if budget is None else budget
         self.pool = ThreadPoolExecutor(n, thread_name_prefix="fold")
         self.pending: dict[Future[KnotResult], int] = {}
+        self.held: dict[Future[KnotResult], int] = {}
         self.stop = threading.Event()
 
     def __enter__(self) -> _Threads:
@@ -233,13 +255,15 @@ class _Threads(_Inline):
         self.pool.shutdown(wait=True, cancel_futures=True)
 
     def run(
-        self, e: int, search: Callable[[], _Search], history: list[float]
+        self, e: int, search: Callable[[], _Search], history: list[float], nbytes: int = 0
     ) -> Iterator[tuple[int, KnotResult, bool]]:
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        while len(self.pending) >= 2 * self.n:  # each holds a copy of the search's state: memory stays bounded
+        # each holds a copy of the search's state: memory stays bounded
+        while len(self.pending) >= 2 * self.n and sum(self.held.values()) + nbytes > self.budget:
             yield from self._done(wait(self.pending, return_when=FIRST_COMPLETED).done)
-        self.pending[self.pool.submit(_serial_run, search, history, self.stop)] = e
+        future = self.pool.submit(_serial_run, search, history, self.stop)
+        self.pending[future], self.held[future] = e, nbytes
 
     def finished(self) -> Iterator[tuple[int, KnotResult, bool]]:
         yield from self._done([f for f in self.pending if f.done()])
@@ -252,6 +276,7 @@ class _Threads(_Inline):
     def _done(self, futures: Iterable[Future[KnotResult]]) -> Iterator[tuple[int, KnotResult, bool]]:
         for f in futures:
             e = self.pending.pop(f)
+            del self.held[f]
             yield e, f.result(), False
 
 
@@ -345,6 +370,11 @@ class _Search:
             self.band, self.rhs = np.delete(state.band, drop, axis=0), np.delete(state.rhs, drop, axis=0)
         self.spans = SpanCounts(samples, self.knots, params.min_samples_per_span, p)
         self.runs = increasing_runs(samples.s)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of its arrays: the samples, their basis rows, the normal equations and the span counts."""
+        return _nbytes(self.samples, *self.rows, self.band, self.rhs, self.spans.counts)
 
     def without(self, example: int) -> _Search:
         """This search's state for the samples without ``example`` (a fold leaving the shared search)."""

@@ -195,23 +195,38 @@ def test_fold_knots_are_each_folds_own_search(tolerance, max_knots, threads):
 
 
 def test_fold_threads_stop_with_the_caller_and_pass_on_errors(monkeypatch):
-    """Folds on threads: at most ``threads`` wait for one (each holds a copy of the search's state); a
-    caller that stops early stops them (those waiting never start, those running stop at their next knot);
-    a fold's error reaches the caller, as without threads."""
+    """Folds on threads: the states of those not finished hold at most the memory budget, or ``threads``
+    wait for a thread where they are larger (each holds a copy of the search's state); a caller that stops
+    early stops them (those waiting never start, those running stop at their next knot); a fold's error
+    reaches the caller, as without threads."""
     from pipeline.core import knots
 
     smp = _noisy(1)
-    waiting = []
+    waiting, held = [], []
     run = knots._Threads.run
 
     def counted(self, *args):
         yield from run(self, *args)
         waiting.append(len(self.pending) - self.n)
+        held.append(sum(self.held.values()))
 
     monkeypatch.setattr(knots._Threads, "run", counted)
+    monkeypatch.setattr(knots, "FOLD_STATES_BYTES", 0)  # no budget: 2 threads' worth of folds at most
     assert len(list(extract_common_knots_folds(smp, 1e-3, 0.0, 40, threads=2))) == 8
     assert waiting and max(waiting) <= 2
     assert not [t for t in threading.enumerate() if t.name.startswith("fold")]  # the pool's threads joined
+    state = knots._Search(smp, knots._Params(1e-3, 0.0, 40, 2, 256, 10, 0.05, bspline.DEGREE)).without(0).nbytes
+    monkeypatch.setattr(knots, "FOLD_STATES_BYTES", 5 * state)  # room for 5 of them: the search runs ahead
+    serial_run = knots._serial_run
+
+    def late(*args):  # folds slower than the shared search's steps, whatever the machine
+        time.sleep(0.05)
+        return serial_run(*args)
+
+    monkeypatch.setattr(knots, "_serial_run", late)
+    waiting.clear()
+    assert len(list(extract_common_knots_folds(smp, 1e-3, 0.0, 40, threads=2))) == 8
+    assert max(waiting) > 2 and max(held) <= 5 * state * 1.01
 
     steps = []
     search_run = knots._Search.run
