@@ -23,7 +23,9 @@ from pipeline.core.bspline import DEGREE, BasisRows, SplineError, bisect, n_basi
 from pipeline.core.jit import deferred, kernel
 
 prange, u8 = deferred("numba", "prange", "uint64")  # numba's, once it is loaded (pipeline.core.jit)
-vload, vmad, vset, vsplat, vstore = deferred("pipeline.core.simd", "vload", "vmad", "vset", "vsplat", "vstore")
+vadd, vload, vmad, vmul, vset, vsplat, vstore = deferred(
+    "pipeline.core.simd", "vadd", "vload", "vmad", "vmul", "vset", "vsplat", "vstore"
+)
 
 
 @dataclass(frozen=True)
@@ -141,12 +143,11 @@ def _gram_rhs(  # pragma: no cover - compiled
     ``(n_examples, N, degree + 1)`` and of the right-hand sides ``(n_examples, N, D)``, in sample order,
     for samples sorted by example (example ``e`` holds samples ``starts[e]:starts[e + 1]``). ``ordered``:
     each example's sites increase, so its samples that touch the columns are one run, found by bisection
-    (the same samples, the same sums)."""
+    (the same samples, the same sums). The columns hold zeros on entry (both callers zero them)."""
     p1, dim = val.shape[1], pos.shape[1]
     for e in prange(starts.size - 1):
-        if p1 == _ROW and dim == 3:  # the usual case: constants (2.2x)
-            _gram_rhs_of(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered,
-                         _ROW, 3)  # fmt: skip
+        if p1 == _ROW and dim == 3:  # the usual case: vectors of constant length (2.7x)
+            _gram_rhs_of_3d(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered)
         else:
             _gram_rhs_of(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered,
                          p1, dim)  # fmt: skip
@@ -195,6 +196,72 @@ def _gram_rhs_of(  # pragma: no cover - compiled
             ro = u8(j) * u8(dim)
             for d in range(dim):
                 re[ro + u8(d)] += vb * pflat[po + u8(d)] + w * db * qflat[po + u8(d)]
+
+
+@kernel(cache=True, error_model="numpy")
+def _gram_rhs_of_3d(  # pragma: no cover - compiled
+    first: NDArray[np.int64],
+    val: NDArray[np.float64],
+    der: NDArray[np.float64],
+    k0: int,
+    k1: int,
+    pos: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    w: float,
+    band: NDArray[np.float64],
+    rhs: NDArray[np.float64],
+    c0: int,
+    c1: int,
+    ordered: bool,
+) -> None:
+    """:func:`_gram_rhs_of` of three coordinates and :data:`_ROW` values per row, for columns that hold zeros:
+    each column's sums are taken apart, 8 lanes for its band (2 unused) and 4 for its right-hand sides (one
+    unused), and added to it at the end. A row's values from ``b`` on are one load (the lanes past its
+    last value, from the next row, are multiplied by 0: they add zeros to lanes of no other sample); each
+    lane does the scalar loop's operations in its order (the same bits)."""
+    ncol = c1 - c0 + 1
+    sums, rsums = np.zeros(ncol * 8), np.zeros(ncol * 4)
+    vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
+    wv, m3, m4, m5 = vsplat(w), vset(1.0, 1.0, 1.0, 0.0), vset(1.0, 1.0, 0.0, 0.0), vset(1.0, 0.0, 0.0, 0.0)
+    if ordered:  # as in _gram_rhs_of
+        k0 = bisect(first, k0, k1, c0 - _ROW, True)
+        k1 = bisect(first, k0, k1, c1, True)
+    for k in range(k0, k1):
+        f = first[k]
+        if f + _ROW <= c0 or f > c1:
+            continue
+        vo, po = u8(k * _ROW), u8(k * 3)
+        pv = vset(pflat[po], pflat[po + u8(1)], pflat[po + u8(2)], 0.0)
+        qv = vset(qflat[po], qflat[po + u8(1)], qflat[po + u8(2)], 0.0)
+        for b in range(_ROW):
+            j = f + b
+            if j < c0 or j > c1:
+                continue
+            vb, db = vflat[vo + u8(b)], dflat[vo + u8(b)]
+            o = u8(j - c0) * u8(8)
+            if k == first.size - 1:  # no next row to load past this one's end
+                for a in range(b, _ROW):
+                    sums[o + u8(a - b)] += vflat[vo + u8(a)] * vb + w * dflat[vo + u8(a)] * db
+            else:
+                svb, sdb = vsplat(vb), vsplat(db)
+                x = vadd(vmul(vload(vflat, vo + u8(b)), svb), vmul(vmul(wv, vload(dflat, vo + u8(b))), sdb))
+                if b == 3:
+                    x = vmul(x, m3)
+                elif b == 4:
+                    x = vmul(x, m4)
+                elif b == 5:
+                    x = vmul(x, m5)
+                vstore(sums, o, vadd(vload(sums, o), x))
+                if b <= 1:
+                    y = vadd(vmul(vload(vflat, vo + u8(b + 4)), svb), vmul(vmul(wv, vload(dflat, vo + u8(b + 4))), sdb))
+                    vstore(sums, o + u8(4), vadd(vload(sums, o + u8(4)), vmul(y, m4 if b == 0 else m5)))
+            ro = u8(j - c0) * u8(4)
+            vstore(rsums, ro, vadd(vload(rsums, ro), vadd(vmul(vsplat(vb), pv), vmul(vsplat(w * db), qv))))
+    for c in range(ncol):
+        for d in range(_ROW):
+            band[c0 + c, d] += sums[c * 8 + d]
+        for d in range(3):
+            rhs[c0 + c, d] += rsums[c * 4 + d]
 
 
 def basis_rows(samples: SampleSet, knots: NDArray[np.float64], degree: int = DEGREE) -> BasisRows:

@@ -412,10 +412,11 @@ class _Search:
         close to a knot (fewer samples than needed between them) are not candidates."""
         s = np.ascontiguousarray(self.samples.s)
         k = self.params.max_candidates
-        top_v, top_i = np.empty(min(k, 1)), np.empty(min(k, 1), dtype=np.int64)
-        c = _top_candidates(s, self.spans.distinct, err2, self.between, self.end_gap, top_v, top_i)
-        if c and self.spans.admits(float(s[top_i[0]])):  # the worst is a knot: the usual case, in one pass
-            return int(top_i[0]), []
+        worst = self._worst(s, err2) if k else None
+        if worst is not None and self.spans.admits(float(s[worst])):  # the worst is a knot: the usual case
+            return worst, []
+        c = 0 if worst is None else 1
+        top_v, top_i = np.array([err2[worst] if c else 0.0]), np.array([worst or 0], dtype=np.int64)
         if c and k > 1:  # it is refused: the next worst, in order
             top_v, top_i = np.empty(k), np.empty(k, dtype=np.int64)
             c = _top_candidates(s, self.spans.distinct, err2, self.between, self.end_gap, top_v, top_i)
@@ -425,6 +426,25 @@ class _Search:
                 return int(j), rejected
             rejected.append(int(j))
         return None, rejected
+
+    def _worst(self, s: NDArray[np.float64], err2: NDArray[np.float64]) -> int | None:
+        """The site that :func:`_top_candidates` ranks first, None if no site may become a knot: the first of
+        the worst if it may (the usual case, without a pass over the sites), else the scan's."""
+        j = int(np.argmax(err2))  # the first of the worst; a NaN if there is one
+        if err2[j] == err2[j] and self._far_from_knots(float(s[j])):
+            return j
+        top_v, top_i = np.empty(1), np.empty(1, dtype=np.int64)
+        return int(top_i[0]) if _top_candidates(s, self.spans.distinct, err2, self.between, self.end_gap, top_v,
+                                                top_i) else None  # fmt: skip
+
+    def _far_from_knots(self, u: float) -> bool:
+        """:func:`_top_candidates`' test of one site: far enough from its neighbouring knots."""
+        d = self.spans.distinct
+        last = d.size - 1
+        pos = min(max(int(np.searchsorted(d, u, side="left")), 1), last)  # the first knot >= u, within [1, last]
+        need_left = self.end_gap if pos == 1 else self.between
+        need_right = self.end_gap if pos == last else self.between
+        return bool(u - d[pos - 1] >= need_left and d[pos] - u >= need_right)
 
     def insert(self, new: float) -> None:
         p = self.params.degree

@@ -312,3 +312,46 @@ def test_top_candidates_are_the_worst_first_of_the_candidates(seed):
         got = top_i[:c][np.lexsort((top_i[:c], -top_v[:c]))]
         assert np.array_equal(got, expect), k
         assert c == min(k, int(inside.sum()))
+
+
+@pytest.mark.parametrize("grid", [False, True])
+def test_the_worst_site_without_a_scan_is_the_scans_first(grid):
+    """``_Search._worst`` takes the first of the worst sites when it may become a knot, without the scan
+    over all sites; whatever the errors (ties, NaN, the worst next to a knot or an end), it is the site
+    that :func:`knots._top_candidates` ranks first. On a grid of sites, with knots at sites, distances equal
+    the candidates' spacing."""
+    from pipeline.core import knots
+
+    if grid:
+        t = [np.linspace(0.0, 1.0, 201)] * 3
+        smp = SampleSet.from_examples(t, np.ones(3), [np.sin(3 * x + k)[:, None] * np.ones(3) for k, x in enumerate(t)])
+    else:
+        smp = _noisy(2)
+    search = knots._Search(smp, knots._Params(1e-3, 0.0, 40, 2, 256, 10, 0.05, bspline.DEGREE))
+    for u in (0.3, 0.52, 0.55, 0.8):
+        search.insert(float(smp.s[np.argmin(np.abs(smp.s - u))]))
+    s = np.ascontiguousarray(smp.s)
+    rng = np.random.default_rng(6)
+    taken = scanned = 0
+    for trial in range(400):
+        err2 = np.round(rng.random(s.size), 2)  # many ties
+        worst = np.flatnonzero(err2 == err2.max())
+        if trial % 4 == 1:  # the worst at a knot or an end, or at the candidates' spacing from one
+            knot = rng.choice(search.spans.distinct)
+            away = rng.choice([0.0, search.between, search.end_gap]) * rng.choice([-1.0, 1.0])
+            err2[np.argmin(np.abs(s - knot - away))] = 2.0
+        elif trial % 4 == 2:
+            err2[rng.integers(s.size)] = np.nan
+        elif trial % 4 == 3:
+            err2[worst[-1]] = 1.0 + 1e-16 * trial
+        top_v, top_i = np.empty(1), np.empty(1, dtype=np.int64)
+        c = knots._top_candidates(s, search.spans.distinct, err2, search.between, search.end_gap, top_v, top_i)
+        fast = search._worst(s, err2)
+        assert fast == (int(top_i[0]) if c else None)
+        j = int(np.argmax(err2))
+        taken += fast == j and not np.isnan(err2[j])
+        scanned += fast != j or np.isnan(err2[j])
+    assert taken > 100 and scanned > 100  # both ways were taken
+    nan, top_i = np.full(s.size, np.nan), np.empty(1, dtype=np.int64)  # every error NaN: the scan's first site
+    c = knots._top_candidates(s, search.spans.distinct, nan, search.between, search.end_gap, np.empty(1), top_i)
+    assert c == 1 and search._worst(s, nan) == int(top_i[0])
