@@ -363,10 +363,8 @@ class _Search:
             self.rows = basis_rows(samples, self.knots, p)
             self.band, self.rhs = normal_bands(samples, self.knots, params.velocity_weight, p, self.rows)
         else:  # ``state`` without example ``drop``: every example's fit is its own, so the rest stays as it is
-            keep = state.samples.example != drop
             self.interior, self.knots = list(state.interior), state.knots
-            first, val, der = state.rows
-            self.rows = (first[keep], val[keep], der[keep])
+            self.rows = tuple(state.samples.rows_without(a, drop) for a in state.rows)  # type: ignore[assignment]
             self.band, self.rhs = np.delete(state.band, drop, axis=0), np.delete(state.rhs, drop, axis=0)
         self.spans = SpanCounts(samples, self.knots, params.min_samples_per_span, p)
         self.runs = increasing_runs(samples.s)

@@ -136,3 +136,17 @@ def test_the_usual_widths_build_gives_the_generic_loops_bits(dim):
     _errors_of(first, val, der, np.ascontiguousarray(smp.example), np.ascontiguousarray(coef), pos, vel, w, ref, 0,
                ref.size, val.shape[1], dim)  # fmt: skip
     np.testing.assert_array_equal(err, ref, strict=True)
+
+
+@pytest.mark.parametrize("interleaved", [False, True])
+def test_samples_without_an_example_are_the_others_in_their_order(interleaved):
+    smp, _ = _wide_samples(3)
+    if interleaved:  # the examples' samples not one run each: what a mask keeps
+        order = np.random.default_rng(1).permutation(smp.s.size)
+        smp = SampleSet(smp.example[order], smp.s[order], smp.position[order], smp.velocity[order], smp.n_examples)
+    for e in range(smp.n_examples):
+        out, keep = smp.without(e), smp.example != e
+        np.testing.assert_array_equal(out.example, smp.example[keep] - (smp.example[keep] > e), strict=True)
+        for a, b in ((out.s, smp.s), (out.position, smp.position), (out.velocity, smp.velocity)):
+            np.testing.assert_array_equal(a, b[keep], strict=True)
+        assert out.n_examples == smp.n_examples - 1
