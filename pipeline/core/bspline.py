@@ -499,7 +499,7 @@ def _rows_insert_runs(  # pragma: no cover - compiled
         for k in range(end, r1):
             first[k] += 1
         idx = np.arange(start, end)
-        if p == DEGREE:  # the usual degree: the compiler unrolls the triangle's loops (1.5x)
+        if p == DEGREE:  # the usual degree as a constant: the rows' loops of known length
             _rows_of(s, idx, idx.size, knots, DEGREE, first, val, der)
         else:
             _rows_of(s, idx, idx.size, knots, p, first, val, der)

@@ -128,10 +128,9 @@ class SampleSet:
 
 
 _ROW = DEGREE + 1
-"""Basis values per sample at the usual degree. The kernels below call their loops with it and with 3 (a
-hand path's coordinates) as literal constants where the data has those widths: numba compiles such a call
-as a build of its own in which they are constants, so the compiler unrolls the loops (the same operations
-in the same order, the same bits)."""
+"""Basis values per sample at the usual degree. Where the data has this width and 3 coordinates (a hand
+path), the kernels below run loops of these constant lengths, which the compiler unrolls, on vector lanes
+(the same operations in the same order, the same bits); the generic loops run every other width."""
 
 
 @kernel(cache=True, error_model="numpy", parallel=True)
@@ -156,7 +155,7 @@ def _gram_rhs(  # pragma: no cover - compiled
     (the same samples, the same sums). The columns hold zeros on entry (both callers zero them)."""
     p1, dim = val.shape[1], pos.shape[1]
     for e in prange(starts.size - 1):
-        if p1 == _ROW and dim == 3:  # the usual case: vectors of constant length (2.7x)
+        if p1 == _ROW and dim == 3:  # the usual case: vectors of constant length (2.2-2.5x)
             _gram_rhs_of_3d(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered)
         else:
             _gram_rhs_of(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered,
@@ -182,8 +181,7 @@ def _gram_rhs_of(  # pragma: no cover - compiled
     dim: int,
 ) -> None:
     """:func:`_gram_rhs` for one example: samples ``k0 .. k1 - 1`` into its bands ``(N, p1)`` and right-hand
-    sides ``(N, dim)``. ``p1`` and ``dim`` are the rows' and the positions' widths, passed on so that a call
-    with constants compiles to loops of known length (the same operations in the same order)."""
+    sides ``(N, dim)``; ``p1`` and ``dim``: the rows' and the positions' widths."""
     # flat arrays and unsigned indices: no negative-index checks in the loops (1.6x)
     vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
     be, re = band.reshape(-1), rhs.reshape(-1)
@@ -500,7 +498,7 @@ def _errors(  # pragma: no cover - compiled
     dim = pos.shape[1]
     out = np.empty(n)
     block = 1024
-    if p1 == _ROW and dim == 3:  # the usual case: a sample's three coordinates as one vector (1.9x)
+    if p1 == _ROW and dim == 3:  # the usual case: a sample's three coordinates as one vector (2.2x)
         coef4 = np.zeros((coef.shape[0], coef.shape[1], 4))
         coef4[:, :, :3] = coef
         for blk in prange((n + block - 1) // block):
