@@ -364,7 +364,8 @@ class _Search:
             self.band, self.rhs = normal_bands(samples, self.knots, params.velocity_weight, p, self.rows)
         else:  # ``state`` without example ``drop``: every example's fit is its own, so the rest stays as it is
             self.interior, self.knots = list(state.interior), state.knots
-            self.rows = tuple(state.samples.rows_without(a, drop) for a in state.rows)  # type: ignore[assignment]
+            first, val, der = (state.samples.rows_without(a, drop) for a in state.rows)
+            self.rows = (first, val, der)
             self.band, self.rhs = np.delete(state.band, drop, axis=0), np.delete(state.rhs, drop, axis=0)
         self.spans = SpanCounts(samples, self.knots, params.min_samples_per_span, p)
         self.runs = increasing_runs(samples.s)
@@ -411,11 +412,12 @@ class _Search:
         s = np.ascontiguousarray(self.samples.s)
         k = self.params.max_candidates
         worst = self._worst(s, err2) if k else None
-        if worst is not None and self.spans.admits(float(s[worst])):  # the worst is a knot: the usual case
+        if worst is None:
+            return None, []
+        if self.spans.admits(float(s[worst])):  # the worst is a knot: the usual case
             return worst, []
-        c = 0 if worst is None else 1
-        top_v, top_i = np.array([err2[worst] if c else 0.0]), np.array([worst or 0], dtype=np.int64)
-        if c and k > 1:  # it is refused: the next worst, in order
+        c, top_v, top_i = 1, np.array([err2[worst]]), np.array([worst], dtype=np.int64)
+        if k > 1:  # it is refused: the next worst, in order
             top_v, top_i = np.empty(k), np.empty(k, dtype=np.int64)
             c = _top_candidates(s, self.spans.distinct, err2, self.between, self.end_gap, top_v, top_i)
         rejected: list[int] = []
