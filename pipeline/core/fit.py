@@ -155,7 +155,7 @@ def _gram_rhs(  # pragma: no cover - compiled
     (the same samples, the same sums). The columns hold zeros on entry (both callers zero them)."""
     p1, dim = val.shape[1], pos.shape[1]
     for e in prange(starts.size - 1):
-        if p1 == _ROW and dim == 3:  # the usual case: vectors of constant length (2.2-2.5x)
+        if p1 == _ROW and dim == 3:  # the usual case: vectors of constant length (about 2.5x)
             _gram_rhs_of_3d(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered)
         else:
             _gram_rhs_of(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered,
