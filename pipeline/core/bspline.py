@@ -471,10 +471,7 @@ def _rows_block(  # pragma: no cover - compiled
 ) -> None:
     """Sites ``lo .. hi - 1`` into ``first (n,)``, ``val`` and ``der`` ``(n, p + 1)`` (:func:`_rows_of`)."""
     idx = np.arange(lo, hi)
-    if p == DEGREE:  # as in :func:`_rows_insert_runs`
-        _rows_of(s, idx, idx.size, knots, DEGREE, first, val, der)
-    else:
-        _rows_of(s, idx, idx.size, knots, p, first, val, der)
+    _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 
 @kernel(cache=True, error_model="numpy", parallel=True)
@@ -499,10 +496,7 @@ def _rows_insert_runs(  # pragma: no cover - compiled
         for k in range(end, r1):
             first[k] += 1
         idx = np.arange(start, end)
-        if p == DEGREE:  # the usual degree as a constant: the rows' loops of known length
-            _rows_of(s, idx, idx.size, knots, DEGREE, first, val, der)
-        else:
-            _rows_of(s, idx, idx.size, knots, p, first, val, der)
+        _rows_of(s, idx, idx.size, knots, p, first, val, der)
 
 
 @kernel(cache=True, error_model="numpy", parallel=True)

@@ -76,6 +76,12 @@ class SampleSet:
         inner[starts[1:-1][(starts[1:-1] > 0) & (starts[1:-1] < s.size)] - 1] = False  # a new run may start lower
         return order, starts, bool(np.all(np.diff(s)[inner] >= 0))
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of its arrays."""
+        arrays = (self.example, self.s, self.position, self.velocity)
+        return sum(a.nbytes for a in arrays if a is not None)
+
     def without(self, example: int) -> SampleSet:
         """These samples without those of ``example``; the examples after it move down by one."""
         ex = self.rows_without(self.example, example)
@@ -155,11 +161,14 @@ def _gram_rhs(  # pragma: no cover - compiled
     (the same samples, the same sums). The columns hold zeros on entry (both callers zero them)."""
     p1, dim = val.shape[1], pos.shape[1]
     for e in prange(starts.size - 1):
+        k0, k1 = starts[e], starts[e + 1]
+        if ordered:  # first[k] does not decrease: skip the samples left of c0 and right of c1 at once
+            k0 = bisect(first, k0, k1, c0 - p1, True)  # the first with first[k] + p1 > c0
+            k1 = bisect(first, k0, k1, c1, True)  # the first with first[k] > c1
         if p1 == _ROW and dim == 3:  # the usual case: vectors of constant length (about 2.5x)
-            _gram_rhs_of_3d(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered)
+            _gram_rhs_of_3d(first, val, der, k0, k1, pos, vel, w, band[e], rhs[e], c0, c1)
         else:
-            _gram_rhs_of(first, val, der, starts[e], starts[e + 1], pos, vel, w, band[e], rhs[e], c0, c1, ordered,
-                         p1, dim)  # fmt: skip
+            _gram_rhs_of(first, val, der, k0, k1, pos, vel, w, band[e], rhs[e], c0, c1, p1, dim)
 
 
 @kernel(cache=True, error_model="numpy")
@@ -176,18 +185,15 @@ def _gram_rhs_of(  # pragma: no cover - compiled
     rhs: NDArray[np.float64],
     c0: int,
     c1: int,
-    ordered: bool,
     p1: int,
     dim: int,
 ) -> None:
-    """:func:`_gram_rhs` for one example: samples ``k0 .. k1 - 1`` into its bands ``(N, p1)`` and right-hand
-    sides ``(N, dim)``; ``p1`` and ``dim``: the rows' and the positions' widths."""
+    """:func:`_gram_rhs` for one example: samples ``k0 .. k1 - 1`` (those of the example that may touch the
+    columns) into its bands ``(N, p1)`` and right-hand sides ``(N, dim)``; ``p1`` and ``dim``: the rows' and
+    the positions' widths."""
     # flat arrays and unsigned indices: no negative-index checks in the loops (1.6x)
     vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
     be, re = band.reshape(-1), rhs.reshape(-1)
-    if ordered:  # first[k] does not decrease: skip the samples left of c0 and right of c1 at once
-        k0 = bisect(first, k0, k1, c0 - p1, True)  # the first with first[k] + p1 > c0
-        k1 = bisect(first, k0, k1, c1, True)  # the first with first[k] > c1
     for k in range(k0, k1):
         f = first[k]
         if f + p1 <= c0 or f > c1:
@@ -220,7 +226,6 @@ def _gram_rhs_of_3d(  # pragma: no cover - compiled
     rhs: NDArray[np.float64],
     c0: int,
     c1: int,
-    ordered: bool,
 ) -> None:
     """:func:`_gram_rhs_of` of three coordinates and :data:`_ROW` values per row, for columns that hold zeros:
     each column's sums are taken apart, 8 lanes for its band (2 unused) and 4 for its right-hand sides (one
@@ -231,9 +236,6 @@ def _gram_rhs_of_3d(  # pragma: no cover - compiled
     sums, rsums = np.zeros(ncol * 8), np.zeros(ncol * 4)
     vflat, dflat, pflat, qflat = val.reshape(-1), der.reshape(-1), pos.reshape(-1), vel.reshape(-1)
     wv, m3, m4, m5 = vsplat(w), vset(1.0, 1.0, 1.0, 0.0), vset(1.0, 1.0, 0.0, 0.0), vset(1.0, 0.0, 0.0, 0.0)
-    if ordered:  # as in _gram_rhs_of
-        k0 = bisect(first, k0, k1, c0 - _ROW, True)
-        k1 = bisect(first, k0, k1, c1, True)
     for k in range(k0, k1):
         f = first[k]
         if f + _ROW <= c0 or f > c1:

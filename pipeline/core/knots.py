@@ -158,7 +158,7 @@ def _folds(
                 yield e, FoldStart(e, (), (), params), False
             else:  # alone from the start
                 alone_samples = samples.without(e)
-                yield from runner.run(e, functools.partial(_Search, alone_samples, params), [], _nbytes(alone_samples))
+                yield from runner.run(e, functools.partial(_Search, alone_samples, params), [], alone_samples.nbytes)
         else:
             on_path.append(e)
     history: list[float] = []
@@ -205,17 +205,6 @@ take (more when ``2 threads`` of them are larger): the more wait, the further th
 and the sooner the last folds start."""
 
 
-def _nbytes(*arrays: object) -> int:
-    """Bytes of the arrays (and of the sample sets' arrays) given."""
-    total = 0
-    for a in arrays:
-        if isinstance(a, SampleSet):
-            total += _nbytes(a.example, a.s, a.position, a.velocity)
-        elif isinstance(a, np.ndarray):
-            total += a.nbytes
-    return total
-
-
 class _Inline:
     """Folds that go on alone, run where they leave the shared search."""
 
@@ -241,8 +230,7 @@ class _Threads(_Inline):
 
         self.n, self.budget = n, FOLD_STATES_BYTES if budget is None else budget
         self.pool = ThreadPoolExecutor(n, thread_name_prefix="fold")
-        self.pending: dict[Future[KnotResult], int] = {}
-        self.held: dict[Future[KnotResult], int] = {}
+        self.pending: dict[Future[KnotResult], tuple[int, int]] = {}  # each fold's example and its state's bytes
         self.stop = threading.Event()
 
     def __enter__(self) -> _Threads:
@@ -260,10 +248,14 @@ class _Threads(_Inline):
         from concurrent.futures import FIRST_COMPLETED, wait
 
         # each holds a copy of the search's state: memory stays bounded
-        while len(self.pending) >= 2 * self.n and sum(self.held.values()) + nbytes > self.budget:
+        while len(self.pending) >= 2 * self.n and self.held + nbytes > self.budget:
             yield from self._done(wait(self.pending, return_when=FIRST_COMPLETED).done)
-        future = self.pool.submit(_serial_run, search, history, self.stop)
-        self.pending[future], self.held[future] = e, nbytes
+        self.pending[self.pool.submit(_serial_run, search, history, self.stop)] = (e, nbytes)
+
+    @property
+    def held(self) -> int:
+        """Bytes of the states that the folds not yet finished hold."""
+        return sum(b for _, b in self.pending.values())
 
     def finished(self) -> Iterator[tuple[int, KnotResult, bool]]:
         yield from self._done([f for f in self.pending if f.done()])
@@ -275,8 +267,7 @@ class _Threads(_Inline):
 
     def _done(self, futures: Iterable[Future[KnotResult]]) -> Iterator[tuple[int, KnotResult, bool]]:
         for f in futures:
-            e = self.pending.pop(f)
-            del self.held[f]
+            e, _ = self.pending.pop(f)
             yield e, f.result(), False
 
 
@@ -373,7 +364,7 @@ class _Search:
     @property
     def nbytes(self) -> int:
         """Bytes of its arrays: the samples, their basis rows, the normal equations and the span counts."""
-        return _nbytes(self.samples, *self.rows, self.band, self.rhs, self.spans.counts)
+        return self.samples.nbytes + sum(a.nbytes for a in (*self.rows, self.band, self.rhs, self.spans.counts))
 
     def without(self, example: int) -> _Search:
         """This search's state for the samples without ``example`` (a fold leaving the shared search)."""

@@ -127,7 +127,7 @@ def test_the_usual_widths_build_gives_the_generic_loops_bits(dim):
     ref_band, ref_rhs = np.zeros_like(band), np.zeros_like(rhs)
     for e in range(smp.n_examples):
         _gram_rhs_of(first, val, der, starts[e], starts[e + 1], pos, vel, w, ref_band[e], ref_rhs[e], 0,
-                     band.shape[1] - 1, True, val.shape[1], dim)  # fmt: skip
+                     band.shape[1] - 1, val.shape[1], dim)  # fmt: skip
     np.testing.assert_array_equal(band, ref_band, strict=True)
     np.testing.assert_array_equal(rhs, ref_rhs, strict=True)
     coef = solve_examples(normal_equations(smp, knots, 0.3)[0], rhs)

@@ -208,7 +208,7 @@ def test_fold_threads_stop_with_the_caller_and_pass_on_errors(monkeypatch):
     def counted(self, *args):
         yield from run(self, *args)
         waiting.append(len(self.pending) - self.n)
-        held.append(sum(self.held.values()))
+        held.append(self.held)
 
     monkeypatch.setattr(knots._Threads, "run", counted)
     monkeypatch.setattr(knots, "FOLD_STATES_BYTES", 0)  # no budget: 2 threads' worth of folds at most
